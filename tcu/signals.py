@@ -1,0 +1,71 @@
+"""What the TCU algorithms see and say, independent of any bus.
+
+The TCU node fills a :class:`Measurements` each cycle from CAN frames only
+(pulse counts -> speeds, engine torque, torque sensor, pressure sensors); the
+strategies and estimators are plain functions of these records and their own
+state, and answer with :class:`Commands` and a :class:`ShiftStatus` that the
+node puts on the bus.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+
+class ShiftPhase(enum.IntEnum):
+    """Shift phase as on the TCU status frame (value table ``ShiftPhase`` in the DBC)."""
+
+    IDLE = 0      # no shift in progress (in a gear)
+    FILL = 1      # on-coming clutch filling (t0 .. t1 in Fig. 3.1)
+    TORQUE = 2    # torque phase (t1 .. t4)
+    SPEED = 3     # speed phase (t4 .. lock-up)
+    DONE = 4      # on-coming clutch locked, shift complete
+    FAULT = 5     # shift aborted
+
+
+@dataclasses.dataclass
+class Measurements:
+    """One control cycle's inputs, as the TCU received them.
+
+    ``truth_*`` fields are filled only in the explicitly named ideal modes
+    (``--estimator true``: the thesis's "known true acceleration/torque");
+    otherwise they are ``None`` and the algorithms must not need them.
+    """
+
+    cycle: int                 # plant cycle counter (unwrapped)
+    t: float                   # s, cycle * loop time
+    w_1: float                 # rad/s, transmission input speed from pulse counts
+    w_2: float                 # rad/s, transmission output speed from pulse counts
+    w_wf: float                # rad/s, driven wheel speed from pulse counts
+    T_e: float                 # N m, engine torque reported by the engine controller
+    P_c1: float                # kPa, off-going pressure sensor
+    P_c2: float                # kPa, on-coming pressure sensor
+    T_s: float | None = None   # N m, output-shaft torque sensor (None when switched off)
+    truth_A_o: float | None = None   # rad/s^2, true transmission output acceleration (ideal mode)
+    truth_T_s: float | None = None   # N m, true output-shaft torque (ideal mode)
+
+
+@dataclasses.dataclass
+class Commands:
+    """Pressure commands to the plant, kPa."""
+
+    P_d1: float
+    P_d2: float
+
+
+@dataclasses.dataclass
+class ShiftStatus:
+    """What the strategy reports each cycle (TCU status frames)."""
+
+    gear: int = 1
+    target_gear: int = 1
+    phase: ShiftPhase = ShiftPhase.IDLE
+    trigger_1: bool = False    # quality indicator dropped by the first percentage (§3.2.1 c)
+    trigger_2: bool = False    # ... by the second percentage (§3.2.1 d)
+    trigger_3: bool = False    # off-going slip detected (§3.2.1 e)
+    quality: float = 0.0       # the quality indicator used (A_o in rad/s^2 or T_s in N m)
+    desired: float = 0.0       # desired trajectory A_od or T_sd
+    w_2d: float = 0.0          # rad/s, desired output speed (torque-based MSSC, eq. 23)
+    S_1: float = 0.0           # first sliding surface
+    S_2: float = 0.0           # second sliding surface
+    fault: int = 0             # fault flags (bit field, see the DBC value table)
