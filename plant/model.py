@@ -368,10 +368,12 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
         write_truth(y, z, p, P_d1, P_d2, T_e, out[s], kn, q)
 
 
-# Truth quantities, one row per sample (the plant's DAQ channels).
+# Truth quantities, one row per sample (the plant's DAQ channels).  a_v is the vehicle
+# acceleration dV/dt (m/s^2), A_o the transmission output angular acceleration dw_2/dt
+# (rad/s^2, the thesis's "known true acceleration"), fill_phase 0/1/2 as FILL_*.
 TRUTH_FIELDS = (
     "t", "w_e", "w_1", "w_2", "w_wf", "w_wr", "T_i", "T_s", "V", "P_c1", "P_c2", "dP_c2",
-    "T_c1", "T_c2", "lock_1", "lock_2", "a_v", "T_e", "P_d1", "P_d2", "fill_phase",
+    "T_c1", "T_c2", "lock_1", "lock_2", "a_v", "A_o", "T_e", "P_d1", "P_d2", "fill_phase",
     "W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_clutch_2", "E_tire", "E_aero",
     "mode_switches",
 )
@@ -391,19 +393,20 @@ def write_truth(y, z, p, P_d1, P_d2, T_e, row, dy, q):
     row[14] = z[Z_LOCK1]
     row[15] = z[Z_LOCK2]
     row[16] = dy[Y_V]
-    row[17] = T_e
-    row[18] = P_d1
-    row[19] = P_d2
-    row[20] = z[Z_FILL]
-    row[21] = y[Y_WENG]
-    row[22] = kinetic_energy(y, p)
-    row[23] = spring_energy(y, p)
-    row[24] = y[Y_EDAMP]
-    row[25] = y[Y_ECL1]
-    row[26] = y[Y_ECL2]
-    row[27] = y[Y_ETIRE]
-    row[28] = y[Y_EAERO]
-    row[29] = z[Z_SWITCHES]
+    row[17] = dy[Y_W2]
+    row[18] = T_e
+    row[19] = P_d1
+    row[20] = P_d2
+    row[21] = z[Z_FILL]
+    row[22] = y[Y_WENG]
+    row[23] = kinetic_energy(y, p)
+    row[24] = spring_energy(y, p)
+    row[25] = y[Y_EDAMP]
+    row[26] = y[Y_ECL1]
+    row[27] = y[Y_ECL2]
+    row[28] = y[Y_ETIRE]
+    row[29] = y[Y_EAERO]
+    row[30] = z[Z_SWITCHES]
 
 
 def derivatives(y, z, p, P_d1, P_d2, T_e):
