@@ -88,6 +88,8 @@ TAU, WN, ZETA, DT_C2, V_REG, H_MAX = _p.P_tau_c1, _p.P_omega_n, _p.P_zeta, _p.P_
 # RK4 is stable for real eigenvalues down to -2.785/h; the substep is kept at
 # STABLE_STEP tire slip time constants (the stiffest, heavily damped mode).
 STABLE_STEP = 2.0
+# A physical shift has a handful of events; this many within one truth sample is a Zeno loop.
+MAX_EVENTS = 1000
 
 
 @njit(cache=True)
@@ -319,6 +321,7 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
     fresh = True
     for s in range(n_samples):
         left = sample_dt
+        events = 0
         while left > 1e-12 * sample_dt:
             if z[Z_FILL] == FILL_FILLING and z[Z_FILL_LEFT] <= 1e-12:
                 z[Z_FILL] = FILL_DONE
@@ -355,6 +358,10 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
             if event != EV_NONE:
                 apply_event(y, z, p, P_d1, P_d2, T_e, event, kn, q)
                 fresh = True
+                events += 1
+                if events > MAX_EVENTS:
+                    raise RuntimeError("plant model: clutch lock/unlock events chatter within one sample; "
+                                       "the parameters or commands are inconsistent")
             else:
                 for i in range(n):
                     k1[i] = kn[i]
