@@ -1,0 +1,177 @@
+"""The communication contract: ``shiftbench.dbc`` loaded once, described message by message.
+
+Everything the codec needs is read from the DBC itself (it is the single
+source of truth): the cycle time (``GenMsgCycleTime``) or, for event-driven
+messages, the minimum gap (``GenMsgDelayTime``), the group (``MessageGroup``:
+Control / Status / Truth), the E2E protection (``E2EProfile``, ``E2EDataID``)
+and which counters wrap around instead of saturating (signal attribute
+``WrapAround``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+from importlib import resources
+from pathlib import Path
+
+import cantools
+
+__all__ = [
+    "ContractError", "MessageSpec", "Contract", "contract", "DBC_RESOURCE",
+    "FaultFlag", "QualityKind", "E2E_HEADER",
+]
+
+DBC_RESOURCE = "shiftbench.dbc"
+# Signals of the E2E Profile 1 header: filled by the sender, checked by the receiver.
+E2E_HEADER = ("CRC", "AliveCounter")
+
+
+class ContractError(ValueError):
+    """A DBC that cannot serve as the contract, or a frame the caller asked for that it does not define."""
+
+
+class FaultFlag(enum.IntFlag):
+    """Bits of ``TcuStatus.FaultFlags`` (value table ``FaultFlags`` in the DBC)."""
+
+    PlantFrameTimeout = 1        # a plant frame missed its deadline
+    PlantFrameE2E = 2            # a plant frame failed its E2E check
+    TorqueSensorUnavailable = 4  # torque-based control without a valid torque signal
+    ShiftTimeout = 8             # shift did not complete in time
+    RequestRejected = 16         # shift request not acceptable (gear, phase)
+    SpeedImplausible = 32        # pulse-derived speeds out of range
+    PressureImplausible = 64     # pressure sensors disagree with commands
+
+
+class QualityKind(enum.IntEnum):
+    """Multiplexer of ``TcuControl``: which quality indicator the controller uses."""
+
+    OutputAcceleration = 0
+    OutputShaftTorque = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class MessageSpec:
+    """One message of the contract, with what the codec needs precomputed."""
+
+    name: str
+    frame_id: int
+    length: int                    # bytes (DLC)
+    sender: str
+    receivers: tuple
+    group: str                     # "Control", "Status" or "Truth"
+    cycle_time: float | None       # s; None for event-driven messages
+    min_interval: float | None     # s; minimum gap of an event-driven message
+    data_id: int | None            # E2E Profile 1 data ID; None when unprotected
+    signals: tuple                 # all signal names
+    payload: tuple                 # signal names the sender supplies (all but the E2E header)
+    ranges: dict                   # name -> (minimum, maximum), physical
+    wrap_bits: dict                # name -> bit length of the counters that wrap
+    multiplexer: str | None        # name of the multiplexer signal, if any
+    message: cantools.database.Message = dataclasses.field(repr=False, compare=False)
+
+    @property
+    def protected(self):
+        return self.data_id is not None
+
+    @property
+    def period(self):
+        """Worst-case repetition time, s: the cycle time, or the minimum gap of an event message."""
+        return self.cycle_time if self.cycle_time is not None else self.min_interval
+
+
+def _attr(obj, name, default=None):
+    attrs = obj.dbc.attributes if obj.dbc is not None else {}
+    return attrs[name].value if name in attrs else default
+
+
+def _enum_attr(db, obj, name, default):
+    """An ENUM attribute as its string (cantools keeps the index)."""
+    value = _attr(obj, name)
+    if value is None:
+        return default
+    choices = db.dbc.attribute_definitions[name].choices
+    return choices[value] if isinstance(value, int) else value
+
+
+def _spec(db, msg):
+    if msg.is_extended_frame or msg.length > 8 or msg.frame_id > 0x7FF:
+        raise ContractError(f"message {msg.name}: not a classic CAN frame with an 11-bit ID and <= 8 bytes")
+    cycle = msg.cycle_time
+    delay = _attr(msg, "GenMsgDelayTime", 0)
+    send_type = _enum_attr(db, msg, "GenMsgSendType", "Cyclic")
+    if send_type == "Cyclic" and not cycle:
+        raise ContractError(f"message {msg.name}: cyclic but has no GenMsgCycleTime")
+    if send_type == "Event" and not delay:
+        raise ContractError(f"message {msg.name}: event-driven but has no GenMsgDelayTime")
+    profile = _enum_attr(db, msg, "E2EProfile", "None")
+    names = tuple(s.name for s in msg.signals)
+    if profile == "Profile1A":
+        header = {s.name: (s.start, s.length) for s in msg.signals if s.name in E2E_HEADER}
+        if header != {"CRC": (0, 8), "AliveCounter": (8, 4)}:
+            raise ContractError(f"message {msg.name}: E2E Profile 1A needs CRC at bit 0 (8 bit) and AliveCounter at bit 8 (4 bit)")
+        data_id = int(_attr(msg, "E2EDataID"))
+    else:
+        data_id = None
+    wrap = {s.name: s.length for s in msg.signals if _enum_attr(db, s, "WrapAround", "No") == "Yes"}
+    mux = next((s.name for s in msg.signals if s.is_multiplexer), None)
+    return MessageSpec(
+        name=msg.name, frame_id=msg.frame_id, length=msg.length,
+        sender=msg.senders[0] if msg.senders else "", receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
+        group=_enum_attr(db, msg, "MessageGroup", "Status"),
+        cycle_time=cycle / 1000.0 if send_type == "Cyclic" else None,
+        min_interval=delay / 1000.0 if send_type == "Event" else None,
+        data_id=data_id, signals=names,
+        payload=tuple(n for n in names if data_id is None or n not in E2E_HEADER),
+        ranges={s.name: (float(s.minimum), float(s.maximum)) for s in msg.signals},
+        wrap_bits=wrap, multiplexer=mux, message=msg,
+    )
+
+
+class Contract:
+    """The loaded DBC and its :class:`MessageSpec` per message name and frame ID."""
+
+    def __init__(self, db: cantools.database.Database, source="shiftbench.dbc"):
+        self.db = db
+        self.source = source
+        specs = [_spec(db, m) for m in db.messages]
+        self.by_name = {s.name: s for s in specs}
+        self.by_id = {s.frame_id: s for s in specs}
+        ids = [s.data_id for s in specs if s.protected]
+        if len(ids) != len(set(ids)):
+            raise ContractError(f"{source}: E2E data IDs are not unique per message")
+
+    @classmethod
+    def from_file(cls, path):
+        """Load a DBC file strictly; any problem is one :class:`ContractError` line."""
+        path = Path(path)
+        try:
+            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+        except FileNotFoundError:
+            raise ContractError(f"{path}: no such DBC file") from None
+        except Exception as exc:  # cantools raises several parser error types
+            raise ContractError(f"{path}: not a valid DBC file ({type(exc).__name__}: {exc})") from None
+        return cls(db, source=str(path))
+
+    @property
+    def messages(self):
+        return list(self.by_name.values())
+
+    def spec(self, name) -> MessageSpec:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise ContractError(f"{self.source}: no message named {name!r}") from None
+
+    def choices(self, message, signal):
+        """Value table of one signal as {value: name}."""
+        sig = self.spec(message).message.get_signal_by_name(signal)
+        return {int(k): str(v) for k, v in (sig.choices or {}).items()}
+
+
+@functools.lru_cache(maxsize=None)
+def contract() -> Contract:
+    """The packaged ``shiftbench.dbc``, loaded once (works from an installed wheel)."""
+    ref = resources.files(__package__).joinpath(DBC_RESOURCE)
+    with resources.as_file(ref) as path:
+        return Contract.from_file(path)
