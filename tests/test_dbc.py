@@ -1,0 +1,213 @@
+"""The DBC contract: loads strictly in cantools and in canmatrix, round-trips, rejects bad frames."""
+import math
+import random
+import subprocess
+import sys
+
+import can
+import canmatrix.formats
+import cantools
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from shiftbench.dbc import (
+    ContractError, FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits,
+)
+from shiftbench.dbc.contract import DBC_RESOURCE
+from shiftbench.dbc.e2e import crc_ok
+from shiftbench.tcu.signals import ShiftPhase
+from shiftbench.tools.cli import main
+
+C = contract()
+DBC_PATH = str(__import__("importlib.resources").resources.files("shiftbench.dbc") / DBC_RESOURCE)
+
+
+def test_cantools_strict_and_canmatrix_agree():
+    db = cantools.database.load_file(DBC_PATH, strict=True)
+    cm = canmatrix.formats.loadp_flat(DBC_PATH)
+    assert {f.name for f in cm.frames} == {m.name for m in db.messages}
+    for msg in db.messages:
+        frame = cm.frame_by_name(msg.name)
+        assert frame.arbitration_id.id == msg.frame_id and not frame.arbitration_id.extended
+        assert frame.size == msg.length
+        assert {s.name for s in frame.signals} == {s.name for s in msg.signals}
+        for sig in msg.signals:
+            other = frame.signal_by_name(sig.name)
+            assert (other.start_bit, other.size, other.is_signed) == (sig.start, sig.length, sig.is_signed)
+            assert float(other.factor) == pytest.approx(sig.scale) and float(other.offset) == pytest.approx(sig.offset)
+            assert float(other.min) == pytest.approx(sig.minimum) and float(other.max) == pytest.approx(sig.maximum)
+            assert other.unit == (sig.unit or "")
+
+
+def test_every_message_and_signal_is_documented():
+    nodes = {"TCU", "PLANT", "BENCH"}
+    assert {n.name for n in C.db.nodes} == nodes
+    for spec in C.messages:
+        msg = spec.message
+        assert msg.frame_id <= 0x7FF and msg.length <= 8 and not msg.is_extended_frame
+        assert msg.comment and spec.sender in nodes and set(spec.receivers) <= nodes
+        assert spec.period and spec.period > 0
+        for sig in msg.signals:
+            assert sig.comment, f"{spec.name}.{sig.name} has no comment"
+            assert sig.minimum is not None and sig.maximum is not None
+            physical = sig.unit or sig.choices or sig.name in ("CRC", "AliveCounter") or sig.name in spec.wrap_bits \
+                or sig.length == 1 or sig.name.startswith("Membership")
+            assert physical, f"{spec.name}.{sig.name} has neither unit nor value table"
+
+
+def test_value_tables_match_the_code():
+    assert C.choices("TcuStatus", "ShiftPhase") == {p.value: p.name for p in ShiftPhase}
+    assert C.choices("TcuStatus", "FaultFlags") == {f.value: f.name for f in FaultFlag}
+    assert C.choices("TcuControl", "QualityKind") == {q.value: q.name for q in QualityKind}
+
+
+def test_truth_carries_every_model_field():
+    from shiftbench.plant import TRUTH_FIELDS
+    truth = {s for spec in C.messages if spec.group == "Truth" for s in spec.signals}
+    # time travels as the sample index (DESIGN "Time")
+    assert set(TRUTH_FIELDS) - {"t"} <= truth
+    for spec in C.messages:
+        assert "SampleIndex" in spec.signals if spec.group == "Truth" else True
+        if spec.sender == "PLANT" and spec.group == "Control":
+            assert "PlantCycle" in spec.signals
+        if spec.name in ("TcuPressureCmd", "TcuStatus"):
+            assert "CycleEcho" in spec.signals
+
+
+def test_control_frames_are_protected_with_unique_data_ids():
+    protected = {s.name for s in C.messages if s.protected}
+    assert protected == {s.name for s in C.messages if s.group == "Control"}
+    assert len({C.spec(n).data_id for n in protected}) == len(protected)
+
+
+def _values(spec, draw_float):
+    """Random in-range physical values for the sender's payload of ``spec``."""
+    msg = spec.message
+    values = {}
+    mux_value = None
+    if spec.multiplexer:
+        mux_value = int(draw_float(0, 1) > 0.5)
+        values[spec.multiplexer] = mux_value
+    for sig in msg.signals:
+        if sig.name not in spec.payload or sig.name == spec.multiplexer:
+            continue
+        if sig.multiplexer_ids is not None and mux_value not in sig.multiplexer_ids:
+            continue
+        lo, hi = spec.ranges[sig.name]
+        raw = round((draw_float(lo, hi) - sig.offset) / sig.scale)
+        values[sig.name] = min(max(raw * sig.scale + sig.offset, lo), hi)
+    return values
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.randoms(use_true_random=False))
+def test_every_message_round_trips(rnd):
+    sender, receiver = Sender(), Receiver()
+    for spec in C.messages:
+        values = _values(spec, rnd.uniform)
+        frame = receiver.receive(sender.encode(spec.name, values))
+        assert frame is not None, (spec.name, dict(receiver.rejects))
+        for key, value in values.items():
+            sig = spec.message.get_signal_by_name(key)
+            assert frame.signals[key] == pytest.approx(value, abs=sig.scale * 1e-6), (spec.name, key)
+    assert sender.clamped.total() == 0 and receiver.reject_count() == 0
+
+
+def test_out_of_range_values_saturate_and_counters_wrap():
+    sender, receiver = Sender(), Receiver()
+    frame = receiver.receive(sender.encode("PlantEngineHydraulics", {
+        "EngineTorque": 1e6, "PressureC1": -50.0, "PressureC2": float("inf"), "PlantCycle": 65536 + 7}))
+    lo_t, hi_t = C.spec("PlantEngineHydraulics").ranges["EngineTorque"]
+    assert frame.signals["EngineTorque"] == pytest.approx(hi_t)
+    assert frame.signals["PressureC1"] == 0.0
+    assert frame.signals["PressureC2"] == pytest.approx(C.spec("PlantEngineHydraulics").ranges["PressureC2"][1])
+    assert frame.signals["PlantCycle"] == 7
+    assert sender.clamped["PlantEngineHydraulics"] == 3
+    with pytest.raises(ContractError, match="not a number"):
+        sender.encode("PlantEngineHydraulics", {"EngineTorque": math.nan, "PressureC1": 0, "PressureC2": 0, "PlantCycle": 0})
+    with pytest.raises(ContractError, match="no signal"):
+        sender.encode("TcuPressureCmd", {"P_d1": 0, "P_d2": 0, "CycleEcho": 0, "P_d3": 1})
+    with pytest.raises(ContractError, match="cannot encode"):
+        sender.encode("TcuPressureCmd", {"P_d1": 0})
+    with pytest.raises(ContractError, match="no message"):
+        sender.encode("NoSuchFrame", {})
+
+
+def test_bad_frames_are_rejected_and_counted_never_raise():
+    sender = Sender()
+    rx = Receiver(names=["PlantPulses", "TcuStatus"])
+    good = sender.encode("PlantPulses", {"PulsesInputShaft": 1, "PulsesOutputShaft": 2, "PlantCycle": 3})
+    assert rx.receive(good).name == "PlantPulses"
+    rnd = random.Random(1)
+    bad = [
+        can.Message(arbitration_id=0x7AB, data=b"\x00" * 8, is_extended_id=False),            # unknown ID
+        can.Message(arbitration_id=0x110, data=bytes(good.data[:5]), is_extended_id=False),    # short
+        can.Message(arbitration_id=0x110, data=bytes(good.data) + b"\x00", is_extended_id=False, is_fd=True),
+        can.Message(arbitration_id=0x110, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=0x110, data=bytes(good.data), is_extended_id=True),
+        can.Message(arbitration_id=0x110, is_error_frame=True),
+    ]
+    bad += [can.Message(arbitration_id=0x110, data=bytes(rnd.getrandbits(8) for _ in range(8)), is_extended_id=False)
+            for _ in range(50)]
+    # an unprotected frame whose phase is not in its value table
+    status = bytearray(sender.encode("TcuStatus", {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 0,
+                                                   "Trigger1": 0, "Trigger2": 0, "Trigger3": 0, "FaultFlags": 0,
+                                                   "RequestEcho": 0, "w_2d": 0.0}).data)
+    status[2] |= 0xC0
+    status[3] |= 0x01   # ShiftPhase = 7
+    bad.append(can.Message(arbitration_id=0x200, data=bytes(status), is_extended_id=False))
+    accepted = [m for m in bad if rx.receive(m) is not None]
+    # a random payload carries a valid CRC8 with probability 1/256: the only way garbage gets through
+    assert all(crc_ok(m.data, C.spec("PlantPulses").data_id) for m in accepted)
+    assert len(accepted) <= 2
+    assert rx.reject_count() == len(bad) - len(accepted)
+    assert rx.rejects["0x7AB"][RejectReason.UNKNOWN_ID] == 1
+    assert rx.rejects["PlantPulses"][RejectReason.DLC] == 2
+    assert rx.rejects["TcuStatus"][RejectReason.RANGE] == 1
+    assert rx.rejects["PlantPulses"][RejectReason.WRONGCRC] >= 45
+    # frames of known messages this node does not consume are ignored, not rejected
+    assert rx.receive(sender.encode("TcuPressureCmd", {"P_d1": 1, "P_d2": 2, "CycleEcho": 3})) is None
+    assert rx.ignored == 1 and rx.reject_count() == len(bad) - len(accepted)
+
+
+def test_bus_load_budget():
+    assert frame_bits(8) == 135 and frame_bits(0) == 47 + 8  # Davis et al. 2007: 55 + 10 s worst case
+    expected = sum(frame_bits(s.length) / s.period for s in C.messages if s.group != "Truth") / 500_000
+    assert bus_load() == pytest.approx(expected)
+    assert bus_load() <= 0.15
+    assert bus_load(include_truth=True) > bus_load()
+
+
+def test_busload_cli(capsys, tmp_path):
+    assert main(["busload"]) == 0
+    out = capsys.readouterr().out
+    assert f"total without truth: {bus_load() * 100:.2f} %" in out
+    assert main(["busload", "--json", "--bitrate", "1000000"]) == 0
+    import json
+    data = json.loads(capsys.readouterr().out)
+    assert data["load_without_truth"] == pytest.approx(bus_load(1_000_000))
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("BO_ nonsense")
+    assert main(["busload", "--dbc", str(bad)]) == 2
+    assert "not a valid DBC" in capsys.readouterr().err
+
+
+def test_dbc_loads_as_package_data(tmp_path):
+    """The contract loads through package resources, as from a wheel: lay out only what the wheel ships
+    (the modules and the package-data globs of pyproject.toml) away from the source tree."""
+    import pathlib
+    import shutil
+    from shiftbench.dbc.params import read_toml
+    root = pathlib.Path(__file__).resolve().parents[1]
+    cfg = read_toml(root / "pyproject.toml")["tool"]["setuptools"]
+    target = tmp_path / "site" / "shiftbench" / "dbc"
+    target.mkdir(parents=True)
+    source = root / cfg["package-dir"]["shiftbench.dbc"]
+    for pattern in ["*.py"] + cfg["package-data"]["shiftbench.dbc"]:
+        for f in source.glob(pattern):
+            shutil.copy(f, target)
+    code = "from shiftbench.dbc import contract; c = contract(); print(len(c.messages), c.source)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True,
+                         env={"PYTHONPATH": str(tmp_path / "site"), "PATH": "/usr/bin:/bin"})
+    count, where = out.stdout.split()
+    assert int(count) == len(C.messages) and where.startswith(str(target))
