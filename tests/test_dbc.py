@@ -211,3 +211,13 @@ def test_dbc_loads_as_package_data(tmp_path):
                          env={"PYTHONPATH": str(tmp_path / "site"), "PATH": "/usr/bin:/bin"})
     count, where = out.stdout.split()
     assert int(count) == len(C.messages) and where.startswith(str(target))
+
+
+def test_contract_doc_lists_every_signal():
+    import pathlib
+    doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "contract.md").read_text()
+    for spec in C.messages:
+        assert f"0x{spec.frame_id:03X} {spec.name}" in doc
+        for sig in spec.message.signals:
+            assert f"| {sig.name}" in doc, f"{spec.name}.{sig.name} missing from docs/contract.md"
+    assert f"{bus_load() * 100:.2f} %" in doc and f"{bus_load(include_truth=True) * 100:.2f} %" in doc
