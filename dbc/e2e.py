@@ -93,7 +93,7 @@ class P01Checker:
         delta = (received - self.last_valid_counter) % COUNTER_MODULO
         if delta == 0:
             self.status = E2EStatus.REPEATED
-        elif delta == 1 or delta <= self.max_delta_counter:
+        elif delta <= self.max_delta_counter:   # >= 2 here, so delta 1 always passes
             self.max_delta_counter = self.max_delta_counter_init
             self.last_valid_counter = received
             self.lost_data = delta - 1

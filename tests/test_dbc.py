@@ -13,13 +13,12 @@ from hypothesis import given, settings, strategies as st
 from shiftbench.dbc import (
     ContractError, FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits,
 )
-from shiftbench.dbc.contract import DBC_RESOURCE
 from shiftbench.dbc.e2e import crc_ok
 from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tools.cli import main
 
 C = contract()
-DBC_PATH = str(__import__("importlib.resources").resources.files("shiftbench.dbc") / DBC_RESOURCE)
+DBC_PATH = C.source
 
 
 def test_cantools_strict_and_canmatrix_agree():
