@@ -1,0 +1,127 @@
+"""The TCU calibration: its own copy of the nominal powertrain model and every shift-control constant.
+
+A real TCU carries its calibration, not the plant: the model constants below are the
+TCU's *nominal* values (Table 4.1 defaults), independent of what the plant simulates,
+so a plant with different parameters is a model error the controllers must tolerate.
+One calibration serves every fill-time case (no per-case tuning).  Pressures in kPa,
+torques in N m, speeds in rad/s; ``A_i`` in N m/kPa as in the plant (T = P A mu).
+
+The shipped defaults are in ``calibration.toml`` beside this module (table
+``[tcu]``); :meth:`Calibration.from_toml` reads any file with such a table.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+from ..dbc.params import ParameterError, from_mapping, from_toml, param, validate
+
+__all__ = ["Calibration", "DEFAULT_TOML", "ParameterError"]
+
+DEFAULT_TOML = Path(__file__).with_name("calibration.toml")
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """Calibration of the TCU shift strategies (§3.2, §6.2, appendix B)."""
+
+    # --- nominal model (Table 4.1): the TCU's own copy
+    I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia")
+    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia")
+    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia")
+    I_wf: float = param(0.8822, "kg m^2", "positive", "driven wheel inertia")
+    I_wr: float = param(0.8822, "kg m^2", "positive", "undriven wheel inertia")
+    K_s2: float = param(6221.0, "N m/rad", "positive", "output shaft stiffness")
+    C_t: float = param(186.63, "N m s/rad", "nonnegative", "downstream damping")
+    M_h: float = param(1644.0, "kg", "positive", "vehicle mass")
+    h_f: float = param(0.31, "m", "positive", "driven wheel radius")
+    h_r: float = param(0.315, "m", "positive", "undriven wheel radius")
+    R_1: float = param(0.3609, "-", "positive", "first gear speed ratio")
+    R_2: float = param(0.6481, "-", "positive", "second gear speed ratio")
+    R_d: float = param(0.288, "-", "positive", "final drive speed ratio")
+    A_1: float = param(6.045, "N m/kPa", "positive", "off-going clutch area x radius")
+    A_2: float = param(6.045, "N m/kPa", "positive", "on-coming clutch area x radius")
+    mu_1: float = param(0.17, "-", "positive", "off-going friction coefficient (nominal)")
+    mu_2: float = param(0.17, "-", "positive", "on-coming friction coefficient (nominal)")
+    tau_c1: float = param(0.025, "s", "positive", "off-going actuator time constant (eq. 20)")
+    omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)")
+    zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)")
+
+    # --- gear hold and fill (§3.2.1 a, b)
+    P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear")
+    P_full: float = param(250.0, "kPa", "positive", "on-coming pressure after lock-up (holds second gear)")
+    fill_time: float = param(0.3, "s", "nonnegative", "estimated on-coming fill time (t1 - t0)")
+    P_fill: float = param(40.0, "kPa", "nonnegative", "on-coming fill pressure command")
+
+    # --- rule-based torque phase (§3.2.1 b-e)
+    off_rate: float = param(250.0, "kPa/s", "positive", "off-going ramp-down rate from t0")
+    off_rate_fast: float = param(1500.0, "kPa/s", "positive", "intensified off-going ramp-down after trigger #1")
+    hold_margin: float = param(1.15, "-", "positive", "off-going floor = margin x pressure that keeps its slip at zero")
+    on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1")
+    P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure")
+    quality_tau: float = param(0.08, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers")
+    trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1: drop of the quality indicator, fraction of initial - target")
+    trigger_2: float = param(0.8, "fraction", "fraction", "trigger #2: drop of the quality indicator, fraction of initial - target")
+    slip_detect: float = param(2.0, "rad/s", "positive", "trigger #3: off-going slip |w_1 - w_2/R_1| that ends the torque phase")
+    lock_detect: float = param(1.0, "rad/s", "positive", "on-coming slip below which the clutch counts as locked")
+    lock_cycles: int = param(2, "cycles", "positive", "cycles below lock_detect before the shift is done")
+
+    # --- desired speed-phase trajectory (Figs. 3.2, 3.3)
+    speed_time: float = param(0.7, "s", "positive", "desired speed-phase time (sets the inertia torque)")
+    speed_edge: float = param(0.25, "fraction", "fraction", "fraction of speed_time spent raising and lowering the slip rate")
+    slip_gain: float = param(4.0, "1/s", "nonnegative", "correction of the desired trajectory by the on-coming slip error")
+
+    # --- acceleration-based sliding surface S = A_o - A_od (§3.2.3)
+    alpha_3: float = param(400.0, "rad/s^3", "positive", "sliding gain alpha_3 (eq. 26)")
+    phi_3: float = param(20.0, "rad/s^2", "positive", "boundary layer of S = A_o - A_od")
+
+    # --- torque-based multiple-surface sliding control (§3.2.2, appendix B design inputs)
+    delta_1: float = param(60.0, "N m", "positive", "desired regulation bound of S_1 = T_s - T_sd")
+    B_1: float = param(400.0, "N m/s", "nonnegative", "B1,B2,B3 of surface 1: bound on cycle change of dT_sd, dT_s and model error")
+    B_2: float = param(15.0, "rad/s^2", "nonnegative", "B1,B2,B3 of surface 2: bound on cycle change of dw_2d, dw_2 and model error")
+    C_1: float = param(0.1, "-", "nonnegative", "relative uncertainty of g_1 = K_s2 R_d")
+    C_2: float = param(0.3, "-", "nonnegative", "relative uncertainty of g_2 = 1/(R_2 I_2)")
+
+    # --- Schemes I and II (§6.2): output-speed sliding control
+    scheme_lambda: float = param(15.0, "1/s", "positive", "output-speed surface gain (S = w_2 - w_2d)")
+    scheme_phi: float = param(0.5, "rad/s", "positive", "boundary layer of the output-speed surface")
+    scheme2_off_rate: float = param(1000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate")
+
+    P_max: float = param(400.0, "kPa", "positive", "largest pressure command")
+
+    def __post_init__(self):
+        validate(self)
+        if not self.R_1 < self.R_2:
+            raise ParameterError("Calibration.R_1 must be < R_2 (1-2 upshift)")
+        if not self.trigger_1 < self.trigger_2:
+            raise ParameterError("Calibration.trigger_1 must be < trigger_2")
+        if self.speed_edge > 0.5:
+            raise ParameterError("Calibration.speed_edge must be <= 0.5")
+
+    @classmethod
+    def from_toml(cls, path=DEFAULT_TOML, table="tcu"):
+        """Calibration from table ``[tcu]`` of a TOML file; missing keys keep the defaults."""
+        return from_toml(cls, path, table)
+
+    @classmethod
+    def from_mapping(cls, mapping):
+        return from_mapping(cls, mapping, where="TCU calibration")
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    # --- derived nominal quantities
+    @property
+    def J_engine(self):
+        """Inertia that the on-coming clutch decelerates in the speed phase (engine + upstream), kg m^2."""
+        return self.I_e + self.I_1
+
+    @property
+    def J_vehicle(self):
+        """Vehicle-side inertia referred to w_2 (downstream + wheels + mass), kg m^2."""
+        wheel = self.I_wf + self.I_wr * (self.h_f / self.h_r) ** 2 + self.M_h * self.h_f ** 2
+        return self.I_2 + wheel * self.R_d ** 2
+
+    def gear_ratio(self, gear):
+        return self.R_1 if gear == 1 else self.R_2

@@ -1,0 +1,377 @@
+"""The TCU shift strategies: the hybrid rule-based/sliding controller (§3.2) and Schemes I, II (§6.2).
+
+One :class:`ShiftStrategy` runs a 1-2 power-on upshift.  It is called once per
+control cycle with the cycle's :class:`~.signals.Measurements` and the quality
+indicator from the selected source (``A_o`` = dw_2/dt in rad/s^2 for
+``quality='accel'``, ``T_s`` in N m for ``'torque'``) and answers pressure
+commands and a status.  It knows the plant only through its calibration.
+
+Signs: in first gear ``w_2 = R_1 w_1`` with ``R_1 < R_2``, so the on-coming slip
+``s = w_1 - w_2/R_2`` is positive and the on-coming torque ``T_c2 > 0``
+decelerates ``w_1``; the off-going slip ``w_1 - w_2/R_1`` turns negative when the
+speed phase starts and positive on an engine flare.
+
+Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories`):
+
+* acceleration-based hybrid (§3.2.3, eq. 27): with C1 released, the output
+  balance at the loop's time scale is ``J_veh A_o = T_c2/R_2 + T_c1/R_1 - R_d h_f F_L``
+  (the output-shaft twist settles within a cycle: its modes are 37 and 385 rad/s,
+  heavily damped, so the downstream inertia that the 16 ms loop sees is ``J_veh``,
+  not the bare ``I_2`` of the printed law).  With ``S = A_o - A_od``,
+  ``dS/dt = (dT_c2/R_2 + dT_c1/R_1)/J_veh - dA_od/dt``, and the sliding condition
+  ``S dS/dt <= -alpha_3 |S|`` (26) holds for
+  ``dT_c2/dt = R_2 [J_veh (dA_od/dt - alpha_3 sat(S/phi_3)) - dT_c1/dt / R_1]``.
+  The rate is integrated into the torque command and passed through the
+  inverse of the actuator's first-order lag ``2 zeta/w_n`` (eq. 21), since
+  ``P_c2`` follows a ramp of ``P_d2`` with that delay.
+* torque-based hybrid (§3.2.2, eqs. 22-25, appendix B): ``S_1 = T_s - T_sd`` with
+  ``dT_s = K_s2 (R_d w_2 - w_wf)`` (15) gives the desired output speed
+  ``w_2d = (dT_sd - k_1 sat(S_1/delta_1) + K_s2 w_wf)/(K_s2 R_d)`` (23);
+  ``S_2 = w_2 - w_2d`` with ``I_2 dw_2 = T_c2/R_2 + T_c1/R_1 - R_d (T_s + T_fd)`` (11)
+  gives ``T_c2 = R_2 [R_d T_s + R_d T_fd(w_2d) + I_2 (dw_2d - k_2 sat(S_2/delta_2)) - T_c1/R_1]`` (25).
+  The damping torque is evaluated at the desired speed, ``T_fd(w_2d) = C_t (R_d w_2d - w_wf)``:
+  cancelling the measured one through a 16 ms hold would need ``k_2/delta_2 > R_d^2 C_t/I_2``
+  (420 1/s) against (B.9) ``k_2/delta_2 <= 1/dt`` (62.5 1/s); left in place it adds the
+  plant's own damping ``-R_d^2 C_t S_2/I_2`` to dS_2/dt.  Gains and layers come from
+  :func:`.mssc.design`.
+* Schemes I/II: sliding control of the output speed ``S = w_2 - w_2d`` with
+  ``dw_2d = A_od`` and the same reduced output balance:
+  ``T_c2 = R_2 [J_veh (A_od - lambda phi sat(S/phi)) + R_d h_f F_L - T_c1/R_1]``.
+"""
+from __future__ import annotations
+
+import math
+
+from . import trajectories as tj
+from .calibration import Calibration
+from .mssc import design
+from .signals import Commands, Measurements, ShiftPhase, ShiftStatus
+
+STRATEGIES = ("hybrid", "scheme1", "scheme2")
+QUALITIES = ("accel", "torque")
+
+__all__ = ["ShiftStrategy", "make_strategy", "STRATEGIES", "QUALITIES"]
+
+
+def sat(x: float) -> float:
+    """Saturation function: x clipped to [-1, 1] (replaces sgn, Slotine and Li)."""
+    return max(-1.0, min(1.0, x))
+
+
+class ShiftStrategy:
+    """A 1-2 upshift controller: ``name`` in STRATEGIES, ``quality`` in QUALITIES, loop time in s."""
+
+    def __init__(self, cal: Calibration, loop_time: float, name: str = "hybrid", quality: str = "accel"):
+        if name not in STRATEGIES:
+            raise ValueError(f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)})")
+        if quality not in QUALITIES:
+            raise ValueError(f"unknown quality indicator {quality!r} (choose from {', '.join(QUALITIES)})")
+        if not loop_time > 0:
+            raise ValueError(f"loop time {loop_time!r} s must be > 0")
+        self.cal, self.dt, self.name, self.quality_kind = cal, float(loop_time), name, quality
+        self.status = ShiftStatus()
+        self.mssc = None
+        if name == "hybrid" and quality == "torque":
+            self.mssc = design(self.dt, [cal.B_1, cal.B_2], [cal.C_1, cal.C_2], [cal.K_s2 * cal.R_d], cal.delta_1)
+        self._prev = None         # previous cycle's measurements
+        self._P_d1 = cal.P_hold
+        self._P_d2 = 0.0
+        self._reset_shift()
+
+    # ------------------------------------------------------------------ requests
+    def request_shift(self, target_gear: int, meas: Measurements):
+        """Accept a 1-2 upshift when in first gear and idle; returns (accepted, reason)."""
+        st = self.status
+        if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED):
+            return False, f"shift {st.gear}-{st.target_gear} in progress"
+        if st.gear != 1 or target_gear != 2:
+            return False, f"only the 1-2 upshift is implemented (in gear {st.gear}, requested {target_gear})"
+        self._reset_shift()
+        self._pending = True
+        st.target_gear = 2
+        return True, "accepted"
+
+    def _reset_shift(self):
+        self._pending = False
+        self.t0 = None
+        self.q0 = self.q_target = self.load = None
+        self.plan = None
+        self.t_control = None     # schemes: start of the on-coming feedback control
+        self._off_start = self._off_t = None
+        self._fast = False
+        self._lock_count = 0
+        self._q_filt = None
+        self._z_prev = None
+        self._u = 0.0             # integrated on-coming torque command (accel-based law), N m
+        self._last_desired = None  # (A_od or T_sd, w_2d) of the previous cycle for backward differences
+        self._w2d = 0.0
+        self._Tc1_prev = None
+        self._Tc2_prev = None
+
+    # ------------------------------------------------------------------ cycle
+    def update(self, meas: Measurements, quality: float | None):
+        """One control cycle: pressure commands (kPa) and status for measurements ``meas``."""
+        cal, st = self.cal, self.status
+        if quality is not None and not math.isfinite(quality):
+            quality = None
+        prev = self._prev if self._prev is not None else meas
+        self._dw1 = (meas.w_1 - prev.w_1) / self.dt
+        self._prev = meas
+        st.trigger_1 = st.trigger_2 = st.trigger_3 = False
+        if self._pending:
+            self._start(meas, quality)
+        if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED):
+            if self.name == "hybrid":
+                self._hybrid(meas, quality)
+            else:
+                self._scheme(meas)
+            if st.phase == ShiftPhase.SPEED:
+                self._check_lock(meas)
+        if st.phase in (ShiftPhase.IDLE, ShiftPhase.DONE, ShiftPhase.FAULT):
+            self._P_d1, self._P_d2 = (cal.P_hold, 0.0) if st.gear == 1 else (0.0, cal.P_full)
+        st.quality = float(quality) if quality is not None else 0.0
+        self._P_d1 = min(max(self._P_d1, 0.0), cal.P_max)
+        self._P_d2 = min(max(self._P_d2, 0.0), cal.P_max)
+        return Commands(self._P_d1, self._P_d2), ShiftStatus(**vars(st))
+
+    def _start(self, meas, quality):
+        """t0 (§3.2.1 a): learn the road load and the target quality indicator, start the fill."""
+        cal, st = self.cal, self.status
+        self._pending = False
+        self.t0 = meas.t
+        if self.quality_kind == "accel" or self.name != "hybrid":
+            a0 = quality if (quality is not None and self.quality_kind == "accel") else None
+            self.load = tj.load_from_A_o(cal, 1, meas.T_e, a0) if a0 is not None else self._load_from_speeds(meas)
+            self.q0 = a0 if a0 is not None else tj.quasi_steady_A_o(cal, 1, meas.T_e, self.load)
+            self.q_target = tj.quasi_steady_A_o(cal, 2, meas.T_e, self.load)
+        else:
+            T_s0 = quality if quality is not None else tj.quasi_steady_T_s(cal, 1, meas.T_e, 0.0)
+            self.load = tj.load_from_T_s(cal, 1, meas.T_e, T_s0)
+            self.q0 = T_s0
+            self.q_target = tj.quasi_steady_T_s(cal, 2, meas.T_e, self.load)
+        self._off_start, self._off_t = self._P_d1, meas.t
+        st.phase = ShiftPhase.FILL
+        st.desired = self.q_target
+
+    def _load_from_speeds(self, meas):
+        """Road load from the measured input acceleration (schemes that use no quality indicator)."""
+        return tj.load_from_A_o(self.cal, 1, meas.T_e, self.cal.R_1 * self._dw1)
+
+    # ------------------------------------------------------------------ helpers
+    def _slips(self, meas):
+        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2, rad/s."""
+        return meas.w_1 - meas.w_2 / self.cal.R_1, meas.w_1 - meas.w_2 / self.cal.R_2
+
+    def _T_c1(self, meas):
+        """Off-going torque estimate from its pressure sensor while it slips (capacity x slip direction)."""
+        s1, _ = self._slips(meas)
+        if abs(s1) < self.cal.slip_detect:
+            return 0.0
+        return math.copysign(max(meas.P_c1, 0.0) * self.cal.A_1 * self.cal.mu_1, s1)
+
+    def _hold_floor(self, meas):
+        """Off-going pressure that keeps its slip at zero: margin x (T_in - T_c2) / (A_1 mu_1), kPa."""
+        cal = self.cal
+        T_in = meas.T_e - cal.J_engine * self._dw1
+        T_c2 = max(meas.P_c2, 0.0) * cal.A_2 * cal.mu_2
+        return cal.hold_margin * max(T_in - T_c2, 0.0) / (cal.A_1 * cal.mu_1)
+
+    def _quasi_static_quality(self, meas, quality):
+        """The quality indicator without the output-shaft twist acceleration (accel quality only).
+
+        A_o = dw_2/dt = (dw_wf/dt + dz/dt)/R_d with the twist rate z = R_d w_2 - w_wf
+        (eq. 15: dT_s/dt = K_s2 z).  While the on-coming clutch takes over torque,
+        dz/dt/R_d = (d^2 T_s/dt^2)/(K_s2 R_d) reaches -20 rad/s^2, three times the
+        initial - target span, and fires the triggers on the torque onset instead
+        of the torque level.  z comes from the measured speeds; its change over
+        the last cycle is removed.
+        """
+        z = self.cal.R_d * meas.w_2 - meas.w_wf
+        z_prev, self._z_prev = self._z_prev, z
+        if quality is None or self.quality_kind != "accel" or z_prev is None:
+            return quality
+        return quality - (z - z_prev) / (self.cal.R_d * self.dt)
+
+    def _filter_quality(self, quality):
+        """First-order low-pass of the quality indicator for the triggers.
+
+        The output acceleration leads the output torque: at the on-coming clutch's
+        torque onset the driveline twist accelerates and A_o dips far below its
+        quasi-static value for about 0.1 s (more than the whole initial - target
+        span), which would fire trigger #2 at once; the filter keeps that onset
+        visible for trigger #1 but not as a completed torque transfer.
+        """
+        if quality is None:
+            return self._q_filt
+        if self._q_filt is None:
+            self._q_filt = quality
+        else:
+            w = self.dt / (self.cal.quality_tau + self.dt)
+            self._q_filt += w * (quality - self._q_filt)
+        return self._q_filt
+
+    def _off_ramp(self, t, rate):
+        return self._off_start - rate * (t - self._off_t)
+
+    def _command_torque(self, T_c2, rate):
+        """On-coming pressure command (kPa) for torque T_c2 changing at ``rate`` (N m/s): actuator lead 2 zeta/w_n."""
+        cal = self.cal
+        lead = 2.0 * cal.zeta / cal.omega_n
+        return (T_c2 + lead * rate) / (cal.A_2 * cal.mu_2)
+
+    def _start_speed_phase(self, meas):
+        _, s2 = self._slips(meas)
+        self.plan = tj.SpeedPlan(self.cal, meas.t, s2, self.load)
+        self.status.phase = ShiftPhase.SPEED
+        self._u = 0.0
+        self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
+        self._last_desired = None
+        self._w2d = meas.w_2
+
+    def _check_lock(self, meas):
+        _, s2 = self._slips(meas)
+        self._lock_count = self._lock_count + 1 if abs(s2) < self.cal.lock_detect else 0
+        if self._lock_count >= self.cal.lock_cycles:
+            st = self.status
+            st.phase, st.gear = ShiftPhase.DONE, 2
+
+    def _differences(self, value, w2d=0.0):
+        """Backward differences of a desired value and of w_2d over one loop (0 on the first cycle)."""
+        last = self._last_desired
+        self._last_desired = (value, w2d)
+        if last is None:
+            return 0.0, 0.0
+        return (value - last[0]) / self.dt, (w2d - last[1]) / self.dt
+
+    def _dT_c1(self, meas):
+        T_c1 = self._T_c1(meas)
+        prev, self._Tc1_prev = self._Tc1_prev, T_c1
+        return T_c1, 0.0 if prev is None else (T_c1 - prev) / self.dt
+
+    def _rate_of(self, T_c2):
+        prev, self._Tc2_prev = self._Tc2_prev, T_c2
+        return 0.0 if prev is None else (T_c2 - prev) / self.dt
+
+    # ------------------------------------------------------------------ hybrid
+    def _hybrid(self, meas, quality):
+        cal, st = self.cal, self.status
+        t = meas.t
+        s1, _ = self._slips(meas)
+        if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE):
+            t1 = self.t0 + cal.fill_time
+            if t >= t1 and st.phase == ShiftPhase.FILL:
+                st.phase = ShiftPhase.TORQUE
+            # On-coming: fill pressure, then a ramp from t1 bounded at the lock-up pressure (b)-(d).
+            if st.phase == ShiftPhase.FILL:
+                self._P_d2 = cal.P_fill
+            else:
+                self._P_d2 = min(cal.P_fill + cal.on_rate * (t - t1), cal.P_lock_bound)
+            # Quality-indicator triggers (c), (d): drop as a fraction of initial - target.
+            q = self._filter_quality(self._quasi_static_quality(meas, quality))
+            span = self.q0 - self.q_target
+            drop = (self.q0 - q) / span if (q is not None and span != 0.0) else 0.0
+            if not self._fast and drop >= cal.trigger_1:
+                self._fast = True
+                st.trigger_1 = True
+                self._off_start, self._off_t = self._P_d1, t
+            if self._fast and self._off_start > 0.0 and drop >= cal.trigger_2:
+                st.trigger_2 = True
+                self._off_start = 0.0
+            if self._off_start <= 0.0:
+                self._P_d1 = 0.0
+            else:
+                rate = cal.off_rate_fast if self._fast else cal.off_rate
+                self._P_d1 = max(self._off_ramp(t, rate), self._hold_floor(meas))
+            st.desired = self.q_target
+            # Trigger #3 (e): off-going slip detected.
+            if abs(s1) > cal.slip_detect:
+                st.trigger_3 = True
+                self._P_d1 = 0.0
+                self._start_speed_phase(meas)
+        if st.phase == ShiftPhase.SPEED:
+            self._P_d1 = 0.0
+            if self.quality_kind == "accel":
+                self._speed_accel(meas, quality)
+            else:
+                self._speed_torque(meas, quality)
+
+    def _speed_accel(self, meas, A_o):
+        """Acceleration-based sliding control of the speed phase (§3.2.3, eqs. 26-27 rederived)."""
+        cal, st = self.cal, self.status
+        _, s2 = self._slips(meas)
+        d = self.plan.desired(meas.t, s2, meas.T_e)
+        S = (A_o if A_o is not None else d.A_od) - d.A_od
+        # Switching term of (27), I_2 alpha_3 sat(S/phi_3), integrated: the correction of the
+        # equivalent control T_c2d for model error and disturbances.
+        self._u -= self.dt * cal.R_2 * cal.I_2 * cal.alpha_3 * sat(S / cal.phi_3)
+        T_max = cal.P_max * cal.A_2 * cal.mu_2
+        self._u = min(max(self._u, -T_max), T_max)
+        T_c2 = d.T_c2d - cal.R_2 / cal.R_1 * self._T_c1(meas) + self._u
+        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        st.desired, st.S_1, st.S_2, st.w_2d = d.A_od, S, 0.0, 0.0
+
+    def _speed_torque(self, meas, T_s):
+        """Torque-based multiple-surface sliding control of the speed phase (§3.2.2, eqs. 22-25)."""
+        cal, st, mssc = self.cal, self.status, self.mssc
+        _, s2 = self._slips(meas)
+        d = self.plan.desired(meas.t, s2, meas.T_e)
+        T_s = T_s if T_s is not None else d.T_sd
+        S1 = T_s - d.T_sd
+        dT_sd, _ = self._differences(d.T_sd)
+        k1, k2 = mssc.k
+        w2d = (dT_sd - k1 * sat(S1 / mssc.delta[0]) + cal.K_s2 * meas.w_wf) / (cal.K_s2 * cal.R_d)
+        _, dw2d = self._differences(d.T_sd, w2d)
+        self._last_desired = (d.T_sd, w2d)
+        S2 = meas.w_2 - w2d
+        T_c1, _ = self._dT_c1(meas)
+        T_fd = cal.C_t * (cal.R_d * w2d - meas.w_wf)
+        T_c2 = cal.R_2 * (cal.R_d * (T_s + T_fd) + cal.I_2 * (dw2d - k2 * sat(S2 / mssc.delta[1])) - T_c1 / cal.R_1)
+        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, w2d, S1, S2
+
+    # ------------------------------------------------------------------ schemes
+    def _scheme(self, meas):
+        """Schemes I and II: fill for the calibrated fill time, then on-coming feedback control (§6.2)."""
+        cal, st = self.cal, self.status
+        t = meas.t
+        if st.phase == ShiftPhase.FILL:
+            self._P_d2 = cal.P_fill
+            if t < self.t0 + cal.fill_time:
+                return
+            # The on-coming clutch is assumed filled: start the feedback control.
+            self._off_start, self._off_t = self._P_d1, t
+            self._Tc2_prev = self._P_d2 * cal.A_2 * cal.mu_2
+            if self.name == "scheme1":
+                self._start_speed_phase(meas)
+            else:
+                st.phase = ShiftPhase.TORQUE
+        s1, _ = self._slips(meas)
+        if st.phase == ShiftPhase.TORQUE:
+            # Scheme II: ramp the off-going down, on-coming holds zero off-going slip.
+            self._P_d1 = max(self._off_ramp(t, cal.scheme2_off_rate), 0.0)
+            T_in = meas.T_e - cal.J_engine * self._dw1
+            cap1 = max(meas.P_c1, 0.0) * cal.A_1 * cal.mu_1
+            S = s1
+            T_c2 = max(T_in - cap1 / cal.hold_margin, 0.0) + cal.J_engine * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
+            self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+            st.S_1, st.desired = S, 0.0
+            if self._P_d1 <= 0.0:
+                st.trigger_2 = True
+                self._start_speed_phase(meas)
+            return
+        # Speed control of w_2 (Scheme I from the fill end, Scheme II after the off-going release).
+        self._P_d1 = 0.0
+        _, s2 = self._slips(meas)
+        d = self.plan.desired(t, s2, meas.T_e)
+        S = meas.w_2 - self._w2d
+        A_cmd = d.A_od - cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
+        T_c1 = self._T_c1(meas)
+        T_c2 = cal.R_2 * (cal.J_vehicle * A_cmd + cal.R_d * cal.h_f * self.load - T_c1 / cal.R_1)
+        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        st.desired, st.w_2d, st.S_1 = d.A_od, self._w2d, S
+        self._w2d += self.dt * d.A_od
+
+
+def make_strategy(name: str, quality: str, calibration: Calibration | None = None, loop_time: float = 0.016):
+    """The strategy ``name`` ('hybrid', 'scheme1', 'scheme2') on quality indicator ``quality`` ('accel', 'torque')."""
+    return ShiftStrategy(calibration if calibration is not None else Calibration(), loop_time, name, quality)

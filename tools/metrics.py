@@ -1,0 +1,140 @@
+"""Shift-quality metrics: the one implementation of DESIGN.md "Shift-quality metrics".
+
+Input is a mapping of truth arrays (field name -> 1-D array; a numpy structured
+array works as is) with at least ``t`` (s), ``a_v`` (vehicle acceleration, m/s^2),
+``lock_1``, ``lock_2`` (0/1), ``w_1``, ``w_2`` (rad/s), ``T_c1``, ``T_c2`` (N m),
+sampled as the plant's truth channel (4 ms by default).  Tests, the log tools and
+the figures all call :func:`shift_metrics`.
+
+Times: ``t_cmd`` = shift request accepted by the TCU (see :func:`find_shifts`),
+``t_slip`` = first sample after ``t_cmd`` with the off-going clutch unlocked,
+``t_lock`` = first on-coming lock after ``t_slip`` that holds to ``t_lock + 0.4 s``
+(a lock that lets go again is a lock-up shock, not the end of the shift).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# Names exactly as DESIGN.md; clutch_energy_j is reported per clutch.
+METRIC_NAMES = (
+    "t_cmd", "t_slip", "t_lock", "a_pre", "a_post", "torque_phase_dip_ratio", "overshoot_ratio",
+    "shift_time_s", "speed_phase_s", "peak_jerk", "clutch_energy_1_j", "clutch_energy_2_j",
+    "engine_flare_rpm",
+)
+PRE_WINDOW = 0.2          # s before t_cmd for a_pre
+POST_WINDOW = (0.2, 0.4)  # s after t_lock for a_post
+OVERSHOOT_AFTER = 0.2     # s after t_lock still counted for the overshoot
+
+
+_trapezoid = getattr(np, "trapezoid", None) or np.trapz  # numpy >= 2 renamed trapz
+
+
+def _array(truth, name):
+    try:
+        return np.asarray(truth[name], dtype=float)
+    except (KeyError, ValueError, IndexError):
+        raise KeyError(f"truth has no field {name!r}") from None
+
+
+def _window_mean(t, a, lo, hi):
+    sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
+    return float(a[sel].mean()) if sel.any() else math.nan
+
+
+def shift_metrics(truth, t_cmd, R_1, R_2):
+    """Metrics of the shift requested at ``t_cmd`` (s) for speed ratios R_1, R_2.
+
+    Returns a dict: ``complete`` (bool); when True, every name of
+    :data:`METRIC_NAMES`; when False, ``reason`` (no off-going release, no lasting
+    on-coming lock, or the log ends before ``t_lock + 0.4 s``).
+
+    ``peak_jerk`` is max |da/dt| over [t_cmd, t_lock + 0.2 s], da/dt by forward
+    differences of ``a_v`` between consecutive truth samples (4 ms: resolves the
+    lock-up shock).  Clutch energies are the trapezoidal integral of
+    |T_ci (w_1 - w_2/R_i)| over [t_cmd, t_lock]; the engine flare is
+    max(0, max(w_1 - w_2/R_1)) over the same window, in rpm.
+    """
+    t = _array(truth, "t")
+    a = _array(truth, "a_v")
+    lock1 = _array(truth, "lock_1") > 0.5
+    lock2 = _array(truth, "lock_2") > 0.5
+    w1, w2 = _array(truth, "w_1"), _array(truth, "w_2")
+    T_c1, T_c2 = _array(truth, "T_c1"), _array(truth, "T_c2")
+    after = t >= t_cmd - 1e-9
+    slipping = np.flatnonzero(after & ~lock1)
+    if slipping.size == 0:
+        return {"complete": False, "reason": "the off-going clutch never released after t_cmd"}
+    i_slip = slipping[0]
+    t_slip = float(t[i_slip])
+    i_lock = None
+    for i in np.flatnonzero(lock2 & (np.arange(t.size) > i_slip)):
+        if i > 0 and lock2[i - 1]:
+            continue
+        horizon = (t >= t[i]) & (t <= t[i] + POST_WINDOW[1] + 1e-9)
+        if t[-1] < t[i] + POST_WINDOW[1] - 1e-9:
+            return {"complete": False, "reason": f"log ends {t[-1]:.3f} s, before t_lock + {POST_WINDOW[1]} s"}
+        if lock2[horizon].all():
+            i_lock = i
+            break
+    if i_lock is None:
+        return {"complete": False, "reason": "the on-coming clutch never locked for good after t_slip"}
+    t_lock = float(t[i_lock])
+    a_pre = _window_mean(t, a, t_cmd - PRE_WINDOW, t_cmd)
+    a_post = _window_mean(t, a, t_lock + POST_WINDOW[0], t_lock + POST_WINDOW[1])
+    shift = after & (t <= t_lock + 1e-9)
+    wide = after & (t <= t_lock + OVERSHOOT_AFTER + 1e-9)
+    jerk = np.abs(np.diff(a) / np.diff(t))
+    jerk_sel = wide[1:] & wide[:-1]
+
+    def energy(T_c, R):
+        p = np.abs(T_c[shift] * (w1[shift] - w2[shift] / R))
+        return float(_trapezoid(p, t[shift])) if p.size > 1 else 0.0
+
+    flare = float(np.max(w1[shift] - w2[shift] / R_1)) if shift.any() else 0.0
+    return {
+        "complete": True,
+        "t_cmd": float(t_cmd),
+        "t_slip": t_slip,
+        "t_lock": t_lock,
+        "a_pre": a_pre,
+        "a_post": a_post,
+        "torque_phase_dip_ratio": float(a[shift].min() / a_post),
+        "overshoot_ratio": float(a[wide].max() / a_post),
+        "shift_time_s": t_lock - float(t_cmd),
+        "speed_phase_s": t_lock - t_slip,
+        "peak_jerk": float(jerk[jerk_sel].max()) if jerk_sel.any() else 0.0,
+        "clutch_energy_1_j": energy(T_c1, R_1),
+        "clutch_energy_2_j": energy(T_c2, R_2),
+        "engine_flare_rpm": max(0.0, flare) * 60.0 / (2.0 * math.pi),
+    }
+
+
+def find_shifts(truth=None, phase=None, t_phase=None):
+    """Candidate t_cmd (s) of every shift in a log.
+
+    From the TCU status when there is one (``phase`` values with times ``t_phase``:
+    each cycle where the phase leaves IDLE (0) or DONE (4) for FILL (1) or later
+    active phases); otherwise from the truth channel: each instant the on-coming
+    command ``P_d2`` rises from zero (the fill command), or, without ``P_d2``,
+    each release of a locked off-going clutch (``lock_1`` 1 -> 0, which is t_slip,
+    a late estimate of t_cmd).
+    """
+    if phase is not None:
+        ph = np.asarray(phase, dtype=float)
+        tp = np.asarray(t_phase, dtype=float)
+        idle = (ph == 0) | (ph == 4)
+        active = (ph >= 1) & (ph <= 3)
+        starts = np.flatnonzero(idle[:-1] & active[1:]) + 1
+        return [float(tp[i]) for i in starts]
+    if truth is None:
+        return []
+    t = _array(truth, "t")
+    names = truth.dtype.names if hasattr(truth, "dtype") and truth.dtype.names else tuple(truth)
+    if "P_d2" in names:
+        p = _array(truth, "P_d2") > 0.0
+        # a row's P_d2 was applied over the sample interval ending at that row
+        return [float(t[i]) for i in np.flatnonzero(~p[:-1] & p[1:])]
+    lock1 = _array(truth, "lock_1") > 0.5
+    return [float(t[i]) for i in np.flatnonzero(lock1[:-1] & ~lock1[1:]) + 1]
