@@ -61,8 +61,10 @@ class Calibration:
     on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1")
     P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure")
     quality_tau: float = param(0.08, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers")
-    trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1: drop of the quality indicator, fraction of initial - target")
-    trigger_2: float = param(0.8, "fraction", "fraction", "trigger #2: drop of the quality indicator, fraction of initial - target")
+    trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1 on A_o: drop of the quality indicator, fraction of initial - target")
+    trigger_2: float = param(0.8, "fraction", "fraction", "trigger #2 on A_o: drop of the quality indicator, fraction of initial - target")
+    trigger_1_torque: float = param(0.1, "fraction", "fraction", "trigger #1 on T_s (the output torque lags A_o: earlier)")
+    trigger_2_torque: float = param(0.5, "fraction", "fraction", "trigger #2 on T_s")
     slip_detect: float = param(2.0, "rad/s", "positive", "trigger #3: off-going slip |w_1 - w_2/R_1| that ends the torque phase")
     lock_detect: float = param(1.0, "rad/s", "positive", "on-coming slip below which the clutch counts as locked")
     lock_cycles: int = param(2, "cycles", "positive", "cycles below lock_detect before the shift is done")
@@ -84,9 +86,10 @@ class Calibration:
     C_2: float = param(0.3, "-", "nonnegative", "relative uncertainty of g_2 = 1/(R_2 I_2)")
 
     # --- Schemes I and II (§6.2): output-speed sliding control
-    scheme_lambda: float = param(15.0, "1/s", "positive", "output-speed surface gain (S = w_2 - w_2d)")
-    scheme_phi: float = param(0.5, "rad/s", "positive", "boundary layer of the output-speed surface")
-    scheme2_off_rate: float = param(1000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate")
+    scheme_lambda: float = param(3.0, "1/s", "positive", "output-speed surface gain (S = w_2 - w_2d)")
+    scheme_phi: float = param(1.0, "rad/s", "positive", "boundary layer of the output-speed surface")
+    scheme_torque_time: float = param(0.15, "s", "nonnegative", "Schemes I/II: desired trajectory holds the torque-phase target this long before the speed-phase profile")
+    scheme2_off_rate: float = param(4000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate")
 
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command")
 
@@ -94,8 +97,8 @@ class Calibration:
         validate(self)
         if not self.R_1 < self.R_2:
             raise ParameterError("Calibration.R_1 must be < R_2 (1-2 upshift)")
-        if not self.trigger_1 < self.trigger_2:
-            raise ParameterError("Calibration.trigger_1 must be < trigger_2")
+        if not (self.trigger_1 < self.trigger_2 and self.trigger_1_torque < self.trigger_2_torque):
+            raise ParameterError("Calibration.trigger_1 must be < trigger_2 (and trigger_1_torque < trigger_2_torque)")
         if self.speed_edge > 0.5:
             raise ParameterError("Calibration.speed_edge must be <= 0.5")
 

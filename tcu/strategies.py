@@ -13,17 +13,20 @@ speed phase starts and positive on an engine flare.
 
 Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories`):
 
-* acceleration-based hybrid (§3.2.3, eq. 27): with C1 released, the output
-  balance at the loop's time scale is ``J_veh A_o = T_c2/R_2 + T_c1/R_1 - R_d h_f F_L``
-  (the output-shaft twist settles within a cycle: its modes are 37 and 385 rad/s,
-  heavily damped, so the downstream inertia that the 16 ms loop sees is ``J_veh``,
-  not the bare ``I_2`` of the printed law).  With ``S = A_o - A_od``,
-  ``dS/dt = (dT_c2/R_2 + dT_c1/R_1)/J_veh - dA_od/dt``, and the sliding condition
-  ``S dS/dt <= -alpha_3 |S|`` (26) holds for
-  ``dT_c2/dt = R_2 [J_veh (dA_od/dt - alpha_3 sat(S/phi_3)) - dT_c1/dt / R_1]``.
-  The rate is integrated into the torque command and passed through the
-  inverse of the actuator's first-order lag ``2 zeta/w_n`` (eq. 21), since
-  ``P_c2`` follows a ramp of ``P_d2`` with that delay.
+* acceleration-based hybrid (§3.2.3, eqs. 26-27): with C1 released, eq. (11) gives
+  ``I_2 A_o = T_c2/R_2 + T_c1/R_1 - R_d (T_s + T_fd)``, so with ``S = A_o - A_od``
+  ``dS/dt = (dT_c2/R_2 + dT_c1/R_1 - R_d (dT_s + dT_fd))/I_2 - dA_od/dt`` and the sliding
+  condition ``S dS/dt <= -alpha_3 |S|`` (26) holds for
+  ``dT_c2/dt = R_2 [I_2 dA_od/dt + R_d (dT_s + dT_fd) - I_2 alpha_3 sat(S/phi_3) - dT_c1/dt / R_1]``
+  (27 corrected: the printed ``R_d (A_o - A_od)`` is ``R_d dT_s``).  The equivalent part
+  (all but the switching term) is the rate of the torque that holds ``A_o = A_od``; at the
+  16 ms loop the output-shaft twist has settled (its modes are 37 and 385 rad/s), so that
+  torque is the quasi-static ``T_c2d`` of :class:`.trajectories.SpeedPlan`.  The law is
+  therefore ``T_c2 = T_c2d - (R_2/R_1) T_c1 - integral R_2 I_2 alpha_3 sat(S/phi_3) dt``.
+  Integrating the equivalent rate itself with the full inertia fails at this loop time:
+  the true A_o responds to a T_c2 step with the bare ``I_2`` first (360 times the
+  quasi-static gain) and the loop oscillates at the Nyquist rate.  The command passes
+  through the inverse of the actuator's first-order lag ``2 zeta/w_n`` (eq. 21).
 * torque-based hybrid (§3.2.2, eqs. 22-25, appendix B): ``S_1 = T_s - T_sd`` with
   ``dT_s = K_s2 (R_d w_2 - w_wf)`` (15) gives the desired output speed
   ``w_2d = (dT_sd - k_1 sat(S_1/delta_1) + K_s2 w_wf)/(K_s2 R_d)`` (23);
@@ -102,10 +105,9 @@ class ShiftStrategy:
         self._lock_count = 0
         self._q_filt = None
         self._z_prev = None
-        self._u = 0.0             # integrated on-coming torque command (accel-based law), N m
-        self._last_desired = None  # (A_od or T_sd, w_2d) of the previous cycle for backward differences
+        self._u = 0.0             # integrated switching correction of the accel-based law, N m
+        self._last_desired = None  # (T_sd, w_2d) of the previous cycle for backward differences
         self._w2d = 0.0
-        self._Tc1_prev = None
         self._Tc2_prev = None
 
     # ------------------------------------------------------------------ cycle
@@ -219,9 +221,9 @@ class ShiftStrategy:
         lead = 2.0 * cal.zeta / cal.omega_n
         return (T_c2 + lead * rate) / (cal.A_2 * cal.mu_2)
 
-    def _start_speed_phase(self, meas):
+    def _start_speed_phase(self, meas, delay=0.0):
         _, s2 = self._slips(meas)
-        self.plan = tj.SpeedPlan(self.cal, meas.t, s2, self.load)
+        self.plan = tj.SpeedPlan(self.cal, meas.t + delay, s2, self.load)
         self.status.phase = ShiftPhase.SPEED
         self._u = 0.0
         self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
@@ -234,19 +236,6 @@ class ShiftStrategy:
         if self._lock_count >= self.cal.lock_cycles:
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
-
-    def _differences(self, value, w2d=0.0):
-        """Backward differences of a desired value and of w_2d over one loop (0 on the first cycle)."""
-        last = self._last_desired
-        self._last_desired = (value, w2d)
-        if last is None:
-            return 0.0, 0.0
-        return (value - last[0]) / self.dt, (w2d - last[1]) / self.dt
-
-    def _dT_c1(self, meas):
-        T_c1 = self._T_c1(meas)
-        prev, self._Tc1_prev = self._Tc1_prev, T_c1
-        return T_c1, 0.0 if prev is None else (T_c1 - prev) / self.dt
 
     def _rate_of(self, T_c2):
         prev, self._Tc2_prev = self._Tc2_prev, T_c2
@@ -267,14 +256,17 @@ class ShiftStrategy:
             else:
                 self._P_d2 = min(cal.P_fill + cal.on_rate * (t - t1), cal.P_lock_bound)
             # Quality-indicator triggers (c), (d): drop as a fraction of initial - target.
-            q = self._filter_quality(self._quasi_static_quality(meas, quality))
+            q = self._quasi_static_quality(meas, quality)
+            if self.quality_kind == "accel":
+                q = self._filter_quality(q)
             span = self.q0 - self.q_target
             drop = (self.q0 - q) / span if (q is not None and span != 0.0) else 0.0
-            if not self._fast and drop >= cal.trigger_1:
+            tr1, tr2 = (cal.trigger_1, cal.trigger_2) if self.quality_kind == "accel" else (cal.trigger_1_torque, cal.trigger_2_torque)
+            if not self._fast and drop >= tr1:
                 self._fast = True
                 st.trigger_1 = True
                 self._off_start, self._off_t = self._P_d1, t
-            if self._fast and self._off_start > 0.0 and drop >= cal.trigger_2:
+            if self._fast and self._off_start > 0.0 and drop >= tr2:
                 st.trigger_2 = True
                 self._off_start = 0.0
             if self._off_start <= 0.0:
@@ -317,16 +309,17 @@ class ShiftStrategy:
         d = self.plan.desired(meas.t, s2, meas.T_e)
         T_s = T_s if T_s is not None else d.T_sd
         S1 = T_s - d.T_sd
-        dT_sd, _ = self._differences(d.T_sd)
+        last = self._last_desired
+        dT_sd = 0.0 if last is None else (d.T_sd - last[0]) / self.dt
         k1, k2 = mssc.k
         w2d = (dT_sd - k1 * sat(S1 / mssc.delta[0]) + cal.K_s2 * meas.w_wf) / (cal.K_s2 * cal.R_d)
-        _, dw2d = self._differences(d.T_sd, w2d)
+        dw2d = 0.0 if last is None else (w2d - last[1]) / self.dt
         self._last_desired = (d.T_sd, w2d)
         S2 = meas.w_2 - w2d
-        T_c1, _ = self._dT_c1(meas)
+        T_c1 = self._T_c1(meas)
         T_fd = cal.C_t * (cal.R_d * w2d - meas.w_wf)
-        T_c2 = cal.R_2 * (cal.R_d * (T_s + T_fd) + cal.I_2 * (dw2d - k2 * sat(S2 / mssc.delta[1])) - T_c1 / cal.R_1)
-        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        T_c2 = cal.R_2 * (cal.R_d * (d.T_sd + T_fd) + cal.I_2 * (dw2d - k2 * sat(S2 / mssc.delta[1])) - T_c1 / cal.R_1)
+        self._P_d2 = self._command_torque(T_c2, 0.0)
         st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, w2d, S1, S2
 
     # ------------------------------------------------------------------ schemes
@@ -342,7 +335,7 @@ class ShiftStrategy:
             self._off_start, self._off_t = self._P_d1, t
             self._Tc2_prev = self._P_d2 * cal.A_2 * cal.mu_2
             if self.name == "scheme1":
-                self._start_speed_phase(meas)
+                self._start_speed_phase(meas, cal.scheme_torque_time)
             else:
                 st.phase = ShiftPhase.TORQUE
         s1, _ = self._slips(meas)
@@ -350,9 +343,11 @@ class ShiftStrategy:
             # Scheme II: ramp the off-going down, on-coming holds zero off-going slip.
             self._P_d1 = max(self._off_ramp(t, cal.scheme2_off_rate), 0.0)
             T_in = meas.T_e - cal.J_engine * self._dw1
-            cap1 = max(meas.P_c1, 0.0) * cal.A_1 * cal.mu_1
+            # The off-going pressure follows its command with lag tau_c1: use the command to anticipate.
+            cap1 = self._P_d1 * cal.A_1 * cal.mu_1
             S = s1
-            T_c2 = max(T_in - cap1 / cal.hold_margin, 0.0) + cal.J_engine * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
+            T_fill = cal.P_fill * cal.A_2 * cal.mu_2
+            T_c2 = max(T_in - cap1 / cal.hold_margin, T_fill) + cal.J_engine * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
             self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
             st.S_1, st.desired = S, 0.0
             if self._P_d1 <= 0.0:

@@ -6,7 +6,7 @@ from importlib.metadata import version
 
 from .errors import UserError
 
-SUBCOMMANDS = ("plant_run",)
+SUBCOMMANDS = ("plant_run", "mssc_design")
 
 
 def build_parser():

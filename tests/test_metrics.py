@@ -1,0 +1,81 @@
+"""Shift-quality metrics on synthetic truth records whose answers follow from their construction."""
+import math
+
+import numpy as np
+
+from shiftbench.tools.metrics import METRIC_NAMES, find_shifts, shift_metrics
+
+R1, R2 = 0.3609, 0.6481
+
+
+def synthetic(dt=0.004, t_cmd=0.5, t_slip=0.8, t_lock=1.4, t_end=2.2):
+    t = np.arange(dt, t_end + dt / 2, dt)
+    a = np.full_like(t, 1.6)
+    a[(t > t_cmd) & (t <= t_slip)] = 0.7                      # torque-phase dip
+    a[(t > t_slip) & (t <= t_lock)] = 1.8                     # inertia-torque overshoot
+    a[t > t_lock] = 1.0
+    w2 = 100.0 + 0.0 * t
+    w1 = np.where(t < t_slip, w2 / R1, np.where(t < t_lock, w2 / R1 + (w2 / R2 - w2 / R1) * (t - t_slip) / (t_lock - t_slip), w2 / R2))
+    w1 = np.where((t > t_cmd) & (t < t_slip), w1 + 2.0, w1)    # a 2 rad/s flare before the release
+    return {
+        "t": t, "a_v": a, "w_1": w1, "w_2": w2,
+        "lock_1": (t < t_slip).astype(float), "lock_2": (t >= t_lock).astype(float),
+        "T_c1": np.zeros_like(t), "T_c2": np.where(t < t_lock, 120.0, 100.0) * (t > t_cmd),
+        "P_d2": np.where(t > t_cmd, 40.0, 0.0),
+    }
+
+
+def test_metrics_of_a_synthetic_shift():
+    tr = synthetic()
+    m = shift_metrics(tr, 0.5, R1, R2)
+    assert m["complete"] and set(METRIC_NAMES) <= set(m)
+    assert math.isclose(m["t_slip"], 0.8, abs_tol=0.0041) and math.isclose(m["t_lock"], 1.4, abs_tol=0.0041)
+    assert math.isclose(m["a_pre"], 1.6) and math.isclose(m["a_post"], 1.0)
+    assert math.isclose(m["torque_phase_dip_ratio"], 0.7) and math.isclose(m["overshoot_ratio"], 1.8)
+    assert math.isclose(m["shift_time_s"], m["t_lock"] - 0.5)
+    assert math.isclose(m["speed_phase_s"], m["t_lock"] - m["t_slip"])
+    assert math.isclose(m["peak_jerk"], (1.8 - 0.7) / 0.004, rel_tol=1e-9)
+    assert m["clutch_energy_1_j"] == 0.0
+    assert math.isclose(m["engine_flare_rpm"], 2.0 * 60 / (2 * math.pi), rel_tol=1e-9)
+
+
+def test_clutch_energy_matches_a_direct_integral():
+    tr = synthetic()
+    m = shift_metrics(tr, 0.5, R1, R2)
+    t = tr["t"]
+    sel = (t >= 0.5) & (t <= m["t_lock"])
+    p = np.abs(tr["T_c2"][sel] * (tr["w_1"][sel] - tr["w_2"][sel] / R2))
+    direct = float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t[sel])))
+    assert math.isclose(m["clutch_energy_2_j"], direct, rel_tol=1e-12)
+    # analytic: 120 N m x (slip + 2 rad/s flare) over the torque phase, x the linearly closing slip after
+    slip0 = 100 / R1 - 100 / R2
+    analytic = 120.0 * (slip0 + 2.0) * 0.3 + 120.0 * slip0 * 0.6 / 2
+    assert math.isclose(direct, analytic, rel_tol=0.02)
+
+
+def test_incomplete_shifts_are_reported_not_measured():
+    tr = synthetic()
+    short = {k: v[tr["t"] < 1.6] for k, v in tr.items()}
+    m = shift_metrics(short, 0.5, R1, R2)
+    assert not m["complete"] and "log ends" in m["reason"]
+    held = dict(tr, lock_1=np.ones_like(tr["t"]))
+    assert not shift_metrics(held, 0.5, R1, R2)["complete"]
+    bounce = dict(tr, lock_2=((tr["t"] >= 1.4) & (tr["t"] < 1.45)).astype(float))
+    m = shift_metrics(bounce, 0.5, R1, R2)
+    assert not m["complete"] and "never locked for good" in m["reason"]
+
+
+def test_structured_arrays_work_as_input():
+    tr = synthetic()
+    arr = np.zeros(tr["t"].size, dtype=[(k, float) for k in tr])
+    for k, v in tr.items():
+        arr[k] = v
+    assert shift_metrics(arr, 0.5, R1, R2) == shift_metrics(tr, 0.5, R1, R2)
+
+
+def test_find_shifts_from_status_and_from_truth():
+    assert find_shifts(phase=[0, 0, 1, 1, 2, 3, 4, 4, 1, 2], t_phase=np.arange(10) * 0.016) == [0.032, 0.128]
+    tr = synthetic()
+    assert find_shifts(tr) == [float(tr["t"][tr["t"] <= 0.5 + 1e-12][-1])]
+    no_cmd = {k: v for k, v in tr.items() if k != "P_d2"}
+    assert math.isclose(find_shifts(no_cmd)[0], 0.8, abs_tol=0.0041)
