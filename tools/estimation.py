@@ -1,0 +1,145 @@
+"""Data and scoring for the acceleration-estimation examples of §5.3 (Examples 5.1-5.3).
+
+Example 5.1 is the chapter-2 model's output speed sampled every ΔT with white
+noise of variance 0.22 (rad/s)^2.  Examples 5.2 and 5.3 used test-cell data
+that is not available; they are emulated with the plant on the test-cell
+configuration ``plant/testcell.toml`` (flywheel-like load, open-loop schedule
+sweeping the output speed over the example's range) and a toothed-wheel pulse
+count of the output shaft.  Errors are always against the plant's true output
+acceleration at the same instant (its mean over the cycle, see :func:`example_data`).
+"""
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+
+import numpy as np
+
+from ..dbc.params import ParameterError, read_toml
+from ..plant import PlantParams, initial_state, step
+from ..plant.openloop import OpenLoopSchedule
+from ..tcu.acceleration import AccelerationEstimator, PRESETS
+
+__all__ = ["ExampleData", "example_data", "pulse_count_speeds", "error_stats", "run_estimator",
+           "evaluate_example", "EXAMPLES", "TESTCELL_TOML"]
+
+EXAMPLES = ("5.1", "5.2", "5.3")
+NOISE_VARIANCE_5_1 = 0.22   # (rad/s)^2, Example 5.1
+TESTCELL_TOML = "testcell.toml"
+
+
+@dataclasses.dataclass
+class ExampleData:
+    """One example's record at the loop time: measured speed, true acceleration, evaluation mask."""
+
+    t: np.ndarray         # s
+    speed: np.ndarray     # rad/s, measured output speed (noisy or pulse-count)
+    clean: np.ndarray     # rad/s, the same measurement without noise (= speed for pulse counts)
+    A_true: np.ndarray    # rad/s^2, true acceleration over each cycle (see example_data)
+    A_o: np.ndarray       # rad/s^2, the plant's instantaneous A_o at the sample instants
+    T_s: np.ndarray       # N m, true output-shaft torque (the test cell's torque meter)
+    w_2: np.ndarray       # rad/s, true output speed
+    scored: np.ndarray    # bool, samples after the estimators' start-up transient
+    dt: float
+
+
+def pulse_count_speeds(angles, teeth, dt):
+    """Speeds (rad/s) from toothed-wheel pulses counted per cycle (§5.3.2).
+
+    ``angles``: cumulative shaft angle (rad) at the end of each cycle; the count
+    is floor(θ teeth / 2π) and the speed of cycle k is the number of pulses
+    observed in it times 2π/(teeth dt).  The first sample has no predecessor
+    and gets the second one's value.
+    """
+    counts = np.floor(np.asarray(angles, dtype=float) * teeth / (2 * np.pi))
+    speed = np.diff(counts, prepend=counts[0]) * 2 * np.pi / (teeth * dt)
+    if len(speed) > 1:
+        speed[0] = speed[1]
+    return speed
+
+
+def _simulate(params, V0, schedule, duration, dt):
+    state = initial_state(params, V=V0)
+    n = int(round(duration / dt))
+    rows = np.empty(n, dtype=None if n == 0 else step(state.copy(), *schedule.commands(0.0), dt=dt).dtype)
+    angles = np.empty(n)
+    for k in range(n):
+        rows[k] = step(state, *schedule.commands(k * dt), dt=dt, samples=1)[-1]
+        angles[k] = state.shaft_angles[1]
+    return rows, angles
+
+
+def testcell_config(example):
+    """(PlantParams, run table) of the test-cell file for Example 5.2 or 5.3."""
+    path = resources.files("shiftbench.plant").joinpath(TESTCELL_TOML)
+    data = read_toml(path)
+    run = data.get(f"example_{example.replace('.', '_')}")
+    if not isinstance(run, dict):
+        raise ParameterError(f"{path}: no [example_{example.replace('.', '_')}] table")
+    return PlantParams.from_toml(path), run
+
+
+def example_data(example: str, seed: int = 0, dt: float = 0.016) -> ExampleData:
+    """The measured speed and truth of Example 5.1, 5.2 or 5.3 (seeded)."""
+    if example not in EXAMPLES:
+        raise ParameterError(f"unknown example {example!r} (known: {', '.join(EXAMPLES)})")
+    if example == "5.1":
+        params, V0, duration, t_shift, teeth = PlantParams(), 8.0, 3.5, 1.5, None
+        schedule = OpenLoopSchedule(t_shift=t_shift)
+    else:
+        params, run = testcell_config(example)
+        V0, duration, t_shift, teeth = float(run["V0"]), float(run["duration"]), float(run["t_shift"]), int(run["teeth"])
+        schedule = OpenLoopSchedule(**{k: float(v) for k, v in run.get("schedule", {}).items()}, t_shift=t_shift)
+    rows, angles = _simulate(params, V0, schedule, duration, dt)
+    if teeth is None:
+        noise = np.random.default_rng(seed).normal(0.0, np.sqrt(NOISE_VARIANCE_5_1), len(rows))
+        clean = rows["w_2"].copy()
+        speed = clean + noise
+    else:
+        speed = clean = pulse_count_speeds(angles, teeth, dt)
+    # The reference is A_o averaged over each cycle, (w_2(t_k) - w_2(t_k-1)) / dt from truth:
+    # after clutch events A_o rings at the output shaft's ~65 Hz (sqrt(K_s2/I_2)), above the
+    # 31 Hz Nyquist rate of the 16 ms loop, so its point samples alias.
+    w_2 = rows["w_2"]
+    A_true = np.diff(w_2, prepend=w_2[0] - rows["A_o"][0] * dt) / dt
+    # a 5 rad/s filter has settled to e^-5 after 1 s
+    scored = rows["t"] >= 1.0
+    return ExampleData(t=rows["t"], speed=speed, clean=clean, A_true=A_true, A_o=rows["A_o"], T_s=rows["T_s"],
+                       w_2=w_2, scored=scored, dt=dt)
+
+
+def run_estimator(estimator: AccelerationEstimator, speeds) -> np.ndarray:
+    """Estimates (rad/s^2) of a fresh run of ``estimator`` over ``speeds``."""
+    estimator.reset()
+    return np.array([estimator.update(w) for w in speeds])
+
+
+def error_stats(estimate, truth, mask=None):
+    """{'max': max |error|, 'rms': RMS error} over ``mask``, rad/s^2."""
+    err = np.asarray(estimate) - np.asarray(truth)
+    if mask is not None:
+        err = err[mask]
+    return {"max": float(np.max(np.abs(err))), "rms": float(np.sqrt(np.mean(err**2)))}
+
+
+def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None) -> dict:
+    """Max and RMS error of the example's base-line, the direct difference and the scheme.
+
+    ``noise_rms`` (Example 5.1 only) is the RMS of (estimate on the noisy speed
+    - estimate on the clean speed): the part of the output the noise causes.
+    """
+    scheme = scheme.upper()
+    if scheme not in ("A", "B"):
+        raise ParameterError(f"unknown scheme {scheme!r} (known: A, B)")
+    data = example_data(example, seed) if data is None else data
+    names = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
+    out = {"example": example, "scheme_name": scheme}
+    for role, preset in names.items():
+        est = AccelerationEstimator(PRESETS[preset], data.dt)
+        estimate = run_estimator(est, data.speed)
+        stats = error_stats(estimate, data.A_true, data.scored)
+        if example == "5.1":
+            clean = run_estimator(est, data.clean)
+            stats["noise_rms"] = error_stats(estimate, clean, data.scored)["rms"]
+        out[role] = {"preset": preset, **stats}
+    return out
