@@ -143,3 +143,27 @@ def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: Examp
             stats["noise_rms"] = error_stats(estimate, clean, data.scored)["rms"]
         out[role] = {"preset": preset, **stats}
     return out
+
+
+def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift: float = 0.5,
+                    duration: float = 1.8, dt: float = 0.016, samples: int = 4, T_e_step: float = 0.85):
+    """A test shift for the NN estimator: the open-loop 1-2 upshift recorded at dt/samples.
+
+    The engine torque starts at ``T_e_step`` times its nominal value and steps to
+    nominal at t = 0.1 s: a first-gear transient that twists the shafts, without
+    which stage 1 has nothing to identify stiffness and damping from.  The test
+    cell's DAQ gives the engine speed ω_e and exact shaft speeds (the thesis
+    trains on simulated speeds, §4.3).  Returns (ShiftRecord, truth rows).
+    """
+    from ..tcu.nn import ShiftRecord
+
+    params = PlantParams() if params is None else params
+    T_e0 = params.T_e * T_e_step
+    state = initial_state(params, V=V0, T_e=T_e0)
+    schedule = OpenLoopSchedule(t_shift=t_shift)
+    rows = np.concatenate([step(state, *schedule.commands(k * dt), dt=dt, samples=samples,
+                                T_e=T_e0 if k * dt < 0.1 else params.T_e)
+                           for k in range(int(round(duration / dt)))])
+    rec = ShiftRecord(dt=dt / samples, w_e=rows["w_e"], w_1=rows["w_1"], w_2=rows["w_2"], w_wf=rows["w_wf"],
+                      P_c1=rows["P_c1"], P_c2=rows["P_c2"], T_e=rows["T_e"], t_shift=t_shift)
+    return rec, rows

@@ -1,0 +1,451 @@
+"""Neural-network torque estimator of chapter 4 (Figs. 4.3-4.5, eqs. 28-38, appendix A).
+
+Six two-layer sigmoid networks (eq. 28) give the state-dependent coefficients
+of a partially known model; the torques follow from eqs. (29)-(34):
+
+* NN1 input-shaft stiffness  f_n1(ω_e - ω_1, ω_e):      T̂_i(k+1) = T̂_i(k) + f_n1 ΔT (ω_e - ω_1)      (29)
+* NN2 output-shaft stiffness f_n2(R_d ω_2 - ω_wf, ω_wf): T̂_s(k+1) = T̂_s(k) + f_n2 ΔT (R_d ω_2 - ω_wf) (30)
+* NN3 input damping  T̂_fu = f_n3 (ω_e - ω_1)      (31)
+* NN4 output damping T̂_fd = f_n4 (R_d ω_2 - ω_wf) (32)
+* NN6 off-going friction T̂_c1 = f_n6(ω_1, ω_2, P_c1) P_c1 (33)
+* NN5 on-coming friction T̂_c2 = f_n5(ω_1, ω_2, P_c2) P_c2 (34)
+
+Each network maps normalised inputs through ``X = f(V [u; 1])``, ``y = f(W [X; 1])``
+and scales ``y`` in (0, 1) to a physical range (``NNConfig.out_scale``), so every
+coefficient is positive and bounded.  f_n5/f_n6 are friction coefficient times
+clutch area (N m/kPa).
+
+Training (§4.2.3, Fig. 4.4) predicts the measured speeds one step ahead with
+the stage equations -- first gear (35), torque phase (36), speed phase (37)-(38)
+-- and minimises ``E = Σ_p λ(p) Σ_k (ω̂_k(p) - ω_k(p))²`` with
+``λ(p) = 1/(1 + 0.02 p)`` (appendix A) by gradient descent.  Stage 1 tunes
+NN1-NN4 and the two initial torques T̂_i(0), T̂_s(0) (the recurrences (29)-(30)
+need a start; they begin at the quasi-static first-gear values from the
+reported engine torque, :func:`initial_torques`), stage 2 tunes NN5, stage 3 NN6; the other networks
+stay fixed.  The recurrences make T̂_i, T̂_s cumulative sums of network outputs,
+so the gradient through them is an exact reverse cumulative sum -- vectorised
+numpy, no truncation.  Appendix A prints f' = f(1 - f)/2; the derivative of
+eq. (28) is f(1 - f), used here.
+
+The step is the normalised gradient (length α) with α adapted by the "bold
+driver" rule: grow 10 % after a step that lowered E, halve and undo a step
+that did not.  E is therefore non-increasing, and the best weights are kept.
+
+Stage changes (Fig. 4.5): Check 1 -- after stage 1, the first-gear model's
+one-step residual |ω̂_1 - ω_1| exceeds ``check1_factor`` times its largest value
+on the first-gear window for two samples in a row (the on-coming clutch has
+begun to carry torque); Check 2 -- the off-going clutch slips,
+|ω_1 - ω_2/R_1| > ``check2_slip``.  The speed phase ends when the on-coming
+clutch locks, |ω_1 - ω_2/R_2| < ``lock_slip``.
+
+ω_e: eqs. (29) and (31) need the engine (pump) speed.  The estimator takes it
+as an input; with the converter locked ω_e ≈ ω_1 only at low frequency, and
+the twist rate ω_e - ω_1 is exactly what NN1/NN3 need, so substituting ω_1 would
+freeze T̂_i at its initial value.  The TCU must therefore get an engine speed
+(the engine controller's speed signal); training uses the test cell's.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..dbc.params import ParameterError, param, validate
+
+__all__ = [
+    "NNConfig", "ShiftRecord", "TorqueNetworks", "TrainingResult", "NNTorqueEstimator",
+    "train", "detect_stages", "save_weights", "load_weights", "NETWORKS", "STAGE_NETWORKS",
+]
+
+NETWORKS = ("NN1", "NN2", "NN3", "NN4", "NN5", "NN6")
+N_INPUTS = {"NN1": 2, "NN2": 2, "NN3": 2, "NN4": 2, "NN5": 3, "NN6": 3}
+STAGE_NETWORKS = {1: ("NN1", "NN2", "NN3", "NN4"), 2: ("NN5",), 3: ("NN6",)}
+WEIGHTS_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class NNConfig:
+    """The TCU's partial model of the transmission and the estimator's design constants."""
+
+    I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia (Table 4.1), for the start of eq. (29)")
+    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia (Table 4.1)")
+    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia")
+    R_1: float = param(0.3609, "-", "positive", "first gear ratio")
+    R_2: float = param(0.6481, "-", "positive", "second gear ratio")
+    R_d: float = param(0.288, "-", "positive", "final drive ratio")
+    hidden: int = param(8, "-", "positive", "hidden neurons per network")
+    scale_K1: float = param(4000.0, "N m/rad", "positive", "NN1 output range (input shaft stiffness)")
+    scale_K2: float = param(16000.0, "N m/rad", "positive", "NN2 output range (output shaft stiffness)")
+    scale_C1: float = param(150.0, "N m s/rad", "positive", "NN3 output range (input damping)")
+    scale_C2: float = param(600.0, "N m s/rad", "positive", "NN4 output range (output damping)")
+    scale_mu: float = param(3.0, "N m/kPa", "positive", "NN5/NN6 output range (friction x area)")
+    in_slip: float = param(1.0, "rad/s", "positive", "normalising twist rate")
+    in_speed: float = param(300.0, "rad/s", "positive", "normalising speed")
+    in_pressure: float = param(300.0, "kPa", "positive", "normalising pressure")
+    lam_rate: float = param(0.02, "-", "nonnegative", "λ(p) = 1/(1 + lam_rate p), appendix A")
+    check1_factor: float = param(3.0, "-", "positive", "Check 1: residual / first-gear residual max")
+    check2_slip: float = param(1.0, "rad/s", "positive", "Check 2: off-going slip |w_1 - w_2/R_1|")
+    lock_slip: float = param(0.5, "rad/s", "positive", "end of the speed phase: |w_1 - w_2/R_2|")
+
+    def __post_init__(self):
+        validate(self)
+
+    def out_scale(self, name):
+        return {"NN1": self.scale_K1, "NN2": self.scale_K2, "NN3": self.scale_C1, "NN4": self.scale_C2,
+                "NN5": self.scale_mu, "NN6": self.scale_mu}[name]
+
+    def in_scale(self, name):
+        if name in ("NN5", "NN6"):
+            return np.array([self.in_speed, self.in_speed, self.in_pressure])
+        return np.array([self.in_slip, self.in_speed])
+
+
+@dataclasses.dataclass
+class ShiftRecord:
+    """One test shift's measured signals at a fixed sampling interval ``dt`` (arrays of equal length).
+
+    Speeds rad/s, pressures kPa, T_e N m (engine torque as reported), t_shift s
+    (when the TCU commanded the shift: the first-gear window ends there).
+    """
+
+    dt: float
+    w_e: np.ndarray
+    w_1: np.ndarray
+    w_2: np.ndarray
+    w_wf: np.ndarray
+    P_c1: np.ndarray
+    P_c2: np.ndarray
+    T_e: np.ndarray
+    t_shift: float
+
+    def __post_init__(self):
+        n = len(self.w_1)
+        for f in ("w_e", "w_1", "w_2", "w_wf", "P_c1", "P_c2", "T_e"):
+            a = np.asarray(getattr(self, f), dtype=float)
+            if a.shape != (n,) or not np.all(np.isfinite(a)):
+                raise ParameterError(f"shift record: {f} must be {n} finite samples")
+            setattr(self, f, a)
+        if n < 10 or not self.dt > 0:
+            raise ParameterError("shift record: needs >= 10 samples and dt > 0")
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+class TorqueNetworks:
+    """Weights of NN1-NN6 plus evaluation of eqs. (29)-(34) on arrays."""
+
+    def __init__(self, config: NNConfig, weights: dict | None = None, seed: int = 0):
+        self.config = config
+        if weights is None:
+            rng = np.random.default_rng(seed)
+            h = config.hidden
+            weights = {}
+            for name in NETWORKS:
+                weights[f"{name}_V"] = rng.normal(0.0, 0.5, (h, N_INPUTS[name] + 1))
+                # output bias puts the coefficient near 30 % of its range, a neutral start
+                W = rng.normal(0.0, 0.5, h + 1)
+                W[-1] = -1.0
+                weights[f"{name}_W"] = W
+        self.weights = {k: np.array(v, dtype=float) for k, v in weights.items()}
+
+    def copy(self):
+        return TorqueNetworks(self.config, self.weights)
+
+    def _inputs(self, name, sig):
+        c = self.config
+        if name in ("NN1", "NN3"):
+            raw = np.stack([sig["d1"], sig["w_e"]], axis=-1)
+        elif name in ("NN2", "NN4"):
+            raw = np.stack([sig["d2"], sig["w_wf"]], axis=-1)
+        else:
+            P = sig["P_c2"] if name == "NN5" else sig["P_c1"]
+            raw = np.stack([sig["w_1"], sig["w_2"], P], axis=-1)
+        u = raw / c.in_scale(name)
+        return np.concatenate([u, np.ones(u.shape[:-1] + (1,))], axis=-1)
+
+    def forward(self, name, sig, grad=False):
+        """Coefficient f_n (physical units) per sample and, if ``grad``, d f_n/d(V, W)."""
+        U = self._inputs(name, sig)
+        V, W = self.weights[f"{name}_V"], self.weights[f"{name}_W"]
+        X = _sigmoid(U @ V.T)
+        Xb = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
+        y = _sigmoid(Xb @ W)
+        s = self.config.out_scale(name)
+        if not grad:
+            return s * y
+        dy = s * y * (1 - y)
+        dW = dy[:, None] * Xb
+        dV = (dy[:, None] * W[None, :-1] * X * (1 - X))[:, :, None] * U[:, None, :]
+        return s * y, dV, dW
+
+
+def _signals(rec: ShiftRecord, c: NNConfig):
+    return {"w_e": rec.w_e, "w_1": rec.w_1, "w_2": rec.w_2, "w_wf": rec.w_wf, "P_c1": rec.P_c1,
+            "P_c2": rec.P_c2, "d1": rec.w_e - rec.w_1, "d2": c.R_d * rec.w_2 - rec.w_wf}
+
+
+def initial_torques(c: NNConfig, T_e, dw_1):
+    """Quasi-static first-gear start of eqs. (29)-(30) from the reported engine torque.
+
+    Locked converter, steady twist: ω̇_e = ω̇_1 and T_fu = 0, so T̂_i = T_e - I_e ω̇_1, and
+    eq. (35) with T_fd = 0 gives T̂_s = (T̂_i - (I_1 + I_2 R_1²) ω̇_1) / (R_1 R_d).
+    """
+    J1 = c.I_1 + c.I_2 * c.R_1**2
+    T_i = T_e - c.I_e * dw_1
+    return float(T_i), float((T_i - J1 * dw_1) / (c.R_1 * c.R_d))
+
+
+def detect_stages(rec: ShiftRecord, nets: TorqueNetworks, offsets):
+    """Sample windows [start, end) of the three stages (Checks 1 and 2 of Fig. 4.5).
+
+    ``nets``/``offsets`` must hold stage-1-trained weights: Check 1 is a residual of that model.
+    """
+    c = nets.config
+    n = len(rec.w_1)
+    k_shift = int(np.searchsorted(np.arange(n) * rec.dt, rec.t_shift))
+    slip1 = np.abs(rec.w_1 - rec.w_2 / c.R_1)
+    slip2 = np.abs(rec.w_1 - rec.w_2 / c.R_2)
+    after = np.arange(n) >= k_shift
+    k_slip = int(np.argmax(after & (slip1 > c.check2_slip))) if np.any(after & (slip1 > c.check2_slip)) else n - 1
+    locked = (np.arange(n) > k_slip) & (slip2 < c.lock_slip)
+    k_lock = int(np.argmax(locked)) if np.any(locked) else n - 1
+    res = np.abs(_predict(rec, nets, offsets, stage=1)[0][:, 0] - rec.w_1[1:])
+    limit = c.check1_factor * res[:max(k_shift - 1, 1)].max()
+    over = res > limit
+    two = over[:-1] & over[1:]
+    cand = np.nonzero(two & (np.arange(n - 2) >= k_shift))[0]
+    k_torque = int(cand[0]) if len(cand) and cand[0] < k_slip else k_slip
+    return {1: (0, max(k_shift, 2)), 2: (k_torque, k_slip), 3: (k_slip, k_lock)}
+
+
+def _predict(rec: ShiftRecord, nets: TorqueNetworks, offsets, stage, grads_for=()):
+    """One-step speed predictions of a stage's equations over the whole record.
+
+    Returns (pred (n-1, K), targets (n-1, K), torques, sens) where ``sens`` maps
+    each torque name to d pred / d torque (K,), for the gradient.
+    """
+    c = nets.config
+    sig = _signals(rec, c)
+    dt = rec.dt
+    out, g = {}, {}
+    for name in NETWORKS:
+        if name in grads_for:
+            out[name], *g[name] = nets.forward(name, sig, grad=True)
+        else:
+            out[name] = nets.forward(name, sig)
+    T_i0, T_s0 = offsets
+    inc_i = out["NN1"] * dt * sig["d1"]
+    inc_s = out["NN2"] * dt * sig["d2"]
+    T = {
+        "T_i": T_i0 + np.concatenate([[0.0], np.cumsum(inc_i)[:-1]]),    # eq. (29)
+        "T_s": T_s0 + np.concatenate([[0.0], np.cumsum(inc_s)[:-1]]),    # eq. (30)
+        "T_fu": out["NN3"] * sig["d1"],                                   # eq. (31)
+        "T_fd": out["NN4"] * sig["d2"],                                   # eq. (32)
+        "T_c1": out["NN6"] * rec.P_c1,                                    # eq. (33)
+        "T_c2": out["NN5"] * rec.P_c2,                                    # eq. (34)
+    }
+    R1, R2, Rd = c.R_1, c.R_2, c.R_d
+    J1 = c.I_1 + c.I_2 * R1**2
+    if stage in (1, 2):
+        kc2 = (1 - R1 / R2) if stage == 2 else 0.0
+        sens = {"T_i": [dt / J1], "T_fu": [dt / J1], "T_s": [-R1 * Rd * dt / J1],
+                "T_fd": [-R1 * Rd * dt / J1], "T_c2": [-kc2 * dt / J1], "T_c1": [0.0]}
+        targets = rec.w_1[1:, None]
+        base = rec.w_1[:-1, None]
+    else:
+        I1, I2 = c.I_1, c.I_2
+        sens = {"T_i": [dt / I1, 0.0], "T_fu": [dt / I1, 0.0], "T_c1": [-dt / I1, dt / (R1 * I2)],
+                "T_c2": [-dt / I1, dt / (R2 * I2)], "T_s": [0.0, -Rd * dt / I2], "T_fd": [0.0, -Rd * dt / I2]}
+        targets = np.stack([rec.w_1[1:], rec.w_2[1:]], axis=1)
+        base = np.stack([rec.w_1[:-1], rec.w_2[:-1]], axis=1)
+    sens = {k: np.array(v) for k, v in sens.items()}
+    pred = base + sum(T[k][:-1, None] * sens[k][None, :] for k in T)
+    return pred, targets, T, (sens, out, g, sig)
+
+
+def _lambda(n, rate):
+    return 1.0 / (1.0 + rate * np.arange(1, n + 1))
+
+
+def _error_and_grad(rec, nets, offsets, stage, window, train_offsets):
+    """E of eq. (A) on ``window`` and its gradient w.r.t. the stage's weights (and offsets)."""
+    names = STAGE_NETWORKS[stage]
+    pred, targets, T, (sens, out, g, sig) = _predict(rec, nets, offsets, stage, grads_for=names)
+    a, b = window
+    b = min(b, len(pred))
+    lam = _lambda(b - a, nets.config.lam_rate)
+    r = pred[a:b] - targets[a:b]
+    E = float(np.sum(lam[:, None] * r**2))
+    # dE/dT_x(p) for the prediction made at sample p
+    G = {k: np.zeros(len(rec.w_1)) for k in T}
+    for k in T:
+        G[k][a:b] = 2 * lam * (r @ sens[k])
+    dt = rec.dt
+    grads = {}
+    # T_i(p) and T_s(p) sum increments j < p: dE/dinc(j) = sum_{p > j} G(p)
+    rev = lambda x: np.concatenate([np.cumsum(x[::-1])[::-1][1:], [0.0]])  # noqa: E731
+    dfn = {"NN1": rev(G["T_i"]) * dt * sig["d1"], "NN2": rev(G["T_s"]) * dt * sig["d2"],
+           "NN3": G["T_fu"] * sig["d1"], "NN4": G["T_fd"] * sig["d2"],
+           "NN5": G["T_c2"] * rec.P_c2, "NN6": G["T_c1"] * rec.P_c1}
+    for name in names:
+        dV, dW = g[name]
+        grads[f"{name}_V"] = np.einsum("n,nij->ij", dfn[name], dV)
+        grads[f"{name}_W"] = dfn[name] @ dW
+    if train_offsets:
+        grads["T_i0"] = np.array(G["T_i"].sum())
+        grads["T_s0"] = np.array(G["T_s"].sum())
+    return E, grads
+
+
+@dataclasses.dataclass
+class TrainingResult:
+    """Training history: E per epoch (index 0 = before training) for each stage, and the stage windows."""
+
+    history: dict
+    windows: dict
+    offsets: tuple
+
+
+def _descend(rec, nets, offsets, stage, window, epochs, alpha, train_offsets):
+    offsets = list(offsets)
+
+    def params():
+        p = {k: nets.weights[k] for k in nets.weights if k.split("_")[0] in STAGE_NETWORKS[stage]}
+        if train_offsets:
+            p["T_i0"], p["T_s0"] = np.array(offsets[0]), np.array(offsets[1])
+        return p
+
+    def apply(p):
+        for k, v in p.items():
+            if k == "T_i0":
+                offsets[0] = float(v)
+            elif k == "T_s0":
+                offsets[1] = float(v)
+            else:
+                nets.weights[k] = v
+
+    E, grads = _error_and_grad(rec, nets, tuple(offsets), stage, window, train_offsets)
+    history = [E]
+    for _ in range(epochs):
+        norm = np.sqrt(sum(float(np.sum(v**2)) for v in grads.values()))
+        if norm == 0:
+            history.append(E)
+            continue
+        old = {k: np.array(v, copy=True) for k, v in params().items()}
+        apply({k: old[k] - alpha * grads[k] / norm for k in old})
+        E_new, g_new = _error_and_grad(rec, nets, tuple(offsets), stage, window, train_offsets)
+        if E_new < E:
+            E, grads, alpha = E_new, g_new, alpha * 1.1
+        else:
+            apply(old)
+            alpha *= 0.5
+        history.append(E)
+    return tuple(offsets), history
+
+
+def train(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: float = 0.05) -> TrainingResult:
+    """Train the three stages in turn on one test shift (Fig. 4.4); ``nets`` is updated in place."""
+    c = nets.config
+    dw_1 = (rec.w_1[1] - rec.w_1[0]) / rec.dt
+    offsets = initial_torques(c, rec.T_e[0], dw_1)
+    n = len(rec.w_1)
+    k_shift = min(max(int(round(rec.t_shift / rec.dt)), 2), n - 1)
+    history = {}
+    offsets, history[1] = _descend(rec, nets, offsets, 1, (0, k_shift), epochs, alpha, True)
+    windows = detect_stages(rec, nets, offsets)
+    for stage in (2, 3):
+        a, b = windows[stage]
+        if b - a < 2:
+            raise ParameterError(f"test shift has no stage-{stage} samples (Checks 1/2 found none)")
+        _, history[stage] = _descend(rec, nets, offsets, stage, (a, b), epochs, alpha, False)
+    return TrainingResult(history=history, windows=windows, offsets=offsets)
+
+
+def stage_errors(rec: ShiftRecord, nets: TorqueNetworks, result: TrainingResult):
+    """E of each stage's window with the given weights (for comparing weight sets on a shift)."""
+    return {s: _error_and_grad(rec, nets, result.offsets, s, result.windows[s], s == 1)[0] for s in (1, 2, 3)}
+
+
+def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: float = 0.05):
+    """Retrain after a shift, keeping per stage whichever weights (old or new) fit this shift better.
+
+    Returns (networks to use, TrainingResult of the retraining).
+    """
+    new = nets.copy()
+    result = train(rec, new, epochs, alpha)
+    e_new = stage_errors(rec, new, result)
+    e_old = stage_errors(rec, nets, result)
+    best = nets.copy()
+    for stage, names in STAGE_NETWORKS.items():
+        if e_new[stage] <= e_old[stage]:
+            for name in names:
+                for part in ("V", "W"):
+                    best.weights[f"{name}_{part}"] = new.weights[f"{name}_{part}"].copy()
+    return best, result
+
+
+class NNTorqueEstimator:
+    """Runs eqs. (29)-(34) once per control cycle with trained networks."""
+
+    def __init__(self, nets: TorqueNetworks, dt: float = 0.016):
+        self.nets, self.dt = nets, float(dt)
+        self.reset()
+
+    def reset(self):
+        self._T_i = self._T_s = None
+        self._w1_prev = None
+        self.torques = dict.fromkeys(("T_i", "T_s", "T_fu", "T_fd", "T_c1", "T_c2"), 0.0)
+
+    def update(self, w_e, w_1, w_2, w_wf, P_c1, P_c2, T_e) -> dict:
+        """One cycle's measurements (rad/s, kPa, N m) -> estimated torques (N m), eqs. (29)-(34)."""
+        c = self.nets.config
+        sig = {k: np.array([float(v)]) for k, v in
+               dict(w_e=w_e, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=P_c1, P_c2=P_c2).items()}
+        sig["d1"], sig["d2"] = sig["w_e"] - sig["w_1"], c.R_d * sig["w_2"] - sig["w_wf"]
+        f = {name: float(self.nets.forward(name, sig)[0]) for name in NETWORKS}
+        if self._T_i is None:
+            dw_1 = 0.0 if self._w1_prev is None else (w_1 - self._w1_prev) / self.dt
+            if self._w1_prev is None:
+                self._w1_prev = w_1
+                return self.torques
+            self._T_i, self._T_s = initial_torques(c, T_e, dw_1)
+        self._w1_prev = w_1
+        self.torques = {"T_i": self._T_i, "T_s": self._T_s, "T_fu": f["NN3"] * float(sig["d1"][0]),
+                        "T_fd": f["NN4"] * float(sig["d2"][0]), "T_c1": f["NN6"] * P_c1, "T_c2": f["NN5"] * P_c2}
+        self._T_i += f["NN1"] * self.dt * float(sig["d1"][0])
+        self._T_s += f["NN2"] * self.dt * float(sig["d2"][0])
+        return self.torques
+
+
+def save_weights(path, nets: TorqueNetworks):
+    """Write the networks and their configuration to ``path`` (.npz)."""
+    meta = {"version": WEIGHTS_VERSION, "config": dataclasses.asdict(nets.config)}
+    np.savez(Path(path), meta=np.array(json.dumps(meta)), **nets.weights)
+
+
+def load_weights(path) -> TorqueNetworks:
+    """Read a weights file written by :func:`save_weights`; a bad file is a ParameterError."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            if meta.get("version") != WEIGHTS_VERSION:
+                raise ParameterError(f"{path}: NN weights version {meta.get('version')!r}, expected {WEIGHTS_VERSION}")
+            config = NNConfig(**meta["config"])
+            weights = {k: data[k] for k in data.files if k != "meta"}
+    except ParameterError:
+        raise
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: no such NN weights file") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ParameterError(f"{path}: not an NN weights file ({exc})") from None
+    h = config.hidden
+    for name in NETWORKS:
+        V, W = weights.get(f"{name}_V"), weights.get(f"{name}_W")
+        if V is None or W is None or V.shape != (h, N_INPUTS[name] + 1) or W.shape != (h + 1,):
+            raise ParameterError(f"{path}: NN weights for {name} missing or of the wrong shape")
+    return TorqueNetworks(config, weights)

@@ -1,0 +1,108 @@
+"""Neural-network torque estimator of chapter 4 on a simulated test shift."""
+import numpy as np
+import pytest
+
+from shiftbench.dbc.params import ParameterError
+from shiftbench.tcu import nn
+from shiftbench.tools.estimation import nn_shift_record
+
+
+@pytest.fixture(scope="module")
+def shift():
+    return nn_shift_record()
+
+
+@pytest.fixture(scope="module")
+def trained(shift):
+    rec, _ = shift
+    nets = nn.TorqueNetworks(nn.NNConfig(), seed=1)
+    return nets, nn.train(rec, nets, epochs=150)
+
+
+def test_gradient_matches_central_differences(shift):
+    rec, _ = shift
+    nets = nn.TorqueNetworks(nn.NNConfig(), seed=3)
+    offsets = nn.initial_torques(nets.config, rec.T_e[0], (rec.w_1[1] - rec.w_1[0]) / rec.dt)
+    for stage, window in ((1, (0, 120)), (2, (150, 260)), (3, (260, 380))):
+        E, grads = nn._error_and_grad(rec, nets, offsets, stage, window, stage == 1)
+        for key in grads:
+            if key in ("T_i0", "T_s0"):
+                continue
+            W = nets.weights[key]
+            idx = tuple(i // 2 for i in W.shape)
+            h = 1e-5 * max(1.0, abs(W[idx]))
+            W[idx] += h
+            Ep = nn._error_and_grad(rec, nets, offsets, stage, window, False)[0]
+            W[idx] -= 2 * h
+            Em = nn._error_and_grad(rec, nets, offsets, stage, window, False)[0]
+            W[idx] += h
+            num = (Ep - Em) / (2 * h)
+            assert grads[key][idx] == pytest.approx(num, rel=1e-4, abs=1e-9 * max(1.0, E)), (stage, key)
+
+
+def test_initial_torques_match_the_quasi_steady_plant(shift):
+    rec, rows = shift
+    T_i0, T_s0 = nn.initial_torques(nn.NNConfig(), rec.T_e[0], (rec.w_1[1] - rec.w_1[0]) / rec.dt)
+    assert T_i0 == pytest.approx(rows["T_i"][0], rel=1e-3)
+    assert T_s0 == pytest.approx(rows["T_s"][0], rel=1e-3)
+
+
+def test_training_error_decreases_in_every_stage(trained):
+    _, result = trained
+    for stage in (1, 2, 3):
+        E = np.array(result.history[stage])
+        assert np.all(np.diff(E) <= 0)                 # gradient descent never accepts a worse step
+        assert E[10] < 0.9 * E[0], (stage, E[:11])      # and it makes progress in the first cycles
+
+
+def test_checks_find_the_stages_in_order(shift, trained):
+    rec, rows = shift
+    _, result = trained
+    w = result.windows
+    assert w[1][1] <= w[2][0] < w[2][1] == w[3][0] < w[3][1]
+    # Check 2 = the off-going clutch has started to slip; the speed phase ends at on-coming lock
+    k_slip, k_lock = w[3]
+    assert rows["lock_1"][k_slip - 5] == 1 and rows["lock_1"][k_slip + 1] == 0
+    assert abs(int(np.argmax(rows["lock_2"] > 0)) - k_lock) <= 3
+
+
+def test_retrain_keeps_the_better_weights(shift, trained):
+    rec, _ = shift
+    nets, result = trained
+    before = nn.stage_errors(rec, nets, result)
+    best, res2 = nn.retrain(rec, nets, epochs=20)
+    after = nn.stage_errors(rec, best, res2)
+    old_on_new = nn.stage_errors(rec, nets, res2)
+    for stage in (1, 2, 3):
+        assert after[stage] <= old_on_new[stage] * (1 + 1e-12)
+    assert set(before) == {1, 2, 3}
+
+
+def test_weights_round_trip_and_online_estimator(tmp_path, shift, trained):
+    rec, rows = shift
+    nets, _ = trained
+    path = tmp_path / "nn.npz"
+    nn.save_weights(path, nets)
+    loaded = nn.load_weights(path)
+    for k, v in nets.weights.items():
+        assert np.array_equal(loaded.weights[k], v)
+    est = nn.NNTorqueEstimator(loaded, rec.dt)
+    T_s = [est.update(rec.w_e[k], rec.w_1[k], rec.w_2[k], rec.w_wf[k], rec.P_c1[k], rec.P_c2[k], rec.T_e[k])["T_s"]
+           for k in range(len(rec.w_1))]
+    # the first-gear estimate is within 15 % of the first-gear torque level
+    err = np.abs(np.array(T_s[1:100]) - rows["T_s"][1:100])
+    assert err.max() < 0.15 * rows["T_s"][1:100].mean()
+
+
+def test_bad_weights_file_is_one_clear_error(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ParameterError, match="not an NN weights file"):
+        nn.load_weights(bad)
+    with pytest.raises(ParameterError, match="no such NN weights file"):
+        nn.load_weights(tmp_path / "missing.npz")
+    nets = nn.TorqueNetworks(nn.NNConfig(hidden=4))
+    nets.weights["NN3_W"] = np.zeros(2)
+    nn.save_weights(tmp_path / "short.npz", nets)
+    with pytest.raises(ParameterError, match="NN3"):
+        nn.load_weights(tmp_path / "short.npz")
