@@ -48,6 +48,11 @@ class Calibration:
     omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)")
     zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)")
 
+    # --- speed sensors (the plant's SensorParams must agree: teeth are not sent on the bus)
+    teeth_input: int = param(69, "1/rev", "positive", "teeth of the input-shaft speed sensor wheel")
+    teeth_output: int = param(69, "1/rev", "positive", "teeth of the output-shaft speed sensor wheel")
+    teeth_wheel: int = param(69, "1/rev", "positive", "teeth of the driven-wheel tone ring")
+
     # --- gear hold and fill (§3.2.1 a, b)
     P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear")
     P_full: float = param(250.0, "kPa", "positive", "on-coming pressure after lock-up (holds second gear)")

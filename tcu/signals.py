@@ -41,6 +41,9 @@ class Measurements:
     P_c1: float                # kPa, off-going pressure sensor
     P_c2: float                # kPa, on-coming pressure sensor
     T_s: float | None = None   # N m, output-shaft torque sensor (None when switched off)
+    theta_1: float = 0.0       # rad, input-shaft angle since the TCU started (cumulative pulses)
+    theta_2: float = 0.0       # rad, output-shaft angle, likewise
+    theta_wf: float = 0.0      # rad, driven-wheel angle, likewise
     truth_A_o: float | None = None   # rad/s^2, true transmission output acceleration (ideal mode)
     truth_T_s: float | None = None   # N m, true output-shaft torque (ideal mode)
 

@@ -1,0 +1,85 @@
+"""A node's attachment to the bus: contract frames out, checked frames in.
+
+Both nodes (plant and TCU) talk to a python-can ``Bus`` through a
+:class:`Port`: it encodes with the contract's :class:`Sender`, checks with its
+:class:`Receiver`, optionally copies every frame it sends to a ``tap`` (a
+python-can ``Listener`` such as ``can.Logger``, for in-process logging) and
+counts what went through.  Truth frames may go to a separate bus.
+"""
+from __future__ import annotations
+
+import time
+
+import can
+import numpy as np
+
+from .codec import Receiver, Sender
+from .contract import contract
+from .vector import Layout
+
+__all__ = ["Port", "percentiles_ms"]
+
+
+class Port:
+    """Send and receive contract frames on ``bus`` (and truth frames on ``truth_bus``)."""
+
+    def __init__(self, bus: can.BusABC, consumes, truth_bus: can.BusABC | None = None, tap=None,
+                 deadline_cycles: int = 3):
+        self.bus = bus
+        self.truth_bus = truth_bus if truth_bus is not None else bus
+        self.tap = tap
+        self.contract = contract()
+        self.sender = Sender(self.contract)
+        self.receiver = Receiver(consumes, self.contract, deadline_cycles=deadline_cycles)
+        self.sent = 0
+        self.received = 0
+        self._layouts = {}
+
+    def _transmit(self, bus, msg):
+        bus.send(msg)
+        self.sent += 1
+        if self.tap is not None:
+            if not msg.timestamp:
+                msg.timestamp = time.time()
+            self.tap.on_message_received(msg)
+
+    def send(self, name: str, signals: dict):
+        """Encode and send one frame of the contract."""
+        self._transmit(self.bus, self.sender.encode(name, signals))
+
+    def send_columns(self, name: str, columns: dict, n: int):
+        """Send ``n`` frames of an unprotected message from physical columns (vectorised)."""
+        layout = self._layouts.get(name)
+        if layout is None:
+            layout = self._layouts[name] = Layout(self.contract.spec(name).message)
+        spec = self.contract.spec(name)
+        frames = layout.pack(columns, n)
+        bus = self.truth_bus if spec.group == "Truth" else self.bus
+        for row in frames:
+            self._transmit(bus, can.Message(arbitration_id=spec.frame_id, data=row.tobytes(),
+                                            is_extended_id=False, dlc=spec.length))
+
+    def recv(self, timeout: float | None, bus: can.BusABC | None = None):
+        """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""
+        bus = self.bus if bus is None else bus
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = bus.recv(left)
+            if msg is None:
+                return None
+            self.received += 1
+            frame = self.receiver.receive(msg)
+            if frame is not None:
+                return frame
+
+    def rejected(self) -> int:
+        return self.receiver.reject_count()
+
+
+def percentiles_ms(seconds):
+    """p50 / p99 / max of durations in s, as a dict in ms (empty for no data): node timing reports."""
+    if not len(seconds):
+        return {}
+    a = np.asarray(seconds) * 1e3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}

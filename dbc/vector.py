@@ -1,0 +1,78 @@
+"""Vectorised packing and unpacking of many frames of one message at once.
+
+The plant emits ~2,300 truth frames per simulated second and the log tools
+decode millions of frames; cantools' per-frame ``encode``/``decode`` (~5 us
+each) would dominate both.  :class:`Layout` precomputes the bit positions of a
+message's signals from its cantools definition and packs or unpacks whole
+columns with numpy.  It handles little-endian (Intel) integer signals,
+including multiplexed ones; :attr:`Layout.vectorised` is False for anything
+else (big-endian or float signals of another vehicle's DBC), and callers then
+fall back to cantools frame by frame.  Tests check both against cantools.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Layout"]
+
+
+class Layout:
+    """Bit layout of one cantools message, for column-wise pack/unpack."""
+
+    def __init__(self, message):
+        self.message = message
+        self.length = message.length
+        self.signals = list(message.signals)
+        self.vectorised = all(s.byte_order == "little_endian" and not s.is_float for s in self.signals)
+        mux = [s for s in self.signals if s.is_multiplexer]
+        self.multiplexer = mux[0].name if mux else None
+
+    def pack(self, columns: dict, n: int | None = None) -> np.ndarray:
+        """An (n, length) uint8 array of frames from physical columns (one per signal).
+
+        Values are rounded to the signal's resolution and saturated to its raw
+        range; absent signals are 0.  Multiplexed signals are written only in
+        rows whose multiplexer selects them.
+        """
+        if n is None:
+            n = len(next(iter(columns.values())))
+        word = np.zeros(n, dtype=np.uint64)
+        mux = None
+        if self.multiplexer is not None and self.multiplexer in columns:
+            mux = np.asarray(columns[self.multiplexer]).astype(np.int64)
+        for s in self.signals:
+            if s.name not in columns:
+                continue
+            value = np.broadcast_to(np.asarray(columns[s.name], dtype=np.float64), (n,))
+            raw = np.rint((value - s.offset) / s.scale)
+            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+            raw = np.clip(raw, lo, hi).astype(np.int64) & ((1 << s.length) - 1)
+            if s.multiplexer_ids and mux is not None:
+                raw = np.where(np.isin(mux, s.multiplexer_ids), raw, 0)
+            word |= raw.astype(np.uint64) << np.uint64(s.start)
+        return word.astype("<u8").view(np.uint8).reshape(n, 8)[:, :self.length]
+
+    def unpack(self, data: np.ndarray) -> dict:
+        """Physical columns (float64) from an (n, length) uint8 array of frames.
+
+        Multiplexed signals are NaN in rows whose multiplexer does not select them.
+        """
+        data = np.asarray(data, dtype=np.uint8)
+        n = data.shape[0]
+        padded = np.zeros((n, 8), dtype=np.uint8)
+        padded[:, :data.shape[1]] = data
+        word = padded.view("<u8").reshape(n)
+        out = {}
+        raws = {}
+        for s in self.signals:
+            raw = ((word >> np.uint64(s.start)) & np.uint64((1 << s.length) - 1)).astype(np.int64)
+            if s.is_signed:
+                raw = np.where(raw >= (1 << (s.length - 1)), raw - (1 << s.length), raw)
+            raws[s.name] = raw
+            out[s.name] = raw * s.scale + s.offset
+        if self.multiplexer is not None:
+            mux = raws[self.multiplexer]
+            for s in self.signals:
+                if s.multiplexer_ids:
+                    out[s.name] = np.where(np.isin(mux, s.multiplexer_ids), out[s.name], np.nan)
+        return out

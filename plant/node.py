@@ -1,0 +1,219 @@
+"""The plant node: the powertrain model as a CAN node (a thin adapter to a python-can ``Bus``).
+
+Per cycle k (loop time dt) the node publishes the sensor frames of the state
+at t = k dt (``PlantPulses``, ``PlantWheelTorque``, ``PlantEngineHydraulics``,
+each stamped ``PlantCycle`` = k), takes the TCU's ``TcuPressureCmd`` that echoes
+k, integrates [k dt, (k+1) dt] with it and publishes the truth samples of that
+interval (``SampleIndex`` n, t = n dt / truth_per_cycle).
+
+* **lockstep** (:meth:`PlantNode.run_lockstep`): waits for the command that
+  echoes k; a silent TCU is a :class:`NodeTimeout` naming the cycle.
+* **real time** (:meth:`PlantNode.run_realtime`): cycles on the monotonic
+  clock and applies the latest valid command; late and missing commands are
+  counted, three missing in a row flag the TCU as lost (the node keeps running
+  on the last command).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ..dbc.port import Port, percentiles_ms
+from .model import TRUTH_FIELDS
+from .params import PlantParams
+from .powertrain import initial_state, step
+from .sensors import SensorParams, ShaftSensors
+
+__all__ = ["PlantNode", "NodeTimeout", "PlantSummary"]
+
+# Truth frames and their signals (all but SampleIndex come from the truth row of the same name).
+_TRUTH_FAST = ("TruthSpeeds1", "TruthSpeeds2", "TruthShaftTorques", "TruthClutchTorques",
+               "TruthPressures", "TruthCommandsModes", "TruthAcceleration")
+_ENERGIES = ("W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_clutch_2", "E_tire", "E_aero")
+CONSUMES = ("TcuPressureCmd",)
+
+
+class NodeTimeout(RuntimeError):
+    """A lockstep peer stayed silent (the message names the node and the cycle)."""
+
+
+@dataclasses.dataclass
+class PlantSummary:
+    cycles: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    rejected: int = 0
+    late_commands: int = 0        # real time: commands that arrived after their cycle was integrated
+    missed_commands: int = 0      # cycles integrated without the command that echoes them
+    tcu_lost: bool = False
+    jitter_ms: dict = dataclasses.field(default_factory=dict)   # p50/p99/max of cycle start lateness
+
+    def line(self):
+        text = (f"plant: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
+                f"{self.rejected} rejected, {self.missed_commands} deadline misses")
+        if self.late_commands:
+            text += f", {self.late_commands} late commands"
+        if self.jitter_ms:
+            text += ", cycle jitter p50/p99/max {p50:.2f}/{p99:.2f}/{max:.2f} ms".format(**self.jitter_ms)
+        if self.tcu_lost:
+            text += ", TCU LOST"
+        return text
+
+
+class PlantNode:
+    """The plant model behind a :class:`Port`.
+
+    ``torque_sensor=False`` marks the output-shaft torque sensor as switched off;
+    ``truth=False`` sends no truth frames (a plant that only has production sensors).
+    """
+
+    def __init__(self, port: Port, params: PlantParams | None = None, sensors: SensorParams | None = None,
+                 loop_time: float = 0.016, truth_per_cycle: int = 4, speed: float = 8.0, P_hold: float = 250.0,
+                 torque_sensor: bool = True, truth: bool = True):
+        self.port = port
+        self.params = params or PlantParams()
+        self.loop_time = loop_time
+        self.truth_per_cycle = truth_per_cycle
+        self.torque_sensor = torque_sensor
+        self.truth = truth
+        self.state = initial_state(self.params, V=speed, P_c1=P_hold)
+        self.sensors = ShaftSensors(sensors or SensorParams(), self.state.shaft_angles)
+        self.cycle = 0
+        self.command = (P_hold, 0.0)
+        self.summary = PlantSummary()
+        self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1)   # dt = 0: the truth of the initial state
+
+    # --- frames -----------------------------------------------------------------------------------
+    def publish_sensors(self):
+        """The sensor frames of the current cycle (state at t = cycle * loop_time)."""
+        y = self.state.y
+        n_in, n_out, n_wheel = self.sensors.read(self.state.shaft_angles, y[1:4])
+        row = self.last_truth[-1]
+        k = self.cycle
+        self.port.send("PlantPulses", {"PulsesInputShaft": n_in, "PulsesOutputShaft": n_out, "PlantCycle": k})
+        self.port.send("PlantWheelTorque", {"PulsesDrivenWheel": n_wheel, "PlantCycle": k,
+                                            "OutputShaftTorque": row["T_s"] if self.torque_sensor else 0.0,
+                                            "TorqueSensorValid": int(self.torque_sensor)})
+        self.port.send("PlantEngineHydraulics", {"EngineTorque": row["T_e"], "PressureC1": max(row["P_c1"], 0.0),
+                                                 "PressureC2": max(row["P_c2"], 0.0), "PlantCycle": k})
+
+    def publish_truth(self, truth, first_index):
+        """Truth frames of rows ``truth`` whose first sample index is ``first_index``."""
+        if not self.truth:
+            return
+        n = len(truth)
+        index = np.arange(first_index, first_index + n)
+        columns = {name: truth[name] for name in TRUTH_FIELDS if name != "t"}
+        columns["SampleIndex"] = index
+        for name in _TRUTH_FAST:
+            self.port.send_columns(name, columns, n)
+        # energies change slowly: one frame each per cycle, stamped with the cycle's last sample
+        last = {name: truth[name][-1:] for name in _ENERGIES}
+        last["SampleIndex"] = index[-1:]
+        for name in _ENERGIES:
+            self.port.send_columns(f"TruthEnergy_{name}", last, 1)
+
+    def start(self):
+        """Publish the initial truth sample and the sensor frames of cycle 0."""
+        self.publish_truth(self.last_truth, 0)
+        self.publish_sensors()
+
+    def integrate(self, P_d1, P_d2):
+        """Integrate the current cycle under (P_d1, P_d2), publish its truth and the next cycle's sensors."""
+        truth = step(self.state, P_d1, P_d2, self.loop_time, self.truth_per_cycle)
+        self.last_truth = truth
+        self.publish_truth(truth, self.cycle * self.truth_per_cycle + 1)
+        self.cycle += 1
+        self.summary.cycles = self.cycle
+        self.publish_sensors()
+
+    def command_for(self, frame):
+        """(P_d1, P_d2, echoed cycle) of an accepted TcuPressureCmd frame."""
+        s = frame.signals
+        return s["P_d1"], s["P_d2"], int(s["CycleEcho"])
+
+    def poll(self, timeout):
+        """Consume frames until the command echoing the current cycle arrives; True when it did."""
+        want = self.cycle % 65536
+        while True:
+            frame = self.port.recv(timeout)
+            if frame is None:
+                return False
+            P_d1, P_d2, echo = self.command_for(frame)
+            if echo == want:
+                self.command = (P_d1, P_d2)
+                return True
+
+    def finish(self):
+        s = self.summary
+        s.frames_sent = self.port.sent
+        s.frames_received = self.port.received
+        s.rejected = self.port.rejected()
+        return s
+
+    # --- run loops --------------------------------------------------------------------------------
+    def run_lockstep(self, cycles: int, timeout: float = 2.0, startup_timeout: float = 30.0, stop=lambda: False):
+        """Run ``cycles`` cycles in lockstep with the TCU; returns the :class:`PlantSummary`.
+
+        Until the first command arrives, cycle 0 is re-published every 0.2 s (the
+        TCU may start later); after that a command missing for ``timeout`` s is a
+        :class:`NodeTimeout`.
+        """
+        self.start()
+        waited = 0.0
+        while not self.poll(0.2):
+            waited += 0.2
+            if stop():
+                return self.finish()
+            if waited >= startup_timeout:
+                raise NodeTimeout(f"plant: no TcuPressureCmd for cycle 0 within {startup_timeout:g} s (is the TCU running on this bus?)")
+            self.publish_sensors()
+        while self.cycle < cycles and not stop():
+            self.integrate(*self.command)
+            if self.cycle >= cycles:
+                break
+            if not self.poll(timeout):
+                self.finish()
+                raise NodeTimeout(f"plant: no TcuPressureCmd echoing cycle {self.cycle} within {timeout:g} s "
+                                  f"(TCU silent; {self.cycle} cycles done)")
+        return self.finish()
+
+    def run_realtime(self, cycles: int, stop=lambda: False, lost_after: int = 3, on_lost=None):
+        """Run ``cycles`` cycles on the monotonic clock; returns the :class:`PlantSummary`."""
+        dt = self.loop_time
+        lateness = []
+        missing = 0
+        t0 = time.monotonic()
+        self.start()
+        while self.cycle < cycles and not stop():
+            deadline = t0 + (self.cycle + 1) * dt
+            got = False
+            want = self.cycle % 65536
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                frame = self.port.recv(left)
+                if frame is None:
+                    continue
+                P_d1, P_d2, echo = self.command_for(frame)
+                if echo == want:
+                    self.command = (P_d1, P_d2)
+                    got = True
+                else:
+                    self.summary.late_commands += 1
+            if got:
+                missing = 0
+            else:
+                self.summary.missed_commands += 1
+                missing += 1
+                if missing >= lost_after and not self.summary.tcu_lost:
+                    self.summary.tcu_lost = True
+                    if on_lost is not None:
+                        on_lost(self.cycle)
+            lateness.append(max(0.0, time.monotonic() - deadline))
+            self.integrate(*self.command)
+        self.summary.jitter_ms = percentiles_ms(lateness)
+        return self.finish()
