@@ -62,10 +62,12 @@ class Port:
     def recv(self, timeout: float | None, bus: can.BusABC | None = None):
         """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""
         bus = self.bus if bus is None else bus
+        # a python-can Bus, or a BufferedReader fed by a Notifier (several buses into one queue)
+        get = bus.recv if hasattr(bus, "recv") else bus.get_message
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = bus.recv(left)
+            msg = get(left)
             if msg is None:
                 return None
             self.received += 1

@@ -89,6 +89,7 @@ class TcuNode:
         self._truth = {}           # truth frame name -> (unwrapped sample index, signals)
         self._request = None       # (target gear, request counter, at cycle)
         self._request_echo = 0
+        self._answered = None      # raw cycle last answered
         self._faults = FaultFlag(0)
         self._rejected_before = 0
         self._compute = []
@@ -117,6 +118,11 @@ class TcuNode:
         if len(cycle) != 1:
             return False
         (raw,) = cycle
+        if raw == self._answered:
+            # the plant re-published a cycle it is still waiting on (start-up): answer it again, unchanged
+            self.port.send("TcuPressureCmd", {"P_d1": self.last[1].P_d1, "P_d2": self.last[1].P_d2, "CycleEcho": raw})
+            self._frames = {}
+            return False
         if self.estimator_name == "true":
             want = (raw * self.truth_per_cycle) % 65536
             if any(self._truth.get(n, (None,))[0] != want for n in TRUTH_FRAMES):
@@ -125,6 +131,7 @@ class TcuNode:
         self._control(raw)
         self._latency.append(time.perf_counter() - t_rx)
         self._frames = {}
+        self._answered = raw
         return True
 
     def service(self, timeout: float = 0.0, bus=None) -> int:

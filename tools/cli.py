@@ -6,7 +6,7 @@ from importlib.metadata import version
 
 from .errors import UserError
 
-SUBCOMMANDS = ("plant_run", "busload", "mssc_design")
+SUBCOMMANDS = ("plant_run", "simulate", "plant", "tcu", "hub", "bench", "busload", "mssc_design")
 
 
 def build_parser():

@@ -138,3 +138,19 @@ def find_shifts(truth=None, phase=None, t_phase=None):
         return [float(t[i]) for i in np.flatnonzero(~p[:-1] & p[1:])]
     lock1 = _array(truth, "lock_1") > 0.5
     return [float(t[i]) for i in np.flatnonzero(lock1[:-1] & ~lock1[1:]) + 1]
+
+
+def log_shifts(truth, tcu=None, R_1=0.3609, R_2=0.6481):
+    """Metrics of every shift in a decoded log: ``truth`` rows and (optional) TCU status columns.
+
+    ``tcu`` is a mapping with ``t`` and ``ShiftPhase`` (as decoded from
+    ``TcuStatus``); without it the shift starts are taken from the truth channel
+    (see :func:`find_shifts`).  Returns a list of :func:`shift_metrics` dicts.
+    """
+    if truth is None or len(truth) == 0:
+        return []
+    if tcu is not None and "ShiftPhase" in tcu:
+        starts = find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"])
+    else:
+        starts = find_shifts(truth)
+    return [shift_metrics(truth, t_cmd, R_1, R_2) for t_cmd in starts]

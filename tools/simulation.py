@@ -26,6 +26,7 @@ from ..plant.sensors import SensorParams
 from ..tcu.calibration import Calibration
 from ..tcu.node import TcuNode, consumed_frames
 from ..tcu.signals import ShiftPhase
+from .canbus import open_log
 from .metrics import shift_metrics
 
 __all__ = ["Scenario", "SimulationResult", "simulate", "load_scenario"]
@@ -104,7 +105,7 @@ def simulate(scenario: Scenario = Scenario(), plant_params: PlantParams | None =
         truth_in = _virtual(name + "-truth") if ideal else None
         buses = [b for b in (plant_bus, tcu_bus, bench_bus, truth_out, truth_in) if b is not None]
         if log is not None:
-            logger = can.Logger(os.fspath(log))
+            logger = open_log(log)
         plant = PlantNode(Port(plant_bus, PLANT_CONSUMES, truth_bus=truth_out, tap=logger), plant_params,
                           sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, cal.P_hold,
                           torque_sensor=sc.torque_sensor, truth=sc.truth)

@@ -1,0 +1,54 @@
+"""shiftbench hub: a loopback CAN hub (python-can-remote server over a virtual channel).
+
+Separate processes share one bus through it on machines without SocketCAN:
+clients use ``--interface remote --channel ws://127.0.0.1:PORT/``.  Listens on
+127.0.0.1 only unless --host says otherwise.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from can_remote.server import RemoteServer
+
+from ..errors import UserError
+from ..noderun import StopFlag
+
+DEFAULT_PORT = 54701
+
+
+def add_subparser(sub):
+    p = sub.add_parser("hub", help="loopback CAN hub for processes without SocketCAN (python-can-remote)",
+                       description=__doc__.split("\n\n")[1])
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s, loopback only)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port, 0 for any free one (default: %(default)s)")
+    p.add_argument("--virtual-channel", default="shiftbench-hub", help="virtual channel behind the hub")
+    p.set_defaults(func=run)
+
+
+def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
+    """A running hub server (in a daemon thread); ``server.server_port`` is the bound port."""
+    logging.getLogger("can_remote").setLevel(logging.WARNING)
+    try:
+        server = RemoteServer(host, port, interface="virtual", channel=channel, receive_own_messages=False)
+    except OSError as exc:
+        raise UserError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+    thread = threading.Thread(target=server.serve_forever, name="shiftbench-hub", daemon=True)
+    thread.start()
+    return server
+
+
+def run(args):
+    stop = StopFlag()
+    server = start_hub(args.host, args.port, args.virtual_channel)
+    url = f"ws://{args.host}:{server.server_port}/"
+    print(f"hub: listening on {url} (clients: --interface remote --channel {url})", flush=True)
+    try:
+        while not stop():
+            time.sleep(0.2)
+    finally:
+        server.shutdown()
+        server.server_close()
+    print("hub: stopped", flush=True)
+    return 0
