@@ -47,12 +47,15 @@ class PlantSummary:
     rejected: int = 0
     late_commands: int = 0        # real time: commands that arrived after their cycle was integrated
     missed_commands: int = 0      # cycles integrated without the command that echoes them
+    missed_cycles: list = dataclasses.field(default_factory=list)   # the first few of them
     tcu_lost: bool = False
     jitter_ms: dict = dataclasses.field(default_factory=dict)   # p50/p99/max of cycle start lateness
 
     def line(self):
         text = (f"plant: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
                 f"{self.rejected} rejected, {self.missed_commands} deadline misses")
+        if self.missed_cycles:
+            text += f" (cycles {', '.join(map(str, self.missed_cycles))}{', ...' if self.missed_commands > 10 else ''})"
         if self.late_commands:
             text += f", {self.late_commands} late commands"
         if self.jitter_ms:
@@ -121,12 +124,13 @@ class PlantNode:
         self.publish_sensors()
 
     def integrate(self, P_d1, P_d2):
-        """Integrate the current cycle under (P_d1, P_d2), publish its truth and the next cycle's sensors."""
+        """Integrate the current cycle under (P_d1, P_d2), publish the next cycle's sensors and this one's truth."""
         truth = step(self.state, P_d1, P_d2, self.loop_time, self.truth_per_cycle)
         self.last_truth = truth
-        self.publish_truth(truth, self.cycle * self.truth_per_cycle + 1)
+        first = self.cycle * self.truth_per_cycle + 1
         self.cycle += 1
         self.summary.cycles = self.cycle
+        self.publish_truth(truth, first)
         self.publish_sensors()
 
     def command_for(self, frame):
@@ -208,6 +212,8 @@ class PlantNode:
                 missing = 0
             else:
                 self.summary.missed_commands += 1
+                if len(self.summary.missed_cycles) < 10:
+                    self.summary.missed_cycles.append(self.cycle)
                 missing += 1
                 if missing >= lost_after and not self.summary.tcu_lost:
                     self.summary.tcu_lost = True

@@ -16,6 +16,7 @@ is written only on a clean stop.
 from __future__ import annotations
 
 import os
+import socket
 import threading
 import time
 
@@ -56,7 +57,11 @@ def open_bus(kwargs, what="bus"):
     try:
         if kwargs.get("interface") == "virtual":
             kwargs = {"receive_own_messages": False, **kwargs}
-        return can.Bus(**kwargs)
+        bus = can.Bus(**kwargs)
+        if kwargs.get("interface") == "remote":
+            # frames go out in bursts of small writes: Nagle + delayed ACKs would hold them up to 40 ms
+            bus.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return bus
     except Exception as exc:  # python-can raises many types (CanInterfaceNotImplementedError, OSError, ...)
         where = ", ".join(f"{k}={v}" for k, v in kwargs.items() if k in ("interface", "channel", "bitrate"))
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

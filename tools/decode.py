@@ -40,6 +40,7 @@ class Decoded:
     rejected: dict = dataclasses.field(default_factory=dict)      # message -> {E2E status or WRONG_LENGTH: count}
     missed_cycles: int = 0         # plant cycles absent from the PlantPulses sequence
     duration_s: float = 0.0        # wall time spanned by the log timestamps
+    stopped: str | None = None     # where reading a damaged file stopped, and why
 
     def health(self):
         return {
@@ -48,6 +49,7 @@ class Decoded:
             "rejected": {k: dict(v) for k, v in self.rejected.items()},
             "missed_cycles": self.missed_cycles,
             "log_duration_s": self.duration_s,
+            "stopped": self.stopped,
         }
 
 

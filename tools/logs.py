@@ -21,7 +21,13 @@ def read_log(path, dbc=None, loop_time=0.016, truth_dt=0.004):
         reader = can.LogReader(path)
     except ValueError as exc:
         raise UserError(f"{path}: {exc}") from None
+    stopped = None
     with reader:
-        for msg in reader:
-            table.add(msg)
-    return decode_frames(table, dbc, loop_time, truth_dt)
+        try:
+            for msg in reader:
+                table.add(msg)
+        except Exception as exc:  # a truncated or corrupt file: keep what was readable
+            stopped = f"stopped after {table.count} frames: {type(exc).__name__}: {exc}".strip()
+    decoded = decode_frames(table, dbc, loop_time, truth_dt)
+    decoded.stopped = stopped
+    return decoded

@@ -34,6 +34,8 @@ def add_subparser(sub):
     p.add_argument("--fill-time-error", type=float, default=0.0, metavar="SECONDS")
     p.add_argument("--duration", type=float, default=2.6, help="simulated seconds (default: %(default)s)")
     p.add_argument("--t-shift", type=float, default=0.5, help="shift request time, s (default: %(default)s)")
+    p.add_argument("--no-truth", dest="truth", action="store_false",
+                   help="the plant sends no truth frames (no metrics then; the TCU needs an estimator)")
     p.add_argument("--log", default="bench.blf", help="log file, any python-can format (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=120.0, help="wall seconds before the run is abandoned")
     p.set_defaults(func=run)
@@ -53,7 +55,7 @@ def run(args):
     hub = None
     try:
         if "interface" not in kwargs:
-            hub = Child("hub", ["hub", "--port", "0"])
+            hub = Child("hub", ["hub", "--port", "0"] + (["--realtime"] if args.mode == "realtime" else []))
             children.append(hub)
             url = hub.wait_for(r"listening on (ws://\S+)", 20).group(1)
             kwargs = {"interface": "remote", "channel": url}
@@ -63,14 +65,16 @@ def run(args):
         notifier = can.Notifier(bus, [table, logger], timeout=0.1)
         port = Port(bus, (), tap=logger)
         node_args = bus_args(kwargs) + ["--mode", args.mode, "--loop-time", str(args.loop_time)]
+        # real time: the plant (the clock) above the TCU above the hub, so a burst of frames
+        # being forwarded never delays the cycle itself
         tcu = Child("tcu", ["tcu", *node_args, "--strategy", args.strategy, "--quality", args.quality,
-                            "--estimator", args.estimator])
+                            "--estimator", args.estimator, "--rt-priority", "15"])
         children.append(tcu)
         tcu.wait_for(r"^tcu: ready", 30)
         port.send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1,
                                          "AtCycle": int(round(args.t_shift / args.loop_time))})
-        plant = Child("plant", ["plant", *node_args, "--duration", str(args.duration),
-                                "--fill-time-error", str(args.fill_time_error)])
+        plant = Child("plant", ["plant", *node_args, "--rt-priority", "20", "--duration", str(args.duration),
+                                "--fill-time-error", str(args.fill_time_error)] + ([] if args.truth else ["--no-truth"]))
         children.append(plant)
         try:
             code = plant.proc.wait(args.timeout)

@@ -7,13 +7,14 @@ clients use ``--interface remote --channel ws://127.0.0.1:PORT/``.  Listens on
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 import time
 
 from can_remote.server import RemoteServer
 
 from ..errors import UserError
-from ..noderun import StopFlag
+from ..noderun import StopFlag, add_priority_argument, realtime_priority, settle
 
 DEFAULT_PORT = 54701
 
@@ -24,14 +25,29 @@ def add_subparser(sub):
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s, loopback only)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port, 0 for any free one (default: %(default)s)")
     p.add_argument("--virtual-channel", default="shiftbench-hub", help="virtual channel behind the hub")
+    add_priority_argument(p)
+    p.add_argument("--realtime", action="store_true", help="serve a real-time bench (applies --rt-priority)")
     p.set_defaults(func=run)
+
+
+class _NoDelayServer(RemoteServer):
+    """The python-can-remote server with Nagle's algorithm off on every client socket.
+
+    A cycle is a burst of small frames; with Nagle on, the kernel holds them
+    back until the peer's (delayed, up to 40 ms) ACK, which misses 16 ms cycles.
+    """
+
+    def get_request(self):
+        sock, address = super().get_request()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return sock, address
 
 
 def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
     """A running hub server (in a daemon thread); ``server.server_port`` is the bound port."""
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     try:
-        server = RemoteServer(host, port, interface="virtual", channel=channel, receive_own_messages=False)
+        server = _NoDelayServer(host, port, interface="virtual", channel=channel, receive_own_messages=False)
     except OSError as exc:
         raise UserError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
     thread = threading.Thread(target=server.serve_forever, name="shiftbench-hub", daemon=True)
@@ -41,7 +57,10 @@ def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
 
 def run(args):
     stop = StopFlag()
+    if args.realtime:
+        realtime_priority(args.rt_priority, "hub")
     server = start_hub(args.host, args.port, args.virtual_channel)
+    settle()
     url = f"ws://{args.host}:{server.server_port}/"
     print(f"hub: listening on {url} (clients: --interface remote --channel {url})", flush=True)
     try:

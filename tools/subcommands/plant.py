@@ -17,7 +17,7 @@ from ...plant.node import CONSUMES, NodeTimeout, PlantNode
 from ...plant.sensors import SensorParams
 from ..canbus import add_bus_arguments, bus_kwargs, open_bus
 from ..errors import UserError
-from ..noderun import StopFlag, add_node_arguments
+from ..noderun import StopFlag, add_node_arguments, add_priority_argument, realtime_priority, settle
 
 EXIT_PEER_LOST = 3
 
@@ -26,6 +26,7 @@ def add_subparser(sub):
     p = sub.add_parser("plant", help="run the plant node on a CAN bus", description=__doc__.split("\n\n")[1])
     add_bus_arguments(p)
     add_node_arguments(p)
+    add_priority_argument(p)
     p.add_argument("--params", metavar="TOML", help="plant parameters ([plant]) and sensors ([sensors])")
     p.add_argument("--duration", type=float, default=3.0, help="simulated seconds to run (default: %(default)s)")
     p.add_argument("--speed", type=float, default=8.0, help="initial vehicle speed, m/s (default: %(default)s)")
@@ -42,6 +43,8 @@ def add_subparser(sub):
 
 def run(args):
     stop = StopFlag()
+    if args.mode == "realtime":
+        realtime_priority(args.rt_priority, "plant")
     try:
         params = PlantParams.from_toml(args.params) if args.params else PlantParams()
         params = params.replace(dt_c2=params.dt_c2 + args.fill_time_error)
@@ -56,6 +59,7 @@ def run(args):
                          speed=args.speed, P_hold=args.hold_pressure, torque_sensor=args.torque_sensor,
                          truth=args.truth)
         cycles = int(round(args.duration / args.loop_time))
+        settle()
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles", flush=True)
         if args.mode == "lockstep":
             summary = node.run_lockstep(cycles, timeout=args.timeout, stop=stop)

@@ -16,7 +16,7 @@ from ...tcu.calibration import Calibration
 from ...tcu.node import QUALITY_SOURCES, TcuNode, consumed_frames
 from ..canbus import add_bus_arguments, bus_kwargs, open_bus
 from ..errors import UserError
-from ..noderun import StopFlag, add_node_arguments
+from ..noderun import StopFlag, add_node_arguments, add_priority_argument, realtime_priority, settle
 from ..simulation import STRATEGIES
 
 
@@ -24,6 +24,7 @@ def add_subparser(sub):
     p = sub.add_parser("tcu", help="run the TCU node on a CAN bus", description=__doc__.split("\n\n")[1])
     add_bus_arguments(p)
     add_node_arguments(p)
+    add_priority_argument(p)
     p.add_argument("--calibration", metavar="TOML", help="TCU calibration, table [tcu] (default: tcu/calibration.toml)")
     p.add_argument("--strategy", choices=STRATEGIES, default="hybrid")
     p.add_argument("--quality", choices=tuple(QUALITY_SOURCES), default="accel")
@@ -36,6 +37,8 @@ def add_subparser(sub):
 
 def run(args):
     stop = StopFlag()
+    if args.mode == "realtime":
+        realtime_priority(args.rt_priority, "tcu")
     try:
         cal = Calibration.from_toml(args.calibration) if args.calibration else Calibration()
     except ParameterError as exc:
@@ -53,6 +56,7 @@ def run(args):
     except ParameterError as exc:
         bus.shutdown()
         raise UserError(str(exc)) from None
+    settle()
     print(f"tcu: ready on {bus.channel_info}, {args.strategy}/{args.quality}/{args.estimator}, {args.mode}", flush=True)
     silent_since = time.monotonic()
     missed = False

@@ -1,0 +1,218 @@
+"""Plant and TCU as CAN nodes: in-process lockstep, separate processes over the hub and vcan, failures."""
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import numpy as np
+import pytest
+
+from shiftbench.dbc.port import Port
+from shiftbench.plant.node import CONSUMES, NodeTimeout, PlantNode
+from shiftbench.tcu.node import TRUTH_FRAMES, TcuNode, consumed_frames
+from shiftbench.tools.children import Child
+from shiftbench.tools.decode import FrameTable, decode_frames
+from shiftbench.tools.logs import read_log
+from shiftbench.tools.simulation import Scenario, simulate
+
+CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
+HAS_VCAN = os.path.exists("/sys/class/net/vcan0")
+
+
+@pytest.fixture
+def hub():
+    """A hub process on 127.0.0.1 (any free port); stopped after the test."""
+    child = Child("hub", ["hub", "--port", "0"])
+    url = child.wait_for(r"listening on (ws://127\.0\.0\.1:\d+/)", 30).group(1)
+    yield url
+    assert child.stop() == 0
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    log = tmp_path_factory.mktemp("sim") / "simulate.blf"
+    return simulate(Scenario(), log=log), read_log(log)
+
+
+def run_bench(tmp_path, *args, timeout=180):
+    log = tmp_path / "bench.blf"
+    proc = subprocess.run(CLI + ["bench", "--log", str(log), *args], capture_output=True, text=True, timeout=timeout)
+    return proc, log
+
+
+def assert_same_truth(a, b):
+    assert a.dtype.names == b.dtype.names
+    assert len(a) == len(b) > 600
+    for name in a.dtype.names:
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
+
+
+def test_simulate_runs_the_nodes_in_lockstep_and_logs_every_frame(simulated):
+    result, decoded = simulated
+    assert result.plant_summary.rejected == 0 and result.tcu_summary.rejected == 0
+    assert result.plant_summary.cycles == round(Scenario().duration / 0.016)
+    assert decoded.health()["unknown_ids"] == {} and decoded.health()["rejected"] == {}
+    assert decoded.missed_cycles == 0
+    # the log holds what the plant computed, to the DBC resolution of each signal
+    assert np.max(np.abs(decoded.truth["w_1"] - result.truth["w_1"])) <= 0.01 + 1e-9
+    assert np.max(np.abs(decoded.truth["a_v"] - result.truth["a_v"])) <= 0.0005 + 1e-9
+    # every command the plant applied is the one the TCU sent for that cycle
+    cmds = decoded.messages["TcuPressureCmd"]
+    applied = decoded.messages["TruthCommandsModes"]
+    per_cycle = applied["P_d1"][4::4]   # the last truth sample of each cycle
+    assert np.allclose(per_cycle, cmds["P_d1"][: len(per_cycle)], atol=0.05)
+
+
+def test_cross_process_lockstep_over_the_hub_equals_simulate_bit_for_bit(hub, tmp_path, simulated):
+    proc, log = run_bench(tmp_path, "--interface", "remote", "--channel", hub)
+    assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
+    assert "0 rejected" in proc.stdout
+    assert_same_truth(read_log(log).truth, simulated[1].truth)
+
+
+def test_bench_starts_its_own_hub(tmp_path, simulated):
+    proc, log = run_bench(tmp_path)
+    assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
+    assert_same_truth(read_log(log).truth, simulated[1].truth)
+
+
+@pytest.mark.skipif(not HAS_VCAN, reason="no SocketCAN vcan0 on this kernel (ip link add dev vcan0 type vcan)")
+def test_cross_process_lockstep_on_vcan_equals_simulate(tmp_path, simulated):
+    proc, log = run_bench(tmp_path, "--interface", "socketcan", "--channel", "vcan0")
+    assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
+    assert_same_truth(read_log(log).truth, simulated[1].truth)
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "measured on this 2-core VM over the python-can-remote hub: 0-17 missed cycles of 212 (median about 4), "
+    "after TCP_NODELAY, gc.freeze, SCHED_FIFO and a 0.5 ms GIL switch interval; the misses come from "
+    "10-20 ms stalls in the plant's publishing and the hub's forwarding, see the issue 4 closing note"))
+def test_realtime_over_the_hub_has_no_missed_deadlines(hub, tmp_path):
+    proc, _ = run_bench(tmp_path, "--interface", "remote", "--channel", hub, "--mode", "realtime",
+                        "--duration", "3.4")
+    line = re.search(r"^plant: \d+ cycles.*$", proc.stdout, re.M).group(0)
+    cycles = int(re.search(r"plant: (\d+) cycles", line).group(1))
+    assert cycles >= 200
+    assert " 0 deadline misses" in line and "late" not in line and "LOST" not in line, line
+
+
+def _wait_cycles(bus, listeners, cycle, timeout=30):
+    """Record frames until a plant frame of ``cycle`` or later passed."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = bus.recv(0.5)
+        if msg is None:
+            continue
+        for listener in listeners:
+            listener.on_message_received(msg)
+        if msg.arbitration_id == 0x110 and int.from_bytes(msg.data[6:8], "little") >= cycle:
+            return
+    raise AssertionError(f"the bench never reached cycle {cycle}")
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
+    log = tmp_path / "killed.log"
+    bus = can.Bus(interface="remote", channel=hub)
+    table = FrameTable()
+    logger = can.Logger(str(log))
+    node = ["--interface", "remote", "--channel", hub, "--mode", mode]
+    tcu = Child("tcu", ["tcu", *node])
+    tcu.wait_for("^tcu: ready", 30)
+    sender = Port(bus, ())
+    sender.send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1, "AtCycle": 31})
+    plant = Child("plant", ["plant", *node, "--duration", "2.0", "--timeout", "1.0"])
+    try:
+        _wait_cycles(bus, (table, logger), 45)   # the shift started at cycle 31: mid-shift now
+        tcu.proc.send_signal(signal.SIGKILL)
+        tcu.proc.wait(10)
+        t_kill = time.monotonic()
+        while plant.proc.poll() is None and time.monotonic() - t_kill < 30:
+            msg = bus.recv(0.1)
+            if msg is not None:
+                table.on_message_received(msg)
+                logger.on_message_received(msg)
+        code = plant.proc.wait(5)
+    finally:
+        logger.stop()
+        plant.stop()
+        tcu.stop()
+        bus.shutdown()
+    decoded = decode_frames(table)
+    last_echo = int(decoded.messages["TcuPressureCmd"]["CycleEcho"].max())
+    output = "\n".join(plant.lines)
+    assert code == 3, output
+    if mode == "lockstep":
+        # the plant cannot advance without commands: it stops at the first unanswered cycle
+        stuck = int(re.search(r"echoing cycle (\d+)", output).group(1))
+        assert stuck - last_echo <= 3, output
+    else:
+        lost = int(re.search(r"TCU lost at cycle (\d+)", output).group(1))
+        assert lost - last_echo <= 3, output
+        assert "plant: 125 cycles" in output   # kept running on the last command to the end
+    # the log written so far is readable and decodes up to the kill
+    assert read_log(log).truth["t"].max() >= 45 * 0.016
+
+
+@pytest.mark.parametrize("bus", [["--interface", "socketcan", "--channel", "nosuch0"],
+                                 ["--interface", "remote", "--channel", "ws://127.0.0.1:9/"],
+                                 ["--interface", "nosuchinterface"]])
+@pytest.mark.parametrize("node", ["plant", "tcu"])
+def test_a_bus_that_does_not_exist_fails_with_one_clear_line(bus, node):
+    proc = subprocess.run(CLI + [node, *bus], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"shiftbench {node}: error: cannot open"), proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_lockstep_timeout_names_the_node_and_the_cycle():
+    bus = can.Bus(interface="virtual", channel="lonely-plant", receive_own_messages=False)
+    try:
+        node = PlantNode(Port(bus, CONSUMES))
+        with pytest.raises(NodeTimeout, match="no TcuPressureCmd for cycle 0"):
+            node.run_lockstep(10, timeout=0.1, startup_timeout=0.3)
+    finally:
+        bus.shutdown()
+
+
+def test_the_tcu_reads_truth_only_in_the_ideal_mode():
+    assert not set(TRUTH_FRAMES) & set(consumed_frames("baseline-a"))
+    assert not set(TRUTH_FRAMES) & set(consumed_frames("sensor"))
+    assert set(TRUTH_FRAMES) <= set(consumed_frames("true"))
+    # truth and control frames on one bus: a non-ideal TCU lets every truth frame pass unread
+    plant_bus, tcu_bus = (can.Bus(interface="virtual", channel="one-bus", receive_own_messages=False)
+                          for _ in range(2))
+    try:
+        plant = PlantNode(Port(plant_bus, CONSUMES))
+        tcu = TcuNode(Port(tcu_bus, consumed_frames("baseline-a")), estimator="baseline-a")
+        plant.start()
+        for _ in range(20):
+            assert tcu.service(0.0) == 1
+            assert plant.poll(0.0)
+            plant.integrate(*plant.command)
+        accepted = set(tcu.port.receiver.accepted)
+        assert accepted == {"PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics"}
+        assert tcu.port.receiver.ignored >= 20 * 4 * 7     # the truth frames it heard
+    finally:
+        plant_bus.shutdown()
+        tcu_bus.shutdown()
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".csv"])
+def test_a_runner_killed_mid_run_leaves_a_readable_log(tmp_path, suffix):
+    """SIGKILL to the writer: the text formats are flushed every second, so the log reads up to there."""
+    log = tmp_path / f"killed{suffix}"
+    proc = subprocess.Popen(CLI + ["simulate", "--duration", "60", "--log", str(log)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while (not log.exists() or log.stat().st_size < 200_000) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    proc.kill()
+    proc.wait(10)
+    decoded = read_log(log)
+    assert decoded.truth is not None and decoded.truth["t"].max() > 0.5
+    assert decoded.rejected == {}
