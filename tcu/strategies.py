@@ -43,6 +43,7 @@ Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories
 """
 from __future__ import annotations
 
+import collections
 import math
 
 from . import trajectories as tj
@@ -54,6 +55,60 @@ STRATEGIES = ("hybrid", "scheme1", "scheme2")
 QUALITIES = ("accel", "torque")
 
 __all__ = ["ShiftStrategy", "make_strategy", "STRATEGIES", "QUALITIES"]
+
+
+class ShaftAngles:
+    """Recent cumulative shaft angles (rad) from the pulse counters, for windowed speeds and slips.
+
+    A pulse-count speed is the mean over one cycle and its quantum is
+    2 pi/(teeth dt) (5.7 rad/s at 69 teeth, 16 ms; 16 rad/s on w_2/R_1), far above the
+    slips the strategies act on.  Angles are exact to one tooth (2 pi/teeth), so a slip
+    angle such as theta_1 - theta_2/R_1 stays constant to within a few quanta while a
+    clutch is locked, and an n-cycle difference gives a speed with an n times finer
+    quantum (lag n/2 cycles).
+    """
+
+    def __init__(self, R_1: float, R_2: float, dt: float, depth: int):
+        self.R_1, self.R_2, self.dt = R_1, R_2, dt
+        self._hist = collections.deque(maxlen=depth + 1)
+
+    def push(self, meas: Measurements):
+        self._hist.append((meas.theta_1, meas.theta_2 / self.R_1, meas.theta_2 / self.R_2))
+
+    def input(self, back: int = 0) -> float:
+        """theta_1, rad, ``back`` cycles ago (the oldest kept when history is short)."""
+        return self._at(back)[0]
+
+    def slip_angles(self, back: int = 0) -> tuple[float, float]:
+        """Off-going theta_1 - theta_2/R_1 and on-coming theta_1 - theta_2/R_2, rad."""
+        a, b, c = self._at(back)
+        return a - b, a - c
+
+    def slips(self, n: int) -> tuple[float, float]:
+        """Mean off-going and on-coming slips (rad/s) over the last n cycles (refer to n/2 cycles ago)."""
+        n = min(n, len(self._hist) - 1)
+        if n < 1:
+            return 0.0, 0.0
+        (p1, p2), (q1, q2) = self.slip_angles(), self.slip_angles(n)
+        return (p1 - q1) / (n * self.dt), (p2 - q2) / (n * self.dt)
+
+    def input_accel(self, n: int) -> float:
+        """dw_1/dt (rad/s^2): second difference of theta_1 over two n-cycle windows (refers to n cycles ago)."""
+        n = min(n, (len(self._hist) - 1) // 2)
+        if n < 1:
+            return 0.0
+        return (self.input() - 2.0 * self.input(n) + self.input(2 * n)) / (n * self.dt) ** 2
+
+    def on_coming_range(self, n: int) -> float:
+        """Spread (rad) of the on-coming slip angle over the last n cycles (inf with less history)."""
+        if len(self._hist) <= n:
+            return math.inf
+        phi = [self.slip_angles(k)[1] for k in range(n + 1)]
+        return max(phi) - min(phi)
+
+    def _at(self, back):
+        h = self._hist
+        return h[max(len(h) - 1 - back, 0)]
 
 
 def sat(x: float) -> float:
@@ -76,7 +131,8 @@ class ShiftStrategy:
         self.mssc = None
         if name == "hybrid" and quality == "torque":
             self.mssc = design(self.dt, [cal.B_1, cal.B_2], [cal.C_1, cal.C_2], [cal.K_s2 * cal.R_d], cal.delta_1)
-        self._prev = None         # previous cycle's measurements
+        self.angles = ShaftAngles(cal.R_1, cal.R_2, self.dt,
+                                  max(2 * cal.accel_window, cal.speed_window, cal.lock_cycles))
         self._P_d1 = cal.P_hold
         self._P_d2 = 0.0
         self._reset_shift()
@@ -101,10 +157,9 @@ class ShiftStrategy:
         self.plan = None
         self.t_control = None     # schemes: start of the on-coming feedback control
         self._off_start = self._off_t = None
+        self._phi1_ref = None     # rad, off-going slip angle at shift start (trigger #3)
         self._fast = False
-        self._lock_count = 0
         self._q_filt = None
-        self._z_prev = None
         self._u = 0.0             # integrated switching correction of the accel-based law, N m
         self._last_desired = None  # (T_sd, w_2d) of the previous cycle for backward differences
         self._w2d = 0.0
@@ -116,9 +171,8 @@ class ShiftStrategy:
         cal, st = self.cal, self.status
         if quality is not None and not math.isfinite(quality):
             quality = None
-        prev = self._prev if self._prev is not None else meas
-        self._dw1 = (meas.w_1 - prev.w_1) / self.dt
-        self._prev = meas
+        self.angles.push(meas)
+        self._dw1 = self.angles.input_accel(cal.accel_window)
         st.trigger_1 = st.trigger_2 = st.trigger_3 = False
         if self._pending:
             self._start(meas, quality)
@@ -141,6 +195,7 @@ class ShiftStrategy:
         cal, st = self.cal, self.status
         self._pending = False
         self.t0 = meas.t
+        self._t1 = meas.t + cal.fill_time   # s, calibrated end of the fill (t1)
         if self.quality_kind == "accel" or self.name != "hybrid":
             a0 = quality if (quality is not None and self.quality_kind == "accel") else None
             self.load = tj.load_from_A_o(cal, 1, meas.T_e, a0) if a0 is not None else self._load_from_speeds(meas)
@@ -152,6 +207,8 @@ class ShiftStrategy:
             self.q0 = T_s0
             self.q_target = tj.quasi_steady_T_s(cal, 2, meas.T_e, self.load)
         self._off_start, self._off_t = self._P_d1, meas.t
+        n = cal.speed_window
+        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
         st.phase = ShiftPhase.FILL
         st.desired = self.q_target
 
@@ -160,13 +217,21 @@ class ShiftStrategy:
         return tj.load_from_A_o(self.cal, 1, meas.T_e, self.cal.R_1 * self._dw1)
 
     # ------------------------------------------------------------------ helpers
-    def _slips(self, meas):
-        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2, rad/s."""
-        return meas.w_1 - meas.w_2 / self.cal.R_1, meas.w_1 - meas.w_2 / self.cal.R_2
+    def _slips(self):
+        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2 (rad/s), means over speed_window cycles."""
+        return self.angles.slips(self.cal.speed_window)
+
+    @property
+    def _slip_time_lag(self):
+        """Age (s) of the windowed slips: half the window."""
+        return 0.5 * self.cal.speed_window * self.dt
+
+    def _desired(self, t, s2, T_e):
+        return self.plan.desired(t, s2, T_e, t - self._slip_time_lag)
 
     def _T_c1(self, meas):
         """Off-going torque estimate from its pressure sensor while it slips (capacity x slip direction)."""
-        s1, _ = self._slips(meas)
+        s1, _ = self._slips()
         if abs(s1) < self.cal.slip_detect:
             return 0.0
         return math.copysign(max(meas.P_c1, 0.0) * self.cal.A_1 * self.cal.mu_1, s1)
@@ -177,22 +242,6 @@ class ShiftStrategy:
         T_in = meas.T_e - cal.J_engine * self._dw1
         T_c2 = max(meas.P_c2, 0.0) * cal.A_2 * cal.mu_2
         return cal.hold_margin * max(T_in - T_c2, 0.0) / (cal.A_1 * cal.mu_1)
-
-    def _quasi_static_quality(self, meas, quality):
-        """The quality indicator without the output-shaft twist acceleration (accel quality only).
-
-        A_o = dw_2/dt = (dw_wf/dt + dz/dt)/R_d with the twist rate z = R_d w_2 - w_wf
-        (eq. 15: dT_s/dt = K_s2 z).  While the on-coming clutch takes over torque,
-        dz/dt/R_d = (d^2 T_s/dt^2)/(K_s2 R_d) reaches -20 rad/s^2, three times the
-        initial - target span, and fires the triggers on the torque onset instead
-        of the torque level.  z comes from the measured speeds; its change over
-        the last cycle is removed.
-        """
-        z = self.cal.R_d * meas.w_2 - meas.w_wf
-        z_prev, self._z_prev = self._z_prev, z
-        if quality is None or self.quality_kind != "accel" or z_prev is None:
-            return quality
-        return quality - (z - z_prev) / (self.cal.R_d * self.dt)
 
     def _filter_quality(self, quality):
         """First-order low-pass of the quality indicator for the triggers.
@@ -222,8 +271,8 @@ class ShiftStrategy:
         return (T_c2 + lead * rate) / (cal.A_2 * cal.mu_2)
 
     def _start_speed_phase(self, meas, delay=0.0):
-        _, s2 = self._slips(meas)
-        self.plan = tj.SpeedPlan(self.cal, meas.t + delay, s2, self.load)
+        _, s2 = self._slips()
+        self.plan = tj.SpeedPlan(self.cal, meas.t + delay - self._slip_time_lag, s2, self.load)
         self.status.phase = ShiftPhase.SPEED
         self._u = 0.0
         self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
@@ -231,9 +280,8 @@ class ShiftStrategy:
         self._w2d = meas.w_2
 
     def _check_lock(self, meas):
-        _, s2 = self._slips(meas)
-        self._lock_count = self._lock_count + 1 if abs(s2) < self.cal.lock_detect else 0
-        if self._lock_count >= self.cal.lock_cycles:
+        """On-coming lock: its slip angle theta_1 - theta_2/R_2 stops changing (spread over lock_cycles)."""
+        if self.angles.on_coming_range(self.cal.lock_cycles) <= self.cal.lock_angle:
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
 
@@ -245,20 +293,17 @@ class ShiftStrategy:
     def _hybrid(self, meas, quality):
         cal, st = self.cal, self.status
         t = meas.t
-        s1, _ = self._slips(meas)
         if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE):
-            t1 = self.t0 + cal.fill_time
-            if t >= t1 and st.phase == ShiftPhase.FILL:
+            if t >= self._t1 and st.phase == ShiftPhase.FILL:
                 st.phase = ShiftPhase.TORQUE
+            t1 = self._t1
             # On-coming: fill pressure, then a ramp from t1 bounded at the lock-up pressure (b)-(d).
             if st.phase == ShiftPhase.FILL:
                 self._P_d2 = cal.P_fill
             else:
                 self._P_d2 = min(cal.P_fill + cal.on_rate * (t - t1), cal.P_lock_bound)
             # Quality-indicator triggers (c), (d): drop as a fraction of initial - target.
-            q = self._quasi_static_quality(meas, quality)
-            if self.quality_kind == "accel":
-                q = self._filter_quality(q)
+            q = self._filter_quality(quality) if self.quality_kind == "accel" else quality
             span = self.q0 - self.q_target
             drop = (self.q0 - q) / span if (q is not None and span != 0.0) else 0.0
             tr1, tr2 = (cal.trigger_1, cal.trigger_2) if self.quality_kind == "accel" else (cal.trigger_1_torque, cal.trigger_2_torque)
@@ -266,17 +311,21 @@ class ShiftStrategy:
                 self._fast = True
                 st.trigger_1 = True
                 self._off_start, self._off_t = self._P_d1, t
+                if st.phase == ShiftPhase.FILL:
+                    # The on-coming carries torque already: it filled early, so its ramp starts now.
+                    st.phase, self._t1 = ShiftPhase.TORQUE, t
             if self._fast and self._off_start > 0.0 and drop >= tr2:
                 st.trigger_2 = True
                 self._off_start = 0.0
-            if self._off_start <= 0.0:
-                self._P_d1 = 0.0
-            else:
-                rate = cal.off_rate_fast if self._fast else cal.off_rate
-                self._P_d1 = max(self._off_ramp(t, rate), self._hold_floor(meas))
+            # Until the off-going slips it never drops below the pressure that keeps it locked
+            # against the measured on-coming torque, even after trigger #2: a quality indicator
+            # that dips at the on-coming torque onset must not release it into a flare.
+            rate = cal.off_rate_fast if self._fast else cal.off_rate
+            ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
+            self._P_d1 = max(ramp, self._hold_floor(meas))
             st.desired = self.q_target
-            # Trigger #3 (e): off-going slip detected.
-            if abs(s1) > cal.slip_detect:
+            # Trigger #3 (e): off-going slip detected as its slip angle leaving the start value.
+            if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
                 st.trigger_3 = True
                 self._P_d1 = 0.0
                 self._start_speed_phase(meas)
@@ -290,8 +339,8 @@ class ShiftStrategy:
     def _speed_accel(self, meas, A_o):
         """Acceleration-based sliding control of the speed phase (§3.2.3, eqs. 26-27 rederived)."""
         cal, st = self.cal, self.status
-        _, s2 = self._slips(meas)
-        d = self.plan.desired(meas.t, s2, meas.T_e)
+        _, s2 = self._slips()
+        d = self._desired(meas.t, s2, meas.T_e)
         S = (A_o if A_o is not None else d.A_od) - d.A_od
         # Switching term of (27), I_2 alpha_3 sat(S/phi_3), integrated: the correction of the
         # equivalent control T_c2d for model error and disturbances.
@@ -305,8 +354,8 @@ class ShiftStrategy:
     def _speed_torque(self, meas, T_s):
         """Torque-based multiple-surface sliding control of the speed phase (§3.2.2, eqs. 22-25)."""
         cal, st, mssc = self.cal, self.status, self.mssc
-        _, s2 = self._slips(meas)
-        d = self.plan.desired(meas.t, s2, meas.T_e)
+        _, s2 = self._slips()
+        d = self._desired(meas.t, s2, meas.T_e)
         T_s = T_s if T_s is not None else d.T_sd
         S1 = T_s - d.T_sd
         last = self._last_desired
@@ -338,7 +387,7 @@ class ShiftStrategy:
                 self._start_speed_phase(meas, cal.scheme_torque_time)
             else:
                 st.phase = ShiftPhase.TORQUE
-        s1, _ = self._slips(meas)
+        s1, _ = self._slips()
         if st.phase == ShiftPhase.TORQUE:
             # Scheme II: ramp the off-going down, on-coming holds zero off-going slip.
             self._P_d1 = max(self._off_ramp(t, cal.scheme2_off_rate), 0.0)
@@ -356,8 +405,8 @@ class ShiftStrategy:
             return
         # Speed control of w_2 (Scheme I from the fill end, Scheme II after the off-going release).
         self._P_d1 = 0.0
-        _, s2 = self._slips(meas)
-        d = self.plan.desired(t, s2, meas.T_e)
+        _, s2 = self._slips()
+        d = self._desired(t, s2, meas.T_e)
         S = meas.w_2 - self._w2d
         A_cmd = d.A_od - cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
         T_c1 = self._T_c1(meas)

@@ -127,11 +127,12 @@ class SpeedPlan:
         s_d = self.s0 - span * slip_shape_integral(x, self.cal.speed_edge)
         return s_d, span / T * slip_rate_shape(x, self.cal.speed_edge)
 
-    def desired(self, t: float, s: float, T_e: float) -> Desired:
-        """Desired trajectory at time t given the measured on-coming slip s and engine torque T_e."""
+    def desired(self, t: float, s: float, T_e: float, t_s: float | None = None) -> Desired:
+        """Desired trajectory at time t given the on-coming slip s measured at time t_s (default t) and T_e."""
         cal = self.cal
         s_d, rho_d = self.slip(t)
-        rho = rho_d + cal.slip_gain * (s - s_d)
+        s_ref = s_d if t_s is None else self.slip(t_s)[0]
+        rho = rho_d + cal.slip_gain * (s - s_ref)
         A_end = quasi_steady_A_o(cal, 2, T_e, self.load)
         G_A = (cal.J_engine / cal.R_2) / effective_inertia(cal, 2)
         A_od = A_end + G_A * rho
