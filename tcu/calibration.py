@@ -75,6 +75,7 @@ class Calibration:
     lock_angle: float = param(0.3, "rad", "positive", "on-coming lock: largest spread of theta_1 - theta_2/R_2 over lock_cycles")
     lock_cycles: int = param(4, "cycles", "positive", "cycles over which the on-coming slip angle must stand still")
     speed_window: int = param(4, "cycles", "positive", "window of the slip speeds taken from shaft angles")
+    output_window: int = param(8, "cycles", "positive", "Schemes I/II: window of the output speed w_2 from its shaft angle")
     accel_window: int = param(6, "cycles", "positive", "window of the input acceleration from shaft angles (second difference)")
 
     # --- desired speed-phase trajectory (Figs. 3.2, 3.3)

@@ -73,7 +73,7 @@ class ShaftAngles:
         self._hist = collections.deque(maxlen=depth + 1)
 
     def push(self, meas: Measurements):
-        self._hist.append((meas.theta_1, meas.theta_2 / self.R_1, meas.theta_2 / self.R_2))
+        self._hist.append((meas.theta_1, meas.theta_2 / self.R_1, meas.theta_2 / self.R_2, meas.theta_2))
 
     def input(self, back: int = 0) -> float:
         """theta_1, rad, ``back`` cycles ago (the oldest kept when history is short)."""
@@ -81,7 +81,7 @@ class ShaftAngles:
 
     def slip_angles(self, back: int = 0) -> tuple[float, float]:
         """Off-going theta_1 - theta_2/R_1 and on-coming theta_1 - theta_2/R_2, rad."""
-        a, b, c = self._at(back)
+        a, b, c, _ = self._at(back)
         return a - b, a - c
 
     def slips(self, n: int) -> tuple[float, float]:
@@ -91,6 +91,11 @@ class ShaftAngles:
             return 0.0, 0.0
         (p1, p2), (q1, q2) = self.slip_angles(), self.slip_angles(n)
         return (p1 - q1) / (n * self.dt), (p2 - q2) / (n * self.dt)
+
+    def output_speed(self, n: int) -> float:
+        """Mean w_2 (rad/s) over the last n cycles (refers to n/2 cycles ago)."""
+        n = min(n, len(self._hist) - 1)
+        return (self._at(0)[3] - self._at(n)[3]) / (n * self.dt) if n >= 1 else 0.0
 
     def input_accel(self, n: int) -> float:
         """dw_1/dt (rad/s^2): second difference of theta_1 over two n-cycle windows (refers to n cycles ago)."""
@@ -132,7 +137,7 @@ class ShiftStrategy:
         if name == "hybrid" and quality == "torque":
             self.mssc = design(self.dt, [cal.B_1, cal.B_2], [cal.C_1, cal.C_2], [cal.K_s2 * cal.R_d], cal.delta_1)
         self.angles = ShaftAngles(cal.R_1, cal.R_2, self.dt,
-                                  max(2 * cal.accel_window, cal.speed_window, cal.lock_cycles))
+                                  max(2 * cal.accel_window, cal.speed_window, cal.lock_cycles, cal.output_window))
         self._P_d1 = cal.P_hold
         self._P_d2 = 0.0
         self._reset_shift()
@@ -152,7 +157,7 @@ class ShiftStrategy:
 
     def _reset_shift(self):
         self._pending = False
-        self.t0 = None
+        self.t0 = self._t1 = None
         self.q0 = self.q_target = self.load = None
         self.plan = None
         self.t_control = None     # schemes: start of the on-coming feedback control
@@ -161,7 +166,7 @@ class ShiftStrategy:
         self._fast = False
         self._q_filt = None
         self._u = 0.0             # integrated switching correction of the accel-based law, N m
-        self._last_desired = None  # (T_sd, w_2d) of the previous cycle for backward differences
+        self._last_desired = None  # (T_sd, v, T_s) of the previous cycle for backward differences
         self._w2d = 0.0
         self._Tc2_prev = None
 
@@ -277,7 +282,7 @@ class ShiftStrategy:
         self._u = 0.0
         self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
         self._last_desired = None
-        self._w2d = meas.w_2
+        self._w2d = self.angles.output_speed(self.cal.output_window)
 
     def _check_lock(self, meas):
         """On-coming lock: its slip angle theta_1 - theta_2/R_2 stops changing (spread over lock_cycles)."""
@@ -361,15 +366,21 @@ class ShiftStrategy:
         last = self._last_desired
         dT_sd = 0.0 if last is None else (d.T_sd - last[0]) / self.dt
         k1, k2 = mssc.k
-        w2d = (dT_sd - k1 * sat(S1 / mssc.delta[0]) + cal.K_s2 * meas.w_wf) / (cal.K_s2 * cal.R_d)
-        dw2d = 0.0 if last is None else (w2d - last[1]) / self.dt
-        self._last_desired = (d.T_sd, w2d)
-        S2 = meas.w_2 - w2d
+        # w_2d = v + w_wf/R_d (23) with the desired twist-rate part v; S_2 = w_2 - w_2d = z/R_d - v
+        # takes the twist rate z = R_d w_2 - w_wf from the torque sensor (15), whose cycle change
+        # resolves z to 1e-3 rad/s where pulse-count speeds have 2 rad/s quanta on w_wf/R_d.
+        v = (dT_sd - k1 * sat(S1 / mssc.delta[0])) / (cal.K_s2 * cal.R_d)
+        dv = 0.0 if last is None else (v - last[1]) / self.dt
+        self._last_desired = (d.T_sd, v, T_s)
+        z = 0.0 if last is None else (T_s - last[2]) / (cal.K_s2 * self.dt)
+        S2 = z / cal.R_d - v
+        # dw_2d = dv/dt + (dw_wf/dt)/R_d; the wheel follows the output shaft, dw_wf/dt/R_d ~ A_od.
+        dw2d = dv + d.A_od
         T_c1 = self._T_c1(meas)
-        T_fd = cal.C_t * (cal.R_d * w2d - meas.w_wf)
+        T_fd = cal.C_t * cal.R_d * v
         T_c2 = cal.R_2 * (cal.R_d * (d.T_sd + T_fd) + cal.I_2 * (dw2d - k2 * sat(S2 / mssc.delta[1])) - T_c1 / cal.R_1)
         self._P_d2 = self._command_torque(T_c2, 0.0)
-        st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, w2d, S1, S2
+        st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, v + meas.w_wf / cal.R_d, S1, S2
 
     # ------------------------------------------------------------------ schemes
     def _scheme(self, meas):
@@ -407,7 +418,9 @@ class ShiftStrategy:
         self._P_d1 = 0.0
         _, s2 = self._slips()
         d = self._desired(t, s2, meas.T_e)
-        S = meas.w_2 - self._w2d
+        # The windowed w_2 is the mean over output_window cycles: compare it with w_2d as long ago.
+        lag = 0.5 * cal.output_window * self.dt
+        S = self.angles.output_speed(cal.output_window) - (self._w2d - lag * d.A_od)
         A_cmd = d.A_od - cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
         T_c1 = self._T_c1(meas)
         T_c2 = cal.R_2 * (cal.J_vehicle * A_cmd + cal.R_d * cal.h_f * self.load - T_c1 / cal.R_1)
