@@ -421,10 +421,12 @@ class ShiftStrategy:
         # The windowed w_2 is the mean over output_window cycles: compare it with w_2d as long ago.
         lag = 0.5 * cal.output_window * self.dt
         S = self.angles.output_speed(cal.output_window) - (self._w2d - lag * d.A_od)
-        A_cmd = d.A_od - cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
         T_c1 = self._T_c1(meas)
-        T_c2 = cal.R_2 * (cal.J_vehicle * A_cmd + cal.R_d * cal.h_f * self.load - T_c1 / cal.R_1)
-        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        T_ff = cal.R_2 * (cal.J_vehicle * d.A_od + cal.R_d * cal.h_f * self.load - T_c1 / cal.R_1)
+        T_c2 = T_ff - cal.R_2 * cal.J_vehicle * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
+        # Actuator lead on the trajectory part only: differentiating the feedback would amplify
+        # the output-speed quantum into the command.
+        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_ff))
         st.desired, st.w_2d, st.S_1 = d.A_od, self._w2d, S
         self._w2d += self.dt * d.A_od
 
