@@ -79,7 +79,7 @@ class Calibration:
     accel_window: int = param(6, "cycles", "positive", "window of the input acceleration from shaft angles (second difference)")
 
     # --- desired speed-phase trajectory (Figs. 3.2, 3.3)
-    speed_time: float = param(0.7, "s", "positive", "desired speed-phase time (sets the inertia torque)")
+    speed_time: float = param(0.75, "s", "positive", "desired speed-phase time (sets the inertia torque)")
     speed_edge: float = param(0.25, "fraction", "fraction", "fraction of speed_time spent raising and lowering the slip rate")
     slip_gain: float = param(4.0, "1/s", "nonnegative", "correction of the desired trajectory by the on-coming slip error")
 

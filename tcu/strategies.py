@@ -11,6 +11,14 @@ Signs: in first gear ``w_2 = R_1 w_1`` with ``R_1 < R_2``, so the on-coming slip
 decelerates ``w_1``; the off-going slip ``w_1 - w_2/R_1`` turns negative when the
 speed phase starts and positive on an engine flare.
 
+Sensing (what the TCU node gives over CAN): speeds are 69-tooth pulse counts per
+16 ms cycle (quantum 5.7 rad/s, 16 rad/s on ``w_2/R_1``), far coarser than the slips
+the rules act on, so slips, the input acceleration and Schemes I/II's output speed
+come from the cumulative shaft angles (:class:`ShaftAngles`): trigger #3 is the
+off-going slip angle ``theta_1 - theta_2/R_1`` leaving its value at shift start by
+``slip_angle``; the on-coming lock is its slip angle ``theta_1 - theta_2/R_2`` standing
+still over ``lock_cycles``; windowed slips feed the speed-phase plan at their own age.
+
 Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories`):
 
 * acceleration-based hybrid (§3.2.3, eqs. 26-27): with C1 released, eq. (11) gives
@@ -255,7 +263,10 @@ class ShiftStrategy:
         torque onset the driveline twist accelerates and A_o dips far below its
         quasi-static value for about 0.1 s (more than the whole initial - target
         span), which would fire trigger #2 at once; the filter keeps that onset
-        visible for trigger #1 but not as a completed torque transfer.
+        visible for trigger #1 but not as a completed torque transfer.  (The twist
+        rate cannot be removed from pulse counts: the twist is under two teeth of
+        the wheel ring.)  Trigger #2 releases the off-going only down to the hold
+        floor, so an early trigger #2 cannot cause a flare.
         """
         if quality is None:
             return self._q_filt

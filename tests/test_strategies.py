@@ -85,8 +85,8 @@ def test_ideal_fill_overshoot_ratios_agree_within_0_15(table):
     assert max(overs) - min(overs) <= 0.15, overs
 
 
-@pytest.mark.xfail(strict=True, reason="dip ratios over CAN: hybrid 0.93, Scheme I 0.81, Scheme II 1.04 "
-                   "(spread 0.23 > 0.15): Scheme I releases the off-going at the calibrated fill end "
+@pytest.mark.xfail(strict=True, reason="dip ratios over CAN: hybrid 0.93, Scheme I 0.81, Scheme II 1.02 "
+                   "(spread 0.21 > 0.15): Scheme I releases the off-going at the calibrated fill end "
                    "without a torque phase, Scheme II holds it until the on-coming carries the torque")
 def test_ideal_fill_dip_ratios_agree_within_0_15(table):
     dips = [table[(s, 0.0)]["torque_phase_dip_ratio"] for s in STRATS]
