@@ -168,7 +168,6 @@ class ShiftStrategy:
         self.t0 = self._t1 = None
         self.q0 = self.q_target = self.load = None
         self.plan = None
-        self.t_control = None     # schemes: start of the on-coming feedback control
         self._off_start = self._off_t = None
         self._phi1_ref = None     # rad, off-going slip angle at shift start (trigger #3)
         self._fast = False
