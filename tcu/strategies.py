@@ -11,6 +11,14 @@ Signs: in first gear ``w_2 = R_1 w_1`` with ``R_1 < R_2``, so the on-coming slip
 decelerates ``w_1``; the off-going slip ``w_1 - w_2/R_1`` turns negative when the
 speed phase starts and positive on an engine flare.
 
+Sensing (what the TCU node gives over CAN): speeds are 69-tooth pulse counts per
+16 ms cycle (quantum 5.7 rad/s, 16 rad/s on ``w_2/R_1``), far coarser than the slips
+the rules act on, so slips, the input acceleration and Schemes I/II's output speed
+come from the cumulative shaft angles (:class:`ShaftAngles`): trigger #3 is the
+off-going slip angle ``theta_1 - theta_2/R_1`` leaving its value at shift start by
+``slip_angle``; the on-coming lock is its slip angle ``theta_1 - theta_2/R_2`` standing
+still over ``lock_cycles``; windowed slips feed the speed-phase plan at their own age.
+
 Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories`):
 
 * acceleration-based hybrid (§3.2.3, eqs. 26-27): with C1 released, eq. (11) gives
@@ -43,6 +51,7 @@ Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories
 """
 from __future__ import annotations
 
+import collections
 import math
 
 from . import trajectories as tj
@@ -54,6 +63,65 @@ STRATEGIES = ("hybrid", "scheme1", "scheme2")
 QUALITIES = ("accel", "torque")
 
 __all__ = ["ShiftStrategy", "make_strategy", "STRATEGIES", "QUALITIES"]
+
+
+class ShaftAngles:
+    """Recent cumulative shaft angles (rad) from the pulse counters, for windowed speeds and slips.
+
+    A pulse-count speed is the mean over one cycle and its quantum is
+    2 pi/(teeth dt) (5.7 rad/s at 69 teeth, 16 ms; 16 rad/s on w_2/R_1), far above the
+    slips the strategies act on.  Angles are exact to one tooth (2 pi/teeth), so a slip
+    angle such as theta_1 - theta_2/R_1 stays constant to within a few quanta while a
+    clutch is locked, and an n-cycle difference gives a speed with an n times finer
+    quantum (lag n/2 cycles).
+    """
+
+    def __init__(self, R_1: float, R_2: float, dt: float, depth: int):
+        self.R_1, self.R_2, self.dt = R_1, R_2, dt
+        self._hist = collections.deque(maxlen=depth + 1)
+
+    def push(self, meas: Measurements):
+        self._hist.append((meas.theta_1, meas.theta_2 / self.R_1, meas.theta_2 / self.R_2, meas.theta_2))
+
+    def input(self, back: int = 0) -> float:
+        """theta_1, rad, ``back`` cycles ago (the oldest kept when history is short)."""
+        return self._at(back)[0]
+
+    def slip_angles(self, back: int = 0) -> tuple[float, float]:
+        """Off-going theta_1 - theta_2/R_1 and on-coming theta_1 - theta_2/R_2, rad."""
+        a, b, c, _ = self._at(back)
+        return a - b, a - c
+
+    def slips(self, n: int) -> tuple[float, float]:
+        """Mean off-going and on-coming slips (rad/s) over the last n cycles (refer to n/2 cycles ago)."""
+        n = min(n, len(self._hist) - 1)
+        if n < 1:
+            return 0.0, 0.0
+        (p1, p2), (q1, q2) = self.slip_angles(), self.slip_angles(n)
+        return (p1 - q1) / (n * self.dt), (p2 - q2) / (n * self.dt)
+
+    def output_speed(self, n: int) -> float:
+        """Mean w_2 (rad/s) over the last n cycles (refers to n/2 cycles ago)."""
+        n = min(n, len(self._hist) - 1)
+        return (self._at(0)[3] - self._at(n)[3]) / (n * self.dt) if n >= 1 else 0.0
+
+    def input_accel(self, n: int) -> float:
+        """dw_1/dt (rad/s^2): second difference of theta_1 over two n-cycle windows (refers to n cycles ago)."""
+        n = min(n, (len(self._hist) - 1) // 2)
+        if n < 1:
+            return 0.0
+        return (self.input() - 2.0 * self.input(n) + self.input(2 * n)) / (n * self.dt) ** 2
+
+    def on_coming_range(self, n: int) -> float:
+        """Spread (rad) of the on-coming slip angle over the last n cycles (inf with less history)."""
+        if len(self._hist) <= n:
+            return math.inf
+        phi = [self.slip_angles(k)[1] for k in range(n + 1)]
+        return max(phi) - min(phi)
+
+    def _at(self, back):
+        h = self._hist
+        return h[max(len(h) - 1 - back, 0)]
 
 
 def sat(x: float) -> float:
@@ -76,7 +144,8 @@ class ShiftStrategy:
         self.mssc = None
         if name == "hybrid" and quality == "torque":
             self.mssc = design(self.dt, [cal.B_1, cal.B_2], [cal.C_1, cal.C_2], [cal.K_s2 * cal.R_d], cal.delta_1)
-        self._prev = None         # previous cycle's measurements
+        self.angles = ShaftAngles(cal.R_1, cal.R_2, self.dt,
+                                  max(2 * cal.accel_window, cal.speed_window, cal.lock_cycles, cal.output_window))
         self._P_d1 = cal.P_hold
         self._P_d2 = 0.0
         self._reset_shift()
@@ -96,17 +165,15 @@ class ShiftStrategy:
 
     def _reset_shift(self):
         self._pending = False
-        self.t0 = None
+        self.t0 = self._t1 = None
         self.q0 = self.q_target = self.load = None
         self.plan = None
-        self.t_control = None     # schemes: start of the on-coming feedback control
         self._off_start = self._off_t = None
+        self._phi1_ref = None     # rad, off-going slip angle at shift start (trigger #3)
         self._fast = False
-        self._lock_count = 0
         self._q_filt = None
-        self._z_prev = None
         self._u = 0.0             # integrated switching correction of the accel-based law, N m
-        self._last_desired = None  # (T_sd, w_2d) of the previous cycle for backward differences
+        self._last_desired = None  # (T_sd, v, T_s) of the previous cycle for backward differences
         self._w2d = 0.0
         self._Tc2_prev = None
 
@@ -116,9 +183,8 @@ class ShiftStrategy:
         cal, st = self.cal, self.status
         if quality is not None and not math.isfinite(quality):
             quality = None
-        prev = self._prev if self._prev is not None else meas
-        self._dw1 = (meas.w_1 - prev.w_1) / self.dt
-        self._prev = meas
+        self.angles.push(meas)
+        self._dw1 = self.angles.input_accel(cal.accel_window)
         st.trigger_1 = st.trigger_2 = st.trigger_3 = False
         if self._pending:
             self._start(meas, quality)
@@ -141,6 +207,7 @@ class ShiftStrategy:
         cal, st = self.cal, self.status
         self._pending = False
         self.t0 = meas.t
+        self._t1 = meas.t + cal.fill_time   # s, calibrated end of the fill (t1)
         if self.quality_kind == "accel" or self.name != "hybrid":
             a0 = quality if (quality is not None and self.quality_kind == "accel") else None
             self.load = tj.load_from_A_o(cal, 1, meas.T_e, a0) if a0 is not None else self._load_from_speeds(meas)
@@ -152,6 +219,8 @@ class ShiftStrategy:
             self.q0 = T_s0
             self.q_target = tj.quasi_steady_T_s(cal, 2, meas.T_e, self.load)
         self._off_start, self._off_t = self._P_d1, meas.t
+        n = cal.speed_window
+        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
         st.phase = ShiftPhase.FILL
         st.desired = self.q_target
 
@@ -160,13 +229,21 @@ class ShiftStrategy:
         return tj.load_from_A_o(self.cal, 1, meas.T_e, self.cal.R_1 * self._dw1)
 
     # ------------------------------------------------------------------ helpers
-    def _slips(self, meas):
-        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2, rad/s."""
-        return meas.w_1 - meas.w_2 / self.cal.R_1, meas.w_1 - meas.w_2 / self.cal.R_2
+    def _slips(self):
+        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2 (rad/s), means over speed_window cycles."""
+        return self.angles.slips(self.cal.speed_window)
+
+    @property
+    def _slip_time_lag(self):
+        """Age (s) of the windowed slips: half the window."""
+        return 0.5 * self.cal.speed_window * self.dt
+
+    def _desired(self, t, s2, T_e):
+        return self.plan.desired(t, s2, T_e, t - self._slip_time_lag)
 
     def _T_c1(self, meas):
         """Off-going torque estimate from its pressure sensor while it slips (capacity x slip direction)."""
-        s1, _ = self._slips(meas)
+        s1, _ = self._slips()
         if abs(s1) < self.cal.slip_detect:
             return 0.0
         return math.copysign(max(meas.P_c1, 0.0) * self.cal.A_1 * self.cal.mu_1, s1)
@@ -178,22 +255,6 @@ class ShiftStrategy:
         T_c2 = max(meas.P_c2, 0.0) * cal.A_2 * cal.mu_2
         return cal.hold_margin * max(T_in - T_c2, 0.0) / (cal.A_1 * cal.mu_1)
 
-    def _quasi_static_quality(self, meas, quality):
-        """The quality indicator without the output-shaft twist acceleration (accel quality only).
-
-        A_o = dw_2/dt = (dw_wf/dt + dz/dt)/R_d with the twist rate z = R_d w_2 - w_wf
-        (eq. 15: dT_s/dt = K_s2 z).  While the on-coming clutch takes over torque,
-        dz/dt/R_d = (d^2 T_s/dt^2)/(K_s2 R_d) reaches -20 rad/s^2, three times the
-        initial - target span, and fires the triggers on the torque onset instead
-        of the torque level.  z comes from the measured speeds; its change over
-        the last cycle is removed.
-        """
-        z = self.cal.R_d * meas.w_2 - meas.w_wf
-        z_prev, self._z_prev = self._z_prev, z
-        if quality is None or self.quality_kind != "accel" or z_prev is None:
-            return quality
-        return quality - (z - z_prev) / (self.cal.R_d * self.dt)
-
     def _filter_quality(self, quality):
         """First-order low-pass of the quality indicator for the triggers.
 
@@ -201,7 +262,10 @@ class ShiftStrategy:
         torque onset the driveline twist accelerates and A_o dips far below its
         quasi-static value for about 0.1 s (more than the whole initial - target
         span), which would fire trigger #2 at once; the filter keeps that onset
-        visible for trigger #1 but not as a completed torque transfer.
+        visible for trigger #1 but not as a completed torque transfer.  (The twist
+        rate cannot be removed from pulse counts: the twist is under two teeth of
+        the wheel ring.)  Trigger #2 releases the off-going only down to the hold
+        floor, so an early trigger #2 cannot cause a flare.
         """
         if quality is None:
             return self._q_filt
@@ -222,18 +286,17 @@ class ShiftStrategy:
         return (T_c2 + lead * rate) / (cal.A_2 * cal.mu_2)
 
     def _start_speed_phase(self, meas, delay=0.0):
-        _, s2 = self._slips(meas)
-        self.plan = tj.SpeedPlan(self.cal, meas.t + delay, s2, self.load)
+        _, s2 = self._slips()
+        self.plan = tj.SpeedPlan(self.cal, meas.t + delay - self._slip_time_lag, s2, self.load)
         self.status.phase = ShiftPhase.SPEED
         self._u = 0.0
         self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
         self._last_desired = None
-        self._w2d = meas.w_2
+        self._w2d = self.angles.output_speed(self.cal.output_window)
 
     def _check_lock(self, meas):
-        _, s2 = self._slips(meas)
-        self._lock_count = self._lock_count + 1 if abs(s2) < self.cal.lock_detect else 0
-        if self._lock_count >= self.cal.lock_cycles:
+        """On-coming lock: its slip angle theta_1 - theta_2/R_2 stops changing (spread over lock_cycles)."""
+        if self.angles.on_coming_range(self.cal.lock_cycles) <= self.cal.lock_angle:
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
 
@@ -245,20 +308,17 @@ class ShiftStrategy:
     def _hybrid(self, meas, quality):
         cal, st = self.cal, self.status
         t = meas.t
-        s1, _ = self._slips(meas)
         if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE):
-            t1 = self.t0 + cal.fill_time
-            if t >= t1 and st.phase == ShiftPhase.FILL:
+            if t >= self._t1 and st.phase == ShiftPhase.FILL:
                 st.phase = ShiftPhase.TORQUE
+            t1 = self._t1
             # On-coming: fill pressure, then a ramp from t1 bounded at the lock-up pressure (b)-(d).
             if st.phase == ShiftPhase.FILL:
                 self._P_d2 = cal.P_fill
             else:
                 self._P_d2 = min(cal.P_fill + cal.on_rate * (t - t1), cal.P_lock_bound)
             # Quality-indicator triggers (c), (d): drop as a fraction of initial - target.
-            q = self._quasi_static_quality(meas, quality)
-            if self.quality_kind == "accel":
-                q = self._filter_quality(q)
+            q = self._filter_quality(quality) if self.quality_kind == "accel" else quality
             span = self.q0 - self.q_target
             drop = (self.q0 - q) / span if (q is not None and span != 0.0) else 0.0
             tr1, tr2 = (cal.trigger_1, cal.trigger_2) if self.quality_kind == "accel" else (cal.trigger_1_torque, cal.trigger_2_torque)
@@ -266,17 +326,21 @@ class ShiftStrategy:
                 self._fast = True
                 st.trigger_1 = True
                 self._off_start, self._off_t = self._P_d1, t
+                if st.phase == ShiftPhase.FILL:
+                    # The on-coming carries torque already: it filled early, so its ramp starts now.
+                    st.phase, self._t1 = ShiftPhase.TORQUE, t
             if self._fast and self._off_start > 0.0 and drop >= tr2:
                 st.trigger_2 = True
                 self._off_start = 0.0
-            if self._off_start <= 0.0:
-                self._P_d1 = 0.0
-            else:
-                rate = cal.off_rate_fast if self._fast else cal.off_rate
-                self._P_d1 = max(self._off_ramp(t, rate), self._hold_floor(meas))
+            # Until the off-going slips it never drops below the pressure that keeps it locked
+            # against the measured on-coming torque, even after trigger #2: a quality indicator
+            # that dips at the on-coming torque onset must not release it into a flare.
+            rate = cal.off_rate_fast if self._fast else cal.off_rate
+            ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
+            self._P_d1 = max(ramp, self._hold_floor(meas))
             st.desired = self.q_target
-            # Trigger #3 (e): off-going slip detected.
-            if abs(s1) > cal.slip_detect:
+            # Trigger #3 (e): off-going slip detected as its slip angle leaving the start value.
+            if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
                 st.trigger_3 = True
                 self._P_d1 = 0.0
                 self._start_speed_phase(meas)
@@ -290,8 +354,8 @@ class ShiftStrategy:
     def _speed_accel(self, meas, A_o):
         """Acceleration-based sliding control of the speed phase (§3.2.3, eqs. 26-27 rederived)."""
         cal, st = self.cal, self.status
-        _, s2 = self._slips(meas)
-        d = self.plan.desired(meas.t, s2, meas.T_e)
+        _, s2 = self._slips()
+        d = self._desired(meas.t, s2, meas.T_e)
         S = (A_o if A_o is not None else d.A_od) - d.A_od
         # Switching term of (27), I_2 alpha_3 sat(S/phi_3), integrated: the correction of the
         # equivalent control T_c2d for model error and disturbances.
@@ -305,22 +369,28 @@ class ShiftStrategy:
     def _speed_torque(self, meas, T_s):
         """Torque-based multiple-surface sliding control of the speed phase (§3.2.2, eqs. 22-25)."""
         cal, st, mssc = self.cal, self.status, self.mssc
-        _, s2 = self._slips(meas)
-        d = self.plan.desired(meas.t, s2, meas.T_e)
+        _, s2 = self._slips()
+        d = self._desired(meas.t, s2, meas.T_e)
         T_s = T_s if T_s is not None else d.T_sd
         S1 = T_s - d.T_sd
         last = self._last_desired
         dT_sd = 0.0 if last is None else (d.T_sd - last[0]) / self.dt
         k1, k2 = mssc.k
-        w2d = (dT_sd - k1 * sat(S1 / mssc.delta[0]) + cal.K_s2 * meas.w_wf) / (cal.K_s2 * cal.R_d)
-        dw2d = 0.0 if last is None else (w2d - last[1]) / self.dt
-        self._last_desired = (d.T_sd, w2d)
-        S2 = meas.w_2 - w2d
+        # w_2d = v + w_wf/R_d (23) with the desired twist-rate part v; S_2 = w_2 - w_2d = z/R_d - v
+        # takes the twist rate z = R_d w_2 - w_wf from the torque sensor (15), whose cycle change
+        # resolves z to 1e-3 rad/s where pulse-count speeds have 2 rad/s quanta on w_wf/R_d.
+        v = (dT_sd - k1 * sat(S1 / mssc.delta[0])) / (cal.K_s2 * cal.R_d)
+        dv = 0.0 if last is None else (v - last[1]) / self.dt
+        self._last_desired = (d.T_sd, v, T_s)
+        z = 0.0 if last is None else (T_s - last[2]) / (cal.K_s2 * self.dt)
+        S2 = z / cal.R_d - v
+        # dw_2d = dv/dt + (dw_wf/dt)/R_d; the wheel follows the output shaft, dw_wf/dt/R_d ~ A_od.
+        dw2d = dv + d.A_od
         T_c1 = self._T_c1(meas)
-        T_fd = cal.C_t * (cal.R_d * w2d - meas.w_wf)
+        T_fd = cal.C_t * cal.R_d * v
         T_c2 = cal.R_2 * (cal.R_d * (d.T_sd + T_fd) + cal.I_2 * (dw2d - k2 * sat(S2 / mssc.delta[1])) - T_c1 / cal.R_1)
         self._P_d2 = self._command_torque(T_c2, 0.0)
-        st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, w2d, S1, S2
+        st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, v + meas.w_wf / cal.R_d, S1, S2
 
     # ------------------------------------------------------------------ schemes
     def _scheme(self, meas):
@@ -338,7 +408,7 @@ class ShiftStrategy:
                 self._start_speed_phase(meas, cal.scheme_torque_time)
             else:
                 st.phase = ShiftPhase.TORQUE
-        s1, _ = self._slips(meas)
+        s1, _ = self._slips()
         if st.phase == ShiftPhase.TORQUE:
             # Scheme II: ramp the off-going down, on-coming holds zero off-going slip.
             self._P_d1 = max(self._off_ramp(t, cal.scheme2_off_rate), 0.0)
@@ -356,13 +426,17 @@ class ShiftStrategy:
             return
         # Speed control of w_2 (Scheme I from the fill end, Scheme II after the off-going release).
         self._P_d1 = 0.0
-        _, s2 = self._slips(meas)
-        d = self.plan.desired(t, s2, meas.T_e)
-        S = meas.w_2 - self._w2d
-        A_cmd = d.A_od - cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
+        _, s2 = self._slips()
+        d = self._desired(t, s2, meas.T_e)
+        # The windowed w_2 is the mean over output_window cycles: compare it with w_2d as long ago.
+        lag = 0.5 * cal.output_window * self.dt
+        S = self.angles.output_speed(cal.output_window) - (self._w2d - lag * d.A_od)
         T_c1 = self._T_c1(meas)
-        T_c2 = cal.R_2 * (cal.J_vehicle * A_cmd + cal.R_d * cal.h_f * self.load - T_c1 / cal.R_1)
-        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        T_ff = cal.R_2 * (cal.J_vehicle * d.A_od + cal.R_d * cal.h_f * self.load - T_c1 / cal.R_1)
+        T_c2 = T_ff - cal.R_2 * cal.J_vehicle * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
+        # Actuator lead on the trajectory part only: differentiating the feedback would amplify
+        # the output-speed quantum into the command.
+        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_ff))
         st.desired, st.w_2d, st.S_1 = d.A_od, self._w2d, S
         self._w2d += self.dt * d.A_od
 
