@@ -11,13 +11,20 @@ package loads it once and gives the nodes typed helpers for it:
 * :func:`counter_delta`, :class:`Unwrapper`, :func:`unwrap` -- wrapping counters;
 * :func:`bus_load`, :func:`frame_bits` -- worst-case bus load.
 """
+from importlib import resources as _resources
+
 from .busload import LOAD_LIMIT, bus_load, frame_bits, message_loads
 from .codec import Frame, Receiver, RejectReason, Sender
 from .contract import Contract, ContractError, FaultFlag, MessageSpec, QualityKind, contract
 from .counters import Unwrapper, counter_delta, unwrap
 from .e2e import E2EStatus, P01Checker
 
+#: The installed ``shiftbench.dbc`` (for external tools: ``cantools monitor "$(python -c
+#: 'import shiftbench.dbc as d; print(d.DBC_PATH)')"``).
+DBC_PATH = _resources.files(__name__) / "shiftbench.dbc"
+
 __all__ = [
+    "DBC_PATH",
     "contract", "Contract", "ContractError", "MessageSpec", "FaultFlag", "QualityKind",
     "Sender", "Receiver", "Frame", "RejectReason", "E2EStatus", "P01Checker",
     "counter_delta", "Unwrapper", "unwrap",

@@ -15,7 +15,6 @@ import numpy as np
 
 from .codec import Receiver, Sender
 from .contract import contract
-from .vector import Layout
 
 __all__ = ["Port", "percentiles_ms"]
 
@@ -33,7 +32,6 @@ class Port:
         self.receiver = Receiver(consumes, self.contract, deadline_cycles=deadline_cycles)
         self.sent = 0
         self.received = 0
-        self._layouts = {}
 
     def _transmit(self, bus, msg):
         bus.send(msg)
@@ -47,17 +45,22 @@ class Port:
         """Encode and send one frame of the contract."""
         self._transmit(self.bus, self.sender.encode(name, signals))
 
-    def send_columns(self, name: str, columns: dict, n: int):
-        """Send ``n`` frames of an unprotected message from physical columns (vectorised)."""
-        layout = self._layouts.get(name)
-        if layout is None:
-            layout = self._layouts[name] = Layout(self.contract.spec(name).message)
-        spec = self.contract.spec(name)
-        frames = layout.pack(columns, n)
-        bus = self.truth_bus if spec.group == "Truth" else self.bus
-        for row in frames:
-            self._transmit(bus, can.Message(arbitration_id=spec.frame_id, data=row.tobytes(),
-                                            is_extended_id=False, dlc=spec.length))
+    def send_group(self, packer, columns: dict, n: int):
+        """Send ``n`` frames of each message of a :class:`GroupPacker` (truth frames go to the truth bus).
+
+        As :meth:`Sender.encode`: wrap-around counters are taken modulo their width, other
+        values saturate to their signal's range.
+        """
+        wrapped = dict(columns)
+        for message in packer.messages:
+            for name, bits in self.contract.by_name[message.name].wrap_bits.items():
+                wrapped[name] = np.asarray(columns[name]).astype(np.int64) % (1 << bits)
+        for message, frames in zip(packer.messages, packer.pack(wrapped, n)):
+            spec = self.contract.by_name[message.name]
+            bus = self.truth_bus if spec.group == "Truth" else self.bus
+            for row in frames:
+                self._transmit(bus, can.Message(arbitration_id=spec.frame_id, data=row.tobytes(),
+                                                is_extended_id=False, dlc=spec.length))
 
     def recv(self, timeout: float | None, bus: can.BusABC | None = None):
         """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Layout"]
+__all__ = ["Layout", "GroupPacker"]
 
 
 class Layout:
@@ -76,3 +76,49 @@ class Layout:
                 if s.multiplexer_ids:
                     out[s.name] = np.where(np.isin(mux, s.multiplexer_ids), out[s.name], np.nan)
         return out
+
+
+class GroupPacker:
+    """Packs several little-endian, non-multiplexed messages from one set of columns in a single pass.
+
+    The truth frames of a plant cycle (seven 4 ms messages, eight energies) are
+    all cut from the same truth rows; doing the arithmetic for every signal of
+    every message at once keeps it to a handful of numpy calls per cycle.
+    """
+
+    def __init__(self, messages):
+        self.messages = list(messages)
+        fields, starts, lengths, scales, offsets, lows, highs, owner = [], [], [], [], [], [], [], []
+        for m, message in enumerate(self.messages):
+            for s in message.signals:
+                if s.byte_order != "little_endian" or s.is_float or s.is_multiplexer or s.multiplexer_ids:
+                    raise ValueError(f"{message.name}.{s.name}: GroupPacker needs plain little-endian integer signals")
+                fields.append(s.name)
+                starts.append(s.start)
+                lengths.append(s.length)
+                scales.append(s.scale)
+                offsets.append(s.offset)
+                lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+                lows.append(lo)
+                highs.append(hi)
+                owner.append(m)
+        self.fields = fields
+        self._starts = np.array(starts, dtype=np.uint64)[:, None]
+        self._masks = np.array([(1 << n) - 1 for n in lengths], dtype=np.int64)[:, None]
+        self._scales = np.array(scales)[:, None]
+        self._offsets = np.array(offsets)[:, None]
+        self._lows = np.array(lows, dtype=np.float64)[:, None]
+        self._highs = np.array(highs, dtype=np.float64)[:, None]
+        self._first = np.flatnonzero(np.r_[True, np.diff(owner) != 0])   # first signal of each message
+        self.lengths = [m.length for m in self.messages]
+
+    def pack(self, columns: dict, n: int):
+        """For each message, an (n, length) uint8 array of frames (same rules as :meth:`Layout.pack`).
+
+        Every column is an array of ``n`` values.
+        """
+        values = np.array([columns[f] for f in self.fields], dtype=np.float64).reshape(len(self.fields), n)
+        raw = np.clip(np.rint((values - self._offsets) / self._scales), self._lows, self._highs).astype(np.int64)
+        words = (raw & self._masks).astype(np.uint64) << self._starts
+        frames = np.bitwise_or.reduceat(words, self._first, axis=0).astype("<u8")
+        return [frames[m].view(np.uint8).reshape(n, 8)[:, :length] for m, length in enumerate(self.lengths)]

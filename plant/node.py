@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from ..dbc.port import Port, percentiles_ms
+from ..dbc.vector import GroupPacker
 from .model import TRUTH_FIELDS
 from .params import PlantParams
 from .powertrain import initial_state, step
@@ -86,6 +87,9 @@ class PlantNode:
         self.cycle = 0
         self.command = (P_hold, 0.0)
         self.summary = PlantSummary()
+        spec = port.contract.spec
+        self._fast = GroupPacker(spec(name).message for name in _TRUTH_FAST)
+        self._energy = GroupPacker(spec(f"TruthEnergy_{name}").message for name in _ENERGIES)
         self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1)   # dt = 0: the truth of the initial state
 
     # --- frames -----------------------------------------------------------------------------------
@@ -107,16 +111,11 @@ class PlantNode:
         if not self.truth:
             return
         n = len(truth)
-        index = np.arange(first_index, first_index + n)
         columns = {name: truth[name] for name in TRUTH_FIELDS if name != "t"}
-        columns["SampleIndex"] = index
-        for name in _TRUTH_FAST:
-            self.port.send_columns(name, columns, n)
+        columns["SampleIndex"] = np.arange(first_index, first_index + n)
+        self.port.send_group(self._fast, columns, n)
         # energies change slowly: one frame each per cycle, stamped with the cycle's last sample
-        last = {name: truth[name][-1:] for name in _ENERGIES}
-        last["SampleIndex"] = index[-1:]
-        for name in _ENERGIES:
-            self.port.send_columns(f"TruthEnergy_{name}", last, 1)
+        self.port.send_group(self._energy, {name: values[-1:] for name, values in columns.items()}, 1)
 
     def start(self):
         """Publish the initial truth sample and the sensor frames of cycle 0."""

@@ -111,9 +111,11 @@ def simulate(scenario: Scenario = Scenario(), plant_params: PlantParams | None =
                           torque_sensor=sc.torque_sensor, truth=sc.truth)
         tcu = TcuNode(Port(tcu_bus, consumed_frames(sc.estimator), tap=logger), sc.strategy, sc.quality,
                       sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None)
-        bench = Port(bench_bus, (), tap=logger)
         k_shift = int(round(sc.t_shift / sc.loop_time))
-        bench.send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1, "AtCycle": k_shift})
+        Port(bench_bus, (), tap=logger).send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1,
+                                                                   "AtCycle": k_shift})
+        bench_bus.shutdown()   # the bench only schedules the shift; it must not queue every frame after
+        buses.remove(bench_bus)
         cycles = int(round(sc.duration / sc.loop_time))
         truth, phase, commands = [plant.last_truth], [], []
         plant.start()

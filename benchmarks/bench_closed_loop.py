@@ -1,0 +1,66 @@
+"""Closed-loop speed: simulated seconds per wall second of ``simulate`` (lockstep over the virtual bus).
+
+    python benchmarks/bench_closed_loop.py [--seconds 10]
+
+Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth)
+and without (Scheme A estimator, truth frames off), both writing a BLF log,
+and the plant model alone over the same scenario in the same run; the ratios
+to the plant alone say what the bus and the nodes cost.  Targets (DESIGN.md):
+>= 50x real time with truth, >= 100x without.
+"""
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+from shiftbench.plant import PlantParams, initial_state, step
+from shiftbench.plant.openloop import OpenLoopSchedule
+from shiftbench.tools.simulation import Scenario, simulate
+
+
+def plant_alone(seconds, loop_time=0.016):
+    schedule = OpenLoopSchedule()
+    state = initial_state(PlantParams(), V=8.0, P_c1=schedule.P_hold)
+    commands = [schedule.commands(k * loop_time) for k in range(int(round(seconds / loop_time)))]
+    start = time.perf_counter()
+    for P_d1, P_d2 in commands:
+        step(state, P_d1, P_d2, loop_time, 4)
+    return seconds / (time.perf_counter() - start)
+
+
+def closed_loop(seconds, log, **scenario):
+    start = time.perf_counter()
+    result = simulate(Scenario(duration=seconds, **scenario), log=log)
+    wall = time.perf_counter() - start
+    return seconds / wall, result
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "bench.blf"
+        closed_loop(1.0, log)   # warm the numba cache and imports outside the timing
+        with_truth, r1 = closed_loop(args.seconds, log)
+        frames_truth = r1.plant_summary.frames_sent + r1.tcu_summary.frames_sent
+        without_truth, r2 = closed_loop(args.seconds, log, truth=False, estimator="scheme-a")
+        frames_plain = r2.plant_summary.frames_sent + r2.tcu_summary.frames_sent
+    alone = plant_alone(args.seconds)
+    print(json.dumps({
+        "benchmark": "closed_loop_simulate",
+        "simulated_seconds": args.seconds,
+        "with_truth_realtime_factor": with_truth,
+        "without_truth_realtime_factor": without_truth,
+        "plant_alone_realtime_factor": alone,
+        "with_truth_over_plant_alone": with_truth / alone,
+        "without_truth_over_plant_alone": without_truth / alone,
+        "frames_per_simulated_second": {"with_truth": frames_truth / args.seconds,
+                                        "without_truth": frames_plain / args.seconds},
+        "targets": {"with_truth": 50.0, "without_truth": 100.0},
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    main()
