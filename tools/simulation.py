@@ -25,13 +25,12 @@ from ..plant.node import NodeTimeout, PlantNode
 from ..plant.sensors import SensorParams
 from ..tcu.calibration import Calibration
 from ..tcu.node import TcuNode, consumed_frames
-from ..tcu.signals import ShiftPhase
+from ..tcu.strategies import STRATEGIES
 from .canbus import open_log
 from .metrics import shift_metrics
 
 __all__ = ["Scenario", "SimulationResult", "simulate", "load_scenario"]
 
-STRATEGIES = ("hybrid", "scheme1", "scheme2")
 _channels = itertools.count()
 
 
