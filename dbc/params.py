@@ -30,6 +30,8 @@ _CHECKS = {
     "nonnegative": (lambda v: v >= 0, "must be >= 0"),
     "fraction": (lambda v: 0 <= v <= 1, "must be within [0, 1]"),
     "finite": (lambda v: True, "must be finite"),
+    "count": (lambda v: v >= 1 and v == int(v), "must be a whole number >= 1"),
+    "index": (lambda v: v >= 0 and v == int(v), "must be a whole number >= 0"),
 }
 
 
@@ -99,3 +101,32 @@ def from_toml(cls, path, table):
 def describe(cls):
     """Rows (name, default, unit, doc) for documentation and ``--help`` listings."""
     return [(f.name, f.default, f.metadata.get("unit", ""), f.metadata.get("doc", "")) for f in dataclasses.fields(cls)]
+
+
+class ParameterSet:
+    """Base of the frozen parameter dataclasses: checked on construction, loadable from TOML.
+
+    Subclasses name their TOML table in ``TOML_TABLE`` and put rules that tie
+    several fields together in :meth:`check`.
+    """
+
+    TOML_TABLE = None
+
+    def __post_init__(self):
+        validate(self)
+        self.check()
+
+    def check(self):
+        """Cross-field rules; raise :class:`ParameterError` naming the parameters."""
+
+    @classmethod
+    def from_toml(cls, path, table=None):
+        """From table ``[TOML_TABLE]`` (or ``table``) of a TOML file; missing keys keep the defaults."""
+        return from_toml(cls, path, table or cls.TOML_TABLE)
+
+    @classmethod
+    def from_mapping(cls, mapping):
+        return from_mapping(cls, mapping, where=f"{cls.__name__} parameters")
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..dbc.params import param, validate
+from ..dbc.params import ParameterSet, param
 
 
 @dataclasses.dataclass(frozen=True)
-class OpenLoopSchedule:
+class OpenLoopSchedule(ParameterSet):
     t_shift: float = param(0.5, "s", "nonnegative", "shift start")
     P_hold: float = param(250.0, "kPa", "positive", "off-going hold pressure in first gear")
     P_fill: float = param(30.0, "kPa", "nonnegative", "on-coming fill command")
@@ -21,9 +21,6 @@ class OpenLoopSchedule:
     rate_on: float = param(600.0, "kPa/s", "positive", "on-coming ramp rate")
     rate_off: float = param(600.0, "kPa/s", "positive", "off-going ramp-down rate")
     t_off: float = param(0.3, "s", "nonnegative", "off-going ramp start after the shift start")
-
-    def __post_init__(self):
-        validate(self)
 
     def commands(self, t):
         """(P_d1, P_d2) in kPa at time t (s)."""

@@ -12,14 +12,16 @@ import math
 
 import numpy as np
 
-from ..dbc.params import ParameterError, from_mapping, from_toml, param, validate
+from ..dbc.params import ParameterError, ParameterSet, param
 
 __all__ = ["PlantParams", "ParameterError"]
 
 
 @dataclasses.dataclass(frozen=True)
-class PlantParams:
-    """Parameters of the powertrain model (Table 4.1 unless noted)."""
+class PlantParams(ParameterSet):
+    """Parameters of the powertrain model (Table 4.1 unless noted); TOML table ``[plant]``."""
+
+    TOML_TABLE = "plant"
 
     I_e: float = param(0.1995, "kg m^2", "positive", "engine + torque-converter pump inertia")
     I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia")
@@ -54,22 +56,9 @@ class PlantParams:
     v_reg: float = param(0.1, "m/s", "positive", "tire-law regularisation speed near standstill")
     max_substep: float = param(1e-3, "s", "positive", "largest integration substep of the fixed-step kernel")
 
-    def __post_init__(self):
-        validate(self)
+    def check(self):
         if self.R_1 == self.R_2:
             raise ParameterError("PlantParams.R_1 and R_2 must differ (one gear per clutch)")
-
-    @classmethod
-    def from_toml(cls, path, table="plant"):
-        """Parameters from table ``[plant]`` of a TOML file; missing keys keep Table 4.1."""
-        return from_toml(cls, path, table)
-
-    @classmethod
-    def from_mapping(cls, mapping):
-        return from_mapping(cls, mapping, where="plant parameters")
-
-    def replace(self, **changes):
-        return dataclasses.replace(self, **changes)
 
     def as_array(self):
         """The parameters packed in field order, for the compiled kernels (see ``P_*`` indices)."""

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from ..dbc.params import ParameterError, from_mapping, from_toml, param, validate
+from ..dbc.params import ParameterError, ParameterSet, param
 
 __all__ = ["ToothedWheel", "SensorParams", "ShaftSensors", "COUNTER_BITS"]
 
@@ -69,30 +69,18 @@ class ToothedWheel:
 
 
 @dataclasses.dataclass(frozen=True)
-class SensorParams:
+class SensorParams(ParameterSet):
     """Speed sensors of the plant (teeth: Examples 5.2 / 5.3 use 16 and 69 on the output shaft)."""
 
-    teeth_input: int = param(69, "1/rev", "positive", "teeth of the transmission input shaft (w_1) wheel")
-    teeth_output: int = param(69, "1/rev", "positive", "teeth of the transmission output shaft (w_2) wheel")
-    teeth_wheel: int = param(69, "1/rev", "positive", "teeth of the driven wheel (w_wf) tone ring")
+    TOML_TABLE = "sensors"
+
+    teeth_input: int = param(69, "1/rev", "count", "teeth of the transmission input shaft (w_1) wheel")
+    teeth_output: int = param(69, "1/rev", "count", "teeth of the transmission output shaft (w_2) wheel")
+    teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven wheel (w_wf) tone ring")
     pitch_error: float = param(0.0, "pitch", "nonnegative", "std of each tooth's edge position, fraction of a pitch")
     jitter: float = param(0.0, "s", "nonnegative", "std of the edge timing jitter")
-    seed: int = param(0, "", "nonnegative", "seed of pitch errors and jitter")
+    seed: int = param(0, "", "index", "seed of pitch errors and jitter")
 
-    def __post_init__(self):
-        validate(self)
-        for name in ("teeth_input", "teeth_output", "teeth_wheel", "seed"):
-            value = getattr(self, name)
-            if int(value) != value:
-                raise ParameterError(f"SensorParams.{name} = {value!r} must be a whole number")
-
-    @classmethod
-    def from_toml(cls, path, table="sensors"):
-        return from_toml(cls, path, table)
-
-    @classmethod
-    def from_mapping(cls, mapping):
-        return from_mapping(cls, mapping, where="sensor parameters")
 
 
 class ShaftSensors:

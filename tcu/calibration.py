@@ -15,7 +15,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-from ..dbc.params import ParameterError, from_mapping, from_toml, param, validate
+from ..dbc.params import ParameterError, ParameterSet, param
 
 __all__ = ["Calibration", "DEFAULT_TOML", "ParameterError"]
 
@@ -23,7 +23,7 @@ DEFAULT_TOML = Path(__file__).with_name("calibration.toml")
 
 
 @dataclasses.dataclass(frozen=True)
-class Calibration:
+class Calibration(ParameterSet):
     """Calibration of the TCU shift strategies (§3.2, §6.2, appendix B)."""
 
     # --- nominal model (Table 4.1): the TCU's own copy
@@ -49,9 +49,9 @@ class Calibration:
     zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)")
 
     # --- speed sensors (the plant's SensorParams must agree: teeth are not sent on the bus)
-    teeth_input: int = param(69, "1/rev", "positive", "teeth of the input-shaft speed sensor wheel")
-    teeth_output: int = param(69, "1/rev", "positive", "teeth of the output-shaft speed sensor wheel")
-    teeth_wheel: int = param(69, "1/rev", "positive", "teeth of the driven-wheel tone ring")
+    teeth_input: int = param(69, "1/rev", "count", "teeth of the input-shaft speed sensor wheel")
+    teeth_output: int = param(69, "1/rev", "count", "teeth of the output-shaft speed sensor wheel")
+    teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven-wheel tone ring")
 
     # --- gear hold and fill (§3.2.1 a, b)
     P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear")
@@ -102,8 +102,9 @@ class Calibration:
 
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command")
 
-    def __post_init__(self):
-        validate(self)
+    TOML_TABLE = "tcu"
+
+    def check(self):
         if not self.R_1 < self.R_2:
             raise ParameterError("Calibration.R_1 must be < R_2 (1-2 upshift)")
         if not (self.trigger_1 < self.trigger_2 and self.trigger_1_torque < self.trigger_2_torque):
@@ -112,16 +113,9 @@ class Calibration:
             raise ParameterError("Calibration.speed_edge must be <= 0.5")
 
     @classmethod
-    def from_toml(cls, path=DEFAULT_TOML, table="tcu"):
-        """Calibration from table ``[tcu]`` of a TOML file; missing keys keep the defaults."""
-        return from_toml(cls, path, table)
-
-    @classmethod
-    def from_mapping(cls, mapping):
-        return from_mapping(cls, mapping, where="TCU calibration")
-
-    def replace(self, **changes):
-        return dataclasses.replace(self, **changes)
+    def from_toml(cls, path=DEFAULT_TOML, table=None):
+        """Calibration from table ``[tcu]`` of a TOML file (default: the shipped defaults)."""
+        return super().from_toml(path, table)
 
     # --- derived nominal quantities
     @property

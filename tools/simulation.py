@@ -17,7 +17,7 @@ import os
 import can
 import numpy as np
 
-from ..dbc.params import ParameterError, from_mapping, param, read_toml, validate
+from ..dbc.params import ParameterError, ParameterSet, from_mapping, param, read_toml
 from ..dbc.port import Port
 from ..plant import PlantParams
 from ..plant.node import CONSUMES as PLANT_CONSUMES
@@ -35,7 +35,7 @@ _channels = itertools.count()
 
 
 @dataclasses.dataclass(frozen=True)
-class Scenario:
+class Scenario(ParameterSet):
     """One simulated 1-2 upshift (table ``[simulate]`` of a scenario TOML)."""
 
     strategy: str = param("hybrid", check=None, doc="hybrid, scheme1 or scheme2")
@@ -50,8 +50,9 @@ class Scenario:
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
 
-    def __post_init__(self):
-        validate(self)
+    TOML_TABLE = "simulate"
+
+    def check(self):
         if self.strategy not in STRATEGIES:
             raise ParameterError(f"strategy {self.strategy!r}: choose from {', '.join(STRATEGIES)}")
         if self.duration <= self.t_shift:
