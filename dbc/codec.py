@@ -1,6 +1,8 @@
 """Encode and check the frames of the contract.
 
-:class:`Sender` turns a dict of physical values into a ``can.Message``: values
+:class:`Sender` turns a dict of physical values into a ``can.Message`` (packed
+with the contract's bit layout, :class:`.vector.Layout`; cantools for layouts it
+does not cover): values
 beyond a signal's range are saturated to it (and counted), wrap-around counters
 are taken modulo their width, and protected messages get their alive counter
 and CRC.  :class:`Receiver` takes any ``can.Message`` and never raises: frames
@@ -17,6 +19,7 @@ import can
 
 from .contract import Contract, ContractError, contract
 from .e2e import ACCEPTED, COUNTER_MODULO, E2EStatus, P01Checker, protect
+from .vector import Layout
 
 __all__ = ["Sender", "Receiver", "Frame", "RejectReason"]
 
@@ -56,6 +59,7 @@ class Sender:
         self.contract = contract_ or contract()
         self.counters = collections.defaultdict(int)
         self.clamped = collections.Counter()   # message name -> values saturated to their range
+        self._layouts = {}
 
     def encode(self, name: str, signals: dict) -> can.Message:
         """The frame ``name`` with ``signals`` (physical units; E2E header filled in for protected messages).
@@ -81,13 +85,23 @@ class Sender:
                 self.clamped[name] += 1
                 value = lo if value < lo else hi
             values[key] = value
+        if spec.multiplexer is None and len(values) != len(spec.payload):
+            missing = sorted(set(spec.payload) - set(values))
+            raise ContractError(f"{name}: cannot encode (missing signal(s) {', '.join(missing)})")
         if spec.protected:
             values["CRC"] = 0
             values["AliveCounter"] = self.counters[name]
-        try:
-            data = bytearray(spec.message.encode(values, scaling=True, padding=False, strict=True))
-        except Exception as exc:  # cantools EncodeError / KeyError for missing signals
-            raise ContractError(f"{name}: cannot encode ({type(exc).__name__}: {exc})") from None
+        layout = self._layouts.get(name)
+        if layout is None:
+            layout = self._layouts[name] = Layout(spec.message)
+        if layout.vectorised:
+            data = bytearray(layout.pack_one(values))
+        else:
+            try:
+                # values are already saturated to their ranges above: cantools need not check them again
+                data = bytearray(spec.message.encode(values, scaling=True, padding=False, strict=False))
+            except Exception as exc:  # cantools EncodeError / KeyError for missing signals
+                raise ContractError(f"{name}: cannot encode ({type(exc).__name__}: {exc})") from None
         if spec.protected:
             protect(data, spec.data_id, self.counters[name])
             self.counters[name] = (self.counters[name] + 1) % COUNTER_MODULO

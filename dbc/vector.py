@@ -1,8 +1,9 @@
 """Vectorised packing and unpacking of many frames of one message at once.
 
-The plant emits ~2,300 truth frames per simulated second and the log tools
-decode millions of frames; cantools' per-frame ``encode``/``decode`` (~5 us
-each) would dominate both.  :class:`Layout` precomputes the bit positions of a
+The plant emits ~2,300 truth frames per simulated second, the nodes a few
+hundred control frames, and the log tools decode millions of frames;
+cantools' per-frame ``encode``/``decode`` (5-20 us each) would dominate all
+three.  :class:`Layout` precomputes the bit positions of a
 message's signals from its cantools definition and packs or unpacks whole
 columns with numpy.  It handles little-endian (Intel) integer signals,
 including multiplexed ones; :attr:`Layout.vectorised` is False for anything
@@ -26,6 +27,24 @@ class Layout:
         self.vectorised = all(s.byte_order == "little_endian" and not s.is_float for s in self.signals)
         mux = [s for s in self.signals if s.is_multiplexer]
         self.multiplexer = mux[0].name if mux else None
+        self._row = [(s.name, s.start, (1 << s.length) - 1, s.scale, s.offset,
+                      -(1 << (s.length - 1)) if s.is_signed else 0,
+                      (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1) for s in self.signals]
+
+    def pack_one(self, values: dict) -> bytes:
+        """One frame from a dict of physical values, in plain integer arithmetic (a node's per-cycle frames).
+
+        Same rules as :meth:`pack` (absent signals are 0; the caller writes only the
+        signals its multiplexer value selects).
+        """
+        word = 0
+        for name, start, mask, scale, offset, lo, hi in self._row:
+            value = values.get(name)
+            if value is None:
+                continue
+            raw = round((value - offset) / scale)
+            word |= (min(max(raw, lo), hi) & mask) << start
+        return word.to_bytes(8, "little")[:self.length]
 
     def pack(self, columns: dict, n: int | None = None) -> np.ndarray:
         """An (n, length) uint8 array of frames from physical columns (one per signal).
