@@ -7,6 +7,7 @@ import sys
 import can
 import canmatrix.formats
 import cantools
+import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -220,3 +221,30 @@ def test_contract_doc_lists_every_signal():
         for sig in spec.message.signals:
             assert f"| {sig.name}" in doc, f"{spec.name}.{sig.name} missing from docs/contract.md"
     assert f"{bus_load() * 100:.2f} %" in doc and f"{bus_load(include_truth=True) * 100:.2f} %" in doc
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.randoms(use_true_random=False))
+def test_our_packers_write_the_bytes_cantools_writes(rnd):
+    """Layout.pack_one, Layout.pack and GroupPacker against cantools' own encoder, every message."""
+    from shiftbench.dbc.vector import GroupPacker, Layout
+    for spec in C.messages:
+        values = _values(spec, rnd.uniform)
+        for header in ("CRC", "AliveCounter"):
+            if header in spec.signals:
+                values[header] = rnd.randrange(0, 15)
+        expected = bytes(spec.message.encode(values, scaling=True, padding=False, strict=True))
+        layout = Layout(spec.message)
+        assert layout.pack_one(values) == expected, spec.name
+        columns = {k: np.array([v, v]) for k, v in values.items()}
+        assert layout.pack(columns, 2).tobytes() == expected * 2, spec.name
+    # the plant's group of truth frames, cut from one set of columns in one pass
+    truth = [spec for spec in C.messages if spec.group == "Truth"]
+    index = rnd.randrange(0, 65536)
+    columns, expected = {}, []
+    for spec in truth:
+        values = {**_values(spec, rnd.uniform), "SampleIndex": index}
+        columns.update({k: np.array([v]) for k, v in values.items()})
+        expected.append(bytes(spec.message.encode(values, scaling=True, padding=False, strict=True)))
+    frames = GroupPacker(spec.message for spec in truth).pack(columns, 1)
+    assert [f.tobytes() for f in frames] == expected
