@@ -37,8 +37,14 @@ cycle.  Because ``x1_k`` needs ``Â_k``, the feedback uses the previous cycle's
 ``fuzzy(e)`` -- exactly the delayed control of Remark 5.2, whose ``K_D`` term
 is a backward difference of ``fuzzy(e)`` over one cycle.
 
-The first call only stores the speed (no difference exists yet) and returns 0;
-all filters start from that first difference on the second call.  Nothing in
+The first call only stores the speed (no difference exists yet) and returns 0.
+Start-up: the n-th sample a filter sees enters with gain ``max(1 - φ, 1/n)``,
+so each filter is the running mean of its input until that mean's memory
+(n cycles) reaches the filter's own (about ``1/(b ΔT)`` cycles), then the
+exact discretisation above.  A pulse-count difference is quantised to
+``2π/(teeth ΔT²)`` (356 rad/s² for 69 teeth at 16 ms): a filter started from the
+first difference alone carries that quantum for several time constants, the
+running mean only its n-th part (the least-squares start for a constant input).  Nothing in
 the state depends on the gear, so the estimate runs through a shift
 unchanged; :meth:`AccelerationEstimator.reset` returns to the initial state.
 """
@@ -151,9 +157,13 @@ PRESETS: dict[str, EstimatorParams] = {
 # Example 5.2's Scheme B with max_e / max_fuz raised above the filtered pulse-count
 # noise of a 16-tooth output wheel at 16 ms (|e| from the 5 rad/s g filter peaks
 # near 200 rad/s^2 there), following §5.2.2 (c): "fuzzy(e) is defined by
-# considering the level of the filtered high frequency noise".  With the printed
-# thresholds the adapter is driven to its big band by quantisation noise alone.
-PRESETS["pulse-B"] = PRESETS["5.2-B"].replace(e_max=400.0, c_max=200.0)
+# considering the level of the filtered high frequency noise".  Measured on the
+# Example 5.2 data: with the printed thresholds, or max_e up to ~400 rad/s^2, the
+# quantisation noise alone drives the adapter to its big band and the RMS error is
+# only 2.3-2.5x below the direct difference's; from max_e = 450 the adapter leaves
+# its small band rarely (c <= 15 rad/s) and the ratio is 10x.  The adapter is
+# bistable in between: the thresholds must sit clear above the noise.
+PRESETS["pulse-B"] = PRESETS["5.2-B"].replace(e_max=450.0, c_max=200.0)
 PRESETS["5.2-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.2-baseline-b"] = PRESETS["direct"]
 PRESETS["5.3-baseline-a"] = PRESETS["5.1-baseline-a"]
@@ -216,7 +226,7 @@ class AccelerationEstimator:
         self._w_prev = None
         self._A_tilde = self._x1 = self._x2 = self._A_f = 0.0
         self._fz_prev = self._fz_prev2 = 0.0
-        self._started = False
+        self._n = 0                # differences seen, for the running-mean start
         self._record = AccelRecord(c=self.params.band_small if self.params.scheme == "B" else 0.0)
 
     @property
@@ -243,11 +253,13 @@ class AccelerationEstimator:
         p, dt = self.params, self.dt
         d = (speed - self._w_prev) / dt
         self._w_prev = speed
-        if not self._started:
-            # start every filter at the first difference: no artificial step from zero
-            self._A_tilde = self._x2 = self._x1 = self._A_f = d
-            self._started = True
-        lp = lambda y, x, phi: phi * y + (1.0 - phi) * x  # noqa: E731 - exact ZOH first-order step
+        self._n += 1
+        inv_n = 1.0 / self._n
+
+        def lp(y, x, phi):
+            # exact ZOH first-order step; the running mean while it remembers less than the filter
+            return y + max(1.0 - phi, inv_n) * (x - y)
+
         self._A_tilde = lp(self._A_tilde, d, self._phi_base)
         if p.scheme in ("direct", "baseline"):
             self._record = AccelRecord(A_hat=self._A_tilde, A_tilde=self._A_tilde)

@@ -167,6 +167,8 @@ class TcuNode:
             return meas.truth_A_o if self.quality == "accel" else meas.truth_T_s
         if self.estimator_name == "sensor":
             return meas.T_s
+        if self.speeds[1].speed is None:
+            return None   # no counter difference yet: a speed of 0 would start the estimator with a huge step
         return self.estimator.update(meas.w_2)
 
     def _control(self, raw_cycle):

@@ -41,11 +41,24 @@ def test_baseline_is_exact_zoh_filter_of_the_difference():
     speeds = 10.0 + 3.0 * dt * np.arange(50)
     out = run_estimator(est, speeds)
     assert np.allclose(out[1:], 3.0)
-    # a step of the difference: the response is 1 - exp(-a k dt), the exact discretisation
-    speeds = np.concatenate([np.zeros(3), dt * np.arange(1, 40)])
+    # a step of the difference after the start-up: the response is 1 - exp(-a k dt), the exact discretisation
+    z = 20
+    speeds = np.concatenate([np.zeros(z), dt * np.arange(1, 40)])
     out = run_estimator(est, speeds)
     k = np.arange(1, 40)
-    assert np.allclose(out[3:], 1 - np.exp(-a * dt * k))
+    assert np.allclose(out[z:], 1 - np.exp(-a * dt * k))
+
+
+def test_start_up_is_the_running_mean_of_the_differences():
+    dt, a = 0.016, 5.0
+    rng = np.random.default_rng(4)
+    speeds = np.cumsum(rng.normal(0.0, 1.0, 40))
+    d = np.diff(speeds) / dt
+    out = run_estimator(AccelerationEstimator(EstimatorParams(scheme="baseline", baseline_bw=a), dt), speeds)
+    n_mean = int(1.0 / (1.0 - math.exp(-a * dt)))     # the running mean remembers less than the filter
+    assert np.allclose(out[1:n_mean + 1], np.cumsum(d[:n_mean]) / np.arange(1, n_mean + 1))
+    phi = math.exp(-a * dt)
+    assert np.allclose(out[n_mean + 1:], phi * out[n_mean:-1] + (1 - phi) * d[n_mean:])
 
 
 def test_direct_difference_and_reset():
@@ -112,6 +125,8 @@ def test_pulse_count_speed_resolution():
     q = 2 * np.pi / (teeth * dt)
     assert np.allclose(speeds / q, np.round(speeds / q))          # whole pulses per cycle
     assert abs(speeds[1:].mean() - w) < q / len(speeds) * 2       # unbiased on average
+    # a 16-bit counter wrap is invisible: the same speeds 10,000 revolutions on
+    assert np.allclose(pulse_count_speeds(angles + 2 * np.pi * 10_000, teeth, dt), speeds)
 
 
 def test_quantised_16_teeth_both_schemes_beat_direct_by_3x(ex52):
@@ -140,3 +155,11 @@ def test_every_preset_is_valid_and_factory_names():
         EstimatorParams(e_p1=0.6)
     with pytest.raises(ParameterError, match="scheme"):
         EstimatorParams(scheme="C")
+
+
+def test_example_5_2_printed_scheme_b_is_noise_driven_on_16_teeth(ex52):
+    """Why scheme-b uses pulse-B: the printed thresholds sit inside the quantisation noise."""
+    direct = error_stats(run_estimator(make_estimator("direct"), ex52.speed), ex52.A_true, ex52.scored)
+    printed = error_stats(run_estimator(make_estimator("5.2-B"), ex52.speed), ex52.A_true, ex52.scored)
+    ratio = direct["rms"] / printed["rms"]
+    assert 1.5 < ratio < 3.0, ratio        # measured 2.3

@@ -18,7 +18,9 @@ import numpy as np
 from ..dbc.params import ParameterError, read_toml
 from ..plant import PlantParams, initial_state, step
 from ..plant.openloop import OpenLoopSchedule
+from ..plant.sensors import ToothedWheel
 from ..tcu.acceleration import AccelerationEstimator, PRESETS
+from ..tcu.speed import PulseSpeed
 
 __all__ = ["ExampleData", "example_data", "pulse_count_speeds", "error_stats", "run_estimator",
            "evaluate_example", "EXAMPLES", "TESTCELL_TOML"]
@@ -44,18 +46,18 @@ class ExampleData:
 
 
 def pulse_count_speeds(angles, teeth, dt):
-    """Speeds (rad/s) from toothed-wheel pulses counted per cycle (§5.3.2).
+    """Speeds (rad/s) from toothed-wheel pulses counted per cycle (§5.3.2), as the TCU gets them.
 
-    ``angles``: cumulative shaft angle (rad) at the end of each cycle; the count
-    is floor(θ teeth / 2π) and the speed of cycle k is the number of pulses
-    observed in it times 2π/(teeth dt).  The first sample has no predecessor
-    and gets the second one's value.
+    ``angles``: cumulative shaft angle (rad) at the end of each cycle.  The
+    plant's :class:`ToothedWheel` latches the 16-bit counter and the TCU's
+    :class:`PulseSpeed` turns counter differences into speeds: the bench's one
+    conversion path.  The first sample has no predecessor and gets the second one's value.
     """
-    counts = np.floor(np.asarray(angles, dtype=float) * teeth / (2 * np.pi))
-    speed = np.diff(counts, prepend=counts[0]) * 2 * np.pi / (teeth * dt)
-    if len(speed) > 1:
-        speed[0] = speed[1]
-    return speed
+    wheel, speed = ToothedWheel(teeth), PulseSpeed(teeth, dt)
+    out = np.array([speed.update(wheel.read(theta), k) or 0.0 for k, theta in enumerate(angles)])
+    if len(out) > 1:
+        out[0] = out[1]
+    return out
 
 
 def _simulate(params, V0, schedule, duration, dt):
