@@ -20,6 +20,7 @@ from ..dbc.params import ParameterError
 from ..dbc.port import Port, percentiles_ms
 from .acceleration import ESTIMATOR_NAMES, make_estimator
 from .calibration import Calibration
+from .nn import NNTorqueEstimator, TorqueNetworks, load_weights
 from .signals import Measurements, ShiftPhase
 from .speed import PulseSpeed
 from .strategies import make_strategy
@@ -31,7 +32,7 @@ TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
 # Quality-indicator sources per quality kind (the TCU's --estimator).
 QUALITY_SOURCES = {
     "accel": ("true",) + tuple(ESTIMATOR_NAMES),
-    "torque": ("true", "sensor"),
+    "torque": ("true", "sensor", "nn"),
 }
 
 
@@ -65,7 +66,7 @@ class TcuNode:
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float = 0.016, truth_per_cycle: int = 4,
-                 log=print):
+                 log=print, nn_weights=None):
         if quality not in QUALITY_SOURCES:
             raise ParameterError(f"quality indicator {quality!r}: choose accel or torque")
         if estimator not in QUALITY_SOURCES[quality]:
@@ -78,7 +79,13 @@ class TcuNode:
         self.quality = quality
         self.estimator_name = estimator
         self.strategy = make_strategy(strategy, quality, self.cal, loop_time)
-        self.estimator = make_estimator(estimator, loop_time) if estimator not in ("true", "sensor") else None
+        self.estimator = make_estimator(estimator, loop_time) if estimator in ESTIMATOR_NAMES else None
+        self.nn = None
+        if estimator == "nn":
+            if nn_weights is None:
+                raise ParameterError("estimator 'nn' needs trained weights (--nn-weights FILE, see shiftbench nn-train)")
+            nets = nn_weights if isinstance(nn_weights, TorqueNetworks) else load_weights(nn_weights)
+            self.nn = NNTorqueEstimator(nets, loop_time)
         self.log = log
         self.speeds = (PulseSpeed(self.cal.teeth_input, loop_time), PulseSpeed(self.cal.teeth_output, loop_time),
                        PulseSpeed(self.cal.teeth_wheel, loop_time))
@@ -169,6 +176,9 @@ class TcuNode:
             return meas.T_s
         if self.speeds[1].speed is None:
             return None   # no counter difference yet: a speed of 0 would start the estimator with a huge step
+        if self.nn is not None:
+            # omega_e is not on the bus: with the converter locked the TCU uses w_1 (see tcu/nn.py)
+            return self.nn.update(meas.w_1, meas.w_1, meas.w_2, meas.w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
         return self.estimator.update(meas.w_2)
 
     def _control(self, raw_cycle):
@@ -222,6 +232,10 @@ class TcuNode:
                                   "EstimatorControl": r.u, "EstimatorError": r.e})
             send("TcuFuzzy", {"MembershipSmall": r.mem_S, "MembershipMedium": r.mem_M,
                               "MembershipBig": r.mem_B, "FilterBandwidth": r.c})
+        if self.nn is not None:
+            T = self.nn.torques
+            send("TcuTorqueEstimate", {"T_s_est": T["T_s"], "T_i_est": T["T_i"], "T_c1_est": T["T_c1"],
+                                       "T_c2_est": T["T_c2"]})
 
     def finish(self):
         s = self.summary

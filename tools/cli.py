@@ -6,7 +6,7 @@ from importlib.metadata import version
 
 from .errors import UserError
 
-SUBCOMMANDS = ("plant_run", "simulate", "plant", "tcu", "hub", "bench", "busload", "mssc_design")
+SUBCOMMANDS = ("plant_run", "simulate", "plant", "tcu", "hub", "bench", "busload", "mssc_design", "estimate", "nn_train")
 
 
 def build_parser():

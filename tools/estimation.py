@@ -124,7 +124,8 @@ def error_stats(estimate, truth, mask=None):
     return {"max": float(np.max(np.abs(err))), "rms": float(np.sqrt(np.mean(err**2)))}
 
 
-def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None) -> dict:
+def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None,
+                     with_estimates: bool = False) -> dict:
     """Max and RMS error of the example's base-line, the direct difference and the scheme.
 
     ``noise_rms`` (Example 5.1 only) is the RMS of (estimate on the noisy speed
@@ -136,6 +137,7 @@ def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: Examp
     data = example_data(example, seed) if data is None else data
     names = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
     out = {"example": example, "scheme_name": scheme}
+    estimates = {}
     for role, preset in names.items():
         est = AccelerationEstimator(PRESETS[preset], data.dt)
         estimate = run_estimator(est, data.speed)
@@ -144,6 +146,9 @@ def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: Examp
             clean = run_estimator(est, data.clean)
             stats["noise_rms"] = error_stats(estimate, clean, data.scored)["rms"]
         out[role] = {"preset": preset, **stats}
+        estimates[role] = estimate
+    if with_estimates:
+        out["estimates"] = estimates   # rad/s^2 per sample, by role
     return out
 
 
@@ -169,3 +174,39 @@ def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift:
     rec = ShiftRecord(dt=dt / samples, w_e=rows["w_e"], w_1=rows["w_1"], w_2=rows["w_2"], w_wf=rows["w_wf"],
                       P_c1=rows["P_c1"], P_c2=rows["P_c2"], T_e=rows["T_e"], t_shift=t_shift)
     return rec, rows
+
+
+def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
+    """A :class:`~shiftbench.tcu.nn.ShiftRecord` from a decoded test-shift log, TCU-side signals only.
+
+    ``decoded``: :func:`shiftbench.tools.logs.read_log` output.  Speeds come from the
+    pulse counters (teeth of input shaft, output shaft, driven wheel) through
+    :class:`PulseSpeed`, as the TCU sees them; engine torque and clutch pressures
+    from ``PlantEngineHydraulics``; the shift instant from ``BenchShiftRequest``.
+    No truth is read.  ω_e is not on the bus: the record uses ω_1 for it (locked
+    converter, see :mod:`shiftbench.tcu.nn`).
+    """
+    from ..tcu.nn import ShiftRecord
+
+    m = decoded.messages
+    need = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics", "BenchShiftRequest")
+    missing = [n for n in need if n not in m]
+    if missing:
+        raise ParameterError(f"log has no {', '.join(missing)} frames: not a test-shift log")
+    cycles = {n: m[n]["PlantCycle"].astype(np.int64) for n in need[:3]}
+    common = np.intersect1d(np.intersect1d(cycles[need[0]], cycles[need[1]]), cycles[need[2]])
+    rows = {n: np.searchsorted(cycles[n], common) for n in need[:3]}
+    counters = (m["PlantPulses"]["PulsesInputShaft"][rows["PlantPulses"]],
+                m["PlantPulses"]["PulsesOutputShaft"][rows["PlantPulses"]],
+                m["PlantWheelTorque"]["PulsesDrivenWheel"][rows["PlantWheelTorque"]])
+    speeds = []
+    for n, c in zip(teeth, counters):
+        ps = PulseSpeed(n, loop_time)
+        speeds.append(np.array([ps.update(int(v), int(k)) or 0.0 for v, k in zip(c, common)])[1:])
+    eng = {k: m["PlantEngineHydraulics"][k][rows["PlantEngineHydraulics"]][1:]
+           for k in ("EngineTorque", "PressureC1", "PressureC2")}
+    # the pulse-count speed of cycle k is the mean over the cycle ending at k: half a cycle old
+    t_shift = (float(m["BenchShiftRequest"]["AtCycle"][0]) - float(common[1])) * loop_time
+    w_1, w_2, w_wf = speeds
+    return ShiftRecord(dt=loop_time, w_e=w_1, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=eng["PressureC1"],
+                       P_c2=eng["PressureC2"], T_e=eng["EngineTorque"], t_shift=t_shift)

@@ -50,6 +50,7 @@ class Scenario:
     speed: float = param(8.0, "m/s", "positive", "initial vehicle speed")
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
+    nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
 
     def __post_init__(self):
         validate(self)
@@ -110,7 +111,8 @@ def simulate(scenario: Scenario = Scenario(), plant_params: PlantParams | None =
                           sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, cal.P_hold,
                           torque_sensor=sc.torque_sensor, truth=sc.truth)
         tcu = TcuNode(Port(tcu_bus, consumed_frames(sc.estimator), tap=logger), sc.strategy, sc.quality,
-                      sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None)
+                      sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None,
+                      nn_weights=sc.nn_weights or None)
         k_shift = int(round(sc.t_shift / sc.loop_time))
         Port(bench_bus, (), tap=logger).send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1,
                                                                    "AtCycle": k_shift})

@@ -28,7 +28,8 @@ def add_subparser(sub):
     p.add_argument("--strategy", choices=STRATEGIES, help="shift strategy (default hybrid)")
     p.add_argument("--quality", choices=("accel", "torque"), help="quality indicator (default accel)")
     p.add_argument("--estimator", help="quality-indicator source: true, sensor, direct, baseline-a, baseline-b, "
-                                       "scheme-a, scheme-b (default true)")
+                                       "scheme-a, scheme-b, nn (default true)")
+    p.add_argument("--nn-weights", metavar="NPZ", help="NN torque-estimator weights for --estimator nn (from nn-train)")
     p.add_argument("--fill-time-error", type=float, metavar="SECONDS",
                    help="plant's true fill time minus the TCU's calibrated one (default 0)")
     p.add_argument("--duration", type=float, help="simulated seconds (default 2.6)")
@@ -43,7 +44,7 @@ def run(args):
     try:
         scenario = load_scenario(args.scenario, strategy=args.strategy, quality=args.quality,
                                  estimator=args.estimator, fill_time_error=args.fill_time_error,
-                                 duration=args.duration, truth=args.truth)
+                                 duration=args.duration, truth=args.truth, nn_weights=args.nn_weights)
         files = args.scenario
         plant = PlantParams.from_toml(files) if files else PlantParams()
         sensors = SensorParams.from_toml(files) if files else SensorParams()

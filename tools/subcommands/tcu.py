@@ -30,6 +30,7 @@ def add_subparser(sub):
     p.add_argument("--quality", choices=tuple(QUALITY_SOURCES), default="accel")
     p.add_argument("--estimator", default="true",
                    help="quality-indicator source: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in QUALITY_SOURCES.items()))
+    p.add_argument("--nn-weights", metavar="NPZ", help="NN torque-estimator weights for --estimator nn (from nn-train)")
     p.add_argument("--idle-exit", type=float, metavar="SECONDS",
                    help="exit after this long without a plant cycle (default: run until stopped)")
     p.set_defaults(func=run)
@@ -52,7 +53,7 @@ def run(args):
             reader = can.BufferedReader()
             notifier = can.Notifier(truth_bus, [reader], timeout=0.1)
         node = TcuNode(Port(bus, consumed_frames(args.estimator)), args.strategy, args.quality, args.estimator,
-                       cal, args.loop_time, log=lambda text: print(text, flush=True))
+                       cal, args.loop_time, log=lambda text: print(text, flush=True), nn_weights=args.nn_weights)
     except ParameterError as exc:
         bus.shutdown()
         raise UserError(str(exc)) from None
