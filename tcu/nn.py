@@ -41,8 +41,11 @@ clutch locks, |ω_1 - ω_2/R_2| < ``lock_slip``.
 ω_e: eqs. (29) and (31) need the engine (pump) speed.  The estimator takes it
 as an input; with the converter locked ω_e ≈ ω_1 only at low frequency, and
 the twist rate ω_e - ω_1 is exactly what NN1/NN3 need, so substituting ω_1 would
-freeze T̂_i at its initial value.  The TCU must therefore get an engine speed
-(the engine controller's speed signal); training uses the test cell's.
+freeze T̂_i at its initial value.  The engine speed is not on the bus (the
+16 ms budget has no room for it), so the TCU (and ``nn-train`` on its logs)
+uses ω_1 for ω_e: NN1/NN3 then contribute nothing and T̂_i stays at its
+quasi-static start; T̂_s (NN2, the quality indicator) and the clutch torques
+(NN5, NN6) are unaffected by the substitution.
 """
 from __future__ import annotations
 
@@ -218,7 +221,9 @@ def detect_stages(rec: ShiftRecord, nets: TorqueNetworks, offsets):
     over = res > limit
     two = over[:-1] & over[1:]
     cand = np.nonzero(two & (np.arange(n - 2) >= k_shift))[0]
-    k_torque = int(cand[0]) if len(cand) and cand[0] < k_slip else k_slip
+    # Check 1 never fires when the first-gear residual is quantisation (pulse-count speeds):
+    # then the torque phase is taken from the shift command to Check 2
+    k_torque = int(cand[0]) if len(cand) and cand[0] < k_slip else min(k_shift, k_slip - 2)
     return {1: (0, max(k_shift, 2)), 2: (k_torque, k_slip), 3: (k_slip, k_lock)}
 
 
