@@ -154,8 +154,9 @@ def test_nn_needs_weights():
         TcuNode(None, quality="torque", estimator="nn", nn_weights="/nonexistent.npz")
 
 
-@pytest.mark.xfail(strict=True, reason="measured: with pulse-count speeds (69 teeth) and w_1 for w_e the NN's "
-                                       "T_s drifts; the torque-hybrid shift does not complete (sensor dip 0.829)")
+@pytest.mark.xfail(strict=True, reason="measured: from pulse-count speeds (69 teeth) the NN's T_s starts "
+                                       "at 301 N m (truth 863: T_s(0) from one quantised w_1 difference) and drifts "
+                                       "to 1246 (truth 526); the shift does not complete (sensor dip 0.829)")
 def test_fig_4_9_nn_hybrid_keeps_the_sensor_dip(trained_from_logs):
     _, _, sensor, run, _ = trained_from_logs
     assert run.metrics["complete"], run.metrics
