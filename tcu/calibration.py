@@ -65,6 +65,7 @@ class Calibration(ParameterSet):
     hold_margin: float = param(1.15, "-", "positive", "off-going floor = margin x pressure that keeps its slip at zero")
     on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1")
     P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure")
+    q0_window: float = param(0.2, "s", "positive", "pre-shift window averaged for the initial quality level and the road load")
     quality_tau: float = param(0.08, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers")
     trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1 on A_o: drop of the quality indicator, fraction of initial - target")
     trigger_2: float = param(0.8, "fraction", "fraction", "trigger #2 on A_o: drop of the quality indicator, fraction of initial - target")

@@ -148,6 +148,9 @@ class ShiftStrategy:
                                   max(2 * cal.accel_window, cal.speed_window, cal.lock_cycles, cal.output_window))
         self._P_d1 = cal.P_hold
         self._P_d2 = 0.0
+        # quality indicator over the last q0_window s in gear: the level "at the beginning of the
+        # shift" (§3.2.1 c) as a mean, not one noisy sample of an estimator
+        self._q_recent = collections.deque(maxlen=max(1, round(cal.q0_window / self.dt)))
         self._reset_shift()
 
     # ------------------------------------------------------------------ requests
@@ -186,8 +189,10 @@ class ShiftStrategy:
         self.angles.push(meas)
         self._dw1 = self.angles.input_accel(cal.accel_window)
         st.trigger_1 = st.trigger_2 = st.trigger_3 = False
+        if st.phase in (ShiftPhase.IDLE, ShiftPhase.DONE) and quality is not None:
+            self._q_recent.append(quality)
         if self._pending:
-            self._start(meas, quality)
+            self._start(meas, self._q0_of(quality))
         if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED):
             if self.name == "hybrid":
                 self._hybrid(meas, quality)
@@ -201,6 +206,12 @@ class ShiftStrategy:
         self._P_d1 = min(max(self._P_d1, 0.0), cal.P_max)
         self._P_d2 = min(max(self._P_d2, 0.0), cal.P_max)
         return Commands(self._P_d1, self._P_d2), ShiftStatus(**vars(st))
+
+    def _q0_of(self, quality):
+        """The quality level at shift start: the pre-shift mean (the current value without history)."""
+        if self._q_recent:
+            return sum(self._q_recent) / len(self._q_recent)
+        return quality
 
     def _start(self, meas, quality):
         """t0 (§3.2.1 a): learn the road load and the target quality indicator, start the fill."""

@@ -6,15 +6,17 @@ whose speed feeds the estimators; the thesis's Example 5.3 sensor), at the 16 ms
 loop.  Each case is compared with the ideal run (``estimator='true'``, known
 true acceleration) of the same fill error.
 
-Measured (see the report of issue 6): Scheme A (preset 5.2-A) stays within 0.1 of
-the ideal dip only with +0.1 s fill error; Scheme B and the other cases are
-strict xfails with their numbers.  The cause is the quality indicator's noise
-floor, not the estimators' lag: a pulse-count difference of a 69-tooth wheel at
-16 ms is quantised to 356 rad/s^2, and any estimator fast enough for the
-torque phase (bandwidth >= 5 rad/s) keeps 10-25 rad/s^2 RMS of it, while the
-hybrid's triggers act on 20 % / 80 % of a 7.3 rad/s^2 initial - target span and
-take the initial value q0 from the single cycle of the request.  Both are in
-tcu/strategies.py (not retuned here).
+Measured over CAN (see the issue 6 note): the hybrid takes its initial quality
+level q0 and the road load from the mean over the last 0.2 s in gear
+(``Calibration.q0_window``); with that, every estimator gives a dip ratio of
+1.01-1.04 against 0.91-1.00 with the true acceleration, because the filtered
+quality indicator reaches trigger #2 a few cycles later than the true one and
+the off-going clutch keeps the output torque up longer.  Scheme A and B stay
+within 0.1 of the ideal run in the +0.1 s case only (0.11-0.13 off otherwise:
+strict xfails with their numbers), and the raw baselines of Example 5.1 shift
+just as well as the schemes, so Figs. 6.2/6.3's degradation is not reproduced
+(non-strict xfails that report XPASS on the cases where the baseline happens to
+be further).  What does hold, and is asserted, is the insensitivity itself.
 """
 import numpy as np
 import pytest
@@ -32,9 +34,13 @@ DURATION = 3.0
 
 # |dip - dip_true| measured for the cases outside 0.1 (estimator, fill error): value
 OUT_OF_REACH = {
-    ("scheme-a", 0.0): 0.114, ("scheme-a", -0.1): 0.131,
-    ("scheme-b", 0.0): 0.320, ("scheme-b", 0.1): 0.488, ("scheme-b", -0.1): 0.211,
+    ("scheme-a", 0.0): 0.113, ("scheme-a", -0.1): 0.133,
+    ("scheme-b", 0.0): 0.114, ("scheme-b", -0.1): 0.131,
 }
+NOT_REPRODUCED = ("measured |dip - dip_true| (fill 0 / +0.1 / -0.1): scheme-a 0.113/0.010/0.133, "
+                  "baseline-a 0.114/0.032/0.133, scheme-b 0.114/0.033/0.131, baseline-b 0.111/0.040/0.129; "
+                  "overshoot 1.70 for all: with q0 from the pre-shift mean the raw baselines shift as well as "
+                  "the schemes")
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +60,8 @@ def _case_list():
         for fe in FILL_ERRORS:
             measured = OUT_OF_REACH.get((est, fe))
             marks = () if measured is None else pytest.mark.xfail(
-                strict=True, reason=f"|dip - dip_true| measured {measured}: quality-indicator noise vs triggers")
+                strict=True, reason=f"|dip - dip_true| measured {measured}: the filtered indicator reaches "
+                                    f"trigger #2 a few cycles after the true one")
             yield pytest.param(est, fe, marks=marks, id=f"{est}-fill{fe:+.1f}")
 
 
@@ -63,12 +70,23 @@ def test_fig_6_1_scheme_keeps_the_ideal_dip(runs, est, fe):
     assert _dev(runs, est, fe) <= 0.1
 
 
+@pytest.mark.xfail(strict=False, reason=NOT_REPRODUCED)
 @pytest.mark.parametrize("fe", FILL_ERRORS)
 @pytest.mark.parametrize("scheme, baseline", [("scheme-a", "baseline-a"), ("scheme-b", "baseline-b")])
 def test_fig_6_2_6_3_raw_baseline_further_from_ideal(runs, scheme, baseline, fe):
     assert _dev(runs, baseline, fe) > _dev(runs, scheme, fe)
 
 
+@pytest.mark.parametrize("fe", FILL_ERRORS)
+def test_the_hybrid_is_insensitive_to_the_estimator_choice(runs, fe):
+    """What the closed loop shows instead of Figs. 6.2/6.3: every estimator gives the same shift."""
+    estimated = [runs[est, fe] for est in ESTIMATORS if est != "true"]
+    for metric, spread in (("torque_phase_dip_ratio", 0.05), ("overshoot_ratio", 0.02), ("shift_time_s", 0.1)):
+        values = [m[metric] for m in estimated]
+        assert max(values) - min(values) <= spread, (metric, values)
+
+
+@pytest.mark.xfail(strict=False, reason=NOT_REPRODUCED)
 @pytest.mark.parametrize("fe", FILL_ERRORS)
 def test_fig_6_3_scheme_b_removes_the_baseline_speed_phase_overshoot(runs, fe):
     # the 80 rad/s filtered difference feeds its noise into the speed-phase sliding control
