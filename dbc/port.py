@@ -8,6 +8,7 @@ counts what went through.  Truth frames may go to a separate bus.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import can
@@ -16,7 +17,26 @@ import numpy as np
 from .codec import Receiver, Sender
 from .contract import contract
 
-__all__ = ["Port", "percentiles_ms"]
+__all__ = ["Port", "NodeSummary", "percentiles_ms"]
+
+
+@dataclasses.dataclass
+class NodeSummary:
+    """What every node reports when it stops (subclasses add their own counters)."""
+
+    cycles: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    rejected: int = 0
+
+    def take_counts(self, port):
+        """Copy the frame counters of ``port``; returns self."""
+        self.frames_sent, self.frames_received, self.rejected = port.sent, port.received, port.rejected()
+        return self
+
+    def head(self, node, misses):
+        return (f"{node}: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
+                f"{self.rejected} rejected, {misses} deadline misses")
 
 
 class Port:

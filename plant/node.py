@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from ..dbc.port import Port, percentiles_ms
+from ..dbc.port import NodeSummary, Port, percentiles_ms
 from ..dbc.vector import GroupPacker
 from .model import TRUTH_FIELDS
 from .params import PlantParams
@@ -41,11 +41,7 @@ class NodeTimeout(RuntimeError):
 
 
 @dataclasses.dataclass
-class PlantSummary:
-    cycles: int = 0
-    frames_sent: int = 0
-    frames_received: int = 0
-    rejected: int = 0
+class PlantSummary(NodeSummary):
     late_commands: int = 0        # real time: commands that arrived after their cycle was integrated
     missed_commands: int = 0      # cycles integrated without the command that echoes them
     missed_cycles: list = dataclasses.field(default_factory=list)   # the first few of them
@@ -53,8 +49,7 @@ class PlantSummary:
     jitter_ms: dict = dataclasses.field(default_factory=dict)   # p50/p99/max of cycle start lateness
 
     def line(self):
-        text = (f"plant: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
-                f"{self.rejected} rejected, {self.missed_commands} deadline misses")
+        text = self.head("plant", self.missed_commands)
         if self.missed_cycles:
             text += f" (cycles {', '.join(map(str, self.missed_cycles))}{', ...' if self.missed_commands > 10 else ''})"
         if self.late_commands:
@@ -150,11 +145,7 @@ class PlantNode:
                 return True
 
     def finish(self):
-        s = self.summary
-        s.frames_sent = self.port.sent
-        s.frames_received = self.port.received
-        s.rejected = self.port.rejected()
-        return s
+        return self.summary.take_counts(self.port)
 
     # --- run loops --------------------------------------------------------------------------------
     def run_lockstep(self, cycles: int, timeout: float = 2.0, startup_timeout: float = 30.0, stop=lambda: False):

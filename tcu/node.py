@@ -17,7 +17,7 @@ import time
 
 from ..dbc import FaultFlag, QualityKind, Unwrapper, counter_delta
 from ..dbc.params import ParameterError
-from ..dbc.port import Port, percentiles_ms
+from ..dbc.port import NodeSummary, Port, percentiles_ms
 from .acceleration import ESTIMATOR_NAMES, make_estimator
 from .calibration import Calibration
 from .nn import NNTorqueEstimator, TorqueNetworks, load_weights
@@ -42,18 +42,13 @@ def consumed_frames(estimator):
 
 
 @dataclasses.dataclass
-class TcuSummary:
-    cycles: int = 0
-    frames_sent: int = 0
-    frames_received: int = 0
-    rejected: int = 0
+class TcuSummary(NodeSummary):
     deadline_misses: int = 0
     compute_ms: dict = dataclasses.field(default_factory=dict)   # strategy + estimator per cycle
     latency_ms: dict = dataclasses.field(default_factory=dict)   # last plant frame in -> command out
 
     def line(self):
-        text = (f"tcu: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
-                f"{self.rejected} rejected, {self.deadline_misses} deadline misses")
+        text = self.head("tcu", self.deadline_misses)
         if self.compute_ms:
             text += ", compute p50/p99/max {p50:.3f}/{p99:.3f}/{max:.3f} ms".format(**self.compute_ms)
         if self.latency_ms:
@@ -238,10 +233,7 @@ class TcuNode:
                                        "T_c2_est": T["T_c2"]})
 
     def finish(self):
-        s = self.summary
-        s.frames_sent = self.port.sent
-        s.frames_received = self.port.received
-        s.rejected = self.port.rejected()
+        s = self.summary.take_counts(self.port)
         s.compute_ms = percentiles_ms(self._compute)
         s.latency_ms = percentiles_ms(self._latency)
         return s
