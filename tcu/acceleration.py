@@ -53,7 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ..dbc.params import ParameterError, from_mapping, from_toml, param, validate
+from ..dbc.params import ParameterError, ParameterSet, param
 
 __all__ = [
     "EstimatorParams", "AccelerationEstimator", "AccelRecord", "memberships",
@@ -83,7 +83,7 @@ def memberships(x: float, p1: float, p2: float, p3: float) -> tuple[float, float
 
 
 @dataclasses.dataclass(frozen=True)
-class EstimatorParams:
+class EstimatorParams(ParameterSet):
     """One acceleration estimator calibration (a preset of Examples 5.1-5.3 or a TOML table)."""
 
     scheme: str = param("A", "", None, "direct | baseline | A | B")
@@ -106,8 +106,9 @@ class EstimatorParams:
     band_medium: float = param(40.0, "rad/s", "positive", "Scheme B medium band")
     band_big: float = param(200.0, "rad/s", "positive", "Scheme B big band")
 
-    def __post_init__(self):
-        validate(self)
+    TOML_TABLE = "estimator"
+
+    def check(self):
         if self.scheme not in SCHEMES:
             raise ParameterError(f"EstimatorParams.scheme = {self.scheme!r} must be one of {', '.join(SCHEMES)}")
         for prefix in ("e", "c"):
@@ -116,16 +117,6 @@ class EstimatorParams:
                 raise ParameterError(f"EstimatorParams.{prefix}_p1 < {prefix}_p2 < {prefix}_p3 must hold "
                                      f"(got {p1}, {p2}, {p3})")
 
-    @classmethod
-    def from_toml(cls, path, table="estimator"):
-        return from_toml(cls, path, table)
-
-    @classmethod
-    def from_mapping(cls, mapping):
-        return from_mapping(cls, mapping, where="estimator parameters")
-
-    def replace(self, **changes):
-        return dataclasses.replace(self, **changes)
 
 
 def _preset(**kw):

@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dbc.params import ParameterError, param, validate
+from ..dbc.params import ParameterError, ParameterSet, param
 
 __all__ = [
     "NNConfig", "ShiftRecord", "TorqueNetworks", "TrainingResult", "NNTorqueEstimator",
@@ -69,7 +69,7 @@ WEIGHTS_VERSION = 1
 
 
 @dataclasses.dataclass(frozen=True)
-class NNConfig:
+class NNConfig(ParameterSet):
     """The TCU's partial model of the transmission and the estimator's design constants."""
 
     I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia (Table 4.1), for the start of eq. (29)")
@@ -78,7 +78,7 @@ class NNConfig:
     R_1: float = param(0.3609, "-", "positive", "first gear ratio")
     R_2: float = param(0.6481, "-", "positive", "second gear ratio")
     R_d: float = param(0.288, "-", "positive", "final drive ratio")
-    hidden: int = param(8, "-", "positive", "hidden neurons per network")
+    hidden: int = param(8, "-", "count", "hidden neurons per network")
     scale_K1: float = param(4000.0, "N m/rad", "positive", "NN1 output range (input shaft stiffness)")
     scale_K2: float = param(16000.0, "N m/rad", "positive", "NN2 output range (output shaft stiffness)")
     scale_C1: float = param(150.0, "N m s/rad", "positive", "NN3 output range (input damping)")
@@ -91,9 +91,6 @@ class NNConfig:
     check1_factor: float = param(3.0, "-", "positive", "Check 1: residual / first-gear residual max")
     check2_slip: float = param(1.0, "rad/s", "positive", "Check 2: off-going slip |w_1 - w_2/R_1|")
     lock_slip: float = param(0.5, "rad/s", "positive", "end of the speed phase: |w_1 - w_2/R_2|")
-
-    def __post_init__(self):
-        validate(self)
 
     def out_scale(self, name):
         return {"NN1": self.scale_K1, "NN2": self.scale_K2, "NN3": self.scale_C1, "NN4": self.scale_C2,
