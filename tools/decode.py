@@ -8,9 +8,15 @@ cycle counters (t = cycle * loop time), truth frames from their sample index
 (t = n * truth sample time).  The log timestamps are kept beside for
 wall-clock questions (bus load, latency).
 
+Every decoded message also gets ``_t`` (s, simulated time) where the contract
+lets it be rebuilt: from its own counter (``PlantCycle``/``CycleEcho`` times the
+loop time, ``SampleIndex`` times the truth sample time), and for the TCU status
+frames without a counter from the ``TcuStatus`` frame logged just before them
+(docs/contract.md: they belong to its cycle).
+
 Unknown IDs are counted; frames of a wrong length and protected frames that fail
-the E2E Profile 1 check are left out and counted per message and reason;
-nothing here raises on bad frames.
+the E2E Profile 1 check are left out and counted per message and reason; error
+and remote frames are counted and skipped.  Nothing here raises on bad frames.
 """
 from __future__ import annotations
 
@@ -20,7 +26,7 @@ import dataclasses
 import can
 import numpy as np
 
-from ..dbc import Receiver, contract as default_contract, unwrap
+from ..dbc import Receiver, contract as default_contract, frame_bits, unwrap
 from ..dbc.e2e import ACCEPTED
 from ..dbc.vector import Layout
 from ..plant.model import TRUTH_FIELDS
@@ -41,34 +47,91 @@ class Decoded:
     missed_cycles: int = 0         # plant cycles absent from the PlantPulses sequence
     duration_s: float = 0.0        # wall time spanned by the log timestamps
     stopped: str | None = None     # where reading a damaged file stopped, and why
+    sim_duration_s: float = 0.0    # simulated time spanned by the frame counters
+    bits: int = 0                  # worst-case bit times of all frames (Davis et al., dbc.busload.frame_bits)
+    bitrate: float = 500_000.0     # bit/s the bus load is referred to
+    skipped: int = 0               # error and remote frames
+
+    def e2e_errors(self):
+        """Frames that failed the E2E Profile 1 check, per message (wrong lengths not included)."""
+        out = {}
+        for name, reasons in self.rejected.items():
+            n = sum(c for r, c in reasons.items() if r != "WRONG_LENGTH")
+            if n:
+                out[name] = n
+        return out
 
     def health(self):
+        """Log health: frames, unknown IDs, E2E errors, missed cycles, bus load (wall and simulated time)."""
+        def load(span):
+            return self.bits / span / self.bitrate if span > 0 else None
         return {
             "frames": self.frames,
             "unknown_ids": dict(self.unknown_ids),
+            "e2e_errors": self.e2e_errors(),
             "rejected": {k: dict(v) for k, v in self.rejected.items()},
+            "error_or_remote_frames": self.skipped,
             "missed_cycles": self.missed_cycles,
             "log_duration_s": self.duration_s,
+            "sim_duration_s": self.sim_duration_s,
+            # lockstep logs run faster than real time: the wall load is then above what a real bus would carry
+            "bus_load_wall": load(self.duration_s),
+            "bus_load_sim": load(self.sim_duration_s),
             "stopped": self.stopped,
         }
 
 
 class FrameTable(can.Listener):
-    """Accumulates raw frames per arbitration ID (cheap per frame; a python-can Listener)."""
+    """Accumulates raw frames per arbitration ID (cheap per frame; a python-can Listener).
+
+    Per ID: payloads, log timestamps and the frames' positions in the log (to
+    attach counter-less frames to the cycle of the frame sent before them).
+    """
 
     def __init__(self):
         self.data = collections.defaultdict(list)
         self.stamps = collections.defaultdict(list)
+        self.order = collections.defaultdict(list)
         self.count = 0
+        self.skipped = 0
 
     def add(self, msg):
-        self.count += 1
+        if msg.is_error_frame or msg.is_remote_frame:
+            self.skipped += 1
+            return None
         key = msg.arbitration_id if not msg.is_extended_id else msg.arbitration_id | 0x8000_0000
-        self.data[key].append(bytes(msg.data))
+        self.data[key].append(msg.data)
         self.stamps[key].append(msg.timestamp)
+        self.order[key].append(self.count)
+        self.count += 1
         return key
 
     on_message_received = add
+
+    def extend(self, messages):
+        """Add every message of an iterable (a python-can reader); the per-frame loop of log reading."""
+        data, stamps, order = self.data, self.stamps, self.order
+        n = self.count
+        try:
+            for msg in messages:
+                if msg.is_error_frame or msg.is_remote_frame:
+                    self.skipped += 1
+                    continue
+                key = msg.arbitration_id if not msg.is_extended_id else msg.arbitration_id | 0x8000_0000
+                data[key].append(msg.data)
+                stamps[key].append(msg.timestamp)
+                order[key].append(n)
+                n += 1
+        finally:
+            self.count = n
+
+    def bits(self):
+        """Worst-case bit times of every frame held (dbc.busload.frame_bits of its length)."""
+        total = 0
+        for payloads in self.data.values():
+            lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+            total += int(frame_bits(lengths).sum())
+        return total
 
 
 def _truth_table(messages, sample_dt):
@@ -90,34 +153,44 @@ def _truth_table(messages, sample_dt):
     return truth
 
 
-def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004) -> Decoded:
-    """Decode a :class:`FrameTable` with the contract (or another cantools-loaded ``dbc`` Contract)."""
+def _message_time(cols, loop_time, truth_dt):
+    """Simulated time (s) of each frame from its own counter, or None."""
+    if "SampleIndex" in cols:
+        return unwrap(cols["SampleIndex"].astype(np.int64)) * truth_dt
+    for counter in ("PlantCycle", "CycleEcho"):
+        if counter in cols:
+            return unwrap(cols[counter].astype(np.int64)) * loop_time
+    return None
+
+
+def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, bitrate=500_000.0) -> Decoded:
+    """Decode a :class:`FrameTable` with the contract (or another :class:`shiftbench.dbc.Contract`)."""
     c = dbc or default_contract()
     receiver = Receiver(contract_=c)
-    messages, unknown, rejected = {}, {}, {}
+    messages, unknown, rejected, orders = {}, {}, {}, {}
     stamps_all = []
     for key, payloads in table.data.items():
-        spec = c.by_id.get(key)
-        if spec is None:
-            unknown[f"0x{key:03X}"] = len(payloads)
-            continue
         stamps = np.asarray(table.stamps[key], dtype=float)
         stamps_all.append(stamps)
-        good = np.ones(len(payloads), dtype=bool)
+        spec = c.by_id.get(key)
+        if spec is None:
+            unknown[f"0x{key & 0x1FFF_FFFF:03X}"] = len(payloads)
+            continue
+        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+        good = lengths == spec.length
         reasons = collections.Counter()
+        if not good.all():
+            reasons["WRONG_LENGTH"] = int((~good).sum())
         checker = receiver.checkers.get(spec.name)
-        for i, p in enumerate(payloads):
-            if len(p) != spec.length:
-                reasons["WRONG_LENGTH"] += 1
-                good[i] = False
-            elif checker is not None:
-                status = checker.check(p)
+        if checker is not None:   # the Profile 1 state machine runs frame by frame, as on the receiver
+            for i in np.flatnonzero(good):
+                status = checker.check(payloads[i])
                 if status not in ACCEPTED:
                     reasons[status.name] += 1
                     good[i] = False
         if reasons:
             rejected[spec.name] = dict(reasons)
-        rows = [p for p, ok in zip(payloads, good) if ok]
+        rows = payloads if good.all() else [p for p, ok in zip(payloads, good) if ok]
         if not rows:
             continue
         data = np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(len(rows), spec.length)
@@ -129,20 +202,35 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004) 
             cols = {s.name: np.array([d.get(s.name, np.nan) for d in decoded], dtype=float)
                     for s in spec.message.signals}
         cols["_timestamp"] = stamps[good]
+        t = _message_time(cols, loop_time, truth_dt)
+        if t is not None:
+            cols["_t"] = t
         messages[spec.name] = cols
+        orders[spec.name] = np.asarray(table.order[key], dtype=np.int64)[good]
     truth = _truth_table(messages, truth_dt)
     tcu = None
     if "TcuStatus" in messages:
         st = messages["TcuStatus"]
         tcu = {k: v for k, v in st.items()}
-        tcu["t"] = unwrap(st["CycleEcho"].astype(np.int64)) * loop_time
+        tcu["t"] = st["_t"]
+        for name, cols in messages.items():   # the counter-less status frames of each TCU cycle
+            if name.startswith("Tcu") and "_t" not in cols:
+                i = np.searchsorted(orders["TcuStatus"], orders[name], side="right") - 1
+                cols["_t"] = np.where(i >= 0, st["_t"][np.maximum(i, 0)], np.nan)
     missed = 0
+    sim_span = 0.0
     if "PlantPulses" in messages:
         cyc = unwrap(messages["PlantPulses"]["PlantCycle"].astype(np.int64))
         steps = np.diff(cyc)
         missed = int(np.sum(steps[steps > 1] - 1))
+        sim_span = float(cyc.max() - cyc.min()) * loop_time if cyc.size else 0.0
+    elif truth is not None:
+        sim_span = float(truth["t"][-1] - truth["t"][0])
+    elif tcu is not None:
+        sim_span = float(np.ptp(tcu["t"]))
     span = 0.0
     if stamps_all:
         allst = np.concatenate(stamps_all)
         span = float(allst.max() - allst.min()) if allst.size else 0.0
-    return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span)
+    return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
+                   sim_duration_s=sim_span, bits=table.bits(), bitrate=bitrate, skipped=table.skipped)

@@ -1,33 +1,126 @@
-"""Reading CAN logs of any python-can format into decoded arrays (see :mod:`.decode`)."""
+"""Reading CAN logs of any python-can format into decoded arrays (see :mod:`.decode`).
+
+Formats by extension: ``.blf``, ``.asc``, ``.log`` (candump -L), ``.trc``,
+``.csv``, ``.mf4`` (asammdf), each optionally gzip-compressed (``.log.gz``);
+``-`` reads candump-format lines from standard input.  A damaged file is read
+up to where it breaks: :attr:`Decoded.stopped` says where and why, and a BLF
+shorter than its header says, or with fewer objects than it counts, is
+reported as truncated.  A file that is not a log of its format at all is a
+:class:`UserError`.
+"""
 from __future__ import annotations
 
+import gzip
+import itertools
 import os
+import sys
 
 import can
+from tqdm import tqdm
 
+from ..dbc import Contract, ContractError
+from .canbus import LOG_SUFFIXES
 from .decode import FrameTable, decode_frames
 from .errors import UserError
 
-__all__ = ["read_log"]
+__all__ = ["read_log", "read_frames", "load_dbc", "log_format", "STDIN"]
+
+STDIN = "-"
+_PROGRESS_EVERY = 1 << 15   # frames between progress-bar updates
+_TEXT = {".asc", ".log", ".csv", ".trc"}
 
 
-def read_log(path, dbc=None, loop_time=0.016, truth_dt=0.004):
-    """Decode the log at ``path`` (format by extension, ``.gz`` too); returns a :class:`Decoded`."""
+def load_dbc(path):
+    """The contract from another DBC file (``--dbc``), or None for the packaged one."""
+    if path is None:
+        return None
+    try:
+        return Contract.from_file(path)
+    except ContractError as exc:
+        raise UserError(str(exc)) from None
+
+
+def log_format(path):
+    """(suffix, gzipped) of a log path, e.g. ('.asc', True) for ``run.asc.gz``."""
     path = os.fspath(path)
+    gz = path.lower().endswith(".gz")
+    suffix = os.path.splitext(path[:-3] if gz else path)[1].lower()
+    if suffix not in LOG_SUFFIXES:
+        raise UserError(f"{path}: unknown log format {suffix or '(no extension)'}; "
+                        f"use one of {', '.join(LOG_SUFFIXES)} (optionally .gz) or - for candump lines on stdin")
+    return suffix, gz
+
+
+def _open_reader(path):
+    if path == STDIN:
+        return can.CanutilsLogReader(sys.stdin)
+    suffix, gz = log_format(path)
     if not os.path.exists(path):
         raise UserError(f"{path}: no such log file")
-    table = FrameTable()
+    reader_type = can.io.player.MESSAGE_READERS[suffix]
     try:
-        reader = can.LogReader(path)
-    except ValueError as exc:
-        raise UserError(f"{path}: {exc}") from None
+        if gz:
+            return reader_type(gzip.open(path, "rt" if suffix in _TEXT else "rb"))
+        return reader_type(path)
+    except ImportError as exc:
+        raise UserError(f"{path}: {suffix} logs need an optional package ({exc.name}); "
+                        f"pip install 'shiftbench[mf4]'") from None
+    except Exception as exc:  # each reader raises its own types on a file that is not its format
+        raise UserError(f"{path}: not a readable {suffix} log ({_reason(exc)})") from None
+
+
+def _reason(exc):
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _blf_truncation(reader, path, frames):
+    """Why a BLF file is shorter than its header says, or None (header of a cleanly stopped writer)."""
+    size = os.path.getsize(path)
+    expected = getattr(reader, "file_size", 0)
+    count = getattr(reader, "object_count", 0)
+    if expected > size:
+        return f"truncated: the BLF header gives {expected} bytes, the file has {size}; read {frames} frames"
+    if count and frames < count:
+        return f"truncated: the BLF header counts {count} objects, {frames} frames were readable"
+    return None
+
+
+def read_frames(path, progress=None) -> tuple[FrameTable, str | None]:
+    """The raw frames of a log, and where reading stopped early (None if it did not)."""
+    path = path if path == STDIN else os.fspath(path)
+    reader = _open_reader(path)
+    table = FrameTable()
+    total = getattr(reader, "object_count", None) or None
+    bar = tqdm(total=total, unit="frame", unit_scale=True, disable=None if progress is None else not progress,
+               leave=False, file=sys.stderr, desc=os.path.basename(path) if path != STDIN else "stdin")
     stopped = None
-    with reader:
-        try:
-            for msg in reader:
-                table.add(msg)
-        except Exception as exc:  # a truncated or corrupt file: keep what was readable
-            stopped = f"stopped after {table.count} frames: {type(exc).__name__}: {exc}".strip()
+    try:
+        with reader, bar:
+            it = iter(reader)
+            while True:
+                before = table.count
+                table.extend(itertools.islice(it, _PROGRESS_EVERY))
+                bar.update(table.count - before)
+                if table.count - before < _PROGRESS_EVERY:
+                    break
+    except Exception as exc:  # a truncated or corrupt file: keep what was readable
+        if table.count == 0:
+            raise UserError(f"{path}: not a readable log ({_reason(exc)})") from None
+        stopped = f"stopped after {table.count} frames: {_reason(exc)}"
+    if stopped is None and path != STDIN and log_format(path) == (".blf", False):
+        stopped = _blf_truncation(reader, path, table.count + table.skipped)
+    return table, stopped
+
+
+def read_log(path, dbc=None, loop_time=0.016, truth_dt=0.004, progress=None):
+    """Decode the log at ``path`` (format by extension, ``.gz`` too, ``-`` for stdin); returns a :class:`Decoded`.
+
+    ``dbc``: a :class:`shiftbench.dbc.Contract` (see :func:`load_dbc`) or None for the
+    packaged contract.  ``progress``: True/False forces the progress bar on/off;
+    None shows it on a terminal only.
+    """
+    table, stopped = read_frames(path, progress)
     decoded = decode_frames(table, dbc, loop_time, truth_dt)
     decoded.stopped = stopped
     return decoded
