@@ -6,7 +6,8 @@ from importlib.metadata import version
 
 from .errors import UserError
 
-SUBCOMMANDS = ("plant_run", "simulate", "plant", "tcu", "hub", "bench", "busload", "mssc_design")
+SUBCOMMANDS = ("plant_run", "simulate", "plant", "tcu", "hub", "bench", "busload", "mssc_design",
+               "analyze", "plot", "figures", "export", "demo")
 
 
 def build_parser():

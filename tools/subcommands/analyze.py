@@ -1,0 +1,102 @@
+"""shiftbench analyze: every shift of CAN logs, its DESIGN.md metrics, and the logs' health.
+
+Reads any python-can log (.blf .asc .log .trc .csv .mf4, gzip too; - reads
+candump lines from stdin), decodes it with the DBC and rebuilds simulated time
+from the frame counters.  Several logs give one row per shift per log.  Exit
+codes: 0 complete shifts found, 1 no complete shift, 2 not a log, 3 a log is
+truncated or corrupt (what was readable is reported).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+from ..analysis import ROW_KEYS, exit_code, shift_rows
+from ..logs import load_dbc, read_log
+
+# terminal table: (row key, header, format)
+COLUMNS = (
+    ("shift", "#", "{}"), ("t_cmd", "t_cmd s", "{:.3f}"), ("shift_time_s", "shift s", "{:.3f}"),
+    ("speed_phase_s", "speed ph s", "{:.3f}"), ("a_pre", "a_pre", "{:.3f}"), ("a_post", "a_post", "{:.3f}"),
+    ("torque_phase_dip_ratio", "dip", "{:.3f}"), ("overshoot_ratio", "overshoot", "{:.3f}"),
+    ("peak_jerk", "jerk m/s3", "{:.1f}"), ("clutch_energy_1_j", "E_c1 J", "{:.1f}"),
+    ("clutch_energy_2_j", "E_c2 J", "{:.1f}"), ("engine_flare_rpm", "flare rpm", "{:.1f}"),
+)
+
+
+def add_subparser(sub):
+    p = sub.add_parser("analyze", help="shifts, shift-quality metrics and health of CAN logs",
+                       description=__doc__.split("\n\n")[1])
+    p.add_argument("logs", nargs="+", metavar="LOG", help="CAN log file(s), or - for candump lines on stdin")
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true",
+                     help='print {"shifts": [row, ...], "health": {log: {...}}}')
+    fmt.add_argument("--csv", action="store_true", help="print one CSV row per shift")
+    p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
+    p.add_argument("--progress", action=__import__("argparse").BooleanOptionalAction, default=None,
+                   help="progress bar (default: on a terminal)")
+    p.set_defaults(func=run)
+
+
+def _cell(row, key, fmt):
+    value = row.get(key)
+    return "-" if value is None else fmt.format(value)
+
+
+def print_table(rows, health, out=sys.stdout):
+    """The terminal table of shift rows, then one health line per log."""
+    header = ["log"] + [h for _, h, _ in COLUMNS]
+    body = []
+    for r in rows:
+        if r["complete"]:
+            body.append([r["log"]] + [_cell(r, k, f) for k, _, f in COLUMNS])
+        else:
+            body.append([r["log"], _cell(r, "shift", "{}"), f"incomplete: {r['reason']}"])
+    widths = [max(len(x[i]) for x in [header] + [b for b in body if len(b) > i and len(b) == len(header)])
+              for i in range(len(header))]
+    print("  ".join(h.rjust(w) if i else h.ljust(w) for i, (h, w) in enumerate(zip(header, widths))), file=out)
+    for b in body:
+        if len(b) == len(header):
+            print("  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(b, widths))), file=out)
+        else:
+            print(f"{b[0].ljust(widths[0])}  {b[1].rjust(widths[1])}  {b[2]}", file=out)
+    for log, h in health.items():
+        print(health_line(log, h), file=out)
+
+
+def health_line(log, h):
+    e2e = sum(h["e2e_errors"].values())
+    unknown = sum(h["unknown_ids"].values())
+    def pct(x):
+        return "-" if x is None else f"{100 * x:.1f} %"
+    line = (f"{log}: {h['frames']} frames, {unknown} unknown-ID frames ({len(h['unknown_ids'])} IDs), "
+            f"{e2e} E2E errors, {h['missed_cycles']} missed cycles, bus load {pct(h['bus_load_sim'])} "
+            f"of simulated time ({pct(h['bus_load_wall'])} of the {h['log_duration_s']:.2f} s wall time)")
+    if h["stopped"]:
+        line += f"; {h['stopped']}"
+    return line
+
+
+def run(args):
+    dbc = load_dbc(args.dbc)
+    rows, health, decoded_logs = [], {}, []
+    for path in args.logs:
+        decoded = read_log(path, dbc=dbc, progress=args.progress)
+        decoded_logs.append(decoded)
+        name = "stdin" if path == "-" else path
+        rows.extend(shift_rows(decoded, name))
+        health[name] = decoded.health()
+    if args.json:
+        json.dump({"shifts": rows, "health": health}, sys.stdout, indent=2)
+        print()
+    elif args.csv:
+        w = csv.DictWriter(sys.stdout, fieldnames=ROW_KEYS, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        for name, h in health.items():
+            if h["stopped"]:
+                print(f"shiftbench analyze: {name}: {h['stopped']}", file=sys.stderr)
+    else:
+        print_table(rows, health)
+    return exit_code(rows, decoded_logs)
