@@ -1,0 +1,371 @@
+"""The thesis's figures, drawn from decoded CAN logs only (matplotlib, Agg backend).
+
+A figure *kind* draws one or several decoded logs (``[(label, Decoded), ...]``)
+onto a new matplotlib Figure, plotting the decoded arrays as they are (every
+line's ``gid`` is ``"label|Message.Signal"``, so tests can compare the plotted
+data with the log).  :data:`THESIS_FIGURES` maps each thesis figure to its kind,
+caption and the simulated runs it needs; :func:`make_figures` runs them, writes
+each CAN log, each PNG next to its logs and an ``index.md``.  Figures whose
+capability is not in this tree are listed as missing with the reason, never
+drawn from something else.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
+import numpy as np  # noqa: E402
+
+from .errors import UserError  # noqa: E402
+
+__all__ = ["KINDS", "THESIS_FIGURES", "FigureSpec", "draw", "signal_figure", "make_figures", "run_slug",
+           "figure_spec"]
+
+SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
+
+
+def _line(ax, label, message, signal, t, y, **kw):
+    (line,) = ax.plot(t, y, label=kw.pop("legend", f"{label}: {signal}" if label else signal), **kw)
+    line.set_gid(f"{label}|{message}.{signal}")
+    return line
+
+
+def _need(decoded, message, what):
+    cols = decoded.messages.get(message)
+    if cols is None:
+        raise UserError(f"the log has no {message} frames, needed for {what}")
+    return cols
+
+
+def _truth(decoded, what):
+    if decoded.truth is None:
+        raise UserError(f"the log has no truth frames, needed for {what}")
+    return decoded.truth
+
+
+def _truth_line(ax, label, decoded, field, message, **kw):
+    truth = _truth(decoded, field)
+    return _line(ax, label, message, field, truth["t"], truth[field], **kw)
+
+
+# --- kinds: one drawing per kind of thesis figure ------------------------------------------
+
+
+def kind_accel(fig, runs):
+    """Vehicle acceleration a_v (truth) of each run (Figs. 6.1-6.8)."""
+    ax = fig.add_subplot()
+    for label, d in runs:
+        _truth_line(ax, label, d, "a_v", "TruthShaftTorques", legend=label or "a_v")
+    ax.set(xlabel="time (s)", ylabel="vehicle acceleration (m/s$^2$)")
+
+
+def kind_torque(fig, runs):
+    """Transmission output torque T_s (truth) of each run (Fig. 4.9)."""
+    ax = fig.add_subplot()
+    for label, d in runs:
+        _truth_line(ax, label, d, "T_s", "TruthShaftTorques", legend=label or "T_s")
+    ax.set(xlabel="time (s)", ylabel="output shaft torque $T_s$ (N m)")
+
+
+def kind_pressures(fig, runs):
+    """Commands P_d1, P_d2 and actual pressures P_c1, P_c2 (truth), one panel per run (Figs. 6.9, 6.10)."""
+    axes = fig.subplots(len(runs), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (label, d) in zip(axes, runs):
+        for field, message, style in (("P_d1", "TruthCommandsModes", "--"), ("P_d2", "TruthCommandsModes", "--"),
+                                      ("P_c1", "TruthPressures", "-"), ("P_c2", "TruthPressures", "-")):
+            _truth_line(ax, label, d, field, message, linestyle=style, legend=field)
+        ax.set(ylabel="pressure (kPa)", title=label or None)
+        ax.legend(loc="upper right", fontsize="small")
+    axes[-1].set(xlabel="time (s)")
+
+
+def kind_phases(fig, runs):
+    """Rule-based shift of one run (Fig. 3.1): TCU commands, shift phase, trigger instants."""
+    label, d = runs[0]
+    cmd = _need(d, "TcuPressureCmd", "the phase figure")
+    st = _need(d, "TcuStatus", "the phase figure")
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": (3, 1)})
+    for sig in ("P_d1", "P_d2"):
+        _line(top, label, "TcuPressureCmd", sig, cmd["_t"], cmd[sig], legend=sig)
+    for k, sig in enumerate(("Trigger1", "Trigger2", "Trigger3"), 1):
+        rising = np.flatnonzero(np.diff(st[sig], prepend=0) > 0)
+        for i in rising[:1]:
+            top.axvline(st["_t"][i], color=f"C{k + 1}", linestyle=":", label=f"trigger #{k}")
+    top.set(ylabel="pressure command (kPa)", title=label or None)
+    top.legend(loc="upper right", fontsize="small")
+    _line(bottom, label, "TcuStatus", "ShiftPhase", st["_t"], st["ShiftPhase"], drawstyle="steps-post")
+    bottom.set_yticks(range(len(SHIFT_PHASES)), SHIFT_PHASES, fontsize="small")
+    bottom.set(xlabel="time (s)", ylabel="phase")
+
+
+def kind_trajectory(fig, runs):
+    """Quality indicator and its desired trajectory from TcuControl (Figs. 3.2 torque, 3.3 acceleration)."""
+    ax = fig.add_subplot()
+    for label, d in runs:
+        c = _need(d, "TcuControl", "the trajectory figure")
+        torque = np.nanmax(c["QualityKind"]) == 1 if len(c["QualityKind"]) else False
+        q, des, unit = (("QualityTorque", "DesiredTorque", "N m") if torque else
+                        ("QualityAccel", "DesiredAccel", "rad/s$^2$"))
+        _line(ax, label, "TcuControl", q, c["_t"], c[q])
+        _line(ax, label, "TcuControl", des, c["_t"], c[des], linestyle="--")
+        ax.set(ylabel=f"{'output torque' if torque else 'output acceleration'} ({unit})")
+    ax.set(xlabel="time (s)")
+    ax.legend(fontsize="small")
+
+
+def kind_estimation(fig, runs):
+    """Acceleration estimate, base-line estimate (TcuEstimator) and true A_o (truth) (Figs. 5.4, 5.5)."""
+    ax = fig.add_subplot()
+    for label, d in runs:
+        e = _need(d, "TcuEstimator", "the estimation figure")
+        _truth_line(ax, label, d, "A_o", "TruthAcceleration", color="k", linewidth=1)
+        _line(ax, label, "TcuEstimator", "AccelBaseline", e["_t"], e["AccelBaseline"], linestyle=":")
+        _line(ax, label, "TcuEstimator", "AccelEstimate", e["_t"], e["AccelEstimate"])
+    ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)")
+    ax.legend(fontsize="small")
+
+
+KINDS = {"accel": kind_accel, "torque": kind_torque, "pressures": kind_pressures, "phases": kind_phases,
+         "trajectory": kind_trajectory, "estimation": kind_estimation}
+
+
+def draw(kind, runs, title=None):
+    """A new Figure of ``kind`` for ``runs`` = [(label, Decoded), ...]."""
+    fig = plt.figure(figsize=(8, 5 if kind != "pressures" else 2.6 * len(runs) + 1), layout="constrained")
+    KINDS[kind](fig, runs)
+    if kind in ("accel", "torque") and len(runs) > 1:
+        fig.axes[0].legend(fontsize="small")
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    return fig
+
+
+def signal_figure(decoded, signals, title=None):
+    """A Figure of chosen signals (``Signal`` or ``Message.Signal``), one panel per unit, against simulated time."""
+    chosen = []
+    for name in signals:
+        message, _, signal = name.rpartition(".")
+        found = [(m, signal) for m, cols in decoded.messages.items()
+                 if signal in cols and not signal.startswith("_") and (not message or m == message)]
+        if not found:
+            raise UserError(f"signal {name!r} is not in the log")
+        chosen.extend(found)
+    from ..dbc import contract
+    units = {(m.name, s.name): s.unit or "" for m in contract().db.messages for s in m.signals}
+    panels = sorted({units.get(k, "") for k in chosen})
+    fig = plt.figure(figsize=(8, 2.4 * len(panels) + 1), layout="constrained")
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    for message, signal in chosen:
+        cols = decoded.messages[message]
+        t = cols.get("_t", cols["_timestamp"])
+        ax = axes[panels.index(units.get((message, signal), ""))]
+        _line(ax, "", message, signal, t, cols[signal], legend=f"{message}.{signal}")
+    for ax, unit in zip(axes, panels):
+        ax.set(ylabel=unit or "-")
+        ax.legend(fontsize="small")
+    axes[-1].set(xlabel="time (s)" if all("_t" in decoded.messages[m] for m, _ in chosen) else "log time (s)")
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    return fig
+
+
+# --- the thesis's figures ----------------------------------------------------------------------
+
+FILL_CASES = ((-0.1, "fill-time error -0.1 s"), (0.0, "no fill-time error"), (0.1, "fill-time error +0.1 s"))
+
+
+def _fills(**kw):
+    return tuple((label, dict(kw, fill_time_error=e)) for e, label in FILL_CASES)
+
+
+@dataclasses.dataclass(frozen=True)
+class FigureSpec:
+    number: str                  # thesis figure number
+    caption: str                 # thesis caption
+    kind: str | None             # key of KINDS, None when missing
+    runs: tuple = ()             # ((legend label, Scenario keyword arguments), ...)
+    note: str = ""               # how this figure differs from the thesis's
+    missing: str = ""            # why it cannot be produced (empty: produced)
+
+
+def _nn_available():
+    """Whether the TCU in this tree can run the neural-network torque estimator (Fig. 4.9)."""
+    from ..tcu.node import QUALITY_SOURCES
+    return "nn" in QUALITY_SOURCES.get("torque", ())
+
+
+_NN_TRAINING = ("the neural-network training (stage errors E, estimation errors) is not logged over CAN "
+                "in this tree; no training log to draw from")
+_TESTCELL = ("Examples 5.2/5.3 (emulated test cell, plant/testcell.toml) run bus-free in tools/estimation.py; "
+             "no CAN log of them exists in this tree")
+_TESTCELL_CAPTIONS = {
+    "5.8": "Estimation using Scheme A and base-line estimation",
+    "5.9": "Estimation using Scheme A and estimation using finite difference",
+    "5.10": "Estimation using Scheme A and base-line estimation",
+    "5.11": "Estimation using Scheme A and estimation using finite difference",
+    "5.12": "Estimation using Scheme A and base-line estimation",
+    "5.13": "Estimation using Scheme A and estimation using finite difference",
+    "5.14": "Estimation using Scheme B and base-line estimation",
+    "5.15": "Estimation using Scheme B and base-line estimation",
+    "5.16": "Estimation using Scheme B and base-line estimation",
+    "5.17": "Estimation using Scheme A, base-line estimation, and transmission output torque",
+    "5.18": "Estimation using Scheme A and estimation using finite difference",
+    "5.19": "Estimation using Scheme A, base-line estimation, and transmission output torque",
+    "5.20": "Estimation using Scheme A and estimation using finite difference",
+    "5.21": "Estimation using Scheme B, base-line estimation, and transmission output torque",
+    "5.22": "Estimation using Scheme B and estimation using finite difference",
+    "5.23": "Estimation using Scheme B, base-line estimation, and transmission output torque",
+    "5.24": "Estimation using Scheme B and estimation using finite difference",
+}
+_CLOSED_LOOP_NOTE = ("estimates from the TCU's pulse-count speeds in a closed-loop hybrid shift, "
+                     "not Example 5.1's noisy simulated speed")
+
+
+def _thesis_figures():
+    hybrid_true = ("true acceleration", {})
+    figs = [
+        FigureSpec("3.1", "Rule-Based control of 1-2 upshift", "phases", (("hybrid, true acceleration", {}),),
+                   note="phases, pressure commands and trigger instants of a real run"),
+        FigureSpec("3.2", "Desired output torque trajectory", "trajectory",
+                   (("hybrid, output-torque based", {"quality": "torque"}),)),
+        FigureSpec("3.3", "Desired output acceleration trajectory", "trajectory", (("hybrid, acceleration based", {}),)),
+    ]
+    for n, cap in (("4.6", "Stage 1 Training Error E, T_s Estimation Error, and T_i Estimation Error"),
+                   ("4.7", "Stage 2 Training Error E and Tc2 Estimation Error"),
+                   ("4.8", "Stage 3 Training Error E and Tc1 Estimation Error")):
+        figs.append(FigureSpec(n, cap, None, missing=_NN_TRAINING))
+    cap49 = "Transmission Output Torque for Ideal Case and the Hybrid Approach Combined with Artificial Neural Network Estimator"
+    if _nn_available():
+        figs.append(FigureSpec("4.9", cap49, "torque", (("ideal (true torque)", {"quality": "torque"}),
+                                                        ("neural-network estimator", {"quality": "torque",
+                                                                                      "estimator": "nn"}))))
+    else:
+        figs.append(FigureSpec("4.9", cap49, None, missing="the TCU has no neural-network torque estimator "
+                                                           "(--quality torque --estimator nn) in this tree"))
+    figs += [
+        FigureSpec("5.4", "Estimation using Scheme A, base-line estimation, and true acceleration", "estimation",
+                   (("scheme A", {"estimator": "scheme-a"}),), note=_CLOSED_LOOP_NOTE),
+        FigureSpec("5.5", "Estimation using Scheme B, base-line estimation, and true acceleration", "estimation",
+                   (("scheme B", {"estimator": "scheme-b"}),), note=_CLOSED_LOOP_NOTE),
+    ]
+    figs += [FigureSpec(n, cap, None, missing=_TESTCELL) for n, cap in _TESTCELL_CAPTIONS.items()]
+    figs += [
+        FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
+                   "and with acceleration estimated using the proposed schemes", "accel",
+                   (hybrid_true, ("scheme A", {"estimator": "scheme-a"}), ("scheme B", {"estimator": "scheme-b"}))),
+        FigureSpec("6.2", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
+                   "and with the base-line estimation of Estimation Scheme A in Example 5.1", "accel",
+                   (hybrid_true, ("base-line A", {"estimator": "baseline-a"}))),
+        FigureSpec("6.3", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
+                   "and with the base-line estimation of Estimation Scheme B in Example 5.1", "accel",
+                   (hybrid_true, ("base-line B", {"estimator": "baseline-b"}))),
+        FigureSpec("6.4", "Vehicle acceleration during a 1-2 upshift using Control Scheme I, Control Scheme II, "
+                   "and Hybrid approach with true acceleration (No fill-time uncertainty)", "accel",
+                   (("Control Scheme I", {"strategy": "scheme1"}), ("Control Scheme II", {"strategy": "scheme2"}),
+                    ("Hybrid", {}))),
+        FigureSpec("6.5", "Vehicle acceleration during a 1-2 upshift using Control Scheme I", "accel",
+                   _fills(strategy="scheme1")),
+        FigureSpec("6.6", "Vehicle acceleration during a 1-2 upshift using Control Scheme II", "accel",
+                   _fills(strategy="scheme2")),
+        FigureSpec("6.7", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with acceleration "
+                   "estimated using Estimation Scheme A", "accel", _fills(estimator="scheme-a")),
+        FigureSpec("6.8", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with acceleration "
+                   "estimated using Estimation Scheme B", "accel", _fills(estimator="scheme-b")),
+        FigureSpec("6.9", "Clutch pressure commands (P_d1, P_d2) and actual pressures (P_c1, P_c2) during a 1-2 "
+                   "upshift using the Hybrid approach with acceleration estimated using Estimation Scheme A",
+                   "pressures", _fills(estimator="scheme-a")),
+        FigureSpec("6.10", "Clutch pressure commands (P_d1, P_d2) and actual pressures (P_c1, P_c2) during a 1-2 "
+                   "upshift using the Hybrid approach with acceleration estimated using Estimation Scheme B",
+                   "pressures", _fills(estimator="scheme-b")),
+    ]
+    return tuple(figs)
+
+
+THESIS_FIGURES = _thesis_figures()
+
+
+def figure_spec(number):
+    for spec in THESIS_FIGURES:
+        if spec.number == number:
+            return spec
+    raise UserError(f"figure {number}: not a thesis figure; choose from {', '.join(s.number for s in THESIS_FIGURES)}")
+
+
+def run_slug(kwargs):
+    """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10``."""
+    from .simulation import Scenario
+    sc = Scenario(**kwargs)
+    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error:+.2f}"
+
+
+def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None):
+    """Simulate the runs of ``specs``, write their CAN logs and the PNGs into ``out_dir``, and ``index.md``.
+
+    Every figure is drawn from the logs read back (never from the in-process
+    results).  Returns a list of dicts: number, caption, png (or None), logs,
+    rows (the shift metrics of each log), note, missing.
+    """
+    from .analysis import shift_rows
+    from .logs import read_log
+    from .simulation import Scenario, simulate
+    os.makedirs(out_dir, exist_ok=True)
+    needed = {}
+    for spec in specs:
+        for _, kwargs in spec.runs:
+            needed.setdefault(run_slug(kwargs), kwargs)
+    decoded, rows = {}, {}
+    for slug, kwargs in needed.items():
+        log = os.path.join(out_dir, slug + log_suffix)
+        simulate(Scenario(**kwargs), log=log)
+        decoded[slug] = read_log(log, progress=False)
+        rows[slug] = shift_rows(decoded[slug], os.path.basename(log))
+        if progress is not None:
+            progress(1)
+    entries = []
+    for spec in specs:
+        entry = {"number": spec.number, "caption": spec.caption, "png": None, "logs": [], "rows": [],
+                 "note": spec.note, "missing": spec.missing}
+        if spec.kind is not None:
+            slugs = [run_slug(kw) for _, kw in spec.runs]
+            fig = draw(spec.kind, [(label, decoded[s]) for (label, _), s in zip(spec.runs, slugs)],
+                       title=f"Figure {spec.number} (from CAN logs): {spec.caption}")
+            png = os.path.join(out_dir, f"fig-{spec.number.replace('.', '_')}.png")
+            fig.savefig(png, dpi=100)
+            plt.close(fig)
+            entry.update(png=os.path.basename(png), logs=[s + log_suffix for s in slugs],
+                         rows=[rows[s][0] for s in slugs])
+        entries.append(entry)
+    write_index(os.path.join(out_dir, "index.md"), entries)
+    return entries
+
+
+def _metrics_text(row):
+    if not row["complete"]:
+        return f"no complete shift ({row['reason']})"
+    return (f"dip {row['torque_phase_dip_ratio']:.3f}, overshoot {row['overshoot_ratio']:.3f}, "
+            f"shift {row['shift_time_s']:.3f} s, speed phase {row['speed_phase_s']:.3f} s, "
+            f"jerk {row['peak_jerk']:.1f} m/s^3")
+
+
+def write_index(path, entries):
+    """``index.md``: figure -> PNG -> logs -> thesis caption -> metric values; missing figures with the reason."""
+    lines = ["# Thesis figures drawn from CAN logs", "",
+             "Each PNG is drawn from the decoded CAN logs next to it (`shiftbench analyze LOG` gives the metrics).", "",
+             "| figure | PNG | CAN logs | thesis caption | metrics per log |", "|---|---|---|---|---|"]
+    for e in entries:
+        if e["png"]:
+            logs = "<br>".join(f"`{log}`" for log in e["logs"])
+            metrics = "<br>".join(_metrics_text(r) for r in e["rows"])
+            caption = e["caption"] + (f" *(analogue: {e['note']})*" if e["note"] else "")
+            lines.append(f"| {e['number']} | [{e['png']}]({e['png']}) | {logs} | {caption} | {metrics} |")
+    missing = [e for e in entries if not e["png"]]
+    if missing:
+        lines += ["", "## Missing (the producing capability has not landed)", "",
+                  "| figure | thesis caption | why |", "|---|---|---|"]
+        lines += [f"| {e['number']} | {e['caption']} | {e['missing']} |" for e in missing]
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")

@@ -1,0 +1,59 @@
+"""shiftbench plot: a PNG of chosen signals of a CAN log, or one thesis-style figure of it.
+
+--signals takes Signal or Message.Signal names (e.g. a_v TcuPressureCmd.P_d2),
+plotted against the simulated time rebuilt from the frame counters; --figure
+takes a figure kind (accel, torque, pressures, phases, trajectory, estimation)
+or a thesis figure number whose kind applies to one log (e.g. 6.9, 3.1).
+"""
+from __future__ import annotations
+
+import os
+
+from ..analysis import EXIT_DAMAGED
+from ..errors import UserError
+from ..figures import KINDS, draw, figure_spec, signal_figure
+from ..logs import load_dbc, read_log
+
+
+def add_subparser(sub):
+    p = sub.add_parser("plot", help="PNG of chosen signals or of one thesis-style figure of a CAN log",
+                       description=__doc__.split("\n\n")[1])
+    p.add_argument("log", metavar="LOG", help="CAN log file, or - for candump lines on stdin")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--signals", nargs="+", metavar="SIGNAL", help="signals to plot (Signal or Message.Signal)")
+    what.add_argument("--figure", metavar="NAME", help=f"figure kind ({', '.join(KINDS)}) or thesis figure number")
+    p.add_argument("--out", metavar="PNG", help="output file (default: LOG's name with .png or -NAME.png)")
+    p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
+    p.set_defaults(func=run)
+
+
+def figure_kind(name):
+    if name in KINDS:
+        return name
+    spec = figure_spec(name)
+    if spec.kind is None:
+        raise UserError(f"figure {name} cannot be drawn here: {spec.missing}")
+    return spec.kind
+
+
+def run(args):
+    kind = figure_kind(args.figure) if args.figure else None
+    decoded = read_log(args.log, dbc=load_dbc(args.dbc))
+    base = "stdin" if args.log == "-" else args.log
+    base = os.path.splitext(base[:-3] if base.lower().endswith(".gz") else base)[0]
+    title = os.path.basename(base)
+    if kind:
+        fig = draw(kind, [("", decoded)], title=f"{title}: {args.figure}")
+        out = args.out or f"{base}-{args.figure.replace('.', '_')}.png"
+    else:
+        fig = signal_figure(decoded, args.signals, title=title)
+        out = args.out or f"{base}.png"
+    try:
+        fig.savefig(out, dpi=100)
+    except OSError as exc:
+        raise UserError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(out)
+    if decoded.stopped:
+        print(f"shiftbench plot: {args.log}: {decoded.stopped}")
+        return EXIT_DAMAGED
+    return 0
