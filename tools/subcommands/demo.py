@@ -1,0 +1,70 @@
+"""shiftbench demo: the main job on a machine without CAN hardware.
+
+Simulates the 3 strategies (hybrid, Control Schemes I and II, true
+acceleration) x 3 fill cases (fill-time error -0.1, 0, +0.1 s) in lockstep over
+python-can's virtual bus, writes the 9 CAN logs, the shift metrics table
+analysed back from those logs (metrics.csv) and the key figures (index.md).
+"""
+from __future__ import annotations
+
+import csv
+import os
+import sys
+
+from tqdm import tqdm
+
+from ..analysis import ROW_KEYS, shift_rows
+from ..figures import FILL_CASES, FigureSpec, figure_spec, make_figures, run_slug
+from ..logs import read_log
+from .analyze import print_table
+
+STRATEGY_LABELS = (("hybrid", "Hybrid"), ("scheme1", "Control Scheme I"), ("scheme2", "Control Scheme II"))
+
+
+def demo_specs():
+    """The key figures of the 3 x 3 matrix: 3.1, 6.4-6.6 and the hybrid's accelerations and pressures."""
+    fills = tuple((label, {"fill_time_error": e}) for e, label in FILL_CASES)
+    return [figure_spec("3.1"), figure_spec("6.4"), figure_spec("6.5"), figure_spec("6.6"),
+            FigureSpec("6.7-true", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true "
+                       "acceleration under fill-time errors", "accel", fills,
+                       note="Fig. 6.7 with the true acceleration instead of Estimation Scheme A"),
+            FigureSpec("6.9-true", "Clutch pressure commands and actual pressures, Hybrid approach with true "
+                       "acceleration", "pressures", fills,
+                       note="Fig. 6.9 with the true acceleration instead of Estimation Scheme A")]
+
+
+def matrix():
+    return [{"strategy": s, "fill_time_error": e} for s, _ in STRATEGY_LABELS for e, _ in FILL_CASES]
+
+
+def add_subparser(sub):
+    p = sub.add_parser("demo", help="3 strategies x 3 fill cases: CAN logs, metrics table and key figures",
+                       description=__doc__.split("\n\n")[1])
+    p.add_argument("--out", metavar="DIR", default="shiftbench-demo", help="output directory (default: %(default)s)")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    specs = demo_specs()
+    runs = matrix()
+    with tqdm(total=len(runs), unit="run", disable=None, leave=False, file=sys.stderr) as bar:
+        entries = make_figures(args.out, specs, ".blf", progress=bar.update)
+    rows, health = [], {}
+    for kwargs in runs:   # the table is analysed back from the logs, as `shiftbench analyze` does
+        log = os.path.join(args.out, run_slug(kwargs) + ".blf")
+        decoded = read_log(log, progress=False)
+        rows.extend(shift_rows(decoded, os.path.basename(log)))
+        health[os.path.basename(log)] = decoded.health()
+    table = os.path.join(args.out, "metrics.csv")
+    with open(table, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=ROW_KEYS)
+        w.writeheader()
+        w.writerows(rows)
+    print_table(rows, health)
+    print()
+    print(f"{len(runs)} CAN logs (.blf) in {args.out}/, metrics table {table}")
+    for e in entries:
+        print(f"  Figure {e['number']:8s} {args.out}/{e['png']}")
+    print(f"figure index: {args.out}/index.md; next: shiftbench analyze {args.out}/*.blf, "
+          f"shiftbench figures --out figures")
+    return 0
