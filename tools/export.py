@@ -37,7 +37,8 @@ def wide_table(decoded, resolution=1e-6):
     if not timed:
         return np.zeros(0), {}
     ticks = {name: np.rint(cols["_t"] / resolution).astype(np.int64) for name, cols in timed.items()}
-    grid = np.unique(np.concatenate(list(ticks.values())))
+    grid, first = np.unique(np.concatenate(list(ticks.values())), return_index=True)
+    times = np.concatenate([cols["_t"] for cols in timed.values()])[first]   # the decoded times, not rounded ones
     table = {}
     for name, cols in timed.items():
         rows = np.searchsorted(grid, ticks[name])
@@ -45,7 +46,7 @@ def wide_table(decoded, resolution=1e-6):
             column = np.full(grid.size, np.nan)
             column[rows] = cols[sig]
             table[f"{name}.{sig}"] = column
-    return grid * resolution, table
+    return times, table
 
 
 def _units(dbc_messages):
@@ -84,7 +85,7 @@ def export(decoded, path, fmt=None, dbc=None):
 def _write_csv(t, table, path):
     names = ["t"] + list(table)
     data = np.column_stack([t] + list(table.values()))
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")   # round-trips every float64
 
 
 def _write_parquet(t, table, path):

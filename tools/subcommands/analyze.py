@@ -44,8 +44,9 @@ def _cell(row, key, fmt):
     return "-" if value is None else fmt.format(value)
 
 
-def print_table(rows, health, out=sys.stdout):
+def print_table(rows, health, out=None):
     """The terminal table of shift rows, then one health line per log."""
+    out = out or sys.stdout
     header = ["log"] + [h for _, h, _ in COLUMNS]
     body = []
     for r in rows:

@@ -1,0 +1,245 @@
+"""Log tools: reading every format, metrics from logs, health, export, bad input (issue 7)."""
+import gzip
+import io
+import math
+import os
+import subprocess
+import sys
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from shiftbench.dbc import DBC_PATH, contract, frame_bits
+from shiftbench.tcu.calibration import Calibration
+from shiftbench.tools.analysis import shift_rows
+from shiftbench.tools.cli import main
+from shiftbench.tools.logs import read_log
+from shiftbench.tools.metrics import METRIC_NAMES
+from shiftbench.tools.simulation import Scenario, simulate
+
+FORMATS = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4", ".log.gz", ".asc.gz")
+RES_A = 0.001      # m/s^2, TruthShaftTorques.a_v
+RES_W = 0.02       # rad/s, truth speeds
+RES_T = 0.05       # N m, truth clutch torques
+
+
+def copy_log(src, dst):
+    """The frames of ``src`` rewritten by python-can's writer for ``dst``'s format."""
+    with can.LogReader(str(src)) as reader, can.Logger(str(dst)) as writer:
+        for msg in reader:
+            writer.on_message_received(msg)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One simulated hybrid shift (scheme2 with a fill error: a shift with a flare), its BLF log and copies."""
+    d = tmp_path_factory.mktemp("logs")
+    result = simulate(Scenario(strategy="scheme2", fill_time_error=0.1), log=d / "run.blf")
+    copies = {".blf": d / "run.blf"}
+    for suffix in FORMATS[1:]:
+        copies[suffix] = copy_log(d / "run.blf", d / f"run{suffix}")
+    return result, copies
+
+
+def test_every_format_gives_identical_metrics(run):
+    _, copies = run
+    rows = {s: shift_rows(read_log(p), "x") for s, p in copies.items()}
+    reference = rows[".blf"]
+    assert len(reference) == 1 and reference[0]["complete"]
+    for suffix, r in rows.items():
+        assert r == reference, suffix
+
+
+def test_metrics_from_the_log_equal_the_in_process_ones_to_the_signal_resolution(run):
+    result, copies = run
+    live = result.metrics
+    logged = shift_rows(read_log(copies[".log"]), "x")[0]
+    truth = result.truth
+    for name in ("t_cmd", "t_slip", "t_lock", "shift_time_s", "speed_phase_s"):
+        assert logged[name] == pytest.approx(live[name], abs=1e-9), name   # sample instants are exact
+    half = RES_A / 2
+    for name in ("a_pre", "a_post"):
+        assert abs(logged[name] - live[name]) <= half + 1e-12, name
+    for name in ("torque_phase_dip_ratio", "overshoot_ratio"):   # ratio of two values each within half a step
+        bound = half * (1 + abs(live[name])) / (abs(live["a_post"]) - half)
+        assert abs(logged[name] - live[name]) <= bound + 1e-12, name
+    assert abs(logged["peak_jerk"] - live["peak_jerk"]) <= 2 * half / 0.004 + 1e-9
+    cal = Calibration()
+    flare_bound = (RES_W / 2) * (1 + 1 / cal.R_1) * 60 / (2 * math.pi)
+    assert abs(logged["engine_flare_rpm"] - live["engine_flare_rpm"]) <= flare_bound + 1e-9
+    assert live["engine_flare_rpm"] > 10 * flare_bound    # the case has a flare worth measuring
+    shift = (truth["t"] >= live["t_cmd"] - 1e-9) & (truth["t"] <= live["t_lock"] + 1e-9)
+    t = truth["t"][shift]
+    for k, R in ((1, cal.R_1), (2, cal.R_2)):
+        slip = np.abs(truth["w_1"][shift] - truth["w_2"][shift] / R)
+        T = np.abs(truth[f"T_c{k}"][shift])
+        # |d(T slip)| <= dT |slip| + |T| dslip (+ the product of the steps), integrated over the shift
+        bound = np.trapezoid(RES_T / 2 * (slip + RES_W / 2 * (1 + 1 / R)) + T * RES_W / 2 * (1 + 1 / R), t)
+        name = f"clutch_energy_{k}_j"
+        assert abs(logged[name] - live[name]) <= bound + 1e-9, name
+
+
+def test_cantools_decodes_every_frame_of_our_candump_log(run):
+    _, copies = run
+    text = copies[".log"].read_text()
+    proc = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
+                          input=text, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == len(text.splitlines()) > 6000
+    names = {m.name for m in contract().db.messages}
+    decoded = [line.split(" :: ", 1)[1].split("(", 1)[0] for line in lines if " :: " in line]
+    assert len(decoded) == len(lines) and set(decoded) <= names
+
+
+def test_health_counts_frames_unknown_ids_e2e_errors_and_bus_load(run, tmp_path):
+    _, copies = run
+    msgs = list(can.LogReader(str(copies[".blf"])))
+    pulses = contract().spec("PlantPulses").frame_id
+    cycles = [m for m in msgs if m.arbitration_id == pulses]
+    for m in cycles[10::20]:
+        m.data[0] ^= 0xFF   # break the CRC
+    corrupted = len(cycles[10::20])
+    foreign = [can.Message(timestamp=msgs[-1].timestamp, arbitration_id=0x7E8, data=bytes(8), is_extended_id=False)
+               for _ in range(5)]
+    log = tmp_path / "damaged.asc"
+    with can.Logger(str(log)) as w:
+        for m in msgs + foreign:
+            w.on_message_received(m)
+    h = read_log(log).health()
+    assert h["frames"] == len(msgs) + 5
+    assert h["unknown_ids"] == {"0x7E8": 5}
+    assert set(h["e2e_errors"]) == {"PlantPulses"} and h["e2e_errors"]["PlantPulses"] >= corrupted > 0
+    sim_span = (len(cycles) - 1) * 0.016
+    bits = sum(frame_bits(m.dlc) for m in msgs + foreign)
+    assert h["bus_load_sim"] == pytest.approx(bits / sim_span / 500_000, rel=1e-12)
+    wall = max(m.timestamp for m in msgs) - min(m.timestamp for m in msgs)
+    assert h["bus_load_wall"] == pytest.approx(bits / wall / 500_000, rel=1e-4)   # .asc stamps: 1 us
+
+
+def test_analyze_json_csv_and_stdin(run, capsys, monkeypatch):
+    import csv
+    import json
+    _, copies = run
+    assert main(["analyze", "--json", str(copies[".blf"]), str(copies[".trc"])]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["log"] for r in out["shifts"]] == [str(copies[".blf"]), str(copies[".trc"])]
+    assert set(out["health"]) == {str(copies[".blf"]), str(copies[".trc"])}
+    assert out["shifts"][0] == {**out["shifts"][1], "log": out["shifts"][0]["log"]}
+    assert main(["analyze", "--csv", str(copies[".asc"])]) == 0
+    rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert len(rows) == 1 and float(rows[0]["shift_time_s"]) == out["shifts"][0]["shift_time_s"]
+    monkeypatch.setattr(sys, "stdin", open(copies[".log"]))
+    assert main(["analyze", "--json", "-"]) == 0
+    stdin = json.loads(capsys.readouterr().out)
+    assert {k: v for k, v in stdin["shifts"][0].items() if k != "log"} == \
+           {k: v for k, v in out["shifts"][0].items() if k != "log"}
+
+
+def _garbage(tmp_path, run):
+    rng = np.random.default_rng(7)
+    random = rng.integers(0, 256, 20_000, dtype=np.uint8).tobytes()
+    files = {}
+    for suffix in (".blf", ".asc", ".log", ".mf4", ".log.gz"):
+        files[f"random{suffix}"] = random
+    files["empty.blf"] = b""
+    files["empty.log"] = b""
+    blf = run[1][".blf"].read_bytes()
+    files["truncated.blf"] = blf[: len(blf) // 3]
+    files["notes.txt"] = b"hello"
+    paths = {}
+    for name, data in files.items():
+        p = tmp_path / name
+        p.write_bytes(data)
+        paths[name] = p
+    # a log of another vehicle: frames of a foreign DBC, none of ours
+    other = cantools.database.load_string(
+        'VERSION ""\nBU_: ECM\nBO_ 1000 EngineData: 8 ECM\n SG_ Rpm : 0|16@1+ (0.25,0) [0|16383] "rpm" Vector__XXX\n'
+        'BO_ 1001 Wheels: 8 ECM\n SG_ Speed : 0|16@1+ (0.01,0) [0|655] "km/h" Vector__XXX\n', "dbc")
+    p = tmp_path / "other_vehicle.log"
+    with can.Logger(str(p)) as w:
+        for k in range(200):
+            msg = other.get_message_by_name("EngineData" if k % 2 else "Wheels")
+            data = msg.encode({msg.signals[0].name: k % 100})
+            w.on_message_received(can.Message(timestamp=k * 0.01, arbitration_id=msg.frame_id, data=data,
+                                              is_extended_id=False))
+    paths["other_vehicle.log"] = p
+    return paths
+
+
+# documented exit codes: 1 no complete shift, 2 not a log, 3 truncated/corrupt (partial report)
+EXPECTED = {"random.blf": 2, "random.asc": 2, "random.log": 2, "random.mf4": 2, "random.log.gz": 2,
+            "empty.blf": 2, "empty.log": 1, "truncated.blf": 3, "notes.txt": 2, "other_vehicle.log": 1,
+            "missing.blf": 2}
+
+
+def test_garbage_input_gives_one_line_and_a_documented_exit_code(tmp_path, run, capsys):
+    paths = _garbage(tmp_path, run)
+    paths["missing.blf"] = tmp_path / "missing.blf"
+    for name, code in EXPECTED.items():
+        rc = main(["analyze", str(paths[name])])
+        out, err = capsys.readouterr()
+        assert rc == code, (name, out, err)
+        assert "Traceback" not in out + err
+        if code == 2:
+            assert len(err.strip().splitlines()) == 1 and err.startswith("shiftbench analyze: error:"), (name, err)
+        elif code == 1:
+            assert "no shift found" in out, name
+        else:
+            assert "truncated" in out, name
+
+
+def test_garbage_through_the_console_script_has_no_traceback(tmp_path, run):
+    paths = _garbage(tmp_path, run)
+    exe = [sys.executable, "-m", "shiftbench.tools.cli"]
+    for name in ("random.blf", "truncated.blf", "other_vehicle.log"):
+        proc = subprocess.run(exe + ["analyze", str(paths[name])], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == EXPECTED[name] and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_truncated_blf_decodes_what_is_readable(run, tmp_path):
+    blf = run[1][".blf"].read_bytes()
+    p = tmp_path / "cut.blf"
+    p.write_bytes(blf[: len(blf) // 2])
+    full, cut = read_log(run[1][".blf"]), read_log(p)
+    assert cut.stopped and "truncated" in cut.stopped
+    assert 0 < cut.frames < full.frames
+    n = len(cut.truth)
+    assert np.array_equal(cut.truth["a_v"], full.truth["a_v"][:n], equal_nan=True)
+
+
+def test_export_csv_and_mf4_hold_the_decoded_signals(run, tmp_path, capsys):
+    _, copies = run
+    decoded = read_log(copies[".blf"])
+    out = tmp_path / "sig.csv"
+    assert main(["export", str(copies[".blf"]), "--to", "csv", "--out", str(out)]) == 0
+    table = np.genfromtxt(out, delimiter=",", names=True)
+    a = decoded.messages["TruthShaftTorques"]
+    rows = np.searchsorted(table["t"], a["_t"])
+    assert np.allclose(table["TruthShaftTorquesa_v"][rows], a["a_v"], rtol=0, atol=1e-9)
+    st = decoded.messages["TcuStatus"]
+    assert np.array_equal(table["TcuStatusShiftPhase"][np.searchsorted(table["t"], st["_t"])], st["ShiftPhase"])
+    asammdf = pytest.importorskip("asammdf")
+    mf4 = tmp_path / "sig.mf4"
+    assert main(["export", str(copies[".blf"]), "--to", "mf4", "--out", str(mf4)]) == 0
+    with asammdf.MDF(str(mf4)) as mdf:
+        sig = mdf.get("TruthShaftTorques.a_v")
+        assert np.array_equal(sig.samples, a["a_v"]) and np.allclose(sig.timestamps, a["_t"])
+        assert sig.unit == "m/s^2"
+    rc = main(["export", str(copies[".blf"]), "--to", "parquet", "--out", str(tmp_path / "sig.parquet")])
+    err = capsys.readouterr().err
+    try:
+        import pyarrow  # noqa: F401
+        assert rc == 0
+    except ImportError:
+        assert rc == 2 and "pyarrow" in err and len(err.strip().splitlines()) == 1
+
+
+def test_gzip_copies_are_read(run):
+    _, copies = run
+    with gzip.open(copies[".log.gz"], "rt") as fh:
+        assert fh.readline().startswith("(")
+    assert read_log(copies[".log.gz"]).frames == read_log(copies[".blf"]).frames > 6000
