@@ -1,0 +1,104 @@
+"""Thesis figures from CAN logs: every figure file is produced and plots exactly the decoded log data."""
+import os
+
+import numpy as np
+import pytest
+
+from shiftbench.tools.cli import main
+from shiftbench.tools.figures import THESIS_FIGURES, draw, make_figures, signal_figure
+from shiftbench.tools.logs import read_log
+
+
+@pytest.fixture(scope="module")
+def figures(tmp_path_factory):
+    out = tmp_path_factory.mktemp("figures")
+    return out, make_figures(out)
+
+
+def expected_arrays(decoded, gid):
+    """(x, y) in the decoded log for a line's gid ``label|Message.Signal``."""
+    message, signal = gid.split("|", 1)[1].split(".")
+    if message.startswith("Truth"):
+        return decoded.truth["t"], decoded.truth[signal]
+    cols = decoded.messages[message]
+    return cols["_t"], cols[signal]
+
+
+def assert_plots_the_log(fig, decoded_by_label):
+    lines = [line for ax in fig.axes for line in ax.get_lines() if line.get_gid()]
+    assert lines
+    for line in lines:
+        label = line.get_gid().split("|", 1)[0]
+        x, y = expected_arrays(decoded_by_label[label], line.get_gid())
+        xy = line.get_xydata()
+        assert np.array_equal(xy[:, 0], x, equal_nan=True) and np.array_equal(xy[:, 1], y, equal_nan=True), \
+            line.get_gid()
+
+
+def test_every_producible_figure_is_written_next_to_its_logs(figures):
+    out, entries = figures
+    assert [e["number"] for e in entries] == [s.number for s in THESIS_FIGURES]
+    made = [e for e in entries if e["png"]]
+    assert {e["number"] for e in made} >= {"3.1", "3.2", "3.3", "5.4", "5.5"} | {f"6.{k}" for k in range(1, 11)}
+    for e in made:
+        png = out / e["png"]
+        assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert e["logs"] and all((out / log).exists() for log in e["logs"])
+        assert len(e["rows"]) == len(e["logs"])   # a run without a complete shift is reported, not hidden
+    index = (out / "index.md").read_text()
+    for e in entries:
+        assert f"| {e['number']} |" in index
+        if not e["png"]:
+            assert e["missing"] and e["missing"] in index
+
+
+@pytest.mark.parametrize("number", ["3.1", "3.2", "5.4", "6.1", "6.5", "6.9"])
+def test_figure_data_equals_the_decoded_log(figures, number):
+    out, entries = figures
+    spec = next(s for s in THESIS_FIGURES if s.number == number)
+    entry = next(e for e in entries if e["number"] == number)
+    decoded = {label: read_log(out / log) for (label, _), log in zip(spec.runs, entry["logs"])}
+    fig = draw(spec.kind, list(decoded.items()))
+    assert_plots_the_log(fig, decoded)
+    assert len({line.get_gid() for ax in fig.axes for line in ax.get_lines() if line.get_gid()}) >= len(decoded)
+
+
+def test_fill_time_errors_degrade_scheme1_more_than_the_hybrid_in_the_figures(figures):
+    """Figs. 6.5 vs 6.7: the thesis's point, read back from the metrics in index rows."""
+    _, entries = figures
+    rows = {e["number"]: e["rows"] for e in entries if e["png"]}
+    worst = {n: min(r["torque_phase_dip_ratio"] for r in rows[n]) for n in ("6.5", "6.7")}
+    assert worst["6.5"] < worst["6.7"]
+
+
+def test_plot_command_signals_and_figure(figures, tmp_path, capsys):
+    out, entries = figures
+    log = out / next(e for e in entries if e["number"] == "3.1")["logs"][0]
+    png = tmp_path / "sig.png"
+    assert main(["plot", str(log), "--signals", "a_v", "TcuPressureCmd.P_d2", "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    decoded = read_log(log)
+    fig = signal_figure(decoded, ["TcuPressureCmd.P_d2", "w_1"])
+    lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}
+    assert np.array_equal(lines["|TcuPressureCmd.P_d2"].get_xdata(), decoded.messages["TcuPressureCmd"]["_t"])
+    assert np.array_equal(lines["|TruthSpeeds1.w_1"].get_ydata(), decoded.truth["w_1"])
+    fig_png = tmp_path / "fig.png"
+    assert main(["plot", str(log), "--figure", "6.9", "--out", str(fig_png)]) == 0
+    assert fig_png.stat().st_size > 10_000
+    capsys.readouterr()
+    assert main(["plot", str(log), "--signals", "NoSuchSignal", "--out", str(png)]) == 2
+    assert "NoSuchSignal" in capsys.readouterr().err
+    assert main(["plot", str(log), "--figure", "4.6"]) == 2     # a missing figure is said so, not drawn
+    assert "cannot be drawn" in capsys.readouterr().err
+
+
+def test_demo_writes_logs_metrics_and_figures(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    logs = sorted(p for p in os.listdir(out) if p.endswith(".blf"))
+    assert len(logs) == 9
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 10 and all(",True," in r for r in rows[1:])
+    assert all(log in text for log in logs) and "index.md" in text
+    assert (out / "fig-6_4.png").stat().st_size > 10_000
