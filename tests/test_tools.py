@@ -243,3 +243,18 @@ def test_gzip_copies_are_read(run):
     with gzip.open(copies[".log.gz"], "rt") as fh:
         assert fh.readline().startswith("(")
     assert read_log(copies[".log.gz"]).frames == read_log(copies[".blf"]).frames > 6000
+
+
+def test_vectorised_blf_reader_equals_python_cans_reader(run):
+    from shiftbench.tools.decode import FrameTable, decode_frames
+    _, copies = run
+    fast = read_log(copies[".blf"])
+    table = FrameTable()
+    with can.BLFReader(str(copies[".blf"])) as reader:
+        table.extend(reader)
+    slow = decode_frames(table)
+    assert fast.health() == slow.health()
+    assert fast.messages.keys() == slow.messages.keys()
+    for name, cols in fast.messages.items():
+        for sig, values in cols.items():
+            assert np.array_equal(values, slow.messages[name][sig], equal_nan=True), (name, sig)

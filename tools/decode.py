@@ -82,16 +82,20 @@ class Decoded:
 
 
 class FrameTable(can.Listener):
-    """Accumulates raw frames per arbitration ID (cheap per frame; a python-can Listener).
+    """Accumulates raw frames per arbitration ID (a python-can Listener, or whole blocks of frames).
 
     Per ID: payloads, log timestamps and the frames' positions in the log (to
     attach counter-less frames to the cycle of the frame sent before them).
+    Frames come one by one (:meth:`add`, :meth:`extend`: python-can messages)
+    or as numpy blocks (:meth:`add_block`: a vectorised file reader);
+    :meth:`columns` gives both as arrays.
     """
 
     def __init__(self):
         self.data = collections.defaultdict(list)
         self.stamps = collections.defaultdict(list)
         self.order = collections.defaultdict(list)
+        self.blocks = collections.defaultdict(list)   # key -> [(data (n, 8) uint8, lengths, stamps, order)]
         self.count = 0
         self.skipped = 0
 
@@ -125,13 +129,39 @@ class FrameTable(can.Listener):
         finally:
             self.count = n
 
-    def bits(self):
-        """Worst-case bit times of every frame held (dbc.busload.frame_bits of its length)."""
-        total = 0
-        for payloads in self.data.values():
+    def add_block(self, keys, data, lengths, stamps):
+        """Add n frames at once: ``keys`` (IDs, bit 31 for extended), ``data`` (n, 8) uint8, lengths, stamps."""
+        n = len(keys)
+        order = np.arange(self.count, self.count + n, dtype=np.int64)
+        sort = np.argsort(keys, kind="stable")
+        ids, starts = np.unique(keys[sort], return_index=True)
+        for key, rows in zip(ids.tolist(), np.split(sort, starts[1:])):
+            self.blocks[key].append((data[rows], lengths[rows], stamps[rows], order[rows]))
+        self.count += n
+
+    def keys(self):
+        return list(dict.fromkeys(list(self.data) + list(self.blocks)))
+
+    def columns(self, key):
+        """(data (n, 8) uint8 zero-padded, lengths, stamps, order) of one ID, in log order."""
+        parts = list(self.blocks.get(key, ()))
+        payloads = self.data.get(key)
+        if payloads:
             lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
-            total += int(frame_bits(lengths).sum())
-        return total
+            if (lengths == lengths[0]).all() and lengths[0] <= 8:
+                raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), int(lengths[0]))
+            else:
+                raw = np.frombuffer(b"".join(bytes(p[:8]).ljust(8, b"\0") for p in payloads),
+                                    dtype=np.uint8).reshape(len(payloads), 8)
+            data = np.zeros((len(payloads), 8), dtype=np.uint8)
+            data[:, :raw.shape[1]] = raw
+            parts.append((data, lengths, np.asarray(self.stamps[key], dtype=float),
+                          np.asarray(self.order[key], dtype=np.int64)))
+        if len(parts) == 1:
+            return parts[0]
+        cols = [np.concatenate(c) for c in zip(*parts)]
+        sort = np.argsort(cols[3], kind="stable")
+        return tuple(c[sort] for c in cols)
 
 
 def _truth_table(messages, sample_dt):
@@ -169,14 +199,15 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
     receiver = Receiver(contract_=c)
     messages, unknown, rejected, orders = {}, {}, {}, {}
     stamps_all = []
-    for key, payloads in table.data.items():
-        stamps = np.asarray(table.stamps[key], dtype=float)
+    bits = 0
+    for key in table.keys():
+        frames, lengths, stamps, order = table.columns(key)
         stamps_all.append(stamps)
+        bits += int(frame_bits(lengths).sum())
         spec = c.by_id.get(key)
         if spec is None:
-            unknown[f"0x{key & 0x1FFF_FFFF:03X}"] = len(payloads)
+            unknown[f"0x{key & 0x1FFF_FFFF:03X}"] = len(lengths)
             continue
-        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
         good = lengths == spec.length
         reasons = collections.Counter()
         if not good.all():
@@ -184,16 +215,15 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
         checker = receiver.checkers.get(spec.name)
         if checker is not None:   # the Profile 1 state machine runs frame by frame, as on the receiver
             for i in np.flatnonzero(good):
-                status = checker.check(payloads[i])
+                status = checker.check(frames[i, :spec.length].tobytes())
                 if status not in ACCEPTED:
                     reasons[status.name] += 1
                     good[i] = False
         if reasons:
             rejected[spec.name] = dict(reasons)
-        rows = payloads if good.all() else [p for p, ok in zip(payloads, good) if ok]
-        if not rows:
+        data = frames[:, :spec.length] if good.all() else frames[good, :spec.length]
+        if not len(data):
             continue
-        data = np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(len(rows), spec.length)
         layout = Layout(spec.message)
         if layout.vectorised:
             cols = layout.unpack(data)
@@ -206,7 +236,7 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
         if t is not None:
             cols["_t"] = t
         messages[spec.name] = cols
-        orders[spec.name] = np.asarray(table.order[key], dtype=np.int64)[good]
+        orders[spec.name] = order[good]
     truth = _truth_table(messages, truth_dt)
     tcu = None
     if "TcuStatus" in messages:
@@ -233,4 +263,4 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
         allst = np.concatenate(stamps_all)
         span = float(allst.max() - allst.min()) if allst.size else 0.0
     return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
-                   sim_duration_s=sim_span, bits=table.bits(), bitrate=bitrate, skipped=table.skipped)
+                   sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped)

@@ -7,6 +7,10 @@ up to where it breaks: :attr:`Decoded.stopped` says where and why, and a BLF
 shorter than its header says, or with fewer objects than it counts, is
 reported as truncated.  A file that is not a log of its format at all is a
 :class:`UserError`.
+
+BLF files made of classic CAN_MESSAGE objects (what python-can and most tools
+write) are parsed with numpy, container by container, without a python-can
+Message per frame; anything else in a BLF falls back to python-can's reader.
 """
 from __future__ import annotations
 
@@ -14,8 +18,10 @@ import gzip
 import itertools
 import os
 import sys
+import zlib
 
 import can
+import numpy as np
 from tqdm import tqdm
 
 from ..dbc import Contract, ContractError
@@ -86,10 +92,70 @@ def _blf_truncation(reader, path, frames):
     return None
 
 
+# BLF: an object header (base + v1), then CAN_MSG_STRUCT "<HBBL8s" (python-can's can/io/blf.py)
+_BLF_CAN_MESSAGE = np.dtype([("sig", "S4"), ("header_size", "<u2"), ("header_version", "<u2"),
+                             ("obj_size", "<u4"), ("obj_type", "<u4"), ("flags", "<u4"), ("client", "<u2"),
+                             ("version", "<u2"), ("stamp", "<u8"), ("channel", "<u2"), ("msg_flags", "u1"),
+                             ("dlc", "u1"), ("can_id", "<u4"), ("data", "u1", (8,))])
+_BLF_CONTAINER = 10
+_BLF_TIME_ONE_NANS = 2
+_BLF_REMOTE = 0x80
+
+
+def _read_blf_vectorised(path, progress):
+    """(FrameTable, stopped) of a BLF made of CAN_MESSAGE objects only, or None to let python-can read it."""
+    with can.BLFReader(path) as reader:   # parses and skips the file header
+        fh, start = reader.file, reader.start_timestamp
+        chunks = []
+        size = os.path.getsize(path)
+        with tqdm(total=size, unit="B", unit_scale=True, disable=None if progress is None else not progress,
+                  leave=False, file=sys.stderr, desc=os.path.basename(path)) as bar:
+            while True:
+                head = fh.read(16)
+                if len(head) < 16:
+                    break
+                sig, _, _, obj_size, obj_type = can.io.blf.OBJ_HEADER_BASE_STRUCT.unpack(head)
+                if sig != b"LOBJ" or obj_type != _BLF_CONTAINER:
+                    return None
+                body = fh.read(obj_size - 16)
+                fh.read(obj_size % 4)
+                method, _ = can.io.blf.LOG_CONTAINER_STRUCT.unpack_from(body)
+                payload = body[can.io.blf.LOG_CONTAINER_STRUCT.size:]
+                if method == can.io.blf.ZLIB_DEFLATE:
+                    payload = zlib.decompressobj().decompress(payload)   # a cut container gives what it holds
+                elif method != can.io.blf.NO_COMPRESSION:
+                    return None
+                chunks.append(payload)
+                bar.update(obj_size + obj_size % 4)
+    buf = b"".join(chunks)
+    n = len(buf) // _BLF_CAN_MESSAGE.itemsize
+    rec = np.frombuffer(buf, dtype=_BLF_CAN_MESSAGE, count=n)
+    if not (np.all(rec["sig"] == b"LOBJ") and np.all(rec["obj_size"] == _BLF_CAN_MESSAGE.itemsize)
+            and np.all(rec["obj_type"] == can.io.blf.CAN_MESSAGE) and np.all(rec["header_version"] == 1)):
+        return None
+    table = FrameTable()
+    remote = (rec["msg_flags"] & _BLF_REMOTE) != 0
+    table.skipped = int(remote.sum())
+    rec = rec[~remote]
+    factor = np.where(rec["flags"] == _BLF_TIME_ONE_NANS, 1e-9, 1e-5)
+    table.add_block(rec["can_id"].astype(np.int64), rec["data"], np.minimum(rec["dlc"], 8).astype(np.int64),
+                    rec["stamp"] * factor + start)
+    stopped = _blf_truncation(reader, path, n)
+    if stopped is None and len(buf) % _BLF_CAN_MESSAGE.itemsize:
+        stopped = f"truncated: the last BLF object is cut off after {n} frames"
+    return table, stopped
+
+
 def read_frames(path, progress=None) -> tuple[FrameTable, str | None]:
     """The raw frames of a log, and where reading stopped early (None if it did not)."""
     path = path if path == STDIN else os.fspath(path)
     reader = _open_reader(path)
+    if path != STDIN and log_format(path) == (".blf", False):
+        reader.stop()
+        fast = _read_blf_vectorised(path, progress)
+        if fast is not None:
+            return fast
+        reader = _open_reader(path)
     table = FrameTable()
     total = getattr(reader, "object_count", None) or None
     bar = tqdm(total=total, unit="frame", unit_scale=True, disable=None if progress is None else not progress,
