@@ -2,7 +2,6 @@
 import gzip
 import io
 import math
-import os
 import subprocess
 import sys
 
@@ -16,7 +15,6 @@ from shiftbench.tcu.calibration import Calibration
 from shiftbench.tools.analysis import shift_rows
 from shiftbench.tools.cli import main
 from shiftbench.tools.logs import read_log
-from shiftbench.tools.metrics import METRIC_NAMES
 from shiftbench.tools.simulation import Scenario, simulate
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4", ".log.gz", ".asc.gz")

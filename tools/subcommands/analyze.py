@@ -8,6 +8,7 @@ truncated or corrupt (what was readable is reported).
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import sys
@@ -34,7 +35,7 @@ def add_subparser(sub):
                      help='print {"shifts": [row, ...], "health": {log: {...}}}')
     fmt.add_argument("--csv", action="store_true", help="print one CSV row per shift")
     p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
-    p.add_argument("--progress", action=__import__("argparse").BooleanOptionalAction, default=None,
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar (default: on a terminal)")
     p.set_defaults(func=run)
 
