@@ -63,6 +63,8 @@ def _open_reader(path):
     suffix, gz = log_format(path)
     if not os.path.exists(path):
         raise UserError(f"{path}: no such log file")
+    if suffix in (".blf", ".mf4") and not gz and os.path.getsize(path) == 0:
+        raise UserError(f"{path}: empty file, not a {suffix} log")
     reader_type = can.io.player.MESSAGE_READERS[suffix]
     try:
         if gz:
