@@ -6,7 +6,8 @@ from importlib.metadata import version
 
 from .errors import UserError
 
-SUBCOMMANDS = ("plant_run", "simulate", "plant", "tcu", "hub", "bench", "busload", "mssc_design", "estimate", "nn_train")
+SUBCOMMANDS = ("demo", "simulate", "bench", "plant", "tcu", "hub", "analyze", "plot", "figures", "export",
+               "estimate", "nn_train", "plant_run", "busload", "mssc_design")
 
 
 def build_parser():
