@@ -1,40 +1,58 @@
 """Data and scoring for the acceleration-estimation examples of §5.3 (Examples 5.1-5.3).
 
 Example 5.1 is the chapter-2 model's output speed sampled every ΔT with white
-noise of variance 0.22 (rad/s)^2.  Examples 5.2 and 5.3 used test-cell data
-that is not available; they are emulated with the plant on the test-cell
-configuration ``plant/testcell.toml`` (flywheel-like load, open-loop schedule
-sweeping the output speed over the example's range) and a toothed-wheel pulse
-count of the output shaft.  Errors are always against the plant's true output
-acceleration at the same instant (its mean over the cycle, see :func:`example_data`).
+noise of variance 0.22 (rad/s)^2, produced bus-free: the bus has no model of
+an additive speed noise.  Examples 5.2 and 5.3 used test-cell data that is not
+available; they are emulated like any bench run: the plant node on the
+test-cell configuration ``plant/testcell.toml`` (flywheel-like load, output
+toothed wheel of the example's teeth) in lockstep over python-can's ``virtual``
+bus with an :class:`OpenLoopCommander` that answers each cycle with the fixed
+open-loop schedule sweeping the output speed over the example's range; every
+frame is logged and the example is scored from the log alone
+(:func:`example_data_from_log`).  Errors are always against the plant's true
+output acceleration over the same cycle (its mean over the cycle, see
+:func:`example_data`).
 """
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import os
+import tempfile
 from importlib import resources
 
+import can
 import numpy as np
 
+from ..dbc import counter_delta, unwrap
 from ..dbc.params import ParameterError, read_toml
+from ..dbc.port import Port
 from ..plant import PlantParams, initial_state, step
+from ..plant.node import CONSUMES as PLANT_CONSUMES
+from ..plant.node import NodeTimeout, PlantNode
 from ..plant.openloop import OpenLoopSchedule
-from ..plant.sensors import ToothedWheel
+from ..plant.sensors import SensorParams, ToothedWheel
 from ..tcu.acceleration import AccelerationEstimator, PRESETS
 from ..tcu.speed import PulseSpeed
+from .canbus import open_log
+from .logs import read_log
 
-__all__ = ["ExampleData", "example_data", "pulse_count_speeds", "error_stats", "run_estimator",
-           "evaluate_example", "EXAMPLES", "TESTCELL_TOML"]
+__all__ = ["ExampleData", "example_data", "example_data_from_log", "run_example_on_bus", "OpenLoopCommander",
+           "pulse_count_speeds", "counter_speeds", "error_stats", "run_estimator", "evaluate_example",
+           "EXAMPLES", "TESTCELL_TOML"]
 
 EXAMPLES = ("5.1", "5.2", "5.3")
 NOISE_VARIANCE_5_1 = 0.22   # (rad/s)^2, Example 5.1
 TESTCELL_TOML = "testcell.toml"
+SCORED_FROM = 1.0           # s: a 5 rad/s filter has settled to e^-5 after 1 s
+_channels = itertools.count()
 
 
 @dataclasses.dataclass
 class ExampleData:
     """One example's record at the loop time: measured speed, true acceleration, evaluation mask."""
 
-    t: np.ndarray         # s
+    t: np.ndarray         # s, end of each cycle
     speed: np.ndarray     # rad/s, measured output speed (noisy or pulse-count)
     clean: np.ndarray     # rad/s, the same measurement without noise (= speed for pulse counts)
     A_true: np.ndarray    # rad/s^2, true acceleration over each cycle (see example_data)
@@ -43,6 +61,16 @@ class ExampleData:
     w_2: np.ndarray       # rad/s, true output speed
     scored: np.ndarray    # bool, samples after the estimators' start-up transient
     dt: float
+    log: str | None = None   # the CAN log the record was read from (Examples 5.2, 5.3)
+
+
+def counter_speeds(counters, cycles, teeth, dt):
+    """Speeds (rad/s) from 16-bit pulse counters latched at plant ``cycles``, through the TCU's :class:`PulseSpeed`.
+
+    One speed per reading after the first (the mean over the cycles since the previous reading).
+    """
+    speed = PulseSpeed(teeth, dt)
+    return np.array([speed.update(int(n), int(k)) for n, k in zip(counters, cycles)][1:], dtype=float)
 
 
 def pulse_count_speeds(angles, teeth, dt):
@@ -53,22 +81,19 @@ def pulse_count_speeds(angles, teeth, dt):
     :class:`PulseSpeed` turns counter differences into speeds: the bench's one
     conversion path.  The first sample has no predecessor and gets the second one's value.
     """
-    wheel, speed = ToothedWheel(teeth), PulseSpeed(teeth, dt)
-    out = np.array([speed.update(wheel.read(theta), k) or 0.0 for k, theta in enumerate(angles)])
-    if len(out) > 1:
-        out[0] = out[1]
-    return out
+    wheel = ToothedWheel(teeth)
+    counters = [wheel.read(theta) for theta in angles]
+    out = counter_speeds(counters, range(len(counters)), teeth, dt)
+    return np.concatenate([out[:1], out]) if len(out) else np.zeros(len(counters))
 
 
 def _simulate(params, V0, schedule, duration, dt):
     state = initial_state(params, V=V0)
     n = int(round(duration / dt))
     rows = np.empty(n, dtype=None if n == 0 else step(state.copy(), *schedule.commands(0.0), dt=dt).dtype)
-    angles = np.empty(n)
     for k in range(n):
         rows[k] = step(state, *schedule.commands(k * dt), dt=dt, samples=1)[-1]
-        angles[k] = state.shaft_angles[1]
-    return rows, angles
+    return rows
 
 
 def testcell_config(example):
@@ -81,33 +106,143 @@ def testcell_config(example):
     return PlantParams.from_toml(path), run
 
 
-def example_data(example: str, seed: int = 0, dt: float = 0.016) -> ExampleData:
-    """The measured speed and truth of Example 5.1, 5.2 or 5.3 (seeded)."""
+class OpenLoopCommander:
+    """The bench's open-loop pressure source: answers each plant cycle with the fixed schedule.
+
+    Listens to ``PlantPulses`` (the first frame the plant sends for cycle k) and
+    sends ``TcuPressureCmd`` = ``schedule.commands(k dt)`` echoing k, through the
+    contract like the TCU.  No feedback, no estimator: the pressure trace of a
+    test-cell run.
+    """
+
+    def __init__(self, port: Port, schedule: OpenLoopSchedule, loop_time: float = 0.016):
+        self.port = port
+        self.schedule = schedule
+        self.loop_time = loop_time
+        self.cycle = None      # unwrapped cycle of the last answer
+        self._raw = None
+
+    def service(self, timeout: float) -> bool:
+        """Answer the next ``PlantPulses`` frame within ``timeout`` s; True when a command went out."""
+        frame = self.port.recv(timeout)
+        if frame is None:
+            return False
+        raw = int(frame.signals["PlantCycle"])
+        self.cycle = raw if self.cycle is None else self.cycle + counter_delta(raw, self._raw)
+        self._raw = raw
+        P_d1, P_d2 = self.schedule.commands(self.cycle * self.loop_time)
+        self.port.send("TcuPressureCmd", {"P_d1": P_d1, "P_d2": P_d2, "CycleEcho": raw})
+        return True
+
+
+def _virtual(channel):
+    return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+
+
+def _testcell_run(example):
+    """(PlantParams, V0 m/s, duration s, OpenLoopSchedule, teeth) of Example 5.2 or 5.3."""
+    params, run = testcell_config(example)
+    try:
+        schedule = OpenLoopSchedule(**{k: float(v) for k, v in run.get("schedule", {}).items()},
+                                    t_shift=float(run["t_shift"]))
+        return params, float(run["V0"]), float(run["duration"]), schedule, int(run["teeth"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ParameterError(f"{TESTCELL_TOML} [example_{example.replace('.', '_')}]: {exc}") from None
+
+
+def run_example_on_bus(example: str, log: str | os.PathLike, dt: float = 0.016, truth_per_cycle: int = 4):
+    """Run Example 5.2 or 5.3 over CAN in lockstep and write every frame to ``log`` (any python-can format).
+
+    The plant node (test-cell parameters, output wheel of the example's teeth)
+    and an :class:`OpenLoopCommander` share one ``virtual`` channel; truth frames
+    go to a second one nobody reads.  Returns the plant's summary.
+    """
+    if example not in EXAMPLES[1:]:
+        raise ParameterError(f"example {example!r} has no CAN run (known: {', '.join(EXAMPLES[1:])})")
+    params, V0, duration, schedule, teeth = _testcell_run(example)
+    name = f"shiftbench-estimate-{os.getpid()}-{next(_channels)}"
+    logger = open_log(log)
+    buses = []
+    try:
+        plant_bus, bench_bus, truth_bus = _virtual(name), _virtual(name), _virtual(name + "-truth")
+        buses = [plant_bus, bench_bus, truth_bus]
+        plant = PlantNode(Port(plant_bus, PLANT_CONSUMES, truth_bus=truth_bus, tap=logger), params,
+                          SensorParams(teeth_output=teeth), dt, truth_per_cycle, V0, schedule.P_hold)
+        commander = OpenLoopCommander(Port(bench_bus, ("PlantPulses",), tap=logger), schedule, dt)
+        plant.start()
+        for _ in range(int(round(duration / dt))):
+            if not (commander.service(0.0) and plant.poll(0.0)):
+                raise NodeTimeout(f"estimate: no command for plant cycle {plant.cycle}")
+            plant.integrate(*plant.command)
+        return plant.finish()
+    finally:
+        logger.stop()
+        for bus in buses:
+            bus.shutdown()
+
+
+def example_data_from_log(decoded, teeth: int, dt: float = 0.016, truth_dt: float = 0.004,
+                          log: str | None = None) -> ExampleData:
+    """An example's record from a decoded log alone (:func:`shiftbench.tools.logs.read_log` output).
+
+    Measured speed: ``PulsesOutputShaft`` of ``PlantPulses`` through
+    :class:`PulseSpeed` (``teeth`` per revolution), one sample per cycle k from
+    k = 1 on, the mean over [(k-1) dt, k dt].  Truth: the truth rows at the cycle
+    ends, A_true = (w_2(k dt) - w_2((k-1) dt)) / dt over the same interval (see
+    :func:`example_data`).  Cycles whose truth rows are missing are not scored.
+    """
+    pulses = decoded.messages.get("PlantPulses")
+    truth = decoded.truth
+    if pulses is None or truth is None:
+        raise ParameterError("log has no PlantPulses or no truth frames: not an estimation-example log")
+    cycles = unwrap(pulses["PlantCycle"].astype(np.int64))
+    speed = counter_speeds(pulses["PulsesOutputShaft"], cycles, teeth, dt)
+    k = cycles[1:]
+    per = int(round(dt / truth_dt))
+    n0 = int(round(truth["t"][0] / truth_dt))
+
+    def at(field, n):
+        rows = n - n0
+        ok = (rows >= 0) & (rows < len(truth))
+        out = np.full(len(n), np.nan)
+        out[ok] = truth[field][rows[ok]]
+        return out
+
+    w_end = at("w_2", k * per)
+    A_true = (w_end - at("w_2", (k - 1) * per)) / dt
+    t = k * dt
+    scored = (t >= SCORED_FROM) & np.isfinite(A_true)
+    return ExampleData(t=t, speed=speed, clean=speed, A_true=A_true, A_o=at("A_o", k * per),
+                       T_s=at("T_s", k * per), w_2=w_end, scored=scored, dt=dt, log=log)
+
+
+def example_data(example: str, seed: int = 0, dt: float = 0.016, log: str | os.PathLike | None = None) -> ExampleData:
+    """The measured speed and truth of Example 5.1 (bus-free, seeded), 5.2 or 5.3 (over CAN, from the log).
+
+    ``log``: where Examples 5.2/5.3 write their CAN log (a temporary file when None).
+    """
     if example not in EXAMPLES:
         raise ParameterError(f"unknown example {example!r} (known: {', '.join(EXAMPLES)})")
-    if example == "5.1":
-        params, V0, duration, t_shift, teeth = PlantParams(), 8.0, 3.5, 1.5, None
-        schedule = OpenLoopSchedule(t_shift=t_shift)
-    else:
-        params, run = testcell_config(example)
-        V0, duration, t_shift, teeth = float(run["V0"]), float(run["duration"]), float(run["t_shift"]), int(run["teeth"])
-        schedule = OpenLoopSchedule(**{k: float(v) for k, v in run.get("schedule", {}).items()}, t_shift=t_shift)
-    rows, angles = _simulate(params, V0, schedule, duration, dt)
-    if teeth is None:
-        noise = np.random.default_rng(seed).normal(0.0, np.sqrt(NOISE_VARIANCE_5_1), len(rows))
-        clean = rows["w_2"].copy()
-        speed = clean + noise
-    else:
-        speed = clean = pulse_count_speeds(angles, teeth, dt)
+    if example != "5.1":
+        teeth = _testcell_run(example)[-1]
+        if log is not None:
+            run_example_on_bus(example, log, dt)
+            return example_data_from_log(read_log(log, loop_time=dt), teeth, dt, log=os.fspath(log))
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, f"example-{example}.blf")
+            run_example_on_bus(example, path, dt)
+            return example_data_from_log(read_log(path, loop_time=dt), teeth, dt)
+    params, V0, duration, t_shift = PlantParams(), 8.0, 3.5, 1.5
+    rows = _simulate(params, V0, OpenLoopSchedule(t_shift=t_shift), duration, dt)
+    noise = np.random.default_rng(seed).normal(0.0, np.sqrt(NOISE_VARIANCE_5_1), len(rows))
+    clean = rows["w_2"].copy()
     # The reference is A_o averaged over each cycle, (w_2(t_k) - w_2(t_k-1)) / dt from truth:
     # after clutch events A_o rings at the output shaft's ~65 Hz (sqrt(K_s2/I_2)), above the
     # 31 Hz Nyquist rate of the 16 ms loop, so its point samples alias.
     w_2 = rows["w_2"]
     A_true = np.diff(w_2, prepend=w_2[0] - rows["A_o"][0] * dt) / dt
-    # a 5 rad/s filter has settled to e^-5 after 1 s
-    scored = rows["t"] >= 1.0
-    return ExampleData(t=rows["t"], speed=speed, clean=clean, A_true=A_true, A_o=rows["A_o"], T_s=rows["T_s"],
-                       w_2=w_2, scored=scored, dt=dt)
+    return ExampleData(t=rows["t"], speed=clean + noise, clean=clean, A_true=A_true, A_o=rows["A_o"],
+                       T_s=rows["T_s"], w_2=w_2, scored=rows["t"] >= SCORED_FROM, dt=dt)
 
 
 def run_estimator(estimator: AccelerationEstimator, speeds) -> np.ndarray:
@@ -124,8 +259,7 @@ def error_stats(estimate, truth, mask=None):
     return {"max": float(np.max(np.abs(err))), "rms": float(np.sqrt(np.mean(err**2)))}
 
 
-def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None,
-                     with_estimates: bool = False) -> dict:
+def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None) -> dict:
     """Max and RMS error of the example's base-line, the direct difference and the scheme.
 
     ``noise_rms`` (Example 5.1 only) is the RMS of (estimate on the noisy speed
@@ -137,7 +271,6 @@ def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: Examp
     data = example_data(example, seed) if data is None else data
     names = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
     out = {"example": example, "scheme_name": scheme}
-    estimates = {}
     for role, preset in names.items():
         est = AccelerationEstimator(PRESETS[preset], data.dt)
         estimate = run_estimator(est, data.speed)
@@ -146,9 +279,6 @@ def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: Examp
             clean = run_estimator(est, data.clean)
             stats["noise_rms"] = error_stats(estimate, clean, data.scored)["rms"]
         out[role] = {"preset": preset, **stats}
-        estimates[role] = estimate
-    if with_estimates:
-        out["estimates"] = estimates   # rad/s^2 per sample, by role
     return out
 
 
@@ -199,10 +329,7 @@ def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
     counters = (m["PlantPulses"]["PulsesInputShaft"][rows["PlantPulses"]],
                 m["PlantPulses"]["PulsesOutputShaft"][rows["PlantPulses"]],
                 m["PlantWheelTorque"]["PulsesDrivenWheel"][rows["PlantWheelTorque"]])
-    speeds = []
-    for n, c in zip(teeth, counters):
-        ps = PulseSpeed(n, loop_time)
-        speeds.append(np.array([ps.update(int(v), int(k)) or 0.0 for v, k in zip(c, common)])[1:])
+    speeds = [counter_speeds(c, common, n, loop_time) for n, c in zip(teeth, counters)]
     eng = {k: m["PlantEngineHydraulics"][k][rows["PlantEngineHydraulics"]][1:]
            for k in ("EngineTorque", "PressureC1", "PressureC2")}
     # the pulse-count speed of cycle k is the mean over the cycle ending at k: half a cycle old

@@ -1,0 +1,62 @@
+"""``shiftbench estimate``: Examples 5.2/5.3 run over CAN, scored from their log alone."""
+import json
+
+import numpy as np
+import pytest
+
+from shiftbench.dbc import unwrap
+from shiftbench.tcu.acceleration import make_estimator
+from shiftbench.tcu.speed import PulseSpeed
+from shiftbench.tools.cli import main
+from shiftbench.tools.logs import read_log
+
+DT, TRUTH_DT, TEETH_5_2 = 0.016, 0.004, 16
+
+
+def _rescore(path, scheme):
+    """Max/RMS errors recomputed here from the log: PulseSpeed on the counter, truth w_2 at the cycle ends."""
+    d = read_log(path)
+    pulses = d.messages["PlantPulses"]
+    cycles = unwrap(pulses["PlantCycle"].astype(np.int64))
+    ps = PulseSpeed(TEETH_5_2, DT)
+    speeds = [ps.update(int(n), int(k)) for n, k in zip(pulses["PulsesOutputShaft"], cycles)][1:]
+    k = cycles[1:]
+    n = np.rint(d.truth["t"] / TRUTH_DT).astype(np.int64)
+    w_2 = dict(zip(n.tolist(), d.truth["w_2"]))
+    per = round(DT / TRUTH_DT)
+    A_true = np.array([(w_2[c * per] - w_2[(c - 1) * per]) / DT for c in k])
+    mask = k * DT >= 1.0
+    out = {}
+    for role, name in (("baseline", f"5.2-baseline-{scheme.lower()}"), ("direct", "direct"), ("scheme", f"5.2-{scheme}")):
+        est = make_estimator(name, DT)
+        err = (np.array([est.update(w) for w in speeds]) - A_true)[mask]
+        out[role] = (np.max(np.abs(err)), np.sqrt(np.mean(err**2)))
+    return d, out
+
+
+def test_example_5_2_runs_over_can_and_scores_from_its_log(tmp_path, capsys):
+    log = tmp_path / "ex52.blf"
+    assert main(["estimate", "--example", "5.2", "--scheme", "A", "--log", str(log), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert log.exists() and result["log"] == str(log)
+    decoded, expected = _rescore(log, "A")
+    assert decoded.missed_cycles == 0 and not decoded.rejected
+    # the commander answered every cycle over the contract
+    assert len(decoded.messages["TcuPressureCmd"]["CycleEcho"]) == len(decoded.messages["PlantPulses"]["PlantCycle"]) - 1
+    for role, (mx, rms) in expected.items():
+        assert result[role]["max"] == pytest.approx(mx, rel=1e-12), role
+        assert result[role]["rms"] == pytest.approx(rms, rel=1e-12), role
+    # 16 teeth at 16 ms: the direct difference is quantised to 2 pi / (16 dt^2) ~ 1500 rad/s^2 steps
+    assert result["scheme"]["rms"] < result["direct"]["rms"] / 3
+
+
+def test_bad_example_is_one_line_exit_2(capsys):
+    assert main(["estimate", "--example", "5.9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "5.9" in err[0] and "Traceback" not in err[0]
+
+
+def test_example_5_1_has_no_can_log(tmp_path, capsys):
+    assert main(["estimate", "--example", "5.1", "--log", str(tmp_path / "x.blf")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.blf").exists()
