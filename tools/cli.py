@@ -36,6 +36,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"shiftbench {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:   # output piped into head & co.: stop quietly, as cat does
+        sys.stderr.close()
+        return 141
 
 
 if __name__ == "__main__":

@@ -337,3 +337,28 @@ def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
     w_1, w_2, w_wf = speeds
     return ShiftRecord(dt=loop_time, w_e=w_1, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=eng["PressureC1"],
                        P_c2=eng["PressureC2"], T_e=eng["EngineTorque"], t_shift=t_shift)
+
+
+def train_nn_on_logs(paths, cal=None, nets=None, epochs=150, seed=0):
+    """Train NN1-NN6 on test-shift logs, as the TCU would see them (``shiftbench nn-train``).
+
+    The first log trains fresh networks (unless ``nets`` are given), every further
+    one retrains keeping the better weights per stage (§4.2.3).  Returns the
+    networks and, per log, the stage errors E before and after and the stage windows.
+    """
+    from ..tcu.calibration import Calibration
+    from ..tcu.nn import NNConfig, TorqueNetworks, retrain, train
+    from .logs import read_log
+    cal = cal or Calibration()
+    fresh = nets is None
+    nets = nets or TorqueNetworks(NNConfig(), seed=seed)
+    summary = []
+    for i, path in enumerate(paths):
+        rec = shift_record_from_log(read_log(path), (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
+        if i == 0 and fresh:
+            result = train(rec, nets, epochs)
+        else:
+            nets, result = retrain(rec, nets, epochs)
+        summary.append({"log": str(path), "E": {s: [h[0], h[-1]] for s, h in result.history.items()},
+                        "windows": result.windows})
+    return nets, summary

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import textwrap
 
 import matplotlib
 
@@ -140,7 +141,7 @@ def draw(kind, runs, title=None):
     if kind in ("accel", "torque") and len(runs) > 1:
         fig.axes[0].legend(fontsize="small")
     if title:
-        fig.suptitle(title, fontsize="medium")
+        fig.suptitle(textwrap.fill(title, 100), fontsize="medium")
     return fig
 
 
@@ -302,6 +303,19 @@ def run_slug(kwargs):
     return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error:+.2f}"
 
 
+def train_nn_from_test_shift(out_dir, log_suffix=".blf"):
+    """Weights for Fig. 4.9: a logged torque-sensor test shift, trained as ``shiftbench nn-train`` does."""
+    from ..tcu.nn import save_weights
+    from .estimation import train_nn_on_logs
+    from .simulation import Scenario, simulate
+    log = os.path.join(out_dir, "nn-test-shift" + log_suffix)
+    simulate(Scenario(quality="torque", estimator="sensor"), log=log)
+    nets, _ = train_nn_on_logs([log])
+    weights = os.path.join(out_dir, "nn-weights.npz")
+    save_weights(weights, nets)
+    return weights
+
+
 def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None):
     """Simulate the runs of ``specs``, write their CAN logs and the PNGs into ``out_dir``, and ``index.md``.
 
@@ -317,6 +331,10 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
     for spec in specs:
         for _, kwargs in spec.runs:
             needed.setdefault(run_slug(kwargs), kwargs)
+    if any(kw.get("estimator") == "nn" for kw in needed.values()):
+        weights = train_nn_from_test_shift(out_dir, log_suffix)
+        needed = {slug: ({**kw, "nn_weights": weights} if kw.get("estimator") == "nn" else kw)
+                  for slug, kw in needed.items()}
     decoded, rows = {}, {}
     for slug, kwargs in needed.items():
         log = os.path.join(out_dir, slug + log_suffix)

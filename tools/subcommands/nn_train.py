@@ -5,10 +5,9 @@ import json
 
 from ...dbc.params import ParameterError
 from ...tcu.calibration import Calibration
-from ...tcu.nn import NNConfig, TorqueNetworks, load_weights, retrain, save_weights, train
+from ...tcu.nn import load_weights, save_weights
 from ..errors import UserError
-from ..estimation import shift_record_from_log
-from ..logs import read_log
+from ..estimation import train_nn_on_logs
 
 
 def add_subparser(sub):
@@ -31,16 +30,8 @@ def run(args):
         raise UserError(f"--epochs {args.epochs}: must be >= 1")
     try:
         cal = Calibration.from_toml(args.calibration) if args.calibration else Calibration()
-        nets = load_weights(args.init) if args.init else TorqueNetworks(NNConfig(), seed=args.seed)
-        summary = []
-        for i, path in enumerate(args.logs):
-            rec = shift_record_from_log(read_log(path), (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
-            if i == 0 and not args.init:
-                result = train(rec, nets, args.epochs)
-            else:
-                nets, result = retrain(rec, nets, args.epochs)
-            summary.append({"log": path, "E": {s: [h[0], h[-1]] for s, h in result.history.items()},
-                            "windows": result.windows})
+        nets = load_weights(args.init) if args.init else None
+        nets, summary = train_nn_on_logs(args.logs, cal, nets, args.epochs, args.seed)
         save_weights(args.out, nets)
     except ParameterError as exc:
         raise UserError(str(exc)) from None
