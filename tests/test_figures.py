@@ -102,3 +102,29 @@ def test_demo_writes_logs_metrics_and_figures(tmp_path, capsys):
     assert len(rows) == 10 and all(",True," in r for r in rows[1:])
     assert all(log in text for log in logs) and "index.md" in text
     assert (out / "fig-6_4.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("number", ["5.8", "5.9", "5.17", "5.22"])
+def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figures, number):
+    """Figs. 5.8-5.24 analogues: every line is the log's data or an estimator rerun on the log's pulse counts."""
+    from shiftbench.tools.figures import example_estimates
+    out, entries = figures
+    spec = next(s for s in THESIS_FIGURES if s.number == number)
+    entry = next(e for e in entries if e["number"] == number)
+    assert entry["png"] and (out / entry["png"]).stat().st_size > 10_000
+    options = dict(spec.options)
+    (label, _), = spec.runs
+    decoded = read_log(out / entry["logs"][0])
+    fig = draw(spec.kind, [(label, decoded)], **options)
+    data, est = example_estimates(decoded, options["example"], options["scheme"])
+    k = data.scored
+    expected = {"true": data.A_true, options["versus"]: est[options["versus"]], "scheme": est["scheme"]}
+    lines = {line.get_gid().split("|")[1]: line for ax in fig.axes for line in ax.get_lines()}
+    for role, values in expected.items():
+        assert np.array_equal(lines[role].get_xydata()[:, 1], values[k]), role
+        assert np.array_equal(lines[role].get_xydata()[:, 0], data.t[k]), role
+    if options["torque"]:
+        assert np.array_equal(lines["TruthShaftTorques.T_s"].get_xydata()[:, 1], decoded.truth["T_s"])
+    # the scheme is the smoother estimate, as in the thesis's figures
+    direct = est["direct"][k]
+    assert np.std(np.diff(est["scheme"][k])) < np.std(np.diff(direct))

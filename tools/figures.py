@@ -130,14 +130,49 @@ def kind_estimation(fig, runs):
     ax.legend(fontsize="small")
 
 
+def example_estimates(decoded, example, scheme):
+    """(ExampleData, {role: estimate}) of an Example 5.2/5.3 log: the TCU-side estimators rerun on its pulses."""
+    from ..tcu.acceleration import PRESETS, AccelerationEstimator
+    from .estimation import example_data_from_log, run_estimator, testcell_config
+    teeth = int(testcell_config(example)[1]["teeth"])
+    data = example_data_from_log(decoded, teeth)
+    presets = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
+    return data, {role: run_estimator(AccelerationEstimator(PRESETS[p], data.dt), data.speed)
+                  for role, p in presets.items()}
+
+
+def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque=False):
+    """Figs. 5.8-5.24 analogues: Scheme A/B against the base-line or the direct difference, from pulse counts.
+
+    The estimates are the TCU's estimators rerun on the log's ``PlantPulses``
+    (drawn after their start-up transient, the samples the errors are scored on);
+    the reference is the true output acceleration of the log's truth frames
+    averaged over each cycle; ``torque`` adds the output-shaft torque (the test
+    cell's torque meter, from the truth frames) on a second axis.
+    """
+    label, d = runs[0]
+    data, est = example_estimates(d, example, scheme)
+    k = data.scored   # after the estimators' start-up transient, as the errors are scored
+    ax = fig.add_subplot()
+    ax.plot(data.t[k], data.A_true[k], color="k", linewidth=1, label="true (cycle mean)", gid=f"{label}|true")
+    ax.plot(data.t[k], est[versus][k], linestyle=":", label=f"{versus} estimate", gid=f"{label}|{versus}")
+    ax.plot(data.t[k], est["scheme"][k], label=f"Scheme {scheme}", gid=f"{label}|scheme")
+    ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)", title=label or None)
+    ax.legend(loc="upper left", fontsize="small")
+    if torque:
+        twin = ax.twinx()
+        _truth_line(twin, label, d, "T_s", "TruthShaftTorques", color="C3", linewidth=0.8, legend="T_s")
+        twin.set(ylabel="output shaft torque (N m)")
+
+
 KINDS = {"accel": kind_accel, "torque": kind_torque, "pressures": kind_pressures, "phases": kind_phases,
-         "trajectory": kind_trajectory, "estimation": kind_estimation}
+         "trajectory": kind_trajectory, "estimation": kind_estimation, "example": kind_example}
 
 
-def draw(kind, runs, title=None):
-    """A new Figure of ``kind`` for ``runs`` = [(label, Decoded), ...]."""
+def draw(kind, runs, title=None, **options):
+    """A new Figure of ``kind`` for ``runs`` = [(label, Decoded), ...]; ``options`` go to the kind."""
     fig = plt.figure(figsize=(8, 5 if kind != "pressures" else 2.6 * len(runs) + 1), layout="constrained")
-    KINDS[kind](fig, runs)
+    KINDS[kind](fig, runs, **options)
     if kind in ("accel", "torque") and len(runs) > 1:
         fig.axes[0].legend(fontsize="small")
     if title:
@@ -191,6 +226,7 @@ class FigureSpec:
     runs: tuple = ()             # ((legend label, Scenario keyword arguments), ...)
     note: str = ""               # how this figure differs from the thesis's
     missing: str = ""            # why it cannot be produced (empty: produced)
+    options: tuple = ()          # ((name, value), ...) passed to the kind
 
 
 def _nn_available():
@@ -201,8 +237,17 @@ def _nn_available():
 
 _NN_TRAINING = ("the neural-network training (stage errors E, estimation errors) is not logged over CAN "
                 "in this tree; no training log to draw from")
-_TESTCELL = ("Examples 5.2/5.3 (emulated test cell, plant/testcell.toml) run bus-free in tools/estimation.py; "
-             "no CAN log of them exists in this tree")
+_TESTCELL_NOTE = ("emulated test cell (plant/testcell.toml) over CAN: pulse counts of the output wheel, "
+                  "estimators rerun on them, truth from the log")
+_TESTCELL_REPEAT = ("the thesis shows a further test-cell run here; the emulation has one run per example "
+                    "(see the figure of the same comparison)")
+# figure -> (example, scheme, compared with, torque trace) for the ones drawn; the rest repeat a comparison
+_TESTCELL_FIGURES = {
+    "5.8": ("5.2", "A", "baseline", False), "5.9": ("5.2", "A", "direct", False),
+    "5.14": ("5.2", "B", "baseline", False),
+    "5.17": ("5.3", "A", "baseline", True), "5.18": ("5.3", "A", "direct", False),
+    "5.21": ("5.3", "B", "baseline", True), "5.22": ("5.3", "B", "direct", False),
+}
 _TESTCELL_CAPTIONS = {
     "5.8": "Estimation using Scheme A and base-line estimation",
     "5.9": "Estimation using Scheme A and estimation using finite difference",
@@ -222,6 +267,19 @@ _TESTCELL_CAPTIONS = {
     "5.23": "Estimation using Scheme B, base-line estimation, and transmission output torque",
     "5.24": "Estimation using Scheme B and estimation using finite difference",
 }
+
+
+def _testcell_specs():
+    for number, caption in _TESTCELL_CAPTIONS.items():
+        if number not in _TESTCELL_FIGURES:
+            yield FigureSpec(number, caption, None, missing=_TESTCELL_REPEAT)
+            continue
+        example, scheme, versus, torque = _TESTCELL_FIGURES[number]
+        yield FigureSpec(number, caption, "example", ((f"Example {example}", {"example": example}),),
+                         note=_TESTCELL_NOTE, options=(("example", example), ("scheme", scheme),
+                                                       ("versus", versus), ("torque", torque)))
+
+
 _CLOSED_LOOP_NOTE = ("estimates from the TCU's pulse-count speeds in a closed-loop hybrid shift, "
                      "not Example 5.1's noisy simulated speed")
 
@@ -253,7 +311,7 @@ def _thesis_figures():
         FigureSpec("5.5", "Estimation using Scheme B, base-line estimation, and true acceleration", "estimation",
                    (("scheme B", {"estimator": "scheme-b"}),), note=_CLOSED_LOOP_NOTE),
     ]
-    figs += [FigureSpec(n, cap, None, missing=_TESTCELL) for n, cap in _TESTCELL_CAPTIONS.items()]
+    figs += list(_testcell_specs())
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
@@ -299,6 +357,8 @@ def figure_spec(number):
 def run_slug(kwargs):
     """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10``."""
     from .simulation import Scenario
+    if "example" in kwargs:
+        return f"example-{kwargs['example']}"
     sc = Scenario(**kwargs)
     return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error:+.2f}"
 
@@ -325,6 +385,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
     """
     from .analysis import shift_rows
     from .logs import read_log
+    from .estimation import run_example_on_bus
     from .simulation import Scenario, simulate
     os.makedirs(out_dir, exist_ok=True)
     needed = {}
@@ -338,7 +399,10 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
     decoded, rows = {}, {}
     for slug, kwargs in needed.items():
         log = os.path.join(out_dir, slug + log_suffix)
-        simulate(Scenario(**kwargs), log=log)
+        if "example" in kwargs:
+            run_example_on_bus(kwargs["example"], log)
+        else:
+            simulate(Scenario(**kwargs), log=log)
         decoded[slug] = read_log(log, progress=False)
         rows[slug] = shift_rows(decoded[slug], os.path.basename(log))
         if progress is not None:
@@ -350,7 +414,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
         if spec.kind is not None:
             slugs = [run_slug(kw) for _, kw in spec.runs]
             fig = draw(spec.kind, [(label, decoded[s]) for (label, _), s in zip(spec.runs, slugs)],
-                       title=f"Figure {spec.number} (from CAN logs): {spec.caption}")
+                       title=f"Figure {spec.number} (from CAN logs): {spec.caption}", **dict(spec.options))
             png = os.path.join(out_dir, f"fig-{spec.number.replace('.', '_')}.png")
             fig.savefig(png, dpi=100)
             plt.close(fig)
