@@ -88,7 +88,7 @@ def test_plot_command_signals_and_figure(figures, tmp_path, capsys):
     capsys.readouterr()
     assert main(["plot", str(log), "--signals", "NoSuchSignal", "--out", str(png)]) == 2
     assert "NoSuchSignal" in capsys.readouterr().err
-    assert main(["plot", str(log), "--figure", "4.6"]) == 2     # a missing figure is said so, not drawn
+    assert main(["plot", str(log), "--figure", "5.10"]) == 2    # a missing figure is said so, not drawn
     assert "cannot be drawn" in capsys.readouterr().err
 
 
@@ -128,3 +128,29 @@ def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figure
     # the scheme is the smoother estimate, as in the thesis's figures
     direct = est["direct"][k]
     assert np.std(np.diff(est["scheme"][k])) < np.std(np.diff(direct))
+
+
+@pytest.mark.parametrize("number, stage", [
+    ("4.6", 1),
+    pytest.param("4.7", 2, marks=pytest.mark.xfail(strict=True, reason=(
+        "on the logged test shift (69-tooth pulse-count speeds) stage 2's E stays at 22.14 over the first "
+        "training cycles; it falls on exact simulated speeds (tests/test_nn.py)"))),
+    ("4.8", 3)])
+def test_nn_training_figures_come_from_the_test_shift_log(figures, number, stage):
+    """Figs. 4.6-4.8: E of a training on the logged test shift (it decreases), errors against the log's truth."""
+    from shiftbench.tools.figures import nn_training
+    out, entries = figures
+    spec = next(s for s in THESIS_FIGURES if s.number == number)
+    entry = next(e for e in entries if e["number"] == number)
+    assert entry["png"] and (out / entry["png"]).stat().st_size > 10_000
+    (label, _), = spec.runs
+    decoded = read_log(out / entry["logs"][0])
+    fig = draw(spec.kind, [(label, decoded)], **dict(spec.options))
+    result, est, cycles = nn_training(decoded)
+    lines = {line.get_gid().split("|")[1]: line for ax in fig.axes for line in ax.get_lines() if line.get_gid()}
+    E = lines[f"E{stage}"].get_xydata()[:, 1]
+    assert np.array_equal(E, result.history[stage])
+    assert E[5] < E[0]                       # the error falls over the first training cycles
+    rows = np.searchsorted(decoded.truth["t"], cycles * 0.016 - 1e-9)
+    for name in dict(spec.options)["torques"]:
+        assert np.array_equal(lines[name].get_xydata()[:, 1], est[name] - decoded.truth[name][rows])

@@ -306,6 +306,21 @@ def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift:
     return rec, rows
 
 
+def _plant_cycles(messages, names):
+    """Plant cycles present in every message of ``names``, and each message's rows of them."""
+    cycles = {n: messages[n]["PlantCycle"].astype(np.int64) for n in names}
+    common = cycles[names[0]]
+    for n in names[1:]:
+        common = np.intersect1d(common, cycles[n])
+    return common, {n: np.searchsorted(cycles[n], common) for n in names}
+
+
+def record_cycles(decoded):
+    """The plant cycle of each sample of :func:`shift_record_from_log`'s record (its time is cycle x dt)."""
+    common, _ = _plant_cycles(decoded.messages, ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics"))
+    return common[1:]
+
+
 def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
     """A :class:`~shiftbench.tcu.nn.ShiftRecord` from a decoded test-shift log, TCU-side signals only.
 
@@ -323,9 +338,7 @@ def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
     missing = [n for n in need if n not in m]
     if missing:
         raise ParameterError(f"log has no {', '.join(missing)} frames: not a test-shift log")
-    cycles = {n: m[n]["PlantCycle"].astype(np.int64) for n in need[:3]}
-    common = np.intersect1d(np.intersect1d(cycles[need[0]], cycles[need[1]]), cycles[need[2]])
-    rows = {n: np.searchsorted(cycles[n], common) for n in need[:3]}
+    common, rows = _plant_cycles(m, need[:3])
     counters = (m["PlantPulses"]["PulsesInputShaft"][rows["PlantPulses"]],
                 m["PlantPulses"]["PulsesOutputShaft"][rows["PlantPulses"]],
                 m["PlantWheelTorque"]["PulsesDrivenWheel"][rows["PlantWheelTorque"]])

@@ -165,8 +165,43 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
         twin.set(ylabel="output shaft torque (N m)")
 
 
+def nn_training(decoded, seed=0):
+    """Train fresh networks on a test-shift log as ``nn-train`` does; (result, torque estimates, cycles)."""
+    from ..tcu.calibration import Calibration
+    from ..tcu.nn import NNConfig, NNTorqueEstimator, TorqueNetworks, train
+    from .estimation import record_cycles, shift_record_from_log
+    cal = Calibration()
+    rec = shift_record_from_log(decoded, (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
+    nets = TorqueNetworks(NNConfig(), seed=seed)
+    result = train(rec, nets)
+    nn = NNTorqueEstimator(nets, rec.dt)
+    estimates = [dict(nn.update(rec.w_e[i], rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
+                 for i in range(len(rec.w_1))]
+    return result, {k: np.array([e[k] for e in estimates]) for k in estimates[0]}, record_cycles(decoded)
+
+
+def kind_nn_training(fig, runs, stage=1, torques=("T_s", "T_i")):
+    """Figs. 4.6-4.8: training error E of one stage, and the trained estimates' errors against the log's truth."""
+    label, d = runs[0]
+    result, est, cycles = nn_training(d)
+    truth = _truth(d, "the NN estimation errors")
+    t = cycles * 0.016
+    rows = np.searchsorted(truth["t"], t - 1e-9)
+    top, bottom = fig.subplots(2, 1)
+    history = result.history[stage]
+    top.plot(np.arange(len(history)), history, marker=".", gid=f"{label}|E{stage}")
+    top.set(xlabel="training cycle", ylabel=f"stage {stage} training error E", yscale="log", title=label or None)
+    for name in torques:
+        bottom.plot(t, est[name] - truth[name][rows], label=f"{name} estimation error", gid=f"{label}|{name}")
+    a, b = result.windows[stage]
+    bottom.axvspan(t[min(a, len(t) - 1)], t[min(max(b - 1, 0), len(t) - 1)], alpha=0.1, label=f"stage {stage} window")
+    bottom.set(xlabel="time (s)", ylabel="estimation error (N m)")
+    bottom.legend(fontsize="small")
+
+
 KINDS = {"accel": kind_accel, "torque": kind_torque, "pressures": kind_pressures, "phases": kind_phases,
-         "trajectory": kind_trajectory, "estimation": kind_estimation, "example": kind_example}
+         "trajectory": kind_trajectory, "estimation": kind_estimation, "example": kind_example,
+         "nn-training": kind_nn_training}
 
 
 def draw(kind, runs, title=None, **options):
@@ -235,8 +270,8 @@ def _nn_available():
     return "nn" in QUALITY_SOURCES.get("torque", ())
 
 
-_NN_TRAINING = ("the neural-network training (stage errors E, estimation errors) is not logged over CAN "
-                "in this tree; no training log to draw from")
+_NN_TRAINING = ("networks trained as shiftbench nn-train does, on the TCU-side signals of the logged test shift "
+                "(pulse-count speeds, engine torque, pressures; omega_1 for omega_e); errors against the log's truth")
 _TESTCELL_NOTE = ("emulated test cell (plant/testcell.toml) over CAN: pulse counts of the output wheel, "
                   "estimators rerun on them, truth from the log")
 _TESTCELL_REPEAT = ("the thesis shows a further test-cell run here; the emulation has one run per example "
@@ -293,10 +328,13 @@ def _thesis_figures():
                    (("hybrid, output-torque based", {"quality": "torque"}),)),
         FigureSpec("3.3", "Desired output acceleration trajectory", "trajectory", (("hybrid, acceleration based", {}),)),
     ]
-    for n, cap in (("4.6", "Stage 1 Training Error E, T_s Estimation Error, and T_i Estimation Error"),
-                   ("4.7", "Stage 2 Training Error E and Tc2 Estimation Error"),
-                   ("4.8", "Stage 3 Training Error E and Tc1 Estimation Error")):
-        figs.append(FigureSpec(n, cap, None, missing=_NN_TRAINING))
+    test_shift = (("test shift, torque sensor", {"quality": "torque", "estimator": "sensor"}),)
+    for n, cap, stage, torques in (
+            ("4.6", "Stage 1 Training Error E, T_s Estimation Error, and T_i Estimation Error", 1, ("T_s", "T_i")),
+            ("4.7", "Stage 2 Training Error E and Tc2 Estimation Error", 2, ("T_c2",)),
+            ("4.8", "Stage 3 Training Error E and Tc1 Estimation Error", 3, ("T_c1",))):
+        figs.append(FigureSpec(n, cap, "nn-training", test_shift, note=_NN_TRAINING,
+                               options=(("stage", stage), ("torques", torques))))
     cap49 = "Transmission Output Torque for Ideal Case and the Hybrid Approach Combined with Artificial Neural Network Estimator"
     if _nn_available():
         figs.append(FigureSpec("4.9", cap49, "torque", (("ideal (true torque)", {"quality": "torque"}),
