@@ -2,8 +2,9 @@
 
     python benchmarks/bench_closed_loop.py [--seconds 10]
 
-Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth)
-and without (Scheme A estimator, truth frames off), both writing a BLF log,
+Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth),
+with truth frames only logged (Scheme A estimator) and without truth frames
+(Scheme A), all writing a BLF log,
 and the plant model alone over the same scenario in the same run; the ratios
 to the plant alone say what the bus and the nodes cost.  Targets (DESIGN.md):
 >= 50x real time with truth, >= 100x without.
@@ -45,6 +46,7 @@ def main():
         closed_loop(1.0, log)   # warm the numba cache and imports outside the timing
         with_truth, r1 = closed_loop(args.seconds, log)
         frames_truth = r1.plant_summary.frames_sent + r1.tcu_summary.frames_sent
+        logged_truth, _ = closed_loop(args.seconds, log, estimator="scheme-a")
         without_truth, r2 = closed_loop(args.seconds, log, truth=False, estimator="scheme-a")
         frames_plain = r2.plant_summary.frames_sent + r2.tcu_summary.frames_sent
     alone = plant_alone(args.seconds)
@@ -52,6 +54,7 @@ def main():
         "benchmark": "closed_loop_simulate",
         "simulated_seconds": args.seconds,
         "with_truth_realtime_factor": with_truth,
+        "with_truth_logged_not_read_realtime_factor": logged_truth,
         "without_truth_realtime_factor": without_truth,
         "plant_alone_realtime_factor": alone,
         "with_truth_over_plant_alone": with_truth / alone,
