@@ -22,6 +22,14 @@ class StopFlag:
         return self.signal is not None
 
 
+def node_process(args, who):
+    """Set up a node process: the stop flag, and real-time scheduling in real-time mode."""
+    stop = StopFlag()
+    if args.mode == "realtime":
+        realtime_priority(args.rt_priority, who)
+    return stop
+
+
 def add_node_arguments(parser):
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: wait for the peer every cycle (deterministic); realtime: run on the clock")

@@ -17,7 +17,7 @@ from ...plant.node import CONSUMES, NodeTimeout, PlantNode
 from ...plant.sensors import SensorParams
 from ..canbus import add_bus_arguments, bus_kwargs, open_bus
 from ..errors import UserError
-from ..noderun import StopFlag, add_node_arguments, add_priority_argument, realtime_priority, settle
+from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
 
 EXIT_PEER_LOST = 3
 
@@ -42,9 +42,7 @@ def add_subparser(sub):
 
 
 def run(args):
-    stop = StopFlag()
-    if args.mode == "realtime":
-        realtime_priority(args.rt_priority, "plant")
+    stop = node_process(args, "plant")
     try:
         params = PlantParams.from_toml(args.params) if args.params else PlantParams()
         params = params.replace(dt_c2=params.dt_c2 + args.fill_time_error)

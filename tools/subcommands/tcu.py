@@ -16,7 +16,7 @@ from ...tcu.calibration import Calibration
 from ...tcu.node import QUALITY_SOURCES, TcuNode, consumed_frames
 from ..canbus import add_bus_arguments, bus_kwargs, open_bus
 from ..errors import UserError
-from ..noderun import StopFlag, add_node_arguments, add_priority_argument, realtime_priority, settle
+from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
 from ..simulation import STRATEGIES
 
 
@@ -37,9 +37,7 @@ def add_subparser(sub):
 
 
 def run(args):
-    stop = StopFlag()
-    if args.mode == "realtime":
-        realtime_priority(args.rt_priority, "tcu")
+    stop = node_process(args, "tcu")
     try:
         cal = Calibration.from_toml(args.calibration) if args.calibration else Calibration()
     except ParameterError as exc:
