@@ -87,7 +87,7 @@ def test_cross_process_lockstep_on_vcan_equals_simulate(tmp_path, simulated):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured on this 2-core VM over the python-can-remote hub: 0-17 missed cycles of 212 (median about 4), "
+    "measured on this 2-core VM over the python-can-remote hub: 0-51 missed cycles of 212 (median about 5), "
     "after TCP_NODELAY, gc.freeze, SCHED_FIFO and a 0.5 ms GIL switch interval; the misses come from "
     "10-20 ms stalls in the plant's publishing and the hub's forwarding, see the issue 4 closing note"))
 def test_realtime_over_the_hub_has_no_missed_deadlines(hub, tmp_path):
