@@ -69,7 +69,9 @@ def test_simulate_runs_the_nodes_in_lockstep_and_logs_every_frame(simulated):
 def test_cross_process_lockstep_over_the_hub_equals_simulate_bit_for_bit(hub, tmp_path, simulated):
     proc, log = run_bench(tmp_path, "--interface", "remote", "--channel", hub)
     assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
-    assert "0 rejected" in proc.stdout
+    # the TCU was stopped with SIGTERM by the bench and still reported its summary
+    assert re.search(r"^tcu: 163 cycles, \d+ frames sent, \d+ received, 0 rejected, 0 deadline misses, compute",
+                     proc.stdout, re.M), proc.stdout
     assert_same_truth(read_log(log).truth, simulated[1].truth)
 
 
