@@ -91,6 +91,7 @@ class NNConfig(ParameterSet):
     check1_factor: float = param(3.0, "-", "positive", "Check 1: residual / first-gear residual max")
     check2_slip: float = param(1.0, "rad/s", "positive", "Check 2: off-going slip |w_1 - w_2/R_1|")
     lock_slip: float = param(0.5, "rad/s", "positive", "end of the speed phase: |w_1 - w_2/R_2|")
+    start_cycles: int = param(16, "-", "count", "first-gear cycles whose w_1 slope starts T_i, T_s (eqs. 29-30)")
 
     def out_scale(self, name):
         return {"NN1": self.scale_K1, "NN2": self.scale_K2, "NN3": self.scale_C1, "NN4": self.scale_C2,
@@ -186,6 +187,18 @@ class TorqueNetworks:
 def _signals(rec: ShiftRecord, c: NNConfig):
     return {"w_e": rec.w_e, "w_1": rec.w_1, "w_2": rec.w_2, "w_wf": rec.w_wf, "P_c1": rec.P_c1,
             "P_c2": rec.P_c2, "d1": rec.w_e - rec.w_1, "d2": c.R_d * rec.w_2 - rec.w_wf}
+
+
+def start_acceleration(w_1, dt):
+    """dw_1/dt (rad/s^2) as the least-squares slope of the first-gear speeds ``w_1``.
+
+    One difference of pulse-count speeds is quantised to 2 pi/(teeth dt^2) (356 rad/s^2 at
+    69 teeth, 16 ms): far too coarse to start T_s from; a slope over n cycles is ~n^1.5 finer.
+    """
+    w_1 = np.asarray(w_1, dtype=float)
+    if len(w_1) < 2:
+        return 0.0
+    return float(np.polyfit(np.arange(len(w_1)) * dt, w_1, 1)[0])
 
 
 def initial_torques(c: NNConfig, T_e, dw_1):
@@ -352,10 +365,10 @@ def _descend(rec, nets, offsets, stage, window, epochs, alpha, train_offsets):
 def train(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: float = 0.05) -> TrainingResult:
     """Train the three stages in turn on one test shift (Fig. 4.4); ``nets`` is updated in place."""
     c = nets.config
-    dw_1 = (rec.w_1[1] - rec.w_1[0]) / rec.dt
-    offsets = initial_torques(c, rec.T_e[0], dw_1)
     n = len(rec.w_1)
     k_shift = min(max(int(round(rec.t_shift / rec.dt)), 2), n - 1)
+    dw_1 = start_acceleration(rec.w_1[:min(c.start_cycles, k_shift)], rec.dt)
+    offsets = initial_torques(c, rec.T_e[0], dw_1)
     history = {}
     offsets, history[1] = _descend(rec, nets, offsets, 1, (0, k_shift), epochs, alpha, True)
     windows = detect_stages(rec, nets, offsets)
@@ -399,7 +412,7 @@ class NNTorqueEstimator:
 
     def reset(self):
         self._T_i = self._T_s = None
-        self._w1_prev = None
+        self._w1_start = []
         self.torques = dict.fromkeys(("T_i", "T_s", "T_fu", "T_fd", "T_c1", "T_c2"), 0.0)
 
     def update(self, w_e, w_1, w_2, w_wf, P_c1, P_c2, T_e) -> dict:
@@ -410,12 +423,16 @@ class NNTorqueEstimator:
         sig["d1"], sig["d2"] = sig["w_e"] - sig["w_1"], c.R_d * sig["w_2"] - sig["w_wf"]
         f = {name: float(self.nets.forward(name, sig)[0]) for name in NETWORKS}
         if self._T_i is None:
-            dw_1 = 0.0 if self._w1_prev is None else (w_1 - self._w1_prev) / self.dt
-            if self._w1_prev is None:
-                self._w1_prev = w_1
+            # (29)-(30) integrate from a quasi-static start whose w_1 slope improves over the first
+            # start_cycles cycles (see start_acceleration); until then the estimate is that start
+            self._w1_start.append(float(w_1))
+            if len(self._w1_start) < 2:
                 return self.torques
-            self._T_i, self._T_s = initial_torques(c, T_e, dw_1)
-        self._w1_prev = w_1
+            T_i, T_s = initial_torques(c, T_e, start_acceleration(self._w1_start, self.dt))
+            if len(self._w1_start) < c.start_cycles:
+                self.torques = {**self.torques, "T_i": T_i, "T_s": T_s}
+                return self.torques
+            self._T_i, self._T_s = T_i, T_s
         self.torques = {"T_i": self._T_i, "T_s": self._T_s, "T_fu": f["NN3"] * float(sig["d1"][0]),
                         "T_fd": f["NN4"] * float(sig["d2"][0]), "T_c1": f["NN6"] * P_c1, "T_c2": f["NN5"] * P_c2}
         self._T_i += f["NN1"] * self.dt * float(sig["d1"][0])

@@ -155,8 +155,9 @@ def test_nn_needs_weights():
 
 
 @pytest.mark.xfail(strict=True, reason="measured: from pulse-count speeds (69 teeth) the NN's T_s starts "
-                                       "at 301 N m (truth 863: T_s(0) from one quantised w_1 difference) and drifts "
-                                       "to 1246 (truth 526); the shift does not complete (sensor dip 0.829)")
+                                       "at 858 N m by the shift (truth 863; w_1 slope over 16 cycles) but reads "
+                                       "817 against 595 in the torque phase and 784 against 544 in second gear "
+                                       "(NN2 mis-identified); the shift does not complete (sensor dip 0.829)")
 def test_fig_4_9_nn_hybrid_keeps_the_sensor_dip(trained_from_logs):
     _, _, sensor, run, _ = trained_from_logs
     assert run.metrics["complete"], run.metrics
