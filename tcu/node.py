@@ -12,7 +12,6 @@ acceleration/torque").
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 from ..dbc import FaultFlag, QualityKind, Unwrapper, counter_delta
@@ -84,9 +83,7 @@ class TcuNode:
         self.log = log
         self.speeds = (PulseSpeed(self.cal.teeth_input, loop_time), PulseSpeed(self.cal.teeth_output, loop_time),
                        PulseSpeed(self.cal.teeth_wheel, loop_time))
-        self.counts = (Unwrapper(16), Unwrapper(16), Unwrapper(16))
         self.cycles = Unwrapper(16)
-        self.samples = Unwrapper(16)
         self._frames = {}          # plant frame name -> signals of the newest cycle
         self._truth = {}           # truth frame name -> (unwrapped sample index, signals)
         self._request = None       # (target gear, request counter, at cycle)
@@ -153,7 +150,7 @@ class TcuNode:
         w = [sp.update(c, raw_cycle) for sp, c in zip(self.speeds, raw)]
         if w[0] is None:   # first cycle: no counter difference yet
             w = [0.0, 0.0, 0.0]
-        theta = [2.0 * math.pi * u.update(c) / sp.teeth for u, c, sp in zip(self.counts, raw, self.speeds)]
+        theta = [sp.angle for sp in self.speeds]
         meas = Measurements(
             cycle=k, t=k * self.loop_time, w_1=w[0], w_2=w[1], w_wf=w[2],
             theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=engine["EngineTorque"],

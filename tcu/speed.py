@@ -19,7 +19,7 @@ class PulseSpeed:
     ``teeth``: teeth per revolution of its wheel; ``dt``: plant cycle time, s.
     """
 
-    __slots__ = ("teeth", "dt", "count", "cycle", "speed")
+    __slots__ = ("teeth", "dt", "count", "cycle", "speed", "pulses")
 
     def __init__(self, teeth: int, dt: float):
         if teeth < 1 or not dt > 0:
@@ -29,6 +29,7 @@ class PulseSpeed:
         self.count = None
         self.cycle = None
         self.speed = None
+        self.pulses = None   # unwrapped pulse count since the first reading (its raw value)
 
     def update(self, counter: int, cycle: int) -> float | None:
         """Speed over the cycles since the last reading (``None`` before two readings).
@@ -36,11 +37,19 @@ class PulseSpeed:
         ``counter``: 16-bit pulse counter; ``cycle``: plant cycle counter (raw or
         unwrapped) of the frame that carried it.  Missed frames widen the interval.
         """
-        if self.count is not None:
+        if self.count is None:
+            self.pulses = int(counter)
+        else:
+            pulses = counter_delta(counter, self.count)
+            self.pulses += pulses
             cycles = counter_delta(cycle, self.cycle)
             if cycles > 0:
-                pulses = counter_delta(counter, self.count)
                 self.speed = 2.0 * math.pi * pulses / (self.teeth * cycles * self.dt)
         self.count = int(counter)
         self.cycle = int(cycle)
         return self.speed
+
+    @property
+    def angle(self) -> float:
+        """Shaft angle (rad) from the unwrapped pulse count (exact to one tooth pitch)."""
+        return 2.0 * math.pi * self.pulses / self.teeth
