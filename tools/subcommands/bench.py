@@ -13,12 +13,12 @@ import time
 import can
 
 from ...dbc.port import Port
-from ...tcu.calibration import Calibration
 from ..canbus import add_bus_arguments, bus_kwargs, open_bus, open_log
 from ..children import Child
 from ..decode import FrameTable, decode_frames
 from ..errors import UserError
-from ..metrics import METRIC_NAMES, log_shifts
+from ..analysis import shift_rows
+from ..metrics import METRIC_NAMES
 from ..simulation import STRATEGIES
 
 
@@ -94,12 +94,12 @@ def run(args):
     if code != 0:
         print(f"bench: the plant exited with code {code}")
     decoded = decode_frames(table, loop_time=args.loop_time)
-    cal = Calibration()
-    shifts = log_shifts(decoded.truth, decoded.tcu, cal.R_1, cal.R_2)
+    row = shift_rows(decoded, args.log)[0]
     print(f"bench: {decoded.frames} frames recorded -> {args.log}")
-    if not shifts or not shifts[0]["complete"]:
-        print(f"bench: no complete shift ({shifts[0]['reason'] if shifts else 'no shift started'})")
+    if not row["complete"]:
+        print(f"bench: no complete shift ({row['reason']})")
         return 1
     for name in METRIC_NAMES:
-        print(f"  {name:24s} {shifts[0][name]:10.4f}")
+        value = row[name]
+        print(f"  {name:24s} {value:10.4f}" if value is not None else f"  {name:24s} {'n/a':>10s}")
     return 0 if code == 0 else code
