@@ -102,6 +102,7 @@ class Calibration(ParameterSet):
     scheme2_off_rate: float = param(4000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate")
 
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command")
+    shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request")
 
     TOML_TABLE = "tcu"
 

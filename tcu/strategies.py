@@ -54,6 +54,7 @@ from __future__ import annotations
 import collections
 import math
 
+from ..dbc.contract import FaultFlag
 from . import trajectories as tj
 from .calibration import Calibration
 from .mssc import design
@@ -164,6 +165,7 @@ class ShiftStrategy:
         self._reset_shift()
         self._pending = True
         st.target_gear = 2
+        st.fault &= ~FaultFlag.ShiftTimeout
         return True, "accepted"
 
     def _reset_shift(self):
@@ -200,6 +202,8 @@ class ShiftStrategy:
                 self._scheme(meas)
             if st.phase == ShiftPhase.SPEED:
                 self._check_lock(meas)
+            if st.phase != ShiftPhase.DONE and meas.t - self.t0 > cal.shift_timeout:
+                self._abort()
         if st.phase in (ShiftPhase.IDLE, ShiftPhase.DONE, ShiftPhase.FAULT):
             self._P_d1, self._P_d2 = (cal.P_hold, 0.0) if st.gear == 1 else (0.0, cal.P_full)
         st.quality = float(quality) if quality is not None else 0.0
@@ -310,6 +314,19 @@ class ShiftStrategy:
         if self.angles.on_coming_range(self.cal.lock_cycles) <= self.cal.lock_angle:
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
+
+    def _abort(self):
+        """Shift time-out: before the off-going slips, back to first gear; after, force the lock.
+
+        Until trigger #3 the off-going still carries the input torque and re-applying it is
+        a tie-up the engine pulls through; once the speed phase started, re-engaging first gear
+        would flare the engine, so the on-coming goes to full pressure instead.
+        """
+        st = self.status
+        st.gear = 2 if st.phase == ShiftPhase.SPEED else 1
+        st.target_gear = st.gear
+        st.phase = ShiftPhase.FAULT
+        st.fault |= FaultFlag.ShiftTimeout
 
     def _rate_of(self, T_c2):
         prev, self._Tc2_prev = self._Tc2_prev, T_c2

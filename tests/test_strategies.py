@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import contract
+from shiftbench.dbc.contract import FaultFlag
 from shiftbench.dbc.params import ParameterError
 from shiftbench.dbc.port import Port
 from shiftbench.plant import PlantParams
@@ -22,6 +23,7 @@ from shiftbench.tcu.mssc import design
 from shiftbench.tcu.node import TcuNode, consumed_frames
 from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tcu.strategies import make_strategy
+from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import shift_metrics
 from shiftbench.tools.simulation import Scenario, simulate
 
@@ -217,3 +219,39 @@ def test_calibration_toml_is_the_documented_default_and_rejects_bad_values(tmp_p
     bad.write_text("[tcu]\nno_such = 1.0\n")
     with pytest.raises(ParameterError, match="no_such"):
         Calibration.from_toml(bad)
+
+
+def _timeout_run(tmp_path, scenario, calibration=CAL):
+    log = tmp_path / "timeout.blf"
+    run = simulate(scenario, calibration=calibration, log=log)
+    return run, read_log(log).messages["TcuStatus"]
+
+
+def test_shift_that_never_reaches_the_speed_phase_times_out_back_to_first_gear(tmp_path):
+    # the on-coming fills 3 s late: no torque transfer, the off-going's hold floor keeps first gear
+    run, status = _timeout_run(tmp_path, Scenario(fill_time_error=3.0, duration=3.5))
+    k_abort = int(np.argmax(run.phase == ShiftPhase.FAULT))
+    assert run.phase[-1] == ShiftPhase.FAULT and status["Gear"][-1] == 1
+    assert abs(k_abort * 0.016 - (0.5 + CAL.shift_timeout)) <= 0.02
+    assert int(status["FaultFlags"][-1]) & int(FaultFlag.ShiftTimeout)
+    assert not int(status["FaultFlags"][k_abort - 2]) & int(FaultFlag.ShiftTimeout)
+    assert np.all(run.commands[k_abort:] == (CAL.P_hold, 0.0))
+    tr = run.truth
+    assert np.all(tr["lock_1"] == 1) and np.all(tr["T_c2"] == 0.0)
+    assert np.allclose(tr["w_2"][-1] / tr["w_1"][-1], CAL.R_1, rtol=1e-3)
+
+
+def test_speed_phase_that_outlasts_the_timeout_is_forced_to_lock(tmp_path):
+    # a calibration asking for a 4 s speed phase: the supervisor ends it at 2.5 s
+    cal = CAL.replace(speed_time=4.0)
+    run, status = _timeout_run(tmp_path, Scenario(duration=3.6), cal)
+    k_abort = int(np.argmax(run.phase == ShiftPhase.FAULT))
+    assert k_abort > 0 and ShiftPhase.SPEED in set(run.phase[:k_abort])
+    assert abs(k_abort * 0.016 - (0.5 + cal.shift_timeout)) <= 0.02
+    assert status["Gear"][-1] == 2 and int(status["FaultFlags"][-1]) & int(FaultFlag.ShiftTimeout)
+    assert np.all(run.commands[k_abort:] == (0.0, cal.P_full))
+    t_abort = k_abort * 0.016
+    tr = run.truth
+    after = tr["t"] > t_abort + 0.4
+    assert np.all(tr["lock_2"][after] == 1)
+    assert np.allclose(tr["w_2"][-1] / tr["w_1"][-1], cal.R_2, rtol=1e-3)
