@@ -4,7 +4,7 @@ import pytest
 
 from shiftbench.dbc.params import ParameterError
 from shiftbench.tcu import nn
-from shiftbench.tools.estimation import nn_shift_record
+from shiftbench.tools.estimation import nn_shift_record, record_cycles, shift_record_from_log
 
 
 @pytest.fixture(scope="module")
@@ -109,6 +109,8 @@ def test_bad_weights_file_is_one_clear_error(tmp_path):
 
 
 # --- the NN in the TCU, trained from test-shift logs over CAN ------------------------------------
+from shiftbench.plant.sensors import SensorParams  # noqa: E402
+from shiftbench.tcu.calibration import Calibration  # noqa: E402
 from shiftbench.tcu.node import TcuNode  # noqa: E402
 from shiftbench.tools.cli import main  # noqa: E402
 from shiftbench.tools.logs import read_log  # noqa: E402
@@ -132,7 +134,6 @@ def trained_from_logs(tmp_path_factory):
 
 def test_nn_train_from_logs_lowers_the_first_gear_error(trained_from_logs):
     _, logs, *_ = trained_from_logs
-    from shiftbench.tools.estimation import shift_record_from_log
     rec = shift_record_from_log(read_log(logs[0]))
     result = nn.train(rec, nn.TorqueNetworks(nn.NNConfig(), seed=0), epochs=20)
     E = np.array(result.history[1])
@@ -154,10 +155,43 @@ def test_nn_needs_weights():
         TcuNode(None, quality="torque", estimator="nn", nn_weights="/nonexistent.npz")
 
 
-@pytest.mark.xfail(strict=True, reason="measured: from pulse-count speeds (69 teeth) the NN's T_s starts "
-                                       "at 858 N m by the shift (truth 863; w_1 slope over 16 cycles) but reads "
-                                       "817 against 595 in the torque phase and 784 against 544 in second gear "
-                                       "(NN2 mis-identified); the shift does not complete (sensor dip 0.829)")
+def _eq_30_error_with_the_true_stiffness(decoded, teeth):
+    """T_s from eq. (30) with f_n2 = K_s2 exactly, on a log's pulse counts: error against truth (N m)."""
+    rec = shift_record_from_log(decoded, (teeth,) * 3)
+    cycles = record_cycles(decoded)
+    ts = decoded.messages["TruthShaftTorques"]
+    T_true = np.interp(cycles * 4, ts["SampleIndex"].astype(int), ts["T_s"])
+    cal = Calibration()
+    twist = np.cumsum(cal.R_d * rec.w_2 - rec.w_wf) * rec.dt
+    return T_true[0] + cal.K_s2 * (twist - twist[0]) - T_true, np.ptp(T_true)
+
+
+def test_eq_30_resolves_the_output_torque_only_with_fine_speed_sensors(tmp_path, trained_from_logs):
+    """Why Fig. 4.9 is out of reach at 69 teeth: the twist angle behind eq. (30) is under two teeth.
+
+    Even the plant's own stiffness cannot make T_s from 69-tooth counts (a tooth of the wheel
+    ring is 0.091 rad of twist, 566 N m); 1024-line encoders resolve it (thesis §4.4 (d)).
+    """
+    _, logs, *_ = trained_from_logs
+    err69, span = _eq_30_error_with_the_true_stiffness(read_log(logs[0]), 69)
+    teeth = 1024
+    log = tmp_path / "encoders.blf"
+    simulate(Scenario(quality="torque", estimator="sensor"), log=log,
+             calibration=Calibration(teeth_input=teeth, teeth_output=teeth, teeth_wheel=teeth),
+             sensors=SensorParams(teeth_input=teeth, teeth_output=teeth, teeth_wheel=teeth))
+    err1024, _ = _eq_30_error_with_the_true_stiffness(read_log(log), teeth)
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert span > 300.0                                      # 863 -> 508 N m through the shift
+    assert rms(err69) > 0.5 * span                            # measured 283 N m
+    assert np.abs(err1024).max() < 0.15 * span and rms(err1024) < 0.1 * span   # measured 43 / 23 N m
+
+
+@pytest.mark.xfail(strict=True, reason="measured: at 69 teeth eq. (30) cannot resolve T_s even with the true "
+                                       "stiffness (RMS error 283 N m over a 355 N m swing, see the test above), "
+                                       "and stage 1 identifies NN2 at ~2450 N m/rad against the plant's 6221 "
+                                       "(~400 with 1024-line encoders: a steady first gear has no twist to learn "
+                                       "from); T_s reads 817 against 595 in the torque phase, the shift never "
+                                       "locks (sensor dip 0.829)")
 def test_fig_4_9_nn_hybrid_keeps_the_sensor_dip(trained_from_logs):
     _, _, sensor, run, _ = trained_from_logs
     assert run.metrics["complete"], run.metrics
