@@ -34,9 +34,14 @@ that did not.  E is therefore non-increasing, and the best weights are kept.
 Stage changes (Fig. 4.5): Check 1 -- after stage 1, the first-gear model's
 one-step residual |ω̂_1 - ω_1| exceeds ``check1_factor`` times its largest value
 on the first-gear window for two samples in a row (the on-coming clutch has
-begun to carry torque); Check 2 -- the off-going clutch slips,
-|ω_1 - ω_2/R_1| > ``check2_slip``.  The speed phase ends when the on-coming
-clutch locks, |ω_1 - ω_2/R_2| < ``lock_slip``.
+begun to carry torque); Check 2 -- the off-going clutch slips: its slip angle
+∫(ω_1 - ω_2/R_1)dt leaves its value at the shift command by ``check2_angle``.
+The speed phase ends when the on-coming clutch locks: its slip angle
+∫(ω_1 - ω_2/R_2)dt stands still (spread ≤ ``lock_angle`` over ``lock_window``).
+Angles, not slip speeds: a pulse-count speed is quantised to 2π/(teeth dt)
+(16 rad/s on ω_2/R_1 at 69 teeth, 16 ms), so a slip-speed threshold fires on
+the first cycle after the command, while the integral of pulse-count speeds is
+the counted angle, exact to one tooth.
 
 ω_e: eqs. (29) and (31) need the engine (pump) speed.  The estimator takes it
 as an input; with the converter locked ω_e ≈ ω_1 only at low frequency, and
@@ -50,6 +55,7 @@ quasi-static start; T̂_s (NN2, the quality indicator) and the clutch torques
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -65,7 +71,7 @@ __all__ = [
 NETWORKS = ("NN1", "NN2", "NN3", "NN4", "NN5", "NN6")
 N_INPUTS = {"NN1": 2, "NN2": 2, "NN3": 2, "NN4": 2, "NN5": 3, "NN6": 3}
 STAGE_NETWORKS = {1: ("NN1", "NN2", "NN3", "NN4"), 2: ("NN5",), 3: ("NN6",)}
-WEIGHTS_VERSION = 1
+WEIGHTS_VERSION = 2   # 2: Checks on slip angles (check2_angle, lock_angle, lock_window)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,9 +95,24 @@ class NNConfig(ParameterSet):
     in_pressure: float = param(300.0, "kPa", "positive", "normalising pressure")
     lam_rate: float = param(0.02, "-", "nonnegative", "λ(p) = 1/(1 + lam_rate p), appendix A")
     check1_factor: float = param(3.0, "-", "positive", "Check 1: residual / first-gear residual max")
-    check2_slip: float = param(1.0, "rad/s", "positive", "Check 2: off-going slip |w_1 - w_2/R_1|")
-    lock_slip: float = param(0.5, "rad/s", "positive", "end of the speed phase: |w_1 - w_2/R_2|")
+    check2_angle: float = param(0.05, "rad", "positive", "Check 2: off-going slip angle since the shift command")
+    lock_angle: float = param(0.02, "rad", "positive", "end of the speed phase: on-coming slip angle spread over lock_window")
+    lock_window: float = param(0.064, "s", "positive", "end of the speed phase: window of the on-coming slip angle")
     start_cycles: int = param(16, "-", "count", "first-gear cycles whose w_1 slope starts T_i, T_s (eqs. 29-30)")
+
+    @classmethod
+    def for_pulse_counts(cls, teeth_input: int, teeth_output: int, **values):
+        """The configuration for speeds from pulse counts: Checks at the slip angles' tooth quanta.
+
+        The defaults suit exact speeds (a test cell's DAQ); from counts the off-going slip angle
+        theta_1 - theta_2/R_1 is exact only to 2 pi/teeth_input + 2 pi/(teeth_output R_1)
+        (0.34 rad at 69 teeth), so Check 2 waits for two quanta and the lock allows 1.3 quanta
+        of the on-coming one -- the thresholds of the strategies' trigger #3 and lock check.
+        """
+        c = cls(**values)
+        q1 = 2 * np.pi / teeth_input + 2 * np.pi / (teeth_output * c.R_1)
+        q2 = 2 * np.pi / teeth_input + 2 * np.pi / (teeth_output * c.R_2)
+        return c.replace(check2_angle=2.0 * q1, lock_angle=1.3 * q2)
 
     def out_scale(self, name):
         return {"NN1": self.scale_K1, "NN2": self.scale_K2, "NN3": self.scale_C1, "NN4": self.scale_C2,
@@ -220,11 +241,17 @@ def detect_stages(rec: ShiftRecord, nets: TorqueNetworks, offsets):
     c = nets.config
     n = len(rec.w_1)
     k_shift = int(np.searchsorted(np.arange(n) * rec.dt, rec.t_shift))
-    slip1 = np.abs(rec.w_1 - rec.w_2 / c.R_1)
-    slip2 = np.abs(rec.w_1 - rec.w_2 / c.R_2)
-    after = np.arange(n) >= k_shift
-    k_slip = int(np.argmax(after & (slip1 > c.check2_slip))) if np.any(after & (slip1 > c.check2_slip)) else n - 1
-    locked = (np.arange(n) > k_slip) & (slip2 < c.lock_slip)
+    k_shift = min(k_shift, n - 1)
+    phi1 = np.cumsum(rec.w_1 - rec.w_2 / c.R_1) * rec.dt
+    phi2 = np.cumsum(rec.w_1 - rec.w_2 / c.R_2) * rec.dt
+    slipping = (np.arange(n) >= k_shift) & (np.abs(phi1 - phi1[k_shift]) > c.check2_angle)
+    k_slip = int(np.argmax(slipping)) if np.any(slipping) else n - 1
+    m = max(1, int(round(c.lock_window / rec.dt)))
+    spread = np.full(n, np.inf)
+    if n > m:
+        win = np.lib.stride_tricks.sliding_window_view(phi2, m + 1)
+        spread[:n - m] = win.max(axis=1) - win.min(axis=1)
+    locked = (np.arange(n) > k_slip) & (spread <= c.lock_angle)
     k_lock = int(np.argmax(locked)) if np.any(locked) else n - 1
     res = np.abs(_predict(rec, nets, offsets, stage=1)[0][:, 0] - rec.w_1[1:])
     limit = c.check1_factor * res[:max(k_shift - 1, 1)].max()
@@ -386,21 +413,28 @@ def stage_errors(rec: ShiftRecord, nets: TorqueNetworks, result: TrainingResult)
 
 
 def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: float = 0.05):
-    """Retrain after a shift, keeping per stage whichever weights (old or new) fit this shift better.
+    """Retrain after a shift, keeping the best of the old and new weights on this shift (§4.2.3).
 
+    Each stage's networks may come from the old or the new set; later stages' errors depend
+    on the earlier networks, so every combination is scored and the one with the lowest
+    total relative error among those no worse than the old weights on any stage is kept.
     Returns (networks to use, TrainingResult of the retraining).
     """
     new = nets.copy()
     result = train(rec, new, epochs, alpha)
-    e_new = stage_errors(rec, new, result)
     e_old = stage_errors(rec, nets, result)
-    best = nets.copy()
-    for stage, names in STAGE_NETWORKS.items():
-        if e_new[stage] <= e_old[stage]:
-            for name in names:
-                for part in ("V", "W"):
-                    best.weights[f"{name}_{part}"] = new.weights[f"{name}_{part}"].copy()
-    return best, result
+    best, best_score = nets, len(STAGE_NETWORKS)
+    for choice in itertools.product((False, True), repeat=len(STAGE_NETWORKS)):
+        cand = nets.copy()
+        for take, names in zip(choice, STAGE_NETWORKS.values()):
+            if take:
+                cand.weights.update({k: new.weights[k].copy() for k in new.weights if k.split("_")[0] in names})
+        e = stage_errors(rec, cand, result)
+        if all(e[s] <= e_old[s] for s in e):
+            score = sum(e[s] / e_old[s] if e_old[s] > 0 else 1.0 for s in e)
+            if score < best_score:
+                best, best_score = cand, score
+    return best.copy(), result
 
 
 class NNTorqueEstimator:

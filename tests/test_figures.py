@@ -132,9 +132,7 @@ def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figure
 
 @pytest.mark.parametrize("number, stage", [
     ("4.6", 1),
-    pytest.param("4.7", 2, marks=pytest.mark.xfail(strict=True, reason=(
-        "on the logged test shift (69-tooth pulse-count speeds) stage 2's E stays at 16.7 over the first "
-        "training cycles; it falls on exact simulated speeds (tests/test_nn.py)"))),
+    ("4.7", 2),
     ("4.8", 3)])
 def test_nn_training_figures_come_from_the_test_shift_log(figures, number, stage):
     """Figs. 4.6-4.8: E of a training on the logged test shift (it decreases), errors against the log's truth."""

@@ -364,7 +364,7 @@ def train_nn_on_logs(paths, cal=None, nets=None, epochs=150, seed=0):
     from .logs import read_log
     cal = cal or Calibration()
     fresh = nets is None
-    nets = nets or TorqueNetworks(NNConfig(), seed=seed)
+    nets = nets or TorqueNetworks(NNConfig.for_pulse_counts(cal.teeth_input, cal.teeth_output), seed=seed)
     summary = []
     for i, path in enumerate(paths):
         rec = shift_record_from_log(read_log(path), (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))

@@ -172,7 +172,7 @@ def nn_training(decoded, seed=0):
     from .estimation import record_cycles, shift_record_from_log
     cal = Calibration()
     rec = shift_record_from_log(decoded, (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
-    nets = TorqueNetworks(NNConfig(), seed=seed)
+    nets = TorqueNetworks(NNConfig.for_pulse_counts(cal.teeth_input, cal.teeth_output), seed=seed)
     result = train(rec, nets)
     nn = NNTorqueEstimator(nets, rec.dt)
     estimates = [dict(nn.update(rec.w_e[i], rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
