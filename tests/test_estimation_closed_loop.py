@@ -6,17 +6,20 @@ whose speed feeds the estimators; the thesis's Example 5.3 sensor), at the 16 ms
 loop.  Each case is compared with the ideal run (``estimator='true'``, known
 true acceleration) of the same fill error.
 
-Measured over CAN (see the issue 6 note): the hybrid takes its initial quality
-level q0 and the road load from the mean over the last 0.2 s in gear
-(``Calibration.q0_window``); with that, every estimator gives a dip ratio of
-1.01-1.04 against 0.91-1.00 with the true acceleration, because the filtered
-quality indicator reaches trigger #2 a few cycles later than the true one and
-the off-going clutch keeps the output torque up longer.  Scheme A and B stay
-within 0.1 of the ideal run in the +0.1 s case only (0.11-0.13 off otherwise:
-strict xfails with their numbers), and the raw baselines of Example 5.1 shift
-just as well as the schemes, so Figs. 6.2/6.3's degradation is not reproduced
-(non-strict xfails that report XPASS on the cases where the baseline happens to
-be further).  What does hold, and is asserted, is the insensitivity itself.
+Measured over CAN (see the issue 6 note): at 69 teeth the estimators cannot
+resolve the torque-phase triggers at all.  The quality drop the triggers act on,
+initial - target = 7.3 rad/s^2, is far below the estimates' own spread before
+the shift (std 11-22 rad/s^2 for the schemes and the 5 rad/s baseline, 147 for
+the 80 rad/s one, 242 for the direct difference; one count of a 69-tooth wheel
+in 16 ms is 356 rad/s^2), so triggers #1 and #2 fire in the request cycle with
+every estimator and the torque phase is carried by the off-going hold floor and
+trigger #3 (the counted slip angle), the same shift whatever the estimator: dip
+1.01-1.04 against 0.91-1.00 with the true acceleration, whose triggers fire
+0.22-0.41 s after the request.  Scheme A and B stay within 0.1 of the ideal run
+in the +0.1 s case only (0.11-0.13 off otherwise: strict xfails with their
+numbers); Figs. 6.2/6.3's degradation by the raw baselines is not reproduced
+(non-strict xfails that report XPASS where a baseline happens to be further).
+What is asserted is the mechanism and the insensitivity it causes.
 """
 import numpy as np
 import pytest
@@ -39,8 +42,8 @@ OUT_OF_REACH = {
 }
 NOT_REPRODUCED = ("measured |dip - dip_true| (fill 0 / +0.1 / -0.1): scheme-a 0.113/0.010/0.133, "
                   "baseline-a 0.114/0.032/0.133, scheme-b 0.114/0.033/0.131, baseline-b 0.111/0.040/0.129; "
-                  "overshoot 1.70 for all: with q0 from the pre-shift mean the raw baselines shift as well as "
-                  "the schemes")
+                  "overshoot 1.70 for all (the first-gear level at the request is the maximum): at 69 teeth "
+                  "every estimator fires triggers #1/#2 in the request cycle, so all shift alike")
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +63,8 @@ def _case_list():
         for fe in FILL_ERRORS:
             measured = OUT_OF_REACH.get((est, fe))
             marks = () if measured is None else pytest.mark.xfail(
-                strict=True, reason=f"|dip - dip_true| measured {measured}: the filtered indicator reaches "
-                                    f"trigger #2 a few cycles after the true one")
+                strict=True, reason=f"|dip - dip_true| measured {measured}: at 69 teeth the estimate's noise "
+                                    f"fires triggers #1/#2 at the request, the true A_o 0.2-0.4 s later")
             yield pytest.param(est, fe, marks=marks, id=f"{est}-fill{fe:+.1f}")
 
 
@@ -118,3 +121,24 @@ def test_scheme_state_is_on_the_status_frames(tmp_path):
     assert np.allclose(fz["MembershipSmall"][1:n + 1], [r.mem_S for r in rec], atol=0.0021)
     members = fz["MembershipSmall"] + fz["MembershipMedium"] + fz["MembershipBig"]
     assert np.allclose(members[1:], 1.0, atol=0.013)
+
+
+@pytest.mark.parametrize("est", ["scheme-a", "scheme-b", "baseline-a", "baseline-b"])
+def test_pulse_count_noise_hides_the_trigger_span_and_fires_the_triggers_at_once(tmp_path, est):
+    """Why the estimators all shift alike at 69 teeth: their pre-shift spread exceeds the trigger span."""
+    from shiftbench.tcu import trajectories as tj
+    log = tmp_path / f"{est}.blf"
+    sc = Scenario(estimator=est, duration=1.0)
+    simulate(sc, log=log)
+    d = read_log(log)
+    control, status = d.messages["TcuControl"], d.messages["TcuStatus"]
+    k = int(round(sc.t_shift / sc.loop_time))
+    cal = Calibration()
+    T_e = float(np.mean(d.messages["PlantEngineHydraulics"]["EngineTorque"]))
+    load = tj.load_from_A_o(cal, 1, T_e, float(np.mean(d.messages["TruthAcceleration"]["A_o"][:4 * k])))
+    span = tj.quasi_steady_A_o(cal, 1, T_e, load) - tj.quasi_steady_A_o(cal, 2, T_e, load)
+    pre = control["QualityAccel"][k - round(cal.q0_window / sc.loop_time):k]
+    assert 5.0 < span < 10.0                       # 7.3 rad/s^2
+    assert np.std(pre) > span                      # measured 11-147 rad/s^2
+    fired = np.nonzero(status["Trigger2"])[0]
+    assert len(fired) and fired[0] - k <= 4        # trigger #2 within 4 cycles of the request
