@@ -32,7 +32,7 @@ from shiftbench.tools.simulation import Scenario, simulate
 
 FILL_ERRORS = (0.0, 0.1, -0.1)
 ESTIMATORS = ("true", "scheme-a", "scheme-b", "baseline-a", "baseline-b")
-# baseline-a (5 rad/s) locks 0.5 s later than the ideal run: 3 s leaves t_lock + 0.4 s in the log
+# the slowest of these shifts locks 1.26 s after the 0.5 s request: 3 s leaves t_lock + 0.4 s in the log
 DURATION = 3.0
 
 # |dip - dip_true| measured for the cases outside 0.1 (estimator, fill error): value
