@@ -112,6 +112,7 @@ def test_bad_weights_file_is_one_clear_error(tmp_path):
 from shiftbench.plant.sensors import SensorParams  # noqa: E402
 from shiftbench.tcu.calibration import Calibration  # noqa: E402
 from shiftbench.tcu.node import TcuNode  # noqa: E402
+from shiftbench.tcu.signals import ShiftPhase  # noqa: E402
 from shiftbench.tools.cli import main  # noqa: E402
 from shiftbench.tools.logs import read_log  # noqa: E402
 from shiftbench.tools.simulation import Scenario, simulate  # noqa: E402
@@ -195,4 +196,5 @@ def test_eq_30_resolves_the_output_torque_only_with_fine_speed_sensors(tmp_path,
 def test_fig_4_9_nn_hybrid_keeps_the_sensor_dip(trained_from_logs):
     _, _, sensor, run, _ = trained_from_logs
     assert run.metrics["complete"], run.metrics
+    assert ShiftPhase.FAULT not in run.phase       # the NN carried the shift, not the supervisor's forced lock
     assert abs(run.metrics["torque_phase_dip_ratio"] - sensor["torque_phase_dip_ratio"]) <= 0.15
