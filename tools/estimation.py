@@ -33,6 +33,8 @@ from ..plant.node import NodeTimeout, PlantNode
 from ..plant.openloop import OpenLoopSchedule
 from ..plant.sensors import SensorParams, ToothedWheel
 from ..tcu.acceleration import AccelerationEstimator, PRESETS
+from ..tcu.calibration import Calibration
+from ..tcu.nn import NNConfig, ShiftRecord, TorqueNetworks, retrain, train
 from ..tcu.speed import PulseSpeed
 from .canbus import open_log
 from .logs import read_log
@@ -292,8 +294,6 @@ def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift:
     cell's DAQ gives the engine speed ω_e and exact shaft speeds (the thesis
     trains on simulated speeds, §4.3).  Returns (ShiftRecord, truth rows).
     """
-    from ..tcu.nn import ShiftRecord
-
     params = PlantParams() if params is None else params
     T_e0 = params.T_e * T_e_step
     state = initial_state(params, V=V0, T_e=T_e0)
@@ -331,8 +331,6 @@ def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
     No truth is read.  ω_e is not on the bus: the record uses ω_1 for it (locked
     converter, see :mod:`shiftbench.tcu.nn`).
     """
-    from ..tcu.nn import ShiftRecord
-
     m = decoded.messages
     need = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics", "BenchShiftRequest")
     missing = [n for n in need if n not in m]
@@ -352,6 +350,11 @@ def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
                        P_c2=eng["PressureC2"], T_e=eng["EngineTorque"], t_shift=t_shift)
 
 
+def fresh_networks(cal: Calibration, seed: int = 0) -> TorqueNetworks:
+    """Untrained NN1-NN6 for the TCU's pulse-count speeds: Checks at the calibration's tooth quanta."""
+    return TorqueNetworks(NNConfig.for_pulse_counts(cal.teeth_input, cal.teeth_output), seed=seed)
+
+
 def train_nn_on_logs(paths, cal=None, nets=None, epochs=150, seed=0):
     """Train NN1-NN6 on test-shift logs, as the TCU would see them (``shiftbench nn-train``).
 
@@ -359,12 +362,9 @@ def train_nn_on_logs(paths, cal=None, nets=None, epochs=150, seed=0):
     one retrains keeping the better weights per stage (§4.2.3).  Returns the
     networks and, per log, the stage errors E before and after and the stage windows.
     """
-    from ..tcu.calibration import Calibration
-    from ..tcu.nn import NNConfig, TorqueNetworks, retrain, train
-    from .logs import read_log
     cal = cal or Calibration()
     fresh = nets is None
-    nets = nets or TorqueNetworks(NNConfig.for_pulse_counts(cal.teeth_input, cal.teeth_output), seed=seed)
+    nets = nets or fresh_networks(cal, seed)
     summary = []
     for i, path in enumerate(paths):
         rec = shift_record_from_log(read_log(path), (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))

@@ -168,11 +168,11 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
 def nn_training(decoded, seed=0):
     """Train fresh networks on a test-shift log as ``nn-train`` does; (result, torque estimates, cycles)."""
     from ..tcu.calibration import Calibration
-    from ..tcu.nn import NNConfig, NNTorqueEstimator, TorqueNetworks, train
-    from .estimation import record_cycles, shift_record_from_log
+    from ..tcu.nn import NNTorqueEstimator, train
+    from .estimation import fresh_networks, record_cycles, shift_record_from_log
     cal = Calibration()
     rec = shift_record_from_log(decoded, (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
-    nets = TorqueNetworks(NNConfig.for_pulse_counts(cal.teeth_input, cal.teeth_output), seed=seed)
+    nets = fresh_networks(cal, seed)
     result = train(rec, nets)
     nn = NNTorqueEstimator(nets, rec.dt)
     estimates = [dict(nn.update(rec.w_e[i], rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
