@@ -240,8 +240,7 @@ def detect_stages(rec: ShiftRecord, nets: TorqueNetworks, offsets):
     """
     c = nets.config
     n = len(rec.w_1)
-    k_shift = int(np.searchsorted(np.arange(n) * rec.dt, rec.t_shift))
-    k_shift = min(k_shift, n - 1)
+    k_shift = min(int(np.searchsorted(np.arange(n) * rec.dt, rec.t_shift)), n - 1)
     phi1 = np.cumsum(rec.w_1 - rec.w_2 / c.R_1) * rec.dt
     phi2 = np.cumsum(rec.w_1 - rec.w_2 / c.R_2) * rec.dt
     slipping = (np.arange(n) >= k_shift) & (np.abs(phi1 - phi1[k_shift]) > c.check2_angle)
@@ -422,19 +421,17 @@ def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: fl
     """
     new = nets.copy()
     result = train(rec, new, epochs, alpha)
-    e_old = stage_errors(rec, nets, result)
-    best, best_score = nets, len(STAGE_NETWORKS)
+    scored = []
     for choice in itertools.product((False, True), repeat=len(STAGE_NETWORKS)):
         cand = nets.copy()
         for take, names in zip(choice, STAGE_NETWORKS.values()):
             if take:
                 cand.weights.update({k: new.weights[k].copy() for k in new.weights if k.split("_")[0] in names})
-        e = stage_errors(rec, cand, result)
-        if all(e[s] <= e_old[s] for s in e):
-            score = sum(e[s] / e_old[s] if e_old[s] > 0 else 1.0 for s in e)
-            if score < best_score:
-                best, best_score = cand, score
-    return best.copy(), result
+        scored.append((stage_errors(rec, cand, result), cand))
+    e_old = scored[0][0]   # the first combination takes nothing new: the old weights
+    ok = [(sum(e[s] / e_old[s] if e_old[s] > 0 else 1.0 for s in e), i, cand)
+          for i, (e, cand) in enumerate(scored) if all(e[s] <= e_old[s] for s in e)]
+    return min(ok)[2], result
 
 
 class NNTorqueEstimator:
