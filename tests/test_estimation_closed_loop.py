@@ -24,6 +24,7 @@ What is asserted is the mechanism and the insensitivity it causes.
 import numpy as np
 import pytest
 
+from shiftbench.tcu import trajectories as tj
 from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.speed import PulseSpeed
@@ -126,7 +127,6 @@ def test_scheme_state_is_on_the_status_frames(tmp_path):
 @pytest.mark.parametrize("est", ["scheme-a", "scheme-b", "baseline-a", "baseline-b"])
 def test_pulse_count_noise_hides_the_trigger_span_and_fires_the_triggers_at_once(tmp_path, est):
     """Why the estimators all shift alike at 69 teeth: their pre-shift spread exceeds the trigger span."""
-    from shiftbench.tcu import trajectories as tj
     log = tmp_path / f"{est}.blf"
     sc = Scenario(estimator=est, duration=1.0)
     simulate(sc, log=log)

@@ -229,10 +229,11 @@ def _timeout_run(tmp_path, scenario, calibration=CAL):
 
 def test_shift_that_never_reaches_the_speed_phase_times_out_back_to_first_gear(tmp_path):
     # the on-coming fills 3 s late: no torque transfer, the off-going's hold floor keeps first gear
-    run, status = _timeout_run(tmp_path, Scenario(fill_time_error=3.0, duration=3.5))
+    sc = Scenario(fill_time_error=3.0, duration=3.5)
+    run, status = _timeout_run(tmp_path, sc)
     k_abort = int(np.argmax(run.phase == ShiftPhase.FAULT))
     assert run.phase[-1] == ShiftPhase.FAULT and status["Gear"][-1] == 1
-    assert abs(k_abort * 0.016 - (0.5 + CAL.shift_timeout)) <= 0.02
+    assert abs(run.t_cycle[k_abort] - (sc.t_shift + CAL.shift_timeout)) <= 0.02
     assert int(status["FaultFlags"][-1]) & int(FaultFlag.ShiftTimeout)
     assert not int(status["FaultFlags"][k_abort - 2]) & int(FaultFlag.ShiftTimeout)
     assert np.all(run.commands[k_abort:] == (CAL.P_hold, 0.0))
@@ -244,13 +245,14 @@ def test_shift_that_never_reaches_the_speed_phase_times_out_back_to_first_gear(t
 def test_speed_phase_that_outlasts_the_timeout_is_forced_to_lock(tmp_path):
     # a calibration asking for a 4 s speed phase: the supervisor ends it at 2.5 s
     cal = CAL.replace(speed_time=4.0)
-    run, status = _timeout_run(tmp_path, Scenario(duration=3.6), cal)
+    sc = Scenario(duration=3.6)
+    run, status = _timeout_run(tmp_path, sc, cal)
     k_abort = int(np.argmax(run.phase == ShiftPhase.FAULT))
     assert k_abort > 0 and ShiftPhase.SPEED in set(run.phase[:k_abort])
-    assert abs(k_abort * 0.016 - (0.5 + cal.shift_timeout)) <= 0.02
+    t_abort = run.t_cycle[k_abort]
+    assert abs(t_abort - (sc.t_shift + cal.shift_timeout)) <= 0.02
     assert status["Gear"][-1] == 2 and int(status["FaultFlags"][-1]) & int(FaultFlag.ShiftTimeout)
     assert np.all(run.commands[k_abort:] == (0.0, cal.P_full))
-    t_abort = k_abort * 0.016
     tr = run.truth
     after = tr["t"] > t_abort + 0.4
     assert np.all(tr["lock_2"][after] == 1)
