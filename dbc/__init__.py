@@ -4,29 +4,40 @@
 package loads it once and gives the nodes typed helpers for it:
 
 * :func:`contract` -- the loaded :class:`Contract` (messages by name / ID, their
-  cycle times, groups, E2E data IDs);
+  cycle times, groups, E2E data IDs, the loop time);
 * :class:`Sender` -- ``encode(name, signals) -> can.Message`` with E2E protection;
 * :class:`Receiver` -- ``receive(msg) -> Frame | None`` with the E2E Profile 1
   check, deadline monitor and reject counters; never raises;
 * :func:`counter_delta`, :class:`Unwrapper`, :func:`unwrap` -- wrapping counters;
-* :func:`bus_load`, :func:`frame_bits` -- worst-case bus load.
-"""
-from importlib import resources as _resources
+* :func:`bus_load`, :func:`frame_bits` -- worst-case bus load;
+* :mod:`.enums` -- the value tables as enums (cheap: no DBC parsing).
 
-from .busload import LOAD_LIMIT, bus_load, frame_bits, message_loads
-from .codec import Frame, Receiver, RejectReason, Sender
-from .contract import Contract, ContractError, FaultFlag, MessageSpec, QualityKind, contract
-from .counters import Unwrapper, counter_delta, unwrap
-from .e2e import E2EStatus, P01Checker
+Names are loaded on first use, so importing the package (or :mod:`.enums`,
+:mod:`.counters`) does not load cantools or python-can.
+"""
+import importlib
+from importlib import resources as _resources
 
 #: The installed ``shiftbench.dbc`` (for external tools: ``cantools monitor "$(python -c
 #: 'import shiftbench.dbc as d; print(d.DBC_PATH)')"``).
 DBC_PATH = _resources.files(__name__) / "shiftbench.dbc"
 
-__all__ = [
-    "DBC_PATH",
-    "contract", "Contract", "ContractError", "MessageSpec", "FaultFlag", "QualityKind",
-    "Sender", "Receiver", "Frame", "RejectReason", "E2EStatus", "P01Checker",
-    "counter_delta", "Unwrapper", "unwrap",
-    "bus_load", "frame_bits", "message_loads", "LOAD_LIMIT",
-]
+_WHERE = {
+    "contract": "spec", "Contract": "spec", "MessageSpec": "spec",
+    "Sender": "codec", "Receiver": "codec", "Frame": "codec",
+    "E2EStatus": "e2e", "P01Checker": "e2e",
+    "counter_delta": "counters", "Unwrapper": "counters", "unwrap": "counters",
+    "bus_load": "busload", "frame_bits": "busload", "message_loads": "busload", "LOAD_LIMIT": "busload",
+    "ShiftPhase": "enums", "FaultFlag": "enums", "QualityKind": "enums", "RejectReason": "enums",
+}
+
+__all__ = ["DBC_PATH", *_WHERE]
+
+
+def __getattr__(name):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value

@@ -17,24 +17,13 @@ from typing import NamedTuple
 
 import can
 
-from .contract import Contract, ContractError, contract
+from ..errors import ContractError
+from .spec import Contract, contract
 from .e2e import ACCEPTED, COUNTER_MODULO, E2EStatus, P01Checker, protect
+from .enums import RejectReason
 from .vector import Layout
 
-__all__ = ["Sender", "Receiver", "Frame", "RejectReason"]
-
-
-class RejectReason:
-    """Keys of :attr:`Receiver.rejects` (per message name, or ``"0x..."`` for unknown IDs)."""
-
-    UNKNOWN_ID = "unknown_id"
-    NOT_DATA = "not_data_frame"     # remote, error or extended-ID frame
-    DLC = "wrong_dlc"
-    DECODE = "decode_error"
-    RANGE = "out_of_range"
-    WRONGCRC = "e2e_wrongcrc"
-    WRONGSEQUENCE = "e2e_wrongsequence"
-    REPEATED = "e2e_repeated"
+__all__ = ["Sender", "Receiver", "Frame", "e2e_reason"]
 
 
 _E2E_REASON = {
@@ -42,6 +31,11 @@ _E2E_REASON = {
     E2EStatus.WRONGSEQUENCE: RejectReason.WRONGSEQUENCE,
     E2EStatus.REPEATED: RejectReason.REPEATED,
 }
+
+
+def e2e_reason(status: E2EStatus) -> RejectReason:
+    """The reject reason of an E2E status a receiver may not use (WRONGCRC, WRONGSEQUENCE, REPEATED)."""
+    return _E2E_REASON[status]
 
 
 class Frame(NamedTuple):
@@ -160,7 +154,7 @@ class Receiver:
             self._seen.add(spec.name)
             status = self.checkers[spec.name].check(data)
             if status not in ACCEPTED:
-                return self._reject(spec.name, _E2E_REASON[status])
+                return self._reject(spec.name, e2e_reason(status))
         try:
             values = spec.message.decode(data, decode_choices=False, scaling=True)
         except Exception:

@@ -6,8 +6,11 @@ each stamped ``PlantCycle`` = k), takes the TCU's ``TcuPressureCmd`` that echoes
 k, integrates [k dt, (k+1) dt] with it and publishes the truth samples of that
 interval (``SampleIndex`` n, t = n dt / truth_per_cycle).
 
+Before cycle 0 the node describes itself on ``PlantProvenance`` (its parameter
+sets, loop time, initial speed; see :mod:`shiftbench.dbc.provenance`).
+
 * **lockstep** (:meth:`PlantNode.run_lockstep`): waits for the command that
-  echoes k; a silent TCU is a :class:`NodeTimeout` naming the cycle.
+  echoes k; a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle.
 * **real time** (:meth:`PlantNode.run_realtime`): cycles on the monotonic
   clock and applies the latest valid command; late and missing commands are
   counted, three missing in a row flag the TCU as lost (the node keeps running
@@ -20,24 +23,21 @@ import time
 
 import numpy as np
 
-from ..dbc.port import NodeSummary, Port, percentiles_ms
 from ..dbc.vector import GroupPacker
-from .model import TRUTH_FIELDS
+from ..errors import PeerLost
+from ..port import NodeSummary, Port, percentiles_ms
+from .truth import TRUTH_FIELDS
 from .params import PlantParams
 from .powertrain import initial_state, step
 from .sensors import SensorParams, ShaftSensors
 
-__all__ = ["PlantNode", "NodeTimeout", "PlantSummary"]
+__all__ = ["PlantNode", "PlantSummary", "CONSUMES"]
 
 # Truth frames and their signals (all but SampleIndex come from the truth row of the same name).
 _TRUTH_FAST = ("TruthSpeeds1", "TruthSpeeds2", "TruthShaftTorques", "TruthClutchTorques",
                "TruthPressures", "TruthCommandsModes", "TruthAcceleration")
 _ENERGIES = ("W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_clutch_2", "E_tire", "E_aero")
 CONSUMES = ("TcuPressureCmd",)
-
-
-class NodeTimeout(RuntimeError):
-    """A lockstep peer stayed silent (the message names the node and the cycle)."""
 
 
 @dataclasses.dataclass
@@ -66,19 +66,24 @@ class PlantNode:
 
     ``torque_sensor=False`` marks the output-shaft torque sensor as switched off;
     ``truth=False`` sends no truth frames (a plant that only has production sensors).
+    ``loop_time`` and ``truth_per_cycle`` default to the contract's cycle times.
     """
 
     def __init__(self, port: Port, params: PlantParams | None = None, sensors: SensorParams | None = None,
-                 loop_time: float = 0.016, truth_per_cycle: int = 4, speed: float = 8.0, P_hold: float = 250.0,
-                 torque_sensor: bool = True, truth: bool = True):
+                 loop_time: float | None = None, truth_per_cycle: int | None = None, speed: float = 8.0,
+                 P_hold: float = 250.0, torque_sensor: bool = True, truth: bool = True):
         self.port = port
         self.params = params or PlantParams()
-        self.loop_time = loop_time
-        self.truth_per_cycle = truth_per_cycle
+        self.sensor_params = sensors or SensorParams()
+        c = port.contract
+        self.loop_time = loop_time or c.loop_time
+        self.truth_per_cycle = truth_per_cycle or max(1, round(self.loop_time / c.truth_sample_time))
+        self.speed = speed
+        self.P_hold = P_hold
         self.torque_sensor = torque_sensor
         self.truth = truth
         self.state = initial_state(self.params, V=speed, P_c1=P_hold)
-        self.sensors = ShaftSensors(sensors or SensorParams(), self.state.shaft_angles)
+        self.sensors = ShaftSensors(self.sensor_params, self.state.shaft_angles)
         self.cycle = 0
         self.command = (P_hold, 0.0)
         self.summary = PlantSummary()
@@ -112,8 +117,17 @@ class PlantNode:
         # energies change slowly: one frame each per cycle, stamped with the cycle's last sample
         self.port.send_group(self._energy, {name: values[-1:] for name, values in columns.items()}, 1)
 
+    def provenance(self) -> dict:
+        """What this plant runs with, for ``PlantProvenance``."""
+        from .. import __version__
+        return {"node": "plant", "shiftbench": __version__, "PlantParams": self.params.summary(),
+                "SensorParams": self.sensor_params.summary(),
+                "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle, "speed": self.speed,
+                        "P_hold": self.P_hold, "torque_sensor": self.torque_sensor, "truth": self.truth}}
+
     def start(self):
-        """Publish the initial truth sample and the sensor frames of cycle 0."""
+        """Describe the plant (provenance), publish the initial truth sample and the sensor frames of cycle 0."""
+        self.port.describe("PlantProvenance", self.provenance())
         self.publish_truth(self.last_truth, 0)
         self.publish_sensors()
 
@@ -148,21 +162,23 @@ class PlantNode:
         return self.summary.take_counts(self.port)
 
     # --- run loops --------------------------------------------------------------------------------
-    def run_lockstep(self, cycles: int, timeout: float = 2.0, startup_timeout: float = 30.0, stop=lambda: False):
+    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False):
         """Run ``cycles`` cycles in lockstep with the TCU; returns the :class:`PlantSummary`.
 
         Until the first command arrives, cycle 0 is re-published every 0.2 s (the
-        TCU may start later); after that a command missing for ``timeout`` s is a
-        :class:`NodeTimeout`.
+        TCU may have missed it); any command missing for ``timeout`` s, the first
+        one too, is a :class:`PeerLost`.
         """
         self.start()
         waited = 0.0
-        while not self.poll(0.2):
+        while not self.poll(min(0.2, timeout)):
             waited += 0.2
             if stop():
                 return self.finish()
-            if waited >= startup_timeout:
-                raise NodeTimeout(f"plant: no TcuPressureCmd for cycle 0 within {startup_timeout:g} s (is the TCU running on this bus?)")
+            if waited >= timeout:
+                self.finish()
+                raise PeerLost(f"plant: no TcuPressureCmd for cycle 0 within {timeout:g} s "
+                               f"(is the TCU running on this bus?)")
             self.publish_sensors()
         while self.cycle < cycles and not stop():
             self.integrate(*self.command)
@@ -170,7 +186,7 @@ class PlantNode:
                 break
             if not self.poll(timeout):
                 self.finish()
-                raise NodeTimeout(f"plant: no TcuPressureCmd echoing cycle {self.cycle} within {timeout:g} s "
+                raise PeerLost(f"plant: no TcuPressureCmd echoing cycle {self.cycle} within {timeout:g} s "
                                   f"(TCU silent; {self.cycle} cycles done)")
         return self.finish()
 

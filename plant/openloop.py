@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..dbc.params import ParameterSet, param
+import numpy as np
+
+from ..params import ParameterSet, param
+from .powertrain import energy_residual, initial_state, step
+from .truth import TRUTH_DTYPE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,3 +35,35 @@ class OpenLoopSchedule(ParameterSet):
         if tau < self.t_ramp:
             return P_d1, self.P_fill
         return P_d1, min(self.P_lock, self.P_fill + self.rate_on * (tau - self.t_ramp))
+
+
+def simulate_open_loop(params, schedule, speed, duration, loop_time, samples):
+    """Truth rows of the open-loop shift (structured array, TRUTH_FIELDS)."""
+    state = initial_state(params, V=speed, P_c1=schedule.P_hold)
+    n = int(round(duration / loop_time))
+    rows = np.empty(n * samples, dtype=TRUTH_DTYPE)
+    for k in range(n):
+        P_d1, P_d2 = schedule.commands(k * loop_time)
+        rows[k * samples:(k + 1) * samples] = step(state, P_d1, P_d2, loop_time, samples)
+    return rows
+
+
+def open_loop_facts(truth, params, t_shift):
+    """The numbers plant-run prints, from a truth record."""
+    before = truth[truth["t"] <= t_shift]
+    lock_2 = np.flatnonzero(truth["lock_2"] > 0.5)
+    facts = {
+        "gear_ratio_before": float(np.mean(before["w_2"] / before["w_1"])),
+        "gear_ratio_after": float(truth["w_2"][-1] / truth["w_1"][-1]),
+        "R_1": params.R_1,
+        "R_2": params.R_2,
+        "a_min": float(truth["a_v"].min()),
+        "a_max": float(truth["a_v"].max()),
+        "shift_time_s": float(truth["t"][lock_2[0]] - t_shift) if lock_2.size else None,
+        "mode_switches": int(truth["mode_switches"][-1]),
+    }
+    residual, fraction = energy_residual(truth)
+    facts["engine_work_j"] = float(truth["W_engine"][-1] - truth["W_engine"][0])
+    facts["energy_residual_j"] = float(residual)
+    facts["energy_residual_pct"] = float(100 * fraction)
+    return facts

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ..dbc.params import ParameterError, ParameterSet, param
+from ..params import ParameterError, ParameterSet, param
 
 __all__ = ["PlantParams", "ParameterError"]
 

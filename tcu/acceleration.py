@@ -53,7 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ..dbc.params import ParameterError, ParameterSet, param
+from ..params import ParameterError, ParameterSet, param
 
 __all__ = [
     "EstimatorParams", "AccelerationEstimator", "AccelRecord", "memberships",

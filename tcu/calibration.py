@@ -15,7 +15,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-from ..dbc.params import ParameterError, ParameterSet, param
+from ..params import ParameterError, ParameterSet, param
 
 __all__ = ["Calibration", "DEFAULT_TOML", "ParameterError"]
 

@@ -25,8 +25,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from ..errors import Infeasible
 
-class MsscInfeasible(ValueError):
+
+class MsscInfeasible(Infeasible):
     """The requested delta_1-regulation cannot be achieved; the message says what would fix it."""
 
 

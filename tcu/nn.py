@@ -55,13 +55,14 @@ quasi-static start; T̂_s (NN2, the quality indicator) and the clutch torques
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 
-from ..dbc.params import ParameterError, ParameterSet, param
+from ..params import ParameterError, ParameterSet, param
 
 __all__ = [
     "NNConfig", "ShiftRecord", "TorqueNetworks", "TrainingResult", "NNTorqueEstimator",
@@ -176,6 +177,14 @@ class TorqueNetworks:
 
     def copy(self):
         return TorqueNetworks(self.config, self.weights)
+
+    def digest(self) -> str:
+        """SHA-256 of the configuration and every weight (little-endian float64): names the networks in a provenance."""
+        h = hashlib.sha256(json.dumps(dataclasses.asdict(self.config), sort_keys=True).encode())
+        for key in sorted(self.weights):
+            h.update(key.encode())
+            h.update(np.ascontiguousarray(self.weights[key], dtype="<f8").tobytes())
+        return h.hexdigest()
 
     def _inputs(self, name, sig):
         c = self.config

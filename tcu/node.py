@@ -3,36 +3,31 @@
 Each plant cycle k arrives as three protected sensor frames stamped
 ``PlantCycle`` = k.  When all three are in (and, in the ideal mode, the truth
 sample of the same instant), the node turns pulse counts into speeds, forms
-the quality indicator from the selected source, runs the strategy and answers
-``TcuPressureCmd`` echoing k, then its status frames.  Shift requests
-(``BenchShiftRequest``) take effect at their ``AtCycle``.  The node never
-reads truth except for ``--estimator true`` (the thesis's "known true
-acceleration/torque").
+the quality indicator from its :class:`~.quality.QualitySource`, runs the
+strategy and answers ``TcuPressureCmd`` echoing k, then its status frames.
+Shift requests (``BenchShiftRequest``) take effect at their ``AtCycle``.  The
+node never reads truth except for ``--estimator true`` (the thesis's "known
+true acceleration/torque").  Before its first command it describes itself on
+``TcuProvenance`` (calibration, strategy, quality source).
 """
 from __future__ import annotations
 
 import dataclasses
 import time
 
-from ..dbc import FaultFlag, QualityKind, Unwrapper, counter_delta
-from ..dbc.params import ParameterError
-from ..dbc.port import NodeSummary, Port, percentiles_ms
-from .acceleration import ESTIMATOR_NAMES, make_estimator
+from ..dbc.counters import Unwrapper, counter_delta
+from ..dbc.enums import FaultFlag, QualityKind
+from ..port import NodeSummary, Port, percentiles_ms
 from .calibration import Calibration
-from .nn import NNTorqueEstimator, TorqueNetworks, load_weights
+from .quality import make_source
 from .signals import Measurements, ShiftPhase
 from .speed import PulseSpeed
 from .strategies import make_strategy
 
-__all__ = ["TcuNode", "TcuSummary", "QUALITY_SOURCES", "consumed_frames"]
+__all__ = ["TcuNode", "TcuSummary", "consumed_frames", "PLANT_FRAMES", "TRUTH_FRAMES"]
 
 PLANT_FRAMES = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics")
 TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
-# Quality-indicator sources per quality kind (the TCU's --estimator).
-QUALITY_SOURCES = {
-    "accel": ("true",) + tuple(ESTIMATOR_NAMES),
-    "torque": ("true", "sensor", "nn"),
-}
 
 
 def consumed_frames(estimator):
@@ -56,30 +51,26 @@ class TcuSummary(NodeSummary):
 
 
 class TcuNode:
-    """The TCU behind a :class:`Port`; ``handle`` each accepted frame, or ``service`` the bus."""
+    """The TCU behind a :class:`Port`; ``handle`` each accepted frame, or ``service`` the bus.
+
+    ``truth_source``: where the ideal mode (``estimator='true'``) reads the truth
+    frames when they travel apart from the control frames (a second bus, or a
+    ``can.BufferedReader`` fed from one); ``loop_time`` and ``truth_per_cycle``
+    default to the contract's cycle times.
+    """
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
-                 calibration: Calibration | None = None, loop_time: float = 0.016, truth_per_cycle: int = 4,
-                 log=print, nn_weights=None):
-        if quality not in QUALITY_SOURCES:
-            raise ParameterError(f"quality indicator {quality!r}: choose accel or torque")
-        if estimator not in QUALITY_SOURCES[quality]:
-            raise ParameterError(f"estimator {estimator!r} does not give the {quality} quality indicator "
-                                 f"(choose from {', '.join(QUALITY_SOURCES[quality])})")
+                 calibration: Calibration | None = None, loop_time: float | None = None,
+                 truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None):
         self.port = port
         self.cal = calibration or Calibration()
-        self.loop_time = loop_time
-        self.truth_per_cycle = truth_per_cycle
+        c = port.contract
+        self.loop_time = loop_time = loop_time or c.loop_time
+        self.truth_per_cycle = truth_per_cycle or max(1, round(loop_time / c.truth_sample_time))
         self.quality = quality
-        self.estimator_name = estimator
+        self.source = make_source(estimator, quality, loop_time, nn_weights)
         self.strategy = make_strategy(strategy, quality, self.cal, loop_time)
-        self.estimator = make_estimator(estimator, loop_time) if estimator in ESTIMATOR_NAMES else None
-        self.nn = None
-        if estimator == "nn":
-            if nn_weights is None:
-                raise ParameterError("estimator 'nn' needs trained weights (--nn-weights FILE, see shiftbench nn-train)")
-            nets = nn_weights if isinstance(nn_weights, TorqueNetworks) else load_weights(nn_weights)
-            self.nn = NNTorqueEstimator(nets, loop_time)
+        self.truth_source = truth_source
         self.log = log
         self.speeds = (PulseSpeed(self.cal.teeth_input, loop_time), PulseSpeed(self.cal.teeth_output, loop_time),
                        PulseSpeed(self.cal.teeth_wheel, loop_time))
@@ -122,7 +113,7 @@ class TcuNode:
             self.port.send("TcuPressureCmd", {"P_d1": self.last[1].P_d1, "P_d2": self.last[1].P_d2, "CycleEcho": raw})
             self._frames = {}
             return False
-        if self.estimator_name == "true":
+        if self.source.reads_truth:
             want = (raw * self.truth_per_cycle) % 65536
             if any(self._truth.get(n, (None,))[0] != want for n in TRUTH_FRAMES):
                 return False
@@ -133,8 +124,24 @@ class TcuNode:
         self._answered = raw
         return True
 
-    def service(self, timeout: float = 0.0, bus=None) -> int:
-        """Handle frames until none arrives within ``timeout`` s; returns the cycles completed."""
+    def service(self, timeout: float = 0.0) -> int:
+        """Handle frames until none arrives within ``timeout`` s; returns the cycles completed.
+
+        With a separate truth source, its frames are taken first and the control
+        bus is polled in short slices, so neither waits on the other.
+        """
+        done = 0
+        if self.truth_source is None:
+            return self._drain(timeout)
+        while True:
+            done += self._drain(0.0, self.truth_source)
+            got = self._drain(min(timeout, 0.25 * self.loop_time))
+            done += got
+            timeout -= 0.25 * self.loop_time
+            if not got and timeout <= 0:
+                return done + self._drain(0.0, self.truth_source)
+
+    def _drain(self, timeout, bus=None):
         done = 0
         while True:
             frame = self.port.recv(timeout, bus)
@@ -156,27 +163,24 @@ class TcuNode:
             theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=engine["EngineTorque"],
             P_c1=engine["PressureC1"], P_c2=engine["PressureC2"],
             T_s=wheel["OutputShaftTorque"] if wheel["TorqueSensorValid"] else None)
-        if self.estimator_name == "true":
+        if self.source.reads_truth:
             meas.truth_A_o = self._truth["TruthAcceleration"][1]["A_o"]
             meas.truth_T_s = self._truth["TruthShaftTorques"][1]["T_s"]
         return meas
 
-    def _quality(self, meas):
-        if self.estimator_name == "true":
-            return meas.truth_A_o if self.quality == "accel" else meas.truth_T_s
-        if self.estimator_name == "sensor":
-            return meas.T_s
-        if self.speeds[1].speed is None:
-            return None   # no counter difference yet: a speed of 0 would start the estimator with a huge step
-        if self.nn is not None:
-            # omega_e is not on the bus: with the converter locked the TCU uses w_1 (see tcu/nn.py)
-            return self.nn.update(meas.w_1, meas.w_1, meas.w_2, meas.w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
-        return self.estimator.update(meas.w_2)
+    def provenance(self) -> dict:
+        """What this TCU runs with, for ``TcuProvenance``."""
+        from .. import __version__
+        return {"node": "tcu", "shiftbench": __version__, "Calibration": self.cal.summary(),
+                "strategy": self.strategy.name, **self.source.describe(),
+                "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle}}
 
     def _control(self, raw_cycle):
+        if self.last is None:
+            self.port.describe("TcuProvenance", self.provenance())
         t0 = time.perf_counter()
         meas = self._measurements(raw_cycle)
-        quality = self._quality(meas)
+        quality = self.source.value(meas, self.speeds[1].speed is not None)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
             self._request = None
@@ -218,16 +222,8 @@ class TcuNode:
         else:
             send("TcuControl", {"QualityKind": int(QualityKind.OutputShaftTorque), "S_2": st.S_2,
                                 "QualityTorque": st.quality, "DesiredTorque": st.desired, "S_1Torque": st.S_1})
-        if self.estimator is not None:
-            r = self.estimator.record
-            send("TcuEstimator", {"AccelBaseline": r.A_tilde, "AccelEstimate": r.A_hat,
-                                  "EstimatorControl": r.u, "EstimatorError": r.e})
-            send("TcuFuzzy", {"MembershipSmall": r.mem_S, "MembershipMedium": r.mem_M,
-                              "MembershipBig": r.mem_B, "FilterBandwidth": r.c})
-        if self.nn is not None:
-            T = self.nn.torques
-            send("TcuTorqueEstimate", {"T_s_est": T["T_s"], "T_i_est": T["T_i"], "T_c1_est": T["T_c1"],
-                                       "T_c2_est": T["T_c2"]})
+        for name, signals in self.source.status_frames():
+            send(name, signals)
 
     def finish(self):
         s = self.summary.take_counts(self.port)

@@ -9,18 +9,10 @@ node puts on the bus.
 from __future__ import annotations
 
 import dataclasses
-import enum
 
+from ..dbc.enums import ShiftPhase
 
-class ShiftPhase(enum.IntEnum):
-    """Shift phase as on the TCU status frame (value table ``ShiftPhase`` in the DBC)."""
-
-    IDLE = 0      # no shift in progress (in a gear)
-    FILL = 1      # on-coming clutch filling (t0 .. t1 in Fig. 3.1)
-    TORQUE = 2    # torque phase (t1 .. t4)
-    SPEED = 3     # speed phase (t4 .. lock-up)
-    DONE = 4      # on-coming clutch locked, shift complete
-    FAULT = 5     # shift aborted
+__all__ = ["Measurements", "Commands", "ShiftStatus", "ShiftPhase"]
 
 
 @dataclasses.dataclass

@@ -54,7 +54,7 @@ from __future__ import annotations
 import collections
 import math
 
-from ..dbc.contract import FaultFlag
+from ..dbc.enums import FaultFlag
 from . import trajectories as tj
 from .calibration import Calibration
 from .mssc import design

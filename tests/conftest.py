@@ -2,7 +2,7 @@ import pytest
 
 from shiftbench.plant import PlantParams
 from shiftbench.plant.openloop import OpenLoopSchedule
-from shiftbench.tools.subcommands.plant_run import simulate_open_loop
+from shiftbench.plant.openloop import simulate_open_loop
 
 
 @pytest.fixture(scope="session")

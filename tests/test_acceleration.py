@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from shiftbench.dbc.params import ParameterError
+from shiftbench.params import ParameterError
 from shiftbench.tcu.acceleration import (
     ESTIMATOR_NAMES, PRESETS, AccelerationEstimator, EstimatorParams, make_estimator, memberships,
 )

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from shiftbench.dbc import (
-    ContractError, FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits,
-)
+from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits
+from shiftbench.dbc.busload import once_per_run
+from shiftbench.errors import ContractError
 from shiftbench.dbc.e2e import crc_ok
 from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tools.cli import main
@@ -46,7 +46,7 @@ def test_every_message_and_signal_is_documented():
         msg = spec.message
         assert msg.frame_id <= 0x7FF and msg.length <= 8 and not msg.is_extended_frame
         assert msg.comment and spec.sender in nodes and set(spec.receivers) <= nodes
-        assert spec.period and spec.period > 0
+        assert (spec.period or 0) > 0 or spec.name in once_per_run()
         for sig in msg.signals:
             assert sig.comment, f"{spec.name}.{sig.name} has no comment"
             assert sig.minimum is not None and sig.maximum is not None
@@ -172,7 +172,8 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
 
 def test_bus_load_budget():
     assert frame_bits(8) == 135 and frame_bits(0) == 47 + 8  # Davis et al. 2007: 55 + 10 s worst case
-    expected = sum(frame_bits(s.length) / s.period for s in C.messages if s.group != "Truth") / 500_000
+    expected = sum(frame_bits(s.length) / s.period for s in C.messages
+                   if s.group != "Truth" and s.period is not None) / 500_000
     assert bus_load() == pytest.approx(expected)
     assert bus_load() <= 0.15
     assert bus_load(include_truth=True) > bus_load()
@@ -197,11 +198,13 @@ def test_dbc_loads_as_package_data(tmp_path):
     (the modules and the package-data globs of pyproject.toml) away from the source tree."""
     import pathlib
     import shutil
-    from shiftbench.dbc.params import read_toml
+    from shiftbench.params import read_toml
     root = pathlib.Path(__file__).resolve().parents[1]
     cfg = read_toml(root / "pyproject.toml")["tool"]["setuptools"]
     target = tmp_path / "site" / "shiftbench" / "dbc"
     target.mkdir(parents=True)
+    for f in (root / cfg["package-dir"]["shiftbench"]).glob("*.py"):   # the package root the contract imports
+        shutil.copy(f, target.parent)
     source = root / cfg["package-dir"]["shiftbench.dbc"]
     for pattern in ["*.py"] + cfg["package-data"]["shiftbench.dbc"]:
         for f in source.glob(pattern):
@@ -213,13 +216,12 @@ def test_dbc_loads_as_package_data(tmp_path):
     assert int(count) == len(C.messages) and where.startswith(str(target))
 
 
-def test_contract_doc_lists_every_signal():
+def test_contract_doc_tables_are_the_dbc():
+    """The signal tables of docs/contract.md are generated from the DBC (python -m shiftbench.tools.contract_doc)."""
     import pathlib
+    from shiftbench.tools.contract_doc import SIGNALS_HEADING, signal_tables
     doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "contract.md").read_text()
-    for spec in C.messages:
-        assert f"0x{spec.frame_id:03X} {spec.name}" in doc
-        for sig in spec.message.signals:
-            assert f"| {sig.name}" in doc, f"{spec.name}.{sig.name} missing from docs/contract.md"
+    assert SIGNALS_HEADING + doc.split(SIGNALS_HEADING, 1)[1] == signal_tables()
     assert f"{bus_load() * 100:.2f} %" in doc and f"{bus_load(include_truth=True) * 100:.2f} %" in doc
 
 

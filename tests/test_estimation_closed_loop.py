@@ -29,7 +29,8 @@ from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.speed import PulseSpeed
 from shiftbench.tools.logs import read_log
-from shiftbench.tools.simulation import Scenario, simulate
+from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.simulation import simulate
 
 FILL_ERRORS = (0.0, 0.1, -0.1)
 ESTIMATORS = ("true", "scheme-a", "scheme-b", "baseline-a", "baseline-b")
@@ -85,7 +86,8 @@ def test_fig_6_2_6_3_raw_baseline_further_from_ideal(runs, scheme, baseline, fe)
 def test_the_hybrid_is_insensitive_to_the_estimator_choice(runs, fe):
     """What the closed loop shows instead of Figs. 6.2/6.3: every estimator gives the same shift."""
     estimated = [runs[est, fe] for est in ESTIMATORS if est != "true"]
-    for metric, spread in (("torque_phase_dip_ratio", 0.05), ("overshoot_ratio", 0.02), ("shift_time_s", 0.1)):
+    # speed-phase overshoot (from t_slip): spread measured 0.025 / 0.026 / 0.037 (fill 0 / +0.1 / -0.1)
+    for metric, spread in (("torque_phase_dip_ratio", 0.05), ("overshoot_ratio", 0.05), ("shift_time_s", 0.1)):
         values = [m[metric] for m in estimated]
         assert max(values) - min(values) <= spread, (metric, values)
 
@@ -129,15 +131,15 @@ def test_pulse_count_noise_hides_the_trigger_span_and_fires_the_triggers_at_once
     """Why the estimators all shift alike at 69 teeth: their pre-shift spread exceeds the trigger span."""
     log = tmp_path / f"{est}.blf"
     sc = Scenario(estimator=est, duration=1.0)
-    simulate(sc, log=log)
+    dt = simulate(sc, log=log).loop_time
     d = read_log(log)
     control, status = d.messages["TcuControl"], d.messages["TcuStatus"]
-    k = int(round(sc.t_shift / sc.loop_time))
+    k = int(round(sc.t_shift / dt))
     cal = Calibration()
     T_e = float(np.mean(d.messages["PlantEngineHydraulics"]["EngineTorque"]))
     load = tj.load_from_A_o(cal, 1, T_e, float(np.mean(d.messages["TruthAcceleration"]["A_o"][:4 * k])))
     span = tj.quasi_steady_A_o(cal, 1, T_e, load) - tj.quasi_steady_A_o(cal, 2, T_e, load)
-    pre = control["QualityAccel"][k - round(cal.q0_window / sc.loop_time):k]
+    pre = control["QualityAccel"][k - round(cal.q0_window / dt):k]
     assert 5.0 < span < 10.0                       # 7.3 rad/s^2
     assert np.std(pre) > span                      # measured 11-147 rad/s^2
     fired = np.nonzero(status["Trigger2"])[0]

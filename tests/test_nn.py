@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from shiftbench.dbc.params import ParameterError
+from shiftbench.params import ParameterError
 from shiftbench.tcu import nn
 from shiftbench.tools.estimation import nn_shift_record, record_cycles, shift_record_from_log
 
@@ -111,11 +111,12 @@ def test_bad_weights_file_is_one_clear_error(tmp_path):
 # --- the NN in the TCU, trained from test-shift logs over CAN ------------------------------------
 from shiftbench.plant.sensors import SensorParams  # noqa: E402
 from shiftbench.tcu.calibration import Calibration  # noqa: E402
-from shiftbench.tcu.node import TcuNode  # noqa: E402
+from shiftbench.tcu.quality import make_source  # noqa: E402
 from shiftbench.tcu.signals import ShiftPhase  # noqa: E402
 from shiftbench.tools.cli import main  # noqa: E402
 from shiftbench.tools.logs import read_log  # noqa: E402
-from shiftbench.tools.simulation import Scenario, simulate  # noqa: E402
+from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.simulation import simulate  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -151,9 +152,9 @@ def test_tcu_runs_the_nn_and_logs_its_torques(trained_from_logs):
 
 def test_nn_needs_weights():
     with pytest.raises(ParameterError, match="needs trained weights"):
-        TcuNode(None, quality="torque", estimator="nn")
+        make_source("nn", "torque", 0.016)
     with pytest.raises(ParameterError, match="no such NN weights file"):
-        TcuNode(None, quality="torque", estimator="nn", nn_weights="/nonexistent.npz")
+        make_source("nn", "torque", 0.016, nn_weights="/nonexistent.npz")
 
 
 def _eq_30_error_with_the_true_stiffness(decoded, teeth):

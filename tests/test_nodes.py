@@ -10,13 +10,15 @@ import can
 import numpy as np
 import pytest
 
-from shiftbench.dbc.port import Port
-from shiftbench.plant.node import CONSUMES, NodeTimeout, PlantNode
+from shiftbench.port import Port
+from shiftbench.errors import PeerLost
+from shiftbench.plant.node import CONSUMES, PlantNode
 from shiftbench.tcu.node import TRUTH_FRAMES, TcuNode, consumed_frames
 from shiftbench.tools.children import Child
 from shiftbench.tools.decode import FrameTable, decode_frames
 from shiftbench.tools.logs import read_log
-from shiftbench.tools.simulation import Scenario, simulate
+from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.simulation import simulate
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 HAS_VCAN = os.path.exists("/sys/class/net/vcan0")
@@ -159,15 +161,15 @@ def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
     assert read_log(log).truth["t"].max() >= 45 * 0.016
 
 
-@pytest.mark.parametrize("bus", [["--interface", "socketcan", "--channel", "nosuch0"],
-                                 ["--interface", "remote", "--channel", "ws://127.0.0.1:9/"],
-                                 ["--interface", "nosuchinterface"]])
+@pytest.mark.parametrize("bus, says", [(["--interface", "socketcan", "--channel", "nosuch0"], "cannot open"),
+                                       (["--interface", "remote", "--channel", "ws://127.0.0.1:9/"], "cannot open"),
+                                       (["--interface", "nosuchinterface"], "argument -i/--interface: invalid choice")])
 @pytest.mark.parametrize("node", ["plant", "tcu"])
-def test_a_bus_that_does_not_exist_fails_with_one_clear_line(bus, node):
+def test_a_bus_that_does_not_exist_fails_with_one_clear_line(bus, says, node):
     proc = subprocess.run(CLI + [node, *bus], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"shiftbench {node}: error: cannot open"), proc.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"shiftbench {node}: error: {says}"), proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
 
 
@@ -175,8 +177,8 @@ def test_lockstep_timeout_names_the_node_and_the_cycle():
     bus = can.Bus(interface="virtual", channel="lonely-plant", receive_own_messages=False)
     try:
         node = PlantNode(Port(bus, CONSUMES))
-        with pytest.raises(NodeTimeout, match="no TcuPressureCmd for cycle 0"):
-            node.run_lockstep(10, timeout=0.1, startup_timeout=0.3)
+        with pytest.raises(PeerLost, match="no TcuPressureCmd for cycle 0"):
+            node.run_lockstep(10, timeout=0.3)
     finally:
         bus.shutdown()
 

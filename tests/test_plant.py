@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from shiftbench.plant import ParameterError, PlantParams, energy_residual, initial_state, step
+from shiftbench.errors import ParameterError
+from shiftbench.plant import PlantParams, energy_residual, initial_state, step
 from shiftbench.plant import model as m
 from shiftbench.plant.openloop import OpenLoopSchedule
 from shiftbench.plant.reference import reference_step

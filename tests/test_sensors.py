@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import Unwrapper
-from shiftbench.dbc.params import ParameterError
+from shiftbench.params import ParameterError
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.sensors import SensorParams, ShaftSensors, ToothedWheel
 from shiftbench.tcu.speed import PulseSpeed

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import contract
-from shiftbench.dbc.contract import FaultFlag
-from shiftbench.dbc.params import ParameterError
-from shiftbench.dbc.port import Port
+from shiftbench.dbc.enums import FaultFlag
+from shiftbench.params import ParameterError
+from shiftbench.port import Port
 from shiftbench.plant import PlantParams
 from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
 from shiftbench.plant.node import PlantNode
@@ -25,7 +25,8 @@ from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tcu.strategies import make_strategy
 from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import shift_metrics
-from shiftbench.tools.simulation import Scenario, simulate
+from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.simulation import simulate
 
 CAL = Calibration()
 FILL = (0.0, 0.1, -0.1)
@@ -120,7 +121,7 @@ def test_torque_based_hybrid_with_torque_sensor_meets_the_ideal_bounds(table):
 def test_hybrid_triggers_fire_in_order_and_hand_over_to_the_speed_phase(runs):
     r = runs[("hybrid", 0.0)]
     tcu = decode_tcu(r.log)
-    t = np.arange(tcu["Trigger1"].size) * r.scenario.loop_time
+    t = np.arange(tcu["Trigger1"].size) * r.loop_time
     times = [t[tcu[f"Trigger{i}"] > 0][0] for i in (1, 2, 3)]
     assert times[0] < times[1] < times[2]
     assert tcu["ShiftPhase"][np.searchsorted(t, times[2])] == ShiftPhase.SPEED

@@ -15,7 +15,8 @@ from shiftbench.tcu.calibration import Calibration
 from shiftbench.tools.analysis import shift_rows
 from shiftbench.tools.cli import main
 from shiftbench.tools.logs import read_log
-from shiftbench.tools.simulation import Scenario, simulate
+from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.simulation import simulate
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4", ".log.gz", ".asc.gz")
 RES_A = 0.001      # m/s^2, TruthShaftTorques.a_v
@@ -199,14 +200,24 @@ def test_garbage_through_the_console_script_has_no_traceback(tmp_path, run):
 
 
 def test_truncated_blf_decodes_what_is_readable(run, tmp_path):
-    blf = run[1][".blf"].read_bytes()
+    """A BLF cut in half decodes up to the cut.  The frames are rewritten with fixed timestamps first, so the
+    file's bytes, and therefore where the cut falls, are the same in every run."""
+    fixed = tmp_path / "fixed.blf"
+    with can.LogReader(str(run[1][".blf"])) as reader, can.Logger(str(fixed)) as writer:
+        for i, msg in enumerate(reader):
+            msg.timestamp = 1e-4 * i
+            writer.on_message_received(msg)
+    blf = fixed.read_bytes()
     p = tmp_path / "cut.blf"
     p.write_bytes(blf[: len(blf) // 2])
-    full, cut = read_log(run[1][".blf"]), read_log(p)
+    full, cut = read_log(fixed), read_log(p)
     assert cut.stopped and "truncated" in cut.stopped
     assert 0 < cut.frames < full.frames
     n = len(cut.truth)
-    assert np.array_equal(cut.truth["a_v"], full.truth["a_v"][:n], equal_nan=True)
+    complete = np.isfinite(cut.truth["a_v"])
+    # every sample before the cut is intact; only the sample the cut splits may lack some of its frames
+    assert complete[:-1].all()
+    assert np.array_equal(cut.truth["a_v"][complete], full.truth["a_v"][:n][complete])
 
 
 def test_export_csv_and_mf4_hold_the_decoded_signals(run, tmp_path, capsys):

@@ -1,35 +1,93 @@
-"""Shifts and health of decoded logs: what ``analyze``, ``figures`` and ``demo`` report.
+"""Shifts, provenance and health of decoded logs: what ``analyze``, ``figures`` and ``demo`` report.
 
 Exit codes of the log commands (documented in the README):
 0 at least one complete shift (incomplete ones are reported with their
-reason); 1 no complete shift in any log (reported as such, not as numbers); 2 the input is not a log (unreadable, unknown format, usage);
+reason); 1 no complete shift in any log (reported as such, not as numbers);
+2 the input is not a log (unreadable, unknown format, usage);
 3 a log is truncated or corrupt (what was readable is analysed and reported).
+
+Metrics from truth use the plant's own gear ratios (docs/metrics.md): from
+the plant's provenance in the log, else measured in the log's truth (w_2/w_1
+while each clutch is locked), else Table 4.1's.  A log is never asked for its
+file name.
 """
 from __future__ import annotations
 
 import math
 
-from ..tcu.calibration import Calibration
-from .metrics import METRIC_NAMES, log_shifts
+import numpy as np
 
-__all__ = ["shift_rows", "exit_code", "EXIT_OK", "EXIT_NO_SHIFT", "EXIT_DAMAGED", "ROW_KEYS"]
+from ..plant.params import PlantParams
+from .metrics import METRIC_NAMES, log_shifts, tcu_shifts
+
+__all__ = ["shift_rows", "exit_code", "plant_ratios", "run_description", "EXIT_OK", "EXIT_NO_SHIFT",
+           "EXIT_DAMAGED", "ROW_KEYS"]
 
 EXIT_OK, EXIT_NO_SHIFT, EXIT_DAMAGED = 0, 1, 3
 #: columns of one shift row: the log, the shift's number in it, complete/reason, then the metrics
 ROW_KEYS = ("log", "shift", "complete", "reason") + METRIC_NAMES
 
 
-def shift_rows(decoded, log_name, calibration: Calibration | None = None):
+def _last(decoded, node):
+    docs = decoded.provenance.get(node)
+    return docs[-1] if docs else None
+
+
+def plant_ratios(decoded):
+    """(R_1, R_2, where from) of the plant that produced the log: provenance, measured truth, or defaults."""
+    doc = _last(decoded, "plant")
+    if doc is not None:
+        p = PlantParams.from_summary(doc["PlantParams"])
+        return p.R_1, p.R_2, "provenance"
+    default = PlantParams()
+    truth = decoded.truth
+    if truth is not None:
+        ratio = truth["w_2"] / np.where(truth["w_1"] != 0, truth["w_1"], np.nan)
+        measured = []
+        for lock, fallback in (("lock_1", default.R_1), ("lock_2", default.R_2)):
+            sel = (truth[lock] > 0.5) & np.isfinite(ratio)
+            measured.append(float(np.median(ratio[sel])) if sel.sum() >= 10 else fallback)
+        if measured != [default.R_1, default.R_2]:
+            return measured[0], measured[1], "truth"
+    return default.R_1, default.R_2, "Table 4.1"
+
+
+def run_description(decoded) -> dict | None:
+    """What produced the log, from its provenance: version, scenario, fill-time error, each node's sets."""
+    if not decoded.provenance:
+        return None
+    bench, plant, tcu = (_last(decoded, n) for n in ("bench", "plant", "tcu"))
+    out = {"shiftbench": next(d["shiftbench"] for d in (bench, plant, tcu) if d is not None)}
+    if bench is not None:
+        out["scenario"] = bench.get("scenario")
+        out["fill_time_error"] = bench.get("fill_time_error")
+    if plant is not None and tcu is not None and out.get("fill_time_error") is None:
+        from ..tcu.calibration import Calibration
+        true = PlantParams.from_summary(plant["PlantParams"]).dt_c2
+        out["fill_time_error"] = round(true - Calibration.from_summary(tcu["Calibration"]).fill_time, 12)
+    out.update({node: docs[-1] for node, docs in decoded.provenance.items()})
+    return out
+
+
+def shift_rows(decoded, log_name):
     """One dict per shift found in a decoded log (keys :data:`ROW_KEYS`; metrics absent if incomplete).
 
-    A log without truth frames or without any shift start gives one row with
-    ``complete`` False and the reason, so that every log appears in a comparison.
+    A log without truth frames is reported from its TCU-side frames (the
+    request, the phases, the TCU's own shift time) with the reason the metrics
+    are missing; a log without any shift start gives one row with ``complete``
+    False and the reason, so that every log appears in a comparison.
     """
-    cal = calibration or Calibration()
     if decoded.truth is None:
+        if decoded.tcu is not None:
+            return [{"log": log_name, "shift": i, "complete": False,
+                     "reason": "no truth frames: the metrics need the plant's truth (a_v, lock states, speeds)",
+                     "tcu": s} for i, s in enumerate(tcu_shifts(decoded.tcu), 1)] or [
+                {"log": log_name, "shift": None, "complete": False,
+                 "reason": "no truth frames, and the TCU status shows no shift"}]
         why = "no shift found: the log has no truth frames" if decoded.frames else "no shift found: the log is empty"
         return [{"log": log_name, "shift": None, "complete": False, "reason": why}]
-    shifts = log_shifts(decoded.truth, decoded.tcu, cal.R_1, cal.R_2)
+    R_1, R_2, _ = plant_ratios(decoded)
+    shifts = log_shifts(decoded.truth, R_1, R_2, decoded.tcu)
     if not shifts:
         return [{"log": log_name, "shift": None, "complete": False, "reason": "no shift found in the log"}]
     rows = []

@@ -1,10 +1,12 @@
 """The standard python-can options of every bus-facing command, and log writers.
 
-``--interface/--channel/--bitrate`` as in python-can's own tools; anything not
+Bus options are python-can's own (:mod:`can.cli`: ``--interface``,
+``--channel``, ``--bitrate``, ``--fd``, ``--bus-kwargs`` ...); anything not
 given comes from python-can's configuration (``~/.canrc``, ``can.ini``,
 ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``) or from ``--can-config
-FILE``.  Opening a bus or a log that does not work is a one-line
-:class:`UserError`.
+FILE``.  Opening a bus that does not work is a one-line
+:class:`~shiftbench.errors.BusError`, a log that cannot be written a
+:class:`~shiftbench.errors.UsageError`.
 
 Loss window of a log when its writer is killed (what python-can flushes when):
 text formats (``.log``, ``.asc``, ``.csv``, ``.trc``) are flushed by
@@ -15,57 +17,99 @@ is written only on a clean stop.
 """
 from __future__ import annotations
 
+import argparse
+import importlib.util
 import os
 import socket
 import threading
 import time
 
 import can
+import can.cli
 
-from .errors import UserError
+from ..errors import BusError, MissingDependency, UsageError
 
-__all__ = ["add_bus_arguments", "open_bus", "bus_kwargs", "open_log", "FlushingLogger", "LOG_SUFFIXES"]
+__all__ = ["add_bus_arguments", "open_bus", "close_bus", "bus_config", "bus_argv", "open_log", "FlushingLogger", "LOG_SUFFIXES",
+           "require_log_package"]
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
+#: log formats that need an optional package: suffix -> (module, shiftbench extra)
+_OPTIONAL = {".mf4": ("asammdf", "mf4")}
 
 
-def add_bus_arguments(parser, required=False):
-    g = parser.add_argument_group("bus (python-can options; defaults from python-can's config and CAN_* variables)")
-    g.add_argument("-i", "--interface", help="python-can interface: virtual, socketcan, remote, pcan, kvaser, vector, ...")
-    g.add_argument("-c", "--channel", help="channel, e.g. vcan0, or ws://127.0.0.1:PORT/ for the hub")
-    g.add_argument("-b", "--bitrate", type=int, help="bitrate in bit/s (500000 for the contract)")
-    g.add_argument("--can-config", metavar="FILE", help="python-can configuration file to read the bus settings from")
-    return g
+def require_log_package(path, suffix):
+    """MissingDependency naming the extra to install when ``suffix``'s reader/writer package is absent."""
+    need = _OPTIONAL.get(suffix)
+    if need is not None and importlib.util.find_spec(need[0]) is None:
+        raise MissingDependency(f"{path}: {suffix} logs need the optional package {need[0]}; "
+                                f"pip install 'shiftbench[{need[1]}]'")
+_FORWARDED = ("interface", "channel", "bitrate", "fd", "data_bitrate")
 
 
-def bus_kwargs(args):
-    """The keyword arguments of ``can.Bus`` from the parsed options."""
-    kwargs = {}
+def add_bus_arguments(parser):
+    """python-can's bus options (:func:`can.cli.add_bus_arguments`) and ``--can-config FILE``."""
+    can.cli.add_bus_arguments(parser, group_title="bus (python-can options; defaults from python-can's "
+                                                  "configuration and CAN_* variables)")
+    parser.add_argument("--can-config", metavar="FILE",
+                        help="python-can configuration file to read the bus settings from")
+
+
+def bus_config(args) -> dict:
+    """The bus settings given: ``--can-config FILE`` first, then the options on the command line."""
+    config = {}
     if getattr(args, "can_config", None):
         if not os.path.exists(args.can_config):
-            raise UserError(f"{args.can_config}: no such python-can configuration file")
-        kwargs.update(can.util.load_config(path=args.can_config))
-    for key in ("interface", "channel", "bitrate"):
-        value = getattr(args, key, None)
-        if value is not None:
-            kwargs[key] = value
-    return kwargs
+            raise UsageError(f"{args.can_config}: no such python-can configuration file")
+        config.update(can.util.load_config(path=args.can_config))
+    for key in _FORWARDED + ("can_filters", "timing"):
+        if key in args:
+            config[key] = getattr(args, key)
+    config.update(getattr(args, "bus_kwargs", {}) or {})
+    return config
 
 
-def open_bus(kwargs, what="bus"):
-    """``can.Bus(**kwargs)``, with every failure turned into one clear line."""
+def bus_argv(config) -> list:
+    """The command-line options that give another process the same bus (interface, channel, bitrate)."""
+    out = []
+    for key in _FORWARDED:
+        value = config.get(key)
+        if value is None or value is False:
+            continue
+        flag = f"--{key.replace('_', '-')}"
+        out += [flag] if value is True else [flag, str(value)]
+    return out
+
+
+def open_bus(config, what="bus"):
+    """A python-can bus for ``config`` (see :func:`bus_config`), every failure one clear line."""
+    config = dict(config)
+    if config.get("interface") == "virtual":
+        config.setdefault("receive_own_messages", False)
+    namespace = argparse.Namespace()
     try:
-        if kwargs.get("interface") == "virtual":
-            kwargs = {"receive_own_messages": False, **kwargs}
-        bus = can.Bus(**kwargs)
-        if kwargs.get("interface") == "remote":
-            # frames go out in bursts of small writes: Nagle + delayed ACKs would hold them up to 40 ms
-            bus.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        return bus
+        bus = can.cli.create_bus_from_namespace(namespace, **config)
+    except argparse.ArgumentError as exc:   # python-can wraps the interface's error
+        raise BusError(_bus_failure(config, what, exc.__cause__ or exc)) from None
     except Exception as exc:  # python-can raises many types (CanInterfaceNotImplementedError, OSError, ...)
-        where = ", ".join(f"{k}={v}" for k, v in kwargs.items() if k in ("interface", "channel", "bitrate"))
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise UserError(f"cannot open {what} ({where or 'no interface configured'}): {reason}") from None
+        raise BusError(_bus_failure(config, what, exc)) from None
+    if config.get("interface") == "remote":
+        # frames go out in bursts of small writes: Nagle + delayed ACKs would hold them up to 40 ms
+        bus.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return bus
+
+
+def close_bus(bus):
+    """Shut a bus down; a transport that is already gone (a stopped hub) is not an error here."""
+    try:
+        bus.shutdown()
+    except OSError:
+        pass
+
+
+def _bus_failure(config, what, exc):
+    where = ", ".join(f"{k}={config[k]}" for k in ("interface", "channel", "bitrate") if config.get(k) is not None)
+    reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return f"cannot open {what} ({where or 'no interface configured'}): {reason}"
 
 
 class FlushingLogger(can.Listener):
@@ -75,14 +119,12 @@ class FlushingLogger(can.Listener):
         path = os.fspath(path)
         suffix = os.path.splitext(path[:-3] if path.endswith(".gz") else path)[1].lower()
         if suffix not in LOG_SUFFIXES:
-            raise UserError(f"{path}: unknown log format {suffix or '(none)'}; use one of {', '.join(LOG_SUFFIXES)}")
+            raise UsageError(f"{path}: unknown log format {suffix or '(none)'}; use one of {', '.join(LOG_SUFFIXES)}")
+        require_log_package(path, suffix)
         try:
             self.writer = can.Logger(path)
-        except ImportError as exc:
-            raise UserError(f"{path}: {suffix} logs need an optional package ({exc.name}); "
-                            f"pip install 'shiftbench[mf4]'") from None
         except OSError as exc:
-            raise UserError(f"cannot write {path}: {exc.strerror}") from None
+            raise UsageError(f"cannot write {path}: {exc.strerror}") from None
         self.path = path
         self.flush_interval = flush_interval
         self._lock = threading.Lock()   # a Notifier thread and the node's own sends may share a log

@@ -9,7 +9,7 @@ import sys
 import threading
 import time
 
-from .errors import UserError
+from ..errors import PeerLost
 
 
 class Child:
@@ -32,16 +32,16 @@ class Child:
         self._queue.put(None)
 
     def wait_for(self, pattern, timeout):
-        """The first match of ``pattern`` in a new output line; UserError on exit or timeout."""
+        """The first match of ``pattern`` in a new output line; PeerLost on exit or timeout."""
         deadline = time.monotonic() + timeout
         while True:
             try:
                 line = self._queue.get(timeout=max(0.01, deadline - time.monotonic()))
             except queue.Empty:
-                raise UserError(f"{self.name} did not start within {timeout:g} s") from None
+                raise PeerLost(f"{self.name} did not start within {timeout:g} s") from None
             if line is None:
                 tail = "; ".join(self.lines[-3:])
-                raise UserError(f"{self.name} exited with code {self.proc.wait()}: {tail}")
+                raise PeerLost(f"{self.name} exited with code {self.proc.wait()}: {tail}")
             match = re.search(pattern, line)
             if match:
                 return match

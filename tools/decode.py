@@ -26,10 +26,15 @@ import dataclasses
 import can
 import numpy as np
 
-from ..dbc import Receiver, contract as default_contract, frame_bits, unwrap
+from ..dbc.busload import frame_bits
+from ..dbc.codec import Receiver, e2e_reason
+from ..dbc.spec import contract as default_contract
+from ..dbc.counters import unwrap
 from ..dbc.e2e import ACCEPTED
+from ..dbc.enums import RejectReason
+from ..dbc.provenance import PROVENANCE_MESSAGES, documents
 from ..dbc.vector import Layout
-from ..plant.model import TRUTH_FIELDS
+from ..plant.truth import TRUTH_FIELDS
 
 __all__ = ["Decoded", "FrameTable", "decode_frames"]
 
@@ -43,7 +48,7 @@ class Decoded:
     tcu: dict | None               # TCU status columns with "t" (s, from CycleEcho), or None
     frames: int = 0
     unknown_ids: dict = dataclasses.field(default_factory=dict)   # "0x..." -> count
-    rejected: dict = dataclasses.field(default_factory=dict)      # message -> {E2E status or WRONG_LENGTH: count}
+    rejected: dict = dataclasses.field(default_factory=dict)      # message -> {RejectReason value: count}
     missed_cycles: int = 0         # plant cycles absent from the PlantPulses sequence
     duration_s: float = 0.0        # wall time spanned by the log timestamps
     stopped: str | None = None     # where reading a damaged file stopped, and why
@@ -51,12 +56,16 @@ class Decoded:
     bits: int = 0                  # worst-case bit times of all frames (Davis et al., dbc.busload.frame_bits)
     bitrate: float = 500_000.0     # bit/s the bus load is referred to
     skipped: int = 0               # error and remote frames
+    provenance: dict = dataclasses.field(default_factory=dict)    # node -> [document, ...] (dbc.provenance)
+    provenance_problems: list = dataclasses.field(default_factory=list)
+    loop_time: float = 0.0         # s, the plant cycle the times were rebuilt with
+    truth_dt: float = 0.0          # s, the truth sample interval likewise
 
     def e2e_errors(self):
         """Frames that failed the E2E Profile 1 check, per message (wrong lengths not included)."""
         out = {}
         for name, reasons in self.rejected.items():
-            n = sum(c for r, c in reasons.items() if r != "WRONG_LENGTH")
+            n = sum(c for r, c in reasons.items() if RejectReason(r).e2e)
             if n:
                 out[name] = n
         return out
@@ -78,6 +87,7 @@ class Decoded:
             "bus_load_wall": load(self.duration_s),
             "bus_load_sim": load(self.sim_duration_s),
             "stopped": self.stopped,
+            "provenance_problems": list(self.provenance_problems),
         }
 
 
@@ -193,8 +203,36 @@ def _message_time(cols, loop_time, truth_dt):
     return None
 
 
-def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, bitrate=500_000.0) -> Decoded:
-    """Decode a :class:`FrameTable` with the contract (or another :class:`shiftbench.dbc.Contract`)."""
+def _provenance(messages):
+    """{node: [documents]} and the problems met, from the provenance messages of a log."""
+    found, problems = {}, []
+    for node, name in PROVENANCE_MESSAGES.items():
+        cols = messages.get(name)
+        if cols is None:
+            continue
+        docs, bad = documents(cols["Segment"].astype(np.int64), [int(p) for p in cols["Payload"]])
+        if docs:
+            found[node] = docs
+        problems += [f"{name}: {b}" for b in bad]
+    return found, problems
+
+
+def _timing(provenance, contract, loop_time, truth_dt):
+    """Loop time and truth sample interval: given, else the plant's provenance, else the contract's."""
+    run = (provenance.get("plant") or [{}])[-1].get("run", {})
+    loop_time = loop_time or run.get("loop_time") or contract.loop_time
+    if truth_dt is None:
+        per = run.get("truth_per_cycle")
+        truth_dt = loop_time / per if per else contract.truth_sample_time
+    return loop_time, truth_dt
+
+
+def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bitrate=500_000.0) -> Decoded:
+    """Decode a :class:`FrameTable` with the contract (or another :class:`shiftbench.dbc.Contract`).
+
+    Simulated time is rebuilt with ``loop_time`` and ``truth_dt`` when given, else
+    with the plant's own (its provenance in the log), else with the contract's cycle times.
+    """
     c = dbc or default_contract()
     receiver = Receiver(contract_=c)
     messages, unknown, rejected, orders = {}, {}, {}, {}
@@ -211,13 +249,13 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
         good = lengths == spec.length
         reasons = collections.Counter()
         if not good.all():
-            reasons["WRONG_LENGTH"] = int((~good).sum())
+            reasons[RejectReason.DLC.value] = int((~good).sum())
         checker = receiver.checkers.get(spec.name)
         if checker is not None:   # the Profile 1 state machine runs frame by frame, as on the receiver
             for i in np.flatnonzero(good):
                 status = checker.check(frames[i, :spec.length].tobytes())
                 if status not in ACCEPTED:
-                    reasons[status.name] += 1
+                    reasons[e2e_reason(status).value] += 1
                     good[i] = False
         if reasons:
             rejected[spec.name] = dict(reasons)
@@ -232,11 +270,14 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
             cols = {s.name: np.array([d.get(s.name, np.nan) for d in decoded], dtype=float)
                     for s in spec.message.signals}
         cols["_timestamp"] = stamps[good]
+        messages[spec.name] = cols
+        orders[spec.name] = order[good]
+    provenance, problems = _provenance(messages)
+    loop_time, truth_dt = _timing(provenance, c, loop_time, truth_dt)
+    for cols in messages.values():
         t = _message_time(cols, loop_time, truth_dt)
         if t is not None:
             cols["_t"] = t
-        messages[spec.name] = cols
-        orders[spec.name] = order[good]
     truth = _truth_table(messages, truth_dt)
     tcu = None
     if "TcuStatus" in messages:
@@ -244,7 +285,8 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
         tcu = {k: v for k, v in st.items()}
         tcu["t"] = st["_t"]
         for name, cols in messages.items():   # the counter-less status frames of each TCU cycle
-            if name.startswith("Tcu") and "_t" not in cols:
+            spec = c.by_name[name]
+            if spec.sender == "TCU" and spec.group == "Status" and "_t" not in cols:
                 i = np.searchsorted(orders["TcuStatus"], orders[name], side="right") - 1
                 cols["_t"] = np.where(i >= 0, st["_t"][np.maximum(i, 0)], np.nan)
     missed = 0
@@ -263,4 +305,5 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=0.016, truth_dt=0.004, 
         allst = np.concatenate(stamps_all)
         span = float(allst.max() - allst.min()) if allst.size else 0.0
     return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
-                   sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped)
+                   sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped,
+                   provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt)

@@ -16,20 +16,18 @@ output acceleration over the same cycle (its mean over the cycle, see
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import os
 import tempfile
 from importlib import resources
 
-import can
 import numpy as np
 
 from ..dbc import counter_delta, unwrap
-from ..dbc.params import ParameterError, read_toml
-from ..dbc.port import Port
+from ..params import ParameterError, read_toml
+from ..port import Port
 from ..plant import PlantParams, initial_state, step
 from ..plant.node import CONSUMES as PLANT_CONSUMES
-from ..plant.node import NodeTimeout, PlantNode
+from ..plant.node import PlantNode
 from ..plant.openloop import OpenLoopSchedule
 from ..plant.sensors import SensorParams, ToothedWheel
 from ..tcu.acceleration import AccelerationEstimator, PRESETS
@@ -37,6 +35,7 @@ from ..tcu.calibration import Calibration
 from ..tcu.nn import NNConfig, ShiftRecord, TorqueNetworks, retrain, train
 from ..tcu.speed import PulseSpeed
 from .canbus import open_log
+from .lockstep import VirtualBuses, run_lockstep
 from .logs import read_log
 
 __all__ = ["ExampleData", "example_data", "example_data_from_log", "run_example_on_bus", "OpenLoopCommander",
@@ -47,7 +46,6 @@ EXAMPLES = ("5.1", "5.2", "5.3")
 NOISE_VARIANCE_5_1 = 0.22   # (rad/s)^2, Example 5.1
 TESTCELL_TOML = "testcell.toml"
 SCORED_FROM = 1.0           # s: a 5 rad/s filter has settled to e^-5 after 1 s
-_channels = itertools.count()
 
 
 @dataclasses.dataclass
@@ -137,10 +135,6 @@ class OpenLoopCommander:
         return True
 
 
-def _virtual(channel):
-    return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-
-
 def _testcell_run(example):
     """(PlantParams, V0 m/s, duration s, OpenLoopSchedule, teeth) of Example 5.2 or 5.3."""
     params, run = testcell_config(example)
@@ -150,6 +144,7 @@ def _testcell_run(example):
         return params, float(run["V0"]), float(run["duration"]), schedule, int(run["teeth"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ParameterError(f"{TESTCELL_TOML} [example_{example.replace('.', '_')}]: {exc}") from None
+
 
 
 def run_example_on_bus(example: str, log: str | os.PathLike, dt: float = 0.016, truth_per_cycle: int = 4):
@@ -162,25 +157,15 @@ def run_example_on_bus(example: str, log: str | os.PathLike, dt: float = 0.016, 
     if example not in EXAMPLES[1:]:
         raise ParameterError(f"example {example!r} has no CAN run (known: {', '.join(EXAMPLES[1:])})")
     params, V0, duration, schedule, teeth = _testcell_run(example)
-    name = f"shiftbench-estimate-{os.getpid()}-{next(_channels)}"
     logger = open_log(log)
-    buses = []
     try:
-        plant_bus, bench_bus, truth_bus = _virtual(name), _virtual(name), _virtual(name + "-truth")
-        buses = [plant_bus, bench_bus, truth_bus]
-        plant = PlantNode(Port(plant_bus, PLANT_CONSUMES, truth_bus=truth_bus, tap=logger), params,
-                          SensorParams(teeth_output=teeth), dt, truth_per_cycle, V0, schedule.P_hold)
-        commander = OpenLoopCommander(Port(bench_bus, ("PlantPulses",), tap=logger), schedule, dt)
-        plant.start()
-        for _ in range(int(round(duration / dt))):
-            if not (commander.service(0.0) and plant.poll(0.0)):
-                raise NodeTimeout(f"estimate: no command for plant cycle {plant.cycle}")
-            plant.integrate(*plant.command)
-        return plant.finish()
+        with VirtualBuses("estimate") as buses:
+            plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=buses.bus("truth"), tap=logger), params,
+                              SensorParams(teeth_output=teeth), dt, truth_per_cycle, V0, schedule.P_hold)
+            commander = OpenLoopCommander(Port(buses.bus(), ("PlantPulses",), tap=logger), schedule, dt)
+            return run_lockstep(plant, [commander], int(round(duration / dt)))
     finally:
         logger.stop()
-        for bus in buses:
-            bus.shutdown()
 
 
 def example_data_from_log(decoded, teeth: int, dt: float = 0.016, truth_dt: float = 0.004,

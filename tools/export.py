@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from .errors import UserError
+from ..errors import LogError, MissingDependency, UsageError
 
 __all__ = ["export", "wide_table", "FORMATS"]
 
@@ -59,10 +59,10 @@ def export(decoded, path, fmt=None, dbc=None):
     path = os.fspath(path)
     fmt = (fmt or os.path.splitext(path)[1].lstrip(".")).lower()
     if fmt not in FORMATS:
-        raise UserError(f"{path}: export format {fmt or '(none)'} unknown; use one of {', '.join(FORMATS)}")
+        raise UsageError(f"{path}: export format {fmt or '(none)'} unknown; use one of {', '.join(FORMATS)}")
     timed, untimed = _timed(decoded)
     if not timed:
-        raise UserError("nothing to export: the log has no decodable frames of the DBC")
+        raise LogError("nothing to export: the log has no decodable frames of the DBC")
     units = _units((dbc or contract()).db.messages)
     try:
         if fmt == "mf4":
@@ -75,7 +75,7 @@ def export(decoded, path, fmt=None, dbc=None):
             else:
                 _write_parquet(t, table, path)
     except OSError as exc:
-        raise UserError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
     line = f"{path}: {n} signals of {len(timed)} messages ({fmt})"
     if untimed:
         line += f"; left out (no counter for simulated time): {', '.join(untimed)}"
@@ -93,7 +93,7 @@ def _write_parquet(t, table, path):
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:
-        raise UserError("parquet export needs pyarrow: pip install 'shiftbench[parquet]'") from None
+        raise MissingDependency("parquet export needs pyarrow: pip install 'shiftbench[parquet]'") from None
     pq.write_table(pa.table({"t": t, **table}), path)
 
 
@@ -101,7 +101,7 @@ def _write_mf4(timed, path, units):
     try:
         from asammdf import MDF, Signal
     except ImportError:
-        raise UserError("MF4 export needs asammdf: pip install 'shiftbench[mf4]'") from None
+        raise MissingDependency("MF4 export needs asammdf: pip install 'shiftbench[mf4]'") from None
     mdf = MDF(version="4.10")
     n = 0
     for name, cols in timed.items():

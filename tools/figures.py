@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 
-from .errors import UserError  # noqa: E402
+from ..errors import LogError, UsageError  # noqa: E402
 
 __all__ = ["KINDS", "THESIS_FIGURES", "FigureSpec", "draw", "signal_figure", "make_figures", "run_slug",
            "figure_spec"]
@@ -38,13 +38,13 @@ def _line(ax, label, message, signal, t, y, **kw):
 def _need(decoded, message, what):
     cols = decoded.messages.get(message)
     if cols is None:
-        raise UserError(f"the log has no {message} frames, needed for {what}")
+        raise LogError(f"the log has no {message} frames, needed for {what}")
     return cols
 
 
 def _truth(decoded, what):
     if decoded.truth is None:
-        raise UserError(f"the log has no truth frames, needed for {what}")
+        raise LogError(f"the log has no truth frames, needed for {what}")
     return decoded.truth
 
 
@@ -223,7 +223,7 @@ def signal_figure(decoded, signals, title=None):
         found = [(m, signal) for m, cols in decoded.messages.items()
                  if signal in cols and not signal.startswith("_") and (not message or m == message)]
         if not found:
-            raise UserError(f"signal {name!r} is not in the log")
+            raise UsageError(f"signal {name!r} is not in the log")
         chosen.extend(found)
     from ..dbc import contract
     units = {(m.name, s.name): s.unit or "" for m in contract().db.messages for s in m.signals}
@@ -262,12 +262,6 @@ class FigureSpec:
     note: str = ""               # how this figure differs from the thesis's
     missing: str = ""            # why it cannot be produced (empty: produced)
     options: tuple = ()          # ((name, value), ...) passed to the kind
-
-
-def _nn_available():
-    """Whether the TCU in this tree can run the neural-network torque estimator (Fig. 4.9)."""
-    from ..tcu.node import QUALITY_SOURCES
-    return "nn" in QUALITY_SOURCES.get("torque", ())
 
 
 _NN_TRAINING = ("networks trained as shiftbench nn-train does, on the TCU-side signals of the logged test shift "
@@ -336,13 +330,9 @@ def _thesis_figures():
         figs.append(FigureSpec(n, cap, "nn-training", test_shift, note=_NN_TRAINING,
                                options=(("stage", stage), ("torques", torques))))
     cap49 = "Transmission Output Torque for Ideal Case and the Hybrid Approach Combined with Artificial Neural Network Estimator"
-    if _nn_available():
-        figs.append(FigureSpec("4.9", cap49, "torque", (("ideal (true torque)", {"quality": "torque"}),
-                                                        ("neural-network estimator", {"quality": "torque",
-                                                                                      "estimator": "nn"}))))
-    else:
-        figs.append(FigureSpec("4.9", cap49, None, missing="the TCU has no neural-network torque estimator "
-                                                           "(--quality torque --estimator nn) in this tree"))
+    figs.append(FigureSpec("4.9", cap49, "torque", (("ideal (true torque)", {"quality": "torque"}),
+                                                    ("neural-network estimator", {"quality": "torque",
+                                                                                  "estimator": "nn"}))))
     figs += [
         FigureSpec("5.4", "Estimation using Scheme A, base-line estimation, and true acceleration", "estimation",
                    (("scheme A", {"estimator": "scheme-a"}),), note=_CLOSED_LOOP_NOTE),
@@ -389,23 +379,24 @@ def figure_spec(number):
     for spec in THESIS_FIGURES:
         if spec.number == number:
             return spec
-    raise UserError(f"figure {number}: not a thesis figure; choose from {', '.join(s.number for s in THESIS_FIGURES)}")
+    raise UsageError(f"figure {number}: not a thesis figure; choose from {', '.join(s.number for s in THESIS_FIGURES)}")
 
 
 def run_slug(kwargs):
     """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10``."""
-    from .simulation import Scenario
+    from .scenario import Scenario
     if "example" in kwargs:
         return f"example-{kwargs['example']}"
     sc = Scenario(**kwargs)
-    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error:+.2f}"
+    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}"
 
 
 def train_nn_from_test_shift(out_dir, log_suffix=".blf"):
     """Weights for Fig. 4.9: a logged torque-sensor test shift, trained as ``shiftbench nn-train`` does."""
     from ..tcu.nn import save_weights
     from .estimation import train_nn_on_logs
-    from .simulation import Scenario, simulate
+    from .scenario import Scenario
+    from .simulation import simulate
     log = os.path.join(out_dir, "nn-test-shift" + log_suffix)
     simulate(Scenario(quality="torque", estimator="sensor"), log=log)
     nets, _ = train_nn_on_logs([log])
@@ -424,7 +415,8 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
     from .analysis import shift_rows
     from .logs import read_log
     from .estimation import run_example_on_bus
-    from .simulation import Scenario, simulate
+    from .scenario import Scenario
+    from .simulation import simulate
     os.makedirs(out_dir, exist_ok=True)
     needed = {}
     for spec in specs:

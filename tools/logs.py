@@ -6,7 +6,7 @@ Formats by extension: ``.blf``, ``.asc``, ``.log`` (candump -L), ``.trc``,
 up to where it breaks: :attr:`Decoded.stopped` says where and why, and a BLF
 shorter than its header says, or with fewer objects than it counts, is
 reported as truncated.  A file that is not a log of its format at all is a
-:class:`UserError`.
+:class:`~shiftbench.errors.LogError`.
 
 BLF files made of classic CAN_MESSAGE objects (what python-can and most tools
 write) are parsed with numpy, container by container, without a python-can
@@ -24,10 +24,10 @@ import can
 import numpy as np
 from tqdm import tqdm
 
-from ..dbc import Contract, ContractError
-from .canbus import LOG_SUFFIXES
+from ..dbc.spec import Contract
+from .canbus import LOG_SUFFIXES, require_log_package
 from .decode import FrameTable, decode_frames
-from .errors import UserError
+from ..errors import LogError
 
 __all__ = ["read_log", "read_frames", "load_dbc", "log_format", "STDIN"]
 
@@ -40,10 +40,7 @@ def load_dbc(path):
     """The contract from another DBC file (``--dbc``), or None for the packaged one."""
     if path is None:
         return None
-    try:
-        return Contract.from_file(path)
-    except ContractError as exc:
-        raise UserError(str(exc)) from None
+    return Contract.from_file(path)
 
 
 def log_format(path):
@@ -52,7 +49,7 @@ def log_format(path):
     gz = path.lower().endswith(".gz")
     suffix = os.path.splitext(path[:-3] if gz else path)[1].lower()
     if suffix not in LOG_SUFFIXES:
-        raise UserError(f"{path}: unknown log format {suffix or '(no extension)'}; "
+        raise LogError(f"{path}: unknown log format {suffix or '(no extension)'}; "
                         f"use one of {', '.join(LOG_SUFFIXES)} (optionally .gz) or - for candump lines on stdin")
     return suffix, gz
 
@@ -62,19 +59,17 @@ def _open_reader(path):
         return can.CanutilsLogReader(sys.stdin)
     suffix, gz = log_format(path)
     if not os.path.exists(path):
-        raise UserError(f"{path}: no such log file")
+        raise LogError(f"{path}: no such log file")
     if suffix in (".blf", ".mf4") and not gz and os.path.getsize(path) == 0:
-        raise UserError(f"{path}: empty file, not a {suffix} log")
+        raise LogError(f"{path}: empty file, not a {suffix} log")
+    require_log_package(path, suffix)
     reader_type = can.io.player.MESSAGE_READERS[suffix]
     try:
         if gz:
             return reader_type(gzip.open(path, "rt" if suffix in _TEXT else "rb"))
         return reader_type(path)
-    except ImportError as exc:
-        raise UserError(f"{path}: {suffix} logs need an optional package ({exc.name}); "
-                        f"pip install 'shiftbench[mf4]'") from None
     except Exception as exc:  # each reader raises its own types on a file that is not its format
-        raise UserError(f"{path}: not a readable {suffix} log ({_reason(exc)})") from None
+        raise LogError(f"{path}: not a readable {suffix} log ({_reason(exc)})") from None
 
 
 def _reason(exc):
@@ -174,19 +169,20 @@ def read_frames(path, progress=None) -> tuple[FrameTable, str | None]:
                     break
     except Exception as exc:  # a truncated or corrupt file: keep what was readable
         if table.count == 0:
-            raise UserError(f"{path}: not a readable log ({_reason(exc)})") from None
+            raise LogError(f"{path}: not a readable log ({_reason(exc)})") from None
         stopped = f"stopped after {table.count} frames: {_reason(exc)}"
     if stopped is None and path != STDIN and log_format(path) == (".blf", False):
         stopped = _blf_truncation(reader, path, table.count + table.skipped)
     return table, stopped
 
 
-def read_log(path, dbc=None, loop_time=0.016, truth_dt=0.004, progress=None):
+def read_log(path, dbc=None, loop_time=None, truth_dt=None, progress=None):
     """Decode the log at ``path`` (format by extension, ``.gz`` too, ``-`` for stdin); returns a :class:`Decoded`.
 
     ``dbc``: a :class:`shiftbench.dbc.Contract` (see :func:`load_dbc`) or None for the
-    packaged contract.  ``progress``: True/False forces the progress bar on/off;
-    None shows it on a terminal only.
+    packaged contract.  ``loop_time``/``truth_dt``: see :func:`.decode.decode_frames`
+    (default: the log's own, from its provenance).  ``progress``: True/False forces
+    the progress bar on/off; None shows it on a terminal only.
     """
     table, stopped = read_frames(path, progress)
     decoded = decode_frames(table, dbc, loop_time, truth_dt)

@@ -10,12 +10,19 @@ Times: ``t_cmd`` = shift request accepted by the TCU (see :func:`find_shifts`),
 ``t_slip`` = first sample after ``t_cmd`` with the off-going clutch unlocked,
 ``t_lock`` = first on-coming lock after ``t_slip`` that holds to ``t_lock + 0.4 s``
 (a lock that lets go again is a lock-up shock, not the end of the shift).
+The definitions are written out in docs/metrics.md.
+
+:func:`tcu_shifts` reads what a log without truth still shows: the TCU's own
+account of each shift from ``TcuStatus`` (request, phases, triggers, its
+shift time).
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from ..dbc.enums import ShiftPhase
 
 # Names exactly as DESIGN.md; clutch_energy_j is reported per clutch.
 METRIC_NAMES = (
@@ -50,6 +57,9 @@ def shift_metrics(truth, t_cmd, R_1, R_2):
     :data:`METRIC_NAMES`; when False, ``reason`` (no off-going release, no lasting
     on-coming lock, or the log ends before ``t_lock + 0.4 s``).
 
+    ``overshoot_ratio`` is max a over [t_slip, t_lock + 0.2 s] / a_post: the speed-phase
+    overshoot (from t_cmd the first-gear level, about 1.7 a_post, would always be the
+    maximum and the ratio would measure the gear step).
     ``peak_jerk`` is max |da/dt| over [t_cmd, t_lock + 0.2 s], da/dt by forward
     differences of ``a_v`` between consecutive truth samples (4 ms: resolves the
     lock-up shock).  Clutch energies are the trapezoidal integral of
@@ -85,6 +95,7 @@ def shift_metrics(truth, t_cmd, R_1, R_2):
     a_post = _window_mean(t, a, t_lock + POST_WINDOW[0], t_lock + POST_WINDOW[1])
     shift = after & (t <= t_lock + 1e-9)
     wide = after & (t <= t_lock + OVERSHOOT_AFTER + 1e-9)
+    speed_phase = wide & (t >= t_slip - 1e-9)
     jerk = np.abs(np.diff(a) / np.diff(t))
     jerk_sel = wide[1:] & wide[:-1]
 
@@ -101,7 +112,7 @@ def shift_metrics(truth, t_cmd, R_1, R_2):
         "a_pre": a_pre,
         "a_post": a_post,
         "torque_phase_dip_ratio": float(a[shift].min() / a_post),
-        "overshoot_ratio": float(a[wide].max() / a_post),
+        "overshoot_ratio": float(a[speed_phase].max() / a_post),
         "shift_time_s": t_lock - float(t_cmd),
         "speed_phase_s": t_lock - t_slip,
         "peak_jerk": float(jerk[jerk_sel].max()) if jerk_sel.any() else 0.0,
@@ -122,12 +133,8 @@ def find_shifts(truth=None, phase=None, t_phase=None):
     a late estimate of t_cmd).
     """
     if phase is not None:
-        ph = np.asarray(phase, dtype=float)
-        tp = np.asarray(t_phase, dtype=float)
-        idle = (ph == 0) | (ph == 4)
-        active = (ph >= 1) & (ph <= 3)
-        starts = np.flatnonzero(idle[:-1] & active[1:]) + 1
-        return [float(tp[i]) for i in starts]
+        starts = _starts(phase)
+        return [float(np.asarray(t_phase, dtype=float)[i]) for i in starts]
     if truth is None:
         return []
     t = _array(truth, "t")
@@ -140,8 +147,54 @@ def find_shifts(truth=None, phase=None, t_phase=None):
     return [float(t[i]) for i in np.flatnonzero(lock1[:-1] & ~lock1[1:]) + 1]
 
 
-def log_shifts(truth, tcu=None, R_1=0.3609, R_2=0.6481):
+_ACTIVE = [int(p) for p in ShiftPhase if p.active]
+_AT_REST = [int(ShiftPhase.IDLE), int(ShiftPhase.DONE), int(ShiftPhase.FAULT)]
+
+
+def _starts(phase):
+    """Indices where the phase goes from at rest (IDLE, DONE, FAULT) to an active phase."""
+    ph = np.asarray(phase, dtype=float)
+    rest, active = np.isin(ph, _AT_REST), np.isin(ph, _ACTIVE)
+    return np.flatnonzero(rest[:-1] & active[1:]) + 1
+
+
+def tcu_shifts(tcu):
+    """The TCU's own account of each shift, from decoded ``TcuStatus`` columns (no truth needed).
+
+    Per shift: ``t_cmd`` (the phase leaves rest), the first instant of each later
+    phase and trigger, ``outcome`` (done, fault or unfinished), ``tcu_shift_time_s``
+    (t_cmd to DONE) and the fault flags seen.
+    """
+    t = np.asarray(tcu["t"], dtype=float)
+    ph = np.asarray(tcu["ShiftPhase"], dtype=float)
+    starts = list(_starts(ph))
+    out = []
+    for n, i in enumerate(starts):
+        end = starts[n + 1] if n + 1 < len(starts) else len(t)
+        seg = slice(i, end)
+
+        def first(mask):
+            hit = np.flatnonzero(mask[seg])
+            return float(t[i + hit[0]]) if hit.size else None
+
+        row = {"t_cmd": float(t[i])}
+        for phase in (ShiftPhase.TORQUE, ShiftPhase.SPEED, ShiftPhase.DONE, ShiftPhase.FAULT):
+            row[f"t_{phase.name.lower()}"] = first(ph == int(phase))
+        for k in (1, 2, 3):
+            if f"Trigger{k}" in tcu:
+                row[f"t_trigger_{k}"] = first(np.asarray(tcu[f"Trigger{k}"]) > 0.5)
+        row["outcome"] = "done" if row["t_done"] is not None else "fault" if row["t_fault"] is not None else "unfinished"
+        row["tcu_shift_time_s"] = None if row["t_done"] is None else row["t_done"] - row["t_cmd"]
+        if "FaultFlags" in tcu:
+            row["fault_flags"] = int(np.bitwise_or.reduce(np.asarray(tcu["FaultFlags"])[seg].astype(np.int64)))
+        out.append(row)
+    return out
+
+
+def log_shifts(truth, R_1, R_2, tcu=None):
     """Metrics of every shift in a decoded log: ``truth`` rows and (optional) TCU status columns.
+
+    ``R_1``, ``R_2``: the plant's speed ratios (see :func:`.analysis.plant_ratios`).
 
     ``tcu`` is a mapping with ``t`` and ``ShiftPhase`` (as decoded from
     ``TcuStatus``); without it the shift starts are taken from the truth channel

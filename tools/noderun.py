@@ -1,4 +1,4 @@
-"""Running a node as a long-lived process: clean shutdown on SIGINT/SIGTERM and the usual options."""
+"""Running a node as a long-lived process: clean shutdown on SIGINT/SIGTERM, its own log, the usual options."""
 from __future__ import annotations
 
 import gc
@@ -33,9 +33,10 @@ def node_process(args, who):
 def add_node_arguments(parser):
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: wait for the peer every cycle (deterministic); realtime: run on the clock")
-    parser.add_argument("--loop-time", type=float, default=0.016, help="cycle time, s (default: %(default)s)")
     parser.add_argument("--truth-channel", metavar="CHANNEL",
                         help="put (or read) the truth frames on this channel of the same interface")
+    parser.add_argument("--log", metavar="FILE",
+                        help="log every frame this node sends and receives (any python-can format by extension)")
 
 
 def add_priority_argument(parser):

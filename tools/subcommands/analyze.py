@@ -1,10 +1,11 @@
-"""shiftbench analyze: every shift of CAN logs, its DESIGN.md metrics, and the logs' health.
+"""shiftbench analyze: every shift of CAN logs, its metrics (docs/metrics.md), provenance and health.
 
 Reads any python-can log (.blf .asc .log .trc .csv .mf4, gzip too; - reads
 candump lines from stdin), decodes it with the DBC and rebuilds simulated time
-from the frame counters.  Several logs give one row per shift per log.  Exit
-codes: 0 complete shifts found, 1 no complete shift, 2 not a log, 3 a log is
-truncated or corrupt (what was readable is reported).
+from the frame counters.  Several logs give one row per shift per log; each
+log's provenance (what produced it) is printed with it.  Exit codes: 0
+complete shifts found, 1 no complete shift, 2 not a log, 3 a log is truncated
+or corrupt (what was readable is reported).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import csv
 import json
 import sys
 
-from ..analysis import ROW_KEYS, exit_code, shift_rows
+from ..analysis import ROW_KEYS, exit_code, run_description, shift_rows
 from ..logs import load_dbc, read_log
 
 # terminal table: (row key, header, format)
@@ -26,18 +27,15 @@ COLUMNS = (
 )
 
 
-def add_subparser(sub):
-    p = sub.add_parser("analyze", help="shifts, shift-quality metrics and health of CAN logs",
-                       description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     p.add_argument("logs", nargs="+", metavar="LOG", help="CAN log file(s), or - for candump lines on stdin")
     fmt = p.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true",
-                     help='print {"shifts": [row, ...], "health": {log: {...}}}')
+                     help='print {"shifts": [row, ...], "health": {log: {...}}, "provenance": {log: {...}}}')
     fmt.add_argument("--csv", action="store_true", help="print one CSV row per shift")
     p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar (default: on a terminal)")
-    p.set_defaults(func=run)
 
 
 def _cell(row, key, fmt):
@@ -45,8 +43,8 @@ def _cell(row, key, fmt):
     return "-" if value is None else fmt.format(value)
 
 
-def print_table(rows, health, out=None):
-    """The terminal table of shift rows, then one health line per log."""
+def print_table(rows, health, out=None, provenance=None):
+    """The terminal table of shift rows, then one provenance and one health line per log."""
     out = out or sys.stdout
     header = ["log"] + [h for _, h, _ in COLUMNS]
     body = []
@@ -63,8 +61,42 @@ def print_table(rows, health, out=None):
             print("  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(b, widths))), file=out)
         else:
             print(f"{b[0].ljust(widths[0])}  {b[1].rjust(widths[1])}  {b[2]}", file=out)
+    for r in rows:
+        if r.get("tcu"):
+            print(tcu_line(r), file=out)
     for log, h in health.items():
+        if provenance is not None:
+            print(provenance_line(log, provenance.get(log)), file=out)
         print(health_line(log, h), file=out)
+
+
+def tcu_line(row):
+    """What the TCU status frames show of a shift in a log without truth."""
+    s = row["tcu"]
+    def at(key):
+        return "-" if s.get(key) is None else f"{s[key]:.3f}"
+    took = "-" if s["tcu_shift_time_s"] is None else f"{s['tcu_shift_time_s']:.3f} s"
+    return (f"{row['log']} shift {row['shift']} (TcuStatus): request {at('t_cmd')} s, triggers "
+            f"{at('t_trigger_1')}/{at('t_trigger_2')}/{at('t_trigger_3')} s, speed phase {at('t_speed')} s, "
+            f"{s['outcome']} {at('t_done') if s['outcome'] == 'done' else at('t_fault')} s, TCU shift time {took}")
+
+
+def provenance_line(log, description):
+    if description is None:
+        return f"{log}: no provenance in the log (an older or foreign log)"
+    parts = [f"shiftbench {description['shiftbench']}"]
+    sc = description.get("scenario")
+    if sc:
+        parts.append(f"{sc['strategy']}/{sc['quality']}/{sc['estimator']}")
+    if description.get("fill_time_error") is not None:
+        parts.append(f"fill-time error {description['fill_time_error']:+.3g} s")
+    for node, key in (("plant", "PlantParams"), ("plant", "SensorParams"), ("tcu", "Calibration")):
+        doc = description.get(node)
+        if doc is not None:
+            changed = doc[key]["set"]
+            parts.append(f"{key} {doc[key]['sha256'][:10]}" + (f" ({', '.join(f'{k}={v}' for k, v in changed.items())})"
+                                                              if changed else " (defaults)"))
+    return f"{log}: " + ", ".join(parts)
 
 
 def health_line(log, h):
@@ -82,23 +114,24 @@ def health_line(log, h):
 
 def run(args):
     dbc = load_dbc(args.dbc)
-    rows, health, decoded_logs = [], {}, []
+    rows, health, provenance, decoded_logs = [], {}, {}, []
     for path in args.logs:
         decoded = read_log(path, dbc=dbc, progress=args.progress)
         decoded_logs.append(decoded)
         name = "stdin" if path == "-" else path
         rows.extend(shift_rows(decoded, name))
         health[name] = decoded.health()
+        provenance[name] = run_description(decoded)
     if args.json:
-        json.dump({"shifts": rows, "health": health}, sys.stdout, indent=2)
+        json.dump({"shifts": rows, "health": health, "provenance": provenance}, sys.stdout, indent=2)
         print()
     elif args.csv:
-        w = csv.DictWriter(sys.stdout, fieldnames=ROW_KEYS, lineterminator="\n")
+        w = csv.DictWriter(sys.stdout, fieldnames=ROW_KEYS, lineterminator="\n", extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
         for name, h in health.items():
             if h["stopped"]:
                 print(f"shiftbench analyze: {name}: {h['stopped']}", file=sys.stderr)
     else:
-        print_table(rows, health)
+        print_table(rows, health, provenance=provenance)
     return exit_code(rows, decoded_logs)

@@ -1,26 +1,21 @@
 """shiftbench busload: worst-case load of the contract's messages on the bus."""
 import json
 
-from ...dbc import Contract, ContractError, contract
+from ...dbc import Contract, contract
 from ...dbc.busload import LOAD_LIMIT, bus_load, message_loads
-from ..errors import UserError
+from ...errors import UsageError
 
 
-def add_subparser(sub):
-    p = sub.add_parser("busload", help="worst-case bus load per message and in total, with and without truth frames")
+def add_arguments(p):
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the packaged shiftbench.dbc)")
     p.add_argument("--bitrate", type=int, default=500_000, metavar="N", help="bit/s (default 500000)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.set_defaults(func=run)
 
 
 def run(args):
     if args.bitrate <= 0:
-        raise UserError(f"--bitrate {args.bitrate} must be > 0")
-    try:
-        c = Contract.from_file(args.dbc) if args.dbc else contract()
-    except ContractError as exc:
-        raise UserError(str(exc)) from None
+        raise UsageError(f"--bitrate {args.bitrate} must be > 0")
+    c = Contract.from_file(args.dbc) if args.dbc else contract()
     rows = message_loads(args.bitrate, c)
     without = bus_load(args.bitrate, False, c)
     with_truth = bus_load(args.bitrate, True, c)

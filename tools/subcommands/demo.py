@@ -37,11 +37,8 @@ def matrix():
     return [{"strategy": s, "fill_time_error": e} for s, _ in STRATEGY_LABELS for e, _ in FILL_CASES]
 
 
-def add_subparser(sub):
-    p = sub.add_parser("demo", help="3 strategies x 3 fill cases: CAN logs, metrics table and key figures",
-                       description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     p.add_argument("--out", metavar="DIR", default="shiftbench-demo", help="output directory (default: %(default)s)")
-    p.set_defaults(func=run)
 
 
 def run(args):

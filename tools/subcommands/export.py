@@ -9,20 +9,17 @@ from __future__ import annotations
 import os
 
 from ..analysis import EXIT_DAMAGED
-from ..errors import UserError
+from ...errors import UsageError
 from ..export import FORMATS, export
 from ..logs import load_dbc, read_log
 
 
-def add_subparser(sub):
-    p = sub.add_parser("export", help="decoded signals of a CAN log to mf4, csv or parquet",
-                       description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     p.add_argument("log", metavar="LOG", help="CAN log file, or - for candump lines on stdin")
     p.add_argument("--to", choices=FORMATS, required=True, help="output format")
     p.add_argument("--out", metavar="FILE", help="output file (default: LOG's name with .signals.FORMAT, "
                                                  "so that a CAN log of the same format is never overwritten)")
     p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
-    p.set_defaults(func=run)
 
 
 def default_out(log, fmt):
@@ -37,7 +34,7 @@ def run(args):
     decoded = read_log(args.log, dbc=dbc)
     out = args.out or default_out(args.log, args.to)
     if args.log != "-" and os.path.abspath(out) == os.path.abspath(args.log):
-        raise UserError(f"{out}: the export would overwrite its own log")
+        raise UsageError(f"{out}: the export would overwrite its own log")
     print(export(decoded, out, args.to, dbc))
     if decoded.stopped:
         print(f"shiftbench export: {args.log}: {decoded.stopped}")

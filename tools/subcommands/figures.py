@@ -13,14 +13,11 @@ from tqdm import tqdm
 from ..figures import THESIS_FIGURES, figure_spec, make_figures, run_slug
 
 
-def add_subparser(sub):
-    p = sub.add_parser("figures", help="regenerate the thesis figures from simulated CAN logs (+ index.md)",
-                       description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     p.add_argument("--out", metavar="DIR", default="figures", help="output directory (default: %(default)s)")
     p.add_argument("--only", nargs="+", metavar="NUMBER", help="only these thesis figures (e.g. 6.4 6.9)")
     p.add_argument("--format", default="blf", choices=("blf", "asc", "log", "csv", "trc"),
                    help="CAN log format (default: %(default)s)")
-    p.set_defaults(func=run)
 
 
 def run(args):

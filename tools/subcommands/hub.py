@@ -13,21 +13,18 @@ import time
 
 from can_remote.server import RemoteServer
 
-from ..errors import UserError
+from ...errors import BusError, UsageError
 from ..noderun import StopFlag, add_priority_argument, realtime_priority, settle
 
 DEFAULT_PORT = 54701
 
 
-def add_subparser(sub):
-    p = sub.add_parser("hub", help="loopback CAN hub for processes without SocketCAN (python-can-remote)",
-                       description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s, loopback only)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port, 0 for any free one (default: %(default)s)")
     p.add_argument("--virtual-channel", default="shiftbench-hub", help="virtual channel behind the hub")
     add_priority_argument(p)
     p.add_argument("--realtime", action="store_true", help="serve a real-time bench (applies --rt-priority)")
-    p.set_defaults(func=run)
 
 
 class _NoDelayServer(RemoteServer):
@@ -45,11 +42,13 @@ class _NoDelayServer(RemoteServer):
 
 def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
     """A running hub server (in a daemon thread); ``server.server_port`` is the bound port."""
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--port {port}: a TCP port is 0..65535 (0: any free one)")
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     try:
         server = _NoDelayServer(host, port, interface="virtual", channel=channel, receive_own_messages=False)
-    except OSError as exc:
-        raise UserError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+    except (OSError, OverflowError) as exc:
+        raise BusError(f"cannot listen on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
     thread = threading.Thread(target=server.serve_forever, name="shiftbench-hub", daemon=True)
     thread.start()
     return server

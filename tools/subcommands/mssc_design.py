@@ -1,27 +1,28 @@
-"""shiftbench mssc-design: boundary layers and gain ranges of the discrete multiple-surface sliding control (appendix B)."""
+"""shiftbench mssc-design: boundary layers and gain ranges of the discrete multiple-surface sliding control (appendix B).
+
+Given the loop time, bounds B1-B3 and C_i per surface, the coupling gains g_i
+and the desired regulation bound delta_1, computes the boundary layers and
+admissible gains, or says which condition fails and by how much.
+"""
 from __future__ import annotations
 
 import json
 
-from ...tcu.mssc import MsscInfeasible, design
-from ..errors import UserError
+from ...tcu.mssc import design
+from ...errors import UsageError
 
 
 def _triple(text):
     try:
         parts = [float(x) for x in text.split(",")]
     except ValueError:
-        raise UserError(f"--bounds {text!r}: expected B1,B2,B3 (three numbers)") from None
+        raise UsageError(f"--bounds {text!r}: expected B1,B2,B3 (three numbers)") from None
     if len(parts) != 3:
-        raise UserError(f"--bounds {text!r}: expected B1,B2,B3 (three numbers)")
+        raise UsageError(f"--bounds {text!r}: expected B1,B2,B3 (three numbers)")
     return tuple(parts)
 
 
-def add_subparser(sub):
-    p = sub.add_parser("mssc-design", help="discrete MSSC design: boundary layers delta_i and gain ranges k_i (B.3-B.9)",
-                       description="Given the loop time, bounds B1-B3 and C_i per surface, the coupling gains g_i and the "
-                                   "desired regulation bound delta_1, compute boundary layers and admissible gains, or "
-                                   "say which condition fails and by how much.")
+def add_arguments(p):
     p.add_argument("--loop-time", type=float, default=0.016, help="control loop time, s (default 0.016)")
     p.add_argument("--bounds", action="append", required=True, metavar="B1,B2,B3",
                    help="bounds of one surface (repeat per surface, first surface first)")
@@ -31,18 +32,14 @@ def add_subparser(sub):
                    help="coupling gain |g_i| of surface i+1 into i (repeat m-1 times)")
     p.add_argument("--delta-1", type=float, required=True, help="desired bound of |S_1|")
     p.add_argument("--json", action="store_true", help="print the design as JSON")
-    p.set_defaults(func=run)
 
 
 def run(args):
     B = [_triple(b) for b in args.bounds]
     if len(args.C) != len(B) or len(args.g) != len(B) - 1:
-        raise UserError(f"{len(B)} surfaces need {len(B)} --C and {len(B) - 1} --g values "
+        raise UsageError(f"{len(B)} surfaces need {len(B)} --C and {len(B) - 1} --g values "
                         f"(got {len(args.C)} and {len(args.g)})")
-    try:
-        d = design(args.loop_time, B, args.C, args.g, args.delta_1)
-    except MsscInfeasible as exc:
-        raise UserError(str(exc), exit_code=1) from None
+    d = design(args.loop_time, B, args.C, args.g, args.delta_1)
     if args.json:
         print(json.dumps({"loop_time": d.dt, "delta": d.delta, "delta_min": d.delta_min,
                           "k_min": d.k_min, "k_max": d.k_max, "k": d.k}))

@@ -10,21 +10,18 @@ from __future__ import annotations
 import os
 
 from ..analysis import EXIT_DAMAGED
-from ..errors import UserError
+from ...errors import UsageError
 from ..figures import KINDS, draw, figure_spec, signal_figure
 from ..logs import load_dbc, read_log
 
 
-def add_subparser(sub):
-    p = sub.add_parser("plot", help="PNG of chosen signals or of one thesis-style figure of a CAN log",
-                       description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     p.add_argument("log", metavar="LOG", help="CAN log file, or - for candump lines on stdin")
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--signals", nargs="+", metavar="SIGNAL", help="signals to plot (Signal or Message.Signal)")
     what.add_argument("--figure", metavar="NAME", help=f"figure kind ({', '.join(KINDS)}) or thesis figure number")
     p.add_argument("--out", metavar="PNG", help="output file (default: LOG's name with .png or -NAME.png)")
     p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
-    p.set_defaults(func=run)
 
 
 def figure_kind(name):
@@ -32,7 +29,7 @@ def figure_kind(name):
         return name
     spec = figure_spec(name)
     if spec.kind is None:
-        raise UserError(f"figure {name} cannot be drawn here: {spec.missing}")
+        raise UsageError(f"figure {name} cannot be drawn here: {spec.missing}")
     return spec.kind
 
 
@@ -51,7 +48,7 @@ def run(args):
     try:
         fig.savefig(out, dpi=100)
     except OSError as exc:
-        raise UserError(f"cannot write {out}: {exc.strerror or exc}") from None
+        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
     print(out)
     if decoded.stopped:
         print(f"shiftbench plot: {args.log}: {decoded.stopped}")

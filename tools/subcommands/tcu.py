@@ -1,87 +1,85 @@
 """shiftbench tcu: the TCU node (strategies and estimators) on any python-can bus.
 
 Answers every complete plant cycle with the pressure commands and its status
-frames, executes shift requests, and stops on SIGINT/SIGTERM (or after
---idle-exit seconds without plant frames) with a summary line.
+frames (describing itself on TcuProvenance before the first), executes shift
+requests (BenchShiftRequest: shiftbench request, or a bench), and stops on
+SIGINT/SIGTERM, or --idle-exit seconds after the last plant cycle, with a
+summary line.
 """
 from __future__ import annotations
 
 import time
 
-import can
-
-from ...dbc.params import ParameterError
-from ...dbc.port import Port
-from ...tcu.calibration import Calibration
-from ...tcu.node import QUALITY_SOURCES, TcuNode, consumed_frames
-from ..canbus import add_bus_arguments, bus_kwargs, open_bus
-from ..errors import UserError
+from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
 from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
-from ..simulation import STRATEGIES
+from ..runargs import add_setup_arguments, setup_from_args
+
+FIELDS = ("strategy", "quality", "estimator", "nn_weights", "loop_time")
 
 
-def add_subparser(sub):
-    p = sub.add_parser("tcu", help="run the TCU node on a CAN bus", description=__doc__.split("\n\n")[1])
+def add_arguments(p):
     add_bus_arguments(p)
     add_node_arguments(p)
     add_priority_argument(p)
-    p.add_argument("--calibration", metavar="TOML", help="TCU calibration, table [tcu] (default: tcu/calibration.toml)")
-    p.add_argument("--strategy", choices=STRATEGIES, default="hybrid")
-    p.add_argument("--quality", choices=tuple(QUALITY_SOURCES), default="accel")
-    p.add_argument("--estimator", default="true",
-                   help="quality-indicator source: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in QUALITY_SOURCES.items()))
-    p.add_argument("--nn-weights", metavar="NPZ", help="NN torque-estimator weights for --estimator nn (from nn-train)")
+    add_setup_arguments(p, FIELDS)
     p.add_argument("--idle-exit", type=float, metavar="SECONDS",
-                   help="exit after this long without a plant cycle (default: run until stopped)")
-    p.set_defaults(func=run)
+                   help="exit this long after the last plant cycle (default: run until stopped)")
 
 
 def run(args):
+    import can
+
+    from ...errors import UsageError
+    from ...port import Port
+    from ...tcu.node import TcuNode, consumed_frames
+    if args.idle_exit is not None and not args.idle_exit > 0:
+        raise UsageError(f"--idle-exit {args.idle_exit:g}: must be > 0 s")
     stop = node_process(args, "tcu")
+    setup = setup_from_args(args)
+    sc = setup.scenario
+    config = bus_config(args)
+    log = open_log(args.log) if args.log else None
+    bus = truth_bus = notifier = None
     try:
-        cal = Calibration.from_toml(args.calibration) if args.calibration else Calibration()
-    except ParameterError as exc:
-        raise UserError(str(exc)) from None
-    kwargs = bus_kwargs(args)
-    bus = open_bus(kwargs, "TCU bus")
-    truth_bus = notifier = reader = None
-    try:
-        if args.truth_channel and args.estimator == "true":
-            truth_bus = open_bus({**kwargs, "channel": args.truth_channel}, "truth bus")
+        bus = open_bus(config, "TCU bus")
+        reader = None
+        if args.truth_channel and sc.estimator == "true":
+            truth_bus = open_bus({**config, "channel": args.truth_channel}, "truth bus")
             reader = can.BufferedReader()
-            notifier = can.Notifier(truth_bus, [reader], timeout=0.1)
-        node = TcuNode(Port(bus, consumed_frames(args.estimator)), args.strategy, args.quality, args.estimator,
-                       cal, args.loop_time, log=lambda text: print(text, flush=True), nn_weights=args.nn_weights)
-    except ParameterError as exc:
-        bus.shutdown()
-        raise UserError(str(exc)) from None
-    settle()
-    print(f"tcu: ready on {bus.channel_info}, {args.strategy}/{args.quality}/{args.estimator}, {args.mode}", flush=True)
-    silent_since = time.monotonic()
-    missed = False
-    try:
+            notifier = can.Notifier(truth_bus, [reader] + ([log] if log else []), timeout=0.1)
+        node = TcuNode(Port(bus, consumed_frames(sc.estimator), tap=log, tap_received=True), sc.strategy, sc.quality,
+                       sc.estimator, setup.calibration, sc.loop_time, sc.truth_per_cycle,
+                       log=lambda text: print(text, flush=True), nn_weights=sc.nn_weights or None,
+                       truth_source=reader)
+        dt = node.loop_time
+        settle()
+        print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
+        last_cycle_at = None      # monotonic time of the last plant cycle answered
+        silent = False            # realtime: the plant has been silent for more than 3 cycles
         while not stop():
-            done = node.service(args.loop_time if reader is None else 0.0)
-            if reader is not None:
-                done += node.service(0.0, reader)
-                done += node.service(args.loop_time / 4)
+            done = node.service(dt)
             now = time.monotonic()
             if done:
-                silent_since = now
-                missed = False
-            elif (args.mode == "realtime" and node.summary.cycles and not missed
-                  and now - silent_since > 3 * args.loop_time):
-                missed = True   # one miss per silence: the plant stopped or the bus is down
-                node.summary.deadline_misses += 1
-                print(f"tcu: no plant cycle for {3 * args.loop_time * 1e3:.0f} ms after cycle "
-                      f"{node.summary.cycles}", flush=True)
-            if args.idle_exit is not None and now - silent_since > args.idle_exit:
+                if silent:
+                    # the plant came back: the gap was a deadline miss
+                    node.summary.deadline_misses += 1
+                    print(f"tcu: no plant cycle for {1e3 * (now - last_cycle_at):.0f} ms before cycle "
+                          f"{node.summary.cycles}", flush=True)
+                last_cycle_at, silent = now, False
+                continue
+            if last_cycle_at is None:
+                continue
+            if args.mode == "realtime" and now - last_cycle_at > 3 * dt:
+                silent = True
+            if args.idle_exit is not None and now - last_cycle_at > args.idle_exit:
                 break
     finally:
         if notifier is not None:
             notifier.stop()
         for b in (bus, truth_bus):
             if b is not None:
-                b.shutdown()
+                close_bus(b)
+        if log is not None:
+            log.stop()
     print(node.finish().line(), flush=True)
     return 0

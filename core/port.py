@@ -2,9 +2,10 @@
 
 Both nodes (plant and TCU) talk to a python-can ``Bus`` through a
 :class:`Port`: it encodes with the contract's :class:`Sender`, checks with its
-:class:`Receiver`, optionally copies every frame it sends to a ``tap`` (a
-python-can ``Listener`` such as ``can.Logger``, for in-process logging) and
-counts what went through.  Truth frames may go to a separate bus.
+:class:`Receiver`, optionally copies every frame it sends (and, for a node
+that keeps its own log, every frame it receives) to a ``tap`` (a python-can
+``Listener`` such as ``can.Logger``) and counts what went through.  Truth
+frames may go to a separate bus.
 """
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ import time
 import can
 import numpy as np
 
-from .codec import Receiver, Sender
-from .contract import contract
+from .dbc.codec import Receiver, Sender
+from .dbc.spec import contract
 
 __all__ = ["Port", "NodeSummary", "percentiles_ms"]
 
@@ -43,10 +44,11 @@ class Port:
     """Send and receive contract frames on ``bus`` (and truth frames on ``truth_bus``)."""
 
     def __init__(self, bus: can.BusABC, consumes, truth_bus: can.BusABC | None = None, tap=None,
-                 deadline_cycles: int = 3):
+                 deadline_cycles: int = 3, tap_received: bool = False):
         self.bus = bus
         self.truth_bus = truth_bus if truth_bus is not None else bus
         self.tap = tap
+        self.tap_received = tap_received and tap is not None
         self.contract = contract()
         self.sender = Sender(self.contract)
         self.receiver = Receiver(consumes, self.contract, deadline_cycles=deadline_cycles)
@@ -64,6 +66,12 @@ class Port:
     def send(self, name: str, signals: dict):
         """Encode and send one frame of the contract."""
         self._transmit(self.bus, self.sender.encode(name, signals))
+
+    def describe(self, name: str, document: dict):
+        """Send a provenance document as the segments of message ``name`` (see :mod:`shiftbench.dbc.provenance`)."""
+        from .dbc.provenance import segments
+        for signals in segments(document):
+            self.send(name, signals)
 
     def send_group(self, packer, columns: dict, n: int):
         """Send ``n`` frames of each message of a :class:`GroupPacker` (truth frames go to the truth bus).
@@ -94,6 +102,8 @@ class Port:
             if msg is None:
                 return None
             self.received += 1
+            if self.tap_received:
+                self.tap.on_message_received(msg)
             frame = self.receiver.receive(msg)
             if frame is not None:
                 return frame

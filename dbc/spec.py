@@ -10,44 +10,19 @@ and which counters wrap around instead of saturating (signal attribute
 from __future__ import annotations
 
 import dataclasses
-import enum
 import functools
 from importlib import resources
 from pathlib import Path
 
 import cantools
 
-__all__ = [
-    "ContractError", "MessageSpec", "Contract", "contract", "DBC_RESOURCE",
-    "FaultFlag", "QualityKind", "E2E_HEADER",
-]
+from ..errors import ContractError
+
+__all__ = ["MessageSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER"]
 
 DBC_RESOURCE = "shiftbench.dbc"
 # Signals of the E2E Profile 1 header: filled by the sender, checked by the receiver.
 E2E_HEADER = ("CRC", "AliveCounter")
-
-
-class ContractError(ValueError):
-    """A DBC that cannot serve as the contract, or a frame the caller asked for that it does not define."""
-
-
-class FaultFlag(enum.IntFlag):
-    """Bits of ``TcuStatus.FaultFlags`` (value table ``FaultFlags`` in the DBC)."""
-
-    PlantFrameTimeout = 1        # a plant frame missed its deadline
-    PlantFrameE2E = 2            # a plant frame failed its E2E check
-    TorqueSensorUnavailable = 4  # torque-based control without a valid torque signal
-    ShiftTimeout = 8             # shift did not complete in time
-    RequestRejected = 16         # shift request not acceptable (gear, phase)
-    SpeedImplausible = 32        # pulse-derived speeds out of range
-    PressureImplausible = 64     # pressure sensors disagree with commands
-
-
-class QualityKind(enum.IntEnum):
-    """Multiplexer of ``TcuControl``: which quality indicator the controller uses."""
-
-    OutputAcceleration = 0
-    OutputShaftTorque = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,9 +34,9 @@ class MessageSpec:
     length: int                    # bytes (DLC)
     sender: str
     receivers: tuple
-    group: str                     # "Control", "Status" or "Truth"
-    cycle_time: float | None       # s; None for event-driven messages
-    min_interval: float | None     # s; minimum gap of an event-driven message
+    group: str                     # "Control", "Status", "Truth" or "Diagnostic"
+    cycle_time: float | None       # s; None for event-driven and start-up messages
+    min_interval: float | None     # s; minimum gap of an event-driven message (None: cyclic or OnStart)
     data_id: int | None            # E2E Profile 1 data ID; None when unprotected
     signals: tuple                 # all signal names
     payload: tuple                 # signal names the sender supplies (all but the E2E header)
@@ -76,7 +51,10 @@ class MessageSpec:
 
     @property
     def period(self):
-        """Worst-case repetition time, s: the cycle time, or the minimum gap of an event message."""
+        """Worst-case repetition time, s: the cycle time, or the minimum gap of an event message.
+
+        None for the ``OnStart`` messages (the provenance): sent once at the start of a run.
+        """
         return self.cycle_time if self.cycle_time is not None else self.min_interval
 
 
@@ -156,6 +134,16 @@ class Contract:
     @property
     def messages(self):
         return list(self.by_name.values())
+
+    @property
+    def loop_time(self) -> float:
+        """The plant cycle and TCU loop time, s: ``GenMsgCycleTime`` of ``PlantPulses`` (Table 4.1's 16 ms)."""
+        return self.spec("PlantPulses").cycle_time
+
+    @property
+    def truth_sample_time(self) -> float:
+        """The truth sample interval, s: ``GenMsgCycleTime`` of ``TruthSpeeds1`` (4 ms)."""
+        return self.spec("TruthSpeeds1").cycle_time
 
     def spec(self, name) -> MessageSpec:
         try:

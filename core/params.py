@@ -1,0 +1,203 @@
+"""Typed, validated parameter sets loadable from TOML.
+
+Every parameter of shiftbench belongs to exactly one set with one owner
+(docs/parameters.md): ``PlantParams`` and ``SensorParams`` are the truth and
+only the plant reads them, ``Calibration`` is the TCU's belief and only the TCU
+reads it, ``Scenario`` says what is run.  A set is a frozen dataclass derived
+from :class:`ParameterSet` whose fields carry a unit, a check and a line of
+documentation (:func:`param`).  Values are checked on construction; a set
+loads from one TOML table; it remembers which fields were given explicitly
+(:attr:`ParameterSet.explicit`: keyword arguments, TOML keys, ``replace``), so
+that a scenario that sets one quantity twice can be refused; and it describes
+itself for the provenance a run puts in its log (:meth:`ParameterSet.summary`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+from pathlib import Path
+
+from .errors import ParameterError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = ["ParameterError", "ParameterSet", "param", "read_toml", "check_tables"]
+
+_CHECKS = {
+    "positive": (lambda v: v > 0, "must be > 0"),
+    "nonnegative": (lambda v: v >= 0, "must be >= 0"),
+    "fraction": (lambda v: 0 <= v <= 1, "must be within [0, 1]"),
+    "finite": (lambda v: True, "must be finite"),
+    "count": (lambda v: v >= 1, "must be >= 1"),
+    "index": (lambda v: v >= 0, "must be >= 0"),
+}
+
+
+def param(default, unit="", check="finite", doc="", kind=None):
+    """A dataclass field for a parameter with its unit, validity check and meaning.
+
+    The type of the parameter is ``kind``, or that of the default: a float
+    parameter takes any real number but not a boolean, an int one only whole
+    numbers, a bool one only true/false, a str one only text; a default of None
+    means "not set" (give ``kind`` for its type).  ``check`` names a numeric rule
+    of ``_CHECKS`` (None: none).
+    """
+    return dataclasses.field(default=default, metadata={"unit": unit, "check": check, "doc": doc, "kind": kind})
+
+
+def _kind(f):
+    if f.metadata.get("kind") is not None:
+        return f.metadata["kind"]
+    for kind in (bool, int, float, str):   # bool before int: True is an int to Python
+        if isinstance(f.default, kind):
+            return kind
+    return None
+
+
+def _coerce(owner, f, value):
+    """``value`` as the type of field ``f`` (int 2 -> 2.0 for a float), or ParameterError naming it."""
+    kind = _kind(f)
+    name = f"{owner}.{f.name}"
+    if kind is None or value is None and f.default is None:
+        return value
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r} must be true or false")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} = {value!r} must be text")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"{name} = {value!r} is not a number")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise ParameterError(f"{name} = {value!r} must be a whole number")
+        return int(value)
+    return float(value)
+
+
+def _validate(obj):
+    owner = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        coerced = _coerce(owner, f, value)
+        if coerced is not value:
+            object.__setattr__(obj, f.name, coerced)
+        check = f.metadata.get("check")
+        if check is None or not isinstance(coerced, (int, float)) or isinstance(coerced, bool):
+            continue
+        if not math.isfinite(coerced):
+            raise ParameterError(f"{owner}.{f.name} = {value!r} must be finite")
+        ok, what = _CHECKS[check]
+        if not ok(coerced):
+            unit = f" {f.metadata['unit']}" if f.metadata.get("unit") else ""
+            raise ParameterError(f"{owner}.{f.name} = {value!r}{unit} {what}")
+
+
+def read_toml(path):
+    """Read a TOML file, turning missing files and syntax errors into :class:`ParameterError`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: no such parameter file") from None
+    except IsADirectoryError:
+        raise ParameterError(f"{path}: is a directory, not a parameter file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+
+
+def check_tables(data, path, allowed):
+    """Refuse top-level tables of a TOML file other than ``allowed`` (a misspelt table is never ignored)."""
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ParameterError(f"{path}: unknown table(s) {', '.join(f'[{u}]' for u in unknown)} "
+                             f"(known: {', '.join(f'[{a}]' for a in allowed)})")
+
+
+class _RemembersExplicit(type):
+    """Records, on every new parameter set, which fields the caller gave (keywords or positions)."""
+
+    def __call__(cls, *args, **kwargs):
+        obj = super().__call__(*args, **kwargs)
+        names = [f.name for f in dataclasses.fields(cls)][:len(args)]
+        object.__setattr__(obj, "_explicit", frozenset(names) | frozenset(kwargs))
+        return obj
+
+
+class ParameterSet(metaclass=_RemembersExplicit):
+    """Base of the frozen parameter dataclasses: checked on construction, loadable from TOML.
+
+    Subclasses name their TOML table in ``TOML_TABLE`` and put rules that tie
+    several fields together in :meth:`check`.
+    """
+
+    TOML_TABLE = None
+
+    def __post_init__(self):
+        _validate(self)
+        self.check()
+
+    def check(self):
+        """Cross-field rules; raise :class:`ParameterError` naming the parameters."""
+
+    @property
+    def explicit(self) -> frozenset:
+        """Names of the fields given explicitly (not left at their defaults by omission)."""
+        return self._explicit
+
+    @classmethod
+    def from_mapping(cls, mapping, where=None):
+        """From a mapping of field names to values (one TOML table); an unknown name is an error."""
+        where = where or f"{cls.__name__} parameters"
+        if not isinstance(mapping, dict):
+            raise ParameterError(f"{where} must be a table of name = value")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(mapping) - known)
+        if unknown:
+            raise ParameterError(f"{where}: unknown parameter(s) {', '.join(unknown)} for {cls.__name__} "
+                                 f"(known: {', '.join(sorted(known))})")
+        return cls(**mapping)
+
+    @classmethod
+    def from_toml(cls, path, table=None):
+        """From table ``[TOML_TABLE]`` (or ``table``) of a TOML file; missing keys keep the defaults."""
+        table = table or cls.TOML_TABLE
+        section = read_toml(path).get(table, {})
+        return cls.from_mapping(section, where=f"{path} [{table}]")
+
+    def replace(self, **changes):
+        """A copy with ``changes``; the changed fields count as explicit."""
+        new = dataclasses.replace(self, **changes)
+        object.__setattr__(new, "_explicit", self._explicit | frozenset(changes))
+        return new
+
+    def values(self) -> dict:
+        """Every field and its value."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def non_default(self) -> dict:
+        """The fields whose value differs from the default."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) != f.default}
+
+    def summary(self) -> dict:
+        """``{"sha256": digest of every value, "set": non-default values}``: the set in a run's provenance.
+
+        The digest is over the canonical JSON of :meth:`values`, so two runs with
+        equal digests had equal parameters, whatever the defaults of their versions.
+        """
+        text = json.dumps(self.values(), sort_keys=True, separators=(",", ":"))
+        return {"sha256": hashlib.sha256(text.encode()).hexdigest(), "set": self.non_default()}
+
+    @classmethod
+    def from_summary(cls, summary):
+        """The set a :meth:`summary` describes (its non-default values on this version's defaults)."""
+        return cls.from_mapping(dict(summary.get("set", {})), where=f"{cls.__name__} in the provenance")

@@ -1,0 +1,68 @@
+"""The contract's value tables and reason codes as Python enums (no DBC parsing: cheap to import).
+
+Every enum here mirrors a value table of ``shiftbench.dbc`` (a test checks
+they agree); the bus-free algorithms use them without loading cantools.
+:class:`RejectReason` is the one vocabulary of why a frame was not used, shared
+by the node receivers (:class:`.codec.Receiver`) and the log decoder.
+"""
+from __future__ import annotations
+
+import enum
+
+__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason"]
+
+
+class ShiftPhase(enum.IntEnum):
+    """``TcuStatus.ShiftPhase`` (value table ``ShiftPhase``): where the shift is (Fig. 3.1)."""
+
+    IDLE = 0      # no shift in progress (in a gear)
+    FILL = 1      # on-coming clutch filling (t0 .. t1 in Fig. 3.1)
+    TORQUE = 2    # torque phase (t1 .. t4)
+    SPEED = 3     # speed phase (t4 .. lock-up)
+    DONE = 4      # on-coming clutch locked, shift complete
+    FAULT = 5     # shift aborted
+
+    @property
+    def active(self) -> bool:
+        """True while a shift is under way (fill, torque or speed phase)."""
+        return self in (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED)
+
+
+class FaultFlag(enum.IntFlag):
+    """Bits of ``TcuStatus.FaultFlags`` (value table ``FaultFlags``)."""
+
+    PlantFrameTimeout = 1        # a plant frame missed its deadline
+    PlantFrameE2E = 2            # a plant frame failed its E2E check
+    TorqueSensorUnavailable = 4  # torque-based control without a valid torque signal
+    ShiftTimeout = 8             # shift did not complete in time
+    RequestRejected = 16         # shift request not acceptable (gear, phase)
+    SpeedImplausible = 32        # pulse-derived speeds out of range
+    PressureImplausible = 64     # pressure sensors disagree with commands
+
+
+class QualityKind(enum.IntEnum):
+    """Multiplexer of ``TcuControl``: which quality indicator the controller uses."""
+
+    OutputAcceleration = 0
+    OutputShaftTorque = 1
+
+
+class RejectReason(str, enum.Enum):
+    """Why a received frame was not used: the keys of reject counts in node summaries and log health."""
+
+    UNKNOWN_ID = "unknown_id"
+    NOT_DATA = "not_data_frame"           # remote, error or extended-ID frame
+    DLC = "wrong_dlc"
+    DECODE = "decode_error"
+    RANGE = "out_of_range"
+    WRONGCRC = "e2e_wrongcrc"
+    WRONGSEQUENCE = "e2e_wrongsequence"
+    REPEATED = "e2e_repeated"
+
+    def __str__(self):
+        return self.value
+
+    @property
+    def e2e(self) -> bool:
+        """True for the reasons the E2E Profile 1 check gives."""
+        return self.value.startswith("e2e_")

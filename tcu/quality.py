@@ -1,0 +1,135 @@
+"""The quality-indicator sources of the TCU (its ``--estimator``), behind one interface.
+
+The hybrid controller acts on a *quality indicator*: the transmission output
+acceleration A_o (rad/s^2, ``quality='accel'``, §3.2.3) or the output-shaft
+torque T_s (N m, ``'torque'``, §3.2.2).  A :class:`QualitySource` forms it each
+cycle from the cycle's :class:`~.signals.Measurements`:
+
+* ``true``: the plant's own A_o or T_s from the truth frames -- the thesis's
+  ideal case ("known true acceleration/torque"), the only source that reads truth;
+* ``sensor``: the output-shaft torque sensor (torque only);
+* ``direct``, ``baseline-a``, ``baseline-b``, ``scheme-a``, ``scheme-b``: an
+  acceleration estimator of chapter 5 on the measured output speed (accel only);
+* ``nn``: the chapter-4 neural-network torque estimator (torque only).
+
+Each source also says which extra status frames it fills (the estimator
+internals for the figures) and describes itself for the provenance.
+"""
+from __future__ import annotations
+
+from .acceleration import ESTIMATOR_NAMES, ESTIMATOR_PRESETS, make_estimator
+from ..errors import ParameterError
+
+__all__ = ["QualitySource", "QUALITY_SOURCES", "QUALITIES", "make_source"]
+
+QUALITIES = ("accel", "torque")
+#: source names per quality indicator
+QUALITY_SOURCES = {
+    "accel": ("true",) + tuple(ESTIMATOR_NAMES),
+    "torque": ("true", "sensor", "nn"),
+}
+
+
+class QualitySource:
+    """Where the quality indicator of one TCU comes from; :meth:`value` once per control cycle."""
+
+    reads_truth = False
+
+    def __init__(self, name: str, quality: str):
+        self.name, self.quality = name, quality
+
+    def value(self, meas, speeds_ready: bool):
+        """The indicator for this cycle (rad/s^2 or N m), or None when there is none yet.
+
+        ``speeds_ready`` is False until the counters have given a first speed
+        (a speed of 0 would start an estimator with a huge step).
+        """
+        raise NotImplementedError
+
+    def status_frames(self):
+        """(message name, signals) of the status frames this source fills, for this cycle."""
+        return ()
+
+    def describe(self) -> dict:
+        return {"source": self.name, "quality": self.quality}
+
+
+class TrueQuality(QualitySource):
+    """The ideal case: the plant's true A_o or T_s, read from the truth frames."""
+
+    reads_truth = True
+
+    def value(self, meas, speeds_ready):
+        return meas.truth_A_o if self.quality == "accel" else meas.truth_T_s
+
+
+class TorqueSensor(QualitySource):
+    """The output-shaft torque sensor on ``PlantWheelTorque`` (None while it reports invalid)."""
+
+    def value(self, meas, speeds_ready):
+        return meas.T_s
+
+
+class AccelerationEstimate(QualitySource):
+    """A chapter-5 estimator of the output acceleration on the measured output speed w_2."""
+
+    def __init__(self, name, quality, loop_time):
+        super().__init__(name, quality)
+        self.estimator = make_estimator(name, loop_time)
+
+    def value(self, meas, speeds_ready):
+        return self.estimator.update(meas.w_2) if speeds_ready else None
+
+    def status_frames(self):
+        r = self.estimator.record
+        return (("TcuEstimator", {"AccelBaseline": r.A_tilde, "AccelEstimate": r.A_hat,
+                                  "EstimatorControl": r.u, "EstimatorError": r.e}),
+                ("TcuFuzzy", {"MembershipSmall": r.mem_S, "MembershipMedium": r.mem_M,
+                              "MembershipBig": r.mem_B, "FilterBandwidth": r.c}))
+
+    def describe(self):
+        return {**super().describe(), "preset": ESTIMATOR_PRESETS[self.name],
+                "EstimatorParams": self.estimator.params.summary()}
+
+
+class NNTorque(QualitySource):
+    """The chapter-4 NN torque estimator (T̂_s); w_1 stands in for the engine speed, which is not on the bus."""
+
+    def __init__(self, name, quality, loop_time, weights):
+        super().__init__(name, quality)
+        from .nn import NNTorqueEstimator, TorqueNetworks, load_weights
+        if weights is None:
+            raise ParameterError("estimator 'nn' needs trained weights (--nn-weights FILE, see shiftbench nn-train)")
+        self.networks = weights if isinstance(weights, TorqueNetworks) else load_weights(weights)
+        self.nn = NNTorqueEstimator(self.networks, loop_time)
+
+    def value(self, meas, speeds_ready):
+        if not speeds_ready:
+            return None
+        return self.nn.update(meas.w_1, meas.w_1, meas.w_2, meas.w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
+
+    def status_frames(self):
+        T = self.nn.torques
+        return (("TcuTorqueEstimate", {"T_s_est": T["T_s"], "T_i_est": T["T_i"], "T_c1_est": T["T_c1"],
+                                       "T_c2_est": T["T_c2"]}),)
+
+    def describe(self):
+        return {**super().describe(), "weights_sha256": self.networks.digest()}
+
+
+def make_source(name: str, quality: str, loop_time: float, nn_weights=None) -> QualitySource:
+    """The source ``name`` of quality indicator ``quality`` (see :data:`QUALITY_SOURCES`)."""
+    if quality not in QUALITY_SOURCES:
+        raise ParameterError(f"quality indicator {quality!r}: choose accel or torque")
+    if name not in QUALITY_SOURCES[quality]:
+        other = next((q for q, names in QUALITY_SOURCES.items() if name in names), None)
+        why = (f"gives the {other} quality indicator, not {quality}" if other
+               else "is not a quality-indicator source")
+        raise ParameterError(f"estimator {name!r} {why} (for {quality}: {', '.join(QUALITY_SOURCES[quality])})")
+    if name == "true":
+        return TrueQuality(name, quality)
+    if name == "sensor":
+        return TorqueSensor(name, quality)
+    if name == "nn":
+        return NNTorque(name, quality, loop_time, nn_weights)
+    return AccelerationEstimate(name, quality, loop_time)

@@ -1,0 +1,75 @@
+"""The command-line options that make a :class:`~.scenario.Setup`, shared by simulate, bench, plant and tcu.
+
+Every option is a :class:`~.scenario.Scenario` field (or the scenario and
+calibration files); an option not given leaves the scenario file's value or
+the default.  ``bench`` hands the options it got to its plant and TCU children
+(:func:`setup_argv`), and each loads the same :class:`Setup` with
+:func:`setup_from_args`, so the three processes agree on every parameter.
+"""
+from __future__ import annotations
+
+from ..tcu.quality import QUALITIES, QUALITY_SOURCES
+from ..tcu.strategies import STRATEGIES
+from .scenario import Scenario, load_setup
+
+__all__ = ["add_setup_arguments", "setup_from_args", "setup_argv"]
+
+_SOURCES = "; ".join(f"{q}: {', '.join(names)}" for q, names in QUALITY_SOURCES.items())
+_DEFAULTS = Scenario()
+
+#: Scenario field -> (flag, argparse keywords)
+OPTIONS = {
+    "strategy": ("--strategy", dict(choices=STRATEGIES, help=f"shift strategy (default {_DEFAULTS.strategy})")),
+    "quality": ("--quality", dict(choices=QUALITIES, help=f"quality indicator (default {_DEFAULTS.quality})")),
+    "estimator": ("--estimator", dict(help=f"quality-indicator source ({_SOURCES}; default {_DEFAULTS.estimator})")),
+    "nn_weights": ("--nn-weights", dict(metavar="NPZ", help="NN torque-estimator weights for --estimator nn "
+                                                            "(from nn-train)")),
+    "fill_time_error": ("--fill-time-error", dict(type=float, metavar="SECONDS",
+                                                  help="plant's true fill time minus the TCU's calibrated one "
+                                                       "(default 0)")),
+    "duration": ("--duration", dict(type=float, metavar="SECONDS",
+                                    help=f"simulated seconds (default {_DEFAULTS.duration:g})")),
+    "t_shift": ("--t-shift", dict(type=float, metavar="SECONDS",
+                                  help=f"shift request time (default {_DEFAULTS.t_shift:g})")),
+    "speed": ("--speed", dict(type=float, metavar="M/S", help=f"initial vehicle speed (default {_DEFAULTS.speed:g})")),
+    "loop_time": ("--loop-time", dict(type=float, metavar="SECONDS",
+                                      help="cycle time (default: the DBC's GenMsgCycleTime, 0.016)")),
+    "truth": ("--no-truth", dict(action="store_false", default=None,
+                                 help="no truth/instrumentation frames (no metrics then; the TCU needs an estimator)")),
+    "torque_sensor": ("--no-torque-sensor", dict(action="store_false", default=None,
+                                                 help="the output-shaft torque sensor is switched off")),
+}
+
+
+def add_setup_arguments(parser, fields):
+    """--scenario, --calibration and the options of the Scenario ``fields``."""
+    g = parser.add_argument_group("run (scenario options override the scenario file)")
+    g.add_argument("--scenario", metavar="TOML", help="scenario file: tables [scenario], [plant], [sensors], [tcu]")
+    g.add_argument("--calibration", metavar="TOML", help="TCU calibration, table [tcu] (default: the shipped one)")
+    for field in fields:
+        flag, kwargs = OPTIONS[field]
+        g.add_argument(flag, dest=field, **kwargs)
+
+
+def setup_from_args(args):
+    """The :class:`~.scenario.Setup` the parsed options describe."""
+    overrides = {field: getattr(args, field) for field in OPTIONS if hasattr(args, field)}
+    return load_setup(args.scenario, calibration_file=args.calibration, **overrides)
+
+
+def setup_argv(args, fields) -> list:
+    """The options of ``args`` that another process needs for the same setup (those given only)."""
+    out = []
+    for name in ("scenario", "calibration"):
+        if getattr(args, name, None):
+            out += [f"--{name}", getattr(args, name)]
+    for field in fields:
+        value = getattr(args, field, None)
+        if value is None:
+            continue
+        flag, kwargs = OPTIONS[field]
+        if kwargs.get("action") == "store_false":
+            out += [flag] if value is False else []
+        else:
+            out += [flag, str(value)]
+    return out

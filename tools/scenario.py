@@ -1,0 +1,165 @@
+"""What is run, and the one place the three parameter sets of a run are put together.
+
+Ownership (docs/parameters.md): :class:`~shiftbench.plant.PlantParams` and
+:class:`~shiftbench.plant.sensors.SensorParams` are the truth and go to the
+plant only; :class:`~shiftbench.tcu.calibration.Calibration` is the TCU's belief
+and goes to the TCU only; a :class:`Scenario` says what is run.  None of them
+is ever rewritten from another, with one defined exception: the *fill-time
+error* e.  The plant's true fill time is the calibration's fill time + e
+(:func:`true_fill_time`), in every command; a scenario that sets both the
+plant's fill time and e is refused, one that sets only the plant's fill time
+has e = plant - calibration.
+
+A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
+``[sensors]`` and ``[tcu]`` (any of them optional; any other table is an error).
+:func:`load_setup` reads one, applies command-line overrides and returns a
+:class:`Setup`; ``simulate``, ``bench``, the ``plant`` and ``tcu`` nodes and
+everything later take their parameters from it.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from ..errors import ParameterError
+from ..params import ParameterSet, check_tables, param, read_toml
+from ..plant.params import PlantParams
+from ..plant.sensors import SensorParams
+from ..tcu.calibration import Calibration
+from ..tcu.quality import QUALITIES, QUALITY_SOURCES
+from ..tcu.strategies import STRATEGIES
+
+__all__ = ["Scenario", "Setup", "load_setup", "make_setup", "true_fill_time", "SCENARIO_TABLES"]
+
+SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario(ParameterSet):
+    """One run of a 1-2 upshift: what the bench does (table ``[scenario]``)."""
+
+    strategy: str = param("hybrid", check=None, doc="shift strategy: hybrid, scheme1 or scheme2")
+    quality: str = param("accel", check=None, doc="quality indicator of the hybrid: accel or torque")
+    estimator: str = param("true", check=None, doc="quality-indicator source (the TCU's --estimator)")
+    fill_time_error: float = param(None, "s", "finite", "plant's true fill time minus the TCU's calibrated one "
+                                   "(unset: 0, or the plant's own dt_c2 when [plant] sets it)", kind=float)
+    duration: float = param(2.6, "s", "positive", "simulated time")
+    t_shift: float = param(0.5, "s", "nonnegative", "time of the shift request")
+    loop_time: float = param(None, "s", "positive", "TCU loop time and plant cycle (unset: the DBC's, 16 ms)",
+                             kind=float)
+    truth_per_cycle: int = param(None, "", "count", "truth samples per plant cycle (unset: the DBC's, 4)", kind=int)
+    speed: float = param(8.0, "m/s", "positive", "initial vehicle speed")
+    truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
+    torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
+    nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
+
+    TOML_TABLE = "scenario"
+
+    def check(self):
+        if self.strategy not in STRATEGIES:
+            raise ParameterError(f"Scenario.strategy = {self.strategy!r}: choose from {', '.join(STRATEGIES)}")
+        if self.quality not in QUALITIES:
+            raise ParameterError(f"Scenario.quality = {self.quality!r}: choose from {', '.join(QUALITIES)}")
+        if self.estimator not in QUALITY_SOURCES[self.quality]:
+            raise ParameterError(f"Scenario.estimator = {self.estimator!r} is no source of the {self.quality} "
+                                 f"quality indicator (choose from {', '.join(QUALITY_SOURCES[self.quality])})")
+        if self.estimator == "true" and not self.truth:
+            raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
+        if self.duration <= self.t_shift:
+            raise ParameterError(f"Scenario.duration = {self.duration} s must exceed the shift request time "
+                                 f"t_shift = {self.t_shift} s")
+
+    def timing(self, contract):
+        """(loop time s, truth samples per cycle, cycles to run, cycle of the shift request)."""
+        dt = self.loop_time or contract.loop_time
+        per = self.truth_per_cycle or max(1, round(dt / contract.truth_sample_time))
+        return dt, per, int(round(self.duration / dt)), int(round(self.t_shift / dt))
+
+
+def true_fill_time(plant: PlantParams, calibration: Calibration, fill_time_error: float | None) -> PlantParams:
+    """The plant with its true fill time: ``calibration.fill_time + e`` (DESIGN: the one definition of e).
+
+    ``fill_time_error`` None means the scenario did not set e: a plant whose
+    ``dt_c2`` was set explicitly keeps it (e = plant - calibration), any other
+    plant gets the calibration's fill time (e = 0).  Setting both is refused.
+    """
+    if fill_time_error is not None and "dt_c2" in plant.explicit:
+        raise ParameterError(f"the scenario sets both the plant's fill time (dt_c2 = {plant.dt_c2:g} s) and a "
+                             f"fill-time error ({fill_time_error:+g} s): give one of them")
+    if fill_time_error is None:
+        if "dt_c2" in plant.explicit:
+            return plant
+        fill_time_error = 0.0
+    true = calibration.fill_time + fill_time_error
+    if not true >= 0:
+        raise ParameterError(f"fill-time error {fill_time_error:+g} s makes the true fill time negative "
+                             f"(calibrated fill time {calibration.fill_time:g} s)")
+    return plant.replace(dt_c2=true)
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The parameters of one run, each owner's set apart; ``plant.dt_c2`` is the true fill time."""
+
+    scenario: Scenario
+    plant: PlantParams
+    sensors: SensorParams
+    calibration: Calibration
+    source: str = ""        # the scenario file, if any
+
+    @property
+    def fill_time_error(self) -> float:
+        """e = the plant's true fill time - the calibration's, s."""
+        return self.plant.dt_c2 - self.calibration.fill_time
+
+    def provenance(self) -> dict:
+        """What the bench runs, for ``BenchProvenance`` (the plant and TCU describe their own sets)."""
+        from .. import __version__
+        return {"node": "bench", "shiftbench": __version__, "scenario": self.scenario.values(),
+                "fill_time_error": round(self.fill_time_error, 12), "source": self.source}
+
+
+def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
+               sensors: SensorParams | None = None, calibration: Calibration | None = None,
+               **overrides) -> Setup:
+    """The :class:`Setup` of a scenario file (optional) with overrides.
+
+    ``overrides`` are :class:`Scenario` fields (None values are ignored: an option
+    not given on the command line); ``plant``/``sensors``/``calibration`` replace
+    the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
+    which a scenario file may not give as well.  The true fill time is resolved
+    by :func:`true_fill_time`.
+    """
+    data = {}
+    if path is not None:
+        data = read_toml(path)
+        check_tables(data, path, SCENARIO_TABLES)
+    where = path or "scenario"
+    values = dict(data.get("scenario", {}))
+    if not isinstance(values, dict):
+        raise ParameterError(f"{where}: [scenario] must be a table")
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    scenario = Scenario.from_mapping(values, where=f"{where} [scenario]")
+    if plant is None:
+        plant = PlantParams.from_mapping(data.get("plant", {}), where=f"{where} [plant]")
+    if sensors is None:
+        sensors = SensorParams.from_mapping(data.get("sensors", {}), where=f"{where} [sensors]")
+    if calibration is None:
+        if calibration_file is not None and "tcu" in data:
+            raise ParameterError(f"{path} has a [tcu] table and --calibration {calibration_file} was given: "
+                                 f"give the calibration once")
+        if calibration_file is not None:
+            calibration = Calibration.from_toml(calibration_file)
+        elif "tcu" in data:
+            calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
+        else:
+            calibration = Calibration()
+    return make_setup(scenario, plant, sensors, calibration, str(path or ""))
+
+
+def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
+               calibration: Calibration | None = None, source: str = "") -> Setup:
+    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved."""
+    scenario = scenario or Scenario()
+    calibration = calibration or Calibration()
+    plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
+    return Setup(scenario, plant, sensors or SensorParams(), calibration, source)
