@@ -6,20 +6,15 @@ whose speed feeds the estimators; the thesis's Example 5.3 sensor), at the 16 ms
 loop.  Each case is compared with the ideal run (``estimator='true'``, known
 true acceleration) of the same fill error.
 
-Measured over CAN (see the issue 6 note): at 69 teeth the estimators cannot
-resolve the torque-phase triggers at all.  The quality drop the triggers act on,
-initial - target = 7.3 rad/s^2, is far below the estimates' own spread before
-the shift (std 11-22 rad/s^2 for the schemes and the 5 rad/s baseline, 147 for
-the 80 rad/s one, 242 for the direct difference; one count of a 69-tooth wheel
-in 16 ms is 356 rad/s^2), so triggers #1 and #2 fire in the request cycle with
-every estimator and the torque phase is carried by the off-going hold floor and
-trigger #3 (the counted slip angle), the same shift whatever the estimator: dip
-1.01-1.04 against 0.91-1.00 with the true acceleration, whose triggers fire
-0.22-0.41 s after the request.  Scheme A and B stay within 0.1 of the ideal run
-in the +0.1 s case only (0.11-0.13 off otherwise: strict xfails with their
-numbers); Figs. 6.2/6.3's degradation by the raw baselines is not reproduced
-(non-strict xfails that report XPASS where a baseline happens to be further).
-What is asserted is the mechanism and the insensitivity it causes.
+Measured: at 69 teeth the estimators cannot resolve the torque-phase triggers
+at all.  The quality drop the triggers act on, initial - target = 7.3 rad/s^2,
+is far below the estimates' own spread before the shift (std 11-22 rad/s^2 for
+the schemes and the 5 rad/s baseline, 147 for the 80 rad/s one; one count of a
+69-tooth wheel in 16 ms is 356 rad/s^2), so triggers #1 and #2 fire in the
+request cycle with every estimator and the torque phase is carried by the
+off-going hold floor and trigger #3 (the counted slip angle): the same shift
+whatever the estimator.  Each thesis claim is one test per case; a claim the
+bench misses is a strict xfail whose reason gives the measured numbers.
 """
 import numpy as np
 import pytest
@@ -36,16 +31,20 @@ FILL_ERRORS = (0.0, 0.1, -0.1)
 ESTIMATORS = ("true", "scheme-a", "scheme-b", "baseline-a", "baseline-b")
 # the slowest of these shifts locks 1.26 s after the 0.5 s request: 3 s leaves t_lock + 0.4 s in the log
 DURATION = 3.0
+WHY = "at 69 teeth the estimate's noise fires triggers #1/#2 at the request, the true A_o 0.2-0.4 s later"
 
-# |dip - dip_true| measured for the cases outside 0.1 (estimator, fill error): value
-OUT_OF_REACH = {
+# Fig. 6.1 measured |dip - dip_true| for the cases outside 0.1 (estimator, fill error)
+FIG_6_1_MISSED = {
     ("scheme-a", 0.0): 0.113, ("scheme-a", -0.1): 0.133,
     ("scheme-b", 0.0): 0.114, ("scheme-b", -0.1): 0.131,
 }
-NOT_REPRODUCED = ("measured |dip - dip_true| (fill 0 / +0.1 / -0.1): scheme-a 0.113/0.010/0.133, "
-                  "baseline-a 0.114/0.032/0.133, scheme-b 0.114/0.033/0.131, baseline-b 0.111/0.040/0.129; "
-                  "overshoot 1.70 for all (the first-gear level at the request is the maximum): at 69 teeth "
-                  "every estimator fires triggers #1/#2 in the request cycle, so all shift alike")
+# Figs. 6.2/6.3 measured (dip lower, overshoot higher, shift longer) than the ideal run, per fill 0 / +0.1 / -0.1
+FIG_6_2_6_3_MEASURED = {
+    "baseline-a": "dip lower by -0.114/-0.032/-0.133, overshoot higher by -0.017/+0.002/-0.025, "
+                  "shift longer by -0.048/+0.004/-0.112 s",
+    "baseline-b": "dip lower by -0.111/-0.040/-0.129, overshoot higher by -0.028/+0.013/+0.012, "
+                  "shift longer by -0.092/-0.044/-0.160 s",
+}
 
 
 @pytest.fixture(scope="module")
@@ -60,43 +59,43 @@ def _dev(runs, est, fe, metric="torque_phase_dip_ratio"):
     return abs(m[metric] - ideal[metric])
 
 
-def _case_list():
+def _fig_6_1_cases():
     for est in ("scheme-a", "scheme-b"):
         for fe in FILL_ERRORS:
-            measured = OUT_OF_REACH.get((est, fe))
+            measured = FIG_6_1_MISSED.get((est, fe))
             marks = () if measured is None else pytest.mark.xfail(
-                strict=True, reason=f"|dip - dip_true| measured {measured}: at 69 teeth the estimate's noise "
-                                    f"fires triggers #1/#2 at the request, the true A_o 0.2-0.4 s later")
+                strict=True, reason=f"|dip - dip_true| measured {measured}: {WHY}")
             yield pytest.param(est, fe, marks=marks, id=f"{est}-fill{fe:+.1f}")
 
 
-@pytest.mark.parametrize("est, fe", list(_case_list()))
-def test_fig_6_1_scheme_keeps_the_ideal_dip(runs, est, fe):
+@pytest.mark.parametrize("est, fe", list(_fig_6_1_cases()))
+def test_fig_6_1_scheme_keeps_the_ideal_dip_and_overshoot(runs, est, fe):
     assert _dev(runs, est, fe) <= 0.1
+    assert _dev(runs, est, fe, "overshoot_ratio") <= 0.1
 
 
-@pytest.mark.xfail(strict=False, reason=NOT_REPRODUCED)
-@pytest.mark.parametrize("fe", FILL_ERRORS)
-@pytest.mark.parametrize("scheme, baseline", [("scheme-a", "baseline-a"), ("scheme-b", "baseline-b")])
-def test_fig_6_2_6_3_raw_baseline_further_from_ideal(runs, scheme, baseline, fe):
-    assert _dev(runs, baseline, fe) > _dev(runs, scheme, fe)
+@pytest.mark.parametrize("baseline", [
+    pytest.param(b, marks=pytest.mark.xfail(strict=True, reason=f"measured {FIG_6_2_6_3_MEASURED[b]}: {WHY}"))
+    for b in ("baseline-a", "baseline-b")])
+def test_fig_6_2_6_3_the_baseline_degrades_the_shift(runs, baseline):
+    """In at least one fill case the dip is >= 0.15 lower, the overshoot >= 0.15 higher or the shift >= 0.15 s longer."""
+    def degraded(fe):
+        m, ideal = runs[baseline, fe], runs["true", fe]
+        return (ideal["torque_phase_dip_ratio"] - m["torque_phase_dip_ratio"] >= 0.15
+                or m["overshoot_ratio"] - ideal["overshoot_ratio"] >= 0.15
+                or m["shift_time_s"] - ideal["shift_time_s"] >= 0.15)
+    assert any(degraded(fe) for fe in FILL_ERRORS)
 
 
 @pytest.mark.parametrize("fe", FILL_ERRORS)
 def test_the_hybrid_is_insensitive_to_the_estimator_choice(runs, fe):
     """What the closed loop shows instead of Figs. 6.2/6.3: every estimator gives the same shift."""
     estimated = [runs[est, fe] for est in ESTIMATORS if est != "true"]
-    # speed-phase overshoot (from t_slip): spread measured 0.025 / 0.026 / 0.037 (fill 0 / +0.1 / -0.1)
+    # spreads measured (fill 0 / +0.1 / -0.1): dip 0.004/0.029/0.004, speed-phase overshoot 0.025/0.026/0.037,
+    # shift time 0.048/0.056/0.052 s
     for metric, spread in (("torque_phase_dip_ratio", 0.05), ("overshoot_ratio", 0.05), ("shift_time_s", 0.1)):
         values = [m[metric] for m in estimated]
         assert max(values) - min(values) <= spread, (metric, values)
-
-
-@pytest.mark.xfail(strict=False, reason=NOT_REPRODUCED)
-@pytest.mark.parametrize("fe", FILL_ERRORS)
-def test_fig_6_3_scheme_b_removes_the_baseline_speed_phase_overshoot(runs, fe):
-    # the 80 rad/s filtered difference feeds its noise into the speed-phase sliding control
-    assert _dev(runs, "baseline-b", fe, "overshoot_ratio") > 5 * _dev(runs, "scheme-b", fe, "overshoot_ratio")
 
 
 def test_scheme_state_is_on_the_status_frames(tmp_path):
