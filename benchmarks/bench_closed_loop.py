@@ -6,8 +6,9 @@ Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth),
 with truth frames only logged (Scheme A estimator) and without truth frames
 (Scheme A), all writing a BLF log,
 and the plant model alone over the same scenario in the same run; the ratios
-to the plant alone say what the bus and the nodes cost.  Targets (DESIGN.md):
->= 50x real time with truth, >= 100x without.
+to the plant alone say what the bus and the nodes cost.  Targets (ratios in one
+run, README "Speed and known limits"): without truth frames >= 1/15 of the plant
+alone, with truth logged >= 1/30.
 """
 import argparse
 import json
@@ -15,12 +16,15 @@ import tempfile
 import time
 from pathlib import Path
 
+from shiftbench.dbc import contract
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.openloop import OpenLoopSchedule
-from shiftbench.tools.simulation import Scenario, simulate
+from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.simulation import simulate
 
 
-def plant_alone(seconds, loop_time=0.016):
+def plant_alone(seconds):
+    loop_time = contract().loop_time
     schedule = OpenLoopSchedule()
     state = initial_state(PlantParams(), V=8.0, P_c1=schedule.P_hold)
     commands = [schedule.commands(k * loop_time) for k in range(int(round(seconds / loop_time)))]
@@ -58,10 +62,11 @@ def main():
         "without_truth_realtime_factor": without_truth,
         "plant_alone_realtime_factor": alone,
         "with_truth_over_plant_alone": with_truth / alone,
+        "with_truth_logged_over_plant_alone": logged_truth / alone,
         "without_truth_over_plant_alone": without_truth / alone,
         "frames_per_simulated_second": {"with_truth": frames_truth / args.seconds,
                                         "without_truth": frames_plain / args.seconds},
-        "targets": {"with_truth": 50.0, "without_truth": 100.0},
+        "targets_over_plant_alone": {"with_truth_logged": 1 / 30, "without_truth": 1 / 15},
     }, indent=2))
 
 

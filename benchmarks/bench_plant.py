@@ -4,8 +4,9 @@
 
 Prints JSON.  Both run the open-loop 1-2 upshift of ``plant-run`` (16 ms command
 interval, 4 ms truth samples); the ratio kernel/reference is machine-independent
-and the accuracy line says what the speed buys.  Target (DESIGN.md): >= 1000x
-real time at < 0.1 % max speed error against Radau rtol 1e-9.
+and the accuracy line says what the speed buys.  Target (README "Speed and
+known limits"): >= 500x the Radau reference (rtol 1e-9) in the same run, at
+< 0.1 % max speed error against it.
 """
 import argparse
 import json
@@ -13,6 +14,7 @@ import time
 
 import numpy as np
 
+from shiftbench.dbc import contract
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.openloop import OpenLoopSchedule
 from shiftbench.plant.reference import reference_step
@@ -20,7 +22,8 @@ from shiftbench.plant.reference import reference_step
 SPEEDS = ("w_e", "w_1", "w_2", "w_wf", "w_wr")
 
 
-def run(stepper, seconds, params, schedule, loop_time=0.016, samples=4):
+def run(stepper, seconds, params, schedule, samples=4):
+    loop_time = contract().loop_time
     state = initial_state(params, V=8.0, P_c1=schedule.P_hold)
     n = int(round(seconds / loop_time))
     commands = [schedule.commands(k * loop_time) for k in range(n)]
@@ -50,9 +53,10 @@ def main():
         "reference_realtime_factor": args.reference_seconds / ref_wall,
         "kernel_over_reference": (args.seconds / kernel) / (args.reference_seconds / ref_wall),
         "max_speed_error_vs_reference": error,
-        "target_realtime_factor": 1000.0,
+        "target_kernel_over_reference": 500.0,
         "target_max_speed_error": 1e-3,
     }
+    result["meets_targets"] = result["kernel_over_reference"] >= 500.0 and error < 1e-3
     print(json.dumps(result, indent=2))
 
 

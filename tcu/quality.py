@@ -20,7 +20,7 @@ from __future__ import annotations
 from .acceleration import ESTIMATOR_NAMES, ESTIMATOR_PRESETS, make_estimator
 from ..errors import ParameterError
 
-__all__ = ["QualitySource", "QUALITY_SOURCES", "QUALITIES", "make_source"]
+__all__ = ["QualitySource", "QUALITY_SOURCES", "QUALITIES", "make_source", "check_source"]
 
 QUALITIES = ("accel", "torque")
 #: source names per quality indicator
@@ -117,15 +117,21 @@ class NNTorque(QualitySource):
         return {**super().describe(), "weights_sha256": self.networks.digest()}
 
 
-def make_source(name: str, quality: str, loop_time: float, nn_weights=None) -> QualitySource:
-    """The source ``name`` of quality indicator ``quality`` (see :data:`QUALITY_SOURCES`)."""
+def check_source(name: str, quality: str):
+    """ParameterError saying what is wrong unless ``name`` is a source of the ``quality`` indicator."""
     if quality not in QUALITY_SOURCES:
-        raise ParameterError(f"quality indicator {quality!r}: choose accel or torque")
+        raise ParameterError(f"quality indicator {quality!r}: choose {' or '.join(QUALITIES)}")
     if name not in QUALITY_SOURCES[quality]:
         other = next((q for q, names in QUALITY_SOURCES.items() if name in names), None)
-        why = (f"gives the {other} quality indicator, not {quality}" if other
+        why = (f"gives the {other} quality indicator, not {quality} (use --quality {other})" if other
                else "is not a quality-indicator source")
-        raise ParameterError(f"estimator {name!r} {why} (for {quality}: {', '.join(QUALITY_SOURCES[quality])})")
+        raise ParameterError(f"estimator {name!r} {why}; the {quality} sources are "
+                             f"{', '.join(QUALITY_SOURCES[quality])}")
+
+
+def make_source(name: str, quality: str, loop_time: float, nn_weights=None) -> QualitySource:
+    """The source ``name`` of quality indicator ``quality`` (see :data:`QUALITY_SOURCES`)."""
+    check_source(name, quality)
     if name == "true":
         return TrueQuality(name, quality)
     if name == "sensor":

@@ -136,7 +136,7 @@ def trained_from_logs(tmp_path_factory):
 
 def test_nn_train_from_logs_lowers_the_first_gear_error(trained_from_logs):
     _, logs, *_ = trained_from_logs
-    rec = shift_record_from_log(read_log(logs[0]))
+    rec = shift_record_from_log(read_log(logs[0]), (69, 69, 69))
     result = nn.train(rec, nn.TorqueNetworks(nn.NNConfig(), seed=0), epochs=20)
     E = np.array(result.history[1])
     assert np.all(np.diff(E) <= 0) and E[10] < 0.5 * E[0]

@@ -18,7 +18,7 @@ is written only on a clean stop.
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import os
 import socket
 import threading
@@ -40,9 +40,13 @@ _OPTIONAL = {".mf4": ("asammdf", "mf4")}
 def require_log_package(path, suffix):
     """MissingDependency naming the extra to install when ``suffix``'s reader/writer package is absent."""
     need = _OPTIONAL.get(suffix)
-    if need is not None and importlib.util.find_spec(need[0]) is None:
+    if need is None:
+        return
+    try:
+        importlib.import_module(need[0])
+    except ImportError:
         raise MissingDependency(f"{path}: {suffix} logs need the optional package {need[0]}; "
-                                f"pip install 'shiftbench[{need[1]}]'")
+                                f"pip install 'shiftbench[{need[1]}]'") from None
 _FORWARDED = ("interface", "channel", "bitrate", "fd", "data_bitrate")
 
 

@@ -22,7 +22,7 @@ from importlib import resources
 
 import numpy as np
 
-from ..dbc import counter_delta, unwrap
+from ..dbc import contract, counter_delta, unwrap
 from ..params import ParameterError, read_toml
 from ..port import Port
 from ..plant import PlantParams, initial_state, step
@@ -115,7 +115,7 @@ class OpenLoopCommander:
     test-cell run.
     """
 
-    def __init__(self, port: Port, schedule: OpenLoopSchedule, loop_time: float = 0.016):
+    def __init__(self, port: Port, schedule: OpenLoopSchedule, loop_time: float):
         self.port = port
         self.schedule = schedule
         self.loop_time = loop_time
@@ -147,12 +147,13 @@ def _testcell_run(example):
 
 
 
-def run_example_on_bus(example: str, log: str | os.PathLike, dt: float = 0.016, truth_per_cycle: int = 4):
+def run_example_on_bus(example: str, log: str | os.PathLike, dt: float | None = None):
     """Run Example 5.2 or 5.3 over CAN in lockstep and write every frame to ``log`` (any python-can format).
 
     The plant node (test-cell parameters, output wheel of the example's teeth)
     and an :class:`OpenLoopCommander` share one ``virtual`` channel; truth frames
-    go to a second one nobody reads.  Returns the plant's summary.
+    go to a second one nobody reads.  ``dt``: the loop time (default: the
+    contract's).  Returns the plant's summary.
     """
     if example not in EXAMPLES[1:]:
         raise ParameterError(f"example {example!r} has no CAN run (known: {', '.join(EXAMPLES[1:])})")
@@ -161,23 +162,24 @@ def run_example_on_bus(example: str, log: str | os.PathLike, dt: float = 0.016, 
     try:
         with VirtualBuses("estimate") as buses:
             plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=buses.bus("truth"), tap=logger), params,
-                              SensorParams(teeth_output=teeth), dt, truth_per_cycle, V0, schedule.P_hold)
-            commander = OpenLoopCommander(Port(buses.bus(), ("PlantPulses",), tap=logger), schedule, dt)
-            return run_lockstep(plant, [commander], int(round(duration / dt)))
+                              SensorParams(teeth_output=teeth), dt, None, V0, schedule.P_hold)
+            commander = OpenLoopCommander(Port(buses.bus(), ("PlantPulses",), tap=logger), schedule, plant.loop_time)
+            return run_lockstep(plant, [commander], int(round(duration / plant.loop_time)))
     finally:
         logger.stop()
 
 
-def example_data_from_log(decoded, teeth: int, dt: float = 0.016, truth_dt: float = 0.004,
-                          log: str | None = None) -> ExampleData:
+def example_data_from_log(decoded, teeth: int, log: str | None = None) -> ExampleData:
     """An example's record from a decoded log alone (:func:`shiftbench.tools.logs.read_log` output).
 
     Measured speed: ``PulsesOutputShaft`` of ``PlantPulses`` through
     :class:`PulseSpeed` (``teeth`` per revolution), one sample per cycle k from
     k = 1 on, the mean over [(k-1) dt, k dt].  Truth: the truth rows at the cycle
     ends, A_true = (w_2(k dt) - w_2((k-1) dt)) / dt over the same interval (see
-    :func:`example_data`).  Cycles whose truth rows are missing are not scored.
+    :func:`example_data`).  Cycles whose truth rows are missing are not scored.  The loop
+    time and truth interval are the log's own (:attr:`Decoded.loop_time`, :attr:`Decoded.truth_dt`).
     """
+    dt, truth_dt = decoded.loop_time, decoded.truth_dt
     pulses = decoded.messages.get("PlantPulses")
     truth = decoded.truth
     if pulses is None or truth is None:
@@ -203,22 +205,25 @@ def example_data_from_log(decoded, teeth: int, dt: float = 0.016, truth_dt: floa
                        T_s=at("T_s", k * per), w_2=w_end, scored=scored, dt=dt, log=log)
 
 
-def example_data(example: str, seed: int = 0, dt: float = 0.016, log: str | os.PathLike | None = None) -> ExampleData:
+def example_data(example: str, seed: int = 0, dt: float | None = None,
+                 log: str | os.PathLike | None = None) -> ExampleData:
     """The measured speed and truth of Example 5.1 (bus-free, seeded), 5.2 or 5.3 (over CAN, from the log).
 
-    ``log``: where Examples 5.2/5.3 write their CAN log (a temporary file when None).
+    ``log``: where Examples 5.2/5.3 write their CAN log (a temporary file when None);
+    ``dt``: the loop time (default: the contract's).
     """
+    dt = dt or contract().loop_time
     if example not in EXAMPLES:
         raise ParameterError(f"unknown example {example!r} (known: {', '.join(EXAMPLES)})")
     if example != "5.1":
         teeth = _testcell_run(example)[-1]
         if log is not None:
             run_example_on_bus(example, log, dt)
-            return example_data_from_log(read_log(log, loop_time=dt), teeth, dt, log=os.fspath(log))
+            return example_data_from_log(read_log(log), teeth, log=os.fspath(log))
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, f"example-{example}.blf")
             run_example_on_bus(example, path, dt)
-            return example_data_from_log(read_log(path, loop_time=dt), teeth, dt)
+            return example_data_from_log(read_log(path), teeth)
     params, V0, duration, t_shift = PlantParams(), 8.0, 3.5, 1.5
     rows = _simulate(params, V0, OpenLoopSchedule(t_shift=t_shift), duration, dt)
     noise = np.random.default_rng(seed).normal(0.0, np.sqrt(NOISE_VARIANCE_5_1), len(rows))
@@ -270,7 +275,7 @@ def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: Examp
 
 
 def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift: float = 0.5,
-                    duration: float = 1.8, dt: float = 0.016, samples: int = 4, T_e_step: float = 0.85):
+                    duration: float = 1.8, dt: float | None = None, samples: int = 4, T_e_step: float = 0.85):
     """A test shift for the NN estimator: the open-loop 1-2 upshift recorded at dt/samples.
 
     The engine torque starts at ``T_e_step`` times its nominal value and steps to
@@ -280,6 +285,7 @@ def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift:
     trains on simulated speeds, §4.3).  Returns (ShiftRecord, truth rows).
     """
     params = PlantParams() if params is None else params
+    dt = dt or contract().loop_time
     T_e0 = params.T_e * T_e_step
     state = initial_state(params, V=V0, T_e=T_e0)
     schedule = OpenLoopSchedule(t_shift=t_shift)
@@ -306,7 +312,7 @@ def record_cycles(decoded):
     return common[1:]
 
 
-def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
+def shift_record_from_log(decoded, teeth):
     """A :class:`~shiftbench.tcu.nn.ShiftRecord` from a decoded test-shift log, TCU-side signals only.
 
     ``decoded``: :func:`shiftbench.tools.logs.read_log` output.  Speeds come from the
@@ -314,8 +320,9 @@ def shift_record_from_log(decoded, teeth=(69, 69, 69), loop_time=0.016):
     :class:`PulseSpeed`, as the TCU sees them; engine torque and clutch pressures
     from ``PlantEngineHydraulics``; the shift instant from ``BenchShiftRequest``.
     No truth is read.  ω_e is not on the bus: the record uses ω_1 for it (locked
-    converter, see :mod:`shiftbench.tcu.nn`).
+    converter, see :mod:`shiftbench.tcu.nn`).  The loop time is the log's own.
     """
+    loop_time = decoded.loop_time
     m = decoded.messages
     need = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics", "BenchShiftRequest")
     missing = [n for n in need if n not in m]

@@ -54,9 +54,27 @@ def log_format(path):
     return suffix, gz
 
 
+def _stdin_reader():
+    """candump -L lines on standard input; other content is refused with what it looks like."""
+    stream = sys.stdin.buffer if hasattr(sys.stdin, "buffer") else None
+    head = stream.peek(64)[:64] if stream is not None and hasattr(stream, "peek") else b""
+    looks = None
+    if head[:2] == b"\x1f\x8b":
+        looks = "gzip-compressed data (decompress it first, e.g. zcat, or give the file name: .log.gz)"
+    elif head[:4] == b"LOGG":
+        looks = "a BLF file (give the file name: analyze FILE.blf)"
+    elif head.lower().startswith((b"date ", b"base ")):
+        looks = "an ASC log (give the file name: analyze FILE.asc)"
+    elif head.startswith(b";$FILEVERSION") or head.startswith(b";"):
+        looks = "a TRC log (give the file name: analyze FILE.trc)"
+    if looks is not None:
+        raise LogError(f"stdin: expected candump -L lines, got {looks}")
+    return can.CanutilsLogReader(sys.stdin)
+
+
 def _open_reader(path):
     if path == STDIN:
-        return can.CanutilsLogReader(sys.stdin)
+        return _stdin_reader()
     suffix, gz = log_format(path)
     if not os.path.exists(path):
         raise LogError(f"{path}: no such log file")
@@ -144,8 +162,20 @@ def _read_blf_vectorised(path, progress):
 
 
 def read_frames(path, progress=None) -> tuple[FrameTable, str | None]:
-    """The raw frames of a log, and where reading stopped early (None if it did not)."""
+    """The raw frames of a log, and where reading stopped early (None if it did not).
+
+    A log without a single frame (an empty file of a text format, a BLF header
+    without objects, text that is no log) is a :class:`LogError`.
+    """
     path = path if path == STDIN else os.fspath(path)
+    table, stopped = _read(path, progress)
+    if table.count + table.skipped == 0 and stopped is None:
+        raise LogError(f"{'stdin' if path == STDIN else path}: no CAN frames in it "
+                       f"(an empty log, or not a log of its format)")
+    return table, stopped
+
+
+def _read(path, progress):
     reader = _open_reader(path)
     if path != STDIN and log_format(path) == (".blf", False):
         reader.stop()

@@ -25,7 +25,7 @@ from ..params import ParameterSet, check_tables, param, read_toml
 from ..plant.params import PlantParams
 from ..plant.sensors import SensorParams
 from ..tcu.calibration import Calibration
-from ..tcu.quality import QUALITIES, QUALITY_SOURCES
+from ..tcu.quality import check_source
 from ..tcu.strategies import STRATEGIES
 
 __all__ = ["Scenario", "Setup", "load_setup", "make_setup", "true_fill_time", "SCENARIO_TABLES"]
@@ -57,11 +57,7 @@ class Scenario(ParameterSet):
     def check(self):
         if self.strategy not in STRATEGIES:
             raise ParameterError(f"Scenario.strategy = {self.strategy!r}: choose from {', '.join(STRATEGIES)}")
-        if self.quality not in QUALITIES:
-            raise ParameterError(f"Scenario.quality = {self.quality!r}: choose from {', '.join(QUALITIES)}")
-        if self.estimator not in QUALITY_SOURCES[self.quality]:
-            raise ParameterError(f"Scenario.estimator = {self.estimator!r} is no source of the {self.quality} "
-                                 f"quality indicator (choose from {', '.join(QUALITY_SOURCES[self.quality])})")
+        check_source(self.estimator, self.quality)
         if self.estimator == "true" and not self.truth:
             raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
         if self.duration <= self.t_shift:

@@ -23,7 +23,7 @@ def _triple(text):
 
 
 def add_arguments(p):
-    p.add_argument("--loop-time", type=float, default=0.016, help="control loop time, s (default 0.016)")
+    p.add_argument("--loop-time", type=float, help="control loop time, s (default: the DBC's cycle time, 0.016)")
     p.add_argument("--bounds", action="append", required=True, metavar="B1,B2,B3",
                    help="bounds of one surface (repeat per surface, first surface first)")
     p.add_argument("--C", action="append", type=float, required=True, dest="C",
@@ -39,6 +39,9 @@ def run(args):
     if len(args.C) != len(B) or len(args.g) != len(B) - 1:
         raise UsageError(f"{len(B)} surfaces need {len(B)} --C and {len(B) - 1} --g values "
                         f"(got {len(args.C)} and {len(args.g)})")
+    if args.loop_time is None:
+        from ...dbc import contract
+        args.loop_time = contract().loop_time
     d = design(args.loop_time, B, args.C, args.g, args.delta_1)
     if args.json:
         print(json.dumps({"loop_time": d.dt, "delta": d.delta, "delta_min": d.delta_min,
