@@ -216,12 +216,20 @@ def test_dbc_loads_as_package_data(tmp_path):
     assert int(count) == len(C.messages) and where.startswith(str(target))
 
 
-def test_contract_doc_tables_are_the_dbc():
-    """The signal tables of docs/contract.md are generated from the DBC (python -m shiftbench.tools.contract_doc)."""
+@pytest.mark.parametrize("name", ["contract.md", "parameters.md"])
+def test_generated_doc_tables_are_the_code(name):
+    """docs/contract.md's signal tables are the DBC, docs/parameters.md's the parameter sets
+    (regenerate: python -m shiftbench.tools.docgen)."""
     import pathlib
-    from shiftbench.tools.contract_doc import SIGNALS_HEADING, signal_tables
+    from shiftbench.tools.docgen import SECTIONS
+    heading, generate = SECTIONS[name]
+    doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / name).read_text()
+    assert heading in doc and heading + doc.split(heading, 1)[1] == generate()
+
+
+def test_contract_doc_states_the_bus_load():
+    import pathlib
     doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "contract.md").read_text()
-    assert SIGNALS_HEADING + doc.split(SIGNALS_HEADING, 1)[1] == signal_tables()
     assert f"{bus_load() * 100:.2f} %" in doc and f"{bus_load(include_truth=True) * 100:.2f} %" in doc
 
 

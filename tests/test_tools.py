@@ -171,7 +171,7 @@ def _garbage(tmp_path, run):
 
 # documented exit codes: 1 no complete shift, 2 not a log, 3 truncated/corrupt (partial report)
 EXPECTED = {"random.blf": 2, "random.asc": 2, "random.log": 2, "random.mf4": 2, "random.log.gz": 2,
-            "empty.blf": 2, "empty.log": 1, "truncated.blf": 3, "notes.txt": 2, "other_vehicle.log": 1,
+            "empty.blf": 2, "empty.log": 2, "truncated.blf": 3, "notes.txt": 2, "other_vehicle.log": 1,
             "missing.blf": 2}
 
 

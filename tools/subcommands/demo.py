@@ -16,7 +16,7 @@ from tqdm import tqdm
 from ..analysis import ROW_KEYS, shift_rows
 from ..figures import FILL_CASES, FigureSpec, figure_spec, make_figures, run_slug
 from ..logs import read_log
-from .analyze import print_table
+from ..report import print_table
 
 STRATEGY_LABELS = (("hybrid", "Hybrid"), ("scheme1", "Control Scheme I"), ("scheme2", "Control Scheme II"))
 

@@ -1,0 +1,109 @@
+"""The generated parts of ``docs/``: tables written from the DBC and the parameter dataclasses, so they cannot drift.
+
+``python -m shiftbench.tools.docgen`` rewrites, from its heading on, the
+``## Signals`` section of docs/contract.md (:func:`signal_tables`) and the
+``## Every parameter`` section of docs/parameters.md (:func:`parameter_tables`);
+tests check both files against these functions.
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+from ..dbc.spec import contract
+
+__all__ = ["signal_tables", "parameter_tables", "SECTIONS"]
+
+SIGNALS_HEADING = "## Signals"
+PARAMETERS_HEADING = "## Every parameter"
+_GROUPS = ("Control", "Status", "Truth", "Diagnostic")
+
+
+def _timing(spec):
+    if spec.cycle_time is not None:
+        return f"every {spec.cycle_time * 1000:g} ms"
+    if spec.min_interval is not None:
+        return f"event, at most every {spec.min_interval * 1000:g} ms"
+    return "once at the start of a run"
+
+
+def _rows(spec):
+    by_start = sorted(spec.message.signals, key=lambda s: (s.start, s.multiplexer_ids or []))
+    for s in by_start:
+        name = s.name
+        if s.multiplexer_ids:
+            name += f" ({spec.multiplexer}={','.join(map(str, s.multiplexer_ids))})"
+        lo, hi = spec.ranges[s.name]
+        wraps = " (wraps)" if s.name in spec.wrap_bits else ""
+        yield f"| {name} | {s.start}–{s.start + s.length - 1} | {s.scale:g} | {lo:g} .. {hi:g}{wraps} | {s.unit or ''} |"
+
+
+def signal_tables(c=None) -> str:
+    """The ``## Signals`` section: one table per message, grouped by MessageGroup, in frame-ID order."""
+    c = c or contract()
+    out = [SIGNALS_HEADING, ""]
+    for group in _GROUPS:
+        specs = sorted((s for s in c.messages if s.group == group), key=lambda s: s.frame_id)
+        if not specs:
+            continue
+        out += [f"### {group} messages", ""]
+        for spec in specs:
+            e2e = f", E2E data ID 0x{spec.data_id:04X}" if spec.protected else ""
+            out += [f"**0x{spec.frame_id:03X} {spec.name}** ({spec.sender} -> {', '.join(spec.receivers)}; "
+                    f"{spec.length} bytes; {_timing(spec)}{e2e}) — {spec.message.comment}", "",
+                    "| signal | bits | resolution | range | unit |", "|---|---|---|---|---|", *_rows(spec), ""]
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def _parameter_sets():
+    """(owner, set) of every parameter set, in the order docs/parameters.md lists them."""
+    from ..plant.params import PlantParams
+    from ..plant.sensors import SensorParams
+    from ..tcu.acceleration import EstimatorParams
+    from ..tcu.calibration import Calibration
+    from .scenario import Scenario
+    return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams), ("TCU", Calibration),
+            ("TCU (estimator presets)", EstimatorParams), ("bench (what runs)", Scenario))
+
+
+def _default(value):
+    if value is None:
+        return "unset"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return format(value, ".10g") if isinstance(value, float) else repr(value) if isinstance(value, str) else str(value)
+
+
+def _cell(text):
+    return str(text).replace("|", "\\|")
+
+
+def parameter_tables() -> str:
+    """The ``## Every parameter`` section: one table per set (name, default, unit, rule, meaning)."""
+    out = [PARAMETERS_HEADING, ""]
+    for owner, cls in _parameter_sets():
+        table = f"[{cls.TOML_TABLE}]" if cls.TOML_TABLE else "(presets)"
+        out += [f"### {cls.__name__} — owner: {owner}, TOML table `{table}`", "",
+                "| parameter | default | unit | rule | meaning |", "|---|---|---|---|---|"]
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            out.append(f"| {f.name} | {_default(f.default)} | {_cell(m.get('unit') or '')} | {m.get('check') or ''} | "
+                       f"{_cell(m.get('doc') or '')} |")
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+#: docs file -> (heading, generator) of its generated section
+SECTIONS = {"contract.md": (SIGNALS_HEADING, signal_tables), "parameters.md": (PARAMETERS_HEADING, parameter_tables)}
+
+
+def main(docs=pathlib.Path(__file__).resolve().parents[1] / "docs"):
+    for name, (heading, generate) in SECTIONS.items():
+        path = pathlib.Path(docs) / name
+        text = path.read_text(encoding="utf-8")
+        path.write_text(text.split(heading, 1)[0] + generate(), encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
