@@ -55,15 +55,16 @@ import collections
 import math
 
 from ..dbc.enums import FaultFlag
+from ..errors import ParameterError
 from . import trajectories as tj
 from .calibration import Calibration
 from .mssc import design
+from .quality import QUALITIES
 from .signals import Commands, Measurements, ShiftPhase, ShiftStatus
 
 STRATEGIES = ("hybrid", "scheme1", "scheme2")
-QUALITIES = ("accel", "torque")
 
-__all__ = ["ShiftStrategy", "make_strategy", "STRATEGIES", "QUALITIES"]
+__all__ = ["ShiftStrategy", "make_strategy", "STRATEGIES"]
 
 
 class ShaftAngles:
@@ -135,11 +136,11 @@ class ShiftStrategy:
 
     def __init__(self, cal: Calibration, loop_time: float, name: str = "hybrid", quality: str = "accel"):
         if name not in STRATEGIES:
-            raise ValueError(f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)})")
+            raise ParameterError(f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)})")
         if quality not in QUALITIES:
-            raise ValueError(f"unknown quality indicator {quality!r} (choose from {', '.join(QUALITIES)})")
+            raise ParameterError(f"unknown quality indicator {quality!r} (choose from {', '.join(QUALITIES)})")
         if not loop_time > 0:
-            raise ValueError(f"loop time {loop_time!r} s must be > 0")
+            raise ParameterError(f"loop time {loop_time!r} s must be > 0")
         self.cal, self.dt, self.name, self.quality_kind = cal, float(loop_time), name, quality
         self.status = ShiftStatus()
         self.mssc = None
@@ -469,6 +470,9 @@ class ShiftStrategy:
         self._w2d += self.dt * d.A_od
 
 
-def make_strategy(name: str, quality: str, calibration: Calibration | None = None, loop_time: float = 0.016):
-    """The strategy ``name`` ('hybrid', 'scheme1', 'scheme2') on quality indicator ``quality`` ('accel', 'torque')."""
-    return ShiftStrategy(calibration if calibration is not None else Calibration(), loop_time, name, quality)
+def make_strategy(name: str, quality: str, calibration: Calibration, loop_time: float) -> ShiftStrategy:
+    """The strategy ``name`` ('hybrid', 'scheme1', 'scheme2') on quality indicator ``quality`` ('accel', 'torque').
+
+    ``loop_time`` (s) is the caller's: the TCU node's cycle, the DBC's 16 ms unless configured.
+    """
+    return ShiftStrategy(calibration, loop_time, name, quality)

@@ -205,10 +205,12 @@ def test_requests_in_the_wrong_gear_or_during_a_shift_are_rejected_and_reported(
 
 
 def test_make_strategy_validates_names():
-    with pytest.raises(ValueError, match="unknown strategy"):
-        make_strategy("scheme3", "accel")
-    with pytest.raises(ValueError, match="quality"):
-        make_strategy("hybrid", "jerk")
+    with pytest.raises(ParameterError, match="unknown strategy"):
+        make_strategy("scheme3", "accel", CAL, 0.016)
+    with pytest.raises(ParameterError, match="quality"):
+        make_strategy("hybrid", "jerk", CAL, 0.016)
+    with pytest.raises(ParameterError, match="loop time"):
+        make_strategy("hybrid", "accel", CAL, 0.0)
 
 
 def test_calibration_toml_is_the_documented_default_and_rejects_bad_values(tmp_path):
