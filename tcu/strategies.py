@@ -1,10 +1,20 @@
 """The TCU shift strategies: the hybrid rule-based/sliding controller (§3.2) and Schemes I, II (§6.2).
 
-One :class:`ShiftStrategy` runs a 1-2 power-on upshift.  It is called once per
-control cycle with the cycle's :class:`~.signals.Measurements` and the quality
-indicator from the selected source (``A_o`` = dw_2/dt in rad/s^2 for
-``quality='accel'``, ``T_s`` in N m for ``'torque'``) and answers pressure
-commands and a status.  It knows the plant only through its calibration.
+A strategy runs a 1-2 power-on upshift.  It is called once per control cycle
+with the cycle's :class:`~.signals.Measurements` and the quality indicator from
+the selected source (``A_o`` = dw_2/dt in rad/s^2 for ``quality='accel'``,
+``T_s`` in N m for ``'torque'``) and answers pressure commands and a status.
+It knows the plant only through its calibration.
+
+One class per controller, all behind :data:`STRATEGIES` and :func:`make_strategy`::
+
+    ShiftStrategy        request, supervisor (time-out, lock), the cycle, shared helpers
+      Hybrid             §3.2.1: rule-based fill and torque phase, triggers #1-#3
+        HybridAccel      §3.2.3: speed phase on S = A_o - A_od (eqs. 26-27)
+        HybridTorque     §3.2.2: multiple-surface speed phase on T_s (eqs. 22-25)
+      Scheme             §6.2: fill for the calibrated time, sliding speed phase on w_2
+        SchemeI          the speed phase straight from the fill end
+        SchemeII         first a torque phase holding the off-going slip at zero
 
 Signs: in first gear ``w_2 = R_1 w_1`` with ``R_1 < R_2``, so the on-coming slip
 ``s = w_1 - w_2/R_2`` is positive and the on-coming torque ``T_c2 > 0``
@@ -19,38 +29,12 @@ off-going slip angle ``theta_1 - theta_2/R_1`` leaving its value at shift start 
 ``slip_angle``; the on-coming lock is its slip angle ``theta_1 - theta_2/R_2`` standing
 still over ``lock_cycles``; windowed slips feed the speed-phase plan at their own age.
 
-Speed-phase laws (derived from the chapter-2 model; see also :mod:`.trajectories`):
-
-* acceleration-based hybrid (§3.2.3, eqs. 26-27): with C1 released, eq. (11) gives
-  ``I_2 A_o = T_c2/R_2 + T_c1/R_1 - R_d (T_s + T_fd)``, so with ``S = A_o - A_od``
-  ``dS/dt = (dT_c2/R_2 + dT_c1/R_1 - R_d (dT_s + dT_fd))/I_2 - dA_od/dt`` and the sliding
-  condition ``S dS/dt <= -alpha_3 |S|`` (26) holds for
-  ``dT_c2/dt = R_2 [I_2 dA_od/dt + R_d (dT_s + dT_fd) - I_2 alpha_3 sat(S/phi_3) - dT_c1/dt / R_1]``
-  (27 corrected: the printed ``R_d (A_o - A_od)`` is ``R_d dT_s``).  The equivalent part
-  (all but the switching term) is the rate of the torque that holds ``A_o = A_od``; at the
-  16 ms loop the output-shaft twist has settled (its modes are 37 and 385 rad/s), so that
-  torque is the quasi-static ``T_c2d`` of :class:`.trajectories.SpeedPlan`.  The law is
-  therefore ``T_c2 = T_c2d - (R_2/R_1) T_c1 - integral R_2 I_2 alpha_3 sat(S/phi_3) dt``.
-  Integrating the equivalent rate itself with the full inertia fails at this loop time:
-  the true A_o responds to a T_c2 step with the bare ``I_2`` first (360 times the
-  quasi-static gain) and the loop oscillates at the Nyquist rate.  The command passes
-  through the inverse of the actuator's first-order lag ``2 zeta/w_n`` (eq. 21).
-* torque-based hybrid (§3.2.2, eqs. 22-25, appendix B): ``S_1 = T_s - T_sd`` with
-  ``dT_s = K_s2 (R_d w_2 - w_wf)`` (15) gives the desired output speed
-  ``w_2d = (dT_sd - k_1 sat(S_1/delta_1) + K_s2 w_wf)/(K_s2 R_d)`` (23);
-  ``S_2 = w_2 - w_2d`` with ``I_2 dw_2 = T_c2/R_2 + T_c1/R_1 - R_d (T_s + T_fd)`` (11)
-  gives ``T_c2 = R_2 [R_d T_s + R_d T_fd(w_2d) + I_2 (dw_2d - k_2 sat(S_2/delta_2)) - T_c1/R_1]`` (25).
-  The damping torque is evaluated at the desired speed, ``T_fd(w_2d) = C_t (R_d w_2d - w_wf)``:
-  cancelling the measured one through a 16 ms hold would need ``k_2/delta_2 > R_d^2 C_t/I_2``
-  (420 1/s) against (B.9) ``k_2/delta_2 <= 1/dt`` (62.5 1/s); left in place it adds the
-  plant's own damping ``-R_d^2 C_t S_2/I_2`` to dS_2/dt.  Gains and layers come from
-  :func:`.mssc.design`.
-* Schemes I/II: sliding control of the output speed ``S = w_2 - w_2d`` with
-  ``dw_2d = A_od`` and the same reduced output balance:
-  ``T_c2 = R_2 [J_veh (A_od - lambda phi sat(S/phi)) + R_d h_f F_L - T_c1/R_1]``.
+The speed-phase laws are derived from the chapter-2 model in the docstrings of the
+classes that apply them (the desired trajectories in :mod:`.trajectories`).
 """
 from __future__ import annotations
 
+import abc
 import collections
 import math
 
@@ -62,9 +46,10 @@ from .mssc import design
 from .quality import QUALITIES
 from .signals import Commands, Measurements, ShiftPhase, ShiftStatus
 
-STRATEGIES = ("hybrid", "scheme1", "scheme2")
+__all__ = ["ShiftStrategy", "Hybrid", "HybridAccel", "HybridTorque", "Scheme", "SchemeI", "SchemeII",
+           "STRATEGIES", "make_strategy"]
 
-__all__ = ["ShiftStrategy", "make_strategy", "STRATEGIES"]
+_SHIFTING = (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED)
 
 
 class ShaftAngles:
@@ -131,21 +116,23 @@ def sat(x: float) -> float:
     return max(-1.0, min(1.0, x))
 
 
-class ShiftStrategy:
-    """A 1-2 upshift controller: ``name`` in STRATEGIES, ``quality`` in QUALITIES, loop time in s."""
+class ShiftStrategy(abc.ABC):
+    """A 1-2 upshift controller on quality indicator ``quality`` (one of QUALITIES), loop time in s.
 
-    def __init__(self, cal: Calibration, loop_time: float, name: str = "hybrid", quality: str = "accel"):
-        if name not in STRATEGIES:
-            raise ParameterError(f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)})")
-        if quality not in QUALITIES:
-            raise ParameterError(f"unknown quality indicator {quality!r} (choose from {', '.join(QUALITIES)})")
+    What every strategy shares: the request, the shift supervisor (on-coming lock,
+    ``shift_timeout`` abort), the cycle of :meth:`update`, the shaft-angle slips and the
+    torque/pressure conversions.  A subclass names itself (``name``, its key in
+    :data:`STRATEGIES`) and drives the shift in :meth:`_control`; state that lives for one
+    shift starts in :meth:`_start` (t0), state of the speed phase in :meth:`_start_speed_phase`.
+    """
+
+    name: str
+
+    def __init__(self, cal: Calibration, loop_time: float, quality: str):
         if not loop_time > 0:
             raise ParameterError(f"loop time {loop_time!r} s must be > 0")
-        self.cal, self.dt, self.name, self.quality_kind = cal, float(loop_time), name, quality
+        self.cal, self.dt, self.quality_kind = cal, float(loop_time), quality
         self.status = ShiftStatus()
-        self.mssc = None
-        if name == "hybrid" and quality == "torque":
-            self.mssc = design(self.dt, [cal.B_1, cal.B_2], [cal.C_1, cal.C_2], [cal.K_s2 * cal.R_d], cal.delta_1)
         self.angles = ShaftAngles(cal.R_1, cal.R_2, self.dt,
                                   max(2 * cal.accel_window, cal.speed_window, cal.lock_cycles, cal.output_window))
         self._P_d1 = cal.P_hold
@@ -153,35 +140,21 @@ class ShiftStrategy:
         # quality indicator over the last q0_window s in gear: the level "at the beginning of the
         # shift" (§3.2.1 c) as a mean, not one noisy sample of an estimator
         self._q_recent = collections.deque(maxlen=max(1, round(cal.q0_window / self.dt)))
-        self._reset_shift()
+        self._pending = False   # a request accepted: the shift starts (t0) in the next update
+        self.t0 = None          # s, start of the current or last shift
 
     # ------------------------------------------------------------------ requests
     def request_shift(self, target_gear: int, meas: Measurements):
         """Accept a 1-2 upshift when in first gear and idle; returns (accepted, reason)."""
         st = self.status
-        if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED):
+        if st.phase in _SHIFTING:
             return False, f"shift {st.gear}-{st.target_gear} in progress"
         if st.gear != 1 or target_gear != 2:
             return False, f"only the 1-2 upshift is implemented (in gear {st.gear}, requested {target_gear})"
-        self._reset_shift()
         self._pending = True
         st.target_gear = 2
         st.fault &= ~FaultFlag.ShiftTimeout
         return True, "accepted"
-
-    def _reset_shift(self):
-        self._pending = False
-        self.t0 = self._t1 = None
-        self.q0 = self.q_target = self.load = None
-        self.plan = None
-        self._off_start = self._off_t = None
-        self._phi1_ref = None     # rad, off-going slip angle at shift start (trigger #3)
-        self._fast = False
-        self._q_filt = None
-        self._u = 0.0             # integrated switching correction of the accel-based law, N m
-        self._last_desired = None  # (T_sd, v, T_s) of the previous cycle for backward differences
-        self._w2d = 0.0
-        self._Tc2_prev = None
 
     # ------------------------------------------------------------------ cycle
     def update(self, meas: Measurements, quality: float | None):
@@ -196,11 +169,8 @@ class ShiftStrategy:
             self._q_recent.append(quality)
         if self._pending:
             self._start(meas, self._q0_of(quality))
-        if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED):
-            if self.name == "hybrid":
-                self._hybrid(meas, quality)
-            else:
-                self._scheme(meas)
+        if st.phase in _SHIFTING:
+            self._control(meas, quality)
             if st.phase == ShiftPhase.SPEED:
                 self._check_lock(meas)
             if st.phase != ShiftPhase.DONE and meas.t - self.t0 > cal.shift_timeout:
@@ -212,103 +182,45 @@ class ShiftStrategy:
         self._P_d2 = min(max(self._P_d2, 0.0), cal.P_max)
         return Commands(self._P_d1, self._P_d2), ShiftStatus(**vars(st))
 
+    @abc.abstractmethod
+    def _control(self, meas: Measurements, quality: float | None):
+        """One cycle of the fill, torque or speed phase: set ``_P_d1``, ``_P_d2`` and the status."""
+
     def _q0_of(self, quality):
         """The quality level at shift start: the pre-shift mean (the current value without history)."""
         if self._q_recent:
             return sum(self._q_recent) / len(self._q_recent)
         return quality
 
-    def _start(self, meas, quality):
+    def _start(self, meas, q0):
         """t0 (§3.2.1 a): learn the road load and the target quality indicator, start the fill."""
         cal, st = self.cal, self.status
         self._pending = False
         self.t0 = meas.t
         self._t1 = meas.t + cal.fill_time   # s, calibrated end of the fill (t1)
-        if self.quality_kind == "accel" or self.name != "hybrid":
-            a0 = quality if (quality is not None and self.quality_kind == "accel") else None
-            self.load = tj.load_from_A_o(cal, 1, meas.T_e, a0) if a0 is not None else self._load_from_speeds(meas)
-            self.q0 = a0 if a0 is not None else tj.quasi_steady_A_o(cal, 1, meas.T_e, self.load)
-            self.q_target = tj.quasi_steady_A_o(cal, 2, meas.T_e, self.load)
-        else:
-            T_s0 = quality if quality is not None else tj.quasi_steady_T_s(cal, 1, meas.T_e, 0.0)
-            self.load = tj.load_from_T_s(cal, 1, meas.T_e, T_s0)
-            self.q0 = T_s0
-            self.q_target = tj.quasi_steady_T_s(cal, 2, meas.T_e, self.load)
-        self._off_start, self._off_t = self._P_d1, meas.t
-        n = cal.speed_window
-        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
+        self._learn(meas, q0)
         st.phase = ShiftPhase.FILL
         st.desired = self.q_target
 
-    def _load_from_speeds(self, meas):
-        """Road load from the measured input acceleration (schemes that use no quality indicator)."""
-        return tj.load_from_A_o(self.cal, 1, meas.T_e, self.cal.R_1 * self._dw1)
+    def _learn(self, meas, q0):
+        """Road load ``load`` (N) and the initial and target output accelerations ``q0``, ``q_target``.
 
-    # ------------------------------------------------------------------ helpers
-    def _slips(self):
-        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2 (rad/s), means over speed_window cycles."""
-        return self.angles.slips(self.cal.speed_window)
-
-    @property
-    def _slip_time_lag(self):
-        """Age (s) of the windowed slips: half the window."""
-        return 0.5 * self.cal.speed_window * self.dt
-
-    def _desired(self, t, s2, T_e):
-        return self.plan.desired(t, s2, T_e, t - self._slip_time_lag)
-
-    def _T_c1(self, meas):
-        """Off-going torque estimate from its pressure sensor while it slips (capacity x slip direction)."""
-        s1, _ = self._slips()
-        if abs(s1) < self.cal.slip_detect:
-            return 0.0
-        return math.copysign(max(meas.P_c1, 0.0) * self.cal.A_1 * self.cal.mu_1, s1)
-
-    def _hold_floor(self, meas):
-        """Off-going pressure that keeps its slip at zero: margin x (T_in - T_c2) / (A_1 mu_1), kPa."""
-        cal = self.cal
-        T_in = meas.T_e - cal.J_engine * self._dw1
-        T_c2 = max(meas.P_c2, 0.0) * cal.A_2 * cal.mu_2
-        return cal.hold_margin * max(T_in - T_c2, 0.0) / (cal.A_1 * cal.mu_1)
-
-    def _filter_quality(self, quality):
-        """First-order low-pass of the quality indicator for the triggers.
-
-        The output acceleration leads the output torque: at the on-coming clutch's
-        torque onset the driveline twist accelerates and A_o dips far below its
-        quasi-static value for about 0.1 s (more than the whole initial - target
-        span), which would fire trigger #2 at once; the filter keeps that onset
-        visible for trigger #1 but not as a completed torque transfer.  (The twist
-        rate cannot be removed from pulse counts: the twist is under two teeth of
-        the wheel ring.)  Trigger #2 releases the off-going only down to the hold
-        floor, so an early trigger #2 cannot cause a flare.
+        From the indicator's pre-shift level ``q0`` when it is A_o; otherwise from the
+        measured input acceleration (w_2 = R_1 w_1 in first gear).
         """
-        if quality is None:
-            return self._q_filt
-        if self._q_filt is None:
-            self._q_filt = quality
-        else:
-            w = self.dt / (self.cal.quality_tau + self.dt)
-            self._q_filt += w * (quality - self._q_filt)
-        return self._q_filt
-
-    def _off_ramp(self, t, rate):
-        return self._off_start - rate * (t - self._off_t)
-
-    def _command_torque(self, T_c2, rate):
-        """On-coming pressure command (kPa) for torque T_c2 changing at ``rate`` (N m/s): actuator lead 2 zeta/w_n."""
         cal = self.cal
-        lead = 2.0 * cal.zeta / cal.omega_n
-        return (T_c2 + lead * rate) / (cal.A_2 * cal.mu_2)
+        A_o = q0 if self.quality_kind == "accel" else None
+        self.load = tj.load_from_A_o(cal, 1, meas.T_e, A_o if A_o is not None else cal.R_1 * self._dw1)
+        self.q0 = A_o if A_o is not None else tj.quasi_steady_A_o(cal, 1, meas.T_e, self.load)
+        self.q_target = tj.quasi_steady_A_o(cal, 2, meas.T_e, self.load)
 
+    # ------------------------------------------------------------------ supervisor
     def _start_speed_phase(self, meas, delay=0.0):
+        """The speed phase: its plan from the on-coming slip now, starting ``delay`` s later."""
         _, s2 = self._slips()
         self.plan = tj.SpeedPlan(self.cal, meas.t + delay - self._slip_time_lag, s2, self.load)
         self.status.phase = ShiftPhase.SPEED
-        self._u = 0.0
         self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
-        self._last_desired = None
-        self._w2d = self.angles.output_speed(self.cal.output_window)
 
     def _check_lock(self, meas):
         """On-coming lock: its slip angle theta_1 - theta_2/R_2 stops changing (spread over lock_cycles)."""
@@ -329,62 +241,191 @@ class ShiftStrategy:
         st.phase = ShiftPhase.FAULT
         st.fault |= FaultFlag.ShiftTimeout
 
-    def _rate_of(self, T_c2):
-        prev, self._Tc2_prev = self._Tc2_prev, T_c2
-        return 0.0 if prev is None else (T_c2 - prev) / self.dt
+    # ------------------------------------------------------------------ helpers
+    def _slips(self):
+        """Off-going slip w_1 - w_2/R_1 and on-coming slip w_1 - w_2/R_2 (rad/s), means over speed_window cycles."""
+        return self.angles.slips(self.cal.speed_window)
 
-    # ------------------------------------------------------------------ hybrid
-    def _hybrid(self, meas, quality):
-        cal, st = self.cal, self.status
-        t = meas.t
+    @property
+    def _slip_time_lag(self):
+        """Age (s) of the windowed slips: half the window."""
+        return 0.5 * self.cal.speed_window * self.dt
+
+    def _desired(self, meas):
+        """The speed plan's desired values now, corrected by the on-coming slip at its own age."""
+        _, s2 = self._slips()
+        return self.plan.desired(meas.t, s2, meas.T_e, meas.t - self._slip_time_lag)
+
+    def _T_in(self, meas):
+        """Torque (N m) the engine side delivers to the clutches: T_e less its inertia torque."""
+        return meas.T_e - self.cal.J_engine * self._dw1
+
+    def _T_c1(self, meas):
+        """Off-going torque estimate from its pressure sensor while it slips (capacity x slip direction)."""
+        s1, _ = self._slips()
+        if abs(s1) < self.cal.slip_detect:
+            return 0.0
+        return math.copysign(max(meas.P_c1, 0.0) * self.cal.A_1 * self.cal.mu_1, s1)
+
+    def _hold_floor(self, meas):
+        """Off-going pressure that keeps its slip at zero: margin x (T_in - T_c2) / (A_1 mu_1), kPa."""
+        cal = self.cal
+        T_c2 = max(meas.P_c2, 0.0) * cal.A_2 * cal.mu_2
+        return cal.hold_margin * max(self._T_in(meas) - T_c2, 0.0) / (cal.A_1 * cal.mu_1)
+
+    def _off_ramp(self, t, rate):
+        """Off-going pressure (kPa) ramping down at ``rate`` (kPa/s) from ``_off_start`` at ``_off_t``."""
+        return self._off_start - rate * (t - self._off_t)
+
+    def _command_torque(self, T_c2, rate):
+        """On-coming pressure command (kPa) for torque T_c2 changing at ``rate`` (N m/s): actuator lead 2 zeta/w_n."""
+        cal = self.cal
+        lead = 2.0 * cal.zeta / cal.omega_n
+        return (T_c2 + lead * rate) / (cal.A_2 * cal.mu_2)
+
+    def _rate_of(self, T_c2):
+        """Backward difference (N m/s) of an on-coming torque against the previous cycle's."""
+        prev, self._Tc2_prev = self._Tc2_prev, T_c2
+        return (T_c2 - prev) / self.dt
+
+
+class Hybrid(ShiftStrategy):
+    """The hybrid controller (§3.2): the rule-based fill and torque phase of §3.2.1, then sliding control.
+
+    (a) t0: the off-going ramps down at ``off_rate``; (b) the on-coming fills at ``P_fill``
+    until t1, then ramps at ``on_rate`` up to ``P_lock_bound``; the quality indicator's drop
+    from its initial level towards the target, as a fraction of initial - target, fires
+    (c) trigger #1: the on-coming carries torque (an early fill starts its ramp now), the
+    off-going ramps at ``off_rate_fast``, and (d) trigger #2: the off-going is released
+    (down to the pressure that holds it locked, until it slips);
+    (e) trigger #3, the off-going slipping, starts the speed phase of the subclass.  The
+    indicator, the trigger fractions and the speed-phase law are the subclass's.
+    """
+
+    name = "hybrid"
+
+    def _start(self, meas, q0):
+        super()._start(meas, q0)
+        self._off_start, self._off_t = self._P_d1, meas.t
+        n = self.cal.speed_window
+        # rad, the off-going slip angle at shift start that trigger #3 watches (a mean: pulses jitter)
+        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
+        self._fast = False
+
+    def _control(self, meas, quality):
+        st = self.status
         if st.phase in (ShiftPhase.FILL, ShiftPhase.TORQUE):
-            if t >= self._t1 and st.phase == ShiftPhase.FILL:
-                st.phase = ShiftPhase.TORQUE
-            t1 = self._t1
-            # On-coming: fill pressure, then a ramp from t1 bounded at the lock-up pressure (b)-(d).
-            if st.phase == ShiftPhase.FILL:
-                self._P_d2 = cal.P_fill
-            else:
-                self._P_d2 = min(cal.P_fill + cal.on_rate * (t - t1), cal.P_lock_bound)
-            # Quality-indicator triggers (c), (d): drop as a fraction of initial - target.
-            q = self._filter_quality(quality) if self.quality_kind == "accel" else quality
-            span = self.q0 - self.q_target
-            drop = (self.q0 - q) / span if (q is not None and span != 0.0) else 0.0
-            tr1, tr2 = (cal.trigger_1, cal.trigger_2) if self.quality_kind == "accel" else (cal.trigger_1_torque, cal.trigger_2_torque)
-            if not self._fast and drop >= tr1:
-                self._fast = True
-                st.trigger_1 = True
-                self._off_start, self._off_t = self._P_d1, t
-                if st.phase == ShiftPhase.FILL:
-                    # The on-coming carries torque already: it filled early, so its ramp starts now.
-                    st.phase, self._t1 = ShiftPhase.TORQUE, t
-            if self._fast and self._off_start > 0.0 and drop >= tr2:
-                st.trigger_2 = True
-                self._off_start = 0.0
-            # Until the off-going slips it never drops below the pressure that keeps it locked
-            # against the measured on-coming torque, even after trigger #2: a quality indicator
-            # that dips at the on-coming torque onset must not release it into a flare.
-            rate = cal.off_rate_fast if self._fast else cal.off_rate
-            ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
-            self._P_d1 = max(ramp, self._hold_floor(meas))
-            st.desired = self.q_target
-            # Trigger #3 (e): off-going slip detected as its slip angle leaving the start value.
-            if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
-                st.trigger_3 = True
-                self._P_d1 = 0.0
-                self._start_speed_phase(meas)
+            self._rules(meas, quality)
         if st.phase == ShiftPhase.SPEED:
             self._P_d1 = 0.0
-            if self.quality_kind == "accel":
-                self._speed_accel(meas, quality)
-            else:
-                self._speed_torque(meas, quality)
+            self._speed_phase(meas, quality)
 
-    def _speed_accel(self, meas, A_o):
-        """Acceleration-based sliding control of the speed phase (§3.2.3, eqs. 26-27 rederived)."""
+    def _rules(self, meas, quality):
+        """The fill and torque phase, §3.2.1 (b)-(e)."""
         cal, st = self.cal, self.status
-        _, s2 = self._slips()
-        d = self._desired(meas.t, s2, meas.T_e)
+        t = meas.t
+        if t >= self._t1 and st.phase == ShiftPhase.FILL:
+            st.phase = ShiftPhase.TORQUE
+        # (b)-(d) on-coming: fill pressure, then a ramp from t1 bounded at the lock-up pressure.
+        if st.phase == ShiftPhase.FILL:
+            self._P_d2 = cal.P_fill
+        else:
+            self._P_d2 = min(cal.P_fill + cal.on_rate * (t - self._t1), cal.P_lock_bound)
+        # (c), (d): the indicator's drop as a fraction of initial - target.
+        q = self._trigger_quality(quality)
+        span = self.q0 - self.q_target
+        drop = (self.q0 - q) / span if (q is not None and span != 0.0) else 0.0
+        tr1, tr2 = self._triggers()
+        if not self._fast and drop >= tr1:
+            self._fast = True
+            st.trigger_1 = True
+            self._off_start, self._off_t = self._P_d1, t
+            if st.phase == ShiftPhase.FILL:
+                # The on-coming carries torque already: it filled early, so its ramp starts now.
+                st.phase, self._t1 = ShiftPhase.TORQUE, t
+        if self._fast and self._off_start > 0.0 and drop >= tr2:
+            st.trigger_2 = True
+            self._off_start = 0.0
+        # Until the off-going slips it never drops below the pressure that keeps it locked
+        # against the measured on-coming torque, even after trigger #2: a quality indicator
+        # that dips at the on-coming torque onset must not release it into a flare.
+        rate = cal.off_rate_fast if self._fast else cal.off_rate
+        ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
+        self._P_d1 = max(ramp, self._hold_floor(meas))
+        st.desired = self.q_target
+        # (e): the off-going slip angle leaving its value at shift start.
+        if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
+            st.trigger_3 = True
+            self._P_d1 = 0.0
+            self._start_speed_phase(meas)
+
+    def _trigger_quality(self, quality):
+        """The indicator the triggers compare (None when there is none this cycle)."""
+        return quality
+
+    @abc.abstractmethod
+    def _triggers(self) -> tuple[float, float]:
+        """Drops (fractions of initial - target) that fire triggers #1 and #2."""
+
+    @abc.abstractmethod
+    def _speed_phase(self, meas, quality):
+        """One cycle of the sliding speed phase: ``_P_d2`` and the status."""
+
+
+class HybridAccel(Hybrid):
+    """The acceleration-based hybrid (§3.2.3): triggers and speed phase on A_o.
+
+    Speed-phase law (eqs. 26-27 rederived): with C1 released, eq. (11) gives
+    ``I_2 A_o = T_c2/R_2 + T_c1/R_1 - R_d (T_s + T_fd)``, so with ``S = A_o - A_od``
+    ``dS/dt = (dT_c2/R_2 + dT_c1/R_1 - R_d (dT_s + dT_fd))/I_2 - dA_od/dt`` and the sliding
+    condition ``S dS/dt <= -alpha_3 |S|`` (26) holds for
+    ``dT_c2/dt = R_2 [I_2 dA_od/dt + R_d (dT_s + dT_fd) - I_2 alpha_3 sat(S/phi_3) - dT_c1/dt / R_1]``
+    (27 corrected: the printed ``R_d (A_o - A_od)`` is ``R_d dT_s``).  The equivalent part
+    (all but the switching term) is the rate of the torque that holds ``A_o = A_od``; at the
+    16 ms loop the output-shaft twist has settled (its modes are 37 and 385 rad/s), so that
+    torque is the quasi-static ``T_c2d`` of :class:`.trajectories.SpeedPlan`.  The law is
+    therefore ``T_c2 = T_c2d - (R_2/R_1) T_c1 - integral R_2 I_2 alpha_3 sat(S/phi_3) dt``.
+    Integrating the equivalent rate itself with the full inertia fails at this loop time:
+    the true A_o responds to a T_c2 step with the bare ``I_2`` first (360 times the
+    quasi-static gain) and the loop oscillates at the Nyquist rate.  The command passes
+    through the inverse of the actuator's first-order lag ``2 zeta/w_n`` (eq. 21).
+    """
+
+    def _start(self, meas, q0):
+        super()._start(meas, q0)
+        self._q_filt = None
+
+    def _triggers(self):
+        return self.cal.trigger_1, self.cal.trigger_2
+
+    def _trigger_quality(self, A_o):
+        """First-order low-pass of A_o for the triggers.
+
+        The output acceleration leads the output torque: at the on-coming clutch's
+        torque onset the driveline twist accelerates and A_o dips far below its
+        quasi-static value for about 0.1 s (more than the whole initial - target
+        span), which would fire trigger #2 at once; the filter keeps that onset
+        visible for trigger #1 but not as a completed torque transfer.  (The twist
+        rate cannot be removed from pulse counts: the twist is under two teeth of
+        the wheel ring.)  Trigger #2 releases the off-going only down to the hold
+        floor, so an early trigger #2 cannot cause a flare.
+        """
+        if A_o is None:
+            return self._q_filt
+        if self._q_filt is None:
+            self._q_filt = A_o
+        else:
+            w = self.dt / (self.cal.quality_tau + self.dt)
+            self._q_filt += w * (A_o - self._q_filt)
+        return self._q_filt
+
+    def _start_speed_phase(self, meas, delay=0.0):
+        super()._start_speed_phase(meas, delay)
+        self._u = 0.0   # N m, the integrated switching term
+
+    def _speed_phase(self, meas, A_o):
+        cal, st = self.cal, self.status
+        d = self._desired(meas)
         S = (A_o if A_o is not None else d.A_od) - d.A_od
         # Switching term of (27), I_2 alpha_3 sat(S/phi_3), integrated: the correction of the
         # equivalent control T_c2d for model error and disturbances.
@@ -395,11 +436,44 @@ class ShiftStrategy:
         self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
         st.desired, st.S_1, st.S_2, st.w_2d = d.A_od, S, 0.0, 0.0
 
-    def _speed_torque(self, meas, T_s):
-        """Torque-based multiple-surface sliding control of the speed phase (§3.2.2, eqs. 22-25)."""
+
+class HybridTorque(Hybrid):
+    """The torque-based hybrid (§3.2.2): triggers and multiple-surface sliding speed phase on T_s.
+
+    Speed-phase law (eqs. 22-25, appendix B): ``S_1 = T_s - T_sd`` with
+    ``dT_s = K_s2 (R_d w_2 - w_wf)`` (15) gives the desired output speed
+    ``w_2d = (dT_sd - k_1 sat(S_1/delta_1) + K_s2 w_wf)/(K_s2 R_d)`` (23);
+    ``S_2 = w_2 - w_2d`` with ``I_2 dw_2 = T_c2/R_2 + T_c1/R_1 - R_d (T_s + T_fd)`` (11)
+    gives ``T_c2 = R_2 [R_d T_s + R_d T_fd(w_2d) + I_2 (dw_2d - k_2 sat(S_2/delta_2)) - T_c1/R_1]`` (25).
+    The damping torque is evaluated at the desired speed, ``T_fd(w_2d) = C_t (R_d w_2d - w_wf)``:
+    cancelling the measured one through a 16 ms hold would need ``k_2/delta_2 > R_d^2 C_t/I_2``
+    (420 1/s) against (B.9) ``k_2/delta_2 <= 1/dt`` (62.5 1/s); left in place it adds the
+    plant's own damping ``-R_d^2 C_t S_2/I_2`` to dS_2/dt.  Gains and layers come from
+    :func:`.mssc.design`.
+    """
+
+    def __init__(self, cal: Calibration, loop_time: float, quality: str):
+        super().__init__(cal, loop_time, quality)
+        self.mssc = design(self.dt, [cal.B_1, cal.B_2], [cal.C_1, cal.C_2], [cal.K_s2 * cal.R_d], cal.delta_1)
+
+    def _learn(self, meas, q0):
+        """Road load and the initial and target output torques from T_s at shift start (the nominal one without)."""
+        cal = self.cal
+        T_s0 = q0 if q0 is not None else tj.quasi_steady_T_s(cal, 1, meas.T_e, 0.0)
+        self.load = tj.load_from_T_s(cal, 1, meas.T_e, T_s0)
+        self.q0 = T_s0
+        self.q_target = tj.quasi_steady_T_s(cal, 2, meas.T_e, self.load)
+
+    def _triggers(self):
+        return self.cal.trigger_1_torque, self.cal.trigger_2_torque
+
+    def _start_speed_phase(self, meas, delay=0.0):
+        super()._start_speed_phase(meas, delay)
+        self._last_desired = None   # (T_sd, v, T_s) of the previous cycle, for backward differences
+
+    def _speed_phase(self, meas, T_s):
         cal, st, mssc = self.cal, self.status, self.mssc
-        _, s2 = self._slips()
-        d = self._desired(meas.t, s2, meas.T_e)
+        d = self._desired(meas)
         T_s = T_s if T_s is not None else d.T_sd
         S1 = T_s - d.T_sd
         last = self._last_desired
@@ -421,42 +495,41 @@ class ShiftStrategy:
         self._P_d2 = self._command_torque(T_c2, 0.0)
         st.desired, st.w_2d, st.S_1, st.S_2 = d.T_sd, v + meas.w_wf / cal.R_d, S1, S2
 
-    # ------------------------------------------------------------------ schemes
-    def _scheme(self, meas):
-        """Schemes I and II: fill for the calibrated fill time, then on-coming feedback control (§6.2)."""
-        cal, st = self.cal, self.status
-        t = meas.t
+
+class Scheme(ShiftStrategy):
+    """Schemes I and II (§6.2): fill for the calibrated fill time, then on-coming feedback control.
+
+    No trigger watches the torque transfer, so a fill-time error goes uncorrected (the
+    point of the comparison with the hybrid); the quality indicator serves only the road
+    load at t0.  Speed phase: sliding control of the output speed ``S = w_2 - w_2d`` with
+    ``dw_2d = A_od`` on the vehicle-side balance of :mod:`.trajectories` (eqs. 11, 15-18),
+    ``J_veh dw_2 = T_c2/R_2 + T_c1/R_1 - R_d h_f F_L``, so that
+    ``T_c2 = R_2 [J_veh (A_od - lambda phi sat(S/phi)) + R_d h_f F_L - T_c1/R_1]``.
+    """
+
+    def _control(self, meas, quality):
+        st = self.status
         if st.phase == ShiftPhase.FILL:
-            self._P_d2 = cal.P_fill
-            if t < self.t0 + cal.fill_time:
+            self._P_d2 = self.cal.P_fill
+            if meas.t < self._t1:
                 return
             # The on-coming clutch is assumed filled: start the feedback control.
-            self._off_start, self._off_t = self._P_d1, t
-            self._Tc2_prev = self._P_d2 * cal.A_2 * cal.mu_2
-            if self.name == "scheme1":
-                self._start_speed_phase(meas, cal.scheme_torque_time)
-            else:
-                st.phase = ShiftPhase.TORQUE
-        s1, _ = self._slips()
-        if st.phase == ShiftPhase.TORQUE:
-            # Scheme II: ramp the off-going down, on-coming holds zero off-going slip.
-            self._P_d1 = max(self._off_ramp(t, cal.scheme2_off_rate), 0.0)
-            T_in = meas.T_e - cal.J_engine * self._dw1
-            # The off-going pressure follows its command with lag tau_c1: use the command to anticipate.
-            cap1 = self._P_d1 * cal.A_1 * cal.mu_1
-            S = s1
-            T_fill = cal.P_fill * cal.A_2 * cal.mu_2
-            T_c2 = max(T_in - cap1 / cal.hold_margin, T_fill) + cal.J_engine * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi)
-            self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
-            st.S_1, st.desired = S, 0.0
-            if self._P_d1 <= 0.0:
-                st.trigger_2 = True
-                self._start_speed_phase(meas)
-            return
-        # Speed control of w_2 (Scheme I from the fill end, Scheme II after the off-going release).
+            self._end_fill(meas)
+        if st.phase == ShiftPhase.SPEED:
+            self._speed_phase(meas)
+
+    @abc.abstractmethod
+    def _end_fill(self, meas):
+        """The calibrated fill time is over: start the scheme's torque or speed phase."""
+
+    def _start_speed_phase(self, meas, delay=0.0):
+        super()._start_speed_phase(meas, delay)
+        self._w2d = self.angles.output_speed(self.cal.output_window)   # rad/s, integrated from A_od
+
+    def _speed_phase(self, meas):
+        cal, st = self.cal, self.status
         self._P_d1 = 0.0
-        _, s2 = self._slips()
-        d = self._desired(t, s2, meas.T_e)
+        d = self._desired(meas)
         # The windowed w_2 is the mean over output_window cycles: compare it with w_2d as long ago.
         lag = 0.5 * cal.output_window * self.dt
         S = self.angles.output_speed(cal.output_window) - (self._w2d - lag * d.A_od)
@@ -470,9 +543,76 @@ class ShiftStrategy:
         self._w2d += self.dt * d.A_od
 
 
+class SchemeI(Scheme):
+    """Control Scheme I (§6.2, after Cho and Hedrick 1989): the off-going drops at once (here at the fill end).
+
+    The plan holds the start slip for ``scheme_torque_time`` while the on-coming takes over
+    the torque, then follows the speed-phase profile.
+    """
+
+    name = "scheme1"
+
+    def _end_fill(self, meas):
+        self._start_speed_phase(meas, self.cal.scheme_torque_time)
+
+
+class SchemeII(Scheme):
+    """Control Scheme II (§6.2, after Glitzenstein and Hedrick 1991): a torque phase before the speed phase.
+
+    From the fill end the off-going ramps down at ``scheme2_off_rate`` while the on-coming
+    holds the off-going slip ``S = w_1 - w_2/R_1`` at zero on the engine-side balance
+    ``T_c1 + T_c2 = T_in = T_e - J_eng dw_1`` (eqs. 2, 4), the off-going carrying its commanded
+    capacity over ``hold_margin``:
+    ``T_c2 = max(T_in - A_1 mu_1 P_d1/hold_margin, T_fill) + J_eng lambda phi sat(S/phi)``.
+    When the off-going command reaches zero, the speed phase of :class:`Scheme` starts.
+    """
+
+    name = "scheme2"
+
+    def _end_fill(self, meas):
+        self._off_start, self._off_t = self._P_d1, meas.t
+        self._Tc2_prev = self._P_d2 * self.cal.A_2 * self.cal.mu_2
+        self.status.phase = ShiftPhase.TORQUE
+
+    def _control(self, meas, quality):
+        if self.status.phase != ShiftPhase.TORQUE:
+            super()._control(meas, quality)
+        # Not elif: the torque phase runs in the cycle the fill ends (the speed phase from the next).
+        if self.status.phase == ShiftPhase.TORQUE:
+            self._torque_phase(meas)
+
+    def _torque_phase(self, meas):
+        cal, st = self.cal, self.status
+        self._P_d1 = max(self._off_ramp(meas.t, cal.scheme2_off_rate), 0.0)
+        # The off-going pressure follows its command with lag tau_c1: use the command to anticipate.
+        cap1 = self._P_d1 * cal.A_1 * cal.mu_1
+        S, _ = self._slips()
+        T_fill = cal.P_fill * cal.A_2 * cal.mu_2
+        T_c2 = (max(self._T_in(meas) - cap1 / cal.hold_margin, T_fill)
+                + cal.J_engine * cal.scheme_lambda * cal.scheme_phi * sat(S / cal.scheme_phi))
+        self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
+        st.S_1, st.desired = S, 0.0
+        if self._P_d1 <= 0.0:
+            st.trigger_2 = True
+            self._start_speed_phase(meas)
+
+
+#: strategy name -> quality indicator -> class.  The hybrid is a different controller on each
+#: indicator; the schemes run on either (it serves only their road load at t0).
+STRATEGIES = {
+    "hybrid": {"accel": HybridAccel, "torque": HybridTorque},
+    "scheme1": dict.fromkeys(QUALITIES, SchemeI),
+    "scheme2": dict.fromkeys(QUALITIES, SchemeII),
+}
+
+
 def make_strategy(name: str, quality: str, calibration: Calibration, loop_time: float) -> ShiftStrategy:
     """The strategy ``name`` ('hybrid', 'scheme1', 'scheme2') on quality indicator ``quality`` ('accel', 'torque').
 
     ``loop_time`` (s) is the caller's: the TCU node's cycle, the DBC's 16 ms unless configured.
     """
-    return ShiftStrategy(calibration, loop_time, name, quality)
+    if name not in STRATEGIES:
+        raise ParameterError(f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)})")
+    if quality not in QUALITIES:
+        raise ParameterError(f"unknown quality indicator {quality!r} (choose from {', '.join(QUALITIES)})")
+    return STRATEGIES[name][quality](calibration, loop_time, quality)
