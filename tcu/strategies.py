@@ -352,7 +352,6 @@ class Hybrid(ShiftStrategy):
         rate = cal.off_rate_fast if self._fast else cal.off_rate
         ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
         self._P_d1 = max(ramp, self._hold_floor(meas))
-        st.desired = self.q_target
         # (e): the off-going slip angle leaving its value at shift start.
         if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
             st.trigger_3 = True
@@ -434,7 +433,7 @@ class HybridAccel(Hybrid):
         self._u = min(max(self._u, -T_max), T_max)
         T_c2 = d.T_c2d - cal.R_2 / cal.R_1 * self._T_c1(meas) + self._u
         self._P_d2 = self._command_torque(T_c2, self._rate_of(T_c2))
-        st.desired, st.S_1, st.S_2, st.w_2d = d.A_od, S, 0.0, 0.0
+        st.desired, st.S_1 = d.A_od, S
 
 
 class HybridTorque(Hybrid):
