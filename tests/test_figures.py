@@ -1,11 +1,15 @@
 """Thesis figures from CAN logs: every figure file is produced and plots exactly the decoded log data."""
+import functools
 import os
+import re
 
 import numpy as np
 import pytest
 
+from shiftbench.dbc import contract
 from shiftbench.tools.cli import main
-from shiftbench.tools.figures import THESIS_FIGURES, draw, make_figures, signal_figure
+from shiftbench.tools.figures import (SIGNAL_LABELS, THESIS_FIGURES, draw, figure_spec, make_figures, run_slug,
+                                      signal_figure)
 from shiftbench.tools.logs import read_log
 
 
@@ -13,6 +17,29 @@ from shiftbench.tools.logs import read_log
 def figures(tmp_path_factory):
     out = tmp_path_factory.mktemp("figures")
     return out, make_figures(out)
+
+
+@pytest.fixture(scope="module")
+def decoded_log(figures):
+    """The decoded CAN log of a run slug of the figures, read once per module."""
+    out, _ = figures
+    return functools.lru_cache(maxsize=None)(lambda slug: read_log(out / f"{slug}.blf"))
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    """Tests draw many figures: close them (matplotlib keeps every open one)."""
+    import matplotlib.pyplot as plt   # after shiftbench.tools.figures chose the Agg backend
+    yield
+    plt.close("all")
+
+
+def spec_runs(spec, decoded_log):
+    return [(label, decoded_log(run_slug(kw))) for label, kw in spec.runs]
+
+
+def legend_texts(fig):
+    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
 
 
 def expected_arrays(decoded, gid):
@@ -82,6 +109,10 @@ def test_plot_command_signals_and_figure(figures, tmp_path, capsys):
     lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}
     assert np.array_equal(lines["|TcuPressureCmd.P_d2"].get_xdata(), decoded.messages["TcuPressureCmd"]["_t"])
     assert np.array_equal(lines["|TruthSpeeds1.w_1"].get_ydata(), decoded.truth["w_1"])
+    assert legend_texts(fig) == [SIGNAL_LABELS["P_d2"], SIGNAL_LABELS["w_1"]]
+    # one signal in two messages: the legend tells them apart
+    assert sorted(legend_texts(signal_figure(decoded, ["P_d1"]))) == [f"{SIGNAL_LABELS['P_d1']}, from TCU",
+                                                                     f"{SIGNAL_LABELS['P_d1']}, truth"]
     fig_png = tmp_path / "fig.png"
     assert main(["plot", str(log), "--figure", "6.9", "--out", str(fig_png)]) == 0
     assert fig_png.stat().st_size > 10_000
@@ -152,3 +183,30 @@ def test_nn_training_figures_come_from_the_test_shift_log(figures, number, stage
     rows = np.searchsorted(decoded.truth["t"], cycles * 0.016 - 1e-9)
     for name in dict(spec.options)["torques"]:
         assert np.array_equal(lines[name].get_xydata()[:, 1], est[name] - decoded.truth[name][rows])
+
+
+def test_every_dbc_signal_has_a_legend_label():
+    """One table of labels names exactly the contract's signals, so no legend falls back to a raw name."""
+    assert set(SIGNAL_LABELS) == {s.name for m in contract().messages for s in m.message.signals}
+
+
+@pytest.mark.parametrize("number, expected", [
+    ("3.1", ["command P_d1 (off-going)", "command P_d2 (on-coming)", "trigger point #1"]),
+    ("3.2", ["quality indicator: output-shaft torque T_s", "desired output-shaft torque T_sd"]),
+    ("4.7", ["estimation error of clutch torque T_c2 (on-coming)"]),
+    ("4.9", ["ideal (true torque)"]),
+    ("5.4", ["true output acceleration A_o", "base-line estimate Ã", "Scheme A estimate Â"]),
+    ("5.5", ["Scheme B estimate Â"]),
+    ("5.17", ["Scheme A estimate Â", "output-shaft torque T_s"]),
+    ("6.9", ["command P_d1 (off-going)", "pressure P_c2 (on-coming)"])])
+def test_legends_say_what_each_line_is_not_its_signal_name(figures, decoded_log, number, expected):
+    spec = figure_spec(number)
+    texts = legend_texts(draw(spec.kind, spec_runs(spec, decoded_log), **dict(spec.options)))
+    messages = {m.name for m in contract().messages}
+    signals = {s.name for m in contract().messages for s in m.message.signals}
+    camel_case = {s for s in signals if re.fullmatch(r"[A-Z][a-z]+[A-Z]\w*", s)}   # AccelBaseline, ShiftPhase, ...
+    for text in texts:
+        words = set(re.findall(r"\w+", text))
+        assert text not in signals and not words & (messages | camel_case), text
+    for part in expected:
+        assert any(part in text for text in texts), (part, texts)

@@ -8,6 +8,11 @@ caption and the simulated runs it needs; :func:`make_figures` runs them, writes
 each CAN log, each PNG next to its logs and an ``index.md``.  Figures whose
 capability is not in this tree are listed as missing with the reason, never
 drawn from something else.
+
+What a figure does not leave to guessing:
+
+* every legend says what a line is, in words and thesis symbols
+  (:data:`SIGNAL_LABELS`, the one table of labels).
 """
 from __future__ import annotations
 
@@ -21,18 +26,89 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 
+from ..dbc import contract  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
-__all__ = ["KINDS", "THESIS_FIGURES", "FigureSpec", "draw", "signal_figure", "make_figures", "run_slug",
-           "figure_spec"]
+__all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "signal_figure",
+           "signal_label", "make_figures", "run_slug", "figure_spec"]
 
 SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
 
+#: The legend text of every signal of the contract: its meaning and thesis symbol (the one table of labels;
+#: a test checks it names every DBC signal).  "{estimator}" is the log's estimator (see :func:`signal_label`).
+SIGNAL_LABELS = {
+    # E2E header and counters
+    "CRC": "E2E CRC8", "AliveCounter": "E2E alive counter", "CycleEcho": "plant cycle k echoed by the TCU",
+    "PlantCycle": "plant cycle k", "SampleIndex": "truth sample index n",
+    "Segment": "provenance segment index", "Payload": "provenance segment bytes",
+    # TCU commands and status
+    "P_d1": "command P_d1 (off-going)", "P_d2": "command P_d2 (on-coming)",
+    "Gear": "engaged gear", "TargetGear": "target gear", "ShiftPhase": "shift phase",
+    "Trigger1": "trigger point #1", "Trigger2": "trigger point #2", "Trigger3": "trigger point #3 (slip)",
+    "FaultFlags": "TCU fault flags", "RequestEcho": "last accepted shift request",
+    "RequestCounter": "shift request counter", "AtCycle": "plant cycle of the shift request",
+    "w_2d": "desired output speed ω_2d",
+    "QualityKind": "quality indicator in use (0 acceleration, 1 torque)",
+    "QualityAccel": "quality indicator: output acceleration A_o",
+    "DesiredAccel": "desired output acceleration A_od",
+    "S_1Accel": "sliding surface S = A_o − A_od",
+    "QualityTorque": "quality indicator: output-shaft torque T_s",
+    "DesiredTorque": "desired output-shaft torque T_sd",
+    "S_1Torque": "sliding surface S_1 = T_s − T_sd",
+    "S_2": "sliding surface S_2 = ω_2 − ω_2d",
+    # estimators
+    "AccelBaseline": "base-line estimate Ã", "AccelEstimate": "{estimator} estimate Â",
+    "EstimatorControl": "Scheme A compensation u", "EstimatorError": "augmented error e",
+    "MembershipSmall": "membership of 'Small'", "MembershipMedium": "membership of 'Medium'",
+    "MembershipBig": "membership of 'Big'", "FilterBandwidth": "Scheme B filter bandwidth c",
+    "T_s_est": "NN estimate of T_s", "T_i_est": "NN estimate of T_i",
+    "T_c1_est": "NN estimate of T_c1 (off-going)", "T_c2_est": "NN estimate of T_c2 (on-coming)",
+    # plant sensors
+    "PulsesInputShaft": "pulse count, input shaft (ω_1)", "PulsesOutputShaft": "pulse count, output shaft (ω_2)",
+    "PulsesDrivenWheel": "pulse count, driven wheel (ω_wf)",
+    "TorqueSensorValid": "torque sensor valid", "OutputShaftTorque": "torque sensor T_s",
+    "EngineTorque": "reported engine torque T_e",
+    "PressureC1": "pressure sensor P_c1 (off-going)", "PressureC2": "pressure sensor P_c2 (on-coming)",
+    # truth
+    "w_e": "engine speed ω_e", "w_1": "input speed ω_1", "w_2": "output speed ω_2",
+    "w_wf": "front wheel speed ω_wf", "w_wr": "rear wheel speed ω_wr", "V": "vehicle speed V",
+    "T_i": "input-shaft torque T_i", "T_s": "output-shaft torque T_s", "a_v": "vehicle acceleration a_v",
+    "T_c1": "clutch torque T_c1 (off-going)", "T_c2": "clutch torque T_c2 (on-coming)", "T_e": "engine torque T_e",
+    "P_c1": "pressure P_c1 (off-going)", "P_c2": "pressure P_c2 (on-coming)",
+    "dP_c2": "pressure rate dP_c2/dt (on-coming)",
+    "lock_1": "C1 locked (off-going)", "lock_2": "C2 locked (on-coming)",
+    "fill_phase": "fill phase of the on-coming actuator", "mode_switches": "clutch lock/unlock events",
+    "A_o": "true output acceleration A_o",
+    "W_engine": "engine work W_engine", "E_kinetic": "kinetic energy E_kinetic",
+    "E_spring": "shaft spring energy E_spring", "E_damper": "shaft damper loss E_damper",
+    "E_clutch_1": "clutch loss E_clutch_1 (off-going)", "E_clutch_2": "clutch loss E_clutch_2 (on-coming)",
+    "E_tire": "tire slip loss E_tire", "E_aero": "road load loss E_aero",
+}
+#: The TCU's quality-indicator sources by their name in the log's provenance, as a legend says them.
+ESTIMATOR_LABELS = {"scheme-a": "Scheme A", "scheme-b": "Scheme B", "baseline-a": "base-line A",
+                    "baseline-b": "base-line B", "direct": "finite-difference"}
 
-def _line(ax, label, message, signal, t, y, **kw):
-    (line,) = ax.plot(t, y, label=kw.pop("legend", f"{label}: {signal}" if label else signal), **kw)
+
+def signal_label(signal, decoded=None):
+    """Legend text of ``signal`` (:data:`SIGNAL_LABELS`); a signal of another DBC keeps its name.
+
+    The estimator of an estimate is the one the log's TCU provenance names (a log says what produced it).
+    """
+    tcu = decoded.provenance.get("tcu") if decoded is not None else None
+    estimator = ESTIMATOR_LABELS.get(tcu[-1].get("source") if tcu else None, "TCU")
+    return SIGNAL_LABELS.get(signal, signal).format(estimator=estimator)
+
+
+def _line(ax, label, decoded, message, signal, t, y, legend=None, **kw):
+    """Plot ``message.signal`` as decoded (gid ``label|Message.Signal``), its legend from the label table."""
+    (line,) = ax.plot(t, y, label=legend or signal_label(signal, decoded), **kw)
     line.set_gid(f"{label}|{message}.{signal}")
     return line
+
+
+def _prefixed(label, runs, text):
+    """``text``, after the run's label when several runs share the axes."""
+    return f"{label}: {text}" if label and len(runs) > 1 else text
 
 
 def _need(decoded, message, what):
@@ -50,26 +126,29 @@ def _truth(decoded, what):
 
 def _truth_line(ax, label, decoded, field, message, **kw):
     truth = _truth(decoded, field)
-    return _line(ax, label, message, field, truth["t"], truth[field], **kw)
+    return _line(ax, label, decoded, message, field, truth["t"], truth[field], **kw)
 
 
 # --- kinds: one drawing per kind of thesis figure ------------------------------------------
 
 
-def kind_accel(fig, runs):
-    """Vehicle acceleration a_v (truth) of each run (Figs. 6.1-6.8)."""
+def _truth_runs(fig, runs, field, message, ylabel):
+    """One truth signal of every run on one axes."""
     ax = fig.add_subplot()
     for label, d in runs:
-        _truth_line(ax, label, d, "a_v", "TruthShaftTorques", legend=label or "a_v")
-    ax.set(xlabel="time (s)", ylabel="vehicle acceleration (m/s$^2$)")
+        _truth_line(ax, label, d, field, message, legend=label or signal_label(field, d))
+    ax.set(xlabel="time (s)", ylabel=ylabel)
+    ax.legend(fontsize="small")
+
+
+def kind_accel(fig, runs):
+    """Vehicle acceleration a_v (truth) of each run (Figs. 6.1-6.8)."""
+    _truth_runs(fig, runs, "a_v", "TruthShaftTorques", "vehicle acceleration $a_v$ (m/s$^2$)")
 
 
 def kind_torque(fig, runs):
     """Transmission output torque T_s (truth) of each run (Fig. 4.9)."""
-    ax = fig.add_subplot()
-    for label, d in runs:
-        _truth_line(ax, label, d, "T_s", "TruthShaftTorques", legend=label or "T_s")
-    ax.set(xlabel="time (s)", ylabel="output shaft torque $T_s$ (N m)")
+    _truth_runs(fig, runs, "T_s", "TruthShaftTorques", "output shaft torque $T_s$ (N m)")
 
 
 def kind_pressures(fig, runs):
@@ -78,7 +157,7 @@ def kind_pressures(fig, runs):
     for ax, (label, d) in zip(axes, runs):
         for field, message, style in (("P_d1", "TruthCommandsModes", "--"), ("P_d2", "TruthCommandsModes", "--"),
                                       ("P_c1", "TruthPressures", "-"), ("P_c2", "TruthPressures", "-")):
-            _truth_line(ax, label, d, field, message, linestyle=style, legend=field)
+            _truth_line(ax, label, d, field, message, linestyle=style)
         ax.set(ylabel="pressure (kPa)", title=label or None)
         ax.legend(loc="upper right", fontsize="small")
     axes[-1].set(xlabel="time (s)")
@@ -91,14 +170,14 @@ def kind_phases(fig, runs):
     st = _need(d, "TcuStatus", "the phase figure")
     top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": (3, 1)})
     for sig in ("P_d1", "P_d2"):
-        _line(top, label, "TcuPressureCmd", sig, cmd["_t"], cmd[sig], legend=sig)
+        _line(top, label, d, "TcuPressureCmd", sig, cmd["_t"], cmd[sig])
     for k, sig in enumerate(("Trigger1", "Trigger2", "Trigger3"), 1):
         rising = np.flatnonzero(np.diff(st[sig], prepend=0) > 0)
         for i in rising[:1]:
-            top.axvline(st["_t"][i], color=f"C{k + 1}", linestyle=":", label=f"trigger #{k}")
+            top.axvline(st["_t"][i], color=f"C{k + 1}", linestyle=":", label=signal_label(sig))
     top.set(ylabel="pressure command (kPa)", title=label or None)
     top.legend(loc="upper right", fontsize="small")
-    _line(bottom, label, "TcuStatus", "ShiftPhase", st["_t"], st["ShiftPhase"], drawstyle="steps-post")
+    _line(bottom, label, d, "TcuStatus", "ShiftPhase", st["_t"], st["ShiftPhase"], drawstyle="steps-post")
     bottom.set_yticks(range(len(SHIFT_PHASES)), SHIFT_PHASES, fontsize="small")
     bottom.set(xlabel="time (s)", ylabel="phase")
 
@@ -111,8 +190,9 @@ def kind_trajectory(fig, runs):
         torque = np.nanmax(c["QualityKind"]) == 1 if len(c["QualityKind"]) else False
         q, des, unit = (("QualityTorque", "DesiredTorque", "N m") if torque else
                         ("QualityAccel", "DesiredAccel", "rad/s$^2$"))
-        _line(ax, label, "TcuControl", q, c["_t"], c[q])
-        _line(ax, label, "TcuControl", des, c["_t"], c[des], linestyle="--")
+        _line(ax, label, d, "TcuControl", q, c["_t"], c[q], legend=_prefixed(label, runs, signal_label(q, d)))
+        _line(ax, label, d, "TcuControl", des, c["_t"], c[des], linestyle="--",
+              legend=_prefixed(label, runs, signal_label(des, d)))
         ax.set(ylabel=f"{'output torque' if torque else 'output acceleration'} ({unit})")
     ax.set(xlabel="time (s)")
     ax.legend(fontsize="small")
@@ -123,9 +203,11 @@ def kind_estimation(fig, runs):
     ax = fig.add_subplot()
     for label, d in runs:
         e = _need(d, "TcuEstimator", "the estimation figure")
-        _truth_line(ax, label, d, "A_o", "TruthAcceleration", color="k", linewidth=1)
-        _line(ax, label, "TcuEstimator", "AccelBaseline", e["_t"], e["AccelBaseline"], linestyle=":")
-        _line(ax, label, "TcuEstimator", "AccelEstimate", e["_t"], e["AccelEstimate"])
+        _truth_line(ax, label, d, "A_o", "TruthAcceleration", color="k", linewidth=1,
+                    legend=_prefixed(label, runs, signal_label("A_o", d)))
+        for signal, style in (("AccelBaseline", ":"), ("AccelEstimate", "-")):
+            _line(ax, label, d, "TcuEstimator", signal, e["_t"], e[signal], linestyle=style,
+                  legend=_prefixed(label, runs, signal_label(signal, d)))
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)")
     ax.legend(fontsize="small")
 
@@ -154,15 +236,22 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
     data, est = example_estimates(d, example, scheme)
     k = data.scored   # after the estimators' start-up transient, as the errors are scored
     ax = fig.add_subplot()
-    ax.plot(data.t[k], data.A_true[k], color="k", linewidth=1, label="true (cycle mean)", gid=f"{label}|true")
-    ax.plot(data.t[k], est[versus][k], linestyle=":", label=f"{versus} estimate", gid=f"{label}|{versus}")
-    ax.plot(data.t[k], est["scheme"][k], label=f"Scheme {scheme}", gid=f"{label}|scheme")
+    # the reruns are not DBC signals: their legends say which estimate of the table each one is
+    versus_label = (SIGNAL_LABELS["AccelBaseline"] if versus == "baseline" else
+                    SIGNAL_LABELS["AccelEstimate"].format(estimator=ESTIMATOR_LABELS[versus]))
+    ax.plot(data.t[k], data.A_true[k], color="k", linewidth=1, label=f"{signal_label('A_o')} (cycle mean)",
+            gid=f"{label}|true")
+    ax.plot(data.t[k], est[versus][k], linestyle=":", label=versus_label, gid=f"{label}|{versus}")
+    ax.plot(data.t[k], est["scheme"][k], label=SIGNAL_LABELS["AccelEstimate"].format(estimator=f"Scheme {scheme}"),
+            gid=f"{label}|scheme")
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)", title=label or None)
-    ax.legend(loc="upper left", fontsize="small")
+    entries = ax.get_legend_handles_labels()
     if torque:
         twin = ax.twinx()
-        _truth_line(twin, label, d, "T_s", "TruthShaftTorques", color="C3", linewidth=0.8, legend="T_s")
+        _truth_line(twin, label, d, "T_s", "TruthShaftTorques", color="C3", linewidth=0.8)
         twin.set(ylabel="output shaft torque (N m)")
+        entries = [a + b for a, b in zip(entries, twin.get_legend_handles_labels())]   # one legend for both axes
+    ax.legend(*entries, loc="upper left", fontsize="small")
 
 
 def nn_training(decoded, seed=0):
@@ -192,9 +281,11 @@ def kind_nn_training(fig, runs, stage=1, torques=("T_s", "T_i")):
     top.plot(np.arange(len(history)), history, marker=".", gid=f"{label}|E{stage}")
     top.set(xlabel="training cycle", ylabel=f"stage {stage} training error E", yscale="log", title=label or None)
     for name in torques:
-        bottom.plot(t, est[name] - truth[name][rows], label=f"{name} estimation error", gid=f"{label}|{name}")
+        bottom.plot(t, est[name] - truth[name][rows], label=f"estimation error of {signal_label(name)}",
+                    gid=f"{label}|{name}")
     a, b = result.windows[stage]
-    bottom.axvspan(t[min(a, len(t) - 1)], t[min(max(b - 1, 0), len(t) - 1)], alpha=0.1, label=f"stage {stage} window")
+    bottom.axvspan(t[min(a, len(t) - 1)], t[min(max(b - 1, 0), len(t) - 1)], alpha=0.1,
+                   label=f"stage {stage} training window")
     bottom.set(xlabel="time (s)", ylabel="estimation error (N m)")
     bottom.legend(fontsize="small")
 
@@ -208,8 +299,6 @@ def draw(kind, runs, title=None, **options):
     """A new Figure of ``kind`` for ``runs`` = [(label, Decoded), ...]; ``options`` go to the kind."""
     fig = plt.figure(figsize=(8, 5 if kind != "pressures" else 2.6 * len(runs) + 1), layout="constrained")
     KINDS[kind](fig, runs, **options)
-    if kind in ("accel", "torque") and len(runs) > 1:
-        fig.axes[0].legend(fontsize="small")
     if title:
         fig.suptitle(textwrap.fill(title, 100), fontsize="medium")
     return fig
@@ -225,16 +314,21 @@ def signal_figure(decoded, signals, title=None):
         if not found:
             raise UsageError(f"signal {name!r} is not in the log")
         chosen.extend(found)
-    from ..dbc import contract
-    units = {(m.name, s.name): s.unit or "" for m in contract().db.messages for s in m.signals}
+    c = contract()
+    units = {(m.name, s.name): s.unit or "" for m in c.db.messages for s in m.signals}
     panels = sorted({units.get(k, "") for k in chosen})
+    labels = [signal_label(signal, decoded) for _, signal in chosen]
     fig = plt.figure(figsize=(8, 2.4 * len(panels) + 1), layout="constrained")
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
-    for message, signal in chosen:
+    for (message, signal), legend in zip(chosen, labels):
+        if labels.count(legend) > 1:   # one signal in several messages (P_d1 sent by the TCU and applied in truth)
+            spec = c.by_name.get(message)   # None for a message of another DBC (plot --dbc)
+            where = message if spec is None else "truth" if spec.group == "Truth" else f"from {spec.sender}"
+            legend += f", {where}"
         cols = decoded.messages[message]
         t = cols.get("_t", cols["_timestamp"])
         ax = axes[panels.index(units.get((message, signal), ""))]
-        _line(ax, "", message, signal, t, cols[signal], legend=f"{message}.{signal}")
+        _line(ax, "", decoded, message, signal, t, cols[signal], legend=legend)
     for ax, unit in zip(axes, panels):
         ax.set(ylabel=unit or "-")
         ax.legend(fontsize="small")
@@ -314,7 +408,7 @@ _CLOSED_LOOP_NOTE = ("estimates from the TCU's pulse-count speeds in a closed-lo
 
 
 def _thesis_figures():
-    hybrid_true = ("true acceleration", {})
+    hybrid_true = ("true acceleration A_o (ideal case)", {})
     figs = [
         FigureSpec("3.1", "Rule-Based control of 1-2 upshift", "phases", (("hybrid, true acceleration", {}),),
                    note="phases, pressure commands and trigger instants of a real run"),
@@ -343,17 +437,18 @@ def _thesis_figures():
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
-                   (hybrid_true, ("scheme A", {"estimator": "scheme-a"}), ("scheme B", {"estimator": "scheme-b"}))),
+                   (hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
+                    ("Estimation Scheme B", {"estimator": "scheme-b"}))),
         FigureSpec("6.2", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme A in Example 5.1", "accel",
-                   (hybrid_true, ("base-line A", {"estimator": "baseline-a"}))),
+                   (hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"}))),
         FigureSpec("6.3", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme B in Example 5.1", "accel",
-                   (hybrid_true, ("base-line B", {"estimator": "baseline-b"}))),
+                   (hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"}))),
         FigureSpec("6.4", "Vehicle acceleration during a 1-2 upshift using Control Scheme I, Control Scheme II, "
                    "and Hybrid approach with true acceleration (No fill-time uncertainty)", "accel",
                    (("Control Scheme I", {"strategy": "scheme1"}), ("Control Scheme II", {"strategy": "scheme2"}),
-                    ("Hybrid", {}))),
+                    ("Hybrid approach", {}))),
         FigureSpec("6.5", "Vehicle acceleration during a 1-2 upshift using Control Scheme I", "accel",
                    _fills(strategy="scheme1")),
         FigureSpec("6.6", "Vehicle acceleration during a 1-2 upshift using Control Scheme II", "accel",
