@@ -198,6 +198,7 @@ def test_every_dbc_signal_has_a_legend_label():
     ("5.4", ["true output acceleration A_o", "base-line estimate Ã", "Scheme A estimate Â"]),
     ("5.5", ["Scheme B estimate Â"]),
     ("5.17", ["Scheme A estimate Â", "output-shaft torque T_s"]),
+    ("6.5", ["over-filled: fills 0.1 s early", "under-filled: fills 0.1 s late", "no fill-time error"]),
     ("6.9", ["command P_d1 (off-going)", "pressure P_c2 (on-coming)"])])
 def test_legends_say_what_each_line_is_not_its_signal_name(figures, decoded_log, number, expected):
     spec = figure_spec(number)
@@ -210,3 +211,18 @@ def test_legends_say_what_each_line_is_not_its_signal_name(figures, decoded_log,
         assert text not in signals and not words & (messages | camel_case), text
     for part in expected:
         assert any(part in text for text in texts), (part, texts)
+
+
+def test_fill_case_legends_say_which_run_is_over_and_which_under_filled(figures, decoded_log):
+    """e = true - calibrated fill time: the run whose on-coming pressure P_c2 rises first is the over-filled one."""
+    spec = figure_spec("6.9")
+    runs = spec_runs(spec, decoded_log)
+    rise = {label: d.truth["t"][np.argmax(d.truth["P_c2"] > 1.0)] for label, d in runs}
+    early, nominal, late = sorted(rise, key=rise.get)
+    assert "over-filled: fills 0.1 s early" in early and "−0.1 s" in early
+    assert "under-filled: fills 0.1 s late" in late and "+0.1 s" in late
+    assert nominal == "no fill-time error"
+    assert [ax.get_title() for ax in draw(spec.kind, runs).axes] == [label for label, _ in runs]
+    index = (figures[0] / "index.md").read_text()
+    for label, kw in spec.runs:     # the index lists each log with its legend entry
+        assert f"{label}: `{run_slug(kw)}.blf`" in index

@@ -30,7 +30,7 @@ from ..dbc import contract  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
 __all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "signal_figure",
-           "signal_label", "make_figures", "run_slug", "figure_spec"]
+           "signal_label", "fill_case_label", "make_figures", "run_slug", "figure_spec"]
 
 SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
 
@@ -340,7 +340,19 @@ def signal_figure(decoded, signals, title=None):
 
 # --- the thesis's figures ----------------------------------------------------------------------
 
-FILL_CASES = ((-0.1, "fill-time error -0.1 s"), (0.0, "no fill-time error"), (0.1, "fill-time error +0.1 s"))
+def fill_case_label(e):
+    """Legend text of a fill-time error ``e`` (s): the plant's true fill time minus the TCU's calibrated one.
+
+    e < 0: the clutch is full before the TCU expects it, which keeps fill pressure on a full clutch
+    (over-filled: tie-up); e > 0: it is still filling when the TCU ramps it (under-filled: flare).
+    """
+    if e == 0:
+        return "no fill-time error"
+    state = f"over-filled: fills {-e:g} s early" if e < 0 else f"under-filled: fills {e:g} s late"
+    return f"fill-time error {'−' if e < 0 else '+'}{abs(e):g} s ({state})"
+
+
+FILL_CASES = tuple((e, fill_case_label(e)) for e in (-0.1, 0.0, 0.1))
 
 
 def _fills(**kw):
@@ -505,7 +517,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
 
     Every figure is drawn from the logs read back (never from the in-process
     results).  Returns a list of dicts: number, caption, png (or None), logs,
-    rows (the shift metrics of each log), note, missing.
+    legends (each log's run label), rows (the shift metrics of each log), note, missing.
     """
     from .analysis import shift_rows
     from .logs import read_log
@@ -534,7 +546,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
             progress(1)
     entries = []
     for spec in specs:
-        entry = {"number": spec.number, "caption": spec.caption, "png": None, "logs": [], "rows": [],
+        entry = {"number": spec.number, "caption": spec.caption, "png": None, "logs": [], "legends": [], "rows": [],
                  "note": spec.note, "missing": spec.missing}
         if spec.kind is not None:
             slugs = [run_slug(kw) for _, kw in spec.runs]
@@ -544,6 +556,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
             fig.savefig(png, dpi=100)
             plt.close(fig)
             entry.update(png=os.path.basename(png), logs=[s + log_suffix for s in slugs],
+                         legends=[label for label, _ in spec.runs],
                          rows=[rows[s][0] for s in slugs])
         entries.append(entry)
     write_index(os.path.join(out_dir, "index.md"), entries)
@@ -562,10 +575,11 @@ def write_index(path, entries):
     """``index.md``: figure -> PNG -> logs -> thesis caption -> metric values; missing figures with the reason."""
     lines = ["# Thesis figures drawn from CAN logs", "",
              "Each PNG is drawn from the decoded CAN logs next to it (`shiftbench analyze LOG` gives the metrics).", "",
-             "| figure | PNG | CAN logs | thesis caption | metrics per log |", "|---|---|---|---|---|"]
+             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log |", "|---|---|---|---|---|"]
     for e in entries:
         if e["png"]:
-            logs = "<br>".join(f"`{log}`" for log in e["logs"])
+            logs = "<br>".join(f"{legend}: `{log}`" if legend else f"`{log}`"
+                               for legend, log in zip(e["legends"], e["logs"]))
             metrics = "<br>".join(_metrics_text(r) for r in e["rows"])
             caption = e["caption"] + (f" *(analogue: {e['note']})*" if e["note"] else "")
             lines.append(f"| {e['number']} | [{e['png']}]({e['png']}) | {logs} | {caption} | {metrics} |")
