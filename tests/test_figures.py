@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import contract
+from shiftbench.plant.truth import TRUTH_DTYPE
 from shiftbench.tools.cli import main
-from shiftbench.tools.figures import (SIGNAL_LABELS, THESIS_FIGURES, draw, figure_spec, make_figures, run_slug,
-                                      signal_figure)
+from shiftbench.tools.decode import Decoded
+from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, figure_spec,
+                                      make_figures, run_slug, signal_figure)
 from shiftbench.tools.logs import read_log
 
 
@@ -40,6 +42,15 @@ def spec_runs(spec, decoded_log):
 
 def legend_texts(fig):
     return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+
+
+def synthetic(t, messages=None, **truth):
+    """A small Decoded: truth fields (zeros unless given) on times ``t`` and optional messages."""
+    rows = np.zeros(len(t), dtype=TRUTH_DTYPE)
+    rows["t"] = t
+    for name, values in truth.items():
+        rows[name] = values
+    return Decoded(messages=messages or {}, truth=rows, tcu=None)
 
 
 def expected_arrays(decoded, gid):
@@ -226,3 +237,44 @@ def test_fill_case_legends_say_which_run_is_over_and_which_under_filled(figures,
     index = (figures[0] / "index.md").read_text()
     for label, kw in spec.runs:     # the index lists each log with its legend entry
         assert f"{label}: `{run_slug(kw)}.blf`" in index
+
+
+def test_samples_at_the_dbc_range_limit_are_marked_as_clipped():
+    t = np.arange(6) * 0.016
+    lo, hi = contract().spec("TcuEstimator").ranges["AccelBaseline"]
+    baseline = np.array([0.0, hi, 12.5, lo, lo, -3.0])
+    a_v = np.array([1.0, 32.767, 1.0, 1.0, -32.768, 1.0])
+    d = synthetic(t, messages={"TcuEstimator": {"_t": t, "AccelBaseline": baseline, "AccelEstimate": np.zeros(6)},
+                               "TruthShaftTorques": {"_t": t, "_timestamp": t, "a_v": a_v}},
+                  A_o=np.ones(6), a_v=a_v,
+                  P_d1=[0.0, 0.0, 3276.75, 0.0, 0.0, 0.0], P_d2=[0.0, 0.0, 3276.75, 0.0, 0.0, 0.0])
+
+    def marks(fig):
+        return {c.get_gid(): c.get_offsets() for ax in fig.axes for c in ax.collections}
+
+    fig = draw("estimation", [("", d)])
+    assert_plots_the_log(fig, {"": d})                         # the line is still the decoded data
+    assert list(marks(fig)) == ["clipped||TcuEstimator.AccelBaseline"]
+    assert np.array_equal(marks(fig)["clipped||TcuEstimator.AccelBaseline"], np.column_stack([t, baseline])[[1, 3, 4]])
+    assert legend_texts(fig).count(CLIPPED) == 1
+    accel = marks(draw("accel", [("", d)]))
+    assert np.array_equal(accel["clipped||TruthShaftTorques.a_v"][:, 0], t[[1, 4]])
+    # pressures: the 3276.75 kPa ceiling is a clip, 0 kPa is no pressure (the floor of an unsigned signal)
+    pressures = draw("pressures", [("", d)])
+    assert {gid: m[:, 0].tolist() for gid, m in marks(pressures).items()} == {
+        "clipped||TruthCommandsModes.P_d1": [t[2]], "clipped||TruthCommandsModes.P_d2": [t[2]]}
+    assert legend_texts(pressures).count(CLIPPED) == 1            # one entry per panel, however many lines
+    assert not at_range_limit("TcuStatus", "ShiftPhase", [0.0, 5.0]).any()   # an enumeration does not clip
+    signals = signal_figure(d, ["TruthShaftTorques.a_v"])         # shiftbench plot --signals marks them too
+    assert np.array_equal(marks(signals)["clipped||TruthShaftTorques.a_v"][:, 0], t[[1, 4]])
+    assert CLIPPED in legend_texts(signals)
+
+
+def test_the_base_line_estimate_of_fig_5_5_fits_its_dbc_range(figures, decoded_log):
+    """Scheme B's base-line from pulse counts goes beyond +-327.68 rad/s^2: the DBC carries it unclipped."""
+    spec = figure_spec("5.5")
+    d = decoded_log(run_slug(spec.runs[0][1]))
+    baseline = d.messages["TcuEstimator"]["AccelBaseline"]
+    assert np.nanmax(np.abs(baseline)) > 327.68 + 1.0     # beyond the old range by more than its rounding
+    assert not at_range_limit("TcuEstimator", "AccelBaseline", baseline).any()
+    assert CLIPPED not in legend_texts(draw(spec.kind, spec_runs(spec, decoded_log)))

@@ -12,7 +12,9 @@ drawn from something else.
 What a figure does not leave to guessing:
 
 * every legend says what a line is, in words and thesis symbols
-  (:data:`SIGNAL_LABELS`, the one table of labels).
+  (:data:`SIGNAL_LABELS`, the one table of labels);
+* samples at their signal's DBC range limit, saturated by the sender, are
+  marked as clipped (:func:`at_range_limit`).
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ from ..dbc import contract  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
 __all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "signal_figure",
-           "signal_label", "fill_case_label", "make_figures", "run_slug", "figure_spec"]
+           "signal_label", "at_range_limit", "fill_case_label", "make_figures", "run_slug", "figure_spec"]
 
 SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
 
@@ -87,6 +89,7 @@ SIGNAL_LABELS = {
 #: The TCU's quality-indicator sources by their name in the log's provenance, as a legend says them.
 ESTIMATOR_LABELS = {"scheme-a": "Scheme A", "scheme-b": "Scheme B", "baseline-a": "base-line A",
                     "baseline-b": "base-line B", "direct": "finite-difference"}
+CLIPPED = "at the DBC range limit (clipped)"
 
 
 def signal_label(signal, decoded=None):
@@ -99,16 +102,48 @@ def signal_label(signal, decoded=None):
     return SIGNAL_LABELS.get(signal, signal).format(estimator=estimator)
 
 
+def at_range_limit(message, signal, y):
+    """Mask of the samples of ``message.signal`` at a limit of its DBC range: saturated by the sender.
+
+    A limit counts where the quantity could lie beyond it: not for unitless signals (enumerations, flags,
+    memberships), wrap-around counters, or the 0 of an unsigned signal (pressures, speeds that cannot
+    go below it: there 0 is the value itself, not a clip).
+    """
+    y = np.asarray(y, dtype=float)
+    spec = contract().by_name.get(message)
+    sig = spec.message.get_signal_by_name(signal) if spec is not None and signal in spec.ranges else None
+    if sig is None or not sig.unit or signal in spec.wrap_bits:
+        return np.zeros(y.shape, dtype=bool)
+    lo, hi = spec.ranges[signal]
+    slack = sig.scale / 2   # a decoded value is the nearest raw step, not the limit's exact float
+    clipped = y >= hi - slack
+    if sig.is_signed or lo != 0:
+        clipped |= y <= lo + slack
+    return clipped
+
+
 def _line(ax, label, decoded, message, signal, t, y, legend=None, **kw):
-    """Plot ``message.signal`` as decoded (gid ``label|Message.Signal``), its legend from the label table."""
+    """Plot ``message.signal`` as decoded (gid ``label|Message.Signal``) and mark its samples at the range limit."""
     (line,) = ax.plot(t, y, label=legend or signal_label(signal, decoded), **kw)
     line.set_gid(f"{label}|{message}.{signal}")
+    clipped = at_range_limit(message, signal, y)
+    if clipped.any():
+        first = not any(c.get_label() == CLIPPED for c in ax.collections)
+        ax.scatter(np.asarray(t)[clipped], np.asarray(y)[clipped], marker="x", color="k", s=30, zorder=3,
+                   label=CLIPPED if first else "_" + CLIPPED, gid=f"clipped|{label}|{message}.{signal}")
     return line
 
 
 def _prefixed(label, runs, text):
     """``text``, after the run's label when several runs share the axes."""
     return f"{label}: {text}" if label and len(runs) > 1 else text
+
+
+def _legend(ax, entries=None, **kw):
+    """The legend of ``ax`` (or of ``entries``: handles, labels), the clipped-samples entry last (it concerns all)."""
+    handles, labels = entries or ax.get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda i: labels[i] == CLIPPED)
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], **kw)
 
 
 def _need(decoded, message, what):
@@ -138,7 +173,7 @@ def _truth_runs(fig, runs, field, message, ylabel):
     for label, d in runs:
         _truth_line(ax, label, d, field, message, legend=label or signal_label(field, d))
     ax.set(xlabel="time (s)", ylabel=ylabel)
-    ax.legend(fontsize="small")
+    _legend(ax, fontsize="small")
 
 
 def kind_accel(fig, runs):
@@ -159,7 +194,7 @@ def kind_pressures(fig, runs):
                                       ("P_c1", "TruthPressures", "-"), ("P_c2", "TruthPressures", "-")):
             _truth_line(ax, label, d, field, message, linestyle=style)
         ax.set(ylabel="pressure (kPa)", title=label or None)
-        ax.legend(loc="upper right", fontsize="small")
+        _legend(ax, loc="upper right", fontsize="small")
     axes[-1].set(xlabel="time (s)")
 
 
@@ -176,7 +211,7 @@ def kind_phases(fig, runs):
         for i in rising[:1]:
             top.axvline(st["_t"][i], color=f"C{k + 1}", linestyle=":", label=signal_label(sig))
     top.set(ylabel="pressure command (kPa)", title=label or None)
-    top.legend(loc="upper right", fontsize="small")
+    _legend(top, loc="upper right", fontsize="small")
     _line(bottom, label, d, "TcuStatus", "ShiftPhase", st["_t"], st["ShiftPhase"], drawstyle="steps-post")
     bottom.set_yticks(range(len(SHIFT_PHASES)), SHIFT_PHASES, fontsize="small")
     bottom.set(xlabel="time (s)", ylabel="phase")
@@ -195,7 +230,7 @@ def kind_trajectory(fig, runs):
               legend=_prefixed(label, runs, signal_label(des, d)))
         ax.set(ylabel=f"{'output torque' if torque else 'output acceleration'} ({unit})")
     ax.set(xlabel="time (s)")
-    ax.legend(fontsize="small")
+    _legend(ax, fontsize="small")
 
 
 def kind_estimation(fig, runs):
@@ -209,7 +244,7 @@ def kind_estimation(fig, runs):
             _line(ax, label, d, "TcuEstimator", signal, e["_t"], e[signal], linestyle=style,
                   legend=_prefixed(label, runs, signal_label(signal, d)))
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)")
-    ax.legend(fontsize="small")
+    _legend(ax, fontsize="small")
 
 
 def example_estimates(decoded, example, scheme):
@@ -251,7 +286,7 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
         _truth_line(twin, label, d, "T_s", "TruthShaftTorques", color="C3", linewidth=0.8)
         twin.set(ylabel="output shaft torque (N m)")
         entries = [a + b for a, b in zip(entries, twin.get_legend_handles_labels())]   # one legend for both axes
-    ax.legend(*entries, loc="upper left", fontsize="small")
+    _legend(ax, entries, loc="upper left", fontsize="small")
 
 
 def nn_training(decoded, seed=0):
@@ -287,7 +322,7 @@ def kind_nn_training(fig, runs, stage=1, torques=("T_s", "T_i")):
     bottom.axvspan(t[min(a, len(t) - 1)], t[min(max(b - 1, 0), len(t) - 1)], alpha=0.1,
                    label=f"stage {stage} training window")
     bottom.set(xlabel="time (s)", ylabel="estimation error (N m)")
-    bottom.legend(fontsize="small")
+    _legend(bottom, fontsize="small")
 
 
 KINDS = {"accel": kind_accel, "torque": kind_torque, "pressures": kind_pressures, "phases": kind_phases,
@@ -331,7 +366,7 @@ def signal_figure(decoded, signals, title=None):
         _line(ax, "", decoded, message, signal, t, cols[signal], legend=legend)
     for ax, unit in zip(axes, panels):
         ax.set(ylabel=unit or "-")
-        ax.legend(fontsize="small")
+        _legend(ax, fontsize="small")
     axes[-1].set(xlabel="time (s)" if all("_t" in decoded.messages[m] for m, _ in chosen) else "log time (s)")
     if title:
         fig.suptitle(title, fontsize="medium")

@@ -5,7 +5,8 @@ plotted against the simulated time rebuilt from the frame counters; --figure
 takes a figure kind (accel, torque, pressures, phases, trajectory, estimation)
 or a thesis figure number whose kind applies to one log (e.g. 6.9, 3.1).
 Legends name each signal by its meaning and thesis symbol (the figures' one
-label table, ``figures.SIGNAL_LABELS``).
+label table, ``figures.SIGNAL_LABELS``); samples at their signal's DBC range
+limit are marked as clipped, as on every figure.
 """
 from __future__ import annotations
 
