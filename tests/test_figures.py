@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from shiftbench.dbc import contract
+from shiftbench.dbc import FaultFlag, ShiftPhase, contract
 from shiftbench.plant.truth import TRUTH_DTYPE
 from shiftbench.tools.cli import main
 from shiftbench.tools.decode import Decoded
@@ -44,13 +44,19 @@ def legend_texts(fig):
     return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
 
 
-def synthetic(t, messages=None, **truth):
-    """A small Decoded: truth fields (zeros unless given) on times ``t`` and optional messages."""
+def synthetic(t, tcu=None, messages=None, **truth):
+    """A small Decoded: truth fields (zeros unless given) on times ``t``, optional TCU status and messages."""
     rows = np.zeros(len(t), dtype=TRUTH_DTYPE)
     rows["t"] = t
     for name, values in truth.items():
         rows[name] = values
-    return Decoded(messages=messages or {}, truth=rows, tcu=None)
+    return Decoded(messages=messages or {}, truth=rows, tcu=tcu)
+
+
+def tcu_status(t, phases, gears, flags=None):
+    """TcuStatus columns as the decoder gives them (``t`` plus signals) for a phase sequence."""
+    return {"t": t, "_t": t, "ShiftPhase": np.asarray(phases, dtype=float), "Gear": np.asarray(gears, dtype=float),
+            "FaultFlags": np.zeros(len(t)) if flags is None else np.asarray(flags, dtype=float)}
 
 
 def expected_arrays(decoded, gid):
@@ -278,3 +284,41 @@ def test_the_base_line_estimate_of_fig_5_5_fits_its_dbc_range(figures, decoded_l
     assert np.nanmax(np.abs(baseline)) > 327.68 + 1.0     # beyond the old range by more than its rounding
     assert not at_range_limit("TcuEstimator", "AccelBaseline", baseline).any()
     assert CLIPPED not in legend_texts(draw(spec.kind, spec_runs(spec, decoded_log)))
+
+
+def test_a_run_the_tcu_did_not_lock_says_so_on_its_curve():
+    t = np.arange(0.0, 3.2, 0.016)
+    shift, lock, abort = t >= 0.5, t >= 1.5, t >= 3.0
+    IDLE, SPEED, DONE, FAULT = (int(p) for p in (ShiftPhase.IDLE, ShiftPhase.SPEED, ShiftPhase.DONE, ShiftPhase.FAULT))
+    good = tcu_status(t, np.select([lock, shift], [DONE, SPEED], IDLE), np.where(lock, 2, 1))
+    forced = tcu_status(t, np.select([abort, shift], [FAULT, SPEED], IDLE), np.where(abort, 2, 1),
+                        np.where(abort, int(FaultFlag.ShiftTimeout), 0))
+    back = tcu_status(t, np.select([abort, shift], [FAULT, SPEED], IDLE), np.ones(len(t)),
+                      np.where(abort, int(FaultFlag.ShiftTimeout), 0))
+    unfinished = tcu_status(t, np.where(shift, SPEED, IDLE), np.ones(len(t)))
+    runs = [(label, synthetic(t, tcu=tcu, a_v=np.cos(t), T_s=np.cos(t)))
+            for label, tcu in (("good", good), ("forced", forced), ("back", back), ("unfinished", unfinished))]
+    t_abort = t[abort][0]
+    for kind in ("accel", "torque"):
+        fig = draw(kind, runs)
+        assert legend_texts(fig) == [
+            "good",
+            f"forced — no lock by the controller: shift supervisor forced it at {t_abort:.1f} s",
+            f"back — no lock by the controller: shift supervisor aborted it (back in gear 1) at {t_abort:.1f} s",
+            f"unfinished — no lock by the controller: still in the speed phase when the log ends at {t[-1]:.1f} s"]
+        notes = fig.axes[0].texts
+        assert [n.get_text().replace("\n", " ") for n in notes] == [text.split(" — ")[1]
+                                                                    for text in legend_texts(fig)[1:]]
+        assert [n.xy for n in notes] == [(t_abort, pytest.approx(np.cos(t_abort))),
+                                         (t_abort, pytest.approx(np.cos(t_abort))),
+                                         (t[-1], pytest.approx(np.cos(t[-1])))]
+
+
+def test_fig_4_9_says_whether_each_run_locked_by_itself(figures, decoded_log):
+    from shiftbench.tools.metrics import tcu_shifts
+    spec = figure_spec("4.9")
+    runs = spec_runs(spec, decoded_log)
+    for (label, d), text in zip(runs, legend_texts(draw(spec.kind, runs))):
+        locked = all(s["outcome"] == "done" and not s["fault_flags"] & FaultFlag.ShiftTimeout
+                     for s in tcu_shifts(d.tcu))
+        assert (text == label) == locked and ("no lock by the controller" in text) != locked, text

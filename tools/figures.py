@@ -14,7 +14,9 @@ What a figure does not leave to guessing:
 * every legend says what a line is, in words and thesis symbols
   (:data:`SIGNAL_LABELS`, the one table of labels);
 * samples at their signal's DBC range limit, saturated by the sender, are
-  marked as clipped (:func:`at_range_limit`).
+  marked as clipped (:func:`at_range_limit`);
+* a run whose TCU did not lock its shift by itself says so on its curve
+  (:func:`shift_outcome`).
 """
 from __future__ import annotations
 
@@ -29,10 +31,12 @@ import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 
 from ..dbc import contract  # noqa: E402
+from ..dbc.enums import FaultFlag, ShiftPhase  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
 __all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "signal_figure",
-           "signal_label", "at_range_limit", "fill_case_label", "make_figures", "run_slug", "figure_spec"]
+           "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures", "run_slug",
+           "figure_spec"]
 
 SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
 
@@ -167,11 +171,57 @@ def _truth_line(ax, label, decoded, field, message, **kw):
 # --- kinds: one drawing per kind of thesis figure ------------------------------------------
 
 
+def shift_outcome(decoded):
+    """(t, text) when the log's TCU did not lock its shift by itself, else None (also without TcuStatus).
+
+    Read from the TCU's own account (:func:`.metrics.tcu_shifts`): the shift supervisor's abort
+    (``ShiftPhase`` FAULT or ``FaultFlags`` ShiftTimeout), a shift without DONE, or no shift at all.
+    ``t`` is when it happened (s, simulated), for an annotation on the run's curve.
+    """
+    from .metrics import tcu_shifts
+    tcu = decoded.tcu
+    if tcu is None:
+        return None
+    t, phase = np.asarray(tcu["t"], dtype=float), np.asarray(tcu["ShiftPhase"])
+    shifts = tcu_shifts(tcu)
+    if not shifts:
+        return float(t[-1]), "no shift started by the TCU"
+    flags = np.asarray(tcu.get("FaultFlags", np.zeros(len(t)))).astype(np.int64)
+    gears = np.asarray(tcu["Gear"])
+    for shift in shifts:
+        start = int(np.searchsorted(t, shift["t_cmd"]))
+        aborted = start + np.flatnonzero((phase[start:] == ShiftPhase.FAULT)
+                                         | ((flags[start:] & FaultFlag.ShiftTimeout) != 0))
+        if aborted.size:
+            i = aborted[0]
+            before, gear = int(gears[max(start - 1, 0)]), int(gears[i])
+            # the supervisor forces the on-coming clutch once the speed phase began, else returns to the old gear
+            what = "forced it" if gear != before else f"aborted it (back in gear {gear})"
+            return float(t[i]), f"no lock by the controller: shift supervisor {what} at {t[i]:.1f} s"
+        if shift["t_done"] is None:
+            return float(t[-1]), (f"no lock by the controller: still in the {SHIFT_PHASES[int(phase[-1])]} phase "
+                                  f"when the log ends at {t[-1]:.1f} s")
+    return None
+
+
+def run_legend(label, outcome):
+    """A run's legend entry: its label, and what :func:`shift_outcome` found when the TCU did not lock."""
+    return f"{label} — {outcome[1]}" if outcome else label
+
+
 def _truth_runs(fig, runs, field, message, ylabel):
-    """One truth signal of every run on one axes."""
+    """One truth signal of every run on one axes; a run whose TCU did not lock its shift says so on its curve."""
     ax = fig.add_subplot()
     for label, d in runs:
-        _truth_line(ax, label, d, field, message, legend=label or signal_label(field, d))
+        outcome = shift_outcome(d)
+        line = _truth_line(ax, label, d, field, message, legend=run_legend(label or signal_label(field, d), outcome))
+        if outcome:
+            x, y = line.get_xydata().T
+            ok = np.isfinite(y)
+            t_at = outcome[0]
+            ax.annotate(textwrap.fill(outcome[1], 40), (t_at, np.interp(t_at, x[ok], y[ok])), xytext=(-20, 30),
+                        textcoords="offset points", ha="right", fontsize="small", color=line.get_color(),
+                        arrowprops={"arrowstyle": "->", "color": line.get_color()})
     ax.set(xlabel="time (s)", ylabel=ylabel)
     _legend(ax, fontsize="small")
 
@@ -552,7 +602,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
 
     Every figure is drawn from the logs read back (never from the in-process
     results).  Returns a list of dicts: number, caption, png (or None), logs,
-    legends (each log's run label), rows (the shift metrics of each log), note, missing.
+    legends (each log's run label, with the TCU's failure to lock if so), rows (the shift metrics of each log), note, missing.
     """
     from .analysis import shift_rows
     from .logs import read_log
@@ -591,7 +641,8 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
             fig.savefig(png, dpi=100)
             plt.close(fig)
             entry.update(png=os.path.basename(png), logs=[s + log_suffix for s in slugs],
-                         legends=[label for label, _ in spec.runs],
+                         legends=[run_legend(label, shift_outcome(decoded[s]))
+                                  for (label, _), s in zip(spec.runs, slugs)],
                          rows=[rows[s][0] for s in slugs])
         entries.append(entry)
     write_index(os.path.join(out_dir, "index.md"), entries)
