@@ -10,8 +10,8 @@ from shiftbench.dbc import FaultFlag, ShiftPhase, contract
 from shiftbench.plant.truth import TRUTH_DTYPE
 from shiftbench.tools.cli import main
 from shiftbench.tools.decode import Decoded
-from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, figure_spec,
-                                      make_figures, run_slug, signal_figure)
+from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, draw_figures,
+                                      figure_spec, make_figures, run_slug, signal_figure)
 from shiftbench.tools.logs import read_log
 
 
@@ -322,3 +322,20 @@ def test_fig_4_9_says_whether_each_run_locked_by_itself(figures, decoded_log):
         locked = all(s["outcome"] == "done" and not s["fault_flags"] & FaultFlag.ShiftTimeout
                      for s in tcu_shifts(d.tcu))
         assert (text == label) == locked and ("no lock by the controller" in text) != locked, text
+
+
+def test_figures_of_one_family_share_one_y_range(figures, decoded_log):
+    """Figs. 6.1-6.8 (and 6.9, 6.10) side by side: one y-range over all their runs, holding all their data."""
+    families = {figure_spec(n).family for n in ("6.1", "6.9")}
+    assert {figure_spec(f"6.{k}").family for k in range(1, 9)} == {figure_spec("6.1").family}
+    assert figure_spec("6.10").family == figure_spec("6.9").family and "" not in families
+    specs = [s for s in THESIS_FIGURES if s.family]
+    drawn = list(draw_figures(specs, {run_slug(kw): decoded_log(run_slug(kw)) for s in specs for _, kw in s.runs}))
+    assert [s.number for s, _ in drawn] == [s.number for s in specs]
+    for family in families:
+        axes = [ax for spec, fig in drawn if spec.family == family for ax in fig.axes]
+        limits = {ax.get_ylim() for ax in axes}
+        assert len(limits) == 1, family
+        (lo, hi), = limits
+        assert all(lo < np.nanmin(line.get_ydata()) and np.nanmax(line.get_ydata()) < hi
+                   for ax in axes for line in ax.get_lines())

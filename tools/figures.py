@@ -16,7 +16,9 @@ What a figure does not leave to guessing:
 * samples at their signal's DBC range limit, saturated by the sender, are
   marked as clipped (:func:`at_range_limit`);
 * a run whose TCU did not lock its shift by itself says so on its curve
-  (:func:`shift_outcome`).
+  (:func:`shift_outcome`);
+* the figures of one family (e.g. Figs. 6.1-6.8) share one y-range
+  (:func:`draw_figures`).
 """
 from __future__ import annotations
 
@@ -34,9 +36,9 @@ from ..dbc import contract  # noqa: E402
 from ..dbc.enums import FaultFlag, ShiftPhase  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
-__all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "signal_figure",
-           "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures", "run_slug",
-           "figure_spec"]
+__all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "draw_figures",
+           "signal_figure", "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures",
+           "run_slug", "figure_spec"]
 
 SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
 
@@ -453,6 +455,7 @@ class FigureSpec:
     note: str = ""               # how this figure differs from the thesis's
     missing: str = ""            # why it cannot be produced (empty: produced)
     options: tuple = ()          # ((name, value), ...) passed to the kind
+    family: str = ""             # figures compared side by side: drawn with one shared y-range
 
 
 _NN_TRAINING = ("networks trained as shiftbench nn-train does, on the TCU-side signals of the logged test shift "
@@ -531,35 +534,37 @@ def _thesis_figures():
                    (("scheme B", {"estimator": "scheme-b"}),), note=_CLOSED_LOOP_NOTE),
     ]
     figs += list(_testcell_specs())
+    # one family is compared side by side: one y-range, so that a taller axis cannot pass for a smaller dip
+    accel, pressures = "vehicle acceleration (Figs. 6.1-6.8)", "clutch pressures (Figs. 6.9, 6.10)"
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
                    (hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
-                    ("Estimation Scheme B", {"estimator": "scheme-b"}))),
+                    ("Estimation Scheme B", {"estimator": "scheme-b"})), family=accel),
         FigureSpec("6.2", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme A in Example 5.1", "accel",
-                   (hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"}))),
+                   (hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"})), family=accel),
         FigureSpec("6.3", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme B in Example 5.1", "accel",
-                   (hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"}))),
+                   (hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"})), family=accel),
         FigureSpec("6.4", "Vehicle acceleration during a 1-2 upshift using Control Scheme I, Control Scheme II, "
                    "and Hybrid approach with true acceleration (No fill-time uncertainty)", "accel",
                    (("Control Scheme I", {"strategy": "scheme1"}), ("Control Scheme II", {"strategy": "scheme2"}),
-                    ("Hybrid approach", {}))),
+                    ("Hybrid approach", {})), family=accel),
         FigureSpec("6.5", "Vehicle acceleration during a 1-2 upshift using Control Scheme I", "accel",
-                   _fills(strategy="scheme1")),
+                   _fills(strategy="scheme1"), family=accel),
         FigureSpec("6.6", "Vehicle acceleration during a 1-2 upshift using Control Scheme II", "accel",
-                   _fills(strategy="scheme2")),
+                   _fills(strategy="scheme2"), family=accel),
         FigureSpec("6.7", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with acceleration "
-                   "estimated using Estimation Scheme A", "accel", _fills(estimator="scheme-a")),
+                   "estimated using Estimation Scheme A", "accel", _fills(estimator="scheme-a"), family=accel),
         FigureSpec("6.8", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with acceleration "
-                   "estimated using Estimation Scheme B", "accel", _fills(estimator="scheme-b")),
+                   "estimated using Estimation Scheme B", "accel", _fills(estimator="scheme-b"), family=accel),
         FigureSpec("6.9", "Clutch pressure commands (P_d1, P_d2) and actual pressures (P_c1, P_c2) during a 1-2 "
                    "upshift using the Hybrid approach with acceleration estimated using Estimation Scheme A",
-                   "pressures", _fills(estimator="scheme-a")),
+                   "pressures", _fills(estimator="scheme-a"), family=pressures),
         FigureSpec("6.10", "Clutch pressure commands (P_d1, P_d2) and actual pressures (P_c1, P_c2) during a 1-2 "
                    "upshift using the Hybrid approach with acceleration estimated using Estimation Scheme B",
-                   "pressures", _fills(estimator="scheme-b")),
+                   "pressures", _fills(estimator="scheme-b"), family=pressures),
     ]
     return tuple(figs)
 
@@ -629,24 +634,54 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
         rows[slug] = shift_rows(decoded[slug], os.path.basename(log))
         if progress is not None:
             progress(1)
+    pngs = {}
+    for spec, fig in draw_figures(specs, decoded):
+        png = os.path.join(out_dir, f"fig-{spec.number.replace('.', '_')}.png")
+        fig.savefig(png, dpi=100)
+        plt.close(fig)
+        pngs[spec.number] = os.path.basename(png)
     entries = []
     for spec in specs:
-        entry = {"number": spec.number, "caption": spec.caption, "png": None, "logs": [], "legends": [], "rows": [],
-                 "note": spec.note, "missing": spec.missing}
-        if spec.kind is not None:
+        entry = {"number": spec.number, "caption": spec.caption, "png": pngs.get(spec.number), "logs": [],
+                 "legends": [], "rows": [], "note": spec.note, "missing": spec.missing}
+        if entry["png"]:
             slugs = [run_slug(kw) for _, kw in spec.runs]
-            fig = draw(spec.kind, [(label, decoded[s]) for (label, _), s in zip(spec.runs, slugs)],
-                       title=f"Figure {spec.number} (from CAN logs): {spec.caption}", **dict(spec.options))
-            png = os.path.join(out_dir, f"fig-{spec.number.replace('.', '_')}.png")
-            fig.savefig(png, dpi=100)
-            plt.close(fig)
-            entry.update(png=os.path.basename(png), logs=[s + log_suffix for s in slugs],
+            entry.update(logs=[s + log_suffix for s in slugs],
                          legends=[run_legend(label, shift_outcome(decoded[s]))
                                   for (label, _), s in zip(spec.runs, slugs)],
                          rows=[rows[s][0] for s in slugs])
         entries.append(entry)
     write_index(os.path.join(out_dir, "index.md"), entries)
     return entries
+
+
+def draw_figures(specs, decoded):
+    """(spec, Figure) of every drawable spec, from ``decoded`` (run slug -> Decoded); the caller closes them.
+
+    The figures of one family are drawn together (where its first member comes) and get one
+    y-range over all their runs.
+    """
+    batches = {}
+    for spec in specs:
+        if spec.kind is not None:
+            batches.setdefault(spec.family or spec.number, []).append(spec)
+    for batch in batches.values():
+        figs = [draw(spec.kind, [(label, decoded[run_slug(kw)]) for label, kw in spec.runs],
+                     title=f"Figure {spec.number} (from CAN logs): {spec.caption}", **dict(spec.options))
+                for spec in batch]
+        if batch[0].family:
+            share_ylim(figs)
+        yield from zip(batch, figs)
+
+
+def share_ylim(figures):
+    """Give every axes of ``figures`` one y-range: all their data, with matplotlib's default margin."""
+    axes = [ax for fig in figures for ax in fig.axes]
+    lo = min(ax.dataLim.y0 for ax in axes)
+    hi = max(ax.dataLim.y1 for ax in axes)
+    pad = plt.rcParams["axes.ymargin"] * (hi - lo)
+    for ax in axes:
+        ax.set_ylim(lo - pad, hi + pad)
 
 
 def _metrics_text(row):
