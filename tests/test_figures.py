@@ -1,11 +1,17 @@
 """Thesis figures from CAN logs: every figure file is produced and plots exactly the decoded log data."""
+import functools
 import os
+import re
 
 import numpy as np
 import pytest
 
+from shiftbench.dbc import FaultFlag, ShiftPhase, contract
+from shiftbench.plant.truth import TRUTH_DTYPE
 from shiftbench.tools.cli import main
-from shiftbench.tools.figures import THESIS_FIGURES, draw, make_figures, signal_figure
+from shiftbench.tools.decode import Decoded
+from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, draw_figures,
+                                      figure_spec, make_figures, run_slug, signal_figure)
 from shiftbench.tools.logs import read_log
 
 
@@ -13,6 +19,44 @@ from shiftbench.tools.logs import read_log
 def figures(tmp_path_factory):
     out = tmp_path_factory.mktemp("figures")
     return out, make_figures(out)
+
+
+@pytest.fixture(scope="module")
+def decoded_log(figures):
+    """The decoded CAN log of a run slug of the figures, read once per module."""
+    out, _ = figures
+    return functools.lru_cache(maxsize=None)(lambda slug: read_log(out / f"{slug}.blf"))
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    """Tests draw many figures: close them (matplotlib keeps every open one)."""
+    import matplotlib.pyplot as plt   # after shiftbench.tools.figures chose the Agg backend
+    yield
+    plt.close("all")
+
+
+def spec_runs(spec, decoded_log):
+    return [(label, decoded_log(run_slug(kw))) for label, kw in spec.runs]
+
+
+def legend_texts(fig):
+    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+
+
+def synthetic(t, tcu=None, messages=None, **truth):
+    """A small Decoded: truth fields (zeros unless given) on times ``t``, optional TCU status and messages."""
+    rows = np.zeros(len(t), dtype=TRUTH_DTYPE)
+    rows["t"] = t
+    for name, values in truth.items():
+        rows[name] = values
+    return Decoded(messages=messages or {}, truth=rows, tcu=tcu)
+
+
+def tcu_status(t, phases, gears, flags=None):
+    """TcuStatus columns as the decoder gives them (``t`` plus signals) for a phase sequence."""
+    return {"t": t, "_t": t, "ShiftPhase": np.asarray(phases, dtype=float), "Gear": np.asarray(gears, dtype=float),
+            "FaultFlags": np.zeros(len(t)) if flags is None else np.asarray(flags, dtype=float)}
 
 
 def expected_arrays(decoded, gid):
@@ -82,6 +126,10 @@ def test_plot_command_signals_and_figure(figures, tmp_path, capsys):
     lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}
     assert np.array_equal(lines["|TcuPressureCmd.P_d2"].get_xdata(), decoded.messages["TcuPressureCmd"]["_t"])
     assert np.array_equal(lines["|TruthSpeeds1.w_1"].get_ydata(), decoded.truth["w_1"])
+    assert legend_texts(fig) == [SIGNAL_LABELS["P_d2"], SIGNAL_LABELS["w_1"]]
+    # one signal in two messages: the legend tells them apart
+    assert sorted(legend_texts(signal_figure(decoded, ["P_d1"]))) == [f"{SIGNAL_LABELS['P_d1']}, from TCU",
+                                                                     f"{SIGNAL_LABELS['P_d1']}, truth"]
     fig_png = tmp_path / "fig.png"
     assert main(["plot", str(log), "--figure", "6.9", "--out", str(fig_png)]) == 0
     assert fig_png.stat().st_size > 10_000
@@ -152,3 +200,142 @@ def test_nn_training_figures_come_from_the_test_shift_log(figures, number, stage
     rows = np.searchsorted(decoded.truth["t"], cycles * 0.016 - 1e-9)
     for name in dict(spec.options)["torques"]:
         assert np.array_equal(lines[name].get_xydata()[:, 1], est[name] - decoded.truth[name][rows])
+
+
+def test_every_dbc_signal_has_a_legend_label():
+    """One table of labels names exactly the contract's signals, so no legend falls back to a raw name."""
+    assert set(SIGNAL_LABELS) == {s.name for m in contract().messages for s in m.message.signals}
+
+
+@pytest.mark.parametrize("number, expected", [
+    ("3.1", ["command P_d1 (off-going)", "command P_d2 (on-coming)", "trigger point #1"]),
+    ("3.2", ["quality indicator: output-shaft torque T_s", "desired output-shaft torque T_sd"]),
+    ("4.7", ["estimation error of clutch torque T_c2 (on-coming)"]),
+    ("4.9", ["ideal (true torque)"]),
+    ("5.4", ["true output acceleration A_o", "base-line estimate Ã", "Scheme A estimate Â"]),
+    ("5.5", ["Scheme B estimate Â"]),
+    ("5.17", ["Scheme A estimate Â", "output-shaft torque T_s"]),
+    ("6.5", ["over-filled: fills 0.1 s early", "under-filled: fills 0.1 s late", "no fill-time error"]),
+    ("6.9", ["command P_d1 (off-going)", "pressure P_c2 (on-coming)"])])
+def test_legends_say_what_each_line_is_not_its_signal_name(figures, decoded_log, number, expected):
+    spec = figure_spec(number)
+    texts = legend_texts(draw(spec.kind, spec_runs(spec, decoded_log), **dict(spec.options)))
+    messages = {m.name for m in contract().messages}
+    signals = {s.name for m in contract().messages for s in m.message.signals}
+    camel_case = {s for s in signals if re.fullmatch(r"[A-Z][a-z]+[A-Z]\w*", s)}   # AccelBaseline, ShiftPhase, ...
+    for text in texts:
+        words = set(re.findall(r"\w+", text))
+        assert text not in signals and not words & (messages | camel_case), text
+    for part in expected:
+        assert any(part in text for text in texts), (part, texts)
+
+
+def test_fill_case_legends_say_which_run_is_over_and_which_under_filled(figures, decoded_log):
+    """e = true - calibrated fill time: the run whose on-coming pressure P_c2 rises first is the over-filled one."""
+    spec = figure_spec("6.9")
+    runs = spec_runs(spec, decoded_log)
+    rise = {label: d.truth["t"][np.argmax(d.truth["P_c2"] > 1.0)] for label, d in runs}
+    early, nominal, late = sorted(rise, key=rise.get)
+    assert "over-filled: fills 0.1 s early" in early and "−0.1 s" in early
+    assert "under-filled: fills 0.1 s late" in late and "+0.1 s" in late
+    assert nominal == "no fill-time error"
+    assert [ax.get_title() for ax in draw(spec.kind, runs).axes] == [label for label, _ in runs]
+    index = (figures[0] / "index.md").read_text()
+    for label, kw in spec.runs:     # the index lists each log with its legend entry
+        assert f"{label}: `{run_slug(kw)}.blf`" in index
+
+
+def test_samples_at_the_dbc_range_limit_are_marked_as_clipped():
+    t = np.arange(6) * 0.016
+    lo, hi = contract().spec("TcuEstimator").ranges["AccelBaseline"]
+    baseline = np.array([0.0, hi, 12.5, lo, lo, -3.0])
+    a_v = np.array([1.0, 32.767, 1.0, 1.0, -32.768, 1.0])
+    d = synthetic(t, messages={"TcuEstimator": {"_t": t, "AccelBaseline": baseline, "AccelEstimate": np.zeros(6)},
+                               "TruthShaftTorques": {"_t": t, "_timestamp": t, "a_v": a_v}},
+                  A_o=np.ones(6), a_v=a_v,
+                  P_d1=[0.0, 0.0, 3276.75, 0.0, 0.0, 0.0], P_d2=[0.0, 0.0, 3276.75, 0.0, 0.0, 0.0])
+
+    def marks(fig):
+        return {c.get_gid(): c.get_offsets() for ax in fig.axes for c in ax.collections}
+
+    fig = draw("estimation", [("", d)])
+    assert_plots_the_log(fig, {"": d})                         # the line is still the decoded data
+    assert list(marks(fig)) == ["clipped||TcuEstimator.AccelBaseline"]
+    assert np.array_equal(marks(fig)["clipped||TcuEstimator.AccelBaseline"], np.column_stack([t, baseline])[[1, 3, 4]])
+    assert legend_texts(fig).count(CLIPPED) == 1
+    accel = marks(draw("accel", [("", d)]))
+    assert np.array_equal(accel["clipped||TruthShaftTorques.a_v"][:, 0], t[[1, 4]])
+    # pressures: the 3276.75 kPa ceiling is a clip, 0 kPa is no pressure (the floor of an unsigned signal)
+    pressures = draw("pressures", [("", d)])
+    assert {gid: m[:, 0].tolist() for gid, m in marks(pressures).items()} == {
+        "clipped||TruthCommandsModes.P_d1": [t[2]], "clipped||TruthCommandsModes.P_d2": [t[2]]}
+    assert legend_texts(pressures).count(CLIPPED) == 1            # one entry per panel, however many lines
+    assert not at_range_limit("TcuStatus", "ShiftPhase", [0.0, 5.0]).any()   # an enumeration does not clip
+    signals = signal_figure(d, ["TruthShaftTorques.a_v"])         # shiftbench plot --signals marks them too
+    assert np.array_equal(marks(signals)["clipped||TruthShaftTorques.a_v"][:, 0], t[[1, 4]])
+    assert CLIPPED in legend_texts(signals)
+
+
+def test_the_base_line_estimate_of_fig_5_5_fits_its_dbc_range(figures, decoded_log):
+    """Scheme B's base-line from pulse counts goes beyond +-327.68 rad/s^2: the DBC carries it unclipped."""
+    spec = figure_spec("5.5")
+    d = decoded_log(run_slug(spec.runs[0][1]))
+    baseline = d.messages["TcuEstimator"]["AccelBaseline"]
+    assert np.nanmax(np.abs(baseline)) > 327.68 + 1.0     # beyond the old range by more than its rounding
+    assert not at_range_limit("TcuEstimator", "AccelBaseline", baseline).any()
+    assert CLIPPED not in legend_texts(draw(spec.kind, spec_runs(spec, decoded_log)))
+
+
+def test_a_run_the_tcu_did_not_lock_says_so_on_its_curve():
+    t = np.arange(0.0, 3.2, 0.016)
+    shift, lock, abort = t >= 0.5, t >= 1.5, t >= 3.0
+    IDLE, SPEED, DONE, FAULT = (int(p) for p in (ShiftPhase.IDLE, ShiftPhase.SPEED, ShiftPhase.DONE, ShiftPhase.FAULT))
+    good = tcu_status(t, np.select([lock, shift], [DONE, SPEED], IDLE), np.where(lock, 2, 1))
+    forced = tcu_status(t, np.select([abort, shift], [FAULT, SPEED], IDLE), np.where(abort, 2, 1),
+                        np.where(abort, int(FaultFlag.ShiftTimeout), 0))
+    back = tcu_status(t, np.select([abort, shift], [FAULT, SPEED], IDLE), np.ones(len(t)),
+                      np.where(abort, int(FaultFlag.ShiftTimeout), 0))
+    unfinished = tcu_status(t, np.where(shift, SPEED, IDLE), np.ones(len(t)))
+    runs = [(label, synthetic(t, tcu=tcu, a_v=np.cos(t), T_s=np.cos(t)))
+            for label, tcu in (("good", good), ("forced", forced), ("back", back), ("unfinished", unfinished))]
+    t_abort = t[abort][0]
+    for kind in ("accel", "torque"):
+        fig = draw(kind, runs)
+        assert legend_texts(fig) == [
+            "good",
+            f"forced — no lock by the controller: shift supervisor forced it at {t_abort:.1f} s",
+            f"back — no lock by the controller: shift supervisor aborted it (back in gear 1) at {t_abort:.1f} s",
+            f"unfinished — no lock by the controller: still in the speed phase when the log ends at {t[-1]:.1f} s"]
+        notes = fig.axes[0].texts
+        assert [n.get_text().replace("\n", " ") for n in notes] == [text.split(" — ")[1]
+                                                                    for text in legend_texts(fig)[1:]]
+        assert [n.xy for n in notes] == [(t_abort, pytest.approx(np.cos(t_abort))),
+                                         (t_abort, pytest.approx(np.cos(t_abort))),
+                                         (t[-1], pytest.approx(np.cos(t[-1])))]
+
+
+def test_fig_4_9_says_whether_each_run_locked_by_itself(figures, decoded_log):
+    from shiftbench.tools.metrics import tcu_shifts
+    spec = figure_spec("4.9")
+    runs = spec_runs(spec, decoded_log)
+    for (label, d), text in zip(runs, legend_texts(draw(spec.kind, runs))):
+        locked = all(s["outcome"] == "done" and not s["fault_flags"] & FaultFlag.ShiftTimeout
+                     for s in tcu_shifts(d.tcu))
+        assert (text == label) == locked and ("no lock by the controller" in text) != locked, text
+
+
+def test_figures_of_one_family_share_one_y_range(figures, decoded_log):
+    """Figs. 6.1-6.8 (and 6.9, 6.10) side by side: one y-range over all their runs, holding all their data."""
+    families = {figure_spec(n).family for n in ("6.1", "6.9")}
+    assert {figure_spec(f"6.{k}").family for k in range(1, 9)} == {figure_spec("6.1").family}
+    assert figure_spec("6.10").family == figure_spec("6.9").family and "" not in families
+    specs = [s for s in THESIS_FIGURES if s.family]
+    drawn = list(draw_figures(specs, {run_slug(kw): decoded_log(run_slug(kw)) for s in specs for _, kw in s.runs}))
+    assert [s.number for s, _ in drawn] == [s.number for s in specs]
+    for family in families:
+        axes = [ax for spec, fig in drawn if spec.family == family for ax in fig.axes]
+        limits = {ax.get_ylim() for ax in axes}
+        assert len(limits) == 1, family
+        (lo, hi), = limits
+        assert all(lo < np.nanmin(line.get_ydata()) and np.nanmax(line.get_ydata()) < hi
+                   for ax in axes for line in ax.get_lines())

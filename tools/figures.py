@@ -8,6 +8,17 @@ caption and the simulated runs it needs; :func:`make_figures` runs them, writes
 each CAN log, each PNG next to its logs and an ``index.md``.  Figures whose
 capability is not in this tree are listed as missing with the reason, never
 drawn from something else.
+
+What a figure does not leave to guessing:
+
+* every legend says what a line is, in words and thesis symbols
+  (:data:`SIGNAL_LABELS`, the one table of labels);
+* samples at their signal's DBC range limit, saturated by the sender, are
+  marked as clipped (:func:`at_range_limit`);
+* a run whose TCU did not lock its shift by itself says so on its curve
+  (:func:`shift_outcome`);
+* the figures of one family (e.g. Figs. 6.1-6.8) share one y-range
+  (:func:`draw_figures`).
 """
 from __future__ import annotations
 
@@ -21,18 +32,124 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 
+from ..dbc import contract  # noqa: E402
+from ..dbc.enums import FaultFlag, ShiftPhase  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
-__all__ = ["KINDS", "THESIS_FIGURES", "FigureSpec", "draw", "signal_figure", "make_figures", "run_slug",
-           "figure_spec"]
+__all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "draw_figures",
+           "signal_figure", "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures",
+           "run_slug", "figure_spec"]
 
 SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
 
+#: The legend text of every signal of the contract: its meaning and thesis symbol (the one table of labels;
+#: a test checks it names every DBC signal).  "{estimator}" is the log's estimator (see :func:`signal_label`).
+SIGNAL_LABELS = {
+    # E2E header and counters
+    "CRC": "E2E CRC8", "AliveCounter": "E2E alive counter", "CycleEcho": "plant cycle k echoed by the TCU",
+    "PlantCycle": "plant cycle k", "SampleIndex": "truth sample index n",
+    "Segment": "provenance segment index", "Payload": "provenance segment bytes",
+    # TCU commands and status
+    "P_d1": "command P_d1 (off-going)", "P_d2": "command P_d2 (on-coming)",
+    "Gear": "engaged gear", "TargetGear": "target gear", "ShiftPhase": "shift phase",
+    "Trigger1": "trigger point #1", "Trigger2": "trigger point #2", "Trigger3": "trigger point #3 (slip)",
+    "FaultFlags": "TCU fault flags", "RequestEcho": "last accepted shift request",
+    "RequestCounter": "shift request counter", "AtCycle": "plant cycle of the shift request",
+    "w_2d": "desired output speed ω_2d",
+    "QualityKind": "quality indicator in use (0 acceleration, 1 torque)",
+    "QualityAccel": "quality indicator: output acceleration A_o",
+    "DesiredAccel": "desired output acceleration A_od",
+    "S_1Accel": "sliding surface S = A_o − A_od",
+    "QualityTorque": "quality indicator: output-shaft torque T_s",
+    "DesiredTorque": "desired output-shaft torque T_sd",
+    "S_1Torque": "sliding surface S_1 = T_s − T_sd",
+    "S_2": "sliding surface S_2 = ω_2 − ω_2d",
+    # estimators
+    "AccelBaseline": "base-line estimate Ã", "AccelEstimate": "{estimator} estimate Â",
+    "EstimatorControl": "Scheme A compensation u", "EstimatorError": "augmented error e",
+    "MembershipSmall": "membership of 'Small'", "MembershipMedium": "membership of 'Medium'",
+    "MembershipBig": "membership of 'Big'", "FilterBandwidth": "Scheme B filter bandwidth c",
+    "T_s_est": "NN estimate of T_s", "T_i_est": "NN estimate of T_i",
+    "T_c1_est": "NN estimate of T_c1 (off-going)", "T_c2_est": "NN estimate of T_c2 (on-coming)",
+    # plant sensors
+    "PulsesInputShaft": "pulse count, input shaft (ω_1)", "PulsesOutputShaft": "pulse count, output shaft (ω_2)",
+    "PulsesDrivenWheel": "pulse count, driven wheel (ω_wf)",
+    "TorqueSensorValid": "torque sensor valid", "OutputShaftTorque": "torque sensor T_s",
+    "EngineTorque": "reported engine torque T_e",
+    "PressureC1": "pressure sensor P_c1 (off-going)", "PressureC2": "pressure sensor P_c2 (on-coming)",
+    # truth
+    "w_e": "engine speed ω_e", "w_1": "input speed ω_1", "w_2": "output speed ω_2",
+    "w_wf": "front wheel speed ω_wf", "w_wr": "rear wheel speed ω_wr", "V": "vehicle speed V",
+    "T_i": "input-shaft torque T_i", "T_s": "output-shaft torque T_s", "a_v": "vehicle acceleration a_v",
+    "T_c1": "clutch torque T_c1 (off-going)", "T_c2": "clutch torque T_c2 (on-coming)", "T_e": "engine torque T_e",
+    "P_c1": "pressure P_c1 (off-going)", "P_c2": "pressure P_c2 (on-coming)",
+    "dP_c2": "pressure rate dP_c2/dt (on-coming)",
+    "lock_1": "C1 locked (off-going)", "lock_2": "C2 locked (on-coming)",
+    "fill_phase": "fill phase of the on-coming actuator", "mode_switches": "clutch lock/unlock events",
+    "A_o": "true output acceleration A_o",
+    "W_engine": "engine work W_engine", "E_kinetic": "kinetic energy E_kinetic",
+    "E_spring": "shaft spring energy E_spring", "E_damper": "shaft damper loss E_damper",
+    "E_clutch_1": "clutch loss E_clutch_1 (off-going)", "E_clutch_2": "clutch loss E_clutch_2 (on-coming)",
+    "E_tire": "tire slip loss E_tire", "E_aero": "road load loss E_aero",
+}
+#: The TCU's quality-indicator sources by their name in the log's provenance, as a legend says them.
+ESTIMATOR_LABELS = {"scheme-a": "Scheme A", "scheme-b": "Scheme B", "baseline-a": "base-line A",
+                    "baseline-b": "base-line B", "direct": "finite-difference"}
+CLIPPED = "at the DBC range limit (clipped)"
 
-def _line(ax, label, message, signal, t, y, **kw):
-    (line,) = ax.plot(t, y, label=kw.pop("legend", f"{label}: {signal}" if label else signal), **kw)
+
+def signal_label(signal, decoded=None):
+    """Legend text of ``signal`` (:data:`SIGNAL_LABELS`); a signal of another DBC keeps its name.
+
+    The estimator of an estimate is the one the log's TCU provenance names (a log says what produced it).
+    """
+    tcu = decoded.provenance.get("tcu") if decoded is not None else None
+    estimator = ESTIMATOR_LABELS.get(tcu[-1].get("source") if tcu else None, "TCU")
+    return SIGNAL_LABELS.get(signal, signal).format(estimator=estimator)
+
+
+def at_range_limit(message, signal, y):
+    """Mask of the samples of ``message.signal`` at a limit of its DBC range: saturated by the sender.
+
+    A limit counts where the quantity could lie beyond it: not for unitless signals (enumerations, flags,
+    memberships), wrap-around counters, or the 0 of an unsigned signal (pressures, speeds that cannot
+    go below it: there 0 is the value itself, not a clip).
+    """
+    y = np.asarray(y, dtype=float)
+    spec = contract().by_name.get(message)
+    sig = spec.message.get_signal_by_name(signal) if spec is not None and signal in spec.ranges else None
+    if sig is None or not sig.unit or signal in spec.wrap_bits:
+        return np.zeros(y.shape, dtype=bool)
+    lo, hi = spec.ranges[signal]
+    slack = sig.scale / 2   # a decoded value is the nearest raw step, not the limit's exact float
+    clipped = y >= hi - slack
+    if sig.is_signed or lo != 0:
+        clipped |= y <= lo + slack
+    return clipped
+
+
+def _line(ax, label, decoded, message, signal, t, y, legend=None, **kw):
+    """Plot ``message.signal`` as decoded (gid ``label|Message.Signal``) and mark its samples at the range limit."""
+    (line,) = ax.plot(t, y, label=legend or signal_label(signal, decoded), **kw)
     line.set_gid(f"{label}|{message}.{signal}")
+    clipped = at_range_limit(message, signal, y)
+    if clipped.any():
+        first = not any(c.get_label() == CLIPPED for c in ax.collections)
+        ax.scatter(np.asarray(t)[clipped], np.asarray(y)[clipped], marker="x", color="k", s=30, zorder=3,
+                   label=CLIPPED if first else "_" + CLIPPED, gid=f"clipped|{label}|{message}.{signal}")
     return line
+
+
+def _prefixed(label, runs, text):
+    """``text``, after the run's label when several runs share the axes."""
+    return f"{label}: {text}" if label and len(runs) > 1 else text
+
+
+def _legend(ax, entries=None, **kw):
+    """The legend of ``ax`` (or of ``entries``: handles, labels), the clipped-samples entry last (it concerns all)."""
+    handles, labels = entries or ax.get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda i: labels[i] == CLIPPED)
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], **kw)
 
 
 def _need(decoded, message, what):
@@ -50,26 +167,75 @@ def _truth(decoded, what):
 
 def _truth_line(ax, label, decoded, field, message, **kw):
     truth = _truth(decoded, field)
-    return _line(ax, label, message, field, truth["t"], truth[field], **kw)
+    return _line(ax, label, decoded, message, field, truth["t"], truth[field], **kw)
 
 
 # --- kinds: one drawing per kind of thesis figure ------------------------------------------
 
 
-def kind_accel(fig, runs):
-    """Vehicle acceleration a_v (truth) of each run (Figs. 6.1-6.8)."""
+def shift_outcome(decoded):
+    """(t, text) when the log's TCU did not lock its shift by itself, else None (also without TcuStatus).
+
+    Read from the TCU's own account (:func:`.metrics.tcu_shifts`): the shift supervisor's abort
+    (``ShiftPhase`` FAULT or ``FaultFlags`` ShiftTimeout), a shift without DONE, or no shift at all.
+    ``t`` is when it happened (s, simulated), for an annotation on the run's curve.
+    """
+    from .metrics import tcu_shifts
+    tcu = decoded.tcu
+    if tcu is None:
+        return None
+    t, phase = np.asarray(tcu["t"], dtype=float), np.asarray(tcu["ShiftPhase"])
+    shifts = tcu_shifts(tcu)
+    if not shifts:
+        return float(t[-1]), "no shift started by the TCU"
+    flags = np.asarray(tcu.get("FaultFlags", np.zeros(len(t)))).astype(np.int64)
+    gears = np.asarray(tcu["Gear"])
+    for shift in shifts:
+        start = int(np.searchsorted(t, shift["t_cmd"]))
+        aborted = start + np.flatnonzero((phase[start:] == ShiftPhase.FAULT)
+                                         | ((flags[start:] & FaultFlag.ShiftTimeout) != 0))
+        if aborted.size:
+            i = aborted[0]
+            before, gear = int(gears[max(start - 1, 0)]), int(gears[i])
+            # the supervisor forces the on-coming clutch once the speed phase began, else returns to the old gear
+            what = "forced it" if gear != before else f"aborted it (back in gear {gear})"
+            return float(t[i]), f"no lock by the controller: shift supervisor {what} at {t[i]:.1f} s"
+        if shift["t_done"] is None:
+            return float(t[-1]), (f"no lock by the controller: still in the {SHIFT_PHASES[int(phase[-1])]} phase "
+                                  f"when the log ends at {t[-1]:.1f} s")
+    return None
+
+
+def run_legend(label, outcome):
+    """A run's legend entry: its label, and what :func:`shift_outcome` found when the TCU did not lock."""
+    return f"{label} — {outcome[1]}" if outcome else label
+
+
+def _truth_runs(fig, runs, field, message, ylabel):
+    """One truth signal of every run on one axes; a run whose TCU did not lock its shift says so on its curve."""
     ax = fig.add_subplot()
     for label, d in runs:
-        _truth_line(ax, label, d, "a_v", "TruthShaftTorques", legend=label or "a_v")
-    ax.set(xlabel="time (s)", ylabel="vehicle acceleration (m/s$^2$)")
+        outcome = shift_outcome(d)
+        line = _truth_line(ax, label, d, field, message, legend=run_legend(label or signal_label(field, d), outcome))
+        if outcome:
+            x, y = line.get_xydata().T
+            ok = np.isfinite(y)
+            t_at = outcome[0]
+            ax.annotate(textwrap.fill(outcome[1], 40), (t_at, np.interp(t_at, x[ok], y[ok])), xytext=(-20, 30),
+                        textcoords="offset points", ha="right", fontsize="small", color=line.get_color(),
+                        arrowprops={"arrowstyle": "->", "color": line.get_color()})
+    ax.set(xlabel="time (s)", ylabel=ylabel)
+    _legend(ax, fontsize="small")
+
+
+def kind_accel(fig, runs):
+    """Vehicle acceleration a_v (truth) of each run (Figs. 6.1-6.8)."""
+    _truth_runs(fig, runs, "a_v", "TruthShaftTorques", "vehicle acceleration $a_v$ (m/s$^2$)")
 
 
 def kind_torque(fig, runs):
     """Transmission output torque T_s (truth) of each run (Fig. 4.9)."""
-    ax = fig.add_subplot()
-    for label, d in runs:
-        _truth_line(ax, label, d, "T_s", "TruthShaftTorques", legend=label or "T_s")
-    ax.set(xlabel="time (s)", ylabel="output shaft torque $T_s$ (N m)")
+    _truth_runs(fig, runs, "T_s", "TruthShaftTorques", "output shaft torque $T_s$ (N m)")
 
 
 def kind_pressures(fig, runs):
@@ -78,9 +244,9 @@ def kind_pressures(fig, runs):
     for ax, (label, d) in zip(axes, runs):
         for field, message, style in (("P_d1", "TruthCommandsModes", "--"), ("P_d2", "TruthCommandsModes", "--"),
                                       ("P_c1", "TruthPressures", "-"), ("P_c2", "TruthPressures", "-")):
-            _truth_line(ax, label, d, field, message, linestyle=style, legend=field)
+            _truth_line(ax, label, d, field, message, linestyle=style)
         ax.set(ylabel="pressure (kPa)", title=label or None)
-        ax.legend(loc="upper right", fontsize="small")
+        _legend(ax, loc="upper right", fontsize="small")
     axes[-1].set(xlabel="time (s)")
 
 
@@ -91,14 +257,14 @@ def kind_phases(fig, runs):
     st = _need(d, "TcuStatus", "the phase figure")
     top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": (3, 1)})
     for sig in ("P_d1", "P_d2"):
-        _line(top, label, "TcuPressureCmd", sig, cmd["_t"], cmd[sig], legend=sig)
+        _line(top, label, d, "TcuPressureCmd", sig, cmd["_t"], cmd[sig])
     for k, sig in enumerate(("Trigger1", "Trigger2", "Trigger3"), 1):
         rising = np.flatnonzero(np.diff(st[sig], prepend=0) > 0)
         for i in rising[:1]:
-            top.axvline(st["_t"][i], color=f"C{k + 1}", linestyle=":", label=f"trigger #{k}")
+            top.axvline(st["_t"][i], color=f"C{k + 1}", linestyle=":", label=signal_label(sig))
     top.set(ylabel="pressure command (kPa)", title=label or None)
-    top.legend(loc="upper right", fontsize="small")
-    _line(bottom, label, "TcuStatus", "ShiftPhase", st["_t"], st["ShiftPhase"], drawstyle="steps-post")
+    _legend(top, loc="upper right", fontsize="small")
+    _line(bottom, label, d, "TcuStatus", "ShiftPhase", st["_t"], st["ShiftPhase"], drawstyle="steps-post")
     bottom.set_yticks(range(len(SHIFT_PHASES)), SHIFT_PHASES, fontsize="small")
     bottom.set(xlabel="time (s)", ylabel="phase")
 
@@ -111,11 +277,12 @@ def kind_trajectory(fig, runs):
         torque = np.nanmax(c["QualityKind"]) == 1 if len(c["QualityKind"]) else False
         q, des, unit = (("QualityTorque", "DesiredTorque", "N m") if torque else
                         ("QualityAccel", "DesiredAccel", "rad/s$^2$"))
-        _line(ax, label, "TcuControl", q, c["_t"], c[q])
-        _line(ax, label, "TcuControl", des, c["_t"], c[des], linestyle="--")
+        _line(ax, label, d, "TcuControl", q, c["_t"], c[q], legend=_prefixed(label, runs, signal_label(q, d)))
+        _line(ax, label, d, "TcuControl", des, c["_t"], c[des], linestyle="--",
+              legend=_prefixed(label, runs, signal_label(des, d)))
         ax.set(ylabel=f"{'output torque' if torque else 'output acceleration'} ({unit})")
     ax.set(xlabel="time (s)")
-    ax.legend(fontsize="small")
+    _legend(ax, fontsize="small")
 
 
 def kind_estimation(fig, runs):
@@ -123,11 +290,13 @@ def kind_estimation(fig, runs):
     ax = fig.add_subplot()
     for label, d in runs:
         e = _need(d, "TcuEstimator", "the estimation figure")
-        _truth_line(ax, label, d, "A_o", "TruthAcceleration", color="k", linewidth=1)
-        _line(ax, label, "TcuEstimator", "AccelBaseline", e["_t"], e["AccelBaseline"], linestyle=":")
-        _line(ax, label, "TcuEstimator", "AccelEstimate", e["_t"], e["AccelEstimate"])
+        _truth_line(ax, label, d, "A_o", "TruthAcceleration", color="k", linewidth=1,
+                    legend=_prefixed(label, runs, signal_label("A_o", d)))
+        for signal, style in (("AccelBaseline", ":"), ("AccelEstimate", "-")):
+            _line(ax, label, d, "TcuEstimator", signal, e["_t"], e[signal], linestyle=style,
+                  legend=_prefixed(label, runs, signal_label(signal, d)))
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)")
-    ax.legend(fontsize="small")
+    _legend(ax, fontsize="small")
 
 
 def example_estimates(decoded, example, scheme):
@@ -154,15 +323,22 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
     data, est = example_estimates(d, example, scheme)
     k = data.scored   # after the estimators' start-up transient, as the errors are scored
     ax = fig.add_subplot()
-    ax.plot(data.t[k], data.A_true[k], color="k", linewidth=1, label="true (cycle mean)", gid=f"{label}|true")
-    ax.plot(data.t[k], est[versus][k], linestyle=":", label=f"{versus} estimate", gid=f"{label}|{versus}")
-    ax.plot(data.t[k], est["scheme"][k], label=f"Scheme {scheme}", gid=f"{label}|scheme")
+    # the reruns are not DBC signals: their legends say which estimate of the table each one is
+    versus_label = (SIGNAL_LABELS["AccelBaseline"] if versus == "baseline" else
+                    SIGNAL_LABELS["AccelEstimate"].format(estimator=ESTIMATOR_LABELS[versus]))
+    ax.plot(data.t[k], data.A_true[k], color="k", linewidth=1, label=f"{signal_label('A_o')} (cycle mean)",
+            gid=f"{label}|true")
+    ax.plot(data.t[k], est[versus][k], linestyle=":", label=versus_label, gid=f"{label}|{versus}")
+    ax.plot(data.t[k], est["scheme"][k], label=SIGNAL_LABELS["AccelEstimate"].format(estimator=f"Scheme {scheme}"),
+            gid=f"{label}|scheme")
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)", title=label or None)
-    ax.legend(loc="upper left", fontsize="small")
+    entries = ax.get_legend_handles_labels()
     if torque:
         twin = ax.twinx()
-        _truth_line(twin, label, d, "T_s", "TruthShaftTorques", color="C3", linewidth=0.8, legend="T_s")
+        _truth_line(twin, label, d, "T_s", "TruthShaftTorques", color="C3", linewidth=0.8)
         twin.set(ylabel="output shaft torque (N m)")
+        entries = [a + b for a, b in zip(entries, twin.get_legend_handles_labels())]   # one legend for both axes
+    _legend(ax, entries, loc="upper left", fontsize="small")
 
 
 def nn_training(decoded, seed=0):
@@ -192,11 +368,13 @@ def kind_nn_training(fig, runs, stage=1, torques=("T_s", "T_i")):
     top.plot(np.arange(len(history)), history, marker=".", gid=f"{label}|E{stage}")
     top.set(xlabel="training cycle", ylabel=f"stage {stage} training error E", yscale="log", title=label or None)
     for name in torques:
-        bottom.plot(t, est[name] - truth[name][rows], label=f"{name} estimation error", gid=f"{label}|{name}")
+        bottom.plot(t, est[name] - truth[name][rows], label=f"estimation error of {signal_label(name)}",
+                    gid=f"{label}|{name}")
     a, b = result.windows[stage]
-    bottom.axvspan(t[min(a, len(t) - 1)], t[min(max(b - 1, 0), len(t) - 1)], alpha=0.1, label=f"stage {stage} window")
+    bottom.axvspan(t[min(a, len(t) - 1)], t[min(max(b - 1, 0), len(t) - 1)], alpha=0.1,
+                   label=f"stage {stage} training window")
     bottom.set(xlabel="time (s)", ylabel="estimation error (N m)")
-    bottom.legend(fontsize="small")
+    _legend(bottom, fontsize="small")
 
 
 KINDS = {"accel": kind_accel, "torque": kind_torque, "pressures": kind_pressures, "phases": kind_phases,
@@ -208,8 +386,6 @@ def draw(kind, runs, title=None, **options):
     """A new Figure of ``kind`` for ``runs`` = [(label, Decoded), ...]; ``options`` go to the kind."""
     fig = plt.figure(figsize=(8, 5 if kind != "pressures" else 2.6 * len(runs) + 1), layout="constrained")
     KINDS[kind](fig, runs, **options)
-    if kind in ("accel", "torque") and len(runs) > 1:
-        fig.axes[0].legend(fontsize="small")
     if title:
         fig.suptitle(textwrap.fill(title, 100), fontsize="medium")
     return fig
@@ -225,19 +401,24 @@ def signal_figure(decoded, signals, title=None):
         if not found:
             raise UsageError(f"signal {name!r} is not in the log")
         chosen.extend(found)
-    from ..dbc import contract
-    units = {(m.name, s.name): s.unit or "" for m in contract().db.messages for s in m.signals}
+    c = contract()
+    units = {(m.name, s.name): s.unit or "" for m in c.db.messages for s in m.signals}
     panels = sorted({units.get(k, "") for k in chosen})
+    labels = [signal_label(signal, decoded) for _, signal in chosen]
     fig = plt.figure(figsize=(8, 2.4 * len(panels) + 1), layout="constrained")
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
-    for message, signal in chosen:
+    for (message, signal), legend in zip(chosen, labels):
+        if labels.count(legend) > 1:   # one signal in several messages (P_d1 sent by the TCU and applied in truth)
+            spec = c.by_name.get(message)   # None for a message of another DBC (plot --dbc)
+            where = message if spec is None else "truth" if spec.group == "Truth" else f"from {spec.sender}"
+            legend += f", {where}"
         cols = decoded.messages[message]
         t = cols.get("_t", cols["_timestamp"])
         ax = axes[panels.index(units.get((message, signal), ""))]
-        _line(ax, "", message, signal, t, cols[signal], legend=f"{message}.{signal}")
+        _line(ax, "", decoded, message, signal, t, cols[signal], legend=legend)
     for ax, unit in zip(axes, panels):
         ax.set(ylabel=unit or "-")
-        ax.legend(fontsize="small")
+        _legend(ax, fontsize="small")
     axes[-1].set(xlabel="time (s)" if all("_t" in decoded.messages[m] for m, _ in chosen) else "log time (s)")
     if title:
         fig.suptitle(title, fontsize="medium")
@@ -246,7 +427,19 @@ def signal_figure(decoded, signals, title=None):
 
 # --- the thesis's figures ----------------------------------------------------------------------
 
-FILL_CASES = ((-0.1, "fill-time error -0.1 s"), (0.0, "no fill-time error"), (0.1, "fill-time error +0.1 s"))
+def fill_case_label(e):
+    """Legend text of a fill-time error ``e`` (s): the plant's true fill time minus the TCU's calibrated one.
+
+    e < 0: the clutch is full before the TCU expects it, which keeps fill pressure on a full clutch
+    (over-filled: tie-up); e > 0: it is still filling when the TCU ramps it (under-filled: flare).
+    """
+    if e == 0:
+        return "no fill-time error"
+    state = f"over-filled: fills {-e:g} s early" if e < 0 else f"under-filled: fills {e:g} s late"
+    return f"fill-time error {'−' if e < 0 else '+'}{abs(e):g} s ({state})"
+
+
+FILL_CASES = tuple((e, fill_case_label(e)) for e in (-0.1, 0.0, 0.1))
 
 
 def _fills(**kw):
@@ -262,6 +455,7 @@ class FigureSpec:
     note: str = ""               # how this figure differs from the thesis's
     missing: str = ""            # why it cannot be produced (empty: produced)
     options: tuple = ()          # ((name, value), ...) passed to the kind
+    family: str = ""             # figures compared side by side: drawn with one shared y-range
 
 
 _NN_TRAINING = ("networks trained as shiftbench nn-train does, on the TCU-side signals of the logged test shift "
@@ -314,7 +508,7 @@ _CLOSED_LOOP_NOTE = ("estimates from the TCU's pulse-count speeds in a closed-lo
 
 
 def _thesis_figures():
-    hybrid_true = ("true acceleration", {})
+    hybrid_true = ("true acceleration A_o (ideal case)", {})
     figs = [
         FigureSpec("3.1", "Rule-Based control of 1-2 upshift", "phases", (("hybrid, true acceleration", {}),),
                    note="phases, pressure commands and trigger instants of a real run"),
@@ -340,34 +534,37 @@ def _thesis_figures():
                    (("scheme B", {"estimator": "scheme-b"}),), note=_CLOSED_LOOP_NOTE),
     ]
     figs += list(_testcell_specs())
+    # one family is compared side by side: one y-range, so that a taller axis cannot pass for a smaller dip
+    accel, pressures = "vehicle acceleration (Figs. 6.1-6.8)", "clutch pressures (Figs. 6.9, 6.10)"
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
-                   (hybrid_true, ("scheme A", {"estimator": "scheme-a"}), ("scheme B", {"estimator": "scheme-b"}))),
+                   (hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
+                    ("Estimation Scheme B", {"estimator": "scheme-b"})), family=accel),
         FigureSpec("6.2", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme A in Example 5.1", "accel",
-                   (hybrid_true, ("base-line A", {"estimator": "baseline-a"}))),
+                   (hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"})), family=accel),
         FigureSpec("6.3", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme B in Example 5.1", "accel",
-                   (hybrid_true, ("base-line B", {"estimator": "baseline-b"}))),
+                   (hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"})), family=accel),
         FigureSpec("6.4", "Vehicle acceleration during a 1-2 upshift using Control Scheme I, Control Scheme II, "
                    "and Hybrid approach with true acceleration (No fill-time uncertainty)", "accel",
                    (("Control Scheme I", {"strategy": "scheme1"}), ("Control Scheme II", {"strategy": "scheme2"}),
-                    ("Hybrid", {}))),
+                    ("Hybrid approach", {})), family=accel),
         FigureSpec("6.5", "Vehicle acceleration during a 1-2 upshift using Control Scheme I", "accel",
-                   _fills(strategy="scheme1")),
+                   _fills(strategy="scheme1"), family=accel),
         FigureSpec("6.6", "Vehicle acceleration during a 1-2 upshift using Control Scheme II", "accel",
-                   _fills(strategy="scheme2")),
+                   _fills(strategy="scheme2"), family=accel),
         FigureSpec("6.7", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with acceleration "
-                   "estimated using Estimation Scheme A", "accel", _fills(estimator="scheme-a")),
+                   "estimated using Estimation Scheme A", "accel", _fills(estimator="scheme-a"), family=accel),
         FigureSpec("6.8", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with acceleration "
-                   "estimated using Estimation Scheme B", "accel", _fills(estimator="scheme-b")),
+                   "estimated using Estimation Scheme B", "accel", _fills(estimator="scheme-b"), family=accel),
         FigureSpec("6.9", "Clutch pressure commands (P_d1, P_d2) and actual pressures (P_c1, P_c2) during a 1-2 "
                    "upshift using the Hybrid approach with acceleration estimated using Estimation Scheme A",
-                   "pressures", _fills(estimator="scheme-a")),
+                   "pressures", _fills(estimator="scheme-a"), family=pressures),
         FigureSpec("6.10", "Clutch pressure commands (P_d1, P_d2) and actual pressures (P_c1, P_c2) during a 1-2 "
                    "upshift using the Hybrid approach with acceleration estimated using Estimation Scheme B",
-                   "pressures", _fills(estimator="scheme-b")),
+                   "pressures", _fills(estimator="scheme-b"), family=pressures),
     ]
     return tuple(figs)
 
@@ -410,7 +607,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
 
     Every figure is drawn from the logs read back (never from the in-process
     results).  Returns a list of dicts: number, caption, png (or None), logs,
-    rows (the shift metrics of each log), note, missing.
+    legends (each log's run label, with the TCU's failure to lock if so), rows (the shift metrics of each log), note, missing.
     """
     from .analysis import shift_rows
     from .logs import read_log
@@ -437,22 +634,54 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
         rows[slug] = shift_rows(decoded[slug], os.path.basename(log))
         if progress is not None:
             progress(1)
+    pngs = {}
+    for spec, fig in draw_figures(specs, decoded):
+        png = os.path.join(out_dir, f"fig-{spec.number.replace('.', '_')}.png")
+        fig.savefig(png, dpi=100)
+        plt.close(fig)
+        pngs[spec.number] = os.path.basename(png)
     entries = []
     for spec in specs:
-        entry = {"number": spec.number, "caption": spec.caption, "png": None, "logs": [], "rows": [],
-                 "note": spec.note, "missing": spec.missing}
-        if spec.kind is not None:
+        entry = {"number": spec.number, "caption": spec.caption, "png": pngs.get(spec.number), "logs": [],
+                 "legends": [], "rows": [], "note": spec.note, "missing": spec.missing}
+        if entry["png"]:
             slugs = [run_slug(kw) for _, kw in spec.runs]
-            fig = draw(spec.kind, [(label, decoded[s]) for (label, _), s in zip(spec.runs, slugs)],
-                       title=f"Figure {spec.number} (from CAN logs): {spec.caption}", **dict(spec.options))
-            png = os.path.join(out_dir, f"fig-{spec.number.replace('.', '_')}.png")
-            fig.savefig(png, dpi=100)
-            plt.close(fig)
-            entry.update(png=os.path.basename(png), logs=[s + log_suffix for s in slugs],
+            entry.update(logs=[s + log_suffix for s in slugs],
+                         legends=[run_legend(label, shift_outcome(decoded[s]))
+                                  for (label, _), s in zip(spec.runs, slugs)],
                          rows=[rows[s][0] for s in slugs])
         entries.append(entry)
     write_index(os.path.join(out_dir, "index.md"), entries)
     return entries
+
+
+def draw_figures(specs, decoded):
+    """(spec, Figure) of every drawable spec, from ``decoded`` (run slug -> Decoded); the caller closes them.
+
+    The figures of one family are drawn together (where its first member comes) and get one
+    y-range over all their runs.
+    """
+    batches = {}
+    for spec in specs:
+        if spec.kind is not None:
+            batches.setdefault(spec.family or spec.number, []).append(spec)
+    for batch in batches.values():
+        figs = [draw(spec.kind, [(label, decoded[run_slug(kw)]) for label, kw in spec.runs],
+                     title=f"Figure {spec.number} (from CAN logs): {spec.caption}", **dict(spec.options))
+                for spec in batch]
+        if batch[0].family:
+            share_ylim(figs)
+        yield from zip(batch, figs)
+
+
+def share_ylim(figures):
+    """Give every axes of ``figures`` one y-range: all their data, with matplotlib's default margin."""
+    axes = [ax for fig in figures for ax in fig.axes]
+    lo = min(ax.dataLim.y0 for ax in axes)
+    hi = max(ax.dataLim.y1 for ax in axes)
+    pad = plt.rcParams["axes.ymargin"] * (hi - lo)
+    for ax in axes:
+        ax.set_ylim(lo - pad, hi + pad)
 
 
 def _metrics_text(row):
@@ -467,10 +696,11 @@ def write_index(path, entries):
     """``index.md``: figure -> PNG -> logs -> thesis caption -> metric values; missing figures with the reason."""
     lines = ["# Thesis figures drawn from CAN logs", "",
              "Each PNG is drawn from the decoded CAN logs next to it (`shiftbench analyze LOG` gives the metrics).", "",
-             "| figure | PNG | CAN logs | thesis caption | metrics per log |", "|---|---|---|---|---|"]
+             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log |", "|---|---|---|---|---|"]
     for e in entries:
         if e["png"]:
-            logs = "<br>".join(f"`{log}`" for log in e["logs"])
+            logs = "<br>".join(f"{legend}: `{log}`" if legend else f"`{log}`"
+                               for legend, log in zip(e["legends"], e["logs"]))
             metrics = "<br>".join(_metrics_text(r) for r in e["rows"])
             caption = e["caption"] + (f" *(analogue: {e['note']})*" if e["note"] else "")
             lines.append(f"| {e['number']} | [{e['png']}]({e['png']}) | {logs} | {caption} | {metrics} |")
