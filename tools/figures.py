@@ -36,7 +36,7 @@ from ..dbc import contract  # noqa: E402
 from ..dbc.enums import FaultFlag, ShiftPhase  # noqa: E402
 from ..errors import LogError, UsageError  # noqa: E402
 
-__all__ = ["KINDS", "THESIS_FIGURES", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "draw_figures",
+__all__ = ["KINDS", "THESIS_FIGURES", "demo_figures", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "draw_figures",
            "signal_figure", "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures",
            "run_slug", "figure_spec"]
 
@@ -442,6 +442,9 @@ def fill_case_label(e):
 FILL_CASES = tuple((e, fill_case_label(e)) for e in (-0.1, 0.0, 0.1))
 
 
+ACCEL_FAMILY, PRESSURE_FAMILY = "vehicle acceleration (Figs. 6.1-6.8)", "clutch pressures (Figs. 6.9, 6.10)"
+
+
 def _fills(**kw):
     return tuple((label, dict(kw, fill_time_error=e)) for e, label in FILL_CASES)
 
@@ -535,7 +538,7 @@ def _thesis_figures():
     ]
     figs += list(_testcell_specs())
     # one family is compared side by side: one y-range, so that a taller axis cannot pass for a smaller dip
-    accel, pressures = "vehicle acceleration (Figs. 6.1-6.8)", "clutch pressures (Figs. 6.9, 6.10)"
+    accel, pressures = ACCEL_FAMILY, PRESSURE_FAMILY
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
@@ -570,6 +573,19 @@ def _thesis_figures():
 
 
 THESIS_FIGURES = _thesis_figures()
+
+
+def demo_figures():
+    """The demo's figures of the 3 strategies x 3 fill cases: 3.1, 6.4-6.6 and the hybrid's accelerations
+    and pressures with the true acceleration (Figs. 6.7, 6.9 with the ideal indicator)."""
+    return [figure_spec("3.1"), figure_spec("6.4"), figure_spec("6.5"), figure_spec("6.6"),
+            FigureSpec("6.7-true", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true "
+                       "acceleration under fill-time errors", "accel", _fills(),
+                       note="Fig. 6.7 with the true acceleration instead of Estimation Scheme A", family=ACCEL_FAMILY),
+            FigureSpec("6.9-true", "Clutch pressure commands and actual pressures, Hybrid approach with true "
+                       "acceleration", "pressures", _fills(),
+                       note="Fig. 6.9 with the true acceleration instead of Estimation Scheme A",
+                       family=PRESSURE_FAMILY)]
 
 
 def figure_spec(number):

@@ -14,27 +14,10 @@ import sys
 from tqdm import tqdm
 
 from ..analysis import ROW_KEYS, shift_rows
-from ..figures import FILL_CASES, FigureSpec, figure_spec, make_figures, run_slug
+from ..figures import FILL_CASES, demo_figures, make_figures, run_slug
 from ..logs import read_log
+from ...tcu.strategies import STRATEGIES
 from ..report import print_table
-
-STRATEGY_LABELS = (("hybrid", "Hybrid"), ("scheme1", "Control Scheme I"), ("scheme2", "Control Scheme II"))
-
-
-def demo_specs():
-    """The key figures of the 3 x 3 matrix: 3.1, 6.4-6.6 and the hybrid's accelerations and pressures."""
-    fills = tuple((label, {"fill_time_error": e}) for e, label in FILL_CASES)
-    return [figure_spec("3.1"), figure_spec("6.4"), figure_spec("6.5"), figure_spec("6.6"),
-            FigureSpec("6.7-true", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true "
-                       "acceleration under fill-time errors", "accel", fills,
-                       note="Fig. 6.7 with the true acceleration instead of Estimation Scheme A"),
-            FigureSpec("6.9-true", "Clutch pressure commands and actual pressures, Hybrid approach with true "
-                       "acceleration", "pressures", fills,
-                       note="Fig. 6.9 with the true acceleration instead of Estimation Scheme A")]
-
-
-def matrix():
-    return [{"strategy": s, "fill_time_error": e} for s, _ in STRATEGY_LABELS for e, _ in FILL_CASES]
 
 
 def add_arguments(p):
@@ -42,8 +25,8 @@ def add_arguments(p):
 
 
 def run(args):
-    specs = demo_specs()
-    runs = matrix()
+    specs = demo_figures()
+    runs = [{"strategy": s, "fill_time_error": e} for s in STRATEGIES for e, _ in FILL_CASES]
     with tqdm(total=len(runs), unit="run", disable=None, leave=False, file=sys.stderr) as bar:
         entries = make_figures(args.out, specs, ".blf", progress=bar.update)
     rows, health = [], {}
