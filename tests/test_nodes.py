@@ -10,13 +10,16 @@ import can
 import numpy as np
 import pytest
 
+from shiftbench.dbc import contract
 from shiftbench.port import Port
 from shiftbench.errors import PeerLost
 from shiftbench.plant.node import CONSUMES, PlantNode
 from shiftbench.tcu.node import TRUTH_FRAMES, TcuNode, consumed_frames
 from shiftbench.tools.children import Child
 from shiftbench.tools.decode import FrameTable, decode_frames
+from shiftbench.tools.analysis import shift_rows
 from shiftbench.tools.logs import read_log
+from shiftbench.tools.metrics import METRIC_NAMES
 from shiftbench.tools.scenario import Scenario
 from shiftbench.tools.simulation import simulate
 
@@ -90,17 +93,40 @@ def test_cross_process_lockstep_on_vcan_equals_simulate(tmp_path, simulated):
     assert_same_truth(read_log(log).truth, simulated[1].truth)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "measured on this 2-core VM over the python-can-remote hub: 0-51 missed cycles of 212 (median about 5), "
-    "after TCP_NODELAY, gc.freeze, SCHED_FIFO and a 0.5 ms GIL switch interval; the misses come from "
-    "10-20 ms stalls in the plant's publishing and the hub's forwarding, see the issue 4 closing note"))
-def test_realtime_over_the_hub_has_no_missed_deadlines(hub, tmp_path):
-    proc, _ = run_bench(tmp_path, "--interface", "remote", "--channel", hub, "--mode", "realtime",
-                        "--duration", "3.4")
-    line = re.search(r"^plant: \d+ cycles.*$", proc.stdout, re.M).group(0)
-    cycles = int(re.search(r"plant: (\d+) cycles", line).group(1))
-    assert cycles >= 200
-    assert " 0 deadline misses" in line and "late" not in line and "LOST" not in line, line
+# The plant's summary line: counts, the first missed cycles, late commands, cycle jitter, TCU lost.
+PLANT_LINE = re.compile(r"^plant: (?P<cycles>\d+) cycles, \d+ frames sent, \d+ received, (?P<rejected>\d+) rejected, "
+                        r"(?P<misses>\d+) deadline misses(?: \(cycles [\d, .]+\))?(?:, (?P<late>\d+) late commands)?"
+                        r", cycle jitter p50/p99/max (?P<p50>[\d.]+)/(?P<p99>[\d.]+)/(?P<max>[\d.]+) ms"
+                        r"(?P<lost>, TCU LOST)?$", re.M)
+
+
+def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_path):
+    """What holds at any machine load; how many deadlines are missed is a benchmark's number, not a test's.
+
+    3.4 s, not the scenario's 2.6 s: the lockstep shift locks at 1.70 s and a_post needs 0.4 s after
+    that; the margin is for late commands (the plant then applies the previous one) delaying the lock.
+    """
+    duration = 3.4
+    proc, log = run_bench(tmp_path, "--interface", "remote", "--channel", hub, "--mode", "realtime",
+                          "--duration", str(duration))
+    out = proc.stdout + proc.stderr
+    line = PLANT_LINE.search(proc.stdout)
+    assert line, out
+    _, _, cycles, _ = Scenario(duration=duration).timing(contract())
+    assert int(line["cycles"]) == cycles, out          # ran to the end on the clock, misses or not
+    assert int(line["rejected"]) == 0, out              # the hub is TCP: nothing arrives damaged
+    assert int(line["misses"]) <= cycles and int(line["late"] or 0) <= cycles, out
+    p50, p99, worst = float(line["p50"]), float(line["p99"]), float(line["max"])
+    assert 0.0 <= p50 <= p99 <= worst, out
+    # exit code 3 exactly when the plant lost the TCU (3 cycles in a row without a command)
+    assert proc.returncode == (3 if line["lost"] else 0), out
+    # the shift completed, and the bench's report is the shift of the log it wrote
+    row = shift_rows(read_log(log), str(log))[0]
+    assert row["complete"], (row, out)
+    assert "no complete shift" not in proc.stdout, out
+    for name in METRIC_NAMES:
+        printed = re.search(rf"^  {name} +(\S+)$", proc.stdout, re.M)
+        assert printed and float(printed.group(1)) == pytest.approx(row[name], abs=5e-5), (name, out)
 
 
 def _wait_cycles(bus, listeners, cycle, timeout=30):
