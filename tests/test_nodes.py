@@ -14,6 +14,7 @@ from shiftbench.dbc import contract
 from shiftbench.port import Port
 from shiftbench.errors import PeerLost
 from shiftbench.plant.node import CONSUMES, PlantNode
+from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.node import TRUTH_FRAMES, TcuNode, consumed_frames
 from shiftbench.tools.children import Child
 from shiftbench.tools.decode import FrameTable, decode_frames
@@ -25,6 +26,14 @@ from shiftbench.tools.simulation import simulate
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 HAS_VCAN = os.path.exists("/sys/class/net/vcan0")
+C = contract()
+# loop time, truth samples per cycle, cycles and the shift request's cycle of the default scenario
+DT, PER_CYCLE, CYCLES, K_SHIFT = Scenario().timing(C)
+
+
+def resolution(message, signal):
+    """The DBC scale of one signal (a physical value survives the log to half of it)."""
+    return C.spec(message).message.get_signal_by_name(signal).scale
 
 
 @pytest.fixture
@@ -50,7 +59,7 @@ def run_bench(tmp_path, *args, timeout=180):
 
 def assert_same_truth(a, b):
     assert a.dtype.names == b.dtype.names
-    assert len(a) == len(b) > 600
+    assert len(a) == len(b) == CYCLES * PER_CYCLE + 1   # the initial sample, then each cycle's
     for name in a.dtype.names:
         assert np.array_equal(a[name], b[name], equal_nan=True), name
 
@@ -58,38 +67,42 @@ def assert_same_truth(a, b):
 def test_simulate_runs_the_nodes_in_lockstep_and_logs_every_frame(simulated):
     result, decoded = simulated
     assert result.plant_summary.rejected == 0 and result.tcu_summary.rejected == 0
-    assert result.plant_summary.cycles == round(Scenario().duration / 0.016)
+    assert result.plant_summary.cycles == CYCLES
     assert decoded.health()["unknown_ids"] == {} and decoded.health()["rejected"] == {}
     assert decoded.missed_cycles == 0
     # the log holds what the plant computed, to the DBC resolution of each signal
-    assert np.max(np.abs(decoded.truth["w_1"] - result.truth["w_1"])) <= 0.01 + 1e-9
-    assert np.max(np.abs(decoded.truth["a_v"] - result.truth["a_v"])) <= 0.0005 + 1e-9
-    # every command the plant applied is the one the TCU sent for that cycle
+    # (measured 0.00999 and 0.000499: the rounding uses the whole half step)
+    assert np.max(np.abs(decoded.truth["w_1"] - result.truth["w_1"])) <= resolution("TruthSpeeds1", "w_1") / 2 + 1e-9
+    assert np.max(np.abs(decoded.truth["a_v"] - result.truth["a_v"])) <= resolution("TruthShaftTorques", "a_v") / 2 + 1e-9
+    # every command the plant applied is the one the TCU sent for that cycle: the plant applies the
+    # decoded command, and truth logs it at the same 0.05 kPa scale, so the two are equal (measured: 0 apart)
     cmds = decoded.messages["TcuPressureCmd"]
     applied = decoded.messages["TruthCommandsModes"]
-    per_cycle = applied["P_d1"][4::4]   # the last truth sample of each cycle
-    assert np.allclose(per_cycle, cmds["P_d1"][: len(per_cycle)], atol=0.05)
+    per_cycle = applied["P_d1"][PER_CYCLE::PER_CYCLE]   # the last truth sample of each cycle
+    assert len(per_cycle) == CYCLES and len(cmds["P_d1"]) >= CYCLES
+    assert np.array_equal(per_cycle, cmds["P_d1"][:CYCLES])
 
 
 def test_cross_process_lockstep_over_the_hub_equals_simulate_bit_for_bit(hub, tmp_path, simulated):
     proc, log = run_bench(tmp_path, "--interface", "remote", "--channel", hub)
-    assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
-    # the TCU was stopped with SIGTERM by the bench and still reported its summary
-    assert re.search(r"^tcu: 163 cycles, \d+ frames sent, \d+ received, 0 rejected, 0 deadline misses, compute",
-                     proc.stdout, re.M), proc.stdout
+    assert f"plant: {CYCLES} cycles," in proc.stdout, proc.stdout + proc.stderr
+    # the TCU was stopped with SIGTERM by the bench and still reported its summary; it answered the
+    # sensor frames of the plant's final state too (cycle CYCLES), which the plant never integrates
+    assert re.search(rf"^tcu: {CYCLES + 1} cycles, \d+ frames sent, \d+ received, 0 rejected, 0 deadline misses, "
+                     r"compute", proc.stdout, re.M), proc.stdout
     assert_same_truth(read_log(log).truth, simulated[1].truth)
 
 
 def test_bench_starts_its_own_hub(tmp_path, simulated):
     proc, log = run_bench(tmp_path)
-    assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
+    assert f"plant: {CYCLES} cycles," in proc.stdout, proc.stdout + proc.stderr
     assert_same_truth(read_log(log).truth, simulated[1].truth)
 
 
 @pytest.mark.skipif(not HAS_VCAN, reason="no SocketCAN vcan0 on this kernel (ip link add dev vcan0 type vcan)")
 def test_cross_process_lockstep_on_vcan_equals_simulate(tmp_path, simulated):
     proc, log = run_bench(tmp_path, "--interface", "socketcan", "--channel", "vcan0")
-    assert "plant: 162 cycles" in proc.stdout, proc.stdout + proc.stderr
+    assert f"plant: {CYCLES} cycles," in proc.stdout, proc.stdout + proc.stderr
     assert_same_truth(read_log(log).truth, simulated[1].truth)
 
 
@@ -131,6 +144,7 @@ def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_p
 
 def _wait_cycles(bus, listeners, cycle, timeout=30):
     """Record frames until a plant frame of ``cycle`` or later passed."""
+    pulses = C.spec("PlantPulses")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         msg = bus.recv(0.5)
@@ -138,7 +152,7 @@ def _wait_cycles(bus, listeners, cycle, timeout=30):
             continue
         for listener in listeners:
             listener.on_message_received(msg)
-        if msg.arbitration_id == 0x110 and int.from_bytes(msg.data[6:8], "little") >= cycle:
+        if msg.arbitration_id == pulses.frame_id and pulses.message.decode(msg.data)["PlantCycle"] >= cycle:
             return
     raise AssertionError(f"the bench never reached cycle {cycle}")
 
@@ -153,10 +167,13 @@ def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
     tcu = Child("tcu", ["tcu", *node])
     tcu.wait_for("^tcu: ready", 30)
     sender = Port(bus, ())
-    sender.send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1, "AtCycle": 31})
-    plant = Child("plant", ["plant", *node, "--duration", "2.0", "--timeout", "1.0"])
+    sender.send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1, "AtCycle": K_SHIFT})
+    duration = 2.0
+    plant = Child("plant", ["plant", *node, "--duration", str(duration), "--timeout", "1.0"])
+    # mid-shift: halfway through the on-coming clutch's fill
+    k_kill = K_SHIFT + round(Calibration().fill_time / 2 / DT)
     try:
-        _wait_cycles(bus, (table, logger), 45)   # the shift started at cycle 31: mid-shift now
+        _wait_cycles(bus, (table, logger), k_kill)
         tcu.proc.send_signal(signal.SIGKILL)
         tcu.proc.wait(10)
         t_kill = time.monotonic()
@@ -177,14 +194,17 @@ def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
     assert code == 3, output
     if mode == "lockstep":
         # the plant cannot advance without commands: it stops at the first unanswered cycle
+        # (the one after the last command the TCU sent: every frame sent before the kill arrives over TCP)
         stuck = int(re.search(r"echoing cycle (\d+)", output).group(1))
-        assert stuck - last_echo <= 3, output
+        assert stuck == last_echo + 1, output
     else:
+        # three cycles without a command flag the TCU lost (earlier, if a loaded machine delayed commands)
         lost = int(re.search(r"TCU lost at cycle (\d+)", output).group(1))
         assert lost - last_echo <= 3, output
-        assert "plant: 125 cycles" in output   # kept running on the last command to the end
+        cycles = Scenario(duration=duration).timing(C)[2]
+        assert f"plant: {cycles} cycles," in output   # kept running on the last command to the end
     # the log written so far is readable and decodes up to the kill
-    assert read_log(log).truth["t"].max() >= 45 * 0.016
+    assert read_log(log).truth["t"].max() >= k_kill * DT - 1e-9
 
 
 @pytest.mark.parametrize("bus, says", [(["--interface", "socketcan", "--channel", "nosuch0"], "cannot open"),
@@ -214,22 +234,35 @@ def test_the_tcu_reads_truth_only_in_the_ideal_mode():
     assert not set(TRUTH_FRAMES) & set(consumed_frames("sensor"))
     assert set(TRUTH_FRAMES) <= set(consumed_frames("true"))
     # truth and control frames on one bus: a non-ideal TCU lets every truth frame pass unread
-    plant_bus, tcu_bus = (can.Bus(interface="virtual", channel="one-bus", receive_own_messages=False)
-                          for _ in range(2))
+    plant_bus, tcu_bus, tap = (can.Bus(interface="virtual", channel="one-bus", receive_own_messages=False)
+                               for _ in range(3))
     try:
         plant = PlantNode(Port(plant_bus, CONSUMES))
         tcu = TcuNode(Port(tcu_bus, consumed_frames("baseline-a")), estimator="baseline-a")
         plant.start()
-        for _ in range(20):
+        cycles = 20
+        for _ in range(cycles):
             assert tcu.service(0.0) == 1
             assert plant.poll(0.0)
             plant.integrate(*plant.command)
+        assert tcu.service(0.0) == 1          # the sensor frames of the final state
+        heard = []
+        while (msg := tap.recv(0.0)) is not None:
+            heard.append(C.by_id[msg.arbitration_id])
         accepted = set(tcu.port.receiver.accepted)
         assert accepted == {"PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics"}
-        assert tcu.port.receiver.ignored >= 20 * 4 * 7     # the truth frames it heard
+        # the truth on the bus, from the contract: each truth message once per its cycle time, for the
+        # initial sample and every cycle (7 x 4 + 8 x 1 frames a cycle); all of it ignored, none rejected
+        truth = [spec for spec in C.messages if spec.group == "Truth"]
+        expected = sum(1 + cycles * round(C.loop_time / spec.cycle_time) for spec in truth)
+        from_plant = [spec for spec in heard if spec.sender == "PLANT"]
+        assert sum(spec.group == "Truth" for spec in from_plant) == expected
+        unread = [spec for spec in from_plant if spec.name not in accepted]
+        assert tcu.port.receiver.ignored == len(unread) and tcu.port.rejected() == 0
+        assert {spec.name for spec in unread} == {spec.name for spec in truth} | {"PlantProvenance"}
     finally:
-        plant_bus.shutdown()
-        tcu_bus.shutdown()
+        for bus in (plant_bus, tcu_bus, tap):
+            bus.shutdown()
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc", ".csv"])
