@@ -47,12 +47,50 @@ def test_initial_torques_match_the_quasi_steady_plant(shift):
     assert T_s0 == pytest.approx(rows["T_s"][0], rel=1e-3)
 
 
-def test_training_error_decreases_in_every_stage(trained):
+# E after 10 epochs and after all 150, as fractions of the untrained E, per stage: measured
+# 0.053 / 0.042 (stage 1), 0.016 / 0.010 (stage 2), 0.78 / 0.72 (stage 3).  (That E never rises is
+# the bold driver's rule, which undoes a worse step: not something to test on its output.)
+TRAINING_FRACTIONS = {1: (0.15, 0.1), 2: (0.05, 0.03), 3: (0.85, 0.8)}
+
+
+def test_training_error_falls_in_every_stage(trained):
     _, result = trained
-    for stage in (1, 2, 3):
+    for stage, (early, final) in TRAINING_FRACTIONS.items():
         E = np.array(result.history[stage])
-        assert np.all(np.diff(E) <= 0)                 # gradient descent never accepts a worse step
-        assert E[10] < 0.9 * E[0], (stage, E[:11])      # and it makes progress in the first cycles
+        assert len(E) == 151
+        assert E[10] < early * E[0], (stage, E[:11])     # progress in the first epochs
+        assert E[-1] < final * E[0], (stage, E[0], E[-1])
+
+
+def _torque_rms(shift, nets, result, stage, window, torque):
+    """RMS error of one torque of ``stage``'s equations against the record's truth over ``window``."""
+    rec, rows = shift
+    T = nn._predict(rec, nets, result.offsets, stage)[2][torque]
+    a, b = window
+    return float(np.sqrt(np.mean((T[a:b] - rows[torque][a:b]) ** 2)))
+
+
+# Figs. 4.6-4.8: the torque each stage's training is shown to estimate, one case each.
+@pytest.mark.parametrize("stage, torque", [
+    pytest.param(1, "T_i", id="fig-4.6-T_i"),      # measured 9.27 -> 7.38 N m (0.80)
+    pytest.param(1, "T_s", id="fig-4.6-T_s", marks=pytest.mark.xfail(raises=AssertionError, reason=(
+        "measured: the T_s RMS error goes 70.4 -> 69.9 N m (a 172 N m swing): stage 1 moves NN2 from 2333 to "
+        "2364 N m/rad against the plant's K_s2 = 6221 while its E falls 24x"))),
+    pytest.param(2, "T_c2", id="fig-4.7-T_c2", marks=pytest.mark.xfail(raises=AssertionError, reason=(
+        "measured: training raises the T_c2 RMS error from 16.3 to 61.4 N m (a 180 N m swing): NN5 falls from "
+        "1.19 to 0.57 N m/kPa against the plant's 1.04 while E falls 96x, fitting w_1 with stage 1's T_s "
+        "(NN2 at 0.38 K_s2)"))),
+    pytest.param(3, "T_c1", id="fig-4.8-T_c1"),    # measured 60.4 -> 50.0 N m (0.83)
+])
+def test_training_lowers_the_torque_estimation_error(shift, trained, stage, torque):
+    nets, result = trained
+    rec, _ = shift
+    untrained = nn.TorqueNetworks(nn.NNConfig(), seed=1)           # the trained fixture's start
+    start = nn.train(rec, untrained.copy(), epochs=0)              # its initial torques T_i(0), T_s(0)
+    window = result.windows[stage]
+    before = _torque_rms(shift, untrained, start, stage, window, torque)
+    after = _torque_rms(shift, nets, result, stage, window, torque)
+    assert after < 0.9 * before, (before, after)
 
 
 def test_checks_find_the_stages_in_order(shift, trained):
@@ -68,14 +106,19 @@ def test_checks_find_the_stages_in_order(shift, trained):
 
 def test_retrain_keeps_the_better_weights(shift, trained):
     rec, _ = shift
-    nets, result = trained
-    before = nn.stage_errors(rec, nets, result)
+    nets, _ = trained
     best, res2 = nn.retrain(rec, nets, epochs=20)
     after = nn.stage_errors(rec, best, res2)
     old_on_new = nn.stage_errors(rec, nets, res2)
+    whole = nets.copy()
+    nn.train(rec, whole, epochs=20)                 # what retrain trained: the new set, every stage
+    new_on_new = nn.stage_errors(rec, whole, res2)
+    # the choice matters here: the new set is worse than the old on stage 2 (measured 1.866 vs 1.857)
+    assert new_on_new[2] > old_on_new[2]
     for stage in (1, 2, 3):
         assert after[stage] <= old_on_new[stage] * (1 + 1e-12)
-    assert set(before) == {1, 2, 3}
+    # and what is kept improves stages 2 and 3 (measured 0.959 and 0.972 of the old weights' E)
+    assert after[2] < 0.98 * old_on_new[2] and after[3] < 0.99 * old_on_new[3], (after, old_on_new)
 
 
 def test_weights_round_trip_and_online_estimator(tmp_path, shift, trained):
@@ -139,7 +182,7 @@ def test_nn_train_from_logs_lowers_the_first_gear_error(trained_from_logs):
     rec = shift_record_from_log(read_log(logs[0]))
     result = nn.train(rec, nn.TorqueNetworks(nn.NNConfig(), seed=0), epochs=20)
     E = np.array(result.history[1])
-    assert np.all(np.diff(E) <= 0) and E[10] < 0.5 * E[0]
+    assert E[10] < 0.2 * E[0] and E[-1] < 0.15 * E[0], E     # measured 0.066 and 0.060
 
 
 def test_tcu_runs_the_nn_and_logs_its_torques(trained_from_logs):
