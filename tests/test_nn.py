@@ -37,14 +37,15 @@ def test_gradient_matches_central_differences(shift):
             Em = nn._error_and_grad(rec, nets, offsets, stage, window, False)[0]
             W[idx] += h
             num = (Ep - Em) / (2 * h)
-            assert grads[key][idx] == pytest.approx(num, rel=1e-4, abs=1e-9 * max(1.0, E)), (stage, key)
+            # measured: within 4.2e-6 (relative) of the central differences, every stage and weight
+            assert grads[key][idx] == pytest.approx(num, rel=2e-5, abs=1e-9 * max(1.0, E)), (stage, key)
 
 
 def test_initial_torques_match_the_quasi_steady_plant(shift):
     rec, rows = shift
     T_i0, T_s0 = nn.initial_torques(nn.NNConfig(), rec.T_e[0], (rec.w_1[1] - rec.w_1[0]) / rec.dt)
-    assert T_i0 == pytest.approx(rows["T_i"][0], rel=1e-3)
-    assert T_s0 == pytest.approx(rows["T_s"][0], rel=1e-3)
+    assert T_i0 == pytest.approx(rows["T_i"][0], rel=5e-7)     # measured 1.1e-7
+    assert T_s0 == pytest.approx(rows["T_s"][0], rel=5e-7)     # measured 1.4e-7
 
 
 # E after 10 epochs and after all 150, as fractions of the untrained E, per stage: measured
@@ -132,7 +133,7 @@ def test_weights_round_trip_and_online_estimator(tmp_path, shift, trained):
     est = nn.NNTorqueEstimator(loaded, rec.dt)
     T_s = [est.update(rec.w_e[k], rec.w_1[k], rec.w_2[k], rec.w_wf[k], rec.P_c1[k], rec.P_c2[k], rec.T_e[k])["T_s"]
            for k in range(len(rec.w_1))]
-    # the first-gear estimate is within 15 % of the first-gear torque level
+    # the first-gear estimate is within 15 % of the first-gear torque level (measured 12.9 %)
     err = np.abs(np.array(T_s[1:100]) - rows["T_s"][1:100])
     assert err.max() < 0.15 * rows["T_s"][1:100].mean()
 
@@ -152,6 +153,7 @@ def test_bad_weights_file_is_one_clear_error(tmp_path):
 
 
 # --- the NN in the TCU, trained from test-shift logs over CAN ------------------------------------
+from shiftbench.dbc import contract  # noqa: E402
 from shiftbench.plant.sensors import SensorParams  # noqa: E402
 from shiftbench.tcu.calibration import Calibration  # noqa: E402
 from shiftbench.tcu.quality import make_source  # noqa: E402
@@ -189,15 +191,16 @@ def test_tcu_runs_the_nn_and_logs_its_torques(trained_from_logs):
     *_, decoded = trained_from_logs
     est = decoded.messages["TcuTorqueEstimate"]
     quality = decoded.messages["TcuControl"]["QualityTorque"]
-    assert len(est["T_s_est"]) == len(quality)
-    assert np.allclose(est["T_s_est"][2:], quality[2:], atol=0.11)   # T_s estimate is the quality indicator
+    # the T_s estimate is the quality indicator, sent twice at the same 0.1 N m scale (measured: 0 apart)
+    assert len(est["T_s_est"]) == len(quality) > 0
+    assert np.array_equal(est["T_s_est"], quality)
 
 
 def test_nn_needs_weights():
     with pytest.raises(ParameterError, match="needs trained weights"):
-        make_source("nn", "torque", 0.016)
+        make_source("nn", "torque", contract().loop_time)
     with pytest.raises(ParameterError, match="no such NN weights file"):
-        make_source("nn", "torque", 0.016, nn_weights="/nonexistent.npz")
+        make_source("nn", "torque", contract().loop_time, nn_weights="/nonexistent.npz")
 
 
 def _eq_30_error_with_the_true_stiffness(decoded, teeth):
@@ -205,7 +208,8 @@ def _eq_30_error_with_the_true_stiffness(decoded, teeth):
     rec = shift_record_from_log(decoded, (teeth,) * 3)
     cycles = record_cycles(decoded)
     ts = decoded.messages["TruthShaftTorques"]
-    T_true = np.interp(cycles * 4, ts["SampleIndex"].astype(int), ts["T_s"])
+    per_cycle = Scenario().timing(contract())[1]
+    T_true = np.interp(cycles * per_cycle, ts["SampleIndex"].astype(int), ts["T_s"])
     cal = Calibration()
     twist = np.cumsum(cal.R_d * rec.w_2 - rec.w_wf) * rec.dt
     return T_true[0] + cal.K_s2 * (twist - twist[0]) - T_true, np.ptp(T_true)
