@@ -1,4 +1,5 @@
 """The DBC contract: loads strictly in cantools and in canmatrix, round-trips, rejects bad frames."""
+import copy
 import math
 import random
 import subprocess
@@ -13,6 +14,7 @@ from hypothesis import given, settings, strategies as st
 
 from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits
 from shiftbench.dbc.busload import once_per_run
+from shiftbench.dbc.spec import Contract
 from shiftbench.errors import ContractError
 from shiftbench.dbc.e2e import crc_ok
 from shiftbench.tcu.signals import ShiftPhase
@@ -42,17 +44,41 @@ def test_cantools_strict_and_canmatrix_agree():
 def test_every_message_and_signal_is_documented():
     nodes = {"TCU", "PLANT", "BENCH"}
     assert {n.name for n in C.db.nodes} == nodes
+    # (classic frames, cycle times and unique data IDs are the contract's own checks: see the test below)
+    # only the provenance is sent once per run; everything else repeats at its cycle or delay time
+    assert set(once_per_run()) == {"BenchProvenance", "PlantProvenance", "TcuProvenance"}
     for spec in C.messages:
         msg = spec.message
-        assert msg.frame_id <= 0x7FF and msg.length <= 8 and not msg.is_extended_frame
         assert msg.comment and spec.sender in nodes and set(spec.receivers) <= nodes
-        assert (spec.period or 0) > 0 or spec.name in once_per_run()
         for sig in msg.signals:
             assert sig.comment, f"{spec.name}.{sig.name} has no comment"
             assert sig.minimum is not None and sig.maximum is not None
             physical = sig.unit or sig.choices or sig.name in ("CRC", "AliveCounter") or sig.name in spec.wrap_bits \
                 or sig.length == 1 or sig.name.startswith("Membership")
             assert physical, f"{spec.name}.{sig.name} has neither unit nor value table"
+
+
+def _broken(name, change):
+    """A copy of the contract's database with ``change`` applied to message ``name``."""
+    db = copy.deepcopy(C.db)
+    change(db.get_message_by_name(name), db)
+    return db
+
+
+def _same_data_id(msg, db):
+    msg.dbc.attributes["E2EDataID"].value = C.spec("PlantWheelTorque").data_id
+
+
+@pytest.mark.parametrize("name, change, says", [
+    ("PlantPulses", lambda m, db: setattr(m, "frame_id", 0x800), "not a classic CAN frame"),
+    ("TcuStatus", lambda m, db: setattr(m, "is_extended_frame", True), "not a classic CAN frame"),
+    ("TcuStatus", lambda m, db: setattr(m, "cycle_time", None), "cyclic but has no GenMsgCycleTime"),
+    ("PlantPulses", _same_data_id, "E2E data IDs are not unique"),
+])
+def test_the_contract_refuses_what_the_design_forbids(name, change, says):
+    assert Contract(_broken(name, lambda m, db: None)).by_name.keys() == C.by_name.keys()   # the copy loads
+    with pytest.raises(ContractError, match=says):
+        Contract(_broken(name, change))
 
 
 def test_value_tables_match_the_code():
@@ -67,7 +93,8 @@ def test_truth_carries_every_model_field():
     # time travels as the sample index (DESIGN "Time")
     assert set(TRUTH_FIELDS) - {"t"} <= truth
     for spec in C.messages:
-        assert "SampleIndex" in spec.signals if spec.group == "Truth" else True
+        if spec.group == "Truth":
+            assert "SampleIndex" in spec.signals, spec.name
         if spec.sender == "PLANT" and spec.group == "Control":
             assert "PlantCycle" in spec.signals
         if spec.name in ("TcuPressureCmd", "TcuStatus"):
@@ -77,7 +104,7 @@ def test_truth_carries_every_model_field():
 def test_control_frames_are_protected_with_unique_data_ids():
     protected = {s.name for s in C.messages if s.protected}
     assert protected == {s.name for s in C.messages if s.group == "Control"}
-    assert len({C.spec(n).data_id for n in protected}) == len(protected)
+    # (unique data IDs: the contract refuses a DBC without them, see test_the_contract_refuses_...)
 
 
 def _values(spec, draw_float):
@@ -136,35 +163,39 @@ def test_out_of_range_values_saturate_and_counters_wrap():
 def test_bad_frames_are_rejected_and_counted_never_raise():
     sender = Sender()
     rx = Receiver(names=["PlantPulses", "TcuStatus"])
+    pulses, status_spec = C.spec("PlantPulses"), C.spec("TcuStatus")
     good = sender.encode("PlantPulses", {"PulsesInputShaft": 1, "PulsesOutputShaft": 2, "PlantCycle": 3})
     assert rx.receive(good).name == "PlantPulses"
+    unknown = 0x7AB
+    assert unknown not in C.by_id
     rnd = random.Random(1)
     bad = [
-        can.Message(arbitration_id=0x7AB, data=b"\x00" * 8, is_extended_id=False),            # unknown ID
-        can.Message(arbitration_id=0x110, data=bytes(good.data[:5]), is_extended_id=False),    # short
-        can.Message(arbitration_id=0x110, data=bytes(good.data) + b"\x00", is_extended_id=False, is_fd=True),
-        can.Message(arbitration_id=0x110, is_remote_frame=True, dlc=8, is_extended_id=False),
-        can.Message(arbitration_id=0x110, data=bytes(good.data), is_extended_id=True),
-        can.Message(arbitration_id=0x110, is_error_frame=True),
+        can.Message(arbitration_id=unknown, data=b"\x00" * 8, is_extended_id=False),
+        can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data[:5]), is_extended_id=False),    # short
+        can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data) + b"\x00", is_extended_id=False, is_fd=True),
+        can.Message(arbitration_id=pulses.frame_id, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data), is_extended_id=True),
+        can.Message(arbitration_id=pulses.frame_id, is_error_frame=True),
     ]
-    bad += [can.Message(arbitration_id=0x110, data=bytes(rnd.getrandbits(8) for _ in range(8)), is_extended_id=False)
-            for _ in range(50)]
-    # an unprotected frame whose phase is not in its value table
-    status = bytearray(sender.encode("TcuStatus", {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 0,
-                                                   "Trigger1": 0, "Trigger2": 0, "Trigger3": 0, "FaultFlags": 0,
-                                                   "RequestEcho": 0, "w_2d": 0.0}).data)
-    status[2] |= 0xC0
-    status[3] |= 0x01   # ShiftPhase = 7
-    bad.append(can.Message(arbitration_id=0x200, data=bytes(status), is_extended_id=False))
+    garbage = [can.Message(arbitration_id=pulses.frame_id, data=bytes(rnd.getrandbits(8) for _ in range(8)),
+                           is_extended_id=False) for _ in range(50)]
+    bad += garbage
+    # an unprotected frame whose phase is not in its value table (the DBC's layout, outside its range)
+    status = {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 7, "Trigger1": 0, "Trigger2": 0,
+              "Trigger3": 0, "FaultFlags": 0, "RequestEcho": 0, "w_2d": 0.0}
+    assert 7 not in C.choices("TcuStatus", "ShiftPhase")
+    bad.append(can.Message(arbitration_id=status_spec.frame_id, is_extended_id=False,
+                           data=status_spec.message.encode(status, strict=False)))
     accepted = [m for m in bad if rx.receive(m) is not None]
-    # a random payload carries a valid CRC8 with probability 1/256: the only way garbage gets through
-    assert all(crc_ok(m.data, C.spec("PlantPulses").data_id) for m in accepted)
-    assert len(accepted) <= 2
+    # a random payload carries a valid CRC8 with probability 1/256: the only way garbage gets through,
+    # and every payload without one is a WRONGCRC (here 49 of the 50)
+    valid_crc = [m for m in garbage if crc_ok(m.data, pulses.data_id)]
+    assert all(m in valid_crc for m in accepted)
+    assert rx.rejects["PlantPulses"][RejectReason.WRONGCRC] == len(garbage) - len(valid_crc) > 0
     assert rx.reject_count() == len(bad) - len(accepted)
-    assert rx.rejects["0x7AB"][RejectReason.UNKNOWN_ID] == 1
+    assert rx.rejects[f"0x{unknown:X}"][RejectReason.UNKNOWN_ID] == 1
     assert rx.rejects["PlantPulses"][RejectReason.DLC] == 2
     assert rx.rejects["TcuStatus"][RejectReason.RANGE] == 1
-    assert rx.rejects["PlantPulses"][RejectReason.WRONGCRC] >= 45
     # frames of known messages this node does not consume are ignored, not rejected
     assert rx.receive(sender.encode("TcuPressureCmd", {"P_d1": 1, "P_d2": 2, "CycleEcho": 3})) is None
     assert rx.ignored == 1 and rx.reject_count() == len(bad) - len(accepted)
