@@ -15,13 +15,27 @@ from shiftbench.tcu.calibration import Calibration
 from shiftbench.tools.analysis import shift_rows
 from shiftbench.tools.cli import main
 from shiftbench.tools.logs import read_log
+from shiftbench.tools.metrics import shift_metrics
 from shiftbench.tools.scenario import Scenario
 from shiftbench.tools.simulation import simulate
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4", ".log.gz", ".asc.gz")
-RES_A = 0.001      # m/s^2, TruthShaftTorques.a_v
-RES_W = 0.02       # rad/s, truth speeds
-RES_T = 0.05       # N m, truth clutch torques
+C = contract()
+TRUTH_SIGNALS = {sig.name: sig for spec in C.messages if spec.group == "Truth" for sig in spec.message.signals}
+RES_A = TRUTH_SIGNALS["a_v"].scale      # m/s^2
+RES_W = TRUTH_SIGNALS["w_1"].scale      # rad/s, truth speeds
+RES_T = TRUTH_SIGNALS["T_c1"].scale     # N m, truth clutch torques
+assert all(TRUTH_SIGNALS[n].scale == RES_W for n in ("w_1", "w_2")) and TRUTH_SIGNALS["T_c2"].scale == RES_T
+
+
+def quantised(truth):
+    """The truth as its frames carry it: each field rounded to its DBC scale and raw range (time is exact)."""
+    out = {"t": truth["t"]}
+    for name in truth.dtype.names[1:]:
+        sig = TRUTH_SIGNALS[name]
+        lo, hi = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
+        out[name] = np.clip(np.rint((truth[name] - sig.offset) / sig.scale), lo, hi) * sig.scale + sig.offset
+    return out
 
 
 def copy_log(src, dst):
@@ -59,13 +73,21 @@ def test_metrics_from_the_log_equal_the_in_process_ones_to_the_signal_resolution
     truth = result.truth
     for name in ("t_cmd", "t_slip", "t_lock", "shift_time_s", "speed_phase_s"):
         assert logged[name] == pytest.approx(live[name], abs=1e-9), name   # sample instants are exact
+    # exactly: the log's metrics are the in-process metrics of the truth rounded as the frames round it
+    # (measured at most 1.3e-14 apart, relative)
+    assert truth.dtype.names[0] == "t"
+    rounded = shift_metrics(quantised(truth), live["t_cmd"], result.setup.plant.R_1, result.setup.plant.R_2)
+    for name, value in rounded.items():
+        if isinstance(value, float):
+            assert logged[name] == pytest.approx(value, rel=1e-12, abs=1e-12), name
+    # and the rounding moves each metric by no more than its resolution allows (worst-case bounds, analytic)
     half = RES_A / 2
     for name in ("a_pre", "a_post"):
         assert abs(logged[name] - live[name]) <= half + 1e-12, name
     for name in ("torque_phase_dip_ratio", "overshoot_ratio"):   # ratio of two values each within half a step
         bound = half * (1 + abs(live[name])) / (abs(live["a_post"]) - half)
         assert abs(logged[name] - live[name]) <= bound + 1e-12, name
-    assert abs(logged["peak_jerk"] - live["peak_jerk"]) <= 2 * half / 0.004 + 1e-9
+    assert abs(logged["peak_jerk"] - live["peak_jerk"]) <= 2 * half / C.truth_sample_time + 1e-9
     cal = Calibration()
     flare_bound = (RES_W / 2) * (1 + 1 / cal.R_1) * 60 / (2 * math.pi)
     assert abs(logged["engine_flare_rpm"] - live["engine_flare_rpm"]) <= flare_bound + 1e-9
@@ -88,8 +110,8 @@ def test_cantools_decodes_every_frame_of_our_candump_log(run):
                           input=text, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert len(lines) == len(text.splitlines()) > 6000
-    names = {m.name for m in contract().db.messages}
+    assert len(lines) == len(text.splitlines()) == read_log(copies[".blf"]).frames
+    names = {m.name for m in C.db.messages}
     decoded = [line.split(" :: ", 1)[1].split("(", 1)[0] for line in lines if " :: " in line]
     assert len(decoded) == len(lines) and set(decoded) <= names
 
@@ -97,11 +119,13 @@ def test_cantools_decodes_every_frame_of_our_candump_log(run):
 def test_health_counts_frames_unknown_ids_e2e_errors_and_bus_load(run, tmp_path):
     _, copies = run
     msgs = list(can.LogReader(str(copies[".blf"])))
-    pulses = contract().spec("PlantPulses").frame_id
-    cycles = [m for m in msgs if m.arbitration_id == pulses]
+    pulses = C.spec("PlantPulses")
+    crc_byte = pulses.message.get_signal_by_name("CRC").start // 8
+    cycles = [m for m in msgs if m.arbitration_id == pulses.frame_id]
     for m in cycles[10::20]:
-        m.data[0] ^= 0xFF   # break the CRC
+        m.data[crc_byte] ^= 0xFF   # break the CRC
     corrupted = len(cycles[10::20])
+    assert 0x7E8 not in C.by_id
     foreign = [can.Message(timestamp=msgs[-1].timestamp, arbitration_id=0x7E8, data=bytes(8), is_extended_id=False)
                for _ in range(5)]
     log = tmp_path / "damaged.asc"
@@ -111,8 +135,8 @@ def test_health_counts_frames_unknown_ids_e2e_errors_and_bus_load(run, tmp_path)
     h = read_log(log).health()
     assert h["frames"] == len(msgs) + 5
     assert h["unknown_ids"] == {"0x7E8": 5}
-    assert set(h["e2e_errors"]) == {"PlantPulses"} and h["e2e_errors"]["PlantPulses"] >= corrupted > 0
-    sim_span = (len(cycles) - 1) * 0.016
+    assert set(h["e2e_errors"]) == {"PlantPulses"} and h["e2e_errors"]["PlantPulses"] == corrupted > 0
+    sim_span = (len(cycles) - 1) * C.loop_time
     bits = sum(frame_bits(m.dlc) for m in msgs + foreign)
     assert h["bus_load_sim"] == pytest.approx(bits / sim_span / 500_000, rel=1e-12)
     wall = max(m.timestamp for m in msgs) - min(m.timestamp for m in msgs)
@@ -251,7 +275,8 @@ def test_gzip_copies_are_read(run):
     _, copies = run
     with gzip.open(copies[".log.gz"], "rt") as fh:
         assert fh.readline().startswith("(")
-    assert read_log(copies[".log.gz"]).frames == read_log(copies[".blf"]).frames > 6000
+    assert read_log(copies[".log.gz"]).frames == read_log(copies[".blf"]).frames == \
+        len(copies[".log"].read_text().splitlines())
 
 
 def test_vectorised_blf_reader_equals_python_cans_reader(run):
