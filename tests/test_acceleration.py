@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from shiftbench.dbc import contract
 from shiftbench.params import ParameterError
 from shiftbench.tcu.acceleration import (
     ESTIMATOR_NAMES, PRESETS, AccelerationEstimator, EstimatorParams, make_estimator, memberships,
@@ -11,6 +12,8 @@ from shiftbench.tcu.acceleration import (
 from shiftbench.tools.estimation import (
     error_stats, evaluate_example, example_data, pulse_count_speeds, run_estimator,
 )
+
+DT = contract().loop_time    # the TCU loop time the estimators run at
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +38,7 @@ def test_memberships_partition_and_shape():
 
 
 def test_baseline_is_exact_zoh_filter_of_the_difference():
-    dt, a = 0.016, 5.0
+    dt, a = DT, 5.0
     est = AccelerationEstimator(EstimatorParams(scheme="baseline", baseline_bw=a), dt)
     # constant acceleration: every difference equals it, so the filter holds it exactly
     speeds = 10.0 + 3.0 * dt * np.arange(50)
@@ -50,7 +53,7 @@ def test_baseline_is_exact_zoh_filter_of_the_difference():
 
 
 def test_start_up_is_the_running_mean_of_the_differences():
-    dt, a = 0.016, 5.0
+    dt, a = DT, 5.0
     rng = np.random.default_rng(4)
     speeds = np.cumsum(rng.normal(0.0, 1.0, 40))
     d = np.diff(speeds) / dt
@@ -118,7 +121,7 @@ def test_example_5_1_scheme_b_less_noise_bounded_distortion(ex51):
 
 
 def test_pulse_count_speed_resolution():
-    teeth, dt = 16, 0.016
+    teeth, dt = 16, DT
     w = 40.0
     angles = w * dt * np.arange(1, 200)
     speeds = pulse_count_speeds(angles, teeth, dt)

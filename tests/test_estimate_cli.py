@@ -4,13 +4,14 @@ import json
 import numpy as np
 import pytest
 
-from shiftbench.dbc import unwrap
+from shiftbench.dbc import contract, unwrap
 from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.speed import PulseSpeed
 from shiftbench.tools.cli import main
 from shiftbench.tools.logs import read_log
 
-DT, TRUTH_DT, TEETH_5_2 = 0.016, 0.004, 16
+DT, TRUTH_DT = contract().loop_time, contract().truth_sample_time
+TEETH_5_2 = 16          # Example 5.2's output-shaft wheel
 
 
 def _rescore(path, scheme):

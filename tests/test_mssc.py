@@ -4,6 +4,7 @@ import sys
 
 import pytest
 
+from shiftbench.dbc import contract
 from shiftbench.tcu.mssc import MsscInfeasible, design, max_loop_time, min_layers
 from shiftbench.tools.cli import main
 
@@ -13,7 +14,7 @@ G = [1791.6]
 
 
 def test_design_satisfies_the_appendix_b_conditions():
-    dt = 0.016
+    dt = contract().loop_time
     d = design(dt, B, C, G, 60.0)
     Bs = [sum(b) for b in B]
     for i in range(2):
@@ -27,7 +28,7 @@ def test_design_satisfies_the_appendix_b_conditions():
 
 
 def test_infeasible_regulation_bound_names_both_remedies():
-    dt = 0.016
+    dt = contract().loop_time
     need = min_layers(dt, B, C, G)[0]
     with pytest.raises(MsscInfeasible, match="need delta_1 >") as info:
         design(dt, B, C, G, 0.5 * need)
@@ -41,7 +42,7 @@ def test_infeasible_regulation_bound_names_both_remedies():
 
 def test_assumption_a_is_checked():
     with pytest.raises(MsscInfeasible, match="C_2"):
-        design(0.016, B, [0.1, 1.0], G, 60.0)
+        design(contract().loop_time, B, [0.1, 1.0], G, 60.0)
 
 
 def test_cli_prints_the_design_and_fails_with_one_line(capsys):

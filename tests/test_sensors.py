@@ -4,13 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from shiftbench.dbc import Unwrapper
+from shiftbench.dbc import Unwrapper, contract
 from shiftbench.params import ParameterError
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.sensors import SensorParams, ShaftSensors, ToothedWheel
 from shiftbench.tcu.speed import PulseSpeed
 
-DT = 0.016
+DT = contract().loop_time
 TEN_MINUTES = int(600 / DT)
 
 
