@@ -29,7 +29,8 @@ def test_metrics_of_a_synthetic_shift():
     tr = synthetic()
     m = shift_metrics(tr, 0.5, R1, R2)
     assert m["complete"] and set(METRIC_NAMES) <= set(m)
-    assert math.isclose(m["t_slip"], 0.8, abs_tol=0.0041) and math.isclose(m["t_lock"], 1.4, abs_tol=0.0041)
+    # the first sample slipping and the first locked (exact: measured 0 and 1e-16 off)
+    assert math.isclose(m["t_slip"], 0.8, abs_tol=1e-9) and math.isclose(m["t_lock"], 1.4, abs_tol=1e-9)
     assert math.isclose(m["a_pre"], 1.6) and math.isclose(m["a_post"], 1.0)
     assert math.isclose(m["torque_phase_dip_ratio"], 0.7) and math.isclose(m["overshoot_ratio"], 1.8)
     assert math.isclose(m["shift_time_s"], m["t_lock"] - 0.5)
@@ -50,7 +51,7 @@ def test_clutch_energy_matches_a_direct_integral():
     # analytic: 120 N m x (slip + 2 rad/s flare) over the torque phase, x the linearly closing slip after
     slip0 = 100 / R1 - 100 / R2
     analytic = 120.0 * (slip0 + 2.0) * 0.3 + 120.0 * slip0 * 0.6 / 2
-    assert math.isclose(direct, analytic, rel_tol=0.02)
+    assert math.isclose(direct, analytic, rel_tol=0.01)      # measured 0.0034 (the 4 ms trapezoid)
 
 
 def test_incomplete_shifts_are_reported_not_measured():
@@ -78,4 +79,4 @@ def test_find_shifts_from_status_and_from_truth():
     tr = synthetic()
     assert find_shifts(tr) == [float(tr["t"][tr["t"] <= 0.5 + 1e-12][-1])]
     no_cmd = {k: v for k, v in tr.items() if k != "P_d2"}
-    assert math.isclose(find_shifts(no_cmd)[0], 0.8, abs_tol=0.0041)
+    assert math.isclose(find_shifts(no_cmd)[0], 0.8, abs_tol=1e-9)      # the first slipping sample
