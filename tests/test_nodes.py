@@ -117,7 +117,8 @@ def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_p
     """What holds at any machine load; how many deadlines are missed is a benchmark's number, not a test's.
 
     3.4 s, not the scenario's 2.6 s: the lockstep shift locks at 1.70 s and a_post needs 0.4 s after
-    that; the margin is for late commands (the plant then applies the previous one) delaying the lock.
+    that; the 1.3 s left are for late commands (the plant then applies the previous one) delaying the
+    lock (measured: none did, 1-2 misses at cycles 0-1 with three busy loops on the two cores).
     """
     duration = 3.4
     proc, log = run_bench(tmp_path, "--interface", "remote", "--channel", hub, "--mode", "realtime",
@@ -125,7 +126,7 @@ def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_p
     out = proc.stdout + proc.stderr
     line = PLANT_LINE.search(proc.stdout)
     assert line, out
-    _, _, cycles, _ = Scenario(duration=duration).timing(contract())
+    _, _, cycles, _ = Scenario(duration=duration).timing(C)
     assert int(line["cycles"]) == cycles, out          # ran to the end on the clock, misses or not
     assert int(line["rejected"]) == 0, out              # the hub is TCP: nothing arrives damaged
     assert int(line["misses"]) <= cycles and int(line["late"] or 0) <= cycles, out
