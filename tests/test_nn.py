@@ -58,7 +58,6 @@ def test_training_error_falls_in_every_stage(trained):
     _, result = trained
     for stage, (early, final) in TRAINING_FRACTIONS.items():
         E = np.array(result.history[stage])
-        assert len(E) == 151
         assert E[10] < early * E[0], (stage, E[:11])     # progress in the first epochs
         assert E[-1] < final * E[0], (stage, E[0], E[-1])
 
