@@ -180,12 +180,15 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
     garbage = [can.Message(arbitration_id=pulses.frame_id, data=bytes(rnd.getrandbits(8) for _ in range(8)),
                            is_extended_id=False) for _ in range(50)]
     bad += garbage
-    # an unprotected frame whose phase is not in its value table (the DBC's layout, outside its range)
-    status = {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 7, "Trigger1": 0, "Trigger2": 0,
-              "Trigger3": 0, "FaultFlags": 0, "RequestEcho": 0, "w_2d": 0.0}
-    assert 7 not in C.choices("TcuStatus", "ShiftPhase")
+    # an unprotected frame whose phase is not in its value table: all ones in the DBC's ShiftPhase bits
+    status = sender.encode("TcuStatus", {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 0,
+                                         "Trigger1": 0, "Trigger2": 0, "Trigger3": 0, "FaultFlags": 0,
+                                         "RequestEcho": 0, "w_2d": 0.0}).data
+    phase = status_spec.message.get_signal_by_name("ShiftPhase")
+    assert phase.byte_order == "little_endian" and (1 << phase.length) - 1 not in C.choices("TcuStatus", "ShiftPhase")
+    word = int.from_bytes(status, "little") | ((1 << phase.length) - 1) << phase.start
     bad.append(can.Message(arbitration_id=status_spec.frame_id, is_extended_id=False,
-                           data=status_spec.message.encode(status, strict=False)))
+                           data=word.to_bytes(len(status), "little")))
     accepted = [m for m in bad if rx.receive(m) is not None]
     # a random payload carries a valid CRC8 with probability 1/256: the only way garbage gets through,
     # and every payload without one is a WRONGCRC (here 49 of the 50)
