@@ -162,22 +162,23 @@ class PlantNode:
         return self.summary.take_counts(self.port)
 
     # --- run loops --------------------------------------------------------------------------------
-    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False):
+    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False, first_timeout=None):
         """Run ``cycles`` cycles in lockstep with the TCU; returns the :class:`PlantSummary`.
 
         Until the first command arrives, cycle 0 is re-published every 0.2 s (the
-        TCU may have missed it); any command missing for ``timeout`` s, the first
-        one too, is a :class:`PeerLost`.
+        TCU may have missed it); a command missing for ``timeout`` s is a
+        :class:`PeerLost`, the first one after ``first_timeout`` s (default: ``timeout``).
         """
+        first_timeout = timeout if first_timeout is None else first_timeout
         self.start()
         waited = 0.0
-        while not self.poll(min(0.2, timeout)):
+        while not self.poll(min(0.2, first_timeout)):
             waited += 0.2
             if stop():
                 return self.finish()
-            if waited >= timeout:
+            if waited >= first_timeout:
                 self.finish()
-                raise PeerLost(f"plant: no TcuPressureCmd for cycle 0 within {timeout:g} s "
+                raise PeerLost(f"plant: no TcuPressureCmd for cycle 0 within {first_timeout:g} s "
                                f"(is the TCU running on this bus?)")
             self.publish_sensors()
         while self.cycle < cycles and not stop():

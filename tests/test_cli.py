@@ -12,6 +12,7 @@ import time
 import can
 import pytest
 
+from conftest import cli_in_a_fresh_interpreter
 from shiftbench.dbc import contract
 from shiftbench.tools.children import Child
 from shiftbench.tools.cli import main
@@ -25,15 +26,6 @@ def one_line(capsys, starts):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(starts), err
     return err[0]
-
-
-@pytest.fixture
-def hub():
-    """A hub process on 127.0.0.1 (any free port); stopped after the test."""
-    child = Child("hub", ["hub", "--port", "0"])
-    url = child.wait_for(r"listening on (ws://127\.0\.0\.1:\d+/)", 30).group(1)
-    yield url
-    assert child.stop() == 0
 
 
 @pytest.mark.parametrize("argv, says", [
@@ -95,20 +87,16 @@ def test_an_empty_or_plain_text_log_is_not_a_log_for_every_command(tmp_path, cap
         one_line(capsys, f"shiftbench {command[0]}: error: {log}: ")
 
 
-@pytest.mark.parametrize("argv", [["simulate", "--duration", "0.6", "--log", "{tmp}/x.mf4"],
-                                  ["estimate", "--example", "5.2", "--log", "{tmp}/x.mf4"],
-                                  ["analyze", "{tmp}/run.mf4"]])
-def test_mf4_without_asammdf_names_the_extra(tmp_path, argv):
+def test_mf4_without_asammdf_names_the_extra(tmp_path):
     """A plain `pip install .` has no asammdf: every command that meets an MF4 says which extra to install."""
     (tmp_path / "run.mf4").write_bytes(b"MDF     4.10    ")
-    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
-    code = ("import sys; sys.modules['asammdf'] = None\n"
-            "from shiftbench.tools.cli import main\n"
-            f"sys.exit(main({argv!r}))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    assert "pip install 'shiftbench[mf4]'" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    argvs = [["simulate", "--duration", "0.6", "--log", f"{tmp_path}/x.mf4"],
+             ["estimate", "--example", "5.2", "--log", f"{tmp_path}/x.mf4"],
+             ["analyze", f"{tmp_path}/run.mf4"],
+             ["bench", "--log", f"{tmp_path}/x.mf4"]]
+    for argv, (code, out, err) in zip(argvs, cli_in_a_fresh_interpreter(argvs, "import sys; sys.modules['asammdf'] = None\n")):
+        assert code == 2 and "pip install 'shiftbench[mf4]'" in err and "Traceback" not in err, (argv, err)
+        assert len(err.strip().splitlines()) == 1, (argv, err)
 
 
 def test_ctrl_c_during_bench_stops_everything_without_a_traceback(tmp_path):
@@ -140,7 +128,7 @@ def test_plant_without_a_tcu_gives_up_after_its_timeout(hub):
     assert time.monotonic() - start < 25
 
 
-def test_a_bench_started_by_hand_shifts_and_logs(hub, tmp_path):
+def test_a_bench_started_by_hand_shifts_and_logs(hub, tmp_path, capsys):
     """The README's three-terminal recipe: hub, tcu --log, request, plant --log, then analyze the logs."""
     bus = ["--interface", "remote", "--channel", hub]
     tcu_log, plant_log = tmp_path / "tcu.blf", tmp_path / "plant.blf"
@@ -160,9 +148,9 @@ def test_a_bench_started_by_hand_shifts_and_logs(hub, tmp_path):
     cycles = Scenario(duration=2.2).timing(contract())[2]
     assert re.match(rf"tcu: {cycles + 1} cycles, .* 0 deadline misses", summary), summary
     for log in (plant_log, tcu_log):
-        proc = subprocess.run(CLI + ["analyze", str(log)], capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert re.search(rf"{re.escape(str(log))}\s+1\s+0\.496", proc.stdout), proc.stdout
+        assert main(["analyze", str(log)]) == 0
+        out = capsys.readouterr().out
+        assert re.search(rf"{re.escape(str(log))}\s+1\s+0\.496", out), out
 
 
 def test_the_tcu_idle_exit_waits_for_the_plant_to_start(hub):
@@ -175,19 +163,3 @@ def test_the_tcu_idle_exit_waits_for_the_plant_to_start(hub):
     finally:
         assert tcu.stop() == 0
     assert re.match(r"tcu: 0 cycles", tcu.last("tcu: ")), tcu.lines
-
-
-def test_a_plant_that_stops_is_no_deadline_miss_of_the_tcu(hub):
-    """Real time: the TCU counts a gap in the plant's cycles as a deadline miss, not the plant's end."""
-    bus = ["--interface", "remote", "--channel", hub, "--mode", "realtime", "--rt-priority", "0"]
-    tcu = Child("tcu", ["tcu", *bus, "--idle-exit", "1"])
-    try:
-        tcu.wait_for("^tcu: ready", 30)
-        plant = subprocess.run(CLI + ["plant", *bus, "--duration", "1.0"], capture_output=True, text=True, timeout=60)
-        assert plant.returncode in (0, 3), plant.stdout + plant.stderr
-        assert tcu.proc.wait(30) == 0
-    finally:
-        tcu.stop()
-    misses = int(re.search(r"(\d+) deadline misses", tcu.last("tcu: ")).group(1))
-    # every miss counted is a gap the TCU reported while the plant was still cycling (load may cause some)
-    assert misses == sum(line.startswith("tcu: no plant cycle for") for line in tcu.lines), tcu.lines

@@ -9,6 +9,7 @@ import time
 import can
 import numpy as np
 import pytest
+from conftest import cli_in_a_fresh_interpreter
 
 from shiftbench.dbc import contract
 from shiftbench.port import Port
@@ -34,15 +35,6 @@ DT, PER_CYCLE, CYCLES, K_SHIFT = Scenario().timing(C)
 def resolution(message, signal):
     """The DBC scale of one signal (a physical value survives the log to half of it)."""
     return C.spec(message).message.get_signal_by_name(signal).scale
-
-
-@pytest.fixture
-def hub():
-    """A hub process on 127.0.0.1 (any free port); stopped after the test."""
-    child = Child("hub", ["hub", "--port", "0"])
-    url = child.wait_for(r"listening on (ws://127\.0\.0\.1:\d+/)", 30).group(1)
-    yield url
-    assert child.stop() == 0
 
 
 @pytest.fixture(scope="module")
@@ -93,12 +85,6 @@ def test_cross_process_lockstep_over_the_hub_equals_simulate_bit_for_bit(hub, tm
     assert_same_truth(read_log(log).truth, simulated[1].truth)
 
 
-def test_bench_starts_its_own_hub(tmp_path, simulated):
-    proc, log = run_bench(tmp_path)
-    assert f"plant: {CYCLES} cycles," in proc.stdout, proc.stdout + proc.stderr
-    assert_same_truth(read_log(log).truth, simulated[1].truth)
-
-
 @pytest.mark.skipif(not HAS_VCAN, reason="no SocketCAN vcan0 on this kernel (ip link add dev vcan0 type vcan)")
 def test_cross_process_lockstep_on_vcan_equals_simulate(tmp_path, simulated):
     proc, log = run_bench(tmp_path, "--interface", "socketcan", "--channel", "vcan0")
@@ -134,6 +120,10 @@ def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_p
     assert 0.0 <= p50 <= p99 <= worst, out
     # exit code 3 exactly when the plant lost the TCU (3 cycles in a row without a command)
     assert proc.returncode == (3 if line["lost"] else 0), out
+    # the TCU counts a gap in the plant's cycles as a deadline miss, not the plant's end: every miss it
+    # counts is a gap it reported while the plant was cycling (load may cause some)
+    tcu = re.search(r"^tcu: \d+ cycles, .*?(\d+) deadline misses", proc.stdout, re.M)
+    assert tcu and int(tcu.group(1)) == proc.stdout.count("tcu: no plant cycle for"), out
     # the shift completed, and the bench's report is the shift of the log it wrote
     row = shift_rows(read_log(log), str(log))[0]
     assert row["complete"], (row, out)
@@ -208,16 +198,15 @@ def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
     assert read_log(log).truth["t"].max() >= k_kill * DT - 1e-9
 
 
-@pytest.mark.parametrize("bus, says", [(["--interface", "socketcan", "--channel", "nosuch0"], "cannot open"),
-                                       (["--interface", "remote", "--channel", "ws://127.0.0.1:9/"], "cannot open"),
-                                       (["--interface", "nosuchinterface"], "argument -i/--interface: invalid choice")])
-@pytest.mark.parametrize("node", ["plant", "tcu"])
-def test_a_bus_that_does_not_exist_fails_with_one_clear_line(bus, says, node):
-    proc = subprocess.run(CLI + [node, *bus], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"shiftbench {node}: error: {says}"), proc.stderr
-    assert "Traceback" not in proc.stderr + proc.stdout
+def test_a_bus_that_does_not_exist_fails_with_one_clear_line():
+    cases = [(["--interface", "socketcan", "--channel", "nosuch0"], "cannot open"),
+             (["--interface", "remote", "--channel", "ws://127.0.0.1:9/"], "cannot open"),
+             (["--interface", "nosuchinterface"], "argument -i/--interface: invalid choice")]
+    argvs = [[node, *bus] for node in ("plant", "tcu") for bus, _ in cases]
+    for argv, says, (code, out, err) in zip(argvs, [s for _ in "pt" for _, s in cases], cli_in_a_fresh_interpreter(argvs)):
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith(f"shiftbench {argv[0]}: error: {says}"), (argv, err)
+        assert "Traceback" not in out + err
 
 
 def test_lockstep_timeout_names_the_node_and_the_cycle():

@@ -64,18 +64,25 @@ def test_simulate_runs_with_the_fill_time_it_was_given(tmp_path, case):
 
 @pytest.mark.parametrize("case", ["error", "plant"])
 def test_a_lockstep_bench_runs_with_the_fill_time_it_was_given(tmp_path, case):
-    """bench forwards the scenario to both children: its plant fills as simulate's does."""
+    """bench (starting its own hub) forwards the scenario to both children: it runs what simulate runs,
+    bit for bit, with the fill time it was given."""
     log = tmp_path / "bench.blf"
     if case == "plant":
-        args, want = ["--scenario", str(write(tmp_path / "s.toml", "[plant]\ndt_c2 = 0.2\n"))], 0.2
+        scenario = write(tmp_path / "s.toml", "[plant]\ndt_c2 = 0.2\n")
+        args, want, setup = ["--scenario", str(scenario)], 0.2, load_setup(scenario, duration=DURATION)
     else:
         args, want = ["--fill-time-error", "0.1"], CAL.fill_time + 0.1
+        setup = load_setup(None, duration=DURATION, fill_time_error=0.1)
     proc = subprocess.run(CLI + ["bench", "--log", str(log), "--duration", str(DURATION), *args],
                           capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     decoded = read_log(log)
     assert abs(measured_fill_time(decoded.truth) - want) <= decoded.truth_dt + 1e-9
     assert run_description(decoded)["fill_time_error"] == pytest.approx(want - CAL.fill_time)
+    alone = read_log(simulate(setup, log=tmp_path / "simulate.blf").log).truth
+    assert alone.dtype == decoded.truth.dtype and len(alone) == len(decoded.truth)
+    for name in alone.dtype.names:
+        assert np.array_equal(alone[name], decoded.truth[name], equal_nan=True), name
 
 
 def test_setting_the_fill_time_twice_is_refused_with_one_line(tmp_path, capsys):

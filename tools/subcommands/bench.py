@@ -1,11 +1,11 @@
 """shiftbench bench: a bench run with plant and TCU as separate processes on one CAN bus.
 
-Starts a loopback hub when no bus is given (otherwise uses it, e.g.
-``--interface socketcan --channel vcan0``), then the TCU and the plant as
-subprocesses with the same scenario and calibration, records the bus to a log
-(its own provenance first), schedules the shift request, waits for the plant
-to finish (or --timeout), stops everything and prints the metrics decoded from
-what it recorded.
+Serves a loopback hub from its own process when no bus is given (otherwise uses
+the bus, e.g. ``--interface socketcan --channel vcan0``), starts the TCU and the
+plant as subprocesses with the same scenario and calibration, records the bus
+to a log (its own provenance first), schedules the shift request, waits for the
+plant to finish (or --timeout), stops everything and prints the metrics decoded
+from what it recorded.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from ..runargs import add_setup_arguments, setup_argv, setup_from_args
 from . import plant as plant_command
 from . import tcu as tcu_command
 
+FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
 FIELDS = ("strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift", "speed",
           "loop_time", "truth", "torque_sensor")
 
@@ -32,6 +33,7 @@ def run(args):
     from ...errors import UsageError
     from ..children import Child
     from ..decode import FrameTable
+    from ..hub import start_hub
     from ..simulation import send_shift_request
     from ...port import Port
     config = bus_config(args)
@@ -43,28 +45,33 @@ def run(args):
     sc = setup.scenario
     children = []
     table = FrameTable()
-    logger = None
-    bus = None
+    logger = bus = hub = None
     try:
-        if "interface" not in config:
-            hub = Child("hub", ["hub", "--port", "0"] + (["--realtime"] if args.mode == "realtime" else []))
-            children.append(hub)
-            url = hub.wait_for(r"listening on (ws://\S+)", 20).group(1)
-            config = {"interface": "remote", "channel": url}
-        bus = open_bus(config, "bench bus")
         logger = open_log(args.log)
+        if "interface" not in config:
+            hub = start_hub()
+            config = {"interface": "remote", "channel": hub.url}
+        bus = open_bus(config, "bench bus")
         port = Port(bus, (), tap=logger)
         node_args = bus_argv(config) + ["--mode", args.mode]
-        # real time: the plant (the clock) above the TCU above the hub, so a burst of frames
-        # being forwarded never delays the cycle itself
+        # the lockstep plant starts with the TCU (an interpreter start-up each) and waits up to
+        # FIRST_COMMAND_WAIT s for its first answer; the real-time plant starts its clock at once, so
+        # it comes after the TCU.  Real time: the plant (the clock) runs above the TCU, so a burst of
+        # frames being forwarded never delays the cycle itself
         tcu = Child("tcu", ["tcu", *node_args, "--rt-priority", "15", *setup_argv(args, tcu_command.FIELDS)])
         children.append(tcu)
-        tcu.wait_for(r"^tcu: ready", 30)
+        plant_args = ["plant", *node_args, "--rt-priority", "20", *setup_argv(args, plant_command.FIELDS)]
+        plant = None
+        if args.mode == "lockstep":
+            plant = Child("plant", plant_args + ["--first-timeout", str(FIRST_COMMAND_WAIT)])
+            children.append(plant)
+        tcu.wait_for(r"^tcu: ready", FIRST_COMMAND_WAIT)
+        # the TCU is on the bus now: it hears the request (a hub forwards to connected clients only)
         port.describe("BenchProvenance", setup.provenance())
-        _, _, _, k_shift = sc.timing(port.contract)
-        send_shift_request(port, k_shift)
-        plant = Child("plant", ["plant", *node_args, "--rt-priority", "20", *setup_argv(args, plant_command.FIELDS)])
-        children.append(plant)
+        send_shift_request(port, sc.timing(port.contract)[3])
+        if plant is None:
+            plant = Child("plant", plant_args)
+            children.append(plant)
         deadline = time.monotonic() + args.timeout
         code = None
         while code is None:
@@ -88,6 +95,9 @@ def run(args):
             close_bus(bus)
         for child in reversed(children):
             child.stop()
+        if hub is not None:
+            hub.shutdown()
+            hub.server_close()
     return report(args, table, tcu, plant, code)
 
 

@@ -25,14 +25,18 @@ def add_arguments(p):
     add_setup_arguments(p, FIELDS)
     p.add_argument("--timeout", type=float, default=2.0,
                    help="lockstep: seconds to wait for each TCU command before giving up (default: %(default)s)")
+    p.add_argument("--first-timeout", type=float, metavar="SECONDS",
+                   help="lockstep: seconds to wait for the TCU's first command (default: --timeout)")
 
 
 def run(args):
     from ...errors import PeerLost, UsageError
     from ...plant.node import CONSUMES, PlantNode
     from ...port import Port
-    if not args.timeout > 0:
-        raise UsageError(f"--timeout {args.timeout:g}: must be > 0 s")
+    for name in ("timeout", "first_timeout"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
     stop = node_process(args, "plant")
     setup = setup_from_args(args)
     sc = setup.scenario
@@ -52,7 +56,7 @@ def run(args):
               f"{setup.fill_time_error:+.3g} s", flush=True)
         if args.mode == "lockstep":
             try:
-                summary = node.run_lockstep(cycles, timeout=args.timeout, stop=stop)
+                summary = node.run_lockstep(cycles, timeout=args.timeout, stop=stop, first_timeout=args.first_timeout)
             except PeerLost:
                 print(node.summary.line(), flush=True)
                 raise

@@ -1,0 +1,50 @@
+"""The loopback CAN hub: a python-can-remote server over a python-can virtual channel.
+
+Separate processes share one bus through it on machines without SocketCAN:
+clients use ``--interface remote --channel ws://127.0.0.1:PORT/``.  It serves
+from a daemon thread of whatever process starts it: the ``hub`` command, or a
+``bench`` (which then needs no hub process that could outlive it).
+"""
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+
+from can_remote.server import RemoteServer
+
+from ..errors import BusError, UsageError
+
+__all__ = ["start_hub", "DEFAULT_PORT"]
+
+DEFAULT_PORT = 54701
+
+
+class _NoDelayServer(RemoteServer):
+    """The python-can-remote server with Nagle's algorithm off on every client socket.
+
+    A cycle is a burst of small frames; with Nagle on, the kernel holds them
+    back until the peer's (delayed, up to 40 ms) ACK, which misses 16 ms cycles.
+    """
+
+    def get_request(self):
+        sock, address = super().get_request()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return sock, address
+
+
+def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
+    """A running hub (in a daemon thread); ``server.server_port`` is the bound port, ``url`` its address.
+
+    Stop it with ``server.shutdown(); server.server_close()``.
+    """
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--port {port}: a TCP port is 0..65535 (0: any free one)")
+    logging.getLogger("can_remote").setLevel(logging.WARNING)
+    try:
+        server = _NoDelayServer(host, port, interface="virtual", channel=channel, receive_own_messages=False)
+    except (OSError, OverflowError) as exc:
+        raise BusError(f"cannot listen on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
+    server.url = f"ws://{host}:{server.server_port}/"
+    threading.Thread(target=server.serve_forever, name="shiftbench-hub", daemon=True).start()
+    return server
