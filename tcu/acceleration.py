@@ -202,7 +202,7 @@ class AccelerationEstimator:
     ``params``: an :class:`EstimatorParams`; ``dt``: loop time ΔT in s.
     """
 
-    def __init__(self, params: EstimatorParams, dt: float = 0.016):
+    def __init__(self, params: EstimatorParams, dt: float):
         if not dt > 0:
             raise ParameterError(f"estimator loop time dt = {dt!r} s must be > 0")
         self.params = params
@@ -274,7 +274,7 @@ class AccelerationEstimator:
         return A_hat
 
 
-def make_estimator(name: str, dt: float = 0.016, params: EstimatorParams | None = None) -> AccelerationEstimator:
+def make_estimator(name: str, dt: float, params: EstimatorParams | None = None) -> AccelerationEstimator:
     """The estimator behind a TCU ``--estimator`` name or a preset name (``PRESETS``).
 
     ``params`` overrides the preset (e.g. from a TOML calibration).

@@ -446,7 +446,7 @@ def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: fl
 class NNTorqueEstimator:
     """Runs eqs. (29)-(34) once per control cycle with trained networks."""
 
-    def __init__(self, nets: TorqueNetworks, dt: float = 0.016):
+    def __init__(self, nets: TorqueNetworks, dt: float):
         self.nets, self.dt = nets, float(dt)
         self.reset()
 

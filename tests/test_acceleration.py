@@ -74,7 +74,7 @@ def test_direct_difference_and_reset():
 
 
 def test_state_record_and_reset_reproduce(ex51):
-    est = make_estimator("5.1-A")
+    est = make_estimator("5.1-A", DT)
     first = run_estimator(est, ex51.speed[:80])
     rec = est.record
     assert rec.A_hat == first[-1] and rec.e == pytest.approx(rec.x1 - rec.x2)
@@ -85,7 +85,7 @@ def test_state_record_and_reset_reproduce(ex51):
 
 def test_scheme_a_control_follows_previous_fuzzy_error(ex51):
     """u_k = -K_p fuzzy(e_{k-1}) - K_D (fuzzy(e_{k-1}) - fuzzy(e_{k-2}))/dt (eq. 42)."""
-    est = make_estimator("5.3-A")
+    est = make_estimator("5.3-A", DT)
     p = est.params
     fz = [0.0, 0.0]
     est.update(ex51.speed[0])
@@ -98,7 +98,7 @@ def test_scheme_a_control_follows_previous_fuzzy_error(ex51):
 
 
 def test_scheme_b_bandwidth_between_its_bands(ex51):
-    est = make_estimator("5.1-B")
+    est = make_estimator("5.1-B", DT)
     p = est.params
     cs = []
     for w in ex51.speed:
@@ -133,9 +133,9 @@ def test_pulse_count_speed_resolution():
 
 
 def test_quantised_16_teeth_both_schemes_beat_direct_by_3x(ex52):
-    direct = error_stats(run_estimator(make_estimator("direct"), ex52.speed), ex52.A_true, ex52.scored)
+    direct = error_stats(run_estimator(make_estimator("direct", DT), ex52.speed), ex52.A_true, ex52.scored)
     for name in ("scheme-a", "scheme-b"):
-        est = make_estimator(name)
+        est = make_estimator(name, DT)
         stats = error_stats(run_estimator(est, ex52.speed), ex52.A_true, ex52.scored)
         assert 3 * stats["rms"] <= direct["rms"], (name, stats, direct)
 
@@ -150,10 +150,10 @@ def test_testcell_examples_sweep_the_thesis_speed_ranges(ex52):
 
 def test_every_preset_is_valid_and_factory_names():
     for name in ESTIMATOR_NAMES:
-        assert isinstance(make_estimator(name), AccelerationEstimator)
+        assert isinstance(make_estimator(name, DT), AccelerationEstimator)
     assert len([k for k in PRESETS if k[:3] in ("5.1", "5.2", "5.3")]) >= 12
     with pytest.raises(ParameterError, match="unknown acceleration estimator"):
-        make_estimator("kalman")
+        make_estimator("kalman", DT)
     with pytest.raises(ParameterError, match="e_p1 < e_p2"):
         EstimatorParams(e_p1=0.6)
     with pytest.raises(ParameterError, match="scheme"):
@@ -162,7 +162,7 @@ def test_every_preset_is_valid_and_factory_names():
 
 def test_example_5_2_printed_scheme_b_is_noise_driven_on_16_teeth(ex52):
     """Why scheme-b uses pulse-B: the printed thresholds sit inside the quantisation noise."""
-    direct = error_stats(run_estimator(make_estimator("direct"), ex52.speed), ex52.A_true, ex52.scored)
-    printed = error_stats(run_estimator(make_estimator("5.2-B"), ex52.speed), ex52.A_true, ex52.scored)
+    direct = error_stats(run_estimator(make_estimator("direct", DT), ex52.speed), ex52.A_true, ex52.scored)
+    printed = error_stats(run_estimator(make_estimator("5.2-B", DT), ex52.speed), ex52.A_true, ex52.scored)
     ratio = direct["rms"] / printed["rms"]
     assert 1.5 < ratio < 3.0, ratio        # measured 2.3

@@ -106,9 +106,9 @@ def test_scheme_state_is_on_the_status_frames(tmp_path):
     est, fz = d.messages["TcuEstimator"], d.messages["TcuFuzzy"]
     quality = d.messages["TcuControl"]["QualityAccel"]
     pulses = d.messages["PlantPulses"]
-    speed = PulseSpeed(Calibration().teeth_output, 0.016)
+    speed = PulseSpeed(Calibration().teeth_output, d.loop_time)
     w = [speed.update(int(n), int(k)) for n, k in zip(pulses["PulsesOutputShaft"], pulses["PlantCycle"])]
-    again = make_estimator("scheme-b")
+    again = make_estimator("scheme-b", d.loop_time)
     rec = []
     for v in w[1:len(quality)]:
         again.update(v)

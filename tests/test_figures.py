@@ -197,7 +197,7 @@ def test_nn_training_figures_come_from_the_test_shift_log(figures, number, stage
     E = lines[f"E{stage}"].get_xydata()[:, 1]
     assert np.array_equal(E, result.history[stage])
     assert E[5] < E[0]                       # the error falls over the first training cycles
-    rows = np.searchsorted(decoded.truth["t"], cycles * 0.016 - 1e-9)
+    rows = np.searchsorted(decoded.truth["t"], cycles * decoded.loop_time - 1e-9)
     for name in dict(spec.options)["torques"]:
         assert np.array_equal(lines[name].get_xydata()[:, 1], est[name] - decoded.truth[name][rows])
 

@@ -20,6 +20,7 @@ from shiftbench.tcu.node import TRUTH_FRAMES, TcuNode, consumed_frames
 from shiftbench.tools.children import Child
 from shiftbench.tools.decode import FrameTable, decode_frames
 from shiftbench.tools.analysis import shift_rows
+from shiftbench.tools.lockstep import run_lockstep
 from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import METRIC_NAMES
 from shiftbench.tools.scenario import Scenario
@@ -229,12 +230,8 @@ def test_the_tcu_reads_truth_only_in_the_ideal_mode():
     try:
         plant = PlantNode(Port(plant_bus, CONSUMES))
         tcu = TcuNode(Port(tcu_bus, consumed_frames("baseline-a")), estimator="baseline-a")
-        plant.start()
         cycles = 20
-        for _ in range(cycles):
-            assert tcu.service(0.0) == 1
-            assert plant.poll(0.0)
-            plant.integrate(*plant.command)
+        run_lockstep(plant, [tcu], cycles)
         assert tcu.service(0.0) == 1          # the sensor frames of the final state
         heard = []
         while (msg := tap.recv(0.0)) is not None:

@@ -25,10 +25,12 @@ from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tcu.strategies import make_strategy
 from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import shift_metrics
+from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
 from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.simulation import send_shift_request, simulate
 
 CAL = Calibration()
+C = contract()
 FILL = (0.0, 0.1, -0.1)
 STRATS = ("hybrid", "scheme1", "scheme2")
 LOGGED = {("hybrid", 0.0), ("hybrid-torque", 0.0)}
@@ -151,51 +153,56 @@ def test_acceleration_sliding_surface_is_attractive(runs):
     tcu = decode_tcu(runs[("hybrid", 0.0)].log)
     speed = tcu["ShiftPhase"] == ShiftPhase.SPEED
     S = tcu["S_1Accel"][speed]
-    t = np.arange(speed.size)[speed] * 0.016
+    t = np.arange(speed.size)[speed] * C.loop_time
     inside = np.abs(S[t > t[0] + 0.15]) <= CAL.phi_3
     assert inside.mean() >= 0.6, inside.mean()
-    out, ok = _outside_layer_decrease(S, CAL.phi_3, 0.016)
+    out, ok = _outside_layer_decrease(S, CAL.phi_3, C.loop_time)
     assert ok[out].mean() >= 0.5, (out.sum(), ok[out].mean())
 
 
 def test_torque_sliding_surfaces_are_attractive(runs):
-    d = design(0.016, [CAL.B_1, CAL.B_2], [CAL.C_1, CAL.C_2], [CAL.K_s2 * CAL.R_d], CAL.delta_1)
+    d = design(C.loop_time, [CAL.B_1, CAL.B_2], [CAL.C_1, CAL.C_2], [CAL.K_s2 * CAL.R_d], CAL.delta_1)
     tcu = decode_tcu(runs[("hybrid-torque", 0.0)].log)
     speed = tcu["ShiftPhase"] == ShiftPhase.SPEED
-    t = np.arange(speed.size)[speed] * 0.016
+    t = np.arange(speed.size)[speed] * C.loop_time
     S1 = tcu["S_1Torque"][speed]
     assert (np.abs(S1[t > t[0] + 0.15]) <= d.delta[0]).mean() >= 0.9
-    out, ok = _outside_layer_decrease(S1, d.delta[0], 0.016)
+    out, ok = _outside_layer_decrease(S1, d.delta[0], C.loop_time)
     assert out.sum() == 0 or ok[out].mean() >= 0.6
 
 
 def test_requests_in_the_wrong_gear_or_during_a_shift_are_rejected_and_reported():
     """Bench requests over the bus: gear 3 in first gear, gear 2 during the shift and in second gear."""
-    dt, cycles, k_shift = 0.016, 200, 31
-    requests = {15: 3, k_shift: 2, 45: 2, 190: 2}   # at cycle -> target gear
-    name = f"test-requests-{id(requests)}"
-    buses = [can.Bus(interface="virtual", channel=name, receive_own_messages=False) for _ in range(3)]
-    truth_bus = can.Bus(interface="virtual", channel=name + "-truth", receive_own_messages=False)
+    dt = C.loop_time
+    k_shift, cycles = round(0.5 / dt), round(3.2 / dt)
+    requests = {15: 3, k_shift: 2, 45: 2, cycles - 10: 2}   # at cycle -> target gear
     reported = []
-    try:
-        plant = PlantNode(Port(buses[0], PLANT_CONSUMES, truth_bus=truth_bus), PlantParams(), None, dt, 4, 8.0,
-                          CAL.P_hold)
-        tcu = TcuNode(Port(buses[1], consumed_frames("sensor")), "hybrid", "torque", "sensor", CAL, dt,
+
+    class Bench:
+        """Sends each request at its cycle, as the next new request (request counters 1, 2, ...)."""
+
+        def __init__(self, port, plant):
+            self.port, self.plant, self.sent = port, plant, 0
+
+        def service(self, timeout):
+            gear = requests.get(self.plant.cycle)
+            if gear is not None:
+                self.sent += 1
+                send_shift_request(self.port, self.plant.cycle, self.sent, gear)
+
+    with VirtualBuses("requests") as buses:
+        plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=buses.bus("truth")), PlantParams(), None,
+                          dt, None, 8.0, CAL.P_hold)
+        tcu = TcuNode(Port(buses.bus(), consumed_frames("sensor")), "hybrid", "torque", "sensor", CAL, dt,
                       log=reported.append)
-        bench = Port(buses[2], ())
+        bench = Bench(Port(buses.bus(), ()), plant)
         truth, phases = [plant.last_truth], []
-        plant.start()
-        for k in range(cycles):
-            if k in requests:
-                bench.send("BenchShiftRequest", {"TargetGear": requests[k], "RequestCounter": k, "AtCycle": k})
-            tcu.service(0.0)
-            assert plant.poll(0.0), k
+
+        def record():
             phases.append(tcu.last[2].phase)
-            plant.integrate(*plant.command)
             truth.append(plant.last_truth)
-    finally:
-        for bus in buses + [truth_bus]:
-            bus.shutdown()
+
+        run_lockstep(plant, [bench, tcu], cycles, record)
     assert len(reported) == 3, reported
     assert "rejected" in reported[0] and "requested 3" in reported[0]
     assert "in progress" in reported[1]
@@ -206,9 +213,9 @@ def test_requests_in_the_wrong_gear_or_during_a_shift_are_rejected_and_reported(
 
 def test_make_strategy_validates_names():
     with pytest.raises(ParameterError, match="unknown strategy"):
-        make_strategy("scheme3", "accel", CAL, 0.016)
+        make_strategy("scheme3", "accel", CAL, C.loop_time)
     with pytest.raises(ParameterError, match="quality"):
-        make_strategy("hybrid", "jerk", CAL, 0.016)
+        make_strategy("hybrid", "jerk", CAL, C.loop_time)
     with pytest.raises(ParameterError, match="loop time"):
         make_strategy("hybrid", "accel", CAL, 0.0)
 

@@ -40,7 +40,7 @@ __all__ = ["KINDS", "THESIS_FIGURES", "demo_figures", "FILL_CASES", "SIGNAL_LABE
            "signal_figure", "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures",
            "run_slug", "figure_spec"]
 
-SHIFT_PHASES = ("idle", "fill", "torque", "speed", "done", "fault")
+SHIFT_PHASES = tuple(p.name.lower() for p in ShiftPhase)   # the axis labels of the phase panel (Fig. 3.1)
 
 #: The legend text of every signal of the contract: its meaning and thesis symbol (the one table of labels;
 #: a test checks it names every DBC signal).  "{estimator}" is the log's estimator (see :func:`signal_label`).
@@ -361,7 +361,7 @@ def kind_nn_training(fig, runs, stage=1, torques=("T_s", "T_i")):
     label, d = runs[0]
     result, est, cycles = nn_training(d)
     truth = _truth(d, "the NN estimation errors")
-    t = cycles * 0.016
+    t = cycles * d.loop_time
     rows = np.searchsorted(truth["t"], t - 1e-9)
     top, bottom = fig.subplots(2, 1)
     history = result.history[stage]
