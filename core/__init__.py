@@ -10,6 +10,26 @@ root loads nothing else.
 """
 
 
+def lazy_attributes(package, where):
+    """A module ``__getattr__`` for ``package`` that imports ``package.where[name]`` on first use of ``name``.
+
+    Lets a package name its public API in ``__init__`` without importing the
+    modules behind it (and their dependencies) until they are used.
+    """
+    import importlib
+    import sys
+
+    def __getattr__(name):
+        module = where.get(name)
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(f"{package}.{module}"), name)
+        setattr(sys.modules[package], name, value)
+        return value
+
+    return __getattr__
+
+
 def __getattr__(name):
     if name == "__version__":
         from importlib.metadata import version

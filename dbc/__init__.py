@@ -15,7 +15,7 @@ package loads it once and gives the nodes typed helpers for it:
 Names are loaded on first use, so importing the package (or :mod:`.enums`,
 :mod:`.counters`) does not load cantools or python-can.
 """
-import importlib
+from .. import lazy_attributes
 from importlib import resources as _resources
 
 #: The installed ``shiftbench.dbc`` (for external tools: ``cantools monitor "$(python -c
@@ -34,10 +34,4 @@ _WHERE = {
 __all__ = ["DBC_PATH", *_WHERE]
 
 
-def __getattr__(name):
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _WHERE)

@@ -3,7 +3,7 @@
 The bus-free API (:class:`PlantParams`, :func:`initial_state`, :func:`step`, ...)
 is loaded on first use: importing the package does not compile the kernel.
 """
-import importlib
+from .. import lazy_attributes
 
 _WHERE = {
     "PlantParams": "params", "PlantState": "powertrain", "initial_state": "powertrain", "step": "powertrain",
@@ -13,10 +13,4 @@ _WHERE = {
 __all__ = list(_WHERE)
 
 
-def __getattr__(name):
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _WHERE)
