@@ -30,7 +30,7 @@ slipping clutch transmits torque, the fill phase of the on-coming actuator
 count of lock/unlock switches, and time.
 
 Equations (derived from the free-body diagrams; the printed ones have typos,
-see DESIGN.md "Physics notes"):
+see the README, "Modelling choices"):
 
 * engine, locked converter (2)-(3):   I_e dw_e = T_e - T_i - T_fu,  dT_i = K_s1 (w_e - w_1)
 * both clutches slipping (11)-(13):   I_1 dw_1 = T_i + T_fu - T_c1 - T_c2

@@ -90,7 +90,7 @@ def test_value_tables_match_the_code():
 def test_truth_carries_every_model_field():
     from shiftbench.plant import TRUTH_FIELDS
     truth = {s for spec in C.messages if spec.group == "Truth" for s in spec.signals}
-    # time travels as the sample index (DESIGN "Time")
+    # time travels as the sample index (docs/time.md)
     assert set(TRUTH_FIELDS) - {"t"} <= truth
     for spec in C.messages:
         if spec.group == "Truth":

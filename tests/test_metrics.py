@@ -40,6 +40,20 @@ def test_metrics_of_a_synthetic_shift():
     assert math.isclose(m["engine_flare_rpm"], 2.0 * 60 / (2 * math.pi), rel_tol=1e-9)
 
 
+def test_the_overshoot_window_starts_when_the_speed_phase_does():
+    """overshoot_ratio is the speed-phase overshoot: the first-gear level before t_slip (here 1.6, above the
+    speed phase's 1.2) must not count, as it did when the window started at t_cmd (it read 1.6 then)."""
+    tr = synthetic()
+    tr["a_v"] = np.where((tr["t"] > 0.8) & (tr["t"] <= 1.4), 1.2, tr["a_v"])
+    m = shift_metrics(tr, 0.5, R1, R2)
+    assert math.isclose(m["overshoot_ratio"], 1.2)
+    t = tr["t"]
+    tr["a_v"] = np.where((t > 1.5) & (t <= 1.56), 1.5, tr["a_v"])    # a lock-up shock before t_lock + 0.2 s
+    tr["a_v"] = np.where((t > 1.64) & (t <= 1.7), 3.0, tr["a_v"])    # and a bump after it, outside the window
+    m = shift_metrics(tr, 0.5, R1, R2)
+    assert math.isclose(m["overshoot_ratio"], 1.5 / m["a_post"]) and m["a_post"] > 1.0
+
+
 def test_clutch_energy_matches_a_direct_integral():
     tr = synthetic()
     m = shift_metrics(tr, 0.5, R1, R2)

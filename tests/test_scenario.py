@@ -67,18 +67,23 @@ def test_a_lockstep_bench_runs_with_the_fill_time_it_was_given(tmp_path, case):
     """bench (starting its own hub) forwards the scenario to both children: it runs what simulate runs,
     bit for bit, with the fill time it was given."""
     log = tmp_path / "bench.blf"
+    calibration = write(tmp_path / "cal.toml", "[tcu]\nP_fill = 42.0\n")
     if case == "plant":
         scenario = write(tmp_path / "s.toml", "[plant]\ndt_c2 = 0.2\n")
-        args, want, setup = ["--scenario", str(scenario)], 0.2, load_setup(scenario, duration=DURATION)
+        args, want = ["--scenario", str(scenario)], 0.2
+        setup = load_setup(scenario, duration=DURATION, calibration_file=calibration)
     else:
         args, want = ["--fill-time-error", "0.1"], CAL.fill_time + 0.1
-        setup = load_setup(None, duration=DURATION, fill_time_error=0.1)
+        setup = load_setup(None, duration=DURATION, fill_time_error=0.1, calibration_file=calibration)
+    args += ["--calibration", str(calibration)]
     proc = subprocess.run(CLI + ["bench", "--log", str(log), "--duration", str(DURATION), *args],
                           capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     decoded = read_log(log)
     assert abs(measured_fill_time(decoded.truth) - want) <= decoded.truth_dt + 1e-9
-    assert run_description(decoded)["fill_time_error"] == pytest.approx(want - CAL.fill_time)
+    description = run_description(decoded)
+    assert description["fill_time_error"] == pytest.approx(want - CAL.fill_time)
+    assert description["tcu"]["Calibration"]["set"] == {"P_fill": 42.0}      # the TCU child got it too
     alone = read_log(simulate(setup, log=tmp_path / "simulate.blf").log).truth
     assert alone.dtype == decoded.truth.dtype and len(alone) == len(decoded.truth)
     for name in alone.dtype.names:

@@ -3,7 +3,7 @@
 Frames are grouped by arbitration ID and each group is unpacked at once
 (:class:`shiftbench.dbc.vector.Layout`), so decoding costs a few numpy calls
 per message, not a cantools call per frame.  Time comes from the frames, not
-from the log timestamps (DESIGN.md "Time"): plant and TCU frames from their
+from the log timestamps (docs/time.md): plant and TCU frames from their
 cycle counters (t = cycle * loop time), truth frames from their sample index
 (t = n * truth sample time).  The log timestamps are kept beside for
 wall-clock questions (bus load, latency).

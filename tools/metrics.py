@@ -1,4 +1,4 @@
-"""Shift-quality metrics: the one implementation of DESIGN.md "Shift-quality metrics".
+"""Shift-quality metrics: the one implementation of docs/metrics.md.
 
 Input is a mapping of truth arrays (field name -> 1-D array; a numpy structured
 array works as is) with at least ``t`` (s), ``a_v`` (vehicle acceleration, m/s^2),
@@ -24,7 +24,7 @@ import numpy as np
 
 from ..dbc.enums import ShiftPhase
 
-# Names exactly as DESIGN.md; clutch_energy_j is reported per clutch.
+# Names exactly as docs/metrics.md; clutch_energy_j is reported per clutch.
 METRIC_NAMES = (
     "t_cmd", "t_slip", "t_lock", "a_pre", "a_post", "torque_phase_dip_ratio", "overshoot_ratio",
     "shift_time_s", "speed_phase_s", "peak_jerk", "clutch_energy_1_j", "clutch_energy_2_j",

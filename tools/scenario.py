@@ -72,7 +72,7 @@ class Scenario(ParameterSet):
 
 
 def true_fill_time(plant: PlantParams, calibration: Calibration, fill_time_error: float | None) -> PlantParams:
-    """The plant with its true fill time: ``calibration.fill_time + e`` (DESIGN: the one definition of e).
+    """The plant with its true fill time: ``calibration.fill_time + e`` (docs/parameters.md: the one definition of e).
 
     ``fill_time_error`` None means the scenario did not set e: a plant whose
     ``dt_c2`` was set explicitly keeps it (e = plant - calibration), any other
