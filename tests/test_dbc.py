@@ -269,26 +269,39 @@ def test_contract_doc_states_the_bus_load():
 
 @settings(max_examples=30, deadline=None)
 @given(st.randoms(use_true_random=False))
-def test_our_packers_write_the_bytes_cantools_writes(rnd):
-    """Layout.pack_one, Layout.pack and GroupPacker against cantools' own encoder, every message."""
+def test_our_codecs_write_and_read_the_bytes_cantools_does(rnd):
+    """The compiled per-message codec, Layout.pack and GroupPacker against cantools' own encoder and
+    decoder, every message: the same bytes, the same values of the same types."""
+    from shiftbench.dbc.codec import compile_decoder
+    from shiftbench.dbc.e2e import protect
     from shiftbench.dbc.vector import GroupPacker, Layout
+    sender = Sender()
     for spec in C.messages:
         values = _values(spec, rnd.uniform)
-        for header in ("CRC", "AliveCounter"):
-            if header in spec.signals:
-                values[header] = rnd.randrange(0, 15)
-        expected = bytes(spec.message.encode(values, scaling=True, padding=False, strict=True))
-        layout = Layout(spec.message)
-        assert layout.pack_one(values) == expected, spec.name
-        columns = {k: np.array([v, v]) for k, v in values.items()}
-        assert layout.pack(columns, 2).tobytes() == expected * 2, spec.name
-    # the plant's group of truth frames, cut from one set of columns in one pass
+        header = {"CRC": 0, "AliveCounter": sender.counters[spec.name]} if spec.protected else {}
+        expected = bytearray(spec.message.encode({**values, **header}, scaling=True, padding=False, strict=True))
+        if spec.protected:
+            protect(expected, spec.data_id, header["AliveCounter"])
+        frame = sender.encode(spec.name, values)
+        assert bytes(frame.data) == bytes(expected), spec.name
+        if spec.multiplexer is None:
+            decoded = compile_decoder(spec)(bytes(expected))
+            reference = spec.message.decode(bytes(expected), decode_choices=False, scaling=True)
+            assert decoded == reference and [type(v) for v in decoded.values()] == \
+                [type(reference[k]) for k in decoded], spec.name
+        columns = {k: np.array([v, v]) for k, v in {**values, **header}.items()}
+        plain = bytes(spec.message.encode({**values, **header}, scaling=True, padding=False, strict=True))
+        assert Layout(spec.message).pack(columns, 2).tobytes() == plain * 2, spec.name
+    # the plant's group of truth frames, cut from one matrix of values in one pass
     truth = [spec for spec in C.messages if spec.group == "Truth"]
     index = rnd.randrange(0, 65536)
-    columns, expected = {}, []
+    row, expected = {}, []
     for spec in truth:
         values = {**_values(spec, rnd.uniform), "SampleIndex": index}
-        columns.update({k: np.array([v]) for k, v in values.items()})
+        row.update(values)
         expected.append(bytes(spec.message.encode(values, scaling=True, padding=False, strict=True)))
-    frames = GroupPacker(spec.message for spec in truth).pack(columns, 1)
-    assert [f.tobytes() for f in frames] == expected
+    sources = sorted(row)
+    # a wrap-around counter is taken modulo its width, as the Sender does
+    matrix = np.array([[row[k] + (65536 if k == "SampleIndex" else 0) for k in sources]])
+    frames = GroupPacker((spec.message for spec in truth), sources, {"SampleIndex": 16}).pack(matrix)
+    assert [bytes(f[0]) for f in frames] == expected
