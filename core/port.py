@@ -17,6 +17,7 @@ import numpy as np
 
 from .dbc.codec import Receiver, Sender
 from .dbc.spec import contract
+from .dbc.vector import GroupPacker
 
 __all__ = ["Port", "NodeSummary", "percentiles_ms"]
 
@@ -73,31 +74,33 @@ class Port:
         for signals in segments(document):
             self.send(name, signals)
 
-    def send_group(self, packer, columns: dict, n: int):
-        """Send ``n`` frames of each message of a :class:`GroupPacker` (truth frames go to the truth bus).
+    def group(self, names, sources) -> GroupPacker:
+        """A :class:`GroupPacker` of messages ``names`` cut from matrices whose columns are ``sources``.
 
-        As :meth:`Sender.encode`: wrap-around counters are taken modulo their width, other
-        values saturate to their signal's range.
+        As :meth:`Sender.encode`: the contract's wrap-around counters are taken
+        modulo their width, other values saturate to their signal's range.
         """
-        wrapped = dict(columns)
-        for message in packer.messages:
-            for name, bits in self.contract.by_name[message.name].wrap_bits.items():
-                wrapped[name] = np.asarray(columns[name]).astype(np.int64) % (1 << bits)
-        for message, frames in zip(packer.messages, packer.pack(wrapped, n)):
+        specs = [self.contract.spec(name) for name in names]
+        return GroupPacker((spec.message for spec in specs), sources,
+                           {k: bits for spec in specs for k, bits in spec.wrap_bits.items()})
+
+    def send_group(self, packer: GroupPacker, matrix):
+        """Send a frame of each message of ``packer`` per row of ``matrix`` (truth frames go to the truth bus)."""
+        for message, frames in zip(packer.messages, packer.pack(matrix)):
             spec = self.contract.by_name[message.name]
             bus = self.truth_bus if spec.group == "Truth" else self.bus
-            for row in frames:
-                self._transmit(bus, can.Message(arbitration_id=spec.frame_id, data=row.tobytes(),
-                                                is_extended_id=False, dlc=spec.length))
+            for data in frames:
+                self._transmit(bus, can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
+                                                dlc=spec.length))
 
     def recv(self, timeout: float | None, bus: can.BusABC | None = None):
         """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""
         bus = self.bus if bus is None else bus
         # a python-can Bus, or a BufferedReader fed by a Notifier (several buses into one queue)
         get = bus.recv if hasattr(bus, "recv") else bus.get_message
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = None if not timeout else time.monotonic() + timeout
         while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            left = timeout if deadline is None else max(0.0, deadline - time.monotonic())
             msg = get(left)
             if msg is None:
                 return None

@@ -1,9 +1,9 @@
 """Vectorised packing and unpacking of many frames of one message at once.
 
-The plant emits ~2,300 truth frames per simulated second, the nodes a few
-hundred control frames, and the log tools decode millions of frames;
-cantools' per-frame ``encode``/``decode`` (5-20 us each) would dominate all
-three.  :class:`Layout` precomputes the bit positions of a
+The plant emits ~2,300 truth frames per simulated second and the log tools
+decode millions of frames; cantools' per-frame ``encode``/``decode`` (5-20 us
+each) would dominate both (the nodes' few hundred control frames go through
+the compiled per-frame codec of :mod:`.codec`).  :class:`Layout` precomputes the bit positions of a
 message's signals from its cantools definition and packs or unpacks whole
 columns with numpy.  It handles little-endian (Intel) integer signals,
 including multiplexed ones; :attr:`Layout.vectorised` is False for anything
@@ -27,24 +27,6 @@ class Layout:
         self.vectorised = all(s.byte_order == "little_endian" and not s.is_float for s in self.signals)
         mux = [s for s in self.signals if s.is_multiplexer]
         self.multiplexer = mux[0].name if mux else None
-        self._row = [(s.name, s.start, (1 << s.length) - 1, s.scale, s.offset,
-                      -(1 << (s.length - 1)) if s.is_signed else 0,
-                      (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1) for s in self.signals]
-
-    def pack_one(self, values: dict) -> bytes:
-        """One frame from a dict of physical values, in plain integer arithmetic (a node's per-cycle frames).
-
-        Same rules as :meth:`pack` (absent signals are 0; the caller writes only the
-        signals its multiplexer value selects).
-        """
-        word = 0
-        for name, start, mask, scale, offset, lo, hi in self._row:
-            value = values.get(name)
-            if value is None:
-                continue
-            raw = round((value - offset) / scale)
-            word |= (min(max(raw, lo), hi) & mask) << start
-        return word.to_bytes(8, "little")[:self.length]
 
     def pack(self, columns: dict, n: int | None = None) -> np.ndarray:
         """An (n, length) uint8 array of frames from physical columns (one per signal).
@@ -98,20 +80,27 @@ class Layout:
 
 
 class GroupPacker:
-    """Packs several little-endian, non-multiplexed messages from one set of columns in a single pass.
+    """Packs several little-endian, non-multiplexed messages from one matrix of values in a single pass.
 
     The truth frames of a plant cycle (seven 4 ms messages, eight energies) are
     all cut from the same truth rows; doing the arithmetic for every signal of
     every message at once keeps it to a handful of numpy calls per cycle.
+    ``sources`` names the columns of the matrices :meth:`pack` takes (each signal
+    is read from the column of its name); ``wrap_bits`` maps the signals that are
+    wrap-around counters to their width (taken modulo 2^bits, not saturated).
     """
 
-    def __init__(self, messages):
+    def __init__(self, messages, sources, wrap_bits=None):
         self.messages = list(messages)
+        wrap_bits = wrap_bits or {}
+        column = {name: i for i, name in enumerate(sources)}
         fields, starts, lengths, scales, offsets, lows, highs, owner = [], [], [], [], [], [], [], []
         for m, message in enumerate(self.messages):
             for s in message.signals:
                 if s.byte_order != "little_endian" or s.is_float or s.is_multiplexer or s.multiplexer_ids:
                     raise ValueError(f"{message.name}.{s.name}: GroupPacker needs plain little-endian integer signals")
+                if s.name not in column:
+                    raise ValueError(f"{message.name}.{s.name}: no source column of that name")
                 fields.append(s.name)
                 starts.append(s.start)
                 lengths.append(s.length)
@@ -122,22 +111,24 @@ class GroupPacker:
                 highs.append(hi)
                 owner.append(m)
         self.fields = fields
-        self._starts = np.array(starts, dtype=np.uint64)[:, None]
-        self._masks = np.array([(1 << n) - 1 for n in lengths], dtype=np.int64)[:, None]
-        self._scales = np.array(scales)[:, None]
-        self._offsets = np.array(offsets)[:, None]
-        self._lows = np.array(lows, dtype=np.float64)[:, None]
-        self._highs = np.array(highs, dtype=np.float64)[:, None]
-        self._first = np.flatnonzero(np.r_[True, np.diff(owner) != 0])   # first signal of each message
+        from . import packkernel as k
+        table = np.zeros((9, len(fields)))
+        table[k.TAKE] = [column[f] for f in fields]
+        table[k.MODULUS] = [float(1 << wrap_bits[f]) if f in wrap_bits else 0.0 for f in fields]
+        table[k.OFFSET], table[k.SCALE], table[k.LOW], table[k.HIGH] = offsets, scales, lows, highs
+        table[k.LENGTH], table[k.START], table[k.OWNER] = lengths, starts, owner
+        self._table = table
+        self._pack_words = k.pack_words
         self.lengths = [m.length for m in self.messages]
 
-    def pack(self, columns: dict, n: int):
-        """For each message, an (n, length) uint8 array of frames (same rules as :meth:`Layout.pack`).
+    def pack(self, matrix) -> list:
+        """For each message, the payload (bytes) of each row of ``matrix`` ((n, len(sources)), physical values).
 
-        Every column is an array of ``n`` values.
+        Same rules as :meth:`Layout.pack` (rounded to the resolution, saturated to
+        the raw range), counters of ``wrap_bits`` modulo their width.
         """
-        values = np.array([columns[f] for f in self.fields], dtype=np.float64).reshape(len(self.fields), n)
-        raw = np.clip(np.rint((values - self._offsets) / self._scales), self._lows, self._highs).astype(np.int64)
-        words = (raw & self._masks).astype(np.uint64) << self._starts
-        frames = np.bitwise_or.reduceat(words, self._first, axis=0).astype("<u8")
-        return [frames[m].view(np.uint8).reshape(n, 8)[:, :length] for m, length in enumerate(self.lengths)]
+        n = len(matrix)
+        words = self._pack_words(np.ascontiguousarray(matrix, dtype=np.float64), self._table, len(self.messages))
+        data = bytearray(words.astype("<u8", copy=False).tobytes())   # can.Message keeps bytearray slices as they are
+        return [[data[o:o + length] for o in range(8 * n * m, 8 * n * (m + 1), 8)]
+                for m, length in enumerate(self.lengths)]

@@ -23,10 +23,9 @@ import time
 
 import numpy as np
 
-from ..dbc.vector import GroupPacker
 from ..errors import PeerLost
 from ..port import NodeSummary, Port, percentiles_ms
-from .truth import TRUTH_FIELDS
+from .truth import N_TRUTH, TRUTH_FIELDS
 from .params import PlantParams
 from .powertrain import initial_state, step
 from .sensors import SensorParams, ShaftSensors
@@ -38,6 +37,8 @@ _TRUTH_FAST = ("TruthSpeeds1", "TruthSpeeds2", "TruthShaftTorques", "TruthClutch
                "TruthPressures", "TruthCommandsModes", "TruthAcceleration")
 _ENERGIES = ("W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_clutch_2", "E_tire", "E_aero")
 CONSUMES = ("TcuPressureCmd",)
+# columns of the matrix the truth frames are cut from: the truth row, then the sample index
+_TRUTH_SOURCES = TRUTH_FIELDS + ("SampleIndex",)
 
 
 @dataclasses.dataclass
@@ -87,9 +88,8 @@ class PlantNode:
         self.cycle = 0
         self.command = (P_hold, 0.0)
         self.summary = PlantSummary()
-        spec = port.contract.spec
-        self._fast = GroupPacker(spec(name).message for name in _TRUTH_FAST)
-        self._energy = GroupPacker(spec(f"TruthEnergy_{name}").message for name in _ENERGIES)
+        self._fast = port.group(_TRUTH_FAST, _TRUTH_SOURCES)
+        self._energy = port.group([f"TruthEnergy_{name}" for name in _ENERGIES], _TRUTH_SOURCES)
         self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1)   # dt = 0: the truth of the initial state
 
     # --- frames -----------------------------------------------------------------------------------
@@ -111,11 +111,12 @@ class PlantNode:
         if not self.truth:
             return
         n = len(truth)
-        columns = {name: truth[name] for name in TRUTH_FIELDS if name != "t"}
-        columns["SampleIndex"] = np.arange(first_index, first_index + n)
-        self.port.send_group(self._fast, columns, n)
+        matrix = np.empty((n, N_TRUTH + 1))
+        matrix[:, :N_TRUTH] = truth.view(np.float64).reshape(n, N_TRUTH)
+        matrix[:, N_TRUTH] = np.arange(first_index, first_index + n)
+        self.port.send_group(self._fast, matrix)
         # energies change slowly: one frame each per cycle, stamped with the cycle's last sample
-        self.port.send_group(self._energy, {name: values[-1:] for name, values in columns.items()}, 1)
+        self.port.send_group(self._energy, matrix[-1:])
 
     def provenance(self) -> dict:
         """What this plant runs with, for ``PlantProvenance``."""
