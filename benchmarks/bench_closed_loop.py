@@ -1,17 +1,20 @@
-"""Closed-loop speed: simulated seconds per wall second of ``simulate`` (lockstep over the virtual bus).
+"""Closed-loop speed: simulated seconds per wall second of ``simulate`` (lockstep over the in-process bus).
 
-    python benchmarks/bench_closed_loop.py [--seconds 10]
+    python benchmarks/bench_closed_loop.py [--seconds 10] [--repeats 5]
 
 Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth),
 with truth frames only logged (Scheme A estimator) and without truth frames
-(Scheme A), all writing a BLF log,
-and the plant model alone over the same scenario in the same run; the ratios
-to the plant alone say what the bus and the nodes cost.  Targets (ratios in one
-run, README "Speed and known limits"): without truth frames >= 1/15 of the plant
-alone, with truth logged >= 1/30.
+(Scheme A), all writing a BLF log; without truth frames and without a log (a
+sweep's run); and the plant model alone over the same scenario, interleaved
+with them in the same run.  Each figure is the median over ``--repeats``
+rounds (the plant alone, 10 ms a measurement, ten times per round).  The
+ratios to the plant alone say what the bus and the nodes cost.  Targets
+(ratios in one run, README "Speed and known limits"): without truth frames
+>= 1/15 of the plant alone, with truth logged >= 1/30.
 """
 import argparse
 import json
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -21,6 +24,14 @@ from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.openloop import OpenLoopSchedule
 from shiftbench.tools.scenario import Scenario
 from shiftbench.tools.simulation import simulate
+
+#: case -> (Scenario fields, written to a BLF log)
+CASES = {
+    "with_truth": ({}, True),
+    "with_truth_logged_not_read": ({"estimator": "scheme-a"}, True),
+    "without_truth": ({"truth": False, "estimator": "scheme-a"}, True),
+    "without_truth_no_log": ({"truth": False, "estimator": "scheme-a"}, False),
+}
 
 
 def plant_alone(seconds):
@@ -44,29 +55,31 @@ def closed_loop(seconds, log, **scenario):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
+    speeds = {case: [] for case in CASES}
+    alone = []
+    frames = {}
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "bench.blf"
         closed_loop(1.0, log)   # warm the numba cache and imports outside the timing
-        with_truth, r1 = closed_loop(args.seconds, log)
-        frames_truth = r1.plant_summary.frames_sent + r1.tcu_summary.frames_sent
-        logged_truth, _ = closed_loop(args.seconds, log, estimator="scheme-a")
-        without_truth, r2 = closed_loop(args.seconds, log, truth=False, estimator="scheme-a")
-        frames_plain = r2.plant_summary.frames_sent + r2.tcu_summary.frames_sent
-    alone = plant_alone(args.seconds)
+        for _ in range(args.repeats):
+            for case, (fields, logged) in CASES.items():
+                speed, result = closed_loop(args.seconds, log if logged else None, **fields)
+                speeds[case].append(speed)
+                frames[case] = (result.plant_summary.frames_sent + result.tcu_summary.frames_sent) / args.seconds
+            alone += [plant_alone(args.seconds) for _ in range(10)]
+    median = {case: statistics.median(values) for case, values in speeds.items()}
+    plant = statistics.median(alone)
     print(json.dumps({
         "benchmark": "closed_loop_simulate",
         "simulated_seconds": args.seconds,
-        "with_truth_realtime_factor": with_truth,
-        "with_truth_logged_not_read_realtime_factor": logged_truth,
-        "without_truth_realtime_factor": without_truth,
-        "plant_alone_realtime_factor": alone,
-        "with_truth_over_plant_alone": with_truth / alone,
-        "with_truth_logged_over_plant_alone": logged_truth / alone,
-        "without_truth_over_plant_alone": without_truth / alone,
-        "frames_per_simulated_second": {"with_truth": frames_truth / args.seconds,
-                                        "without_truth": frames_plain / args.seconds},
-        "targets_over_plant_alone": {"with_truth_logged": 1 / 30, "without_truth": 1 / 15},
+        "repeats": args.repeats,
+        **{f"{case}_realtime_factor": value for case, value in median.items()},
+        "plant_alone_realtime_factor": plant,
+        **{f"{case}_over_plant_alone": value / plant for case, value in median.items()},
+        "frames_per_simulated_second": frames,
+        "targets_over_plant_alone": {"with_truth_logged_not_read": 1 / 30, "without_truth": 1 / 15},
     }, indent=2))
 
 

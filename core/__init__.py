@@ -33,5 +33,6 @@ def lazy_attributes(package, where):
 def __getattr__(name):
     if name == "__version__":
         from importlib.metadata import version
-        return version("shiftbench")
+        globals()["__version__"] = value = version("shiftbench")   # read the metadata once (each run cites it)
+        return value
     raise AttributeError(name)

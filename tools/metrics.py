@@ -10,7 +10,8 @@ Times: ``t_cmd`` = shift request accepted by the TCU (see :func:`find_shifts`),
 ``t_slip`` = first sample after ``t_cmd`` with the off-going clutch unlocked,
 ``t_lock`` = first on-coming lock after ``t_slip`` that holds to ``t_lock + 0.4 s``
 (a lock that lets go again is a lock-up shock, not the end of the shift).
-The definitions are written out in docs/metrics.md.
+The definitions are written out in docs/metrics.md.  :class:`ShiftEnd` tells a
+running simulation when it has covered every window of them.
 
 :func:`tcu_shifts` reads what a log without truth still shows: the TCU's own
 account of each shift from ``TcuStatus`` (request, phases, triggers, its
@@ -120,6 +121,36 @@ def shift_metrics(truth, t_cmd, R_1, R_2):
         "clutch_energy_2_j": energy(T_c2, R_2),
         "engine_flare_rpm": max(0.0, flare) * 60.0 / (2.0 * math.pi),
     }
+
+
+class ShiftEnd:
+    """Watches truth rows as a run produces them: has the run covered every window of :func:`shift_metrics`?
+
+    True from the first row at which the on-coming clutch has held, since a lock
+    that began after the off-going released (t_slip), for ``POST_WINDOW[1]``
+    (0.4 s): the t_lock :func:`shift_metrics` would find.  The metrics of a run
+    stopped there are those of the longer run (every window ends by then).
+    """
+
+    def __init__(self, t_cmd: float):
+        self.t_cmd = t_cmd
+        self.slipped = False
+        self.locked = False        # lock_2 of the previous row
+        self.since = None          # t of the lock that holds so far (a candidate t_lock)
+
+    def update(self, rows) -> bool:
+        """Take the next truth rows (structured, in time order); True once the shift is measurable."""
+        t = rows["t"]
+        for ti, l1, l2 in zip(t.tolist(), rows["lock_1"].tolist(), rows["lock_2"].tolist()):
+            l2 = l2 > 0.5
+            if not self.slipped:
+                self.slipped = ti >= self.t_cmd - 1e-9 and l1 <= 0.5
+            elif l2 and not self.locked:
+                self.since = ti
+            elif not l2:
+                self.since = None
+            self.locked = l2
+        return self.since is not None and float(t[-1]) >= self.since + POST_WINDOW[1] - 1e-9
 
 
 def find_shifts(truth=None, phase=None, t_phase=None):
