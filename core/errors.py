@@ -8,7 +8,7 @@ one line on stderr and an exit code; library code only raises them.
 
 __all__ = [
     "ShiftbenchError", "ParameterError", "ContractError", "LogError", "BusError", "PeerLost",
-    "UsageError", "MissingDependency", "Infeasible",
+    "UsageError", "MissingDependency", "Infeasible", "TimeLimit",
 ]
 
 
@@ -46,3 +46,7 @@ class MissingDependency(ShiftbenchError):
 
 class Infeasible(ShiftbenchError, ValueError):
     """A design that cannot meet what was asked (e.g. an MSSC regulation bound); says what would fix it."""
+
+
+class TimeLimit(ShiftbenchError):
+    """A run exceeded its wall-time limit (a sweep records it as that run's error and goes on)."""

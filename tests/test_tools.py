@@ -244,7 +244,7 @@ def test_truncated_blf_decodes_what_is_readable(run, tmp_path):
     assert np.array_equal(cut.truth["a_v"][complete], full.truth["a_v"][:n][complete])
 
 
-def test_export_csv_and_mf4_hold_the_decoded_signals(run, tmp_path, capsys):
+def test_export_csv_mf4_and_parquet_hold_the_decoded_signals(run, tmp_path):
     _, copies = run
     decoded = read_log(copies[".blf"])
     out = tmp_path / "sig.csv"
@@ -262,13 +262,10 @@ def test_export_csv_and_mf4_hold_the_decoded_signals(run, tmp_path, capsys):
         sig = mdf.get("TruthShaftTorques.a_v")
         assert np.array_equal(sig.samples, a["a_v"]) and np.allclose(sig.timestamps, a["_t"])
         assert sig.unit == "m/s^2"
-    rc = main(["export", str(copies[".blf"]), "--to", "parquet", "--out", str(tmp_path / "sig.parquet")])
-    err = capsys.readouterr().err
-    try:
-        import pyarrow  # noqa: F401
-        assert rc == 0
-    except ImportError:
-        assert rc == 2 and "pyarrow" in err and len(err.strip().splitlines()) == 1
+    import pyarrow.parquet as pq
+    assert main(["export", str(copies[".blf"]), "--to", "parquet", "--out", str(tmp_path / "sig.parquet")]) == 0
+    columns = pq.read_table(tmp_path / "sig.parquet").to_pydict()
+    assert np.array_equal(np.asarray(columns["TruthShaftTorques.a_v"])[rows], a["a_v"])
 
 
 def test_gzip_copies_are_read(run):

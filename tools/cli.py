@@ -28,6 +28,8 @@ COMMANDS = {
     "estimate": ("estimate", "run an acceleration-estimation example (5.1, 5.2, 5.3)"),
     "nn-train": ("nn_train", "train the NN torque estimator from test-shift logs"),
     "plant-run": ("plant_run", "open-loop 1-2 upshift of the plant model alone, truth to CSV"),
+    "sweep": ("sweep", "many closed-loop shifts over parameter distributions, on Dask (Parquet/CSV results)"),
+    "sweep-report": ("sweep_report", "figures and report.md of a sweep's results"),
     "busload": ("busload", "worst-case bus load per message and in total, with and without truth frames"),
     "mssc-design": ("mssc_design", "discrete MSSC design: boundary layers delta_i and gain ranges k_i (B.3-B.9)"),
 }

@@ -89,11 +89,8 @@ def _write_csv(t, table, path):
 
 
 def _write_parquet(t, table, path):
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        raise MissingDependency("parquet export needs pyarrow: pip install 'shiftbench[parquet]'") from None
+    import pyarrow as pa
+    import pyarrow.parquet as pq
     pq.write_table(pa.table({"t": t, **table}), path)
 
 

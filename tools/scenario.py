@@ -13,8 +13,9 @@ has e = plant - calibration.
 A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
 ``[sensors]`` and ``[tcu]`` (any of them optional; any other table is an error).
 :func:`load_setup` reads one, applies command-line overrides and returns a
-:class:`Setup`; ``simulate``, ``bench``, the ``plant`` and ``tcu`` nodes and
-everything later take their parameters from it.
+:class:`Setup` (:func:`setup_from_tables` does the same for tables already
+read, as a sweep does for each of its runs); ``simulate``, ``bench``, the
+``plant`` and ``tcu`` nodes and everything later take their parameters from it.
 """
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ from ..tcu.calibration import Calibration
 from ..tcu.quality import check_source
 from ..tcu.strategies import STRATEGIES
 
-__all__ = ["Scenario", "Setup", "load_setup", "make_setup", "true_fill_time", "SCENARIO_TABLES"]
+__all__ = ["Scenario", "Setup", "load_setup", "setup_from_tables", "make_setup", "true_fill_time",
+           "SCENARIO_TABLES", "TABLE_SETS"]
 
 SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu")
 
@@ -129,10 +131,24 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
     if path is not None:
         data = read_toml(path)
         check_tables(data, path, SCENARIO_TABLES)
-    where = path or "scenario"
+    return setup_from_tables(data, str(path or ""), calibration_file=calibration_file, plant=plant, sensors=sensors,
+                             calibration=calibration, **overrides)
+
+
+def setup_from_tables(data: dict, source: str = "", *, calibration_file=None, plant: PlantParams | None = None,
+                      sensors: SensorParams | None = None, calibration: Calibration | None = None,
+                      **overrides) -> Setup:
+    """The :class:`Setup` of the tables of a scenario file already read (``data``: table name -> mapping).
+
+    As :func:`load_setup` (``source``: the file they came from, for messages and
+    the provenance); each set refuses unknown keys, wrong types and values
+    outside their rule with one line naming the key.
+    """
+    where = source or "scenario"
+    for table in SCENARIO_TABLES:
+        if not isinstance(data.get(table, {}), dict):
+            raise ParameterError(f"{where}: [{table}] must be a table")
     values = dict(data.get("scenario", {}))
-    if not isinstance(values, dict):
-        raise ParameterError(f"{where}: [scenario] must be a table")
     values.update({k: v for k, v in overrides.items() if v is not None})
     scenario = Scenario.from_mapping(values, where=f"{where} [scenario]")
     if plant is None:
@@ -141,7 +157,7 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
         sensors = SensorParams.from_mapping(data.get("sensors", {}), where=f"{where} [sensors]")
     if calibration is None:
         if calibration_file is not None and "tcu" in data:
-            raise ParameterError(f"{path} has a [tcu] table and --calibration {calibration_file} was given: "
+            raise ParameterError(f"{where} has a [tcu] table and --calibration {calibration_file} was given: "
                                  f"give the calibration once")
         if calibration_file is not None:
             calibration = Calibration.from_toml(calibration_file)
@@ -149,7 +165,7 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
             calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
         else:
             calibration = Calibration()
-    return make_setup(scenario, plant, sensors, calibration, str(path or ""))
+    return make_setup(scenario, plant, sensors, calibration, source)
 
 
 def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
@@ -159,3 +175,7 @@ def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = Non
     calibration = calibration or Calibration()
     plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
     return Setup(scenario, plant, sensors or SensorParams(), calibration, source)
+
+
+#: table of a scenario file -> the parameter set it holds
+TABLE_SETS = {"scenario": Scenario, "plant": PlantParams, "sensors": SensorParams, "tcu": Calibration}

@@ -2,7 +2,7 @@
 
 Columns are Message.Signal on the simulated time rebuilt from the frame
 counters; MF4 via asammdf (one channel group per message), CSV and Parquet as
-one wide table (Parquet needs pyarrow: pip install 'shiftbench[parquet]').
+one wide table (Parquet with pyarrow).
 """
 from __future__ import annotations
 
