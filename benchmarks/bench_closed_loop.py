@@ -5,9 +5,11 @@
 Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth),
 with truth frames only logged (Scheme A estimator) and without truth frames
 (Scheme A), all writing a BLF log; without truth frames and without a log (a
-sweep's run); and the plant model alone over the same scenario, interleaved
+sweep's run), on the shared in-process bus and on python-can's virtual bus;
+and the plant model alone over the same scenario, interleaved
 with them in the same run.  Each figure is the median over ``--repeats``
-rounds (the plant alone, 10 ms a measurement, ten times per round).  The
+rounds (each plant-alone measurement runs the scenario 30 times, about as
+long as a closed-loop measurement).  The
 ratios to the plant alone say what the bus and the nodes cost.  Targets
 (ratios in one run, README "Speed and known limits"): without truth frames
 >= 1/15 of the plant alone, with truth logged >= 1/30.
@@ -25,29 +27,33 @@ from shiftbench.plant.openloop import OpenLoopSchedule
 from shiftbench.tools.scenario import Scenario
 from shiftbench.tools.simulation import simulate
 
-#: case -> (Scenario fields, written to a BLF log)
+#: case -> (Scenario fields, written to a BLF log, in-process bus)
 CASES = {
-    "with_truth": ({}, True),
-    "with_truth_logged_not_read": ({"estimator": "scheme-a"}, True),
-    "without_truth": ({"truth": False, "estimator": "scheme-a"}, True),
-    "without_truth_no_log": ({"truth": False, "estimator": "scheme-a"}, False),
+    "with_truth": ({}, True, "shared"),
+    "with_truth_logged_not_read": ({"estimator": "scheme-a"}, True, "shared"),
+    "without_truth": ({"truth": False, "estimator": "scheme-a"}, True, "shared"),
+    "without_truth_no_log": ({"truth": False, "estimator": "scheme-a"}, False, "shared"),
+    "without_truth_no_log_virtual_bus": ({"truth": False, "estimator": "scheme-a"}, False, "virtual"),
 }
 
 
-def plant_alone(seconds):
+def plant_alone(seconds, repeats=30):
+    """Simulated s per wall s of the plant model over the scenario, from its initial state ``repeats`` times
+    in one measurement (as long as a closed-loop one: a burst of 10 ms would dodge the load the others meet)."""
     loop_time = contract().loop_time
     schedule = OpenLoopSchedule()
-    state = initial_state(PlantParams(), V=8.0, P_c1=schedule.P_hold)
+    states = [initial_state(PlantParams(), V=8.0, P_c1=schedule.P_hold) for _ in range(repeats)]
     commands = [schedule.commands(k * loop_time) for k in range(int(round(seconds / loop_time)))]
     start = time.perf_counter()
-    for P_d1, P_d2 in commands:
-        step(state, P_d1, P_d2, loop_time, 4)
-    return seconds / (time.perf_counter() - start)
+    for state in states:
+        for P_d1, P_d2 in commands:
+            step(state, P_d1, P_d2, loop_time, 4)
+    return repeats * seconds / (time.perf_counter() - start)
 
 
-def closed_loop(seconds, log, **scenario):
+def closed_loop(seconds, log, interface="shared", **scenario):
     start = time.perf_counter()
-    result = simulate(Scenario(duration=seconds, **scenario), log=log)
+    result = simulate(Scenario(duration=seconds, **scenario), log=log, interface=interface)
     wall = time.perf_counter() - start
     return seconds / wall, result
 
@@ -64,11 +70,11 @@ def main():
         log = Path(tmp) / "bench.blf"
         closed_loop(1.0, log)   # warm the numba cache and imports outside the timing
         for _ in range(args.repeats):
-            for case, (fields, logged) in CASES.items():
-                speed, result = closed_loop(args.seconds, log if logged else None, **fields)
+            for case, (fields, logged, interface) in CASES.items():
+                speed, result = closed_loop(args.seconds, log if logged else None, interface, **fields)
                 speeds[case].append(speed)
                 frames[case] = (result.plant_summary.frames_sent + result.tcu_summary.frames_sent) / args.seconds
-            alone += [plant_alone(args.seconds) for _ in range(10)]
+            alone.append(plant_alone(args.seconds))
     median = {case: statistics.median(values) for case, values in speeds.items()}
     plant = statistics.median(alone)
     print(json.dumps({

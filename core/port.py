@@ -56,17 +56,20 @@ class Port:
         self.sent = 0
         self.received = 0
 
-    def _transmit(self, bus, msg):
-        bus.send(msg)
-        self.sent += 1
-        if self.tap is not None:
-            if not msg.timestamp:
-                msg.timestamp = time.time()
-            self.tap.on_message_received(msg)
+    def _transmit(self, bus, messages):
+        """Send ``messages`` on ``bus``, each also to the tap (stamped with the wall clock if unstamped)."""
+        send, tap = bus.send, self.tap
+        for msg in messages:
+            send(msg)
+            if tap is not None:
+                if not msg.timestamp:
+                    msg.timestamp = time.time()
+                tap.on_message_received(msg)
+        self.sent += len(messages)
 
     def send(self, name: str, signals: dict):
         """Encode and send one frame of the contract."""
-        self._transmit(self.bus, self.sender.encode(name, signals))
+        self._transmit(self.bus, (self.sender.encode(name, signals),))
 
     def describe(self, name: str, document: dict):
         """Send a provenance document as the segments of message ``name`` (see :mod:`shiftbench.dbc.provenance`)."""
@@ -88,10 +91,9 @@ class Port:
         """Send a frame of each message of ``packer`` per row of ``matrix`` (truth frames go to the truth bus)."""
         for message, frames in zip(packer.messages, packer.pack(matrix)):
             spec = self.contract.by_name[message.name]
-            bus = self.truth_bus if spec.group == "Truth" else self.bus
-            for data in frames:
-                self._transmit(bus, can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
-                                                dlc=spec.length))
+            self._transmit(self.truth_bus if spec.group == "Truth" else self.bus,
+                           [can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
+                                        dlc=spec.length) for data in frames])
 
     def recv(self, timeout: float | None, bus: can.BusABC | None = None):
         """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""

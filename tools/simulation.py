@@ -20,7 +20,7 @@ import numpy as np
 from ..dbc.spec import contract
 from ..plant.node import CONSUMES as PLANT_CONSUMES
 from ..plant.node import PlantNode
-from ..plant.truth import N_TRUTH, TRUTH_DTYPE
+from ..plant.truth import TRUTH_DTYPE
 from ..port import Port
 from ..tcu.node import TcuNode, consumed_frames
 from .canbus import open_log
@@ -95,7 +95,7 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift)
             buses.close(bench_bus)   # the bench only schedules the shift; it must not queue every frame after
-            rows = [_plain(plant.last_truth)]
+            rows = [plant.last_truth.tobytes()]   # joined once at the end: one copy, not one per cycle
             phase, commands = [], []
             end = ShiftEnd(k_shift * dt)
             measurable = False
@@ -105,13 +105,13 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
                 _, cmd, status = tcu.last
                 phase.append(int(status.phase))
                 commands.append((cmd.P_d1, cmd.P_d2))
-                rows.append(_plain(plant.last_truth))
+                rows.append(plant.last_truth.tobytes())
                 if stop_after_shift and not measurable:
                     measurable = end.update(plant.last_truth)
 
             until = (lambda: measurable and not tcu.phase.active) if stop_after_shift else None
             plant_summary = run_lockstep(plant, [tcu], cycles, record, progress, until)
-            truth = np.concatenate(rows).view(TRUTH_DTYPE).reshape(-1)
+            truth = np.frombuffer(bytearray(b"".join(rows)), dtype=TRUTH_DTYPE)
     finally:
         if logger is not None:
             logger.stop()
@@ -119,7 +119,3 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands), metrics,
                             plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt)
 
-
-def _plain(truth):
-    """Truth rows as a plain (rows, fields) float array: joining those is one copy, structured ones are not."""
-    return truth.view(np.float64).reshape(len(truth), N_TRUTH)
