@@ -205,25 +205,26 @@ def test_csv_results_resume_after_a_line_cut_by_a_kill(tmp_path, spec_file):
 
 
 def test_ctrl_c_leaves_every_finished_row_readable_and_the_rerun_resumes(tmp_path):
-    """SIGINT to a sweep on a local Dask cluster: it stops with every finished row in its results and exit
-    code 130; the same sweep run again skips them (interrupted again, here after its first batch)."""
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) to a sweep on a local Dask cluster: it
+    stops with every finished row in its results, exit code 130 and no traceback from any process; the
+    same sweep run again skips them (interrupted again, here after its first batch)."""
     spec = write(tmp_path / "long.toml", SPEC.replace("samples = 3", "samples = 1000"))   # 2,000 runs: minutes
     out = tmp_path / "sw"
     proc = subprocess.Popen(CLI + ["sweep", str(spec), "--out", str(out), "--workers", "1", "--batch", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
         while not list((out / "results").glob("*.parquet")) and time.monotonic() < deadline:
             time.sleep(0.2)
         seen = read_results(out)["run"]
         assert seen, "no results part within 120 s"
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130 and "rerun the same command to resume" in err, err
+    assert proc.returncode == 130 and "rerun the same command to resume" in err and "Traceback" not in err, err
     first = read_results(out)
     assert set(seen) <= set(first["run"]) and 0 < len(first["run"]) < 2000
     assert set(first["status"]) == {"complete"}

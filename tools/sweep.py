@@ -38,12 +38,15 @@ exceeds ``timeout`` is a row with the error.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import itertools
 import json
 import math
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -594,6 +597,19 @@ class _Serial:
         pass
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored meanwhile (in the main thread; elsewhere signals cannot be set and nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class _Dask:
     """A Dask distributed client: on a new LocalCluster (``workers`` processes) or an existing scheduler.
 
@@ -608,14 +624,17 @@ class _Dask:
         self.cluster = None
         if scheduler:
             try:
-                self.client = Client(scheduler, timeout=30)
+                self.client = Client(scheduler, timeout=10)
             except (OSError, TimeoutError) as exc:
                 raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
             self.client.wait_for_workers(1, timeout=120)
         else:
-            self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                        processes=True, host="127.0.0.1", dashboard_address=None,
-                                        silence_logs=logging.ERROR)
+            # the workers start with SIGINT ignored (inherited): Ctrl-C in a terminal reaches the whole process
+            # group, and this process, not each worker, stops the sweep (and then the workers)
+            with _sigint_ignored():
+                self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                            processes=True, host="127.0.0.1", dashboard_address=None,
+                                            silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
         self.client.run(_warm)
         self.address = self.client.scheduler.address
