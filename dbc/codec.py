@@ -81,21 +81,22 @@ def _cached(spec, what, make):
 
 
 def compile_encoder(spec: MessageSpec, names: tuple):
-    """``f(clamped, *values) -> int``: the payload as a little-endian integer, from physical ``values`` of ``names``.
+    """``f(clamped, counter, *values) -> can.Message``: the frame of physical ``values`` of signals ``names``.
 
     The rules of :meth:`Sender.encode`: wrap-around counters modulo their width,
     other values saturated to their signal's range (each saturation counted in
-    ``clamped[spec.name]``), rounded to the signal's resolution, NaN refused.  The
-    E2E header (CRC, alive counter) is left 0.  Raises :class:`ContractError` for
-    ``names`` the message does not have, or (unless multiplexed) does not cover.
-    Compiled once per message and signal order.
+    ``clamped[spec.name]``), rounded to the signal's resolution, NaN refused; a
+    protected message gets the alive counter ``counter`` and its CRC
+    (:func:`.e2e.protect`).  Raises :class:`ContractError` for ``names`` the
+    message does not have, or (unless multiplexed) does not cover.  Compiled
+    once per message and signal order.
     """
     _check_names(spec, names)
     return _cached(spec, names, lambda: _encoder_function(spec, names))
 
 
 def _encoder_function(spec, names):
-    env = {"_name": spec.name, "_nan": _not_a_number}
+    env = {"_name": spec.name, "_nan": _not_a_number, "_Message": can.Message, "_protect": protect}
     lines = ["w = 0"]
     for i, key in enumerate(names):
         sig = spec.message.get_signal_by_name(key)
@@ -116,8 +117,13 @@ def _encoder_function(spec, names):
                   f"if r < {lo_raw}: r = {lo_raw}",
                   f"elif r > {hi_raw}: r = {hi_raw}",
                   f"w |= (r & {(1 << sig.length) - 1}) << {sig.start}"]
-    lines.append("return w")
-    return _function(f"encode_{spec.name}", ["_clamped"] + [f"v{i}" for i in range(len(names))], lines, env)
+    lines.append(f"data = bytearray(w.to_bytes({spec.length}, 'little'))")
+    if spec.protected:
+        lines.append(f"_protect(data, {spec.data_id}, _counter)")
+    lines.append(f"return _Message(arbitration_id={spec.frame_id}, data=data, is_extended_id=False, "
+                 f"dlc={spec.length})")
+    return _function(f"encode_{spec.name}", ["_clamped", "_counter"] + [f"v{i}" for i in range(len(names))],
+                     lines, env)
 
 
 def _check_names(spec, names):
@@ -185,19 +191,17 @@ class Sender:
         if entry is None:
             entry = self._encoders[(name, tuple(signals))] = self._encoder(name, tuple(signals))
         spec, encoder = entry
+        counter = self.counters[name]
         if encoder is None:
-            data = self._encode_cantools(spec, signals)
+            msg = self._encode_cantools(spec, signals, counter)
         else:
             try:
-                word = encoder(self.clamped, *signals.values())
+                msg = encoder(self.clamped, counter, *signals.values())
             except (TypeError, ValueError) as exc:   # a value that is not a number at all
                 raise ContractError(f"{name}: cannot encode ({type(exc).__name__}: {exc})") from None
-            data = bytearray(word.to_bytes(spec.length, "little"))
         if spec.data_id is not None:
-            counter = self.counters[name]
-            protect(data, spec.data_id, counter)
             self.counters[name] = (counter + 1) % COUNTER_MODULO
-        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=spec.length)
+        return msg
 
     def _encoder(self, name, names):
         spec = self.contract.spec(name)
@@ -206,7 +210,7 @@ class Sender:
         _check_names(spec, names)
         return spec, None
 
-    def _encode_cantools(self, spec, signals):
+    def _encode_cantools(self, spec, signals, counter):
         values = {}
         for key, value in signals.items():
             bits = spec.wrap_bits.get(key)
@@ -223,12 +227,15 @@ class Sender:
             values[key] = value
         if spec.protected:
             values["CRC"] = 0
-            values["AliveCounter"] = self.counters[spec.name]
+            values["AliveCounter"] = counter
         try:
             # values are already saturated to their ranges above: cantools need not check them again
-            return bytearray(spec.message.encode(values, scaling=True, padding=False, strict=False))
+            data = bytearray(spec.message.encode(values, scaling=True, padding=False, strict=False))
         except Exception as exc:  # cantools EncodeError / KeyError for missing signals
             raise ContractError(f"{spec.name}: cannot encode ({type(exc).__name__}: {exc})") from None
+        if spec.protected:
+            protect(data, spec.data_id, counter)
+        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=spec.length)
 
 
 class Receiver:
@@ -264,42 +271,39 @@ class Receiver:
     def receive(self, msg: can.Message) -> Frame | None:
         """The accepted :class:`Frame`, or ``None`` (rejected, ignored or not a data frame); never raises."""
         try:
-            return self._receive(msg)
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                return self._reject(f"0x{msg.arbitration_id:03X}", RejectReason.NOT_DATA)
+            entry = self._consumed.get(msg.arbitration_id)
+            if entry is None:
+                if msg.arbitration_id in self.contract.by_id:
+                    self.ignored += 1
+                    return None
+                return self._reject(f"0x{msg.arbitration_id:03X}", RejectReason.UNKNOWN_ID)
+            spec, decoder, checker = entry
+            data = bytes(msg.data)
+            if len(data) != spec.length:
+                return self._reject(spec.name, RejectReason.DLC)
+            status = None
+            if checker is not None:
+                self._seen.add(spec.name)
+                status = checker.check(data)
+                if status not in ACCEPTED:
+                    return self._reject(spec.name, e2e_reason(status))
+            if decoder is not None:
+                values = decoder(data)
+            else:
+                try:
+                    values = spec.message.decode(data, decode_choices=False, scaling=True)
+                except Exception:
+                    return self._reject(spec.name, RejectReason.DECODE)
+                values = values if self._in_range(spec, values) else None
+            if values is None:
+                return self._reject(spec.name, RejectReason.RANGE)
+            self.accepted[spec.name] += 1
+            self._valid.add(spec.name)
+            return Frame(spec.name, values, status)
         except Exception:  # defensive: a receiver must survive any frame
             return self._reject(f"0x{getattr(msg, 'arbitration_id', 0):03X}", RejectReason.DECODE)
-
-    def _receive(self, msg):
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            return self._reject(f"0x{msg.arbitration_id:03X}", RejectReason.NOT_DATA)
-        entry = self._consumed.get(msg.arbitration_id)
-        if entry is None:
-            if msg.arbitration_id in self.contract.by_id:
-                self.ignored += 1
-                return None
-            return self._reject(f"0x{msg.arbitration_id:03X}", RejectReason.UNKNOWN_ID)
-        spec, decoder, checker = entry
-        data = bytes(msg.data)
-        if len(data) != spec.length:
-            return self._reject(spec.name, RejectReason.DLC)
-        status = None
-        if checker is not None:
-            self._seen.add(spec.name)
-            status = checker.check(data)
-            if status not in ACCEPTED:
-                return self._reject(spec.name, e2e_reason(status))
-        if decoder is not None:
-            values = decoder(data)
-        else:
-            try:
-                values = spec.message.decode(data, decode_choices=False, scaling=True)
-            except Exception:
-                return self._reject(spec.name, RejectReason.DECODE)
-            values = values if self._in_range(spec, values) else None
-        if values is None:
-            return self._reject(spec.name, RejectReason.RANGE)
-        self.accepted[spec.name] += 1
-        self._valid.add(spec.name)
-        return Frame(spec.name, values, status)
 
     @staticmethod
     def _in_range(spec, values):

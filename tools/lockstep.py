@@ -51,7 +51,7 @@ class SharedBus(can.BusABC):
         self._queue = collections.deque()
         self._ready = threading.Condition()
         self._waiting = 0
-        self._accepts = None
+        self._ids = self._accepts = None   # receive filter: a set of 11-bit IDs, or python-can's own matching
         self.receive_own_messages = receive_own_messages
         super().__init__(channel, can_filters=can_filters, **kwargs)
         with self._registry_lock:
@@ -60,19 +60,16 @@ class SharedBus(can.BusABC):
     def _apply_filters(self, filters):
         exact = filters is not None and all(f.get("can_mask") == 0x7FF and f.get("extended") is False
                                             for f in filters)
-        if filters is None:
-            self._accepts = None
-        elif exact:   # the usual case: a set of 11-bit IDs
-            ids = frozenset(f["can_id"] for f in filters)
-            self._accepts = lambda msg: msg.arbitration_id in ids and not msg.is_extended_id
-        else:
-            self._accepts = self._matches_filters
+        self._ids = frozenset(f["can_id"] for f in filters) if exact else None   # the usual case
+        self._accepts = self._matches_filters if filters is not None and not exact else None
 
     def send(self, msg: can.Message, timeout=None) -> None:
         for bus in self._registry.get(self._channel, ()):
             if bus is self and not self.receive_own_messages:
                 continue
-            if bus._accepts is None or bus._accepts(msg):
+            ids = bus._ids
+            if (msg.arbitration_id in ids and not msg.is_extended_id) if ids is not None else \
+                    (bus._accepts is None or bus._accepts(msg)):
                 bus._queue.append(msg)
                 if bus._waiting:
                     with bus._ready:
@@ -108,11 +105,12 @@ class SharedBus(can.BusABC):
         super().shutdown()
 
 
-#: interface name -> how to open one attachment of a channel
+#: interface name -> how to open one attachment of a channel with receive filters.  python-can's virtual
+#: bus gets none: it filters in software inside ``recv``, where a dropped frame ends a zero-timeout call
+#: (its receivers ignore what they do not consume instead, and count it).
 INTERFACES = {
     "shared": lambda channel, filters: SharedBus(channel, can_filters=filters),
-    "virtual": lambda channel, filters: can.Bus(interface="virtual", channel=channel, can_filters=filters,
-                                                receive_own_messages=False),
+    "virtual": lambda channel, filters: can.Bus(interface="virtual", channel=channel, receive_own_messages=False),
 }
 
 
