@@ -5,10 +5,12 @@
 The runs are those of the example SPEC (the fill-time comparison, three
 strategies) with fewer samples, each a 1-2 shift run to lock + 0.4 s; every
 path is :func:`shiftbench.tools.sweep.run_sweep` writing its Parquet results.
-The two clusters are started once (their start-up, the workers' warm-up
-included, is reported apart) and the runs repeated in interleaved rounds, so
-that every executor meets the same load; each rate is the median over the
-rounds and excludes start-up.  Also reported: the memory of every worker, the
+Each round runs the executors one right after the other, so that the ratios
+of one round meet the same load: this process without Dask (``--workers 0``,
+no Dask thread alive in it), then a new LocalCluster of 1 and of 2 workers per
+run, as ``shiftbench sweep`` starts one; rates exclude the start-up (the
+cluster and the workers' warm-up, reported apart), rates and ratios are
+medians over the rounds (ratios taken within each round).  Also reported: the memory of every worker, the
 wall time one Dask task adds (the same runs at one run per task against the
 default batches) and the sweep size below which Dask's start-up costs more
 than the second worker gains.  Target (README "Speed and known limits"): 2
@@ -22,7 +24,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from shiftbench.tools.sweep import _Dask, _Serial, load_spec, read_results, run_sweep
+from shiftbench.tools.sweep import load_spec, read_results, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,30 +33,29 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--spec", default=str(ROOT / "examples" / "fill-time.toml"))
     ap.add_argument("--samples", type=int, default=40, help="points per strategy (default %(default)s)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     spec = dataclasses.replace(load_spec(args.spec), samples=args.samples)
     load = os.getloadavg()
-    serial_start = _Serial().start_s
-    clusters = {n: _Dask(workers=n) for n in (1, 2)}
-    cases = {"serial": {"workers": 0}, "local_cluster_1_worker": {"scheduler": clusters[1].address},
-             "local_cluster_2_workers": {"scheduler": clusters[2].address},
-             "local_cluster_2_workers_one_run_per_task": {"scheduler": clusters[2].address, "batch": 1}}
-    rates = {case: [] for case in cases}
+    cases = {"serial": {"workers": 0}, "local_cluster_1_worker": {"workers": 1},
+             "local_cluster_2_workers": {"workers": 2},
+             "local_cluster_2_workers_one_run_per_task": {"workers": 2, "batch": 1}}
+    rates, starts = {case: [] for case in cases}, {case: [] for case in cases}
     sessions, per_run = {}, {case: [] for case in cases}
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            for r in range(args.repeats):
-                for case, executor in cases.items():
-                    out = Path(tmp) / f"{case}-{r}"
-                    sessions[case] = run_sweep(spec, out, **executor)["session"]
-                    rates[case].append(sessions[case]["runs_per_s"])
-                    per_run[case] += read_results(out)["wall_s"]
-        memory = {n: {w: round(mb, 1) for w, mb in c.memory_mb().items()} for n, c in clusters.items()}
-    finally:
-        for c in clusters.values():
-            c.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(args.repeats):
+            for case, executor in cases.items():
+                out = Path(tmp) / f"{case}-{r}"
+                sessions[case] = run_sweep(spec, out, **executor)["session"]
+                rates[case].append(sessions[case]["runs_per_s"])
+                starts[case].append(sessions[case]["dask_start_s"])
+                per_run[case] += read_results(out)["wall_s"]
+    memory = {case: {w: round(mb, 1) for w, mb in sessions[case]["memory_mb"].items()} for case in cases}
     rate = {case: statistics.median(v) for case, v in rates.items()}
+
+    def ratio(a, b):
+        return statistics.median(x / y for x, y in zip(rates[a], rates[b]))
+
     runs = sessions["serial"]["runs"]
     batched = sessions["local_cluster_2_workers"]["batch"]
     tasks = {"batched": -(-runs // batched), "single": runs}
@@ -69,15 +70,16 @@ def main():
         "runs_per_s": rate, "runs_per_s_each_round": rates,
         "shifts_per_min": {case: 60 * v for case, v in rate.items()},
         "median_run_wall_ms": {case: 1e3 * statistics.median(v) for case, v in per_run.items()},
-        "start_up_s": {"serial_warm_up": serial_start, **{f"local_cluster_{n}": c.start_s for n, c in clusters.items()}},
+        "start_up_s": {case: statistics.median(v) for case, v in starts.items()},
         "memory_mb_per_worker": memory,
-        "one_worker_over_serial": rate["local_cluster_1_worker"] / rate["serial"],
-        "two_workers_over_serial": rate["local_cluster_2_workers"] / rate["serial"],
-        "two_workers_over_one_worker": rate["local_cluster_2_workers"] / rate["local_cluster_1_worker"],
-        "efficiency_two_workers": rate["local_cluster_2_workers"] / rate["serial"] / 2,
+        "one_worker_over_serial": ratio("local_cluster_1_worker", "serial"),
+        "two_workers_over_serial": ratio("local_cluster_2_workers", "serial"),
+        "two_workers_over_one_worker": ratio("local_cluster_2_workers", "local_cluster_1_worker"),
+        "efficiency_two_workers": ratio("local_cluster_2_workers", "serial") / 2,
         "wall_ms_per_extra_task_two_workers": task_ms,
         "sweep_runs_where_dask_start_up_pays":
-            (clusters[2].start_s - serial_start) / gain_per_run if gain_per_run > 0 else None,
+            (statistics.median(starts["local_cluster_2_workers"]) - statistics.median(starts["serial"])) / gain_per_run
+            if gain_per_run > 0 else None,
         "target": {"two_workers_over_serial": 1.6},
     }, indent=2))
 

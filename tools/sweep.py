@@ -597,6 +597,10 @@ class _Serial:
         pass
 
 
+#: Dask settings of the workers of a sweep's own LocalCluster (diagnostics for a dashboard it does not serve)
+_QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
+
+
 @contextlib.contextmanager
 def _sigint_ignored():
     """SIGINT ignored meanwhile (in the main thread; elsewhere signals cannot be set and nothing changes)."""
@@ -619,6 +623,7 @@ class _Dask:
     def __init__(self, scheduler=None, workers=None):
         import logging
 
+        import dask
         from dask.distributed import Client, LocalCluster
         start = time.perf_counter()
         self.cluster = None
@@ -630,8 +635,10 @@ class _Dask:
             self.client.wait_for_workers(1, timeout=120)
         else:
             # the workers start with SIGINT ignored (inherited): Ctrl-C in a terminal reaches the whole process
-            # group, and this process, not each worker, stops the sweep (and then the workers)
-            with _sigint_ignored():
+            # group, and this process, not each worker, stops the sweep (and then the workers).  Their
+            # statistical profiler (a stack sample every 10 ms) and event-loop tick (every 20 ms) feed a
+            # dashboard this cluster does not serve, and interrupt every run for the GIL: off and slowed.
+            with _sigint_ignored(), dask.config.set(_QUIET_WORKERS):
                 self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                             processes=True, host="127.0.0.1", dashboard_address=None,
                                             silence_logs=logging.ERROR)
