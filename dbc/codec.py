@@ -23,7 +23,7 @@ from .e2e import ACCEPTED, COUNTER_MODULO, E2EStatus, P01Checker, protect
 from .enums import RejectReason
 from .vector import Layout
 
-__all__ = ["Sender", "Receiver", "Frame", "e2e_reason"]
+__all__ = ["Sender", "Receiver", "Frame", "e2e_reason", "id_name", "EXTENDED"]
 
 
 _E2E_REASON = {
@@ -31,6 +31,23 @@ _E2E_REASON = {
     E2EStatus.WRONGSEQUENCE: RejectReason.WRONGSEQUENCE,
     E2EStatus.REPEATED: RejectReason.REPEATED,
 }
+
+
+#: bit 31 marks an extended (29-bit) ID in frame keys (a CAN ID has at most 29 bits)
+EXTENDED = 0x8000_0000
+
+
+def id_name(key: int) -> str:
+    """The name of a frame ID in reject counts and log health: ``0x100`` standard, ``0x00000100`` extended.
+
+    ``key`` is the arbitration ID, with :data:`EXTENDED` set for a 29-bit ID;
+    extended IDs are written with 8 hex digits, as candump writes them.
+    """
+    return f"0x{key & ~EXTENDED:08X}" if key & EXTENDED else f"0x{key:03X}"
+
+
+def _key(msg) -> int:
+    return msg.arbitration_id | (EXTENDED if msg.is_extended_id else 0)
 
 
 def e2e_reason(status: E2EStatus) -> RejectReason:
@@ -135,17 +152,17 @@ class Receiver:
         try:
             return self._receive(msg)
         except Exception:  # defensive: a receiver must survive any frame
-            return self._reject(f"0x{getattr(msg, 'arbitration_id', 0):03X}", RejectReason.DECODE)
+            return self._reject(id_name(getattr(msg, "arbitration_id", 0)), RejectReason.DECODE)
 
     def _receive(self, msg):
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            return self._reject(f"0x{msg.arbitration_id:03X}", RejectReason.NOT_DATA)
+            return self._reject(id_name(_key(msg)), RejectReason.NOT_DATA)
         spec = self._specs.get(msg.arbitration_id)
         if spec is None:
             if msg.arbitration_id in self.contract.by_id:
                 self.ignored += 1
                 return None
-            return self._reject(f"0x{msg.arbitration_id:03X}", RejectReason.UNKNOWN_ID)
+            return self._reject(id_name(msg.arbitration_id), RejectReason.UNKNOWN_ID)
         data = bytes(msg.data)
         if len(data) != spec.length:
             return self._reject(spec.name, RejectReason.DLC)

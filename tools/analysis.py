@@ -14,6 +14,7 @@ file name.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from ..plant.params import PlantParams
 from .metrics import METRIC_NAMES, log_shifts, tcu_shifts
 
 __all__ = ["shift_rows", "exit_code", "plant_ratios", "run_description", "EXIT_OK", "EXIT_NO_SHIFT",
-           "EXIT_DAMAGED", "ROW_KEYS"]
+           "EXIT_DAMAGED", "ROW_KEYS", "write_output"]
 
 EXIT_OK, EXIT_NO_SHIFT, EXIT_DAMAGED = 0, 1, 3
 #: columns of one shift row: the log, the shift's number in it, complete/reason, then the metrics
@@ -103,7 +104,27 @@ def _clean(x):
     return None if isinstance(x, float) and math.isnan(x) else x
 
 
+def write_output(command, log, decoded, write):
+    """Run ``write()`` (plot, export: returns what it wrote) for a decoded log; the exit code.
+
+    A damaged log (:attr:`Decoded.damage`) is said so and exits 3 (EXIT_DAMAGED),
+    also when ``write`` then finds nothing to draw or export: what is missing is
+    what the damage cost, so each class of bad input has one exit code in
+    ``analyze``, ``plot`` and ``export``.
+    """
+    from ..errors import LogError, UsageError
+    if decoded.damage:
+        print(f"shiftbench {command}: {log}: {decoded.damage}")
+    try:
+        print(write())
+    except (LogError, UsageError) as exc:
+        if not decoded.damage:
+            raise
+        print(f"shiftbench {command}: error: {exc}", file=sys.stderr)
+    return EXIT_DAMAGED if decoded.damage else EXIT_OK
+
+
 def exit_code(rows, decoded_logs):
-    if any(d.stopped for d in decoded_logs):
+    if any(d.damage for d in decoded_logs):
         return EXIT_DAMAGED
     return EXIT_OK if any(r["complete"] for r in rows) else EXIT_NO_SHIFT

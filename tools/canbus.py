@@ -8,12 +8,12 @@ FILE``.  Opening a bus that does not work is a one-line
 :class:`~shiftbench.errors.BusError`, a log that cannot be written a
 :class:`~shiftbench.errors.UsageError`.
 
-Loss window of a log when its writer is killed (what python-can flushes when):
-text formats (``.log``, ``.asc``, ``.csv``, ``.trc``) are flushed by
-:class:`FlushingLogger` at least every ``flush_interval`` s, so at most that much is
-lost; ``.blf`` writes compressed containers of 128 KiB of frames, so up to one
-container (~7,500 frames, ~3 s of a bench with truth) is lost; ``.mf4`` (asammdf)
-is written only on a clean stop.
+Loss window of a log when its writer is killed: :class:`FlushingLogger` flushes
+the text formats (``.log``, ``.asc``, ``.csv``, ``.trc``) and writes the frames a
+``.blf`` writer buffered as a container at least every ``flush_interval`` s (on the
+first frame after it), so at most the frames of that last interval are lost (a
+killed BLF is read as truncated: its header was never completed); ``.mf4``
+(asammdf) is written only on a clean stop.
 """
 from __future__ import annotations
 
@@ -143,6 +143,10 @@ class FlushingLogger(can.Listener):
             now = time.monotonic()
             if now >= self._next_flush:
                 self._next_flush = now + self.flush_interval
+                # BLF: write the frames buffered so far as a container (python-can has no public call for it)
+                container = getattr(self.writer, "_flush", None)
+                if container is not None:
+                    container()
                 fh = getattr(self.writer, "file", None)
                 if fh is not None and hasattr(fh, "flush"):
                     fh.flush()

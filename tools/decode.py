@@ -27,7 +27,7 @@ import can
 import numpy as np
 
 from ..dbc.busload import frame_bits
-from ..dbc.codec import Receiver, e2e_reason
+from ..dbc.codec import EXTENDED, Receiver, e2e_reason, id_name
 from ..dbc.spec import contract as default_contract
 from ..dbc.counters import unwrap
 from ..dbc.e2e import ACCEPTED
@@ -47,7 +47,7 @@ class Decoded:
     truth: np.ndarray | None       # structured array (TRUTH_FIELDS), one row per truth sample, or None
     tcu: dict | None               # TCU status columns with "t" (s, from CycleEcho), or None
     frames: int = 0
-    unknown_ids: dict = dataclasses.field(default_factory=dict)   # "0x..." -> count
+    unknown_ids: dict = dataclasses.field(default_factory=dict)   # id_name(key) -> count
     rejected: dict = dataclasses.field(default_factory=dict)      # message -> {RejectReason value: count}
     missed_cycles: int = 0         # plant cycles absent from the PlantPulses sequence
     duration_s: float = 0.0        # wall time spanned by the log timestamps
@@ -60,6 +60,15 @@ class Decoded:
     provenance_problems: list = dataclasses.field(default_factory=list)
     loop_time: float = 0.0         # s, the plant cycle the times were rebuilt with
     truth_dt: float = 0.0          # s, the truth sample interval likewise
+    bad_lines: int = 0             # text logs: lines skipped (not text, or not a frame the reader could parse)
+
+    @property
+    def damage(self) -> str | None:
+        """What is wrong with the log as a file (cut off, corrupt, lines skipped), or None: exit code 3 when set."""
+        parts = [self.stopped] if self.stopped else []
+        if self.bad_lines:
+            parts.append(f"{self.bad_lines} unreadable line{'s' if self.bad_lines > 1 else ''} skipped")
+        return "; ".join(parts) or None
 
     def e2e_errors(self):
         """Frames that failed the E2E Profile 1 check, per message (wrong lengths not included)."""
@@ -87,6 +96,8 @@ class Decoded:
             "bus_load_wall": load(self.duration_s),
             "bus_load_sim": load(self.sim_duration_s),
             "stopped": self.stopped,
+            "bad_lines": self.bad_lines,
+            "damage": self.damage,
             "provenance_problems": list(self.provenance_problems),
         }
 
@@ -113,7 +124,7 @@ class FrameTable(can.Listener):
         if msg.is_error_frame or msg.is_remote_frame:
             self.skipped += 1
             return None
-        key = msg.arbitration_id if not msg.is_extended_id else msg.arbitration_id | 0x8000_0000
+        key = msg.arbitration_id | (EXTENDED if msg.is_extended_id else 0)
         self.data[key].append(msg.data)
         self.stamps[key].append(msg.timestamp)
         self.order[key].append(self.count)
@@ -131,7 +142,7 @@ class FrameTable(can.Listener):
                 if msg.is_error_frame or msg.is_remote_frame:
                     self.skipped += 1
                     continue
-                key = msg.arbitration_id if not msg.is_extended_id else msg.arbitration_id | 0x8000_0000
+                key = msg.arbitration_id | (EXTENDED if msg.is_extended_id else 0)
                 data[key].append(msg.data)
                 stamps[key].append(msg.timestamp)
                 order[key].append(n)
@@ -175,18 +186,24 @@ class FrameTable(can.Listener):
 
 
 def _truth_table(messages, sample_dt):
-    """Join the truth messages on their unwrapped sample index into one structured array."""
+    """Join the truth messages on their unwrapped sample index into one structured array.
+
+    One row per sample index read, in order, and where indices are missing one
+    row of NaN (at the first missing index) so that nothing is interpolated
+    across the gap: at most 2 n - 1 rows for n distinct indices, however far
+    apart a damaged or crafted log puts them (memory bounded by the frames read).
+    """
     parts = {name: cols for name, cols in messages.items() if name.startswith("Truth") and "SampleIndex" in cols}
     if not parts:
         return None
     index = {name: unwrap(cols["SampleIndex"].astype(np.int64)) for name, cols in parts.items()}
-    lo = min(int(ix.min()) for ix in index.values())
-    hi = max(int(ix.max()) for ix in index.values())
-    n = hi - lo + 1
-    truth = np.full(n, np.nan, dtype=[(f, np.float64) for f in TRUTH_FIELDS])
-    truth["t"] = (np.arange(lo, hi + 1)) * sample_dt
+    read = np.unique(np.concatenate(list(index.values())))
+    gap_after = read[np.flatnonzero(np.diff(read) > 1)] + 1
+    samples = np.union1d(read, gap_after)
+    truth = np.full(samples.size, np.nan, dtype=[(f, np.float64) for f in TRUTH_FIELDS])
+    truth["t"] = samples * sample_dt
     for name, cols in parts.items():
-        rows = index[name] - lo
+        rows = np.searchsorted(samples, index[name])
         for sig, values in cols.items():
             if sig in TRUTH_FIELDS:
                 truth[sig][rows] = values
@@ -244,7 +261,7 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
         bits += int(frame_bits(lengths).sum())
         spec = c.by_id.get(key)
         if spec is None:
-            unknown[f"0x{key & 0x1FFF_FFFF:03X}"] = len(lengths)
+            unknown[id_name(key)] = len(lengths)
             continue
         good = lengths == spec.length
         reasons = collections.Counter()

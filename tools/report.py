@@ -87,6 +87,6 @@ def health_line(log, h):
     line = (f"{log}: {h['frames']} frames, {unknown} unknown-ID frames ({len(h['unknown_ids'])} IDs), "
             f"{e2e} E2E errors, {h['missed_cycles']} missed cycles, bus load {pct(h['bus_load_sim'])} "
             f"of simulated time ({pct(h['bus_load_wall'])} of the {h['log_duration_s']:.2f} s wall time)")
-    if h["stopped"]:
-        line += f"; {h['stopped']}"
+    if h["damage"]:
+        line += f"; {h['damage']}"
     return line

@@ -47,8 +47,8 @@ def run(args):
         w.writeheader()
         w.writerows(rows)
         for name, h in health.items():
-            if h["stopped"]:
-                print(f"shiftbench analyze: {name}: {h['stopped']}", file=sys.stderr)
+            if h["damage"]:
+                print(f"shiftbench analyze: {name}: {h['damage']}", file=sys.stderr)
     else:
         print_table(rows, health, provenance=provenance)
     return exit_code(rows, decoded_logs)

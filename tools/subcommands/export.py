@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 
-from ..analysis import EXIT_DAMAGED
+from ..analysis import write_output
 from ...errors import UsageError
 from ..export import FORMATS, export
 from ..logs import load_dbc, read_log
@@ -35,8 +35,4 @@ def run(args):
     out = args.out or default_out(args.log, args.to)
     if args.log != "-" and os.path.abspath(out) == os.path.abspath(args.log):
         raise UsageError(f"{out}: the export would overwrite its own log")
-    print(export(decoded, out, args.to, dbc))
-    if decoded.stopped:
-        print(f"shiftbench export: {args.log}: {decoded.stopped}")
-        return EXIT_DAMAGED
-    return 0
+    return write_output("export", args.log, decoded, lambda: export(decoded, out, args.to, dbc))

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 
-from ..analysis import EXIT_DAMAGED
+from ..analysis import write_output
 from ...errors import UsageError
 from ..figures import KINDS, draw, figure_spec, signal_figure
 from ..logs import load_dbc, read_log
@@ -42,18 +42,17 @@ def run(args):
     base = "stdin" if args.log == "-" else args.log
     base = os.path.splitext(base[:-3] if base.lower().endswith(".gz") else base)[0]
     title = os.path.basename(base)
-    if kind:
-        fig = draw(kind, [("", decoded)], title=f"{title}: {args.figure}")
-        out = args.out or f"{base}-{args.figure.replace('.', '_')}.png"
-    else:
-        fig = signal_figure(decoded, args.signals, title=title)
-        out = args.out or f"{base}.png"
-    try:
-        fig.savefig(out, dpi=100)
-    except OSError as exc:
-        raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
-    print(out)
-    if decoded.stopped:
-        print(f"shiftbench plot: {args.log}: {decoded.stopped}")
-        return EXIT_DAMAGED
-    return 0
+
+    def write():
+        if kind:
+            fig = draw(kind, [("", decoded)], title=f"{title}: {args.figure}")
+            out = args.out or f"{base}-{args.figure.replace('.', '_')}.png"
+        else:
+            fig = signal_figure(decoded, args.signals, title=title)
+            out = args.out or f"{base}.png"
+        try:
+            fig.savefig(out, dpi=100)
+        except OSError as exc:
+            raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
+        return out
+    return write_output("plot", args.log, decoded, write)
