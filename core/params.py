@@ -27,7 +27,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-__all__ = ["ParameterError", "ParameterSet", "param", "read_toml", "check_tables"]
+__all__ = ["ParameterError", "ParameterSet", "param", "range_text", "kind_of", "read_toml", "check_tables"]
 
 _CHECKS = {
     "positive": (lambda v: v > 0, "must be > 0"),
@@ -37,21 +37,50 @@ _CHECKS = {
     "count": (lambda v: v >= 1, "must be >= 1"),
     "index": (lambda v: v >= 0, "must be >= 0"),
 }
+#: the lower end each check implies: (value, open)
+_CHECK_LOWER = {"positive": (0, True), "nonnegative": (0, False), "fraction": (0, False), "count": (1, False),
+                "index": (0, False)}
 
 
-def param(default, unit="", check="finite", doc="", kind=None):
-    """A dataclass field for a parameter with its unit, validity check and meaning.
+def param(default, unit="", check="finite", doc="", kind=None, lo=None, hi=None):
+    """A dataclass field for a parameter with its unit, validity check, range and meaning.
 
     The type of the parameter is ``kind``, or that of the default: a float
     parameter takes any real number but not a boolean, an int one only whole
     numbers, a bool one only true/false, a str one only text; a default of None
     means "not set" (give ``kind`` for its type).  ``check`` names a numeric rule
-    of ``_CHECKS`` (None: none).
+    of ``_CHECKS`` (None: none); ``lo``/``hi`` close the physically sensible
+    range (inclusive; :func:`range_text` writes it as the docs show it).
     """
-    return dataclasses.field(default=default, metadata={"unit": unit, "check": check, "doc": doc, "kind": kind})
+    return dataclasses.field(default=default, metadata={"unit": unit, "check": check, "doc": doc, "kind": kind,
+                                                        "lo": lo, "hi": hi})
 
 
-def _kind(f):
+def _bounds(f):
+    """((lower, open), upper) of a numeric field: its check's lower end or ``lo``, and ``hi`` (None: none)."""
+    m = f.metadata
+    lower = _CHECK_LOWER.get(m.get("check"))
+    if m.get("lo") is not None and (lower is None or m["lo"] > lower[0] or (m["lo"] == lower[0] and not lower[1])):
+        lower = (m["lo"], False)
+    upper = m.get("hi")
+    if upper is None and m.get("check") == "fraction":
+        upper = 1
+    return lower, upper
+
+
+def range_text(f) -> str:
+    """The range of a numeric parameter as the docs write it: ``(0, 10]``, ``[1, 64]``, ``> 0`` ..., or ''."""
+    lower, upper = _bounds(f)
+    g = lambda v: format(v, "g")
+    if lower is not None and upper is not None:
+        return f"{'(' if lower[1] else '['}{g(lower[0])}, {g(upper)}]"
+    if lower is not None:
+        return f"{'>' if lower[1] else '>='} {g(lower[0])}"
+    return f"<= {g(upper)}" if upper is not None else ""
+
+
+def kind_of(f):
+    """The type of a parameter field: ``kind``, else that of its default (None: untyped)."""
     if f.metadata.get("kind") is not None:
         return f.metadata["kind"]
     for kind in (bool, int, float, str):   # bool before int: True is an int to Python
@@ -62,7 +91,7 @@ def _kind(f):
 
 def _coerce(owner, f, value):
     """``value`` as the type of field ``f`` (int 2 -> 2.0 for a float), or ParameterError naming it."""
-    kind = _kind(f)
+    kind = kind_of(f)
     name = f"{owner}.{f.name}"
     if kind is None or value is None and f.default is None:
         return value
@@ -95,10 +124,15 @@ def _validate(obj):
             continue
         if not math.isfinite(coerced):
             raise ParameterError(f"{owner}.{f.name} = {value!r} must be finite")
+        unit = f" {f.metadata['unit']}" if f.metadata.get("unit") else ""
         ok, what = _CHECKS[check]
         if not ok(coerced):
-            unit = f" {f.metadata['unit']}" if f.metadata.get("unit") else ""
             raise ParameterError(f"{owner}.{f.name} = {value!r}{unit} {what}")
+        lower, upper = _bounds(f)
+        if (lower is not None and (coerced < lower[0] or lower[1] and coerced == lower[0])
+                or upper is not None and coerced > upper):
+            raise ParameterError(f"{owner}.{f.name} = {value!r}{unit} is outside its range {range_text(f)}"
+                                 f"{unit} ({f.metadata.get('doc') or 'see docs/parameters.md'})")
 
 
 def read_toml(path):

@@ -86,9 +86,8 @@ R_1, R_2, R_d, A_1, A_2 = _p.P_R_1, _p.P_R_2, _p.P_R_d, _p.P_A_1, _p.P_A_2
 MU1S, MU1K, MU2S, MU2K = _p.P_mu_1_static, _p.P_mu_1_slope, _p.P_mu_2_static, _p.P_mu_2_slope
 TAU, WN, ZETA, DT_C2, V_REG, H_MAX = _p.P_tau_c1, _p.P_omega_n, _p.P_zeta, _p.P_dt_c2, _p.P_v_reg, _p.P_max_substep
 
-# RK4 is stable for real eigenvalues down to -2.785/h; the substep is kept at
-# STABLE_STEP tire slip time constants (the stiffest, heavily damped mode).
-STABLE_STEP = 2.0
+# the substep is kept at STABLE_STEP tire slip time constants (see PlantParams.check)
+STABLE_STEP = _p.STABLE_STEP
 # A physical shift has a handful of events; this many within one truth sample is a Zeno loop.
 MAX_EVENTS = 1000
 

@@ -17,14 +17,14 @@ from .truth import TRUTH_DTYPE
 
 @dataclasses.dataclass(frozen=True)
 class OpenLoopSchedule(ParameterSet):
-    t_shift: float = param(0.5, "s", "nonnegative", "shift start")
-    P_hold: float = param(250.0, "kPa", "positive", "off-going hold pressure in first gear")
-    P_fill: float = param(30.0, "kPa", "nonnegative", "on-coming fill command")
-    t_ramp: float = param(0.3, "s", "nonnegative", "on-coming ramp start after the shift start")
-    P_lock: float = param(220.0, "kPa", "positive", "on-coming final pressure")
-    rate_on: float = param(600.0, "kPa/s", "positive", "on-coming ramp rate")
-    rate_off: float = param(600.0, "kPa/s", "positive", "off-going ramp-down rate")
-    t_off: float = param(0.3, "s", "nonnegative", "off-going ramp start after the shift start")
+    t_shift: float = param(0.5, "s", "nonnegative", "shift start", lo=0, hi=3600)
+    P_hold: float = param(250.0, "kPa", "positive", "off-going hold pressure in first gear", lo=1, hi=2000)
+    P_fill: float = param(30.0, "kPa", "nonnegative", "on-coming fill command", lo=0, hi=2000)
+    t_ramp: float = param(0.3, "s", "nonnegative", "on-coming ramp start after the shift start", lo=0, hi=60)
+    P_lock: float = param(220.0, "kPa", "positive", "on-coming final pressure", lo=1, hi=2000)
+    rate_on: float = param(600.0, "kPa/s", "positive", "on-coming ramp rate", lo=1, hi=100000.0)
+    rate_off: float = param(600.0, "kPa/s", "positive", "off-going ramp-down rate", lo=1, hi=100000.0)
+    t_off: float = param(0.3, "s", "nonnegative", "off-going ramp start after the shift start", lo=0, hi=60)
 
     def commands(self, t):
         """(P_d1, P_d2) in kPa at time t (s)."""

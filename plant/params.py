@@ -14,7 +14,15 @@ import numpy as np
 
 from ..params import ParameterError, ParameterSet, param
 
-__all__ = ["PlantParams", "ParameterError"]
+__all__ = ["PlantParams", "ParameterError", "STABLE_STEP", "MAX_SUBSTEPS_PER_SECOND"]
+
+#: the kernel's substep is at most STABLE_STEP tire slip time constants (RK4 is stable for real
+#: eigenvalues down to -2.785/h)
+STABLE_STEP = 2.0
+#: |h lambda| RK4 keeps stable for the oscillatory modes (2.83 on the imaginary axis, 2.785 on the real one)
+RK4_LIMIT = 2.5
+#: worst-case integration substeps per simulated second a parameter set may need (10x Table 4.1's)
+MAX_SUBSTEPS_PER_SECOND = 1e6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,42 +31,77 @@ class PlantParams(ParameterSet):
 
     TOML_TABLE = "plant"
 
-    I_e: float = param(0.1995, "kg m^2", "positive", "engine + torque-converter pump inertia")
-    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia")
-    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia")
-    I_wf: float = param(0.8822, "kg m^2", "positive", "front (driven) wheel inertia")
-    I_wr: float = param(0.8822, "kg m^2", "positive", "rear (undriven) wheel inertia")
-    K_s1: float = param(1399.0, "N m/rad", "positive", "input shaft (locked converter) stiffness")
-    K_s2: float = param(6221.0, "N m/rad", "positive", "output shaft / driveline stiffness")
-    C_e: float = param(41.97, "N m s/rad", "nonnegative", "upstream damping, T_fu = C_e (w_e - w_1)")
-    C_t: float = param(186.63, "N m s/rad", "nonnegative", "downstream damping, T_fd = C_t (R_d w_2 - w_wf)")
-    M_h: float = param(1644.0, "kg", "positive", "vehicle mass")
-    h_f: float = param(0.31, "m", "positive", "front wheel ground-to-axle height")
-    h_r: float = param(0.315, "m", "positive", "rear wheel ground-to-axle height")
-    k_1: float = param(178000.0, "N", "positive", "front tire force per unit slip ratio")
-    k_2: float = param(178000.0, "N", "positive", "rear tire force per unit slip ratio")
-    k_3: float = param(0.38079, "N/(m/s)^2", "nonnegative", "aerodynamic drag coefficient, F_a = k_3 V^2 + k_4")
-    k_4: float = param(110.5825, "N", "nonnegative", "constant road load in F_a")
-    R_1: float = param(0.3609, "-", "positive", "first gear speed ratio (w_2 = R_1 w_1 when C1 is locked)")
-    R_2: float = param(0.6481, "-", "positive", "second gear speed ratio (w_2 = R_2 w_1 when C2 is locked)")
-    R_d: float = param(0.288, "-", "positive", "final drive speed ratio (wheel side turns at R_d w_2)")
-    A_1: float = param(6.045, "N m/kPa", "positive", "off-going clutch area x effective radius")
-    A_2: float = param(6.045, "N m/kPa", "positive", "on-coming clutch area x effective radius")
-    mu_1_static: float = param(0.17, "-", "positive", "off-going friction coefficient at zero slip")
-    mu_1_slope: float = param(1e-5, "1/(rad/s)", "finite", "off-going friction slope with |slip|")
-    mu_2_static: float = param(0.17, "-", "positive", "on-coming friction coefficient at zero slip")
-    mu_2_slope: float = param(1e-5, "1/(rad/s)", "finite", "on-coming friction slope with |slip|")
-    tau_c1: float = param(0.025, "s", "positive", "off-going actuator time constant (eq. 20)")
-    omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)")
-    zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)")
-    dt_c2: float = param(0.3, "s", "nonnegative", "on-coming hydraulic fill time (eq. 21)")
-    T_e: float = param(102.721, "N m", "finite", "engine indicated torque (no engine control)")
-    v_reg: float = param(0.1, "m/s", "positive", "tire-law regularisation speed near standstill")
-    max_substep: float = param(1e-3, "s", "positive", "largest integration substep of the fixed-step kernel")
+    I_e: float = param(0.1995, "kg m^2", "positive", "engine + torque-converter pump inertia", lo=0.01, hi=10)
+    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia", lo=0.001, hi=10)
+    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia", lo=0.001, hi=10)
+    I_wf: float = param(0.8822, "kg m^2", "positive", "front (driven) wheel inertia", lo=0.05, hi=50)
+    I_wr: float = param(0.8822, "kg m^2", "positive", "rear (undriven) wheel inertia", lo=0.05, hi=50)
+    K_s1: float = param(1399.0, "N m/rad", "positive", "input shaft (locked converter) stiffness", lo=10, hi=1000000.0)
+    K_s2: float = param(6221.0, "N m/rad", "positive", "output shaft / driveline stiffness", lo=10, hi=1000000.0)
+    C_e: float = param(41.97, "N m s/rad", "nonnegative", "upstream damping, T_fu = C_e (w_e - w_1)", lo=0, hi=10000.0)
+    C_t: float = param(186.63, "N m s/rad", "nonnegative", "downstream damping, T_fd = C_t (R_d w_2 - w_wf)", lo=0, hi=10000.0)
+    M_h: float = param(1644.0, "kg", "positive", "vehicle mass", lo=100, hi=100000.0)
+    h_f: float = param(0.31, "m", "positive", "front wheel ground-to-axle height", lo=0.1, hi=1.5)
+    h_r: float = param(0.315, "m", "positive", "rear wheel ground-to-axle height", lo=0.1, hi=1.5)
+    k_1: float = param(178000.0, "N", "positive", "front tire force per unit slip ratio", lo=1000.0, hi=10000000.0)
+    k_2: float = param(178000.0, "N", "positive", "rear tire force per unit slip ratio", lo=1000.0, hi=10000000.0)
+    k_3: float = param(0.38079, "N/(m/s)^2", "nonnegative", "aerodynamic drag coefficient, F_a = k_3 V^2 + k_4", lo=0, hi=10)
+    k_4: float = param(110.5825, "N", "nonnegative", "constant road load in F_a", lo=0, hi=5000)
+    R_1: float = param(0.3609, "-", "positive", "first gear speed ratio (w_2 = R_1 w_1 when C1 is locked)", lo=0.05, hi=5)
+    R_2: float = param(0.6481, "-", "positive", "second gear speed ratio (w_2 = R_2 w_1 when C2 is locked)", lo=0.05, hi=5)
+    R_d: float = param(0.288, "-", "positive", "final drive speed ratio (wheel side turns at R_d w_2)", lo=0.05, hi=5)
+    A_1: float = param(6.045, "N m/kPa", "positive", "off-going clutch area x effective radius", lo=0.1, hi=100)
+    A_2: float = param(6.045, "N m/kPa", "positive", "on-coming clutch area x effective radius", lo=0.1, hi=100)
+    mu_1_static: float = param(0.17, "-", "positive", "off-going friction coefficient at zero slip", lo=0.01, hi=1)
+    mu_1_slope: float = param(1e-5, "1/(rad/s)", "finite", "off-going friction slope with |slip|", lo=0, hi=0.001)
+    mu_2_static: float = param(0.17, "-", "positive", "on-coming friction coefficient at zero slip", lo=0.01, hi=1)
+    mu_2_slope: float = param(1e-5, "1/(rad/s)", "finite", "on-coming friction slope with |slip|", lo=0, hi=0.001)
+    tau_c1: float = param(0.025, "s", "positive", "off-going actuator time constant (eq. 20)", lo=0.001, hi=1)
+    omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)", lo=1, hi=1000)
+    zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)", lo=0.05, hi=5)
+    dt_c2: float = param(0.3, "s", "nonnegative", "on-coming hydraulic fill time (eq. 21)", lo=0, hi=10)
+    T_e: float = param(102.721, "N m", "finite", "engine indicated torque (no engine control)", lo=-100, hi=400)
+    v_reg: float = param(0.1, "m/s", "positive", "tire-law regularisation speed near standstill", lo=0.001, hi=10)
+    max_substep: float = param(1e-3, "s", "positive", "largest integration substep of the fixed-step kernel", lo=1e-05, hi=0.01)
 
     def check(self):
         if self.R_1 == self.R_2:
             raise ParameterError("PlantParams.R_1 and R_2 must differ (one gear per clutch)")
+        # the kernel's loop is bounded before it runs: its substep at worst, and stability at max_substep
+        rate = self.tire_rate()
+        if rate / STABLE_STEP > MAX_SUBSTEPS_PER_SECOND:
+            raise ParameterError(
+                f"PlantParams: the tire slip mode decays at up to {rate:.3g} 1/s near standstill "
+                f"(k_i/v_reg (h_i^2/I_w + 1/M_h)), which needs {rate / STABLE_STEP:.3g} integration substeps per "
+                f"simulated second (at most {MAX_SUBSTEPS_PER_SECOND:.0e}): raise v_reg or M_h, or lower k_1/k_2")
+        for mode, r in self.mode_rates().items():
+            if self.max_substep * r > RK4_LIMIT:
+                raise ParameterError(
+                    f"PlantParams.max_substep = {self.max_substep:g} s is too long for the {mode} "
+                    f"(rate {r:.3g} 1/s): RK4 is stable up to {RK4_LIMIT / r:.3g} s")
+
+    def tire_rate(self):
+        """Largest slip decay rate of the tires, 1/s: at standstill, where the regularised law is stiffest.
+
+        ``k (h^2/I_w + 1/M_h) / sqrt((h w)^2 + v_reg^2)`` (the ``Q_LAMBDA`` of ``model._evaluate``) is
+        largest at w = 0; the kernel's substep is ``min(max_substep, STABLE_STEP / rate)``.
+        """
+        return max(self.k_1 * (self.h_f ** 2 / self.I_wf + 1 / self.M_h),
+                   self.k_2 * (self.h_r ** 2 / self.I_wr + 1 / self.M_h)) / self.v_reg
+
+    def mode_rates(self):
+        """Upper bounds of |eigenvalue| (1/s) of the modes the substep is not adapted to.
+
+        Each shaft, with the smallest inertias on either side (both clutches slipping):
+        natural frequency sqrt(K/I) plus damping rate C/I, with 1/I = 1/I_a + 1/I_b referred
+        to the shaft (eqs. 2-6); the actuators' 1/tau_c1 and omega_n (1 + 2 zeta) (eqs. 20, 21).
+        """
+        inv_1 = 1 / self.I_e + 1 / self.I_1
+        inv_2 = self.R_d ** 2 / self.I_2 + 1 / self.I_wf
+        return {"input-shaft mode": math.sqrt(self.K_s1 * inv_1) + self.C_e * inv_1,
+                "output-shaft mode": math.sqrt(self.K_s2 * inv_2) + self.C_t * inv_2,
+                "off-going actuator": 1 / self.tau_c1,
+                "on-coming actuator": self.omega_n * (1 + 2 * self.zeta)}
 
     def as_array(self):
         """The parameters packed in field order, for the compiled kernels (see ``P_*`` indices)."""

@@ -93,7 +93,7 @@ def initial_state(params: PlantParams, V=8.0, P_c1=250.0, T_e=None) -> PlantStat
     T_s0 = T_e / (p.R_1 * p.R_d)
     u, info, ok, msg = fsolve(residual, [T_e, T_s0, V * 1.001, V], full_output=True, xtol=1e-13)
     if ok != 1:
-        raise ParameterError(f"no quasi-steady first-gear state at V = {V} m/s: {msg}")
+        raise ParameterError(f"no quasi-steady first-gear state at V = {V} m/s: {' '.join(msg.split())}")
     T_i, T_s, vf, vr = u
     w_wf = vf / p.h_f
     w_2 = w_wf / p.R_d

@@ -74,12 +74,12 @@ class SensorParams(ParameterSet):
 
     TOML_TABLE = "sensors"
 
-    teeth_input: int = param(69, "1/rev", "count", "teeth of the transmission input shaft (w_1) wheel")
-    teeth_output: int = param(69, "1/rev", "count", "teeth of the transmission output shaft (w_2) wheel")
-    teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven wheel (w_wf) tone ring")
-    pitch_error: float = param(0.0, "pitch", "nonnegative", "std of each tooth's edge position, fraction of a pitch")
-    jitter: float = param(0.0, "s", "nonnegative", "std of the edge timing jitter")
-    seed: int = param(0, "", "index", "seed of pitch errors and jitter")
+    teeth_input: int = param(69, "1/rev", "count", "teeth of the transmission input shaft (w_1) wheel", lo=1, hi=10000)
+    teeth_output: int = param(69, "1/rev", "count", "teeth of the transmission output shaft (w_2) wheel", lo=1, hi=10000)
+    teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven wheel (w_wf) tone ring", lo=1, hi=10000)
+    pitch_error: float = param(0.0, "pitch", "nonnegative", "std of each tooth's edge position, fraction of a pitch", lo=0, hi=0.5)
+    jitter: float = param(0.0, "s", "nonnegative", "std of the edge timing jitter", lo=0, hi=0.001)
+    seed: int = param(0, "", "index", "seed of pitch errors and jitter", lo=0, hi=4294967295)
 
 
 

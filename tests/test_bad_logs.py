@@ -274,7 +274,11 @@ def test_analyze_plot_and_export_agree_on_every_bad_input(frames, tiny_blf, tmp_
                 assert len(err.strip().splitlines()) == 1 and err.startswith(f"shiftbench {argv[0]}: error:")
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,   # the same examples every run
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@FUZZ
 @given(data=st.data())
 def test_fuzzed_blf_bytes_never_raise_but_log_error(tiny_blf, tmp_path, data):
     """Random byte edits of a small BLF: decoded (perhaps damaged) or a LogError, nothing else."""
@@ -290,7 +294,7 @@ def test_fuzzed_blf_bytes_never_raise_but_log_error(tiny_blf, tmp_path, data):
         pass
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@FUZZ
 @given(junk=st.lists(st.tuples(st.integers(0, 89), st.binary(max_size=40)), max_size=6))
 def test_fuzzed_candump_lines_are_skipped_and_counted(frames, tmp_path, junk):
     lines = [f"({m.timestamp:.6f}) vcan0 {m.arbitration_id:03X}#{m.data.hex().upper()}\n".encode()

@@ -34,7 +34,7 @@ def one_line(capsys, starts):
     (["bench", "--interface", "virtual"], "a python-can virtual bus lives inside one process"),
     (["bench", "--duration", "0"], "Scenario.duration = 0.0 s must be > 0"),
     (["plant", "--duration", "0"], "Scenario.duration = 0.0 s must be > 0"),
-    (["simulate", "--fill-time-error", "-5"], "fill-time error -5 s makes the true fill time negative"),
+    (["simulate", "--fill-time-error", "-0.5"], "fill-time error -0.5 s makes the true fill time negative"),
     (["simulate", "--estimator", "bogus"], "estimator 'bogus' is not a quality-indicator source"),
     (["simulate", "--estimator", "sensor"], "estimator 'sensor' gives the torque quality indicator, not accel"),
     (["tcu", "--idle-exit", "0"], "--idle-exit 0: must be > 0 s"),

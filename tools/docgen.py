@@ -58,13 +58,16 @@ def signal_tables(c=None) -> str:
 
 def _parameter_sets():
     """(owner, set) of every parameter set, in the order docs/parameters.md lists them."""
+    from ..plant.openloop import OpenLoopSchedule
     from ..plant.params import PlantParams
     from ..plant.sensors import SensorParams
     from ..tcu.acceleration import EstimatorParams
     from ..tcu.calibration import Calibration
+    from ..tcu.nn import NNConfig
     from .scenario import Scenario
     return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams), ("TCU", Calibration),
-            ("TCU (estimator presets)", EstimatorParams), ("bench (what runs)", Scenario))
+            ("TCU (estimator presets)", EstimatorParams), ("TCU (NN torque estimator)", NNConfig),
+            ("bench (what runs)", Scenario), ("plant-run (open-loop commands)", OpenLoopSchedule))
 
 
 def _default(value):
@@ -79,16 +82,22 @@ def _cell(text):
     return str(text).replace("|", "\\|")
 
 
+def _range(f):
+    from ..params import kind_of, range_text
+    kind = kind_of(f)
+    return "true or false" if kind is bool else "text" if kind is str else range_text(f)
+
+
 def parameter_tables() -> str:
-    """The ``## Every parameter`` section: one table per set (name, default, unit, rule, meaning)."""
+    """The ``## Every parameter`` section: one table per set (name, default, unit, range, meaning)."""
     out = [PARAMETERS_HEADING, ""]
     for owner, cls in _parameter_sets():
-        table = f"[{cls.TOML_TABLE}]" if cls.TOML_TABLE else "(presets)"
-        out += [f"### {cls.__name__} — owner: {owner}, TOML table `{table}`", "",
-                "| parameter | default | unit | rule | meaning |", "|---|---|---|---|---|"]
+        table = f"TOML table `[{cls.TOML_TABLE}]`" if cls.TOML_TABLE else "set in code (no TOML table)"
+        out += [f"### {cls.__name__} — owner: {owner}, {table}", "",
+                "| parameter | default | unit | range | meaning |", "|---|---|---|---|---|"]
         for f in dataclasses.fields(cls):
             m = f.metadata
-            out.append(f"| {f.name} | {_default(f.default)} | {_cell(m.get('unit') or '')} | {m.get('check') or ''} | "
+            out.append(f"| {f.name} | {_default(f.default)} | {_cell(m.get('unit') or '')} | {_cell(_range(f))} | "
                        f"{_cell(m.get('doc') or '')} |")
         out.append("")
     return "\n".join(out).rstrip() + "\n"

@@ -19,6 +19,7 @@ everything later take their parameters from it.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from ..errors import ParameterError
 from ..params import ParameterSet, check_tables, param, read_toml
@@ -31,6 +32,12 @@ from ..tcu.strategies import STRATEGIES
 __all__ = ["Scenario", "Setup", "load_setup", "make_setup", "true_fill_time", "SCENARIO_TABLES"]
 
 SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu")
+#: the largest run: cycles (3.6 h at 16 ms) and truth samples (kept in memory by simulate: ~0.5 GB)
+MAX_CYCLES = 800_000
+MAX_TRUTH_SAMPLES = 2_000_000
+#: pulses a wheel may count in one cycle at the initial speed: a quarter of what the 16-bit counter's
+#: unwrapping follows (2^15), so the shaft may speed up 4x during the run
+MAX_PULSES_PER_CYCLE = 1 << 13
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,13 +48,13 @@ class Scenario(ParameterSet):
     quality: str = param("accel", check=None, doc="quality indicator of the hybrid: accel or torque")
     estimator: str = param("true", check=None, doc="quality-indicator source (the TCU's --estimator)")
     fill_time_error: float = param(None, "s", "finite", "plant's true fill time minus the TCU's calibrated one "
-                                   "(unset: 0, or the plant's own dt_c2 when [plant] sets it)", kind=float)
-    duration: float = param(2.6, "s", "positive", "simulated time")
-    t_shift: float = param(0.5, "s", "nonnegative", "time of the shift request")
+                                   "(unset: 0, or the plant's own dt_c2 when [plant] sets it)", kind=float, lo=-2, hi=10)
+    duration: float = param(2.6, "s", "positive", "simulated time", lo=0, hi=3600)
+    t_shift: float = param(0.5, "s", "nonnegative", "time of the shift request", lo=0, hi=3600)
     loop_time: float = param(None, "s", "positive", "TCU loop time and plant cycle (unset: the DBC's, 16 ms)",
-                             kind=float)
-    truth_per_cycle: int = param(None, "", "count", "truth samples per plant cycle (unset: the DBC's, 4)", kind=int)
-    speed: float = param(8.0, "m/s", "positive", "initial vehicle speed")
+                             kind=float, lo=0.001, hi=0.1)
+    truth_per_cycle: int = param(None, "", "count", "truth samples per plant cycle (unset: the DBC's, 4)", kind=int, lo=1, hi=64)
+    speed: float = param(8.0, "m/s", "positive", "initial vehicle speed", lo=0.5, hi=60)
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
@@ -57,12 +64,23 @@ class Scenario(ParameterSet):
     def check(self):
         if self.strategy not in STRATEGIES:
             raise ParameterError(f"Scenario.strategy = {self.strategy!r}: choose from {', '.join(STRATEGIES)}")
-        check_source(self.estimator, self.quality)
+        try:
+            check_source(self.estimator, self.quality)
+        except ParameterError as exc:
+            raise ParameterError(f"Scenario: {exc}") from None
         if self.estimator == "true" and not self.truth:
             raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
         if self.duration <= self.t_shift:
             raise ParameterError(f"Scenario.duration = {self.duration} s must exceed the shift request time "
                                  f"t_shift = {self.t_shift} s")
+        from ..dbc.spec import contract
+        dt, per, cycles, _ = self.timing(contract())
+        if cycles < 1:
+            raise ParameterError(f"Scenario.duration = {self.duration:g} s is shorter than one cycle ({dt:g} s)")
+        if cycles > MAX_CYCLES or cycles * per > MAX_TRUTH_SAMPLES:
+            raise ParameterError(f"Scenario: duration {self.duration:g} s at {dt:g} s per cycle and {per} truth samples "
+                                 f"per cycle is {cycles} cycles and {cycles * per} samples (at most {MAX_CYCLES} and "
+                                 f"{MAX_TRUTH_SAMPLES}: a run's loops and memory are bounded before it starts)")
 
     def timing(self, contract):
         """(loop time s, truth samples per cycle, cycles to run, cycle of the shift request)."""
@@ -158,4 +176,24 @@ def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = Non
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()
     plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
-    return Setup(scenario, plant, sensors or SensorParams(), calibration, source)
+    sensors = sensors or SensorParams()
+    check_pulse_rates(scenario, plant, sensors)
+    return Setup(scenario, plant, sensors, calibration, source)
+
+
+def check_pulse_rates(scenario, plant, sensors):
+    """Refuse sensors that count more pulses per cycle at the start than the 16-bit counters can follow.
+
+    The start is first gear at the scenario's speed V, the wheels rolling:
+    w_wf = V/h_f, w_2 = w_wf/R_d, w_1 = w_2/R_1 (rad/s); pulses per cycle = teeth w dt / 2 pi.
+    """
+    from ..dbc.spec import contract
+    dt = scenario.timing(contract())[0]
+    w_wf = scenario.speed / plant.h_f
+    for name, w in (("teeth_input", w_wf / plant.R_d / plant.R_1), ("teeth_output", w_wf / plant.R_d),
+                    ("teeth_wheel", w_wf)):
+        pulses = getattr(sensors, name) * w * dt / (2 * math.pi)
+        if pulses > MAX_PULSES_PER_CYCLE:
+            raise ParameterError(f"SensorParams.{name} = {getattr(sensors, name)} counts {pulses:.0f} pulses per "
+                                 f"{dt:g} s cycle at {scenario.speed:g} m/s (at most {MAX_PULSES_PER_CYCLE}: the "
+                                 f"16-bit counter must not wrap ambiguously)")
