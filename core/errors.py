@@ -8,7 +8,7 @@ one line on stderr and an exit code; library code only raises them.
 
 __all__ = [
     "ShiftbenchError", "ParameterError", "ContractError", "LogError", "BusError", "PeerLost",
-    "UsageError", "MissingDependency", "Infeasible",
+    "UsageError", "MissingDependency", "Infeasible", "TransportLost",
 ]
 
 
@@ -34,6 +34,10 @@ class BusError(ShiftbenchError):
 
 class PeerLost(ShiftbenchError):
     """A node's peer went silent (lockstep: a command or cycle that never came); names the node and cycle."""
+
+
+class TransportLost(PeerLost, BusError):
+    """The transport under a node failed mid-run (a hub stopped, a socket reset): a fault like a lost peer."""
 
 
 class UsageError(ShiftbenchError):

@@ -17,8 +17,22 @@ import numpy as np
 
 from .dbc.codec import Receiver, Sender
 from .dbc.spec import contract
+from .errors import TransportLost
 
-__all__ = ["Port", "NodeSummary", "percentiles_ms"]
+__all__ = ["Port", "NodeSummary", "percentiles_ms", "shut"]
+
+
+def shut(bus):
+    """Shut a bus down; a transport that is already gone (a stopped hub) is not an error here.
+
+    When the interface's own shutdown fails (it writes to a dead socket), the bus
+    is still marked shut down, so that python-can does not try again, noisily,
+    when the object is collected.
+    """
+    try:
+        bus.shutdown()
+    except Exception:  # OSError, a closed websocket, CanError: whatever a gone transport raises on closing
+        can.BusABC.shutdown(bus)
 
 
 @dataclasses.dataclass
@@ -30,21 +44,30 @@ class NodeSummary:
     frames_received: int = 0
     rejected: int = 0
 
+    gaps: list = dataclasses.field(default_factory=list)   # s, transport outages ended by a reconnect
+    unsent: int = 0               # frames not sent while the transport was down
+
     def take_counts(self, port):
-        """Copy the frame counters of ``port``; returns self."""
+        """Copy the frame and transport counters of ``port``; returns self."""
         self.frames_sent, self.frames_received, self.rejected = port.sent, port.received, port.rejected()
+        self.gaps, self.unsent = list(port.gaps), port.unsent
         return self
 
     def head(self, node, misses):
-        return (f"{node}: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
+        text = (f"{node}: {self.cycles} cycles, {self.frames_sent} frames sent, {self.frames_received} received, "
                 f"{self.rejected} rejected, {misses} deadline misses")
+        if self.gaps:
+            text += f", transport lost and back {len(self.gaps)}x ({', '.join(f'{1e3 * g:.0f} ms' for g in self.gaps)})"
+        if self.unsent:
+            text += f", {self.unsent} frames unsent (transport down)"
+        return text
 
 
 class Port:
     """Send and receive contract frames on ``bus`` (and truth frames on ``truth_bus``)."""
 
     def __init__(self, bus: can.BusABC, consumes, truth_bus: can.BusABC | None = None, tap=None,
-                 deadline_cycles: int = 3, tap_received: bool = False):
+                 deadline_cycles: int = 3, tap_received: bool = False, reopen=None, reconnect_s: float = 5.0):
         self.bus = bus
         self.truth_bus = truth_bus if truth_bus is not None else bus
         self.tap = tap
@@ -54,10 +77,64 @@ class Port:
         self.receiver = Receiver(consumes, self.contract, deadline_cycles=deadline_cycles)
         self.sent = 0
         self.received = 0
+        self.reopen = reopen          # "control"/"truth" -> a new bus as configured (real time: reconnect), or None
+        self.reconnect_s = reconnect_s
+        self.unsent = 0               # frames not sent while the transport was down
+        self.gaps = []                # s, each transport outage that ended in a reconnect
+        self.lost = None              # why the transport went down (None: it is up)
+        self._down_at = self._tried_at = 0.0
+        self._own = set()             # IDs this node sent: one sender per ID (the contract), so these are echoes
+        self.echoes = 0               # own frames heard back (udp_multicast loops every datagram back)
+
+    # --- the transport ----------------------------------------------------------------------------
+    def _failed(self, exc):
+        """The bus raised: TransportLost, or (with ``reopen``) the transport is down until :meth:`maintain`."""
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if self.reopen is None:
+            raise TransportLost(f"the bus failed ({type(exc).__name__}: {reason})") from None
+        if self.lost is None:
+            self.lost = f"{type(exc).__name__}: {reason}"
+            self._down_at = self._tried_at = time.monotonic()
+
+    def maintain(self, retry_every: float = 0.2) -> bool:
+        """While the transport is down, reopen it (at most every ``retry_every`` s); True when it is up.
+
+        A transport down for more than ``reconnect_s`` s is :class:`TransportLost`;
+        a reconnect records the outage in :attr:`gaps`.
+        """
+        if self.lost is None:
+            return True
+        now = time.monotonic()
+        if now - self._down_at > self.reconnect_s:
+            raise TransportLost(f"the bus failed ({self.lost}) and did not come back within {self.reconnect_s:g} s")
+        if now - self._tried_at < retry_every:
+            return False
+        self._tried_at = now
+        old = (self.bus, self.truth_bus)
+        try:
+            bus = self.reopen("control")
+            truth = bus if self.truth_bus is self.bus else self.reopen("truth")
+        except Exception:  # still down (the hub not back yet): try again later
+            return False
+        for b in set(old):
+            shut(b)
+        self.bus, self.truth_bus = bus, truth
+        self.gaps.append(time.monotonic() - self._down_at)
+        self.lost = None
+        return True
 
     def _transmit(self, bus, msg):
-        bus.send(msg)
+        if self.lost is not None:
+            self.unsent += 1
+            return
+        try:
+            bus.send(msg)
+        except Exception as exc:  # any interface's failure (OSError, CanError, a closed websocket)
+            self._failed(exc)
+            self.unsent += 1
+            return
         self.sent += 1
+        self._own.add(msg.arbitration_id)
         if self.tap is not None:
             if not msg.timestamp:
                 msg.timestamp = time.time()
@@ -98,15 +175,36 @@ class Port:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = get(left)
+            if self.lost is not None:   # nothing arrives while the transport is down
+                time.sleep(left if left is not None else 0.05)
+                return None
+            try:
+                msg = get(left)
+            except Exception as exc:  # any interface's failure (OSError, CanError, a closed websocket)
+                self._failed(exc)
+                continue
             if msg is None:
                 return None
+            if self.echo(msg):
+                continue
             self.received += 1
             if self.tap_received:
                 self.tap.on_message_received(msg)
             frame = self.receiver.receive(msg)
             if frame is not None:
                 return frame
+
+    def echo(self, msg) -> bool:
+        """True (and counted) for one of this node's own frames heard back.
+
+        Every ID has one sender in the contract, so a standard-ID frame with an ID
+        this node sends is its own, looped back by the transport (``udp_multicast``
+        does; the hub and SocketCAN do not).
+        """
+        if msg.is_extended_id or msg.arbitration_id not in self._own:
+            return False
+        self.echoes += 1
+        return True
 
     def rejected(self) -> int:
         return self.receiver.reject_count()

@@ -31,13 +31,19 @@ class ShiftPhase(enum.IntEnum):
 class FaultFlag(enum.IntFlag):
     """Bits of ``TcuStatus.FaultFlags`` (value table ``FaultFlags``)."""
 
-    PlantFrameTimeout = 1        # a plant frame missed its deadline
-    PlantFrameE2E = 2            # a plant frame failed its E2E check
+    PlantFrameTimeout = 1        # a plant frame missed its deadline (this cycle)
+    PlantFrameE2E = 2            # a plant frame failed its E2E check (CRC, sequence: this cycle)
     TorqueSensorUnavailable = 4  # torque-based control without a valid torque signal
     ShiftTimeout = 8             # shift did not complete in time
     RequestRejected = 16         # shift request not acceptable (gear, phase)
     SpeedImplausible = 32        # pulse-derived speeds out of range
     PressureImplausible = 64     # pressure sensors disagree with commands
+    PlantFrameInvalid = 128      # a plant frame of the wrong length or out of range (this cycle)
+
+    @classmethod
+    def plant_frame(cls):
+        """The bits that describe the plant frames of the current cycle (recomputed every cycle)."""
+        return cls.PlantFrameTimeout | cls.PlantFrameE2E | cls.PlantFrameInvalid
 
 
 class QualityKind(enum.IntEnum):

@@ -18,6 +18,7 @@ sets, loop time, initial speed; see :mod:`shiftbench.dbc.provenance`).
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 
@@ -87,6 +88,7 @@ class PlantNode:
         self.cycle = 0
         self.command = (P_hold, 0.0)
         self.summary = PlantSummary()
+        self._rejected_then = collections.Counter()   # TcuPressureCmd rejects at the last accepted command
         spec = port.contract.spec
         self._fast = GroupPacker(spec(name).message for name in _TRUTH_FAST)
         self._energy = GroupPacker(spec(f"TruthEnergy_{name}").message for name in _ENERGIES)
@@ -156,7 +158,21 @@ class PlantNode:
             P_d1, P_d2, echo = self.command_for(frame)
             if echo == want:
                 self.command = (P_d1, P_d2)
+                self._heard()
                 return True
+
+    def _heard(self):
+        """Note the TCU's rejected commands so far (an accepted command just came)."""
+        self._rejected_then = collections.Counter(self.port.receiver.rejects.get("TcuPressureCmd", {}))
+
+    def silence(self) -> str:
+        """Why no command came: 'TCU silent', or the TCU's commands rejected since the last accepted one."""
+        now = collections.Counter(self.port.receiver.rejects.get("TcuPressureCmd", {}))
+        since = now - self._rejected_then
+        if not since:
+            return "TCU silent"
+        reasons = ", ".join(f"{n} {reason}" for reason, n in since.most_common())
+        return f"the TCU is sending, but its TcuPressureCmd frames are rejected ({reasons})"
 
     def finish(self):
         return self.summary.take_counts(self.port)
@@ -178,8 +194,9 @@ class PlantNode:
                 return self.finish()
             if waited >= first_timeout:
                 self.finish()
+                why = self.silence()
                 raise PeerLost(f"plant: no TcuPressureCmd for cycle 0 within {first_timeout:g} s "
-                               f"(is the TCU running on this bus?)")
+                               f"({'is the TCU running on this bus?' if why == 'TCU silent' else why})")
             self.publish_sensors()
         while self.cycle < cycles and not stop():
             self.integrate(*self.command)
@@ -188,7 +205,7 @@ class PlantNode:
             if not self.poll(timeout):
                 self.finish()
                 raise PeerLost(f"plant: no TcuPressureCmd echoing cycle {self.cycle} within {timeout:g} s "
-                                  f"(TCU silent; {self.cycle} cycles done)")
+                               f"({self.silence()}; {self.cycle} cycles done)")
         return self.finish()
 
     def run_realtime(self, cycles: int, stop=lambda: False, lost_after: int = 3, on_lost=None):
@@ -199,6 +216,7 @@ class PlantNode:
         t0 = time.monotonic()
         self.start()
         while self.cycle < cycles and not stop():
+            self.port.maintain()   # a transport that went down: reconnect, or TransportLost after its bound
             deadline = t0 + (self.cycle + 1) * dt
             got = False
             want = self.cycle % 65536
@@ -213,6 +231,7 @@ class PlantNode:
                 if echo == want:
                     self.command = (P_d1, P_d2)
                     got = True
+                    self._heard()
                 else:
                     self.summary.late_commands += 1
             if got:
@@ -225,7 +244,8 @@ class PlantNode:
                 if missing >= lost_after and not self.summary.tcu_lost:
                     self.summary.tcu_lost = True
                     if on_lost is not None:
-                        on_lost(self.cycle)
+                        on_lost(self.cycle, self.silence() if self.port.lost is None else
+                                f"the transport is down: {self.port.lost}")
             lateness.append(max(0.0, time.monotonic() - deadline))
             self.integrate(*self.command)
         self.summary.jitter_ms = percentiles_ms(lateness)

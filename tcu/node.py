@@ -16,7 +16,7 @@ import dataclasses
 import time
 
 from ..dbc.counters import Unwrapper, counter_delta
-from ..dbc.enums import FaultFlag, QualityKind
+from ..dbc.enums import FaultFlag, QualityKind, RejectReason
 from ..port import NodeSummary, Port, percentiles_ms
 from .calibration import Calibration
 from .quality import make_source
@@ -81,7 +81,7 @@ class TcuNode:
         self._request_echo = 0
         self._answered = None      # raw cycle last answered
         self._faults = FaultFlag(0)
-        self._rejected_before = 0
+        self._rejected_before = {}    # (plant frame, reject reason) -> count at the last cycle
         self._compute = []
         self._latency = []
         self.summary = TcuSummary()
@@ -200,11 +200,20 @@ class TcuNode:
         self.summary.cycles += 1
 
     def _check_faults(self):
-        rejected = self.port.rejected()
-        if rejected > self._rejected_before:
-            self._faults |= FaultFlag.PlantFrameE2E
-        self._rejected_before = rejected
+        """The plant-frame fault bits of this cycle: what the plant's own frames showed since the last one.
+
+        Frames of other IDs (unknown, not read here, or a flood of them) are counted by the
+        receiver and are no fault of the plant's frames.
+        """
         receiver = self.port.receiver
+        counts = {(name, reason): n for name in PLANT_FRAMES for reason, n in receiver.rejects.get(name, {}).items()}
+        new = [key[1] for key, n in counts.items() if n > self._rejected_before.get(key, 0)]
+        self._rejected_before = counts
+        self._faults &= ~FaultFlag.plant_frame()
+        if any(RejectReason(r).e2e for r in new):
+            self._faults |= FaultFlag.PlantFrameE2E
+        if any(not RejectReason(r).e2e for r in new):
+            self._faults |= FaultFlag.PlantFrameInvalid
         receiver.end_cycle()
         if any(receiver.timed_out(n) for n in PLANT_FRAMES):
             self._faults |= FaultFlag.PlantFrameTimeout

@@ -28,11 +28,15 @@ import can
 import can.cli
 
 from ..errors import BusError, MissingDependency, UsageError
+from ..port import shut
 
 __all__ = ["add_bus_arguments", "open_bus", "close_bus", "bus_config", "bus_argv", "open_log", "FlushingLogger", "LOG_SUFFIXES",
            "require_log_package"]
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
+#: the udp_multicast group when none is given: python-can's IPv4 default (its IPv6 one needs an IPv6
+#: multicast route, which a loopback-only network namespace lacks); datagrams go out with TTL 1
+UDP_MULTICAST_GROUP = "239.74.163.2"
 #: log formats that need an optional package: suffix -> (module, shiftbench extra)
 _OPTIONAL = {".mf4": ("asammdf", "mf4")}
 
@@ -89,6 +93,8 @@ def open_bus(config, what="bus"):
     config = dict(config)
     if config.get("interface") == "virtual":
         config.setdefault("receive_own_messages", False)
+    if config.get("interface") == "udp_multicast" and not config.get("channel"):
+        config["channel"] = UDP_MULTICAST_GROUP
     namespace = argparse.Namespace()
     try:
         bus = can.cli.create_bus_from_namespace(namespace, **config)
@@ -104,10 +110,7 @@ def open_bus(config, what="bus"):
 
 def close_bus(bus):
     """Shut a bus down; a transport that is already gone (a stopped hub) is not an error here."""
-    try:
-        bus.shutdown()
-    except OSError:
-        pass
+    shut(bus)
 
 
 def _bus_failure(config, what, exc):

@@ -103,4 +103,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    from .children import die_with_parent
+    die_with_parent()   # a bench's child: never outlive the bench
     sys.exit(main())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import sys
 import threading
 
 from can_remote.server import RemoteServer
@@ -32,6 +33,27 @@ class _NoDelayServer(RemoteServer):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         return sock, address
 
+    def handle_error(self, request, client_address):
+        """A client that vanished (killed, its socket reset) ends its session quietly; anything else is printed."""
+        if not issubclass(sys.exc_info()[0] or type(None), OSError):
+            super().handle_error(request, client_address)
+
+
+def _quiet_vanished_clients(hook=threading.excepthook):
+    """A threading excepthook that drops python-can-remote's traceback for a client that vanished.
+
+    The server forwards frames to each client from a thread of its own that does
+    not catch the OSError of a socket whose client was killed (its receiving
+    side already notices and ends the session): that thread ending is all there
+    is to it, not a traceback on the hub's or the bench's output.
+    """
+    def quiet(args):
+        if issubclass(args.exc_type, OSError) and args.thread is not None \
+                and args.thread.name.endswith("(_send_to_client)"):
+            return
+        hook(args)
+    return quiet
+
 
 def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
     """A running hub (in a daemon thread); ``server.server_port`` is the bound port, ``url`` its address.
@@ -46,5 +68,8 @@ def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
     except (OSError, OverflowError) as exc:
         raise BusError(f"cannot listen on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
     server.url = f"ws://{host}:{server.server_port}/"
+    if not getattr(threading.excepthook, "shiftbench", False):
+        threading.excepthook = _quiet_vanished_clients()
+        threading.excepthook.shiftbench = True
     threading.Thread(target=server.serve_forever, name="shiftbench-hub", daemon=True).start()
     return server

@@ -44,6 +44,12 @@ def add_priority_argument(parser):
                         help="realtime mode: run with SCHED_FIFO priority N (0: normal scheduling; default: %(default)s)")
 
 
+def add_reconnect_argument(parser):
+    parser.add_argument("--reconnect", type=float, default=5.0, metavar="SECONDS",
+                        help="realtime: when the transport fails (a hub stopped), try to reopen it for this long "
+                             "before giving up with exit code 3 (lockstep gives up at once; default: %(default)s)")
+
+
 def settle():
     """Move everything allocated so far out of the garbage collector's view (``gc.freeze``).
 

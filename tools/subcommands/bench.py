@@ -73,21 +73,19 @@ def run(args):
             plant = Child("plant", plant_args)
             children.append(plant)
         deadline = time.monotonic() + args.timeout
-        code = None
-        while code is None:
-            msg = bus.recv(0.05)
-            if msg is not None:
-                table.on_message_received(msg)
-                logger.on_message_received(msg)
-            code = plant.proc.poll()
-            if code is None and time.monotonic() > deadline:
+        reported = set()
+        while plant.poll() is None:
+            bus = record(bus, table, logger, port)
+            for child in children:   # a child that ends on its own is said at once, with its last line
+                if child.poll() is not None and child not in reported and child is not plant:
+                    reported.add(child)
+                    print(f"bench: {child.name} {child.fate()} while the plant runs ({child.lines[-1] if child.lines else 'no output'})",
+                          flush=True)
+            if time.monotonic() > deadline:
                 raise UsageError(f"the plant did not finish within {args.timeout:g} s (raise --timeout?)")
         drain_until = time.monotonic() + 0.2   # the last frames still on their way
-        while time.monotonic() < drain_until:
-            msg = bus.recv(0.05)
-            if msg is not None:
-                table.on_message_received(msg)
-                logger.on_message_received(msg)
+        while time.monotonic() < drain_until and bus is not None:
+            bus = record(bus, table, logger, port)
     finally:
         if logger is not None:
             logger.stop()
@@ -98,20 +96,56 @@ def run(args):
         if hub is not None:
             hub.shutdown()
             hub.server_close()
-    return report(args, table, tcu, plant, code)
+    return report(args, table, children)
 
 
-def report(args, table, tcu, plant, code):
-    """Print the children's summaries, the recorded shift's metrics; the exit code."""
+def record(bus, table, logger, port):
+    """Record what arrives within 50 ms (not the bench's own frames looped back: ``port`` logged them).
+
+    Returns the bus, or None once its transport failed (said in one line).
+    """
+    if bus is None:
+        time.sleep(0.05)
+        return None
+    try:
+        msg = bus.recv(0.05)
+    except Exception as exc:  # the transport went away (a hub stopped): the nodes report their own fate
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"bench: the bench bus failed ({type(exc).__name__}: {reason}); recording stopped", flush=True)
+        close_bus(bus)
+        return None
+    if msg is not None and not port.echo(msg):
+        table.on_message_received(msg)
+        logger.on_message_received(msg)
+    return bus
+
+
+def first_code(children):
+    """The bench's exit code from its children: the first (in exit order) that ended on its own with an error.
+
+    Its exit code, or 3 (a lost peer) for one killed by a signal; None when every
+    child ended cleanly or was stopped by the bench.
+    """
+    ended = sorted((c for c in children if c.exited_at is not None and not c.stopped and c.proc.returncode),
+                   key=lambda c: c.exited_at)
+    if not ended:
+        return None
+    code = ended[0].proc.returncode
+    return code if code > 0 else 3
+
+
+def report(args, table, children):
+    """Print the children's summaries and fates, the recorded shift's metrics; the exit code."""
     from ..analysis import shift_rows
     from ..decode import decode_frames
     from ..metrics import METRIC_NAMES
-    for child in (tcu, plant):
+    for child in children:
         for line in child.lines:
             if line.startswith(("plant: ", "tcu: ", "shiftbench ")) and "ready" not in line:
                 print(line)
-    if code != 0:
-        print(f"bench: the plant exited with code {code}")
+    for child in children:
+        print(f"bench: {child.name} {child.fate()}")
+    code = first_code(children)
     decoded = decode_frames(table)
     row = shift_rows(decoded, args.log)[0]
     print(f"bench: {decoded.frames} frames recorded -> {args.log}")
@@ -121,4 +155,4 @@ def report(args, table, tcu, plant, code):
     for name in METRIC_NAMES:
         value = row[name]
         print(f"  {name:24s} {value:10.4f}" if value is not None else f"  {name:24s} {'n/a':>10s}")
-    return code
+    return code or 0

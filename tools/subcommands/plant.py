@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 
 from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
-from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
+from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
 from ..runargs import add_setup_arguments, setup_from_args
 
 FIELDS = ("fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
@@ -27,13 +27,14 @@ def add_arguments(p):
                    help="lockstep: seconds to wait for each TCU command before giving up (default: %(default)s)")
     p.add_argument("--first-timeout", type=float, metavar="SECONDS",
                    help="lockstep: seconds to wait for the TCU's first command (default: --timeout)")
+    add_reconnect_argument(p)
 
 
 def run(args):
     from ...errors import PeerLost, UsageError
     from ...plant.node import CONSUMES, PlantNode
     from ...port import Port
-    for name in ("timeout", "first_timeout"):
+    for name in ("timeout", "first_timeout", "reconnect"):
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
@@ -41,34 +42,39 @@ def run(args):
     setup = setup_from_args(args)
     sc = setup.scenario
     config = bus_config(args)
+    truth_config = {**config, "channel": args.truth_channel} if args.truth_channel else None
     log = open_log(args.log) if args.log else None
-    bus = truth_bus = None
+    bus = truth_bus = node = None
+
+    def reopen(which):
+        return open_bus(truth_config if which == "truth" else config, f"plant {which} bus")
     try:
         bus = open_bus(config, "plant bus")
-        if args.truth_channel:
-            truth_bus = open_bus({**config, "channel": args.truth_channel}, "truth bus")
-        node = PlantNode(Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True), setup.plant,
-                         setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, setup.calibration.P_hold,
-                         torque_sensor=sc.torque_sensor, truth=sc.truth)
+        if truth_config:
+            truth_bus = open_bus(truth_config, "truth bus")
+        port = Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True,
+                    reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect)
+        node = PlantNode(port, setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
+                         setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
         cycles = sc.timing(node.port.contract)[2]
         settle()
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles, fill-time error "
               f"{setup.fill_time_error:+.3g} s", flush=True)
-        if args.mode == "lockstep":
-            try:
+        try:
+            if args.mode == "lockstep":
                 summary = node.run_lockstep(cycles, timeout=args.timeout, stop=stop, first_timeout=args.first_timeout)
-            except PeerLost:
-                print(node.summary.line(), flush=True)
-                raise
-        else:
-            def lost(cycle):
-                print(f"plant: TCU lost at cycle {cycle} (3 cycles without a valid command); "
-                      f"running on the last command", file=sys.stderr, flush=True)
-            summary = node.run_realtime(cycles, stop=stop, on_lost=lost)
+            else:
+                def lost(cycle, why):
+                    print(f"plant: TCU lost at cycle {cycle} (3 cycles without a valid command: {why}); "
+                          f"running on the last command", file=sys.stderr, flush=True)
+                summary = node.run_realtime(cycles, stop=stop, on_lost=lost)
+        except PeerLost:   # the TCU or the transport: the summary, then the one line
+            print(node.finish().line(), flush=True)
+            raise
     finally:
-        for b in (bus, truth_bus):
-            if b is not None:
-                close_bus(b)
+        held = (node.port.bus, node.port.truth_bus) if node is not None else (bus, truth_bus)   # reopened ones too
+        for b in dict.fromkeys(b for b in held if b is not None):
+            close_bus(b)
         if log is not None:
             log.stop()
     print(summary.line(), flush=True)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 
 from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
-from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
+from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
 from ..runargs import add_setup_arguments, setup_from_args
 
 FIELDS = ("strategy", "quality", "estimator", "nn_weights", "loop_time")
@@ -24,22 +24,26 @@ def add_arguments(p):
     add_setup_arguments(p, FIELDS)
     p.add_argument("--idle-exit", type=float, metavar="SECONDS",
                    help="exit this long after the last plant cycle (default: run until stopped)")
+    add_reconnect_argument(p)
 
 
 def run(args):
     import can
 
-    from ...errors import UsageError
+    from ...errors import PeerLost, UsageError
     from ...port import Port
     from ...tcu.node import TcuNode, consumed_frames
-    if args.idle_exit is not None and not args.idle_exit > 0:
-        raise UsageError(f"--idle-exit {args.idle_exit:g}: must be > 0 s")
+    for name in ("idle_exit", "reconnect"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
     stop = node_process(args, "tcu")
     setup = setup_from_args(args)
     sc = setup.scenario
     config = bus_config(args)
     log = open_log(args.log) if args.log else None
-    bus = truth_bus = notifier = None
+    bus = truth_bus = notifier = node = None
+    realtime = args.mode == "realtime"
     try:
         bus = open_bus(config, "TCU bus")
         reader = None
@@ -47,39 +51,50 @@ def run(args):
             truth_bus = open_bus({**config, "channel": args.truth_channel}, "truth bus")
             reader = can.BufferedReader()
             notifier = can.Notifier(truth_bus, [reader] + ([log] if log else []), timeout=0.1)
-        node = TcuNode(Port(bus, consumed_frames(sc.estimator), tap=log, tap_received=True), sc.strategy, sc.quality,
-                       sc.estimator, setup.calibration, sc.loop_time, sc.truth_per_cycle,
-                       log=lambda text: print(text, flush=True), nn_weights=sc.nn_weights or None,
-                       truth_source=reader)
-        dt = node.loop_time
+        port = Port(bus, consumed_frames(sc.estimator), tap=log, tap_received=True,
+                    reopen=(lambda which: open_bus(config, "TCU bus")) if realtime else None,
+                    reconnect_s=args.reconnect)
+        node = TcuNode(port, sc.strategy, sc.quality, sc.estimator, setup.calibration, sc.loop_time,
+                       sc.truth_per_cycle, log=lambda text: print(text, flush=True),
+                       nn_weights=sc.nn_weights or None, truth_source=reader)
         settle()
         print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
-        last_cycle_at = None      # monotonic time of the last plant cycle answered
-        silent = False            # realtime: the plant has been silent for more than 3 cycles
-        while not stop():
-            done = node.service(dt)
-            now = time.monotonic()
-            if done:
-                if silent:
-                    # the plant came back: the gap was a deadline miss
-                    node.summary.deadline_misses += 1
-                    print(f"tcu: no plant cycle for {1e3 * (now - last_cycle_at):.0f} ms before cycle "
-                          f"{node.summary.cycles}", flush=True)
-                last_cycle_at, silent = now, False
-                continue
-            if last_cycle_at is None:
-                continue
-            if args.mode == "realtime" and now - last_cycle_at > 3 * dt:
-                silent = True
-            if args.idle_exit is not None and now - last_cycle_at > args.idle_exit:
-                break
+        try:
+            serve(node, args, stop, realtime)
+        except PeerLost:   # the transport failed: the summary, then the one line
+            print(node.finish().line(), flush=True)
+            raise
     finally:
         if notifier is not None:
             notifier.stop()
-        for b in (bus, truth_bus):
-            if b is not None:
-                close_bus(b)
+        for b in dict.fromkeys(b for b in (node.port.bus if node else bus, truth_bus) if b is not None):
+            close_bus(b)
         if log is not None:
             log.stop()
     print(node.finish().line(), flush=True)
     return 0
+
+
+def serve(node, args, stop, realtime):
+    """Answer plant cycles until stopped (or --idle-exit after the last one); count gaps in real time."""
+    dt = node.loop_time
+    last_cycle_at = None      # monotonic time of the last plant cycle answered
+    silent = False            # realtime: the plant has been silent for more than 3 cycles
+    while not stop():
+        node.port.maintain()
+        done = node.service(dt)
+        now = time.monotonic()
+        if done:
+            if silent:
+                # the plant came back: the gap was a deadline miss
+                node.summary.deadline_misses += 1
+                print(f"tcu: no plant cycle for {1e3 * (now - last_cycle_at):.0f} ms before cycle "
+                      f"{node.summary.cycles}", flush=True)
+            last_cycle_at, silent = now, False
+            continue
+        if last_cycle_at is None:
+            continue
+        if realtime and now - last_cycle_at > 3 * dt:
+            silent = True
+        if args.idle_exit is not None and now - last_cycle_at > args.idle_exit:
+            break

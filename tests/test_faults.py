@@ -1,0 +1,227 @@
+"""Nodes and processes under faults (issue 13): a killed bench, a dead TCU, a hub that goes away, frames
+the TCU must not take for plant faults, a TCU whose frames are all rejected, udp_multicast in a namespace."""
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from shiftbench.dbc import contract
+from shiftbench.dbc.enums import FaultFlag
+from shiftbench.errors import PeerLost
+from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
+from shiftbench.plant.node import PlantNode
+from shiftbench.port import Port
+from shiftbench.tcu.node import TcuNode, consumed_frames
+from shiftbench.tools.children import Child
+from shiftbench.tools.cli import main
+from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
+from shiftbench.tools.logs import read_log
+
+C = contract()
+CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
+
+
+def children_of(pid):
+    """Pids of the live processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry))
+    return out
+
+
+def alive(pid):
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_until(what, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while not what():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def test_a_killed_bench_leaves_no_child_and_its_blf_up_to_the_last_second(tmp_path):
+    log = tmp_path / "bench.blf"
+    bench = subprocess.Popen(CLI + ["bench", "--duration", "600", "--log", str(log)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        # running: both nodes started, and the writer's flushes (once a second) have put ~1,000 frames on disk
+        assert wait_until(lambda: len(children_of(bench.pid)) == 2 and log.exists() and log.stat().st_size > 20_000)
+        nodes = children_of(bench.pid)
+        bench.send_signal(signal.SIGKILL)
+        bench.wait(10)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    assert wait_until(lambda: not any(alive(p) for p in nodes), 30), [p for p in nodes if alive(p)]
+    decoded = read_log(log)
+    assert decoded.frames > 0 and decoded.damage.startswith("truncated")   # exit 3, what was written decoded
+    # the loss window: what the last flush (every second) had not yet written
+    assert "PlantPulses" in decoded.messages                  # the run itself, not only the bench's first frames
+
+
+def test_a_dead_tcu_is_reported_and_the_plants_exit_code_passed_on(tmp_path):
+    log = tmp_path / "bench.blf"
+    bench = subprocess.Popen(CLI + ["bench", "--duration", "600", "--log", str(log)], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+    try:
+        assert wait_until(lambda: len(children_of(bench.pid)) == 2 and log.exists() and log.stat().st_size > 20_000)
+        tcu = next(p for p in children_of(bench.pid) if " tcu " in open(f"/proc/{p}/cmdline").read().replace("\0", " "))
+        os.kill(tcu, signal.SIGKILL)
+        out, _ = bench.communicate(timeout=60)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    assert bench.returncode == 3, out                    # the plant's code for a lost TCU
+    assert "bench: tcu killed by SIGKILL while the plant runs" in out, out
+    assert re.search(r"^shiftbench plant: error: plant: no TcuPressureCmd echoing cycle \d+ .*TCU silent", out, re.M)
+    assert "bench: plant exited with code 3" in out and "Traceback" not in out
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_hub_that_goes_away_is_one_line_and_the_summary(tmp_path, mode):
+    """Lockstep: each node says so in one line after its summary and exits 3.  Real time: the hub comes
+    back on the same port within the nodes' --reconnect bound, both reconnect and count the gap."""
+    port = free_port()
+    hub = Child("hub", ["hub", "--port", str(port)])
+    url = hub.wait_for(r"listening on (ws://\S+)", 30).group(1)
+    node = ["--interface", "remote", "--channel", url, "--mode", mode]
+    tcu = Child("tcu", ["tcu", *node, "--idle-exit", "3"])
+    plant = None
+    try:
+        tcu.wait_for("^tcu: ready", 30)
+        plant = Child("plant", ["plant", *node, "--duration", "30" if mode == "lockstep" else "8"])
+        plant.wait_for("^plant: ready", 30)
+        time.sleep(1.0)                              # cycles are running
+        hub.proc.send_signal(signal.SIGKILL)
+        hub.proc.wait(10)
+        if mode == "realtime":
+            time.sleep(0.5)
+            hub = Child("hub", ["hub", "--port", str(port)])
+            hub.wait_for("listening on", 30)
+        codes = {c.name: c.proc.wait(60) for c in (plant, tcu)}
+    finally:
+        for c in (plant, tcu, hub):
+            if c is not None:
+                c.stop()
+    for c in (plant, tcu):
+        text = "\n".join(c.lines)
+        assert "Traceback" not in text, text
+        if mode == "lockstep":
+            assert codes[c.name] == 3, text
+            summary = next(i for i, line in enumerate(c.lines) if re.match(rf"{c.name}: \d+ cycles", line))
+            assert re.match(rf"shiftbench {c.name}: error: the bus failed", c.lines[summary + 1]), text
+        else:
+            assert re.search(rf"^{c.name}: \d+ cycles, .*transport lost and back 1x \(\d+ ms\)", text, re.M), text
+    if mode == "realtime":
+        cycles = round(8 / C.loop_time)
+        assert f"plant: {cycles} cycles," in "\n".join(plant.lines)   # ran to the end across the gap
+
+
+def tcu_bench(extra_frames):
+    """Run a plant and TCU in lockstep for 20 cycles; ``extra_frames(k)`` frames are sent to the TCU after
+    cycle k.  Returns the FaultFlags of each TCU cycle."""
+    faults = []
+    with VirtualBuses("faults") as buses:
+        plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES), truth=False)
+        tcu = TcuNode(Port(buses.bus(), consumed_frames("direct")), estimator="direct", log=lambda *_: None)
+        intruder = buses.bus()
+
+        def after():
+            for msg in extra_frames(plant.cycle):
+                intruder.send(msg)
+            faults.append(FaultFlag(tcu._faults))
+        run_lockstep(plant, [tcu], 20, after)
+    return faults
+
+
+def test_frames_of_other_ids_are_no_plant_frame_fault():
+    pulses = C.spec("PlantPulses")
+    unknown = [can.Message(arbitration_id=0x7E8, data=bytes(8), is_extended_id=False)] * 50   # a flood
+    other = [can.Message(arbitration_id=C.spec("TruthSpeeds1").frame_id, data=bytes(8), is_extended_id=False)]
+    extended = [can.Message(arbitration_id=pulses.frame_id, data=bytes(8), is_extended_id=True)]
+    faults = tcu_bench(lambda k: unknown + other + extended if 5 <= k < 10 else [])
+    assert all(not f & FaultFlag.plant_frame() for f in faults), faults
+
+
+def test_a_wrong_length_plant_frame_is_invalid_not_an_e2e_error_and_clears():
+    pulses = C.spec("PlantPulses")
+    short = can.Message(arbitration_id=pulses.frame_id, data=bytes(pulses.length - 2), is_extended_id=False)
+    faults = tcu_bench(lambda k: [short] if k == 8 else [])
+    flagged = [k for k, f in enumerate(faults) if f & FaultFlag.PlantFrameInvalid]
+    assert len(flagged) == 1 and flagged[0] in (8, 9), faults   # the cycle that saw it, and only that one
+    assert all(not f & FaultFlag.PlantFrameE2E for f in faults)
+
+
+def test_a_tcu_whose_commands_are_all_rejected_is_not_called_silent():
+    """A stuck alive counter: the first command is taken, every later one is a repetition (E2E REPEATED)."""
+    with VirtualBuses("stuck") as buses:
+        plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES), truth=False)
+        tcu = Port(buses.bus(), ())
+        for echo in (0, 1, 1, 1):
+            tcu.sender.counters["TcuPressureCmd"] = 3       # never advances
+            tcu.send("TcuPressureCmd", {"P_d1": 250.0, "P_d2": 0.0, "CycleEcho": echo})
+        with pytest.raises(PeerLost) as err:
+            plant.run_lockstep(5, timeout=0.3)
+    assert ("no TcuPressureCmd echoing cycle 1 within 0.3 s (the TCU is sending, but its TcuPressureCmd frames "
+            "are rejected (3 e2e_repeated)") in str(err.value)
+
+
+def netns_available():
+    if not sys.platform.startswith("linux") or os.geteuid() != 0 or shutil.which("unshare") is None \
+            or shutil.which("ip") is None:
+        return False
+    return subprocess.run(["unshare", "--net", "true"], capture_output=True).returncode == 0
+
+
+#: a network namespace with nothing but loopback, the multicast group routed to it: no datagram leaves
+NETNS = "ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo && exec \"$@\""
+
+
+def in_loopback_namespace(argv, **kwargs):
+    return subprocess.run(["unshare", "--net", "sh", "-c", NETNS, "sh", *argv], **kwargs)
+
+
+@pytest.mark.skipif(not netns_available(), reason="needs root and unshare --net (a loopback-only network namespace "
+                                                  "keeps multicast on this machine)")
+def test_a_realtime_bench_over_udp_multicast_runs_and_shifts(tmp_path):
+    log = tmp_path / "udp.blf"
+    proc = in_loopback_namespace(CLI + ["bench", "--interface", "udp_multicast", "--mode", "realtime",
+                                        "--duration", "3.4", "--log", str(log)],
+                                 capture_output=True, text=True, timeout=120)
+    out = proc.stdout + proc.stderr
+    assert "Traceback" not in out
+    cycles = round(3.4 / C.loop_time)
+    assert f"plant: {cycles} cycles," in out, out          # ran to the end on the clock
+    tcu = re.search(r"^tcu: (\d+) cycles, (\d+) frames sent, (\d+) received", out, re.M)
+    plant = re.search(r"^plant: \d+ cycles, (\d+) frames sent, (\d+) received", out, re.M)
+    # every node hears the others' frames and none of its own (udp_multicast loops them back)
+    assert int(tcu.group(3)) <= int(plant.group(1)) + 40 and int(plant.group(2)) <= int(tcu.group(2)), out
+    decoded = read_log(log)
+    assert decoded.frames > 0 and decoded.damage is None
+    assert proc.returncode in (0, 3), out                  # 3 when load made the plant lose the TCU
+    assert re.search(r"^  shift_time_s +\d", out, re.M), out   # the shift completed and was analysed
