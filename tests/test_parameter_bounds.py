@@ -99,10 +99,10 @@ def field_and_value(cls):
         lambda f: st.tuples(st.just(f.name), values_for(f)))
 
 
-def made(cls, name, value):
-    """The set with ``name = value``, or None when refused (in one line naming the parameter)."""
+def made(cls, name, value, **others):
+    """The set with ``name = value`` (and ``others``), or None when refused (in one line naming the set)."""
     try:
-        return cls(**{name: value})
+        return cls(**{**others, name: value})
     except ParameterError as exc:
         text = str(exc)
         assert "\n" not in text and (f"{cls.__name__}.{name}" in text or text.startswith(cls.__name__)), text
@@ -143,13 +143,11 @@ PROPERTY = settings(max_examples=120, deadline=None, derandomize=True, database=
 @given(data=st.data())
 def test_every_closed_loop_parameter_is_refused_or_runs(cls, data):
     name, value = data.draw(field_and_value(cls))
-    params = made(cls, name, value)
+    params = made(cls, name, value, **(SHORT if cls is Scenario else {}))   # a short scenario around the value
     if params is None:
         return
     sets = {"scenario": Scenario(**SHORT), "plant": None, "sensors": None, "calibration": None}
     key = {PlantParams: "plant", SensorParams: "sensors", Calibration: "calibration", Scenario: "scenario"}[cls]
-    if cls is Scenario:
-        params = params.replace(**{k: v for k, v in SHORT.items() if k not in params.explicit})
     sets[key] = params
     try:
         setup = make_setup(sets["scenario"], sets["plant"], sets["sensors"], sets["calibration"])
