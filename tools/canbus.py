@@ -8,12 +8,12 @@ FILE``.  Opening a bus that does not work is a one-line
 :class:`~shiftbench.errors.BusError`, a log that cannot be written a
 :class:`~shiftbench.errors.UsageError`.
 
-Loss window of a log when its writer is killed (what python-can flushes when):
-text formats (``.log``, ``.asc``, ``.csv``, ``.trc``) are flushed by
-:class:`FlushingLogger` at least every ``flush_interval`` s, so at most that much is
-lost; ``.blf`` writes compressed containers of 128 KiB of frames, so up to one
-container (~7,500 frames, ~3 s of a bench with truth) is lost; ``.mf4`` (asammdf)
-is written only on a clean stop.
+Loss window of a log when its writer is killed: :class:`FlushingLogger` flushes
+the text formats (``.log``, ``.asc``, ``.csv``, ``.trc``) and writes the frames a
+``.blf`` writer buffered as a container at least every ``flush_interval`` s (on the
+first frame after it), so at most the frames of that last interval are lost (a
+killed BLF is read as truncated: its header was never completed); ``.mf4``
+(asammdf) is written only on a clean stop.
 """
 from __future__ import annotations
 
@@ -28,11 +28,15 @@ import can
 import can.cli
 
 from ..errors import BusError, MissingDependency, UsageError
+from ..port import shut
 
 __all__ = ["add_bus_arguments", "open_bus", "close_bus", "bus_config", "bus_argv", "open_log", "FlushingLogger", "LOG_SUFFIXES",
            "require_log_package"]
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
+#: the udp_multicast group when none is given: python-can's IPv4 default (its IPv6 one needs an IPv6
+#: multicast route, which a loopback-only network namespace lacks); datagrams go out with TTL 1
+UDP_MULTICAST_GROUP = "239.74.163.2"
 #: log formats that need an optional package: suffix -> (module, shiftbench extra)
 _OPTIONAL = {".mf4": ("asammdf", "mf4")}
 
@@ -89,6 +93,8 @@ def open_bus(config, what="bus"):
     config = dict(config)
     if config.get("interface") == "virtual":
         config.setdefault("receive_own_messages", False)
+    if config.get("interface") == "udp_multicast" and not config.get("channel"):
+        config["channel"] = UDP_MULTICAST_GROUP
     namespace = argparse.Namespace()
     try:
         bus = can.cli.create_bus_from_namespace(namespace, **config)
@@ -104,10 +110,7 @@ def open_bus(config, what="bus"):
 
 def close_bus(bus):
     """Shut a bus down; a transport that is already gone (a stopped hub) is not an error here."""
-    try:
-        bus.shutdown()
-    except OSError:
-        pass
+    shut(bus)
 
 
 def _bus_failure(config, what, exc):
@@ -143,6 +146,10 @@ class FlushingLogger(can.Listener):
             now = time.monotonic()
             if now >= self._next_flush:
                 self._next_flush = now + self.flush_interval
+                # BLF: write the frames buffered so far as a container (python-can has no public call for it)
+                container = getattr(self.writer, "_flush", None)
+                if container is not None:
+                    container()
                 fh = getattr(self.writer, "file", None)
                 if fh is not None and hasattr(fh, "flush"):
                     fh.flush()
