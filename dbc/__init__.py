@@ -9,7 +9,7 @@ package loads it once and gives the nodes typed helpers for it:
 * :class:`Receiver` -- ``receive(msg) -> Frame | None`` with the E2E Profile 1
   check, deadline monitor and reject counters; never raises;
 * :func:`counter_delta`, :class:`Unwrapper`, :func:`unwrap` -- wrapping counters;
-* :func:`bus_load`, :func:`frame_bits` -- worst-case bus load;
+* :func:`group_loads`, :func:`frame_bits` -- worst-case bus load;
 * :mod:`.enums` -- the value tables as enums (cheap: no DBC parsing).
 
 Names are loaded on first use, so importing the package (or :mod:`.enums`,
@@ -27,7 +27,7 @@ _WHERE = {
     "Sender": "codec", "Receiver": "codec", "Frame": "codec",
     "E2EStatus": "e2e", "P01Checker": "e2e",
     "counter_delta": "counters", "Unwrapper": "counters", "unwrap": "counters",
-    "bus_load": "busload", "frame_bits": "busload", "message_loads": "busload", "LOAD_LIMIT": "busload",
+    "group_loads": "busload", "frame_bits": "busload", "message_loads": "busload", "LOAD_LIMIT": "busload",
     "ShiftPhase": "enums", "FaultFlag": "enums", "QualityKind": "enums", "RejectReason": "enums",
 }
 

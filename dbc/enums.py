@@ -9,7 +9,23 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason"]
+__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason", "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS",
+           "SENSOR_SIGNALS", "CAPTURE_BITS", "CAPTURE_LSB"]
+
+#: The speed-sensor kinds a plant can put on the bus (DBC message attribute ``SensorKinds``,
+#: docs/contract.md "Sensor kinds"): tooth-edge capture times, pulse counts per cycle, or the
+#: shaft speeds with additive white noise (thesis Example 5.1).
+SENSOR_KINDS = ("edge-time", "pulse-count", "noisy-speed")
+DEFAULT_SENSOR_KIND = "edge-time"
+#: The three speed pick-ups, in the order (w_1, w_2, w_wf).  Their signals are named after them:
+#: ``Pulses<pick-up>`` and ``EdgeTime<pick-up>`` (edge-time), ``Pulses<pick-up>`` (pulse-count),
+#: ``Speed<pick-up>`` (noisy-speed); a test checks each kind's frames carry exactly these.
+PICKUPS = ("InputShaft", "OutputShaft", "DrivenWheel")
+#: the capture register of an edge-time pick-up: 20 bit of 1 us (a test checks the DBC agrees)
+CAPTURE_BITS = 20
+CAPTURE_LSB = 1e-6   # s
+#: sensor kind -> the prefixes of each pick-up's signals
+SENSOR_SIGNALS = {"edge-time": ("Pulses", "EdgeTime"), "pulse-count": ("Pulses",), "noisy-speed": ("Speed",)}
 
 
 class ShiftPhase(enum.IntEnum):

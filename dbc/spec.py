@@ -3,9 +3,10 @@
 Everything the codec needs is read from the DBC itself (it is the single
 source of truth): the cycle time (``GenMsgCycleTime``) or, for event-driven
 messages, the minimum gap (``GenMsgDelayTime``), the group (``MessageGroup``:
-Control / Status / Truth), the E2E protection (``E2EProfile``, ``E2EDataID``)
-and which counters wrap around instead of saturating (signal attribute
-``WrapAround``).
+Control / Status / Truth), the E2E protection (``E2EProfile``, ``E2EDataID``),
+which counters wrap around instead of saturating (signal attribute
+``WrapAround``) and which sensor kinds a plant frame belongs to (``SensorKinds``,
+a space-separated list of :data:`~.enums.SENSOR_KINDS`; none: every kind).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 import cantools
 
 from ..errors import ContractError
+from .enums import SENSOR_KINDS
 
 __all__ = ["MessageSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER"]
 
@@ -43,6 +45,7 @@ class MessageSpec:
     ranges: dict                   # name -> (minimum, maximum), physical
     wrap_bits: dict                # name -> bit length of the counters that wrap
     multiplexer: str | None        # name of the multiplexer signal, if any
+    sensor_kinds: tuple            # the sensor kinds whose plant sends this message; () for every kind
     message: cantools.database.Message = dataclasses.field(repr=False, compare=False)
 
     @property
@@ -93,6 +96,11 @@ def _spec(db, msg):
         data_id = None
     wrap = {s.name: s.length for s in msg.signals if _enum_attr(db, s, "WrapAround", "No") == "Yes"}
     mux = next((s.name for s in msg.signals if s.is_multiplexer), None)
+    kinds = tuple(str(_attr(msg, "SensorKinds", "") or "").split())
+    unknown = sorted(set(kinds) - set(SENSOR_KINDS))
+    if unknown:
+        raise ContractError(f"message {msg.name}: unknown sensor kind(s) {', '.join(unknown)} in SensorKinds "
+                            f"(known: {', '.join(SENSOR_KINDS)})")
     return MessageSpec(
         name=msg.name, frame_id=msg.frame_id, length=msg.length,
         sender=msg.senders[0] if msg.senders else "", receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
@@ -102,7 +110,7 @@ def _spec(db, msg):
         data_id=data_id, signals=names,
         payload=tuple(n for n in names if data_id is None or n not in E2E_HEADER),
         ranges={s.name: (float(s.minimum), float(s.maximum)) for s in msg.signals},
-        wrap_bits=wrap, multiplexer=mux, message=msg,
+        wrap_bits=wrap, multiplexer=mux, sensor_kinds=kinds, message=msg,
     )
 
 
@@ -137,8 +145,26 @@ class Contract:
 
     @property
     def loop_time(self) -> float:
-        """The plant cycle and TCU loop time, s: ``GenMsgCycleTime`` of ``PlantPulses`` (Table 4.1's 16 ms)."""
-        return self.spec("PlantPulses").cycle_time
+        """The plant cycle and TCU loop time, s: ``GenMsgCycleTime`` of ``PlantEngineHydraulics`` (Table 4.1's 16 ms).
+
+        That frame is sent every cycle whatever the sensor kind.
+        """
+        return self.spec("PlantEngineHydraulics").cycle_time
+
+    def control_set(self, kind: str) -> list:
+        """Names of the ``Control`` messages a bench with sensor kind ``kind`` sends: what the closed loop needs."""
+        if kind not in SENSOR_KINDS:
+            raise ContractError(f"unknown sensor kind {kind!r} (known: {', '.join(SENSOR_KINDS)})")
+        return [s.name for s in sorted(self.messages, key=lambda s: s.frame_id)
+                if s.group == "Control" and (not s.sensor_kinds or kind in s.sensor_kinds)]
+
+    def sensor_frames(self, kind: str) -> list:
+        """Names of the plant's cyclic control frames under sensor kind ``kind``, in frame-ID order.
+
+        The frames every plant cycle k consists of (each stamped ``PlantCycle`` = k): the
+        kind's speed-sensor frames and those of every kind (engine torque, pressures).
+        """
+        return [name for name in self.control_set(kind) if self.by_name[name].sender == "PLANT"]
 
     @property
     def truth_sample_time(self) -> float:

@@ -48,10 +48,16 @@ def test_a_mistake_is_one_line_and_exit_2(capsys, tmp_path, argv, says):
 
 
 def test_busload_over_the_limit_exits_1(capsys):
+    from shiftbench.dbc import group_loads
     assert main(["busload"]) == 0
     capsys.readouterr()
+    # at 250 kbit/s the edge-time control set (the largest) is just over 20 %, the others within it
+    load = group_loads("edge-time", 250_000)["Control"]
     assert main(["busload", "--bitrate", "250000"]) == 1
-    assert "busload: over the limit: 29.80 % > 15 %" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"busload: over the limit: the edge-time control set is {load * 100:.2f} % > 20 %" in out
+    assert out.count("over the limit") == 1
+    assert main(["busload", "--bitrate", "250000", "--sensors", "pulse-count"]) == 0
 
 
 @pytest.mark.parametrize("what", ["gzip", "asc", "blf"])

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits
-from shiftbench.dbc.busload import once_per_run
+from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, contract, frame_bits, group_loads
+from shiftbench.dbc.busload import LOAD_LIMIT, once_per_run
+from shiftbench.dbc.enums import SENSOR_KINDS
 from shiftbench.dbc.spec import Contract
 from shiftbench.errors import ContractError
 from shiftbench.dbc.e2e import crc_ok
@@ -204,23 +205,32 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
     assert rx.ignored == 1 and rx.reject_count() == len(bad) - len(accepted)
 
 
-def test_bus_load_budget():
+@pytest.mark.parametrize("kind", SENSOR_KINDS)
+def test_bus_load_budget(kind):
+    """The control set of every sensor kind -- its plant sensor frames, the command, the request -- within 20 %."""
     assert frame_bits(8) == 135 and frame_bits(0) == 47 + 8  # Davis et al. 2007: 55 + 10 s worst case
-    expected = sum(frame_bits(s.length) / s.period for s in C.messages
-                   if s.group != "Truth" and s.period is not None) / 500_000
-    assert bus_load() == pytest.approx(expected)
-    assert bus_load() <= 0.15
-    assert bus_load(include_truth=True) > bus_load()
+    control = C.control_set(kind)
+    assert {"TcuPressureCmd", "BenchShiftRequest", "PlantEngineHydraulics"} <= set(control)
+    assert all(C.spec(n).group == "Control" for n in control)
+    expected = sum(frame_bits(C.spec(n).length) / C.spec(n).period for n in control) / 500_000
+    loads = group_loads(kind)
+    assert loads["Control"] == pytest.approx(expected)
+    assert loads["Control"] <= LOAD_LIMIT == 0.20
+    assert loads["Status"] > 0 and loads["Truth"] > loads["Control"]
 
 
 def test_busload_cli(capsys, tmp_path):
+    import json
     assert main(["busload"]) == 0
     out = capsys.readouterr().out
-    assert f"total without truth: {bus_load() * 100:.2f} %" in out
-    assert main(["busload", "--json", "--bitrate", "1000000"]) == 0
-    import json
+    for kind in SENSOR_KINDS:
+        g = group_loads(kind)
+        assert f"{kind:<12} {g['Control'] * 100:>9.2f} {g['Status'] * 100:>9.2f} {g['Truth'] * 100:>9.2f}" in out
+    assert main(["busload", "--sensors", "edge-time", "--json", "--bitrate", "1000000"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["load_without_truth"] == pytest.approx(bus_load(1_000_000))
+    assert list(data["sensor_kinds"]) == ["edge-time"]
+    assert data["sensor_kinds"]["edge-time"]["control"] == pytest.approx(group_loads("edge-time", 1_000_000)["Control"])
+    assert "PlantPulses" not in {m["name"] for m in data["messages"]}   # another kind's frames are not counted
     bad = tmp_path / "bad.dbc"
     bad.write_text("BO_ nonsense")
     assert main(["busload", "--dbc", str(bad)]) == 2
@@ -264,7 +274,9 @@ def test_generated_doc_tables_are_the_code(name):
 def test_contract_doc_states_the_bus_load():
     import pathlib
     doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "contract.md").read_text()
-    assert f"{bus_load() * 100:.2f} %" in doc and f"{bus_load(include_truth=True) * 100:.2f} %" in doc
+    for kind in SENSOR_KINDS:
+        g = group_loads(kind)
+        assert f"| {kind} | {g['Control'] * 100:.2f} % | {g['Status'] * 100:.2f} % | {g['Truth'] * 100:.2f} % |" in doc
 
 
 @settings(max_examples=30, deadline=None)

@@ -49,6 +49,7 @@ def signal_tables(c=None) -> str:
         out += [f"### {group} messages", ""]
         for spec in specs:
             e2e = f", E2E data ID 0x{spec.data_id:04X}" if spec.protected else ""
+            e2e += f", sensor kind {' or '.join(spec.sensor_kinds)}" if spec.sensor_kinds else ""
             out += [f"**0x{spec.frame_id:03X} {spec.name}** ({spec.sender} -> {', '.join(spec.receivers)}; "
                     f"{spec.length} bytes; {_timing(spec)}{e2e}) — {spec.message.comment}", "",
                     "| signal | bits | resolution | range | unit |", "|---|---|---|---|---|", *_rows(spec), ""]
