@@ -294,8 +294,12 @@ def _locate(y, k1, z, p, P_d1, P_d2, T_e, event, g_lo, g_hi, h_guess, h_hi, y1, 
 
 
 @njit(cache=True)
-def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
+def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
     """Advance (y, z) by dt under constant commands, writing n_samples truth rows into out.
+
+    ``angles`` (n_samples x 3) receives the shaft angles theta_1, theta_2, theta_wf (rad) at the
+    same instants: with the speeds of the truth rows they are what the toothed-wheel sensors
+    interpolate their edge times from.
 
     Fixed-step RK4 whose substep is limited by ``max_substep`` and by the tire
     slip time constant (the stiffest mode); the end of the fill delay and every
@@ -374,6 +378,8 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
             z[Z_FILL_LEFT] = 0.0
             fresh = True
         write_truth(y, z, p, P_d1, P_d2, T_e, out[s], kn, q)
+        for i in range(3):
+            angles[s, i] = y[Y_TH1 + i]
 
 
 

@@ -1,10 +1,14 @@
 """The plant node: the powertrain model as a CAN node (a thin adapter to a python-can ``Bus``).
 
 Per cycle k (loop time dt) the node publishes the sensor frames of the state
-at t = k dt (``PlantPulses``, ``PlantWheelTorque``, ``PlantEngineHydraulics``,
-each stamped ``PlantCycle`` = k), takes the TCU's ``TcuPressureCmd`` that echoes
-k, integrates [k dt, (k+1) dt] with it and publishes the truth samples of that
-interval (``SampleIndex`` n, t = n dt / truth_per_cycle).
+at t = k dt (those of its sensor kind, ``Contract.sensor_frames``: e.g.
+``PlantEdges*``, ``PlantTorqueSensor`` and ``PlantEngineHydraulics`` for
+``edge-time``, each stamped ``PlantCycle`` = k), takes the TCU's
+``TcuPressureCmd`` that echoes k, integrates [k dt, (k+1) dt] with it and
+publishes the truth samples of that interval (``SampleIndex`` n, t = n dt /
+truth_per_cycle).  The sensors are read once per cycle from the kernel's samples
+of the interval (angles and speeds at most every truth sample time of the
+contract, 4 ms), so a cycle published again (start-up) repeats its values.
 
 Before cycle 0 the node describes itself on ``PlantProvenance`` (its parameter
 sets, loop time, initial speed; see :mod:`shiftbench.dbc.provenance`).
@@ -19,6 +23,7 @@ sets, loop time, initial speed; see :mod:`shiftbench.dbc.provenance`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -29,7 +34,7 @@ from ..port import NodeSummary, Port, percentiles_ms
 from .truth import TRUTH_FIELDS
 from .params import PlantParams
 from .powertrain import initial_state, step
-from .sensors import SensorParams, ShaftSensors
+from .sensors import SensorParams, make_sensors
 
 __all__ = ["PlantNode", "PlantSummary", "CONSUMES"]
 
@@ -83,7 +88,11 @@ class PlantNode:
         self.torque_sensor = torque_sensor
         self.truth = truth
         self.state = initial_state(self.params, V=speed, P_c1=P_hold)
-        self.sensors = ShaftSensors(self.sensor_params, self.state.shaft_angles)
+        # kernel samples per cycle: the truth samples, or more so that the sensors see the shafts at
+        # least every truth sample time of the contract
+        self._every = max(1, math.ceil(self.loop_time / self.truth_per_cycle / c.truth_sample_time - 1e-9))
+        self.sensors = make_sensors(self.sensor_params, 0.0, self.state.shaft_angles, self.state.y[1:4])
+        self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)]
         self.cycle = 0
         self.command = (P_hold, 0.0)
         self.summary = PlantSummary()
@@ -91,20 +100,18 @@ class PlantNode:
         self._fast = GroupPacker(spec(name).message for name in _TRUTH_FAST)
         self._energy = GroupPacker(spec(f"TruthEnergy_{name}").message for name in _ENERGIES)
         self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1)   # dt = 0: the truth of the initial state
+        self._read = self.sensors.read(np.zeros(1), self.state.shaft_angles[None, :], self.state.y[None, 1:4])
 
     # --- frames -----------------------------------------------------------------------------------
     def publish_sensors(self):
-        """The sensor frames of the current cycle (state at t = cycle * loop_time)."""
-        y = self.state.y
-        n_in, n_out, n_wheel = self.sensors.read(self.state.shaft_angles, y[1:4])
+        """The sensor frames of the current cycle (state at t = cycle * loop_time), in frame-ID order."""
         row = self.last_truth[-1]
-        k = self.cycle
-        self.port.send("PlantPulses", {"PulsesInputShaft": n_in, "PulsesOutputShaft": n_out, "PlantCycle": k})
-        self.port.send("PlantWheelTorque", {"PulsesDrivenWheel": n_wheel, "PlantCycle": k,
-                                            "OutputShaftTorque": row["T_s"] if self.torque_sensor else 0.0,
-                                            "TorqueSensorValid": int(self.torque_sensor)})
-        self.port.send("PlantEngineHydraulics", {"EngineTorque": row["T_e"], "PressureC1": max(row["P_c1"], 0.0),
-                                                 "PressureC2": max(row["P_c2"], 0.0), "PlantCycle": k})
+        values = {**self._read, "PlantCycle": self.cycle,
+                  "OutputShaftTorque": row["T_s"] if self.torque_sensor else 0.0,
+                  "TorqueSensorValid": int(self.torque_sensor), "EngineTorque": row["T_e"],
+                  "PressureC1": max(row["P_c1"], 0.0), "PressureC2": max(row["P_c2"], 0.0)}
+        for name, payload in self.sensor_frames:
+            self.port.send(name, {sig: values[sig] for sig in payload})
 
     def publish_truth(self, truth, first_index):
         """Truth frames of rows ``truth`` whose first sample index is ``first_index``."""
@@ -133,7 +140,15 @@ class PlantNode:
 
     def integrate(self, P_d1, P_d2):
         """Integrate the current cycle under (P_d1, P_d2), publish the next cycle's sensors and this one's truth."""
-        truth = step(self.state, P_d1, P_d2, self.loop_time, self.truth_per_cycle)
+        n = self.truth_per_cycle * self._every
+        angles = np.empty((n + 1, 3))
+        angles[0] = self.state.shaft_angles
+        w0 = self.state.y[1:4].copy()
+        rows = step(self.state, P_d1, P_d2, self.loop_time, n, angles=angles[1:])
+        t = (self.cycle + np.arange(n + 1) / n) * self.loop_time
+        speeds = np.vstack([w0, np.column_stack([rows["w_1"], rows["w_2"], rows["w_wf"]])])
+        self._read = self.sensors.read(t, angles, speeds)
+        truth = rows[self._every - 1::self._every]
         self.last_truth = truth
         first = self.cycle * self.truth_per_cycle + 1
         self.cycle += 1

@@ -113,15 +113,19 @@ def initial_state(params: PlantParams, V=8.0, P_c1=250.0, T_e=None) -> PlantStat
     return state
 
 
-def step(state: PlantState, P_d1: float, P_d2: float, dt: float, samples: int = 1, T_e=None):
+def step(state: PlantState, P_d1: float, P_d2: float, dt: float, samples: int = 1, T_e=None, angles=None):
     """Advance ``state`` in place by ``dt`` seconds under constant pressure commands (kPa).
 
     Returns ``samples`` truth rows (a numpy structured array with the fields of
     :data:`TRUTH_FIELDS`) taken at equal intervals, the last at the end of ``dt``.
+    ``angles``: an optional (samples, 3) float array that receives the shaft angles
+    (rad, :attr:`PlantState.shaft_angles`) at the same instants.
     """
     out = np.empty((samples, m.N_TRUTH))
+    if angles is None:
+        angles = np.empty((samples, 3))
     T_e = state.params.T_e if T_e is None else float(T_e)
-    m.advance(state.y, state.z, state.p, float(P_d1), float(P_d2), T_e, float(dt), int(samples), out)
+    m.advance(state.y, state.z, state.p, float(P_d1), float(P_d2), T_e, float(dt), int(samples), out, angles)
     return out.view(m.TRUTH_DTYPE).reshape(samples)
 
 

@@ -1,22 +1,39 @@
-"""Toothed-wheel speed sensors: the pulse counts a real TCU sees (thesis §5.3, Fig. 5.7).
+"""The plant's speed sensors, in the three sensor kinds of the contract (docs/contract.md, "Sensor kinds").
 
-A magnetic pick-up produces one pulse per tooth edge passing it.  The plant
-integrates each shaft's angle (``PlantState.shaft_angles``); a sensor counts
-the edges that lie between its start angle and the current angle, so the
+Three pick-ups watch the transmission input shaft (w_1), the transmission
+output shaft (w_2) and the driven wheel (w_wf).  What they put on the bus
+depends on :attr:`SensorParams.kind`:
+
+* ``edge-time`` (the default; what production TCUs use): a toothed wheel whose
+  edges are counted by a free-running 16-bit counter and time-stamped by an
+  input-capture timer (resolution ``timer_resolution``, 1 us by default).  Each
+  cycle's frame carries the counter and the capture time of the most recent
+  edge.  The edge times are found between the kernel's samples (every 4 ms,
+  angle and speed at both ends) by inverting the cubic Hermite interpolant of
+  the shaft angle (:func:`hermite_time`), which is exact to well under the 1 us
+  timer resolution (``tests/test_sensors.py`` measures it against 0.25 ms samples);
+* ``pulse-count``: the counter alone (:class:`ToothedWheel.read`);
+* ``noisy-speed`` (thesis Example 5.1): the shaft speeds at the cycle instant
+  with seeded additive white noise of variance ``noise_input``,
+  ``noise_output``, ``noise_wheel`` ((rad/s)^2; 0.22 on w_2 as in Example 5.1,
+  the same on the other two shafts: one sensor quality on every shaft).
+
+A toothed wheel counts the edges between its start angle and the current angle
+(the plant integrates each shaft's angle, ``PlantState.shaft_angles``), so the
 sub-tooth phase carries over from cycle to cycle by construction and no pulse
-is lost or invented over any run length.  The bus sees a free-running 16-bit
-counter of those pulses.
-
-Optional imperfections, both seeded:
+is lost or invented over any run length.  Optional imperfections, both seeded:
 
 * tooth-pitch error: each tooth's edge sits ``delta_i * pitch`` off its ideal
   place (``delta_i`` normal with std ``pitch_error``, fixed per tooth, clipped
   to +-0.45 so teeth keep their order): a once-per-revolution pattern in the
-  counts;
-* edge jitter: the edge times scatter with std ``jitter`` (s), which moves an
-  edge close to the latch instant into the neighbouring cycle (the latched
-  angle is off by ``omega * jitter * N(0, 1)``); counts never run backwards
-  while the shaft turns forward.
+  counts and edge times;
+* edge jitter: edge times scatter with std ``jitter`` (s).  Pulse counts: an
+  edge close to the latch instant moves into the neighbouring cycle (the
+  latched angle is off by ``omega * jitter * N(0, 1)``), counts never run
+  backwards while the shaft turns forward.  Edge times: each edge's capture
+  time is its true time + ``jitter * N(0, 1)``; an edge captured after the
+  latch instant is counted in the next cycle (the plant cannot see the future,
+  so an edge just after the latch whose jitter is negative is counted late too).
 """
 from __future__ import annotations
 
@@ -25,9 +42,11 @@ import math
 
 import numpy as np
 
+from ..dbc.enums import CAPTURE_BITS, CAPTURE_LSB, DEFAULT_SENSOR_KIND, PICKUPS, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
-__all__ = ["ToothedWheel", "SensorParams", "ShaftSensors", "COUNTER_BITS"]
+__all__ = ["ToothedWheel", "EdgeCapture", "SensorParams", "PulseCountSensors", "EdgeTimeSensors",
+           "NoisySpeedSensors", "make_sensors", "hermite_time", "COUNTER_BITS"]
 
 COUNTER_BITS = 16
 _TWO_PI = 2.0 * math.pi
@@ -45,27 +64,121 @@ class ToothedWheel:
         self.teeth = int(teeth)
         self.theta0 = float(theta0)
         self.jitter = float(jitter)
-        self._rng = np.random.default_rng(seed)
-        delta = np.clip(self._rng.normal(0.0, pitch_error, self.teeth), -0.45, 0.45) if pitch_error else np.zeros(self.teeth)
+        self.rng = np.random.default_rng(seed)
+        delta = np.clip(self.rng.normal(0.0, pitch_error, self.teeth), -0.45, 0.45) if pitch_error else np.zeros(self.teeth)
         # edges of one revolution, measured from the start angle; the start lies mid-tooth
         self._edges = (np.arange(self.teeth) + 0.5 + delta) * (_TWO_PI / self.teeth)
         self._last = 0
 
-    def pulses(self, theta: float) -> int:
-        """Edges passed between the start angle and ``theta`` (rad): the unwrapped pulse count."""
-        phi = theta - self.theta0
-        revs = math.floor(phi / _TWO_PI)
-        return revs * self.teeth + int(np.searchsorted(self._edges, phi - revs * _TWO_PI, side="right"))
+    def pulses(self, theta):
+        """Edges passed between the start angle and ``theta`` (rad, scalar or array): the unwrapped pulse count."""
+        phi = np.asarray(theta, dtype=float) - self.theta0
+        revs = np.floor(phi / _TWO_PI)
+        count = revs.astype(np.int64) * self.teeth + np.searchsorted(self._edges, phi - revs * _TWO_PI, side="right")
+        return int(count) if count.ndim == 0 else count
+
+    def edge_angle(self, n: int) -> float:
+        """Shaft angle (rad) of the n-th edge: ``pulses(edge_angle(n)) == n``."""
+        revs, i = divmod(int(n) - 1, self.teeth)
+        return self.theta0 + revs * _TWO_PI + float(self._edges[i])
 
     def read(self, theta: float, omega: float = 0.0) -> int:
         """Latch the counter at shaft angle ``theta`` (rad) and speed ``omega`` (rad/s): the 16-bit bus value."""
         if self.jitter:
-            count = self.pulses(theta + omega * self.jitter * self._rng.standard_normal())
+            count = self.pulses(theta + omega * self.jitter * self.rng.standard_normal())
             count = max(count, self._last) if omega >= 0 else min(count, self._last)
         else:
             count = self.pulses(theta)
         self._last = count
         return count % (1 << COUNTER_BITS)
+
+
+def hermite_time(phi, t0, t1, theta0, theta1, omega0, omega1):
+    """Time in [t0, t1] (s) at which the cubic Hermite interpolant of the angle reaches ``phi`` (rad).
+
+    The interpolant matches the angles ``theta0``, ``theta1`` and their rates
+    ``omega0``, ``omega1`` (rad/s) at both ends; ``phi`` lies in (theta0, theta1].
+    Newton's method from the chord, kept inside the bracket by bisection.
+    """
+    h = t1 - t0
+    a, b = h * omega0, h * omega1
+    lo, hi = 0.0, 1.0
+    s = (phi - theta0) / (theta1 - theta0)
+    for _ in range(30):
+        s2, s3 = s * s, s * s * s
+        f = (theta0 * (2 * s3 - 3 * s2 + 1) + a * (s3 - 2 * s2 + s) + theta1 * (3 * s2 - 2 * s3)
+             + b * (s3 - s2) - phi)
+        if f > 0.0:
+            hi = s
+        else:
+            lo = s
+        df = theta0 * (6 * s2 - 6 * s) + a * (3 * s2 - 4 * s + 1) + theta1 * (6 * s - 6 * s2) + b * (3 * s2 - 2 * s)
+        new = s - f / df if df > 0.0 else 0.5 * (lo + hi)
+        if not lo <= new <= hi:
+            new = 0.5 * (lo + hi)
+        if abs(new - s) < 1e-13:
+            s = new
+            break
+        s = new
+    return t0 + s * h
+
+
+class EdgeCapture:
+    """A toothed-wheel pick-up with an input-capture timer: the counter and the time of the most recent edge.
+
+    :meth:`latch` takes the samples of one cycle (times, angles, speeds; the
+    first row is the previous latch instant, the last this one) and returns the
+    16-bit counter and the capture register (a 20-bit count of microseconds, the
+    timer's value at the edge floored to ``resolution``).  Only the newest edges
+    are timed: those the register can show.
+    """
+
+    def __init__(self, wheel: ToothedWheel, resolution: float, t: float, theta: float, omega: float):
+        self.wheel = wheel
+        self.resolution = resolution
+        self.count = wheel.pulses(theta)
+        self._times = {}   # edge index -> capture time (s) of the newest edges timed
+        # before the start: the last edge extrapolated back at the start speed
+        back = (theta - wheel.edge_angle(self.count)) / omega if omega > 0 else 0.0
+        self.capture = self._captured(self.count, t - back)
+
+    def _captured(self, n, t_true):
+        """Capture time (s) of edge ``n`` at true time ``t_true``, its jitter drawn once per edge."""
+        if n not in self._times:
+            jitter = self.wheel.jitter * self.wheel.rng.standard_normal() if self.wheel.jitter else 0.0
+            self._times = {k: v for k, v in self._times.items() if k >= n - 2}
+            self._times[n] = t_true + jitter
+        return self._times[n]
+
+    def _edge_time(self, n, t, theta, omega, counts):
+        """True time (s) of edge ``n``, which the samples passed: Hermite inversion in its sample interval."""
+        j = int(np.searchsorted(counts, n, side="left"))
+        if j == 0:   # passed before this cycle: timed then
+            return None
+        return hermite_time(self.wheel.edge_angle(n), t[j - 1], t[j], theta[j - 1], theta[j], omega[j - 1], omega[j])
+
+    def latch(self, t, theta, omega):
+        """(16-bit counter, capture register in 1-us LSBs mod 2^20) at the last sample ``t[-1]``."""
+        counts = self.wheel.pulses(theta)
+        n = int(counts[-1])
+        t_latch = t[-1]
+        while n > self.count:
+            if n in self._times:
+                captured = self._times[n]
+            else:
+                t_true = self._edge_time(n, t, theta, omega, counts)
+                if t_true is None:
+                    break
+                captured = self._captured(n, t_true)
+            if captured <= t_latch:
+                self.capture = captured
+                self.count = n
+                break
+            n -= 1
+        if n < self.count:   # turning backwards: the counter follows, nothing new is captured
+            self.count = n
+        ticks = math.floor(self.capture / self.resolution + 1e-9) * self.resolution / CAPTURE_LSB
+        return self.count % (1 << COUNTER_BITS), int(round(ticks)) % (1 << CAPTURE_BITS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,24 +187,82 @@ class SensorParams(ParameterSet):
 
     TOML_TABLE = "sensors"
 
+    kind: str = param(DEFAULT_SENSOR_KIND, check=None,
+                      doc=f"sensor kind on the bus: {', '.join(SENSOR_KINDS)} (docs/contract.md)")
     teeth_input: int = param(69, "1/rev", "count", "teeth of the transmission input shaft (w_1) wheel")
     teeth_output: int = param(69, "1/rev", "count", "teeth of the transmission output shaft (w_2) wheel")
     teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven wheel (w_wf) tone ring")
     pitch_error: float = param(0.0, "pitch", "nonnegative", "std of each tooth's edge position, fraction of a pitch")
     jitter: float = param(0.0, "s", "nonnegative", "std of the edge timing jitter")
-    seed: int = param(0, "", "index", "seed of pitch errors and jitter")
+    timer_resolution: float = param(1e-6, "s", "positive", "edge-time: resolution of the input-capture timer "
+                                    "(a whole multiple of the bus's 1 us LSB)")
+    noise_input: float = param(0.22, "(rad/s)^2", "nonnegative", "noisy-speed: variance of the white noise on w_1")
+    noise_output: float = param(0.22, "(rad/s)^2", "nonnegative",
+                                "noisy-speed: variance of the white noise on w_2 (Example 5.1: 0.22)")
+    noise_wheel: float = param(0.22, "(rad/s)^2", "nonnegative", "noisy-speed: variance of the white noise on w_wf")
+    seed: int = param(0, "", "index", "seed of pitch errors, jitter and speed noise")
+
+    def check(self):
+        if self.kind not in SENSOR_KINDS:
+            raise ParameterError(f"SensorParams.kind = {self.kind!r}: choose from {', '.join(SENSOR_KINDS)}")
+        lsbs = self.timer_resolution / CAPTURE_LSB
+        if abs(lsbs - round(lsbs)) > 1e-9 * lsbs or round(lsbs) < 1:
+            raise ParameterError(f"SensorParams.timer_resolution = {self.timer_resolution!r} s must be a whole "
+                                 f"multiple of the bus's capture-time LSB ({CAPTURE_LSB:g} s)")
+
+    @property
+    def teeth(self):
+        """Teeth of the (input shaft, output shaft, driven wheel) wheels."""
+        return self.teeth_input, self.teeth_output, self.teeth_wheel
 
 
+def _wheels(params, angles):
+    return [ToothedWheel(n, float(theta0), params.pitch_error, params.jitter, seed=(int(params.seed), i))
+            for i, (n, theta0) in enumerate(zip(params.teeth, angles))]
 
-class ShaftSensors:
-    """The three pick-ups of the plant: input shaft, transmission output, driven wheel."""
 
-    def __init__(self, params: SensorParams, angles):
-        teeth = (params.teeth_input, params.teeth_output, params.teeth_wheel)
-        self.wheels = tuple(
-            ToothedWheel(n, theta0, params.pitch_error, params.jitter, seed=(int(params.seed), i))
-            for i, (n, theta0) in enumerate(zip(teeth, angles)))
+class PulseCountSensors:
+    """Sensor kind ``pulse-count``: the three 16-bit pulse counters."""
 
-    def read(self, angles, speeds):
-        """16-bit counters (input, output, wheel) at shaft ``angles`` (rad) and ``speeds`` (rad/s)."""
-        return tuple(w.read(float(a), float(s)) for w, a, s in zip(self.wheels, angles, speeds))
+    def __init__(self, params: SensorParams, t0, angles, speeds):
+        self.wheels = _wheels(params, angles)
+
+    def read(self, t, angles, speeds) -> dict:
+        """Bus signals at the last sample of the cycle's ``t`` (s), ``angles`` (rad) and ``speeds`` (rad/s) rows."""
+        return {f"Pulses{name}": w.read(float(a), float(s))
+                for name, w, a, s in zip(PICKUPS, self.wheels, angles[-1], speeds[-1])}
+
+
+class EdgeTimeSensors:
+    """Sensor kind ``edge-time``: per pick-up the pulse counter and the capture time of its latest edge."""
+
+    def __init__(self, params: SensorParams, t0, angles, speeds):
+        self.pickups = [EdgeCapture(w, params.timer_resolution, t0, float(a), float(s))
+                        for w, a, s in zip(_wheels(params, angles), angles, speeds)]
+
+    def read(self, t, angles, speeds) -> dict:
+        """Bus signals latched at ``t[-1]`` from the cycle's sample rows (first row: the previous latch)."""
+        out = {}
+        for i, (name, pickup) in enumerate(zip(PICKUPS, self.pickups)):
+            out[f"Pulses{name}"], out[f"EdgeTime{name}"] = pickup.latch(t, angles[:, i], speeds[:, i])
+        return out
+
+
+class NoisySpeedSensors:
+    """Sensor kind ``noisy-speed``: the shaft speeds at the cycle instant plus seeded white noise (Example 5.1)."""
+
+    def __init__(self, params: SensorParams, t0, angles, speeds):
+        self.std = np.sqrt([params.noise_input, params.noise_output, params.noise_wheel])
+        self.rng = np.random.default_rng((int(params.seed), 3))
+
+    def read(self, t, angles, speeds) -> dict:
+        noisy = np.asarray(speeds[-1], dtype=float) + self.std * self.rng.standard_normal(3)
+        return {f"Speed{name}": float(w) for name, w in zip(PICKUPS, noisy)}
+
+
+_KINDS = {"edge-time": EdgeTimeSensors, "pulse-count": PulseCountSensors, "noisy-speed": NoisySpeedSensors}
+
+
+def make_sensors(params: SensorParams, t0: float, angles, speeds):
+    """The sensors of ``params.kind``, started at time ``t0`` (s) with the shaft ``angles`` (rad) and ``speeds``."""
+    return _KINDS[params.kind](params, t0, np.asarray(angles, dtype=float), np.asarray(speeds, dtype=float))
