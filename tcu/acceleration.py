@@ -53,6 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = [
@@ -160,19 +161,21 @@ PRESETS["5.2-baseline-b"] = PRESETS["direct"]
 PRESETS["5.3-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.3-baseline-b"] = PRESETS["5.1-baseline-b"]
 
-# The TCU's --estimator names.  The TCU measures pulse-count speeds, so scheme-a/-b
-# default to the presets designed for a toothed wheel at 16 ms (Example 5.2's
-# 16-tooth sensor, the coarsest of the bench's wheels): both keep working with
-# 69 teeth, while the Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below
-# pulse-count noise.
-ESTIMATOR_PRESETS = {
+# The TCU's --estimator names and their presets, per sensor kind of the TCU's calibration.
+# scheme-a/-b take the presets designed for a toothed wheel at 16 ms (Example 5.2's 16-tooth
+# sensor, the coarsest of the bench's wheels): both keep working with 69 teeth, while the
+# Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below pulse-count noise.  One table serves
+# every kind until the closed-loop claims are measured per kind (tests/test_estimation_closed_loop.py).
+_TCU_PRESETS = {
     "baseline-a": "5.1-baseline-a",
     "baseline-b": "5.1-baseline-b",
     "direct": "direct",
     "scheme-a": "5.2-A",
     "scheme-b": "pulse-B",
 }
-ESTIMATOR_NAMES = tuple(ESTIMATOR_PRESETS)
+#: sensor kind -> TCU estimator name -> preset name (a key of PRESETS)
+ESTIMATOR_PRESETS = {kind: dict(_TCU_PRESETS) for kind in SENSOR_KINDS}
+ESTIMATOR_NAMES = tuple(_TCU_PRESETS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -274,12 +277,13 @@ class AccelerationEstimator:
         return A_hat
 
 
-def make_estimator(name: str, dt: float, params: EstimatorParams | None = None) -> AccelerationEstimator:
-    """The estimator behind a TCU ``--estimator`` name or a preset name (``PRESETS``).
+def make_estimator(name: str, dt: float, params: EstimatorParams | None = None,
+                   kind: str = DEFAULT_SENSOR_KIND) -> AccelerationEstimator:
+    """The estimator behind a TCU ``--estimator`` name (its preset for sensor kind ``kind``) or a preset name.
 
     ``params`` overrides the preset (e.g. from a TOML calibration).
     """
-    preset = ESTIMATOR_PRESETS.get(name, name)
+    preset = ESTIMATOR_PRESETS[kind].get(name, name)
     if params is None:
         if preset not in PRESETS:
             known = ", ".join(ESTIMATOR_NAMES + tuple(sorted(PRESETS)))

@@ -15,6 +15,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = ["Calibration", "DEFAULT_TOML", "ParameterError"]
@@ -48,7 +49,9 @@ class Calibration(ParameterSet):
     omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)")
     zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)")
 
-    # --- speed sensors (the plant's SensorParams must agree: teeth are not sent on the bus)
+    # --- speed sensors (the plant's SensorParams must agree: kind and teeth are not sent on the bus)
+    sensor_kind: str = param(DEFAULT_SENSOR_KIND, check=None,
+                             doc=f"sensor kind the TCU expects on the bus: {', '.join(SENSOR_KINDS)}")
     teeth_input: int = param(69, "1/rev", "count", "teeth of the input-shaft speed sensor wheel")
     teeth_output: int = param(69, "1/rev", "count", "teeth of the output-shaft speed sensor wheel")
     teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven-wheel tone ring")
@@ -107,6 +110,8 @@ class Calibration(ParameterSet):
     TOML_TABLE = "tcu"
 
     def check(self):
+        if self.sensor_kind not in SENSOR_KINDS:
+            raise ParameterError(f"Calibration.sensor_kind = {self.sensor_kind!r}: choose from {', '.join(SENSOR_KINDS)}")
         if not self.R_1 < self.R_2:
             raise ParameterError("Calibration.R_1 must be < R_2 (1-2 upshift)")
         if not (self.trigger_1 < self.trigger_2 and self.trigger_1_torque < self.trigger_2_torque):
@@ -130,6 +135,11 @@ class Calibration(ParameterSet):
         """Vehicle-side inertia referred to w_2 (downstream + wheels + mass), kg m^2."""
         wheel = self.I_wf + self.I_wr * (self.h_f / self.h_r) ** 2 + self.M_h * self.h_f ** 2
         return self.I_2 + wheel * self.R_d ** 2
+
+    @property
+    def teeth(self):
+        """Teeth of the (input shaft, output shaft, driven wheel) sensor wheels."""
+        return self.teeth_input, self.teeth_output, self.teeth_wheel
 
     def gear_ratio(self, gear):
         return self.R_1 if gear == 1 else self.R_2

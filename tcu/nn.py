@@ -115,6 +115,21 @@ class NNConfig(ParameterSet):
         q2 = 2 * np.pi / teeth_input + 2 * np.pi / (teeth_output * c.R_2)
         return c.replace(check2_angle=2.0 * q1, lock_angle=1.3 * q2)
 
+    @classmethod
+    def for_sensors(cls, kind: str, teeth_input: int, teeth_output: int, **values):
+        """The configuration for the TCU's speeds of sensor kind ``kind``.
+
+        ``edge-time`` speeds resolve the slip angles far below the defaults' Checks (the
+        exact-speed configuration); ``pulse-count`` ones only to a tooth (:meth:`for_pulse_counts`);
+        ``noisy-speed`` ones integrate the noise into the slip angles (a random walk of about
+        0.02 rad per cycle at 0.22 (rad/s)^2, 0.12 rad over the 30 cycles to the slip: measured,
+        the default Check 2 fires 8 cycles after the shift command), so they take the 69-tooth
+        quanta's thresholds too.
+        """
+        if kind == "edge-time":
+            return cls(**values)
+        return cls.for_pulse_counts(teeth_input, teeth_output, **values)
+
     def out_scale(self, name):
         return {"NN1": self.scale_K1, "NN2": self.scale_K2, "NN3": self.scale_C1, "NN4": self.scale_C2,
                 "NN5": self.scale_mu, "NN6": self.scale_mu}[name]

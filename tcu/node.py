@@ -1,8 +1,12 @@
 """The TCU node: strategies and estimators behind a python-can ``Bus``, frames only.
 
-Each plant cycle k arrives as three protected sensor frames stamped
-``PlantCycle`` = k.  When all three are in (and, in the ideal mode, the truth
-sample of the same instant), the node turns pulse counts into speeds, forms
+Each plant cycle k arrives as the protected sensor frames of the calibration's
+sensor kind (``Contract.sensor_frames``), each stamped ``PlantCycle`` = k; a
+frame of another kind is refused with a :class:`~shiftbench.errors.ParameterError`
+naming both kinds (the plant and the calibration disagree).  When all of the
+cycle's frames are in (and, in the ideal mode, the truth sample of the same
+instant), the node turns the sensor signals into speeds and shaft angles
+(:class:`~.speed.ShaftSpeeds`), forms
 the quality indicator from its :class:`~.quality.QualitySource`, runs the
 strategy and answers ``TcuPressureCmd`` echoing k, then its status frames.
 Shift requests (``BenchShiftRequest``) take effect at their ``AtCycle``.  The
@@ -16,23 +20,30 @@ import dataclasses
 import time
 
 from ..dbc.counters import Unwrapper, counter_delta
-from ..dbc.enums import FaultFlag, QualityKind
+from ..dbc.enums import SENSOR_KINDS, FaultFlag, QualityKind
+from ..dbc.spec import contract
+from ..errors import ParameterError
 from ..port import NodeSummary, Port, percentiles_ms
 from .calibration import Calibration
 from .quality import make_source
 from .signals import Measurements, ShiftPhase
-from .speed import PulseSpeed
+from .speed import ShaftSpeeds
 from .strategies import make_strategy
 
-__all__ = ["TcuNode", "TcuSummary", "consumed_frames", "PLANT_FRAMES", "TRUTH_FRAMES"]
+__all__ = ["TcuNode", "TcuSummary", "consumed_frames", "plant_frames", "TRUTH_FRAMES"]
 
-PLANT_FRAMES = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics")
 TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
+
+
+def plant_frames(c) -> tuple:
+    """The plant's cyclic frames of every sensor kind in contract ``c`` (a TCU hears them all, to refuse
+    another kind's)."""
+    return tuple(dict.fromkeys(n for kind in SENSOR_KINDS for n in c.sensor_frames(kind)))
 
 
 def consumed_frames(estimator):
     """The frames a TCU with this quality source listens to (truth only in the ideal mode)."""
-    return PLANT_FRAMES + ("BenchShiftRequest",) + (TRUTH_FRAMES if estimator == "true" else ())
+    return plant_frames(contract()) + ("BenchShiftRequest",) + (TRUTH_FRAMES if estimator == "true" else ())
 
 
 @dataclasses.dataclass
@@ -68,12 +79,14 @@ class TcuNode:
         self.loop_time = loop_time = loop_time or c.loop_time
         self.truth_per_cycle = truth_per_cycle or max(1, round(loop_time / c.truth_sample_time))
         self.quality = quality
-        self.source = make_source(estimator, quality, loop_time, nn_weights)
+        self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
         self.strategy = make_strategy(strategy, quality, self.cal, loop_time)
         self.truth_source = truth_source
         self.log = log
-        self.speeds = (PulseSpeed(self.cal.teeth_input, loop_time), PulseSpeed(self.cal.teeth_output, loop_time),
-                       PulseSpeed(self.cal.teeth_wheel, loop_time))
+        self.kind = self.cal.sensor_kind
+        self.plant_frames = tuple(c.sensor_frames(self.kind))
+        self._foreign = {n: " or ".join(c.spec(n).sensor_kinds) for n in plant_frames(c) if n not in self.plant_frames}
+        self.speeds = ShaftSpeeds(self.kind, self.cal.teeth, loop_time)
         self.cycles = Unwrapper(16)
         self._frames = {}          # plant frame name -> signals of the newest cycle
         self._truth = {}           # truth frame name -> (unwrapped sample index, signals)
@@ -96,13 +109,16 @@ class TcuNode:
             return False
         if name in TRUTH_FRAMES:
             self._truth[name] = (s["SampleIndex"], s)
+        elif name in self._foreign:
+            raise ParameterError(f"{name} frames are {self._foreign[name]} sensors, but the TCU's calibration "
+                                 f"expects {self.kind} (Calibration.sensor_kind; --sensors sets plant and TCU alike)")
         else:
             self._frames[name] = s
         return self._try_cycle()
 
     def _try_cycle(self):
         frames = self._frames
-        if len(frames) < len(PLANT_FRAMES):
+        if len(frames) < len(self.plant_frames):
             return False
         cycle = {int(f["PlantCycle"]) for f in frames.values()}
         if len(cycle) != 1:
@@ -151,18 +167,17 @@ class TcuNode:
 
     # --- one control cycle ------------------------------------------------------------------------
     def _measurements(self, raw_cycle):
-        pulses, wheel, engine = (self._frames[n] for n in PLANT_FRAMES)
+        s = {}
+        for frame in self._frames.values():   # the kind's frames of one cycle: no signal name twice but PlantCycle
+            s.update(frame)
         k = self.cycles.update(raw_cycle)
-        raw = [int(c) for c in (pulses["PulsesInputShaft"], pulses["PulsesOutputShaft"], wheel["PulsesDrivenWheel"])]
-        w = [sp.update(c, raw_cycle) for sp, c in zip(self.speeds, raw)]
-        if w[0] is None:   # first cycle: no counter difference yet
-            w = [0.0, 0.0, 0.0]
-        theta = [sp.angle for sp in self.speeds]
+        w = [0.0 if v is None else v for v in self.speeds.update(s, raw_cycle)]   # None: no speed known yet
+        theta = self.speeds.angles
         meas = Measurements(
             cycle=k, t=k * self.loop_time, w_1=w[0], w_2=w[1], w_wf=w[2],
-            theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=engine["EngineTorque"],
-            P_c1=engine["PressureC1"], P_c2=engine["PressureC2"],
-            T_s=wheel["OutputShaftTorque"] if wheel["TorqueSensorValid"] else None)
+            theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=s["EngineTorque"],
+            P_c1=s["PressureC1"], P_c2=s["PressureC2"],
+            T_s=s["OutputShaftTorque"] if s["TorqueSensorValid"] else None)
         if self.source.reads_truth:
             meas.truth_A_o = self._truth["TruthAcceleration"][1]["A_o"]
             meas.truth_T_s = self._truth["TruthShaftTorques"][1]["T_s"]
@@ -180,7 +195,7 @@ class TcuNode:
             self.port.describe("TcuProvenance", self.provenance())
         t0 = time.perf_counter()
         meas = self._measurements(raw_cycle)
-        quality = self.source.value(meas, self.speeds[1].speed is not None)
+        quality = self.source.value(meas, self.speeds.ready)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
             self._request = None
@@ -206,7 +221,7 @@ class TcuNode:
         self._rejected_before = rejected
         receiver = self.port.receiver
         receiver.end_cycle()
-        if any(receiver.timed_out(n) for n in PLANT_FRAMES):
+        if any(receiver.timed_out(n) for n in self.plant_frames):
             self._faults |= FaultFlag.PlantFrameTimeout
             self.summary.deadline_misses += 1
 

@@ -18,6 +18,7 @@ internals for the figures) and describes itself for the provenance.
 from __future__ import annotations
 
 from .acceleration import ESTIMATOR_NAMES, ESTIMATOR_PRESETS, make_estimator
+from ..dbc.enums import DEFAULT_SENSOR_KIND
 from ..errors import ParameterError
 
 __all__ = ["QualitySource", "QUALITY_SOURCES", "QUALITIES", "make_source", "check_source"]
@@ -71,11 +72,15 @@ class TorqueSensor(QualitySource):
 
 
 class AccelerationEstimate(QualitySource):
-    """A chapter-5 estimator of the output acceleration on the measured output speed w_2."""
+    """A chapter-5 estimator of the output acceleration on the measured output speed w_2.
 
-    def __init__(self, name, quality, loop_time):
+    Its preset is the one of the TCU's sensor kind (:data:`~.acceleration.ESTIMATOR_PRESETS`).
+    """
+
+    def __init__(self, name, quality, loop_time, kind):
         super().__init__(name, quality)
-        self.estimator = make_estimator(name, loop_time)
+        self.kind = kind
+        self.estimator = make_estimator(name, loop_time, kind=kind)
 
     def value(self, meas, speeds_ready):
         return self.estimator.update(meas.w_2) if speeds_ready else None
@@ -88,7 +93,7 @@ class AccelerationEstimate(QualitySource):
                               "MembershipBig": r.mem_B, "FilterBandwidth": r.c}))
 
     def describe(self):
-        return {**super().describe(), "preset": ESTIMATOR_PRESETS[self.name],
+        return {**super().describe(), "preset": ESTIMATOR_PRESETS[self.kind][self.name],
                 "EstimatorParams": self.estimator.params.summary()}
 
 
@@ -129,8 +134,12 @@ def check_source(name: str, quality: str):
                              f"{', '.join(QUALITY_SOURCES[quality])}")
 
 
-def make_source(name: str, quality: str, loop_time: float, nn_weights=None) -> QualitySource:
-    """The source ``name`` of quality indicator ``quality`` (see :data:`QUALITY_SOURCES`)."""
+def make_source(name: str, quality: str, loop_time: float, nn_weights=None,
+                kind: str = DEFAULT_SENSOR_KIND) -> QualitySource:
+    """The source ``name`` of quality indicator ``quality`` (see :data:`QUALITY_SOURCES`).
+
+    ``kind``: the TCU's sensor kind (it selects the acceleration estimators' presets).
+    """
     check_source(name, quality)
     if name == "true":
         return TrueQuality(name, quality)
@@ -138,4 +147,4 @@ def make_source(name: str, quality: str, loop_time: float, nn_weights=None) -> Q
         return TorqueSensor(name, quality)
     if name == "nn":
         return NNTorque(name, quality, loop_time, nn_weights)
-    return AccelerationEstimate(name, quality, loop_time)
+    return AccelerationEstimate(name, quality, loop_time, kind)
