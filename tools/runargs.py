@@ -1,13 +1,16 @@
 """The command-line options that make a :class:`~.scenario.Setup`, shared by simulate, bench, plant and tcu.
 
 Every option is a :class:`~.scenario.Scenario` field (or the scenario and
-calibration files); an option not given leaves the scenario file's value or
-the default.  ``bench`` hands the options it got to its plant and TCU children
+calibration files), but ``--sensors``, which sets the sensor kind of the plant
+(``SensorParams.kind``) and of the TCU (``Calibration.sensor_kind``) alike; an
+option not given leaves the scenario file's value or the default.  ``bench``
+hands the options it got to its plant and TCU children
 (:func:`setup_argv`), and each loads the same :class:`Setup` with
 :func:`setup_from_args`, so the three processes agree on every parameter.
 """
 from __future__ import annotations
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..tcu.quality import QUALITIES, QUALITY_SOURCES
 from ..tcu.strategies import STRATEGIES
 from .scenario import Scenario, load_setup
@@ -17,8 +20,10 @@ __all__ = ["add_setup_arguments", "setup_from_args", "setup_argv"]
 _SOURCES = "; ".join(f"{q}: {', '.join(names)}" for q, names in QUALITY_SOURCES.items())
 _DEFAULTS = Scenario()
 
-#: Scenario field -> (flag, argparse keywords)
+#: Scenario field (or "sensors") -> (flag, argparse keywords)
 OPTIONS = {
+    "sensors": ("--sensors", dict(choices=SENSOR_KINDS, help="speed-sensor kind of plant and TCU alike "
+                                                             f"(default: the files' or {DEFAULT_SENSOR_KIND})")),
     "strategy": ("--strategy", dict(choices=STRATEGIES, help=f"shift strategy (default {_DEFAULTS.strategy})")),
     "quality": ("--quality", dict(choices=QUALITIES, help=f"quality indicator (default {_DEFAULTS.quality})")),
     "estimator": ("--estimator", dict(help=f"quality-indicator source ({_SOURCES}; default {_DEFAULTS.estimator})")),
@@ -54,7 +59,8 @@ def add_setup_arguments(parser, fields):
 def setup_from_args(args):
     """The :class:`~.scenario.Setup` the parsed options describe."""
     overrides = {field: getattr(args, field) for field in OPTIONS if hasattr(args, field)}
-    return load_setup(args.scenario, calibration_file=args.calibration, **overrides)
+    kind = overrides.pop("sensors", None)
+    return load_setup(args.scenario, calibration_file=args.calibration, sensor_kind=kind, **overrides)
 
 
 def setup_argv(args, fields) -> list:

@@ -4,11 +4,14 @@ Ownership (docs/parameters.md): :class:`~shiftbench.plant.PlantParams` and
 :class:`~shiftbench.plant.sensors.SensorParams` are the truth and go to the
 plant only; :class:`~shiftbench.tcu.calibration.Calibration` is the TCU's belief
 and goes to the TCU only; a :class:`Scenario` says what is run.  None of them
-is ever rewritten from another, with one defined exception: the *fill-time
-error* e.  The plant's true fill time is the calibration's fill time + e
-(:func:`true_fill_time`), in every command; a scenario that sets both the
-plant's fill time and e is refused, one that sets only the plant's fill time
-has e = plant - calibration.
+is ever rewritten from another, with two defined exceptions: the *fill-time
+error* e and the *sensor kind*.  The plant's true fill time is the
+calibration's fill time + e (:func:`true_fill_time`), in every command; a
+scenario that sets both the plant's fill time and e is refused, one that sets
+only the plant's fill time has e = plant - calibration.  ``--sensors KIND``
+(``load_setup(sensor_kind=...)``) sets the plant's ``SensorParams.kind`` and the
+TCU's ``Calibration.sensor_kind`` alike; a set-up whose two disagree is refused
+before anything runs (the TCU would refuse the plant's frames).
 
 A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
 ``[sensors]`` and ``[tcu]`` (any of them optional; any other table is an error).
@@ -116,14 +119,14 @@ class Setup:
 
 def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
                sensors: SensorParams | None = None, calibration: Calibration | None = None,
-               **overrides) -> Setup:
+               sensor_kind: str | None = None, **overrides) -> Setup:
     """The :class:`Setup` of a scenario file (optional) with overrides.
 
     ``overrides`` are :class:`Scenario` fields (None values are ignored: an option
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
-    which a scenario file may not give as well.  The true fill time is resolved
-    by :func:`true_fill_time`.
+    which a scenario file may not give as well; ``sensor_kind`` sets the sensor kind of
+    both the plant and the TCU.  The true fill time is resolved by :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
@@ -149,13 +152,23 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
             calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
         else:
             calibration = Calibration()
+    if sensor_kind is not None:
+        sensors = sensors.replace(kind=sensor_kind)
+        calibration = calibration.replace(sensor_kind=sensor_kind)
     return make_setup(scenario, plant, sensors, calibration, str(path or ""))
 
 
 def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
                calibration: Calibration | None = None, source: str = "") -> Setup:
-    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved."""
+    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved.
+
+    Refuses plant sensors and a TCU calibration of different sensor kinds.
+    """
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()
+    sensors = sensors or SensorParams()
+    if sensors.kind != calibration.sensor_kind:
+        raise ParameterError(f"the plant's sensors are {sensors.kind} ([sensors] kind) but the TCU calibration "
+                             f"expects {calibration.sensor_kind} ([tcu] sensor_kind): give --sensors KIND to set both")
     plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
-    return Setup(scenario, plant, sensors or SensorParams(), calibration, source)
+    return Setup(scenario, plant, sensors, calibration, source)

@@ -34,6 +34,7 @@ class SimulationResult:
     phase: np.ndarray            # TCU shift phase per cycle
     t_cycle: np.ndarray          # s, time of each TCU cycle
     commands: np.ndarray         # (cycles, 2) P_d1, P_d2 sent
+    measured: np.ndarray         # (cycles, 3) rad/s, w_1, w_2, w_wf as the TCU measured them from its sensors
     metrics: dict                # shift_metrics of the run (complete False with a reason otherwise)
     plant_summary: object
     tcu_summary: object
@@ -83,12 +84,13 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift)
             buses.close(bench_bus)   # the bench only schedules the shift; it must not queue every frame after
-            truth, phase, commands = [plant.last_truth], [], []
+            truth, phase, commands, measured = [plant.last_truth], [], [], []
 
             def record():
-                _, cmd, status = tcu.last
+                meas, cmd, status = tcu.last
                 phase.append(int(status.phase))
                 commands.append((cmd.P_d1, cmd.P_d2))
+                measured.append((meas.w_1, meas.w_2, meas.w_wf))
                 truth.append(plant.last_truth)
 
             plant_summary = run_lockstep(plant, [tcu], cycles, record, progress)
@@ -97,5 +99,6 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
         if logger is not None:
             logger.stop()
     metrics = shift_metrics(truth, k_shift * dt, setup.plant.R_1, setup.plant.R_2)
-    return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands), metrics,
-                            plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt)
+    return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands),
+                            np.array(measured), metrics, plant_summary, tcu.finish(),
+                            None if log is None else os.fspath(log), dt)

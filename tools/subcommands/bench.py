@@ -17,8 +17,8 @@ from . import plant as plant_command
 from . import tcu as tcu_command
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
-FIELDS = ("strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift", "speed",
-          "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
+          "speed", "loop_time", "truth", "torque_sensor")
 
 
 def add_arguments(p):

@@ -15,7 +15,7 @@ from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_lo
 from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
 from ..runargs import add_setup_arguments, setup_from_args
 
-FIELDS = ("fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
 
 
 def add_arguments(p):

@@ -12,8 +12,8 @@ import sys
 from ..metrics import METRIC_NAMES
 from ..runargs import add_setup_arguments, setup_from_args
 
-FIELDS = ("strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift", "speed",
-          "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
+          "speed", "loop_time", "truth", "torque_sensor")
 
 
 def add_arguments(p):

@@ -14,7 +14,7 @@ from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_lo
 from ..noderun import add_node_arguments, add_priority_argument, node_process, settle
 from ..runargs import add_setup_arguments, setup_from_args
 
-FIELDS = ("strategy", "quality", "estimator", "nn_weights", "loop_time")
+FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "loop_time")
 
 
 def add_arguments(p):
