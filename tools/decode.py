@@ -49,7 +49,7 @@ class Decoded:
     frames: int = 0
     unknown_ids: dict = dataclasses.field(default_factory=dict)   # "0x..." -> count
     rejected: dict = dataclasses.field(default_factory=dict)      # message -> {RejectReason value: count}
-    missed_cycles: int = 0         # plant cycles absent from the PlantPulses sequence
+    missed_cycles: int = 0         # plant cycles absent from the PlantEngineHydraulics sequence
     duration_s: float = 0.0        # wall time spanned by the log timestamps
     stopped: str | None = None     # where reading a damaged file stopped, and why
     sim_duration_s: float = 0.0    # simulated time spanned by the frame counters
@@ -60,6 +60,7 @@ class Decoded:
     provenance_problems: list = dataclasses.field(default_factory=list)
     loop_time: float = 0.0         # s, the plant cycle the times were rebuilt with
     truth_dt: float = 0.0          # s, the truth sample interval likewise
+    sensor_kind: str | None = None  # the speed-sensor kind of the plant frames (None: no speed-sensor frames)
 
     def e2e_errors(self):
         """Frames that failed the E2E Profile 1 check, per message (wrong lengths not included)."""
@@ -291,8 +292,8 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
                 cols["_t"] = np.where(i >= 0, st["_t"][np.maximum(i, 0)], np.nan)
     missed = 0
     sim_span = 0.0
-    if "PlantPulses" in messages:
-        cyc = unwrap(messages["PlantPulses"]["PlantCycle"].astype(np.int64))
+    if "PlantEngineHydraulics" in messages:   # the plant frame of every sensor kind
+        cyc = unwrap(messages["PlantEngineHydraulics"]["PlantCycle"].astype(np.int64))
         steps = np.diff(cyc)
         missed = int(np.sum(steps[steps > 1] - 1))
         sim_span = float(cyc.max() - cyc.min()) * loop_time if cyc.size else 0.0
@@ -306,4 +307,19 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
         span = float(allst.max() - allst.min()) if allst.size else 0.0
     return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
                    sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped,
-                   provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt)
+                   provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt,
+                   sensor_kind=_sensor_kind(messages, c))
+
+
+def _sensor_kind(messages, c):
+    """The one sensor kind all of the log's kind-specific plant frames belong to (None without such frames).
+
+    Read from the frames, not the provenance: a log from before the sensor kinds has pulse-count
+    frames and no kind in its SensorParams.
+    """
+    kinds = None
+    for name in messages:
+        own = c.by_name[name].sensor_kinds
+        if own:
+            kinds = set(own) if kinds is None else kinds & set(own)
+    return next(iter(kinds)) if kinds and len(kinds) == 1 else None

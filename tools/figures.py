@@ -74,6 +74,11 @@ SIGNAL_LABELS = {
     # plant sensors
     "PulsesInputShaft": "pulse count, input shaft (ω_1)", "PulsesOutputShaft": "pulse count, output shaft (ω_2)",
     "PulsesDrivenWheel": "pulse count, driven wheel (ω_wf)",
+    "EdgeTimeInputShaft": "edge capture time, input shaft (ω_1)",
+    "EdgeTimeOutputShaft": "edge capture time, output shaft (ω_2)",
+    "EdgeTimeDrivenWheel": "edge capture time, driven wheel (ω_wf)",
+    "SpeedInputShaft": "measured input speed ω_1 (noisy)", "SpeedOutputShaft": "measured output speed ω_2 (noisy)",
+    "SpeedDrivenWheel": "measured wheel speed ω_wf (noisy)",
     "TorqueSensorValid": "torque sensor valid", "OutputShaftTorque": "torque sensor T_s",
     "EngineTorque": "reported engine torque T_e",
     "PressureC1": "pressure sensor P_c1 (off-going)", "PressureC2": "pressure sensor P_c2 (on-coming)",
@@ -346,8 +351,8 @@ def nn_training(decoded, seed=0):
     from ..tcu.calibration import Calibration
     from ..tcu.nn import NNTorqueEstimator, train
     from .estimation import fresh_networks, record_cycles, shift_record_from_log
-    cal = Calibration()
-    rec = shift_record_from_log(decoded, (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
+    cal = Calibration(sensor_kind=decoded.sensor_kind)
+    rec = shift_record_from_log(decoded, cal.teeth)
     nets = fresh_networks(cal, seed)
     result = train(rec, nets)
     nn = NNTorqueEstimator(nets, rec.dt)
@@ -462,7 +467,8 @@ class FigureSpec:
 
 
 _NN_TRAINING = ("networks trained as shiftbench nn-train does, on the TCU-side signals of the logged test shift "
-                "(pulse-count speeds, engine torque, pressures; omega_1 for omega_e); errors against the log's truth")
+                "(the speed sensors' speeds, engine torque, pressures; omega_1 for omega_e); errors against the "
+                "log's truth")
 _TESTCELL_NOTE = ("emulated test cell (plant/testcell.toml) over CAN: pulse counts of the output wheel, "
                   "estimators rerun on them, truth from the log")
 _TESTCELL_REPEAT = ("the thesis shows a further test-cell run here; the emulation has one run per example "
@@ -506,8 +512,8 @@ def _testcell_specs():
                                                        ("versus", versus), ("torque", torque)))
 
 
-_CLOSED_LOOP_NOTE = ("estimates from the TCU's pulse-count speeds in a closed-loop hybrid shift, "
-                     "not Example 5.1's noisy simulated speed")
+_CLOSED_LOOP_NOTE = ("estimates from the TCU's measured speeds (the default edge-time sensors) in a closed-loop "
+                     "hybrid shift, not Example 5.1's noisy simulated speed")
 
 
 def _thesis_figures():
