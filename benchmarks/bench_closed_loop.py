@@ -8,7 +8,9 @@ with truth frames only logged (Scheme A estimator) and without truth frames
 and the plant model alone over the same scenario in the same run; the ratios
 to the plant alone say what the bus and the nodes cost.  Targets (ratios in one
 run, README "Speed and known limits"): without truth frames >= 1/15 of the plant
-alone, with truth logged >= 1/30.
+alone, with truth logged >= 1/30.  The default sensors are edge-time; the run
+without truth frames is repeated with each sensor kind, as a ratio to the
+pulse-count run (what the edge times and the Hermite edge search cost).
 """
 import argparse
 import json
@@ -17,9 +19,10 @@ import time
 from pathlib import Path
 
 from shiftbench.dbc import contract
+from shiftbench.dbc.enums import SENSOR_KINDS
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.openloop import OpenLoopSchedule
-from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.scenario import load_setup
 from shiftbench.tools.simulation import simulate
 
 
@@ -34,9 +37,10 @@ def plant_alone(seconds):
     return seconds / (time.perf_counter() - start)
 
 
-def closed_loop(seconds, log, **scenario):
+def closed_loop(seconds, log, kind=None, **scenario):
+    setup = load_setup(duration=seconds, sensor_kind=kind, **scenario)
     start = time.perf_counter()
-    result = simulate(Scenario(duration=seconds, **scenario), log=log)
+    result = simulate(setup, log=log)
     wall = time.perf_counter() - start
     return seconds / wall, result
 
@@ -53,6 +57,8 @@ def main():
         logged_truth, _ = closed_loop(args.seconds, log, estimator="scheme-a")
         without_truth, r2 = closed_loop(args.seconds, log, truth=False, estimator="scheme-a")
         frames_plain = r2.plant_summary.frames_sent + r2.tcu_summary.frames_sent
+        kinds = {kind: closed_loop(args.seconds, log, kind, truth=False, estimator="scheme-a")[0]
+                 for kind in SENSOR_KINDS}
     alone = plant_alone(args.seconds)
     print(json.dumps({
         "benchmark": "closed_loop_simulate",
@@ -67,6 +73,8 @@ def main():
         "frames_per_simulated_second": {"with_truth": frames_truth / args.seconds,
                                         "without_truth": frames_plain / args.seconds},
         "targets_over_plant_alone": {"with_truth_logged": 1 / 30, "without_truth": 1 / 15},
+        "without_truth_realtime_factor_per_sensor_kind": kinds,
+        "without_truth_per_sensor_kind_over_pulse_count": {k: v / kinds["pulse-count"] for k, v in kinds.items()},
     }, indent=2))
 
 
