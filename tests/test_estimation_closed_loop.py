@@ -1,20 +1,26 @@
 """Acceleration estimators in the closed loop over CAN (Figs. 6.1-6.3).
 
-The acceleration-based hybrid runs on the TCU from pulse counts only: the
-default sensor set-up, 69 teeth on the transmission output shaft (the wheel
-whose speed feeds the estimators; the thesis's Example 5.3 sensor), at the 16 ms
-loop.  Each case is compared with the ideal run (``estimator='true'``, known
-true acceleration) of the same fill error.
+The acceleration-based hybrid runs on the TCU from its speed sensors only, at
+the 16 ms loop: the default edge-time sensors (69 teeth on the transmission
+output shaft, the wheel whose speed feeds the estimators), and for the claims
+about 69-tooth pulse counts the ``pulse-count`` sensors.  Each case is compared
+with the ideal run (``estimator='true'``, known true acceleration) of the same
+fill error.
 
-Measured: at 69 teeth the estimators cannot resolve the torque-phase triggers
-at all.  The quality drop the triggers act on, initial - target = 7.3 rad/s^2,
-is far below the estimates' own spread before the shift (std 11-22 rad/s^2 for
-the schemes and the 5 rad/s baseline, 147 for the 80 rad/s one; one count of a
-69-tooth wheel in 16 ms is 356 rad/s^2), so triggers #1 and #2 fire in the
-request cycle with every estimator and the torque phase is carried by the
-off-going hold floor and trigger #3 (the counted slip angle): the same shift
-whatever the estimator.  Each thesis claim is one test per case; a claim the
-bench misses is a strict xfail whose reason gives the measured numbers.
+Measured on edge-time speeds: the estimates are smooth (pre-shift std 0.02-0.3
+rad/s^2 against the 7.3 rad/s^2 quality drop the triggers act on) but lag, so
+triggers #1/#2 fire 50-110 ms after the ideal run's and the on-coming clutch
+takes the torque late: a deeper dip.  The estimator presets were designed for
+16-tooth pulse counts (Scheme A's correction stays in its dead zone and its
+shift is its 5 rad/s base-line's).  On 69-tooth pulse counts the estimators cannot
+resolve the triggers at all: the quality drop is far below the estimates' own
+spread before the shift (std 11-22 rad/s^2 for the schemes and the 5 rad/s
+baseline, 147 for the 80 rad/s one; one count of a 69-tooth wheel in 16 ms is
+356 rad/s^2), so triggers #1 and #2 fire in the request cycle with every
+estimator and the torque phase is carried by the off-going hold floor and
+trigger #3 (the counted slip angle): the same shift whatever the estimator.
+Each thesis claim is one test per case; a claim the bench misses is a strict
+xfail whose reason gives the measured numbers.
 """
 import numpy as np
 import pytest
@@ -22,35 +28,49 @@ import pytest
 from shiftbench.tcu import trajectories as tj
 from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.calibration import Calibration
-from shiftbench.tcu.speed import PulseSpeed
+from shiftbench.tools.estimation import log_speeds
 from shiftbench.tools.logs import read_log
-from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.scenario import load_setup
 from shiftbench.tools.simulation import simulate
 
 FILL_ERRORS = (0.0, 0.1, -0.1)
 ESTIMATORS = ("true", "scheme-a", "scheme-b", "baseline-a", "baseline-b")
 # the slowest of these shifts locks 1.26 s after the 0.5 s request: 3 s leaves t_lock + 0.4 s in the log
 DURATION = 3.0
-WHY = "at 69 teeth the estimate's noise fires triggers #1/#2 at the request, the true A_o 0.2-0.4 s later"
+WHY = ("on edge-time speeds the estimate lags: triggers #1/#2 fire 50-110 ms after the true A_o run's, the "
+       "on-coming takes the torque late (presets designed for 16-tooth pulse counts)")
 
-# Fig. 6.1 measured |dip - dip_true| for the cases outside 0.1 (estimator, fill error)
+# Fig. 6.1 measured |dip - dip_true| for the cases outside 0.1 (estimator, fill error), default sensors
 FIG_6_1_MISSED = {
-    ("scheme-a", 0.0): 0.113, ("scheme-a", -0.1): 0.133,
-    ("scheme-b", 0.0): 0.114, ("scheme-b", -0.1): 0.131,
+    ("scheme-a", 0.0): 0.164, ("scheme-a", 0.1): 0.324,
+    ("scheme-b", 0.1): 0.255,
 }
-# Figs. 6.2/6.3 measured (dip lower, overshoot higher, shift longer) than the ideal run, per fill 0 / +0.1 / -0.1
-FIG_6_2_6_3_MEASURED = {
-    "baseline-a": "dip lower by -0.114/-0.032/-0.133, overshoot higher by -0.017/+0.002/-0.025, "
-                  "shift longer by -0.048/+0.004/-0.112 s",
-    "baseline-b": "dip lower by -0.111/-0.040/-0.129, overshoot higher by -0.028/+0.013/+0.012, "
-                  "shift longer by -0.092/-0.044/-0.160 s",
+# Figs. 6.2/6.3 measured (dip lower, overshoot higher, shift longer) than the ideal run, per fill 0 / +0.1 / -0.1,
+# for the claims missed (baseline-a's dip is 0.164/0.372 lower at fill 0/+0.1: met)
+FIG_6_2_6_3_MISSED = {
+    "baseline-b": "dip lower by +0.010/+0.109/+0.001, overshoot higher by -0.002/+0.000/+0.002, "
+                  "shift longer by -0.000/+0.016/+0.016 s",
 }
+WHY_6_3 = ("the 80 rad/s base-line follows the edge-time speed closely: triggers #1/#2 within 30 ms of the ideal "
+           "run's")
+
+
+def _runs(kind):
+    return {(est, fe): simulate(load_setup(estimator=est, fill_time_error=fe, duration=DURATION,
+                                           sensor_kind=kind)).metrics
+            for est in ESTIMATORS for fe in FILL_ERRORS}
 
 
 @pytest.fixture(scope="module")
 def runs():
-    return {(est, fe): simulate(Scenario(estimator=est, fill_time_error=fe, duration=DURATION)).metrics
-            for est in ESTIMATORS for fe in FILL_ERRORS}
+    """The 5 quality sources x 3 fill cases on the default sensors."""
+    return _runs(None)
+
+
+@pytest.fixture(scope="module")
+def pulse_runs():
+    """The same on 69-tooth pulse counts."""
+    return _runs("pulse-count")
 
 
 def _dev(runs, est, fe, metric="torque_phase_dip_ratio"):
@@ -75,7 +95,8 @@ def test_fig_6_1_scheme_keeps_the_ideal_dip_and_overshoot(runs, est, fe):
 
 
 @pytest.mark.parametrize("baseline", [
-    pytest.param(b, marks=pytest.mark.xfail(strict=True, reason=f"measured {FIG_6_2_6_3_MEASURED[b]}: {WHY}"))
+    pytest.param(b, marks=() if b not in FIG_6_2_6_3_MISSED else pytest.mark.xfail(
+        strict=True, reason=f"measured {FIG_6_2_6_3_MISSED[b]}: {WHY_6_3}"))
     for b in ("baseline-a", "baseline-b")])
 def test_fig_6_2_6_3_the_baseline_degrades_the_shift(runs, baseline):
     """In at least one fill case the dip is >= 0.15 lower, the overshoot >= 0.15 higher or the shift >= 0.15 s longer."""
@@ -88,9 +109,10 @@ def test_fig_6_2_6_3_the_baseline_degrades_the_shift(runs, baseline):
 
 
 @pytest.mark.parametrize("fe", FILL_ERRORS)
-def test_the_hybrid_is_insensitive_to_the_estimator_choice(runs, fe):
-    """What the closed loop shows instead of Figs. 6.2/6.3: every estimator gives the same shift."""
-    estimated = [runs[est, fe] for est in ESTIMATORS if est != "true"]
+def test_on_pulse_counts_the_hybrid_is_insensitive_to_the_estimator_choice(pulse_runs, fe):
+    """What the closed loop shows on 69-tooth pulse counts instead of Figs. 6.2/6.3: every estimator gives the
+    same shift."""
+    estimated = [pulse_runs[est, fe] for est in ESTIMATORS if est != "true"]
     # spreads measured (fill 0 / +0.1 / -0.1): dip 0.004/0.029/0.004, speed-phase overshoot 0.025/0.026/0.037,
     # shift time 0.048/0.056/0.052 s
     for metric, spread in (("torque_phase_dip_ratio", 0.05), ("overshoot_ratio", 0.05), ("shift_time_s", 0.1)):
@@ -98,39 +120,42 @@ def test_the_hybrid_is_insensitive_to_the_estimator_choice(runs, fe):
         assert max(values) - min(values) <= spread, (metric, values)
 
 
-def test_scheme_state_is_on_the_status_frames(tmp_path):
-    """The log alone redraws the estimator: rerun it on the logged pulse counts and compare."""
+@pytest.mark.parametrize("kind", [None, "pulse-count", "noisy-speed"])
+def test_scheme_state_is_on_the_status_frames(tmp_path, kind):
+    """The log alone redraws the estimator: rerun it on the logged speed sensors and compare."""
     log = tmp_path / "scheme-b.blf"
-    simulate(Scenario(estimator="scheme-b", duration=1.2), log=log)
+    simulate(load_setup(estimator="scheme-b", duration=1.2, sensor_kind=kind), log=log)
     d = read_log(log)
     est, fz = d.messages["TcuEstimator"], d.messages["TcuFuzzy"]
     quality = d.messages["TcuControl"]["QualityAccel"]
-    pulses = d.messages["PlantPulses"]
-    speed = PulseSpeed(Calibration().teeth_output, d.loop_time)
-    w = [speed.update(int(n), int(k)) for n, k in zip(pulses["PulsesOutputShaft"], pulses["PlantCycle"])]
-    again = make_estimator("scheme-b", d.loop_time)
+    w = log_speeds(d, Calibration().teeth)[1][:, 1]
+    first = int(np.argmax(np.isfinite(w)))   # the TCU's estimator starts with the first measured speed
+    assert first == (0 if kind == "noisy-speed" else 1)
+    again = make_estimator("scheme-b", d.loop_time, kind=d.sensor_kind)
     rec = []
-    for v in w[1:len(quality)]:
+    for v in w[first:len(quality)]:
         again.update(v)
         rec.append(again.record)
     n = len(rec)
     assert n > 60
+    done = slice(first, first + n)
     # the estimate on the bus is the quality indicator the strategy used, and the bus-free rerun
-    assert np.allclose(est["AccelEstimate"][1:n + 1], quality[1:n + 1], atol=0.011)
-    assert np.allclose(est["AccelEstimate"][1:n + 1], [r.A_hat for r in rec], atol=0.006)
-    assert np.allclose(est["EstimatorError"][1:n + 1], [r.e for r in rec], atol=0.006)
-    assert np.allclose(fz["FilterBandwidth"][1:n + 1], [r.c for r in rec], atol=0.25)
-    assert np.allclose(fz["MembershipSmall"][1:n + 1], [r.mem_S for r in rec], atol=0.0021)
+    assert np.allclose(est["AccelEstimate"][done], quality[done], atol=0.011)
+    assert np.allclose(est["AccelEstimate"][done], [r.A_hat for r in rec], atol=0.006)
+    assert np.allclose(est["EstimatorError"][done], [r.e for r in rec], atol=0.006)
+    assert np.allclose(fz["FilterBandwidth"][done], [r.c for r in rec], atol=0.25)
+    assert np.allclose(fz["MembershipSmall"][done], [r.mem_S for r in rec], atol=0.0021)
     members = fz["MembershipSmall"] + fz["MembershipMedium"] + fz["MembershipBig"]
-    assert np.allclose(members[1:], 1.0, atol=0.013)
+    assert np.allclose(members[first:], 1.0, atol=0.013)
 
 
 @pytest.mark.parametrize("est", ["scheme-a", "scheme-b", "baseline-a", "baseline-b"])
 def test_pulse_count_noise_hides_the_trigger_span_and_fires_the_triggers_at_once(tmp_path, est):
-    """Why the estimators all shift alike at 69 teeth: their pre-shift spread exceeds the trigger span."""
+    """Why the estimators all shift alike on 69-tooth pulse counts: their pre-shift spread exceeds the trigger span."""
     log = tmp_path / f"{est}.blf"
-    sc = Scenario(estimator=est, duration=1.0)
-    dt = simulate(sc, log=log).loop_time
+    setup = load_setup(estimator=est, duration=1.0, sensor_kind="pulse-count")
+    sc = setup.scenario
+    dt = simulate(setup, log=log).loop_time
     d = read_log(log)
     control, status = d.messages["TcuControl"], d.messages["TcuStatus"]
     k = int(round(sc.t_shift / dt))

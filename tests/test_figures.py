@@ -13,6 +13,8 @@ from shiftbench.tools.decode import Decoded
 from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, draw_figures,
                                       figure_spec, make_figures, run_slug, signal_figure)
 from shiftbench.tools.logs import read_log
+from shiftbench.tools.scenario import load_setup
+from shiftbench.tools.simulation import simulate
 
 
 @pytest.fixture(scope="module")
@@ -276,14 +278,16 @@ def test_samples_at_the_dbc_range_limit_are_marked_as_clipped():
     assert CLIPPED in legend_texts(signals)
 
 
-def test_the_base_line_estimate_of_fig_5_5_fits_its_dbc_range(figures, decoded_log):
-    """Scheme B's base-line from pulse counts goes beyond +-327.68 rad/s^2: the DBC carries it unclipped."""
-    spec = figure_spec("5.5")
-    d = decoded_log(run_slug(spec.runs[0][1]))
+def test_the_pulse_count_base_line_estimate_fits_its_dbc_range(tmp_path):
+    """Scheme B's base-line (a direct difference) from 69-tooth pulse counts goes beyond +-327.68 rad/s^2 in
+    steps of 356: the DBC carries it unclipped, and Fig. 5.5's kind of figure draws it without clipping marks."""
+    log = tmp_path / "pulse-count-scheme-b.blf"
+    simulate(load_setup(estimator="scheme-b", sensor_kind="pulse-count"), log=log)
+    d = read_log(log)
     baseline = d.messages["TcuEstimator"]["AccelBaseline"]
     assert np.nanmax(np.abs(baseline)) > 327.68 + 1.0     # beyond the old range by more than its rounding
     assert not at_range_limit("TcuEstimator", "AccelBaseline", baseline).any()
-    assert CLIPPED not in legend_texts(draw(spec.kind, spec_runs(spec, decoded_log)))
+    assert CLIPPED not in legend_texts(draw("estimation", [("scheme B", d)]))
 
 
 def test_a_run_the_tcu_did_not_lock_says_so_on_its_curve():

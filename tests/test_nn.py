@@ -159,7 +159,7 @@ from shiftbench.tcu.quality import make_source  # noqa: E402
 from shiftbench.tcu.signals import ShiftPhase  # noqa: E402
 from shiftbench.tools.cli import main  # noqa: E402
 from shiftbench.tools.logs import read_log  # noqa: E402
-from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.scenario import Scenario, make_setup  # noqa: E402
 from shiftbench.tools.simulation import simulate  # noqa: E402
 
 
@@ -203,7 +203,7 @@ def test_nn_needs_weights():
 
 
 def _eq_30_error_with_the_true_stiffness(decoded, teeth):
-    """T_s from eq. (30) with f_n2 = K_s2 exactly, on a log's pulse counts: error against truth (N m)."""
+    """T_s from eq. (30) with f_n2 = K_s2 exactly, on a log's measured speeds: error against truth (N m)."""
     rec = shift_record_from_log(decoded, (teeth,) * 3)
     cycles = record_cycles(decoded)
     ts = decoded.messages["TruthShaftTorques"]
@@ -214,32 +214,39 @@ def _eq_30_error_with_the_true_stiffness(decoded, teeth):
     return T_true[0] + cal.K_s2 * (twist - twist[0]) - T_true, np.ptp(T_true)
 
 
+def _pulse_count_test_shift(path, teeth):
+    wheels = dict(teeth_input=teeth, teeth_output=teeth, teeth_wheel=teeth)
+    simulate(make_setup(Scenario(quality="torque", estimator="sensor"),
+                        calibration=Calibration(sensor_kind="pulse-count", **wheels),
+                        sensors=SensorParams(kind="pulse-count", **wheels)), log=path)
+    return read_log(path)
+
+
 def test_eq_30_resolves_the_output_torque_only_with_fine_speed_sensors(tmp_path, trained_from_logs):
-    """Why Fig. 4.9 is out of reach at 69 teeth: the twist angle behind eq. (30) is under two teeth.
+    """Why Fig. 4.9 is out of reach on 69-tooth pulse counts: the twist angle behind eq. (30) is under two teeth.
 
     Even the plant's own stiffness cannot make T_s from 69-tooth counts (a tooth of the wheel
-    ring is 0.091 rad of twist, 566 N m); 1024-line encoders resolve it (thesis §4.4 (d)).
+    ring is 0.091 rad of twist, 566 N m); 1024-line encoders resolve it (thesis §4.4 (d)), and so do
+    the default edge times of the same 69-tooth wheels (the test-shift logs).
     """
     _, logs, *_ = trained_from_logs
-    err69, span = _eq_30_error_with_the_true_stiffness(read_log(logs[0]), 69)
-    teeth = 1024
-    log = tmp_path / "encoders.blf"
-    simulate(Scenario(quality="torque", estimator="sensor"), log=log,
-             calibration=Calibration(teeth_input=teeth, teeth_output=teeth, teeth_wheel=teeth),
-             sensors=SensorParams(teeth_input=teeth, teeth_output=teeth, teeth_wheel=teeth))
-    err1024, _ = _eq_30_error_with_the_true_stiffness(read_log(log), teeth)
+    err69, span = _eq_30_error_with_the_true_stiffness(_pulse_count_test_shift(tmp_path / "pulses.blf", 69), 69)
+    err1024, _ = _eq_30_error_with_the_true_stiffness(_pulse_count_test_shift(tmp_path / "encoders.blf", 1024), 1024)
+    edges = read_log(logs[0])
+    assert edges.sensor_kind == "edge-time"
+    err_edges, _ = _eq_30_error_with_the_true_stiffness(edges, 69)
     rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
     assert span > 300.0                                      # 863 -> 508 N m through the shift
     assert rms(err69) > 0.5 * span                            # measured 283 N m
     assert np.abs(err1024).max() < 0.15 * span and rms(err1024) < 0.1 * span   # measured 43 / 23 N m
+    assert np.abs(err_edges).max() < 0.25 * span and rms(err_edges) < 0.15 * span   # measured 61 / 38 N m
 
 
-@pytest.mark.xfail(strict=True, reason="measured: at 69 teeth eq. (30) cannot resolve T_s even with the true "
-                                       "stiffness (RMS error 283 N m over a 355 N m swing, see the test above), "
-                                       "and stage 1 identifies NN2 at ~2450 N m/rad against the plant's 6221 "
-                                       "(~400 with 1024-line encoders: a steady first gear has no twist to learn "
-                                       "from); T_s reads 817 against 595 in the torque phase, the shift never "
-                                       "locks (sensor dip 0.829)")
+@pytest.mark.xfail(strict=True, reason="measured on the default edge-time sensors: eq. (30) with the true "
+                                       "stiffness resolves T_s to 38 N m RMS (see the test above), but stage 1 "
+                                       "identifies NN2 at ~500 N m/rad against the plant's 6221 (~2450 on 69-tooth "
+                                       "pulse counts: a steady first gear has no twist to learn from); T_s reads "
+                                       "842 against 566 in the torque phase, the shift never locks (sensor dip 0.823)")
 def test_fig_4_9_nn_hybrid_keeps_the_sensor_dip(trained_from_logs):
     _, _, sensor, run, _ = trained_from_logs
     assert run.metrics["complete"], run.metrics

@@ -12,6 +12,7 @@ import pytest
 from conftest import cli_in_a_fresh_interpreter
 
 from shiftbench.dbc import contract
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND
 from shiftbench.port import Port
 from shiftbench.errors import PeerLost
 from shiftbench.plant.node import CONSUMES, PlantNode
@@ -136,7 +137,7 @@ def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_p
 
 def _wait_cycles(bus, listeners, cycle, timeout=30):
     """Record frames until a plant frame of ``cycle`` or later passed."""
-    pulses = C.spec("PlantPulses")
+    pulses = C.spec("PlantEngineHydraulics")   # sent every cycle under every sensor kind
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         msg = bus.recv(0.5)
@@ -237,7 +238,7 @@ def test_the_tcu_reads_truth_only_in_the_ideal_mode():
         while (msg := tap.recv(0.0)) is not None:
             heard.append(C.by_id[msg.arbitration_id])
         accepted = set(tcu.port.receiver.accepted)
-        assert accepted == {"PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics"}
+        assert accepted == set(C.sensor_frames(DEFAULT_SENSOR_KIND))
         # the truth on the bus, from the contract: each truth message once per its cycle time, for the
         # initial sample and every cycle (7 x 4 + 8 x 1 frames a cycle); all of it ignored, none rejected
         truth = [spec for spec in C.messages if spec.group == "Truth"]

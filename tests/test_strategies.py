@@ -1,8 +1,9 @@
 """Scenario tests of the shift strategies over CAN (issue 5), through ``simulate``.
 
 Plant and TCU nodes run in lockstep over python-can's virtual bus; the TCU sees
-speeds only as 69-tooth pulse counts per 16 ms cycle (and their cumulative
-angles), torques and pressures at their DBC resolution.  Scenario: 1-2 power-on
+speeds only through the default edge-time sensors (69-tooth wheels: pulse
+counters and edge capture times, turned into speeds by period and shaft angles
+at the cycle instant), torques and pressures at their DBC resolution.  Scenario: 1-2 power-on
 upshift from quasi-steady first gear at 8 m/s, true fill time 0.3 s + e with the
 TCU calibrated for 0.3 s, one calibration for every case.  Metrics come from the
 plant's truth frames; controller-side signals are decoded from the CAN log.
@@ -90,10 +91,9 @@ def test_ideal_fill_overshoot_ratios_agree_within_0_15(table):
     assert max(overs) - min(overs) <= 0.15, overs
 
 
-@pytest.mark.xfail(strict=True, reason="dip ratios over CAN: hybrid 0.93, Scheme I 0.81, Scheme II 1.02 "
-                   "(spread 0.21 > 0.15): Scheme I releases the off-going at the calibrated fill end "
-                   "without a torque phase, Scheme II holds it until the on-coming carries the torque")
 def test_ideal_fill_dip_ratios_agree_within_0_15(table):
+    # measured on edge-time sensors: hybrid 0.919, Scheme I 0.893, Scheme II 1.023 (spread 0.130); on 69-tooth
+    # pulse counts 0.927 / 0.807 / 1.017 (spread 0.21: Scheme I's output speed from 8-cycle angle windows)
     dips = [table[(s, 0.0)]["torque_phase_dip_ratio"] for s in STRATS]
     assert max(dips) - min(dips) <= 0.15, dips
 
@@ -128,7 +128,7 @@ def test_hybrid_triggers_fire_in_order_and_hand_over_to_the_speed_phase(runs):
     assert times[0] < times[1] < times[2]
     assert tcu["ShiftPhase"][np.searchsorted(t, times[2])] == ShiftPhase.SPEED
     # trigger #3 is the off-going slip seen in the shaft angles: truth shows C1 released by then,
-    # and at most 0.1 s earlier (the detection delay of a few pulse quanta)
+    # and at most 0.1 s earlier (the delay of the slip angle growing to slip_angle)
     released = r.truth["t"][np.flatnonzero(r.truth["lock_1"] == 0.0)[0]]
     assert released <= times[2] + 1e-9 and times[2] - released <= 0.1, (released, times[2])
 

@@ -119,7 +119,7 @@ def test_cantools_decodes_every_frame_of_our_candump_log(run):
 def test_health_counts_frames_unknown_ids_e2e_errors_and_bus_load(run, tmp_path):
     _, copies = run
     msgs = list(can.LogReader(str(copies[".blf"])))
-    pulses = C.spec("PlantPulses")
+    pulses = C.spec("PlantEngineHydraulics")   # a protected plant frame of every sensor kind
     crc_byte = pulses.message.get_signal_by_name("CRC").start // 8
     cycles = [m for m in msgs if m.arbitration_id == pulses.frame_id]
     for m in cycles[10::20]:
@@ -135,7 +135,7 @@ def test_health_counts_frames_unknown_ids_e2e_errors_and_bus_load(run, tmp_path)
     h = read_log(log).health()
     assert h["frames"] == len(msgs) + 5
     assert h["unknown_ids"] == {"0x7E8": 5}
-    assert set(h["e2e_errors"]) == {"PlantPulses"} and h["e2e_errors"]["PlantPulses"] == corrupted > 0
+    assert set(h["e2e_errors"]) == {pulses.name} and h["e2e_errors"][pulses.name] == corrupted > 0
     sim_span = (len(cycles) - 1) * C.loop_time
     bits = sum(frame_bits(m.dlc) for m in msgs + foreign)
     assert h["bus_load_sim"] == pytest.approx(bits / sim_span / 500_000, rel=1e-12)
