@@ -1,8 +1,8 @@
 """Transmission output acceleration from measured speed (chapter 5, appendix C).
 
 All estimators take one measured output speed per control cycle (rad/s, e.g.
-the toothed-wheel pulse count of the last cycle turned into a speed) and
-return an acceleration estimate in rad/s^2.
+a toothed wheel's edge period or pulse count over the last cycle) and return an
+acceleration estimate in rad/s^2.
 
 Signal flow (Figs. 5.1 and 5.2, Theorem C.1)
 --------------------------------------------

@@ -1,8 +1,8 @@
 """What the TCU algorithms see and say, independent of any bus.
 
 The TCU node fills a :class:`Measurements` each cycle from CAN frames only
-(pulse counts -> speeds, engine torque, torque sensor, pressure sensors); the
-strategies and estimators are plain functions of these records and their own
+(speed sensors -> speeds and shaft angles, engine torque, torque sensor,
+pressure sensors); the strategies and estimators are plain functions of these records and their own
 state, and answer with :class:`Commands` and a :class:`ShiftStatus` that the
 node puts on the bus.
 """
@@ -26,14 +26,14 @@ class Measurements:
 
     cycle: int                 # plant cycle counter (unwrapped)
     t: float                   # s, cycle * loop time
-    w_1: float                 # rad/s, transmission input speed from pulse counts
-    w_2: float                 # rad/s, transmission output speed from pulse counts
-    w_wf: float                # rad/s, driven wheel speed from pulse counts
+    w_1: float                 # rad/s, transmission input speed from its speed sensor
+    w_2: float                 # rad/s, transmission output speed, likewise
+    w_wf: float                # rad/s, driven wheel speed, likewise
     T_e: float                 # N m, engine torque reported by the engine controller
     P_c1: float                # kPa, off-going pressure sensor
     P_c2: float                # kPa, on-coming pressure sensor
     T_s: float | None = None   # N m, output-shaft torque sensor (None when switched off)
-    theta_1: float = 0.0       # rad, input-shaft angle since the TCU started (cumulative pulses)
+    theta_1: float = 0.0       # rad, input-shaft angle at the cycle instant since the TCU started
     theta_2: float = 0.0       # rad, output-shaft angle, likewise
     theta_wf: float = 0.0      # rad, driven-wheel angle, likewise
     truth_A_o: float | None = None   # rad/s^2, true transmission output acceleration (ideal mode)

@@ -21,10 +21,13 @@ Signs: in first gear ``w_2 = R_1 w_1`` with ``R_1 < R_2``, so the on-coming slip
 decelerates ``w_1``; the off-going slip ``w_1 - w_2/R_1`` turns negative when the
 speed phase starts and positive on an engine flare.
 
-Sensing (what the TCU node gives over CAN): speeds are 69-tooth pulse counts per
-16 ms cycle (quantum 5.7 rad/s, 16 rad/s on ``w_2/R_1``), far coarser than the slips
-the rules act on, so slips, the input acceleration and Schemes I/II's output speed
-come from the cumulative shaft angles (:class:`ShaftAngles`): trigger #3 is the
+Sensing (what the TCU node gives over CAN): speeds and shaft angles from the speed
+sensors of the calibration's kind (:mod:`.speed`).  The coarsest, 69-tooth pulse counts
+per 16 ms cycle (quantum 5.7 rad/s, 16 rad/s on ``w_2/R_1``), are far coarser than the
+slips the rules act on, so slips, the input acceleration and Schemes I/II's output speed
+come from the cumulative shaft angles (:class:`ShaftAngles`), and the angle thresholds
+sit above two pulse quanta -- above the edge-time and noisy-speed angle errors too, so
+one calibration serves every kind: trigger #3 is the
 off-going slip angle ``theta_1 - theta_2/R_1`` leaving its value at shift start by
 ``slip_angle``; the on-coming lock is its slip angle ``theta_1 - theta_2/R_2`` standing
 still over ``lock_cycles``; windowed slips feed the speed-phase plan at their own age.
@@ -53,14 +56,15 @@ _SHIFTING = (ShiftPhase.FILL, ShiftPhase.TORQUE, ShiftPhase.SPEED)
 
 
 class ShaftAngles:
-    """Recent cumulative shaft angles (rad) from the pulse counters, for windowed speeds and slips.
+    """Recent cumulative shaft angles (rad) from the speed sensors, for windowed speeds and slips.
 
-    A pulse-count speed is the mean over one cycle and its quantum is
+    The coarsest sensors are pulse counts: a pulse-count speed is the mean over one cycle and its quantum is
     2 pi/(teeth dt) (5.7 rad/s at 69 teeth, 16 ms; 16 rad/s on w_2/R_1), far above the
     slips the strategies act on.  Angles are exact to one tooth (2 pi/teeth), so a slip
     angle such as theta_1 - theta_2/R_1 stays constant to within a few quanta while a
     clutch is locked, and an n-cycle difference gives a speed with an n times finer
-    quantum (lag n/2 cycles).
+    quantum (lag n/2 cycles).  Edge-time angles are exact to the capture timer (and the
+    wheel's pitch errors), noisy-speed ones integrate the noise.
     """
 
     def __init__(self, R_1: float, R_2: float, dt: float, depth: int):
@@ -405,8 +409,8 @@ class HybridAccel(Hybrid):
         quasi-static value for about 0.1 s (more than the whole initial - target
         span), which would fire trigger #2 at once; the filter keeps that onset
         visible for trigger #1 but not as a completed torque transfer.  (The twist
-        rate cannot be removed from pulse counts: the twist is under two teeth of
-        the wheel ring.)  Trigger #2 releases the off-going only down to the hold
+        rate cannot be removed from 69-tooth pulse counts: the twist is under two teeth
+        of the wheel ring.)  Trigger #2 releases the off-going only down to the hold
         floor, so an early trigger #2 cannot cause a flare.
         """
         if A_o is None:

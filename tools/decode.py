@@ -82,6 +82,7 @@ class Decoded:
             "rejected": {k: dict(v) for k, v in self.rejected.items()},
             "error_or_remote_frames": self.skipped,
             "missed_cycles": self.missed_cycles,
+            "sensor_kind": self.sensor_kind,
             "log_duration_s": self.duration_s,
             "sim_duration_s": self.sim_duration_s,
             # lockstep logs run faster than real time: the wall load is then above what a real bus would carry

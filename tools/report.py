@@ -84,7 +84,8 @@ def health_line(log, h):
     unknown = sum(h["unknown_ids"].values())
     def pct(x):
         return "-" if x is None else f"{100 * x:.1f} %"
-    line = (f"{log}: {h['frames']} frames, {unknown} unknown-ID frames ({len(h['unknown_ids'])} IDs), "
+    kind = f"{h['sensor_kind']} sensors" if h["sensor_kind"] else "no speed-sensor frames"
+    line = (f"{log}: {h['frames']} frames ({kind}), {unknown} unknown-ID frames ({len(h['unknown_ids'])} IDs), "
             f"{e2e} E2E errors, {h['missed_cycles']} missed cycles, bus load {pct(h['bus_load_sim'])} "
             f"of simulated time ({pct(h['bus_load_wall'])} of the {h['log_duration_s']:.2f} s wall time)")
     if h["stopped"]:

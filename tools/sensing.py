@@ -21,10 +21,13 @@ and ``shift`` -- the open-loop 1-2 upshift of ``plant-run`` from 8 m/s.
   difference of the true speeds the kind measures (``accel_sensor``: the sensor's
   own error, without the half-cycle lag every mean-speed measurement has).
 
-``python -m shiftbench.tools.sensing`` prints the README's accuracy table.
+``python -m shiftbench.tools.sensing`` prints the README's accuracy table;
+``--closed-loop`` instead the shift metrics of the 3 strategies x 3 fill cases
+(true acceleration) under each sensor kind (:func:`closed_loop_table`).
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 import numpy as np
@@ -39,7 +42,7 @@ from .decode import FrameTable, decode_frames
 from .estimation import OpenLoopCommander, log_speeds
 from .lockstep import VirtualBuses, run_lockstep
 
-__all__ = ["SensorRun", "sensor_run", "accuracy", "cruise_torque", "accuracy_table", "CASES"]
+__all__ = ["SensorRun", "sensor_run", "accuracy", "cruise_torque", "accuracy_table", "closed_loop_table", "CASES"]
 
 CASES = ("constant", "shift")
 SPEED = 8.0       # m/s, the runs' initial vehicle speed
@@ -136,5 +139,25 @@ def accuracy_table(shaft: str = "w_2") -> str:
     return "\n".join(lines)
 
 
+def closed_loop_table(kinds=("edge-time", "pulse-count", "noisy-speed")) -> str:
+    """Dip / overshoot ratio and shift time of the 3 strategies x 3 fill cases (true A_o) per sensor kind."""
+    from ..tcu.strategies import STRATEGIES
+    from .scenario import load_setup
+    from .simulation import simulate
+    lines = ["| strategy | fill-time error | " + " | ".join(f"{k}: dip / overshoot / shift s" for k in kinds) + " |",
+             "|---|---|" + "---|" * len(kinds)]
+    for strategy in STRATEGIES:
+        for e in (-0.1, 0.0, 0.1):
+            cells = []
+            for kind in kinds:
+                m = simulate(load_setup(strategy=strategy, fill_time_error=e, sensor_kind=kind)).metrics
+                cells.append(f"{m['torque_phase_dip_ratio']:.3f} / {m['overshoot_ratio']:.3f} / {m['shift_time_s']:.3f}"
+                             if m["complete"] else m["reason"])
+            lines.append(f"| {strategy} | {e:+.1f} s | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    print(accuracy_table())
+    ap = argparse.ArgumentParser(description="the README's sensor tables")
+    ap.add_argument("--closed-loop", action="store_true", help="the shift metrics per sensor kind instead")
+    print(closed_loop_table() if ap.parse_args().closed_loop else accuracy_table())

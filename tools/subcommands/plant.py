@@ -1,7 +1,8 @@
 """shiftbench plant: the powertrain model as a CAN node on any python-can bus.
 
-Describes itself (PlantProvenance), publishes the sensor frames (pulse
-counters, torques, pressures) and the truth frames each cycle and applies the
+Describes itself (PlantProvenance), publishes the sensor frames (the speed
+sensors of its kind, --sensors; torques, pressures) and the truth frames each
+cycle and applies the
 TCU's pressure commands, in lockstep (waits for the command that echoes each
 cycle, at most --timeout s, the first one too: start the TCU first) or in real
 time (on the clock, latest valid command).  Stops after the scenario's duration
