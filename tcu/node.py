@@ -221,7 +221,7 @@ class TcuNode:
         receiver and are no fault of the plant's frames.
         """
         receiver = self.port.receiver
-        counts = {(name, reason): n for name in PLANT_FRAMES for reason, n in receiver.rejects.get(name, {}).items()}
+        counts = {(name, reason): n for name in self.plant_frames for reason, n in receiver.rejects.get(name, {}).items()}
         new = [key[1] for key, n in counts.items() if n > self._rejected_before.get(key, 0)]
         self._rejected_before = counts
         self._faults &= ~FaultFlag.plant_frame()

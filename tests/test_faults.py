@@ -13,7 +13,7 @@ import can
 import pytest
 
 from shiftbench.dbc import contract
-from shiftbench.dbc.enums import FaultFlag
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND, FaultFlag
 from shiftbench.errors import PeerLost
 from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
 from shiftbench.plant.node import PlantNode
@@ -25,6 +25,7 @@ from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
 from shiftbench.tools.logs import read_log
 
 C = contract()
+PLANT_FRAME = C.sensor_frames(DEFAULT_SENSOR_KIND)[0]   # a frame of every plant cycle under the default sensors
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 
 
@@ -75,7 +76,7 @@ def test_a_killed_bench_leaves_no_child_and_its_blf_up_to_the_last_second(tmp_pa
     decoded = read_log(log)
     assert decoded.frames > 0 and decoded.damage.startswith("truncated")   # exit 3, what was written decoded
     # the loss window: what the last flush (every second) had not yet written
-    assert "PlantPulses" in decoded.messages                  # the run itself, not only the bench's first frames
+    assert PLANT_FRAME in decoded.messages                     # the run itself, not only the bench's first frames
 
 
 def test_a_dead_tcu_is_reported_and_the_plants_exit_code_passed_on(tmp_path):
@@ -160,7 +161,7 @@ def tcu_bench(extra_frames):
 
 
 def test_frames_of_other_ids_are_no_plant_frame_fault():
-    pulses = C.spec("PlantPulses")
+    pulses = C.spec(PLANT_FRAME)
     unknown = [can.Message(arbitration_id=0x7E8, data=bytes(8), is_extended_id=False)] * 50   # a flood
     other = [can.Message(arbitration_id=C.spec("TruthSpeeds1").frame_id, data=bytes(8), is_extended_id=False)]
     extended = [can.Message(arbitration_id=pulses.frame_id, data=bytes(8), is_extended_id=True)]
@@ -169,7 +170,7 @@ def test_frames_of_other_ids_are_no_plant_frame_fault():
 
 
 def test_a_wrong_length_plant_frame_is_invalid_not_an_e2e_error_and_clears():
-    pulses = C.spec("PlantPulses")
+    pulses = C.spec(PLANT_FRAME)
     short = can.Message(arbitration_id=pulses.frame_id, data=bytes(pulses.length - 2), is_extended_id=False)
     faults = tcu_bench(lambda k: [short] if k == 8 else [])
     flagged = [k for k, f in enumerate(faults) if f & FaultFlag.PlantFrameInvalid]
