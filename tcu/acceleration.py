@@ -156,6 +156,14 @@ PRESETS: dict[str, EstimatorParams] = {
 # its small band rarely (c <= 15 rad/s) and the ratio is 10x.  The adapter is
 # bistable in between: the thresholds must sit clear above the noise.
 PRESETS["pulse-B"] = PRESETS["5.2-B"].replace(e_max=450.0, c_max=200.0)
+# Example 5.3's Scheme B retuned the same way for its 69-tooth wheel: the largest |e| the quantisation
+# noise makes in the Example 5.3 run is 48 rad/s^2 (71 with the printed 10 rad/s small band), far beyond the
+# printed Small region (|e| < 0.2 x 100 rad/s^2), so the printed adapter switches bands on the noise and
+# biases the estimate (low-pass error 48 rad/s^2, docs/estimation.md).  max_e = 300 puts the Small region
+# (< 60 rad/s^2) above the noise, max_fuz keeps the printed max_fuz/max_e = 0.1; the adapter then rests in its
+# small band, and the printed 10 rad/s lags the shift by 52 ms (more than the 80 rad/s base-line's 17 ms + 2
+# cycles): the small band is widened to 30 rad/s, whose noise is still a sixth of the direct difference's.
+PRESETS["5.3-B-retuned"] = PRESETS["5.3-B"].replace(e_max=300.0, c_max=30.0, band_small=30.0)
 PRESETS["5.2-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.2-baseline-b"] = PRESETS["direct"]
 PRESETS["5.3-baseline-a"] = PRESETS["5.1-baseline-a"]

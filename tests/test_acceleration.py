@@ -1,4 +1,9 @@
-"""Acceleration estimators of chapter 5 on plant data (Examples 5.1, 5.2, 5.3)."""
+"""Acceleration estimators of chapter 5 on plant data (Examples 5.1, 5.2, 5.3), and the scores of docs/estimation.md.
+
+The thesis's claims about the examples are one test per claim, example and preset (the printed one, and the
+retuned one where the printed one does not give the claim); a claim the bench misses is a strict xfail whose
+reason gives the measured numbers (``python -m shiftbench.tools.estimation`` prints them all).
+"""
 import math
 
 import numpy as np
@@ -10,7 +15,8 @@ from shiftbench.tcu.acceleration import (
     ESTIMATOR_NAMES, PRESETS, AccelerationEstimator, EstimatorParams, make_estimator, memberships,
 )
 from shiftbench.tools.estimation import (
-    error_stats, evaluate_example, example_data, pulse_count_speeds, run_estimator,
+    CLAIMS, LITTLE_DISTORTION, MUCH_LESS_DISTORTION, RETUNED, SMOOTH, SPLIT_HZ, band_split, error_stats,
+    evaluate_example, example_data, lag_of, pulse_count_speeds, run_estimator, score_estimate, scored_window,
 )
 
 DT = contract().loop_time    # the TCU loop time the estimators run at
@@ -24,6 +30,16 @@ def ex51():
 @pytest.fixture(scope="module")
 def ex52():
     return example_data("5.2")
+
+
+@pytest.fixture(scope="module")
+def ex53():
+    return example_data("5.3")
+
+
+@pytest.fixture(scope="module")
+def examples(ex51, ex52, ex53):
+    return {"5.1": ex51, "5.2": ex52, "5.3": ex53}
 
 
 def test_memberships_partition_and_shape():
@@ -114,12 +130,6 @@ def test_example_5_1_scheme_a_reduces_max_error(ex51):
     assert r["scheme"]["max"] < r["baseline"]["max"]
 
 
-def test_example_5_1_scheme_b_less_noise_bounded_distortion(ex51):
-    r = evaluate_example("5.1", "B", data=ex51)
-    assert r["scheme"]["noise_rms"] < r["baseline"]["noise_rms"]
-    assert r["scheme"]["max"] <= 1.5 * r["baseline"]["max"]
-
-
 def test_pulse_count_speed_resolution():
     teeth, dt = 16, DT
     w = 40.0
@@ -140,10 +150,9 @@ def test_quantised_16_teeth_both_schemes_beat_direct_by_3x(ex52):
         assert 3 * stats["rms"] <= direct["rms"], (name, stats, direct)
 
 
-def test_testcell_examples_sweep_the_thesis_speed_ranges(ex52):
+def test_testcell_examples_sweep_the_thesis_speed_ranges(ex52, ex53):
     rpm = ex52.w_2 * 60 / (2 * np.pi)
     assert rpm.min() < 60 and 400 < rpm.max() < 470
-    ex53 = example_data("5.3")
     rpm = ex53.w_2 * 60 / (2 * np.pi)
     assert rpm.min() < 170 and 740 < rpm.max() < 800
 
@@ -166,3 +175,183 @@ def test_example_5_2_printed_scheme_b_is_noise_driven_on_16_teeth(ex52):
     printed = error_stats(run_estimator(make_estimator("5.2-B", DT), ex52.speed), ex52.A_true, ex52.scored)
     ratio = direct["rms"] / printed["rms"]
     assert 1.5 < ratio < 3.0, ratio        # measured 2.3
+
+
+# --- the scores: noise and distortion apart (docs/estimation.md) --------------------------------------------------
+
+def test_band_split_separates_a_slow_and_a_fast_sine_without_moving_them():
+    t = np.arange(200) * DT
+    slow, fast = 3.0 * np.sin(2 * np.pi * 1.0 * t), 2.0 * np.sin(2 * np.pi * 15.0 * t)
+    low, high = band_split(slow + fast, DT)
+    assert np.allclose(low + high, slow + fast, rtol=0, atol=1e-12)
+
+    def rms(x):
+        return np.sqrt(np.mean(x ** 2))
+    # 1 Hz and 15 Hz are a factor 5 and 3 from the 5 Hz split of the 8th-order (forward + backward) Butterworth;
+    # within a 5 Hz period of the window's ends the filter's start-up shows (Gustafsson's initial conditions)
+    inside = slice(13, -13)
+    assert rms((low - slow)[inside]) < 0.005 * 3.0 and rms(low - slow) < 0.04 * 3.0
+    assert rms((high - fast)[inside]) < 0.005 * 3.0 and rms(high - fast) < 0.04 * 3.0
+    assert lag_of(low, slow, DT) == 0.0          # zero phase
+    with pytest.raises(ParameterError, match="Nyquist"):
+        band_split(slow, DT, f_c=0.5 / DT)
+
+
+def test_lag_of_resolves_delays_between_cycles_and_tells_a_lead():
+    t = np.arange(200) * DT
+    pulse = lambda tau: np.exp(-(((t - 1.6) - tau) / 0.08) ** 2)    # a smooth transient, like a torque phase
+    assert lag_of(pulse(0.037), pulse(0.0), DT) == pytest.approx(0.037, abs=0.001)     # 2.3 cycles late
+    assert lag_of(pulse(-0.020), pulse(0.0), DT) == pytest.approx(-0.020, abs=0.001)   # leads
+    for f, tau in ((0.8, 0.0513), (2.0, 0.08)):       # sines: a delay under half a period
+        w = 2 * np.pi * f
+        assert lag_of(np.sin(w * (t - tau)), np.sin(w * t), DT) == pytest.approx(tau, abs=0.003)
+
+
+def _sine_example(f, amplitude=50.0, duration=4.0):
+    """Speeds whose differences are exactly A_k = amplitude sin(w k dt): the direct difference is the truth."""
+    k = np.arange(int(round(duration / DT)))
+    A = amplitude * np.sin(2 * np.pi * f * k * DT)
+    speeds = 20.0 + DT * np.cumsum(A)
+    return speeds, A, k * DT >= 1.0
+
+
+def test_a_first_order_base_line_lags_and_attenuates_as_its_transfer_function_says():
+    """The 5 rad/s base-line y_k = phi y_(k-1) + (1 - phi) d_k on a 1 Hz acceleration: H(e^(i w dt)) gives the lag
+    arg(H)/w and the low-pass error |H - 1| A/sqrt(2); no noise."""
+    f, a = 1.0, PRESETS["5.1-baseline-a"].baseline_bw
+    speeds, A, scored = _sine_example(f)
+    est = run_estimator(make_estimator("5.1-baseline-a", DT), speeds)
+    r = score_estimate(est[scored], A[scored], DT)
+    w, phi = 2 * np.pi * f, math.exp(-a * DT)
+    H = (1 - phi) / (1 - phi * np.exp(-1j * w * DT))
+    # 135 ms; the correlation peak of a steady sine moves by a few ms with the window's ends (130 ms measured)
+    assert r["lag_ms"] == pytest.approx(1000 * -np.angle(H) / w, abs=6.0)
+    assert r["lowpass_rms"] == pytest.approx(abs(H - 1) * 50.0 / math.sqrt(2), rel=0.03)
+    assert r["noise"] < 0.02 * 50.0        # only the split's start-up at the window's ends (0.51 measured)
+    direct = score_estimate(run_estimator(make_estimator("direct", DT), speeds)[scored], A[scored], DT)
+    # the direct difference is the truth here: no distortion, and the truth's own high part as its noise
+    assert direct["lag_ms"] == 0.0 and direct["lowpass_rms"] < 1e-9
+    assert direct["noise"] == pytest.approx(np.sqrt(np.mean(band_split(A[scored], DT)[1] ** 2)), rel=1e-9)
+
+
+def test_white_noise_is_scored_as_noise_above_the_split_and_low_pass_error_below():
+    """Estimate = truth + white noise of std 10: the share of its variance above 5 Hz is 1 - 2 f_c dt = 0.84."""
+    t = np.arange(400) * DT
+    truth = 30.0 * np.sin(2 * np.pi * 0.7 * t)
+    noise = np.random.default_rng(5).normal(0.0, 10.0, len(t))
+    r = score_estimate(truth + noise, truth, DT)
+    share = 2 * SPLIT_HZ * DT
+    assert r["noise"] == pytest.approx(10.0 * math.sqrt(1 - share), rel=0.1)
+    assert r["lowpass_rms"] == pytest.approx(10.0 * math.sqrt(share), rel=0.25)
+    assert abs(r["lag_ms"]) < 1000 * DT     # noise moves the correlation peak by less than a cycle (6 ms)
+
+
+def test_scored_window_refuses_missing_cycles(ex52):
+    import dataclasses
+    window = scored_window(ex52)
+    assert np.all(ex52.t[window] >= 1.0) and np.all(np.diff(np.rint(ex52.t[window] / DT)) == 1)
+    cut = np.ones(len(ex52.t), bool)
+    cut[window.start + 10] = False
+    gap = dataclasses.replace(ex52, **{f.name: getattr(ex52, f.name)[cut] for f in dataclasses.fields(ex52)
+                                      if isinstance(getattr(ex52, f.name), np.ndarray)})
+    with pytest.raises(ParameterError, match="not consecutive"):
+        scored_window(gap)
+
+
+# --- the thesis's claims about Examples 5.1-5.3 (docs/estimation.md) ----------------------------------------------
+
+def test_claims_are_the_thesis_sentences_two_per_example_and_scheme():
+    assert len(CLAIMS) == 12
+    for example in ("5.1", "5.2", "5.3"):
+        for scheme in ("A", "B"):
+            props = [c.prop for c in CLAIMS if (c.example, c.scheme) == (example, scheme)]
+            assert props == [SMOOTH, MUCH_LESS_DISTORTION if scheme == "A" else LITTLE_DISTORTION]
+    said = {c.name: c for c in CLAIMS}
+    assert said["5.1-B smooth"].versus == "baseline" and "smooth acceleration signals (comparing to baseline)" in \
+        said["5.1-B smooth"].statement
+    assert said["5.2-A smooth"].versus == "direct" and "direct finite difference" in said["5.2-A smooth"].statement
+    assert all(c.versus == "baseline" for c in CLAIMS if c.prop != SMOOTH)
+
+
+def test_judge_applies_each_bound_to_the_numbers_it_is_given():
+    def result(scheme, versus, example="5.3", name="B"):
+        return {"example": example, "scheme_name": name, "dt": 0.016,
+                "scheme": {"preset": "x", **scheme}, "baseline": versus, "direct": versus}
+    from shiftbench.tools.estimation import judge
+    little = next(c for c in CLAIMS if c.name == "5.3-B little distortion")
+    base = {"noise": 100.0, "lowpass_rms": 10.0, "lag_ms": -20.0}
+    v = judge(little, result({"noise": 1.0, "lowpass_rms": 20.0, "lag_ms": 52.0}, base))
+    assert v["met"] and [c["bound"] for c in v["checks"]] == [20.0, 52.0]   # 2 x 10; |-20| + 2 cycles of 16 ms
+    v = judge(little, result({"noise": 1.0, "lowpass_rms": 20.0, "lag_ms": -52.5}, base))
+    assert not v["met"] and "lag 52.5 ms > 52.0 ms" in v["measured"]         # a lead counts as a lag
+    much = next(c for c in CLAIMS if c.name == "5.3-A much less distortion")
+    v = judge(much, result({"noise": 1.0, "lowpass_rms": 5.0, "lag_ms": 10.0}, base, name="A"))
+    assert v["met"] and [c["bound"] for c in v["checks"]] == [5.0, 10.0]
+    smooth = next(c for c in CLAIMS if c.name == "5.3-A smooth")
+    assert not judge(smooth, result({"noise": 50.1, "lowpass_rms": 0.0, "lag_ms": 0.0}, base, name="A"))["met"]
+
+
+#: (claim, preset) -> why the claim is missed, with the numbers measured (seed 0, split at 5 Hz)
+MISSED = {
+    ("5.1-A much less distortion", "5.1-A"):
+        "low-pass error 10.9 > 8.4 (0.5 x the 5 rad/s base-line's 16.8), lag 29 ms > 28.5 ms: K_p = 5 makes the "
+        "base-line's 5 rad/s about a(1 + K_p) = 30 rad/s; K_p 8-12 halve the distortion but raise the noise above "
+        "half the direct difference's; the best of the 432 Scheme A variants of docs/estimation.md meets both "
+        "bounds by 0.3-5 % at seeds 0-4 and misses them at 4 of seeds 5-11: the trade-off's edge, no retune",
+    ("5.1-B smooth", "5.1-B"):
+        "noise 26.2 > 14.5 (0.5 x the 80 rad/s base-line's 29.0): the noise alone drives |e| far above max_e = 2 "
+        "rad/s^2 and the adapter sits at its 200 rad/s big band in 68 % of the cycles; thresholds raised above "
+        "the noise halve the noise only by doubling the low-pass error",
+    ("5.1-B little distortion", "5.1-B"):
+        "low-pass error 8.2 > 7.7 (2 x the base-line's 3.8); lag 6 ms, within its bound",
+    ("5.2-A much less distortion", "5.2-A"):
+        "low-pass error 19.5 > 10.4 (0.5 x the base-line's 20.9), lag 34 ms > 20.5 ms: the 16-tooth "
+        "quantisation noise below 5 Hz is itself 17.0 (the direct difference's low-pass error); none of the 432 "
+        "Scheme A variants of docs/estimation.md gets below 18.7",
+    ("5.2-B little distortion", "5.2-B"):
+        "low-pass error 110.8 > 34.1 (2 x the direct difference's 17.0): the printed max_e/max_fuz sit inside "
+        "the quantisation noise and the adapter switches bands on it (pulse-B meets the claim)",
+    ("5.3-A much less distortion", "5.3-A"):
+        "low-pass error 16.0 > 8.8 (0.5 x the base-line's 17.6), lag 50 ms > 34 ms: the 69-tooth quantisation "
+        "noise below 5 Hz is itself 8.4 (the direct difference's low-pass error); no smooth one of the 432 "
+        "Scheme A variants of docs/estimation.md gets below 11.9",
+    ("5.3-B little distortion", "5.3-B"):
+        "low-pass error 48.3 > 17.2 (2 x the 80 rad/s base-line's 8.6): the printed max_e/max_fuz sit inside "
+        "the quantisation noise, the adapter switches bands on it and biases the estimate (5.3-B-retuned meets "
+        "the claim)",
+}
+
+
+def _claim_cases():
+    for claim in CLAIMS:
+        retuned = RETUNED.get((claim.example, claim.scheme))
+        for preset in (None,) + ((retuned,) if retuned else ()):
+            name = preset or f"{claim.example}-{claim.scheme}"
+            why = MISSED.get((claim.name, name))
+            yield pytest.param(claim, preset, id=f"{claim.name.replace(' ', '-')}-{name}",
+                               marks=pytest.mark.xfail(strict=True, reason=why) if why else ())
+
+
+@pytest.mark.parametrize("claim, preset", list(_claim_cases()))
+def test_thesis_claim(examples, claim, preset):
+    """One claim of §5.3 about one example, with the printed preset or the retuned one (docs/estimation.md)."""
+    r = evaluate_example(claim.example, claim.scheme, data=examples[claim.example], preset=preset)
+    verdict = next(v for v in r["claims"] if v["claim"] == claim.prop)
+    assert verdict["met"], verdict["measured"]
+
+
+def test_the_retuned_5_3_b_rests_in_its_small_band_and_the_printed_one_switches_on_the_noise(ex53):
+    """Why 5.3-B-retuned: above the 69-tooth noise the adapter stays at its small band; the printed thresholds
+    switch it on the noise alone (before the shift)."""
+    def bands(name):
+        est = make_estimator(name, DT)
+        out = []
+        for w in ex53.speed:
+            est.update(w)
+            out.append(est.record.c)
+        return np.array(out)[ex53.scored]
+    retuned = bands("5.3-B-retuned")
+    assert np.all(retuned == PRESETS["5.3-B-retuned"].band_small)
+    printed = bands("5.3-B")
+    before_shift = ex53.t[ex53.scored] < 2.0       # testcell.toml: the open-loop shift of Example 5.3 at 2.0 s
+    assert np.mean(printed[before_shift] > PRESETS["5.3-B"].band_medium) > 0.3

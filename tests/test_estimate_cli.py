@@ -1,4 +1,4 @@
-"""``shiftbench estimate``: Examples 5.1-5.3 run over CAN, scored from their log alone."""
+"""``shiftbench estimate``: Examples 5.1-5.3 run over CAN, scored from their log alone (docs/estimation.md)."""
 import json
 
 import numpy as np
@@ -8,15 +8,16 @@ from shiftbench.dbc import contract, unwrap
 from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.speed import PulseSpeed
 from shiftbench.tools.cli import main
+from shiftbench.tools.estimation import score_estimate
 from shiftbench.tools.logs import read_log
 
 DT, TRUTH_DT = contract().loop_time, contract().truth_sample_time
 TEETH_5_2 = 16          # Example 5.2's output-shaft wheel
 
 
-def _rescore(path, example, scheme):
-    """Max/RMS errors recomputed here from the log: the measured output speed (Example 5.2: PulseSpeed on the
-    counter; 5.1: the noisy speed itself) against the truth w_2 at the cycle ends."""
+def _rescore(path, example, scheme, preset=None):
+    """The scores recomputed here from the log: the measured output speed (Example 5.2: PulseSpeed on the
+    counter; 5.1: the noisy speed itself) against the truth w_2 at the cycle ends, from 1 s on."""
     d = read_log(path)
     if example == "5.2":
         frame = d.messages["PlantPulses"]
@@ -34,11 +35,16 @@ def _rescore(path, example, scheme):
     mask = k * DT >= 1.0
     out = {}
     for role, name in (("baseline", f"{example}-baseline-{scheme.lower()}"), ("direct", "direct"),
-                       ("scheme", f"{example}-{scheme}")):
+                       ("scheme", preset or f"{example}-{scheme}")):
         est = make_estimator(name, DT)
-        err = (np.array([est.update(w) for w in speeds]) - A_true)[mask]
-        out[role] = (np.max(np.abs(err)), np.sqrt(np.mean(err**2)))
+        out[role] = score_estimate(np.array([est.update(w) for w in speeds])[mask], A_true[mask], DT)
     return d, out
+
+
+def _assert_scores(result, expected):
+    for role, scores in expected.items():
+        for key, value in scores.items():
+            assert result[role][key] == pytest.approx(value, rel=1e-12, abs=1e-12), (role, key)
 
 
 def test_example_5_2_runs_over_can_and_scores_from_its_log(tmp_path, capsys):
@@ -50,11 +56,39 @@ def test_example_5_2_runs_over_can_and_scores_from_its_log(tmp_path, capsys):
     assert decoded.missed_cycles == 0 and not decoded.rejected
     # the commander answered every cycle over the contract
     assert len(decoded.messages["TcuPressureCmd"]["CycleEcho"]) == len(decoded.messages["PlantPulses"]["PlantCycle"]) - 1
-    for role, (mx, rms) in expected.items():
-        assert result[role]["max"] == pytest.approx(mx, rel=1e-12), role
-        assert result[role]["rms"] == pytest.approx(rms, rel=1e-12), role
+    _assert_scores(result, expected)
     # 16 teeth at 16 ms: the direct difference is quantised to 2 pi / (16 dt^2) ~ 1500 rad/s^2 steps
     assert result["scheme"]["rms"] < result["direct"]["rms"] / 3
+    # the thesis's two claims about it, judged on these numbers: smooth against the direct difference
+    assert [c["claim"] for c in result["claims"]] == ["smooth", "much less distortion"]
+    smooth = result["claims"][0]
+    assert smooth["met"] and result["scheme"]["noise"] <= 0.5 * result["direct"]["noise"]
+    assert result["split_hz"] == 5.0 and result["scored_s"][0] >= 1.0
+
+
+def test_a_retuned_preset_is_scored_against_the_thesis_base_line(tmp_path, capsys):
+    """--preset pulse-B: Example 5.2's Scheme B claims with the 16-tooth retune (docs/estimation.md); text output."""
+    log = tmp_path / "ex52.blf"
+    assert main(["estimate", "--example", "5.2", "--scheme", "B", "--preset", "pulse-B", "--log", str(log)]) == 0
+    text = capsys.readouterr().out
+    assert "pulse-B" in text and "5.2-baseline-b" in text
+    assert "claim smooth (against the base-line): met" in text
+    assert "claim little distortion (against the base-line): met" in text
+    assert main(["estimate", "--example", "5.2", "--scheme", "B", "--preset", "pulse-B", "--log", str(log),
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    _assert_scores(result, _rescore(log, "5.2", "B", preset="pulse-B")[1])
+    assert all(c["met"] for c in result["claims"]) and result["scheme"]["preset"] == "pulse-B"
+
+
+@pytest.mark.parametrize("argv, word", [(["--preset", "kalman"], "kalman"), (["--split-hz", "40"], "40"),
+                                        (["--split-hz", "0"], "band split")])
+def test_bad_preset_or_split_is_one_line_before_any_run(tmp_path, capsys, argv, word):
+    log = tmp_path / "never.blf"
+    assert main(["estimate", "--example", "5.2", "--log", str(log), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and word in err[0] and "Traceback" not in err[0]
+    assert not log.exists()
 
 
 def test_bad_example_is_one_line_exit_2(capsys):
@@ -71,9 +105,7 @@ def test_example_5_1_runs_the_noisy_speed_sensor_over_can(tmp_path, capsys):
     decoded, expected = _rescore(log, "5.1", "B")
     assert decoded.sensor_kind == result["sensors"] == "noisy-speed"
     assert decoded.missed_cycles == 0 and not decoded.rejected
-    for role, (mx, rms) in expected.items():
-        assert result[role]["max"] == pytest.approx(mx, rel=1e-12), role
-        assert result[role]["rms"] == pytest.approx(rms, rel=1e-12), role
+    _assert_scores(result, expected)
     # the noise on the bus: its variance is Example 5.1's within 4 standard errors of a variance estimate
     speeds = decoded.messages["PlantSpeeds"]
     k = unwrap(speeds["PlantCycle"].astype(np.int64))
@@ -81,4 +113,5 @@ def test_example_5_1_runs_the_noisy_speed_sensor_over_can(tmp_path, capsys):
     w_2 = dict(zip(n.tolist(), decoded.truth["w_2"]))
     noise = speeds["SpeedOutputShaft"] - np.array([w_2[c * round(DT / TRUTH_DT)] for c in k])
     assert abs(np.var(noise) - 0.22) < 4 * 0.22 * np.sqrt(2 / len(noise)) and abs(np.mean(noise)) < 0.1
-    assert "noise_rms" in result["scheme"]
+    assert [c["claim"] for c in result["claims"]] == ["smooth", "little distortion"]
+    assert result["claims"][0]["versus"] == "baseline"      # "smooth acceleration signals (comparing to baseline)"

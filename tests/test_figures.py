@@ -98,7 +98,7 @@ def test_every_producible_figure_is_written_next_to_its_logs(figures):
             assert e["missing"] and e["missing"] in index
 
 
-@pytest.mark.parametrize("number", ["3.1", "3.2", "5.4", "6.1", "6.5", "6.9"])
+@pytest.mark.parametrize("number", ["3.1", "3.2", "6.1", "6.5", "6.9"])
 def test_figure_data_equals_the_decoded_log(figures, number):
     out, entries = figures
     spec = next(s for s in THESIS_FIGURES if s.number == number)
@@ -154,10 +154,13 @@ def test_demo_writes_logs_metrics_and_figures(tmp_path, capsys):
     assert (out / "fig-6_4.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("number", ["5.8", "5.9", "5.17", "5.22"])
-def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figures, number):
-    """Figs. 5.8-5.24 analogues: every line is the log's data or an estimator rerun on the log's pulse counts."""
-    from shiftbench.tools.figures import example_estimates
+@pytest.mark.parametrize("number", ["5.4", "5.5", "5.8", "5.9", "5.17", "5.22"])
+def test_example_figures_plot_the_estimators_rerun_on_the_logged_speeds_with_their_scores(figures, number):
+    """Figs. 5.4/5.5 (Example 5.1, noisy speed) and the Figs. 5.8-5.24 analogues (pulse counts): every line is the
+    log's data or an estimator rerun on the log's speed sensor; the box and index.md give the scores that
+    ``shiftbench estimate`` gives (docs/estimation.md)."""
+    from shiftbench.tools.estimation import evaluate_example
+    from shiftbench.tools.figures import example_estimates, scores_text
     out, entries = figures
     spec = next(s for s in THESIS_FIGURES if s.number == number)
     entry = next(e for e in entries if e["number"] == number)
@@ -166,7 +169,8 @@ def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figure
     (label, _), = spec.runs
     decoded = read_log(out / entry["logs"][0])
     fig = draw(spec.kind, [(label, decoded)], **options)
-    data, est = example_estimates(decoded, options["example"], options["scheme"])
+    data, est, result = example_estimates(decoded, options["example"], options["scheme"])
+    assert data.kind == ("noisy-speed" if options["example"] == "5.1" else "pulse-count")
     k = data.scored
     expected = {"true": data.A_true, options["versus"]: est[options["versus"]], "scheme": est["scheme"]}
     lines = {line.get_gid().split("|")[1]: line for ax in fig.axes for line in ax.get_lines()}
@@ -178,6 +182,15 @@ def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figure
     # the scheme is the smoother estimate, as in the thesis's figures
     direct = est["direct"][k]
     assert np.std(np.diff(est["scheme"][k])) < np.std(np.diff(direct))
+    # its scores: those of estimate on the same data, in the figure's box and in the index row
+    assert result == evaluate_example(options["example"], options["scheme"], data=data)
+    box, = [t for ax in fig.axes for t in ax.texts if t.get_gid() == f"{label}|scores"]
+    assert box.get_text() == scores_text(result, ("scheme", options["versus"]))
+    assert f"{result['scheme']['noise']:6.1f} {result['scheme']['lowpass_rms']:8.1f}" in box.get_text()
+    assert entry["scores"][0] == result
+    row = next(line for line in (out / "index.md").read_text().splitlines() if line.startswith(f"| {number} |"))
+    for c in result["claims"]:
+        assert f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}" in row
 
 
 @pytest.mark.parametrize("number, stage", [

@@ -22,6 +22,8 @@ import tempfile
 from importlib import resources
 
 import numpy as np
+from scipy import signal
+from scipy.interpolate import CubicSpline
 
 from ..dbc import contract, counter_delta, unwrap
 from ..params import ParameterError, read_toml
@@ -40,14 +42,109 @@ from .lockstep import VirtualBuses, run_lockstep
 from .logs import read_log
 
 __all__ = ["ExampleData", "example_data", "example_data_from_log", "run_example_on_bus", "OpenLoopCommander",
-           "pulse_count_speeds", "log_speeds", "error_stats", "run_estimator", "evaluate_example",
-           "example_sensors", "EXAMPLES", "TESTCELL_TOML"]
+           "pulse_count_speeds", "log_speeds", "error_stats", "run_estimator", "evaluate_example", "evaluate_log",
+           "example_sensors", "example_roles", "example_estimates", "band_split", "lag_of", "score_estimate",
+           "check_split", "scored_window", "Claim", "CLAIMS", "RETUNED", "judge", "judge_claims", "claim_results", "claims_table",
+           "EXAMPLES", "TESTCELL_TOML", "SPLIT_HZ"]
 
 EXAMPLES = ("5.1", "5.2", "5.3")
 TESTCELL_TOML = "testcell.toml"
 SCORED_FROM = 1.0           # s: a 5 rad/s filter has settled to e^-5 after 1 s
 #: Example 5.1: the chapter-2 model (Table 4.1) from 8 m/s, the open-loop upshift at 1.5 s, 3.5 s long
 EXAMPLE_5_1 = {"V0": 8.0, "t_shift": 1.5, "duration": 3.5}
+
+# The scores (docs/estimation.md): noise and distortion apart, split at SPLIT_HZ
+SPLIT_HZ = 5.0          # Hz: the signal band; a torque phase (~0.2 s) is the fastest thing the TCU must follow
+SPLIT_ORDER = 4         # Butterworth order of the split, run forward and backward (zero phase)
+MAX_LAG = 0.5           # s: the lag is searched within +-0.5 s
+LAG_UPSAMPLING = 16     # the low parts are interpolated 16x finer for the lag: 1 ms at the 16 ms loop
+
+# The claims of §5.3, as properties of the scheme's estimate against another estimate (docs/estimation.md)
+SMOOTH, MUCH_LESS_DISTORTION, LITTLE_DISTORTION = "smooth", "much less distortion", "little distortion"
+SMOOTH_RATIO = 0.5      # smooth: at most half the noise of the estimate compared with
+MUCH_LESS_RATIO = 0.5   # much less distortion: at most half the base-line's low-pass error and |lag|
+LITTLE_RATIO = 2.0      # little distortion: at most twice the base-line's low-pass error ...
+LITTLE_LAG_CYCLES = 2   # ... and at most two loop cycles more |lag| than the base-line's
+
+
+@dataclasses.dataclass(frozen=True)
+class Claim:
+    """One claim of §5.3: the scheme's estimate has ``prop`` compared with the ``versus`` estimate."""
+
+    example: str
+    scheme: str
+    prop: str         # SMOOTH, MUCH_LESS_DISTORTION or LITTLE_DISTORTION
+    versus: str       # the role compared with: "direct" (the direct difference) or "baseline"
+    statement: str    # the thesis's sentence
+
+    @property
+    def name(self) -> str:
+        return f"{self.example}-{self.scheme} {self.prop}"
+
+
+def _claims():
+    said = {
+        ("5.1", "A"): "smooth acceleration signals with much less distortion (comparing to baseline)",
+        ("5.1", "B"): "smooth acceleration signals (comparing to baseline) with little distortion",
+        ("5.2", "A"): "smooth (comparing to the estimation using direct finite difference) acceleration signals "
+                      "with much less distortion (comparing to the baseline)",
+        ("5.2", "B"): "smooth acceleration signals with little distortion",
+        ("5.3", "A"): "smooth (comparing to the estimation using the finite difference method) acceleration "
+                      "signals with much less distortion (comparing to the baseline)",
+        ("5.3", "B"): "smooth (comparing to the estimation using the direct finite difference method) "
+                      "acceleration signals with little distortion",
+    }
+    # smooth against what the sentence names; Scheme A's "smooth" without a comparison is against the direct
+    # difference (the thesis's figures 5.9, 5.18 show it so); Example 5.2's Scheme B base-line is the direct
+    # difference itself
+    smooth_versus = {("5.1", "B"): "baseline", ("5.2", "B"): "baseline"}
+    for (example, scheme), statement in said.items():
+        statement = f"Example {example}, Scheme {scheme}: the proposed scheme can derive {statement}"
+        yield Claim(example, scheme, SMOOTH, smooth_versus.get((example, scheme), "direct"), statement)
+        yield Claim(example, scheme, MUCH_LESS_DISTORTION if scheme == "A" else LITTLE_DISTORTION, "baseline",
+                    statement)
+
+
+#: every claim of §5.3 about Examples 5.1-5.3, two per example and scheme
+CLAIMS = tuple(_claims())
+#: (example, scheme) -> the preset that gives the thesis's claims where the printed one does not (docs/estimation.md)
+RETUNED = {("5.2", "B"): "pulse-B", ("5.3", "B"): "5.3-B-retuned"}
+
+
+_MEASURES = {"noise": "noise", "lowpass_rms": "low-pass error", "lag_ms": "lag"}
+
+
+def judge(claim: Claim, result: dict) -> dict:
+    """The verdict on ``claim`` from :func:`evaluate_example`'s ``result``: met, and each bound with its numbers.
+
+    ``checks``: per measure the scheme's value, the compared estimate's (``of``)
+    and the bound, lags by magnitude (a lead distorts as a lag does); ``measured``
+    says it in one line, e.g. ``noise 95.1 <= 568.5 (0.5 x direct's 1137.0)``.
+    """
+    s, v = result["scheme"], result[claim.versus]
+    two_cycles = 1000.0 * LITTLE_LAG_CYCLES * result["dt"]   # ms
+    # (measure, factor on the compared estimate's value, added ms)
+    rules = {SMOOTH: [("noise", SMOOTH_RATIO, 0.0)],
+             MUCH_LESS_DISTORTION: [("lowpass_rms", MUCH_LESS_RATIO, 0.0), ("lag_ms", MUCH_LESS_RATIO, 0.0)],
+             LITTLE_DISTORTION: [("lowpass_rms", LITTLE_RATIO, 0.0), ("lag_ms", 1.0, two_cycles)]}[claim.prop]
+    checks, said = [], []
+    for measure, factor, extra in rules:
+        value, of = abs(s[measure]), abs(v[measure])
+        bound = factor * of + extra
+        checks.append({"measure": measure, "value": value, "of": of, "bound": bound, "met": bool(value <= bound)})
+        unit = " ms" if measure == "lag_ms" else ""
+        rule = (f"{factor:g} x " if factor != 1.0 else "") + f"{claim.versus}'s {of:.1f}{unit}" + \
+            (f" + {extra:g} ms" if extra else "")
+        said.append(f"{_MEASURES[measure]} {value:.1f}{unit} {'<=' if value <= bound else '>'} {bound:.1f}{unit} "
+                    f"({rule})")
+    return {"claim": claim.prop, "versus": claim.versus, "statement": claim.statement, "scheme": s["preset"],
+            "met": all(c["met"] for c in checks), "checks": checks, "measured": "; ".join(said)}
+
+
+def judge_claims(result: dict) -> list:
+    """The verdicts (:func:`judge`) on every claim about ``result``'s example and scheme."""
+    return [judge(c, result) for c in CLAIMS
+            if (c.example, c.scheme) == (result["example"], result["scheme_name"])]
 
 
 @dataclasses.dataclass
@@ -56,7 +153,6 @@ class ExampleData:
 
     t: np.ndarray         # s, end of each cycle
     speed: np.ndarray     # rad/s, measured output speed (the TCU's, from the log's speed sensor)
-    clean: np.ndarray     # rad/s, the same measurement without noise (noisy-speed: the true w_2; else = speed)
     A_true: np.ndarray    # rad/s^2, true acceleration over each cycle (see example_data)
     A_o: np.ndarray       # rad/s^2, the plant's instantaneous A_o at the sample instants
     T_s: np.ndarray       # N m, true output-shaft torque (the test cell's torque meter)
@@ -251,10 +347,8 @@ def example_data_from_log(decoded, teeth: int, log: str | None = None) -> Exampl
     A_true = (w_end - at("w_2", (k - 1) * per)) / dt
     t = k * dt
     scored = (t >= SCORED_FROM) & np.isfinite(A_true) & np.isfinite(speed)
-    kind = decoded.sensor_kind
-    return ExampleData(t=t, speed=speed, clean=w_end if kind == "noisy-speed" else speed, A_true=A_true,
-                       A_o=at("A_o", k * per), T_s=at("T_s", k * per), w_2=w_end, scored=scored, dt=dt, kind=kind,
-                       log=log)
+    return ExampleData(t=t, speed=speed, A_true=A_true, A_o=at("A_o", k * per), T_s=at("T_s", k * per), w_2=w_end,
+                       scored=scored, dt=dt, kind=decoded.sensor_kind, log=log)
 
 
 def example_data(example: str, seed: int = 0, dt: float | None = None, log: str | os.PathLike | None = None,
@@ -289,27 +383,167 @@ def error_stats(estimate, truth, mask=None):
     return {"max": float(np.max(np.abs(err))), "rms": float(np.sqrt(np.mean(err**2)))}
 
 
-def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None) -> dict:
-    """Max and RMS error of the example's base-line, the direct difference and the scheme.
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
 
-    ``noise_rms`` (noisy-speed measurements, e.g. Example 5.1) is the RMS of (estimate on the
-    noisy speed - estimate on the clean speed): the part of the output the noise causes.
+
+def check_split(f_c: float, dt: float) -> float:
+    """``f_c`` (Hz) if it is a band split for samples every ``dt`` s, strictly between 0 and the Nyquist rate."""
+    if not 0 < f_c < 0.5 / dt:
+        raise ParameterError(f"band split {f_c!r} Hz must be in (0, {0.5 / dt:g}) Hz (0 to the Nyquist rate of "
+                             f"the {dt * 1000:g} ms loop)")
+    return f_c
+
+
+def band_split(x, dt: float, f_c: float = SPLIT_HZ):
+    """(low, high) parts of ``x`` sampled every ``dt`` s, split at ``f_c`` Hz (docs/estimation.md).
+
+    ``low``: a Butterworth low-pass of order :data:`SPLIT_ORDER` run forward and
+    backward (``scipy.signal.filtfilt``, Gustafsson's initial conditions at both
+    ends): zero phase, so the split itself moves nothing in time; ``high = x - low``.
     """
+    b, a = signal.butter(SPLIT_ORDER, check_split(f_c, dt), fs=1.0 / dt)
+    x = np.asarray(x, dtype=float)
+    low = signal.filtfilt(b, a, x, method="gust")
+    return low, x - low
+
+
+def lag_of(x, y, dt: float, max_lag: float = MAX_LAG) -> float:
+    """How late ``x`` follows ``y`` (s; negative: it leads; both sampled every ``dt`` s): the peak of their
+    cross-correlation.
+
+    Both means removed, both interpolated :data:`LAG_UPSAMPLING` times finer
+    (``scipy.interpolate.CubicSpline``; meant for the band-limited low parts of
+    :func:`band_split`, a dozen samples per period at 5 Hz and 16 ms), the peak of
+    ``scipy.signal.correlate`` searched within +-``max_lag`` s (``correlation_lags``).
+    """
+    if len(x) != len(y):
+        raise ParameterError(f"lag of {len(x)} samples behind {len(y)}: the two must be sampled alike")
+    t = np.arange(len(x)) * dt
+    fine = np.arange((len(x) - 1) * LAG_UPSAMPLING + 1) * (dt / LAG_UPSAMPLING)
+    x, y = (CubicSpline(t, np.asarray(v, float) - np.mean(v))(fine) for v in (x, y))
+    lags = signal.correlation_lags(len(x), len(y)) * (dt / LAG_UPSAMPLING)
+    c = signal.correlate(x, y)
+    inside = np.abs(lags) <= max_lag
+    return float(lags[inside][np.argmax(c[inside])])
+
+
+def score_estimate(estimate, truth, dt: float, f_c: float = SPLIT_HZ) -> dict:
+    """Noise and distortion of an acceleration ``estimate`` against ``truth`` apart (rad/s^2, docs/estimation.md).
+
+    * ``noise``: RMS of the estimate's high part (:func:`band_split` at ``f_c``): how rough it is;
+    * ``lowpass_rms``: RMS of (low part of the estimate - low part of the truth): its error in the signal band;
+    * ``lag_ms``: how late its low part follows the truth's (:func:`lag_of`), ms;
+    * ``max``, ``rms``: of the whole error, noise and distortion together.
+
+    ``estimate`` and ``truth`` are one sample per cycle of ``dt`` s without gaps.
+    """
+    estimate, truth = np.asarray(estimate, float), np.asarray(truth, float)
+    low, high = band_split(estimate, dt, f_c)
+    low_true, _ = band_split(truth, dt, f_c)
+    return {**error_stats(estimate, truth), "noise": _rms(high), "lowpass_rms": _rms(low - low_true),
+            "lag_ms": 1000.0 * lag_of(low, low_true, dt)}
+
+
+def scored_window(data: ExampleData) -> slice:
+    """The samples of ``data`` that are scored, as one run of consecutive cycles (ParameterError if not)."""
+    idx = np.flatnonzero(data.scored)
+    if not len(idx):
+        raise ParameterError(f"no scored samples (from {SCORED_FROM} s, with truth and a measured speed)")
+    window = slice(int(idx[0]), int(idx[-1]) + 1)
+    cycles = np.rint(data.t[window] / data.dt)
+    if len(idx) != len(cycles) or np.any(np.diff(cycles) != 1):
+        raise ParameterError("the scored samples are not consecutive cycles (cycles missing from the log): "
+                             "the band split needs one sample per cycle")
+    return window
+
+
+def example_roles(example: str, scheme: str, preset: str | None = None) -> dict:
+    """{role: preset name} of an example's comparison: its Scheme's base-line, the direct difference, the scheme.
+
+    ``preset``: another preset for the scheme (e.g. one retuned for the example's
+    sensor, :data:`RETUNED`); the base-line and the direct difference stay the thesis's.
+    """
+    if example not in EXAMPLES:
+        raise ParameterError(f"unknown example {example!r} (known: {', '.join(EXAMPLES)})")
     scheme = scheme.upper()
     if scheme not in ("A", "B"):
         raise ParameterError(f"unknown scheme {scheme!r} (known: A, B)")
+    if preset is not None and preset not in PRESETS:
+        raise ParameterError(f"unknown estimator preset {preset!r} (known: {', '.join(sorted(PRESETS))})")
+    return {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct",
+            "scheme": preset or f"{example}-{scheme}"}
+
+
+def example_estimates(data: ExampleData, roles: dict) -> dict:
+    """{role: estimate (rad/s^2) of a fresh run of that role's preset over the example's measured speeds}."""
+    return {role: run_estimator(AccelerationEstimator(PRESETS[name], data.dt), data.speed)
+            for role, name in roles.items()}
+
+
+def evaluate_example(example: str, scheme: str = "A", seed: int = 0, data: ExampleData | None = None,
+                     preset: str | None = None, f_c: float = SPLIT_HZ) -> dict:
+    """The example's base-line, direct difference and scheme scored against the truth, and the thesis's claims.
+
+    Every role gets :func:`score_estimate`'s numbers over the scored window
+    (:func:`scored_window`); ``truth`` holds what a perfect estimate would show (its
+    own ``noise``) and the RMS of the truth's low part about its mean (the signal
+    the low-pass errors compare with); ``claims`` the verdict on each claim of the
+    thesis about this example and scheme (:func:`judge_claims`).  ``preset``: see
+    :func:`example_roles`; ``f_c``: the band split, Hz.
+    """
+    roles = example_roles(example, scheme, preset)
     data = example_data(example, seed) if data is None else data
-    names = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
-    out = {"example": example, "scheme_name": scheme}
-    for role, preset in names.items():
-        est = AccelerationEstimator(PRESETS[preset], data.dt)
-        estimate = run_estimator(est, data.speed)
-        stats = error_stats(estimate, data.A_true, data.scored)
-        if data.kind == "noisy-speed":
-            clean = run_estimator(est, data.clean)
-            stats["noise_rms"] = error_stats(estimate, clean, data.scored)["rms"]
-        out[role] = {"preset": preset, **stats}
+    window = scored_window(data)
+    truth = data.A_true[window]
+    low_true, high_true = band_split(truth, data.dt, f_c)
+    out = {"example": example, "scheme_name": scheme.upper(), "split_hz": f_c, "dt": data.dt,
+           "scored_s": [float(data.t[window][0]), float(data.t[window][-1])],
+           "truth": {"noise": _rms(high_true), "lowpass_std": float(np.std(low_true))}}
+    for role, estimate in example_estimates(data, roles).items():
+        out[role] = {"preset": roles[role], **score_estimate(estimate[window], truth, data.dt, f_c)}
+    out["claims"] = judge_claims(out)
     return out
+
+
+def evaluate_log(decoded, example: str, scheme: str, preset: str | None = None, f_c: float = SPLIT_HZ):
+    """(ExampleData, {role: estimate}, :func:`evaluate_example` result) of an example's decoded CAN log.
+
+    The output wheel's teeth are the example's (:func:`example_sensors`).
+    """
+    data = example_data_from_log(decoded, example_sensors(example).teeth_output)
+    estimates = example_estimates(data, example_roles(example, scheme, preset))
+    return data, estimates, evaluate_example(example, scheme, data=data, preset=preset, f_c=f_c)
+
+
+def claim_results(seed: int = 0, f_c: float = SPLIT_HZ, data: dict | None = None) -> list:
+    """:func:`evaluate_example` of every example and scheme with the printed preset, and with the retuned one
+    where :data:`RETUNED` names one.  ``data``: {example: ExampleData} already run (else each is run over CAN)."""
+    data = dict(data or {})
+    out = []
+    for example in EXAMPLES:
+        if example not in data:
+            data[example] = example_data(example, seed)
+        for scheme in ("A", "B"):
+            for preset in (None,) + ((RETUNED[example, scheme],) if (example, scheme) in RETUNED else ()):
+                out.append(evaluate_example(example, scheme, data=data[example], preset=preset, f_c=f_c))
+    return out
+
+
+def claims_table(results: list) -> str:
+    """The markdown table of :func:`claim_results`: per example, scheme and preset the scores and the verdicts."""
+    lines = ["| example | scheme | preset | noise: scheme / direct / base-line | low-pass error: scheme / base-line "
+             "| lag ms: scheme / base-line | claims (thesis) | measured |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        s, d, b = r["scheme"], r["direct"], r["baseline"]
+        claims = "<br>".join(f"{c['claim']} (vs {c['versus']}): {'**met**' if c['met'] else 'not met'}"
+                             for c in r["claims"])
+        measured = "<br>".join(c["measured"] for c in r["claims"])
+        lines.append(f"| {r['example']} | {r['scheme_name']} | {s['preset']} | {s['noise']:.1f} / {d['noise']:.1f} / "
+                     f"{b['noise']:.1f} | {s['lowpass_rms']:.1f} / {b['lowpass_rms']:.1f} | {s['lag_ms']:.0f} / "
+                     f"{b['lag_ms']:.0f} | {claims} | {measured} |")
+    return "\n".join(lines)
 
 
 def nn_shift_record(params: PlantParams | None = None, V0: float = 8.0, t_shift: float = 0.5,
@@ -396,3 +630,17 @@ def train_nn_on_logs(paths, cal=None, nets=None, epochs=150, seed=0):
         summary.append({"log": str(path), "E": {s: [h[0], h[-1]] for s, h in result.history.items()},
                         "windows": result.windows})
     return nets, summary
+
+
+def main(argv=None):
+    """``python -m shiftbench.tools.estimation``: the claims table of docs/estimation.md (Examples 5.1-5.3 over CAN)."""
+    import argparse
+    parser = argparse.ArgumentParser(prog="python -m shiftbench.tools.estimation", description=main.__doc__)
+    parser.add_argument("--seed", type=int, default=0, help="sensor seed (Example 5.1's noise)")
+    parser.add_argument("--split-hz", type=float, default=SPLIT_HZ, help="band split, Hz")
+    args = parser.parse_args(argv)
+    print(claims_table(claim_results(args.seed, args.split_hz)))
+
+
+if __name__ == "__main__":
+    main()

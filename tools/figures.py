@@ -305,27 +305,36 @@ def kind_estimation(fig, runs):
 
 
 def example_estimates(decoded, example, scheme):
-    """(ExampleData, {role: estimate}) of an Example 5.2/5.3 log: the TCU-side estimators rerun on its pulses."""
-    from ..tcu.acceleration import PRESETS, AccelerationEstimator
-    from .estimation import example_data_from_log, run_estimator, testcell_config
-    teeth = int(testcell_config(example)[1]["teeth"])
-    data = example_data_from_log(decoded, teeth)
-    presets = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
-    return data, {role: run_estimator(AccelerationEstimator(PRESETS[p], data.dt), data.speed)
-                  for role, p in presets.items()}
+    """(ExampleData, {role: estimate}, scores) of an Example 5.1-5.3 log: the TCU-side estimators rerun on its
+    measured speeds, scored as ``shiftbench estimate`` scores them (:func:`~.estimation.evaluate_log`)."""
+    from .estimation import evaluate_log
+    return evaluate_log(decoded, example, scheme)
+
+
+def scores_text(result, roles=("scheme", "baseline", "direct")):
+    """Monospace lines of an example's scores: noise, low-pass error and lag of each role (docs/estimation.md)."""
+    names = {"scheme": f"Scheme {result['scheme_name']}", "baseline": "base-line Ã", "direct": "finite difference"}
+    lines = [f"{'':17s} {'noise':>6s} {'low-pass':>8s} {'lag':>6s}"]
+    for role in roles:
+        r = result[role]
+        lines.append(f"{names[role]:17s} {r['noise']:6.1f} {r['lowpass_rms']:8.1f} {r['lag_ms']:4.0f} ms")
+    lines.append(f"rad/s², split at {result['split_hz']:g} Hz")
+    return "\n".join(lines)
 
 
 def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque=False):
-    """Figs. 5.8-5.24 analogues: Scheme A/B against the base-line or the direct difference, from pulse counts.
+    """Figs. 5.4/5.5 and 5.8-5.24: Scheme A/B against the base-line or the direct difference, from an example's log.
 
-    The estimates are the TCU's estimators rerun on the log's ``PlantPulses``
-    (drawn after their start-up transient, the samples the errors are scored on);
-    the reference is the true output acceleration of the log's truth frames
-    averaged over each cycle; ``torque`` adds the output-shaft torque (the test
-    cell's torque meter, from the truth frames) on a second axis.
+    The estimates are the TCU's estimators rerun on the log's output-shaft speed
+    sensor (Example 5.1 noisy speed, 5.2/5.3 pulse counts), drawn after their
+    start-up transient, over the samples that are scored; the reference is the
+    true output acceleration of the log's truth frames averaged over each cycle;
+    a box gives the noise, low-pass error and lag of the plotted estimates
+    (docs/estimation.md); ``torque`` adds the output-shaft torque (the test cell's
+    torque meter, from the truth frames) on a second axis.
     """
     label, d = runs[0]
-    data, est = example_estimates(d, example, scheme)
+    data, est, result = example_estimates(d, example, scheme)
     k = data.scored   # after the estimators' start-up transient, as the errors are scored
     ax = fig.add_subplot()
     # the reruns are not DBC signals: their legends say which estimate of the table each one is
@@ -337,6 +346,9 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
     ax.plot(data.t[k], est["scheme"][k], label=SIGNAL_LABELS["AccelEstimate"].format(estimator=f"Scheme {scheme}"),
             gid=f"{label}|scheme")
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)", title=label or None)
+    ax.text(0.99, 0.02, scores_text(result, ("scheme", versus)), transform=ax.transAxes, ha="right", va="bottom",
+            family="monospace", fontsize="x-small", bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+            gid=f"{label}|scores")
     entries = ax.get_legend_handles_labels()
     if torque:
         twin = ax.twinx()
@@ -474,11 +486,16 @@ _TESTCELL_NOTE = ("emulated test cell (plant/testcell.toml) over CAN: pulse coun
 _TESTCELL_REPEAT = ("the thesis shows a further test-cell run here; the emulation has one run per example "
                     "(see the figure of the same comparison)")
 # figure -> (example, scheme, compared with, torque trace) for the ones drawn; the rest repeat a comparison
-_TESTCELL_FIGURES = {
+_EXAMPLE_FIGURES = {
+    "5.4": ("5.1", "A", "baseline", False), "5.5": ("5.1", "B", "baseline", False),
     "5.8": ("5.2", "A", "baseline", False), "5.9": ("5.2", "A", "direct", False),
     "5.14": ("5.2", "B", "baseline", False),
     "5.17": ("5.3", "A", "baseline", True), "5.18": ("5.3", "A", "direct", False),
     "5.21": ("5.3", "B", "baseline", True), "5.22": ("5.3", "B", "direct", False),
+}
+_EXAMPLE_5_1_CAPTIONS = {
+    "5.4": "Estimation using Scheme A, base-line estimation, and true acceleration",
+    "5.5": "Estimation using Scheme B, base-line estimation, and true acceleration",
 }
 _TESTCELL_CAPTIONS = {
     "5.8": "Estimation using Scheme A and base-line estimation",
@@ -501,19 +518,15 @@ _TESTCELL_CAPTIONS = {
 }
 
 
-def _testcell_specs():
-    for number, caption in _TESTCELL_CAPTIONS.items():
-        if number not in _TESTCELL_FIGURES:
+def _example_specs(captions, note=""):
+    for number, caption in captions.items():
+        if number not in _EXAMPLE_FIGURES:
             yield FigureSpec(number, caption, None, missing=_TESTCELL_REPEAT)
             continue
-        example, scheme, versus, torque = _TESTCELL_FIGURES[number]
+        example, scheme, versus, torque = _EXAMPLE_FIGURES[number]
         yield FigureSpec(number, caption, "example", ((f"Example {example}", {"example": example}),),
-                         note=_TESTCELL_NOTE, options=(("example", example), ("scheme", scheme),
-                                                       ("versus", versus), ("torque", torque)))
-
-
-_CLOSED_LOOP_NOTE = ("estimates from the TCU's measured speeds (the default edge-time sensors) in a closed-loop "
-                     "hybrid shift, not Example 5.1's noisy simulated speed")
+                         note=note, options=(("example", example), ("scheme", scheme),
+                                             ("versus", versus), ("torque", torque)))
 
 
 def _thesis_figures():
@@ -536,13 +549,9 @@ def _thesis_figures():
     figs.append(FigureSpec("4.9", cap49, "torque", (("ideal (true torque)", {"quality": "torque"}),
                                                     ("neural-network estimator", {"quality": "torque",
                                                                                   "estimator": "nn"}))))
-    figs += [
-        FigureSpec("5.4", "Estimation using Scheme A, base-line estimation, and true acceleration", "estimation",
-                   (("scheme A", {"estimator": "scheme-a"}),), note=_CLOSED_LOOP_NOTE),
-        FigureSpec("5.5", "Estimation using Scheme B, base-line estimation, and true acceleration", "estimation",
-                   (("scheme B", {"estimator": "scheme-b"}),), note=_CLOSED_LOOP_NOTE),
-    ]
-    figs += list(_testcell_specs())
+    # Example 5.1 is the thesis's own data (the model's output speed + white noise): no analogue
+    figs += list(_example_specs(_EXAMPLE_5_1_CAPTIONS))
+    figs += list(_example_specs(_TESTCELL_CAPTIONS, _TESTCELL_NOTE))
     # one family is compared side by side: one y-range, so that a taller axis cannot pass for a smaller dip
     accel, pressures = ACCEL_FAMILY, PRESSURE_FAMILY
     figs += [
@@ -672,6 +681,8 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
                          legends=[run_legend(label, shift_outcome(decoded[s]))
                                   for (label, _), s in zip(spec.runs, slugs)],
                          rows=[rows[s][0] for s in slugs])
+            if spec.kind == "example":
+                entry["scores"] = example_scores(decoded[slugs[0]], **dict(spec.options))
         entries.append(entry)
     write_index(os.path.join(out_dir, "index.md"), entries)
     return entries
@@ -714,16 +725,38 @@ def _metrics_text(row):
             f"jerk {row['peak_jerk']:.1f} m/s^3")
 
 
+def example_scores(decoded, example, scheme, **_):
+    """The scores and claims of an example figure's scheme: the printed preset's, and the retuned one's where
+    :data:`~.estimation.RETUNED` names one (:func:`~.estimation.evaluate_log`)."""
+    from .estimation import RETUNED, evaluate_log
+    presets = (None,) + ((RETUNED[example, scheme],) if (example, scheme) in RETUNED else ())
+    return [evaluate_log(decoded, example, scheme, preset)[2] for preset in presets]
+
+
+def _scores_cell(results):
+    """index.md's cell of an example figure: each preset's noise / low-pass error / lag and claim verdicts."""
+    def numbers(r):
+        return f"noise {r['noise']:.1f}, low-pass error {r['lowpass_rms']:.1f}, lag {r['lag_ms']:.0f} ms"
+    first = results[0]
+    cells = [f"base-line ({first['baseline']['preset']}): {numbers(first['baseline'])}",
+             f"direct difference: {numbers(first['direct'])}"]
+    for r in results:
+        verdicts = "; ".join(f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}" for c in r["claims"])
+        cells.append(f"Scheme {r['scheme_name']} ({r['scheme']['preset']}): {numbers(r['scheme'])}; {verdicts}")
+    return "<br>".join(cells) + f"<br>(rad/s², split at {first['split_hz']:g} Hz, docs/estimation.md)"
+
+
 def write_index(path, entries):
     """``index.md``: figure -> PNG -> logs -> thesis caption -> metric values; missing figures with the reason."""
     lines = ["# Thesis figures drawn from CAN logs", "",
              "Each PNG is drawn from the decoded CAN logs next to it (`shiftbench analyze LOG` gives the metrics).", "",
-             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log |", "|---|---|---|---|---|"]
+             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log (estimation figures: scores) |", "|---|---|---|---|---|"]
     for e in entries:
         if e["png"]:
             logs = "<br>".join(f"{legend}: `{log}`" if legend else f"`{log}`"
                                for legend, log in zip(e["legends"], e["logs"]))
-            metrics = "<br>".join(_metrics_text(r) for r in e["rows"])
+            metrics = (_scores_cell(e["scores"]) if e.get("scores") else
+                       "<br>".join(_metrics_text(r) for r in e["rows"]))
             caption = e["caption"] + (f" *(analogue: {e['note']})*" if e["note"] else "")
             lines.append(f"| {e['number']} | [{e['png']}]({e['png']}) | {logs} | {caption} | {metrics} |")
     missing = [e for e in entries if not e["png"]]
