@@ -354,4 +354,4 @@ def test_the_retuned_5_3_b_rests_in_its_small_band_and_the_printed_one_switches_
     assert np.all(retuned == PRESETS["5.3-B-retuned"].band_small)
     printed = bands("5.3-B")
     before_shift = ex53.t[ex53.scored] < 2.0       # testcell.toml: the open-loop shift of Example 5.3 at 2.0 s
-    assert np.mean(printed[before_shift] > PRESETS["5.3-B"].band_medium) > 0.3
+    assert np.mean(printed[before_shift] > PRESETS["5.3-B"].band_medium) > 0.5      # 0.74 measured

@@ -13,6 +13,15 @@ toothed wheel of the example's teeth, the open-loop schedule sweeping the output
 speed over the example's range.  Any example can run on another sensor kind
 (``sensors``).  Errors are always against the plant's true output acceleration
 over the same cycle (its mean over the cycle, see :func:`example_data_from_log`).
+
+Scores (docs/estimation.md): noise and distortion apart.  :func:`score_estimate`
+splits an estimate and the truth at :data:`SPLIT_HZ` with a zero-phase
+Butterworth (:func:`band_split`): ``noise`` is the RMS of the estimate's high
+part, the distortion is ``lowpass_rms`` (its low part's error) and ``lag_ms``
+(:func:`lag_of`, by cross-correlation).  :data:`CLAIMS` are the thesis's
+sentences about Examples 5.1-5.3, :func:`judge` decides each from the scores;
+:data:`RETUNED` names the presets that give a claim the printed one does not.
+``python -m shiftbench.tools.estimation`` prints the claims table.
 """
 from __future__ import annotations
 
