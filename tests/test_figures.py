@@ -193,6 +193,18 @@ def test_example_figures_plot_the_estimators_rerun_on_the_logged_speeds_with_the
         assert f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}" in row
 
 
+def test_plot_draws_a_thesis_example_figure_with_its_example_and_scheme(figures, tmp_path):
+    """``plot --figure 5.17`` on Example 5.3's log: the figure's own options (example 5.3, Scheme A, torque)."""
+    from shiftbench.tools.subcommands.plot import figure_kind
+    out, entries = figures
+    entry = next(e for e in entries if e["number"] == "5.17")
+    png = tmp_path / "fig-5_17.png"
+    assert main(["plot", str(out / entry["logs"][0]), "--figure", "5.17", "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    assert figure_kind("5.17") == ("example", {"example": "5.3", "scheme": "A", "versus": "baseline", "torque": True})
+    assert figure_kind("accel") == ("accel", {})
+
+
 @pytest.mark.parametrize("number, stage", [
     ("4.6", 1),
     ("4.7", 2),

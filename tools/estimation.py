@@ -53,7 +53,8 @@ from .logs import read_log
 __all__ = ["ExampleData", "example_data", "example_data_from_log", "run_example_on_bus", "OpenLoopCommander",
            "pulse_count_speeds", "log_speeds", "error_stats", "run_estimator", "evaluate_example", "evaluate_log",
            "example_sensors", "example_roles", "example_estimates", "band_split", "lag_of", "score_estimate",
-           "check_split", "scored_window", "Claim", "CLAIMS", "RETUNED", "judge", "judge_claims", "claim_results", "claims_table",
+           "check_split", "scored_window", "Claim", "CLAIMS", "RETUNED", "judge", "judge_claims", "claim_results",
+           "claims_table",
            "EXAMPLES", "TESTCELL_TOML", "SPLIT_HZ"]
 
 EXAMPLES = ("5.1", "5.2", "5.3")

@@ -741,7 +741,8 @@ def _scores_cell(results):
     cells = [f"base-line ({first['baseline']['preset']}): {numbers(first['baseline'])}",
              f"direct difference: {numbers(first['direct'])}"]
     for r in results:
-        verdicts = "; ".join(f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}" for c in r["claims"])
+        verdicts = "; ".join(f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}"
+                             for c in r["claims"])
         cells.append(f"Scheme {r['scheme_name']} ({r['scheme']['preset']}): {numbers(r['scheme'])}; {verdicts}")
     return "<br>".join(cells) + f"<br>(rad/s², split at {first['split_hz']:g} Hz, docs/estimation.md)"
 
@@ -750,7 +751,8 @@ def write_index(path, entries):
     """``index.md``: figure -> PNG -> logs -> thesis caption -> metric values; missing figures with the reason."""
     lines = ["# Thesis figures drawn from CAN logs", "",
              "Each PNG is drawn from the decoded CAN logs next to it (`shiftbench analyze LOG` gives the metrics).", "",
-             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log (estimation figures: scores) |", "|---|---|---|---|---|"]
+             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log (estimation figures: scores) |",
+             "|---|---|---|---|---|"]
     for e in entries:
         if e["png"]:
             logs = "<br>".join(f"{legend}: `{log}`" if legend else f"`{log}`"

@@ -28,16 +28,17 @@ def add_arguments(p):
 
 
 def figure_kind(name):
+    """(kind, options) of a figure kind or thesis figure number (an example figure's example, scheme, ...)."""
     if name in KINDS:
-        return name
+        return name, {}
     spec = figure_spec(name)
     if spec.kind is None:
         raise UsageError(f"figure {name} cannot be drawn here: {spec.missing}")
-    return spec.kind
+    return spec.kind, dict(spec.options)
 
 
 def run(args):
-    kind = figure_kind(args.figure) if args.figure else None
+    kind, options = figure_kind(args.figure) if args.figure else (None, {})
     decoded = read_log(args.log, dbc=load_dbc(args.dbc))
     base = "stdin" if args.log == "-" else args.log
     base = os.path.splitext(base[:-3] if base.lower().endswith(".gz") else base)[0]
@@ -45,7 +46,7 @@ def run(args):
 
     def write():
         if kind:
-            fig = draw(kind, [("", decoded)], title=f"{title}: {args.figure}")
+            fig = draw(kind, [("", decoded)], title=f"{title}: {args.figure}", **options)
             out = args.out or f"{base}-{args.figure.replace('.', '_')}.png"
         else:
             fig = signal_figure(decoded, args.signals, title=title)
