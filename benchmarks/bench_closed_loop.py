@@ -6,13 +6,15 @@ Prints JSON: simulate with truth frames (ideal mode, TCU reads A_o from truth),
 with truth frames only logged (Scheme A estimator) and without truth frames
 (Scheme A), all writing a BLF log; without truth frames and without a log (a
 sweep's run), on the shared in-process bus and on python-can's virtual bus;
-and the plant model alone over the same scenario, interleaved
-with them in the same run.  Each figure is the median over ``--repeats``
-rounds (each plant-alone measurement runs the scenario 30 times, about as
-long as a closed-loop measurement).  The
-ratios to the plant alone say what the bus and the nodes cost.  Targets
-(ratios in one run, README "Speed and known limits"): without truth frames
->= 1/15 of the plant alone, with truth logged >= 1/30.
+without truth frames (with a log) per sensor kind, as a ratio to the
+pulse-count run (what the edge times and the Hermite edge search cost); and
+the plant model alone over the same scenario, interleaved with them in the
+same run.  The default sensors are edge-time.  Each figure is the median over
+``--repeats`` rounds (each plant-alone measurement runs the scenario 30 times,
+about as long as a closed-loop measurement).  The ratios to the plant alone say
+what the bus and the nodes cost.  Targets (ratios in one run, README "Speed and
+known limits"): without truth frames >= 1/15 of the plant alone, with truth
+logged >= 1/30.
 """
 import argparse
 import json
@@ -22,18 +24,21 @@ import time
 from pathlib import Path
 
 from shiftbench.dbc import contract
+from shiftbench.dbc.enums import SENSOR_KINDS
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.openloop import OpenLoopSchedule
-from shiftbench.tools.scenario import Scenario
+from shiftbench.tools.scenario import load_setup
 from shiftbench.tools.simulation import simulate
 
-#: case -> (Scenario fields, written to a BLF log, in-process bus)
+_PLAIN = {"truth": False, "estimator": "scheme-a"}
+#: case -> (Scenario fields, written to a BLF log, in-process bus, sensor kind: None for the default)
 CASES = {
-    "with_truth": ({}, True, "shared"),
-    "with_truth_logged_not_read": ({"estimator": "scheme-a"}, True, "shared"),
-    "without_truth": ({"truth": False, "estimator": "scheme-a"}, True, "shared"),
-    "without_truth_no_log": ({"truth": False, "estimator": "scheme-a"}, False, "shared"),
-    "without_truth_no_log_virtual_bus": ({"truth": False, "estimator": "scheme-a"}, False, "virtual"),
+    "with_truth": ({}, True, "shared", None),
+    "with_truth_logged_not_read": ({"estimator": "scheme-a"}, True, "shared", None),
+    "without_truth": (_PLAIN, True, "shared", None),
+    "without_truth_no_log": (_PLAIN, False, "shared", None),
+    "without_truth_no_log_virtual_bus": (_PLAIN, False, "virtual", None),
+    **{f"without_truth_{kind}": (_PLAIN, True, "shared", kind) for kind in SENSOR_KINDS},
 }
 
 
@@ -51,9 +56,10 @@ def plant_alone(seconds, repeats=30):
     return repeats * seconds / (time.perf_counter() - start)
 
 
-def closed_loop(seconds, log, interface="shared", **scenario):
+def closed_loop(seconds, log, interface="shared", kind=None, **scenario):
+    setup = load_setup(duration=seconds, sensor_kind=kind, **scenario)
     start = time.perf_counter()
-    result = simulate(Scenario(duration=seconds, **scenario), log=log, interface=interface)
+    result = simulate(setup, log=log, interface=interface)
     wall = time.perf_counter() - start
     return seconds / wall, result
 
@@ -70,8 +76,8 @@ def main():
         log = Path(tmp) / "bench.blf"
         closed_loop(1.0, log)   # warm the numba cache and imports outside the timing
         for _ in range(args.repeats):
-            for case, (fields, logged, interface) in CASES.items():
-                speed, result = closed_loop(args.seconds, log if logged else None, interface, **fields)
+            for case, (fields, logged, interface, kind) in CASES.items():
+                speed, result = closed_loop(args.seconds, log if logged else None, interface, kind, **fields)
                 speeds[case].append(speed)
                 frames[case] = (result.plant_summary.frames_sent + result.tcu_summary.frames_sent) / args.seconds
             alone.append(plant_alone(args.seconds))
@@ -86,6 +92,8 @@ def main():
         **{f"{case}_over_plant_alone": value / plant for case, value in median.items()},
         "frames_per_simulated_second": frames,
         "targets_over_plant_alone": {"with_truth_logged_not_read": 1 / 30, "without_truth": 1 / 15},
+        "without_truth_per_sensor_kind_over_pulse_count":
+            {kind: median[f"without_truth_{kind}"] / median["without_truth_pulse-count"] for kind in SENSOR_KINDS},
     }, indent=2))
 
 

@@ -9,7 +9,23 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason"]
+__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason", "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS",
+           "SENSOR_SIGNALS", "CAPTURE_BITS", "CAPTURE_LSB"]
+
+#: The speed-sensor kinds a plant can put on the bus (DBC message attribute ``SensorKinds``,
+#: docs/contract.md "Sensor kinds"): tooth-edge capture times, pulse counts per cycle, or the
+#: shaft speeds with additive white noise (thesis Example 5.1).
+SENSOR_KINDS = ("edge-time", "pulse-count", "noisy-speed")
+DEFAULT_SENSOR_KIND = "edge-time"
+#: The three speed pick-ups, in the order (w_1, w_2, w_wf).  Their signals are named after them:
+#: ``Pulses<pick-up>`` and ``EdgeTime<pick-up>`` (edge-time), ``Pulses<pick-up>`` (pulse-count),
+#: ``Speed<pick-up>`` (noisy-speed); a test checks each kind's frames carry exactly these.
+PICKUPS = ("InputShaft", "OutputShaft", "DrivenWheel")
+#: the capture register of an edge-time pick-up: 20 bit of 1 us (a test checks the DBC agrees)
+CAPTURE_BITS = 20
+CAPTURE_LSB = 1e-6   # s
+#: sensor kind -> the prefixes of each pick-up's signals
+SENSOR_SIGNALS = {"edge-time": ("Pulses", "EdgeTime"), "pulse-count": ("Pulses",), "noisy-speed": ("Speed",)}
 
 
 class ShiftPhase(enum.IntEnum):
@@ -31,13 +47,19 @@ class ShiftPhase(enum.IntEnum):
 class FaultFlag(enum.IntFlag):
     """Bits of ``TcuStatus.FaultFlags`` (value table ``FaultFlags``)."""
 
-    PlantFrameTimeout = 1        # a plant frame missed its deadline
-    PlantFrameE2E = 2            # a plant frame failed its E2E check
+    PlantFrameTimeout = 1        # a plant frame missed its deadline (this cycle)
+    PlantFrameE2E = 2            # a plant frame failed its E2E check (CRC, sequence: this cycle)
     TorqueSensorUnavailable = 4  # torque-based control without a valid torque signal
     ShiftTimeout = 8             # shift did not complete in time
     RequestRejected = 16         # shift request not acceptable (gear, phase)
     SpeedImplausible = 32        # pulse-derived speeds out of range
     PressureImplausible = 64     # pressure sensors disagree with commands
+    PlantFrameInvalid = 128      # a plant frame of the wrong length or out of range (this cycle)
+
+    @classmethod
+    def plant_frame(cls):
+        """The bits that describe the plant frames of the current cycle (recomputed every cycle)."""
+        return cls.PlantFrameTimeout | cls.PlantFrameE2E | cls.PlantFrameInvalid
 
 
 class QualityKind(enum.IntEnum):

@@ -86,9 +86,8 @@ R_1, R_2, R_d, A_1, A_2 = _p.P_R_1, _p.P_R_2, _p.P_R_d, _p.P_A_1, _p.P_A_2
 MU1S, MU1K, MU2S, MU2K = _p.P_mu_1_static, _p.P_mu_1_slope, _p.P_mu_2_static, _p.P_mu_2_slope
 TAU, WN, ZETA, DT_C2, V_REG, H_MAX = _p.P_tau_c1, _p.P_omega_n, _p.P_zeta, _p.P_dt_c2, _p.P_v_reg, _p.P_max_substep
 
-# RK4 is stable for real eigenvalues down to -2.785/h; the substep is kept at
-# STABLE_STEP tire slip time constants (the stiffest, heavily damped mode).
-STABLE_STEP = 2.0
+# the substep is kept at STABLE_STEP tire slip time constants (see PlantParams.check)
+STABLE_STEP = _p.STABLE_STEP
 # A physical shift has a handful of events; this many within one truth sample is a Zeno loop.
 MAX_EVENTS = 1000
 
@@ -294,8 +293,12 @@ def _locate(y, k1, z, p, P_d1, P_d2, T_e, event, g_lo, g_hi, h_guess, h_hi, y1, 
 
 
 @njit(cache=True)
-def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
+def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
     """Advance (y, z) by dt under constant commands, writing n_samples truth rows into out.
+
+    ``angles`` (n_samples x 3) receives the shaft angles theta_1, theta_2, theta_wf (rad) at the
+    same instants: with the speeds of the truth rows they are what the toothed-wheel sensors
+    interpolate their edge times from.
 
     Fixed-step RK4 whose substep is limited by ``max_substep`` and by the tire
     slip time constant (the stiffest mode); the end of the fill delay and every
@@ -374,6 +377,8 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out):
             z[Z_FILL_LEFT] = 0.0
             fresh = True
         write_truth(y, z, p, P_d1, P_d2, T_e, out[s], kn, q)
+        for i in range(3):
+            angles[s, i] = y[Y_TH1 + i]
 
 
 

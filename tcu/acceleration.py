@@ -1,8 +1,8 @@
 """Transmission output acceleration from measured speed (chapter 5, appendix C).
 
 All estimators take one measured output speed per control cycle (rad/s, e.g.
-the toothed-wheel pulse count of the last cycle turned into a speed) and
-return an acceleration estimate in rad/s^2.
+a toothed wheel's edge period or pulse count over the last cycle) and return an
+acceleration estimate in rad/s^2.
 
 Signal flow (Figs. 5.1 and 5.2, Theorem C.1)
 --------------------------------------------
@@ -53,6 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = [
@@ -87,24 +88,24 @@ class EstimatorParams(ParameterSet):
     """One acceleration estimator calibration (a preset of Examples 5.1-5.3 or a TOML table)."""
 
     scheme: str = param("A", "", None, "direct | baseline | A | B")
-    baseline_bw: float = param(5.0, "rad/s", "nonnegative", "base-line filtered difference bandwidth (0: direct difference)")
-    g_bw: float = param(5.0, "rad/s", "positive", "augmented filter g = a/(s + a), bandwidth a")
-    e_p1: float = param(0.2, "-", "positive", "fuzzy(e) membership breakpoint p1 on |e|/max_e")
-    e_p2: float = param(0.5, "-", "positive", "fuzzy(e) membership breakpoint p2")
-    e_p3: float = param(0.8, "-", "positive", "fuzzy(e) membership breakpoint p3")
-    e_max: float = param(2.0, "rad/s^2", "positive", "max_e normalising |e|")
-    w_small: float = param(0.0, "-", "nonnegative", "small weighting (eq. 40)")
-    w_medium: float = param(0.5, "-", "nonnegative", "medium weighting")
-    w_big: float = param(1.0, "-", "nonnegative", "big weighting")
-    K_p: float = param(5.0, "-", "nonnegative", "Scheme A proportional gain (eq. 41)")
-    K_D: float = param(0.0, "s", "nonnegative", "Scheme A derivative gain (eq. 42, Remark 5.2)")
-    c_p1: float = param(0.3, "-", "positive", "bandwidth adapter breakpoint p1 on |fuzzy(e)|/max_fuz")
-    c_p2: float = param(0.5, "-", "positive", "bandwidth adapter breakpoint p2")
-    c_p3: float = param(0.9, "-", "positive", "bandwidth adapter breakpoint p3")
-    c_max: float = param(4.0, "rad/s^2", "positive", "max_fuz normalising |fuzzy(e)|")
-    band_small: float = param(10.0, "rad/s", "positive", "Scheme B small band (eq. 44)")
-    band_medium: float = param(40.0, "rad/s", "positive", "Scheme B medium band")
-    band_big: float = param(200.0, "rad/s", "positive", "Scheme B big band")
+    baseline_bw: float = param(5.0, "rad/s", "nonnegative", "base-line filtered difference bandwidth (0: direct difference)", lo=0, hi=10000.0)
+    g_bw: float = param(5.0, "rad/s", "positive", "augmented filter g = a/(s + a), bandwidth a", lo=0.001, hi=10000.0)
+    e_p1: float = param(0.2, "-", "positive", "fuzzy(e) membership breakpoint p1 on |e|/max_e", lo=0.001, hi=10)
+    e_p2: float = param(0.5, "-", "positive", "fuzzy(e) membership breakpoint p2", lo=0.001, hi=10)
+    e_p3: float = param(0.8, "-", "positive", "fuzzy(e) membership breakpoint p3", lo=0.001, hi=10)
+    e_max: float = param(2.0, "rad/s^2", "positive", "max_e normalising |e|", lo=0.001, hi=10000.0)
+    w_small: float = param(0.0, "-", "nonnegative", "small weighting (eq. 40)", lo=0, hi=10)
+    w_medium: float = param(0.5, "-", "nonnegative", "medium weighting", lo=0, hi=10)
+    w_big: float = param(1.0, "-", "nonnegative", "big weighting", lo=0, hi=10)
+    K_p: float = param(5.0, "-", "nonnegative", "Scheme A proportional gain (eq. 41)", lo=0, hi=10000.0)
+    K_D: float = param(0.0, "s", "nonnegative", "Scheme A derivative gain (eq. 42, Remark 5.2)", lo=0, hi=100)
+    c_p1: float = param(0.3, "-", "positive", "bandwidth adapter breakpoint p1 on |fuzzy(e)|/max_fuz", lo=0.001, hi=10)
+    c_p2: float = param(0.5, "-", "positive", "bandwidth adapter breakpoint p2", lo=0.001, hi=10)
+    c_p3: float = param(0.9, "-", "positive", "bandwidth adapter breakpoint p3", lo=0.001, hi=10)
+    c_max: float = param(4.0, "rad/s^2", "positive", "max_fuz normalising |fuzzy(e)|", lo=0.001, hi=10000.0)
+    band_small: float = param(10.0, "rad/s", "positive", "Scheme B small band (eq. 44)", lo=0.001, hi=10000.0)
+    band_medium: float = param(40.0, "rad/s", "positive", "Scheme B medium band", lo=0.001, hi=10000.0)
+    band_big: float = param(200.0, "rad/s", "positive", "Scheme B big band", lo=0.001, hi=10000.0)
 
     TOML_TABLE = "estimator"
 
@@ -155,24 +156,34 @@ PRESETS: dict[str, EstimatorParams] = {
 # its small band rarely (c <= 15 rad/s) and the ratio is 10x.  The adapter is
 # bistable in between: the thresholds must sit clear above the noise.
 PRESETS["pulse-B"] = PRESETS["5.2-B"].replace(e_max=450.0, c_max=200.0)
+# Example 5.3's Scheme B retuned the same way for its 69-tooth wheel: the largest |e| the quantisation
+# noise makes in the Example 5.3 run is 48 rad/s^2 (71 with the printed 10 rad/s small band), far beyond the
+# printed Small region (|e| < 0.2 x 100 rad/s^2), so the printed adapter switches bands on the noise and
+# biases the estimate (low-pass error 48 rad/s^2, docs/estimation.md).  max_e = 300 puts the Small region
+# (< 60 rad/s^2) above the noise, max_fuz keeps the printed max_fuz/max_e = 0.1; the adapter then rests in its
+# small band, and the printed 10 rad/s lags the shift by 52 ms (more than the 80 rad/s base-line's 17 ms + 2
+# cycles): the small band is widened to 30 rad/s, whose noise is still a sixth of the direct difference's.
+PRESETS["5.3-B-retuned"] = PRESETS["5.3-B"].replace(e_max=300.0, c_max=30.0, band_small=30.0)
 PRESETS["5.2-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.2-baseline-b"] = PRESETS["direct"]
 PRESETS["5.3-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.3-baseline-b"] = PRESETS["5.1-baseline-b"]
 
-# The TCU's --estimator names.  The TCU measures pulse-count speeds, so scheme-a/-b
-# default to the presets designed for a toothed wheel at 16 ms (Example 5.2's
-# 16-tooth sensor, the coarsest of the bench's wheels): both keep working with
-# 69 teeth, while the Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below
-# pulse-count noise.
-ESTIMATOR_PRESETS = {
+# The TCU's --estimator names and their presets, per sensor kind of the TCU's calibration.
+# scheme-a/-b take the presets designed for a toothed wheel at 16 ms (Example 5.2's 16-tooth
+# sensor, the coarsest of the bench's wheels): both keep working with 69 teeth, while the
+# Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below pulse-count noise.  One table serves
+# every kind until the closed-loop claims are measured per kind (tests/test_estimation_closed_loop.py).
+_TCU_PRESETS = {
     "baseline-a": "5.1-baseline-a",
     "baseline-b": "5.1-baseline-b",
     "direct": "direct",
     "scheme-a": "5.2-A",
     "scheme-b": "pulse-B",
 }
-ESTIMATOR_NAMES = tuple(ESTIMATOR_PRESETS)
+#: sensor kind -> TCU estimator name -> preset name (a key of PRESETS)
+ESTIMATOR_PRESETS = {kind: dict(_TCU_PRESETS) for kind in SENSOR_KINDS}
+ESTIMATOR_NAMES = tuple(_TCU_PRESETS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -274,12 +285,13 @@ class AccelerationEstimator:
         return A_hat
 
 
-def make_estimator(name: str, dt: float, params: EstimatorParams | None = None) -> AccelerationEstimator:
-    """The estimator behind a TCU ``--estimator`` name or a preset name (``PRESETS``).
+def make_estimator(name: str, dt: float, params: EstimatorParams | None = None,
+                   kind: str = DEFAULT_SENSOR_KIND) -> AccelerationEstimator:
+    """The estimator behind a TCU ``--estimator`` name (its preset for sensor kind ``kind``) or a preset name.
 
     ``params`` overrides the preset (e.g. from a TOML calibration).
     """
-    preset = ESTIMATOR_PRESETS.get(name, name)
+    preset = ESTIMATOR_PRESETS[kind].get(name, name)
     if params is None:
         if preset not in PRESETS:
             known = ", ".join(ESTIMATOR_NAMES + tuple(sorted(PRESETS)))

@@ -15,6 +15,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = ["Calibration", "DEFAULT_TOML", "ParameterError"]
@@ -27,86 +28,90 @@ class Calibration(ParameterSet):
     """Calibration of the TCU shift strategies (§3.2, §6.2, appendix B)."""
 
     # --- nominal model (Table 4.1): the TCU's own copy
-    I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia")
-    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia")
-    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia")
-    I_wf: float = param(0.8822, "kg m^2", "positive", "driven wheel inertia")
-    I_wr: float = param(0.8822, "kg m^2", "positive", "undriven wheel inertia")
-    K_s2: float = param(6221.0, "N m/rad", "positive", "output shaft stiffness")
-    C_t: float = param(186.63, "N m s/rad", "nonnegative", "downstream damping")
-    M_h: float = param(1644.0, "kg", "positive", "vehicle mass")
-    h_f: float = param(0.31, "m", "positive", "driven wheel radius")
-    h_r: float = param(0.315, "m", "positive", "undriven wheel radius")
-    R_1: float = param(0.3609, "-", "positive", "first gear speed ratio")
-    R_2: float = param(0.6481, "-", "positive", "second gear speed ratio")
-    R_d: float = param(0.288, "-", "positive", "final drive speed ratio")
-    A_1: float = param(6.045, "N m/kPa", "positive", "off-going clutch area x radius")
-    A_2: float = param(6.045, "N m/kPa", "positive", "on-coming clutch area x radius")
-    mu_1: float = param(0.17, "-", "positive", "off-going friction coefficient (nominal)")
-    mu_2: float = param(0.17, "-", "positive", "on-coming friction coefficient (nominal)")
-    tau_c1: float = param(0.025, "s", "positive", "off-going actuator time constant (eq. 20)")
-    omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)")
-    zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)")
+    I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia", lo=0.01, hi=10)
+    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia", lo=0.001, hi=10)
+    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia", lo=0.001, hi=10)
+    I_wf: float = param(0.8822, "kg m^2", "positive", "driven wheel inertia", lo=0.05, hi=50)
+    I_wr: float = param(0.8822, "kg m^2", "positive", "undriven wheel inertia", lo=0.05, hi=50)
+    K_s2: float = param(6221.0, "N m/rad", "positive", "output shaft stiffness", lo=10, hi=1000000.0)
+    C_t: float = param(186.63, "N m s/rad", "nonnegative", "downstream damping", lo=0, hi=10000.0)
+    M_h: float = param(1644.0, "kg", "positive", "vehicle mass", lo=100, hi=100000.0)
+    h_f: float = param(0.31, "m", "positive", "driven wheel radius", lo=0.1, hi=1.5)
+    h_r: float = param(0.315, "m", "positive", "undriven wheel radius", lo=0.1, hi=1.5)
+    R_1: float = param(0.3609, "-", "positive", "first gear speed ratio", lo=0.05, hi=5)
+    R_2: float = param(0.6481, "-", "positive", "second gear speed ratio", lo=0.05, hi=5)
+    R_d: float = param(0.288, "-", "positive", "final drive speed ratio", lo=0.05, hi=5)
+    A_1: float = param(6.045, "N m/kPa", "positive", "off-going clutch area x radius", lo=0.1, hi=100)
+    A_2: float = param(6.045, "N m/kPa", "positive", "on-coming clutch area x radius", lo=0.1, hi=100)
+    mu_1: float = param(0.17, "-", "positive", "off-going friction coefficient (nominal)", lo=0.01, hi=1)
+    mu_2: float = param(0.17, "-", "positive", "on-coming friction coefficient (nominal)", lo=0.01, hi=1)
+    tau_c1: float = param(0.025, "s", "positive", "off-going actuator time constant (eq. 20)", lo=0.001, hi=1)
+    omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)", lo=1, hi=1000)
+    zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)", lo=0.05, hi=5)
 
-    # --- speed sensors (the plant's SensorParams must agree: teeth are not sent on the bus)
-    teeth_input: int = param(69, "1/rev", "count", "teeth of the input-shaft speed sensor wheel")
-    teeth_output: int = param(69, "1/rev", "count", "teeth of the output-shaft speed sensor wheel")
-    teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven-wheel tone ring")
+    # --- speed sensors (the plant's SensorParams must agree: kind and teeth are not sent on the bus)
+    sensor_kind: str = param(DEFAULT_SENSOR_KIND, check=None,
+                             doc=f"sensor kind the TCU expects on the bus: {', '.join(SENSOR_KINDS)}")
+    teeth_input: int = param(69, "1/rev", "count", "teeth of the input-shaft speed sensor wheel", lo=1, hi=10000)
+    teeth_output: int = param(69, "1/rev", "count", "teeth of the output-shaft speed sensor wheel", lo=1, hi=10000)
+    teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven-wheel tone ring", lo=1, hi=10000)
 
     # --- gear hold and fill (§3.2.1 a, b)
-    P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear")
-    P_full: float = param(250.0, "kPa", "positive", "on-coming pressure after lock-up (holds second gear)")
-    fill_time: float = param(0.3, "s", "nonnegative", "estimated on-coming fill time (t1 - t0)")
-    P_fill: float = param(40.0, "kPa", "nonnegative", "on-coming fill pressure command")
+    P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear", lo=1, hi=2000)
+    P_full: float = param(250.0, "kPa", "positive", "on-coming pressure after lock-up (holds second gear)", lo=1, hi=2000)
+    fill_time: float = param(0.3, "s", "nonnegative", "estimated on-coming fill time (t1 - t0)", lo=0, hi=10)
+    P_fill: float = param(40.0, "kPa", "nonnegative", "on-coming fill pressure command", lo=0, hi=2000)
 
     # --- rule-based torque phase (§3.2.1 b-e)
-    off_rate: float = param(250.0, "kPa/s", "positive", "off-going ramp-down rate from t0")
-    off_rate_fast: float = param(1500.0, "kPa/s", "positive", "intensified off-going ramp-down after trigger #1")
-    hold_margin: float = param(1.15, "-", "positive", "off-going floor = margin x pressure that keeps its slip at zero")
-    on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1")
-    P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure")
-    q0_window: float = param(0.2, "s", "positive", "pre-shift window averaged for the initial quality level and the road load")
-    quality_tau: float = param(0.08, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers")
+    off_rate: float = param(250.0, "kPa/s", "positive", "off-going ramp-down rate from t0", lo=1, hi=100000.0)
+    off_rate_fast: float = param(1500.0, "kPa/s", "positive", "intensified off-going ramp-down after trigger #1", lo=1, hi=100000.0)
+    hold_margin: float = param(1.15, "-", "positive", "off-going floor = margin x pressure that keeps its slip at zero", lo=0.5, hi=10)
+    on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1", lo=1, hi=100000.0)
+    P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure", lo=1, hi=2000)
+    q0_window: float = param(0.2, "s", "positive", "pre-shift window averaged for the initial quality level and the road load", lo=0.001, hi=5)
+    quality_tau: float = param(0.08, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers", lo=0, hi=5)
     trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1 on A_o: drop of the quality indicator, fraction of initial - target")
     trigger_2: float = param(0.8, "fraction", "fraction", "trigger #2 on A_o: drop of the quality indicator, fraction of initial - target")
     trigger_1_torque: float = param(0.1, "fraction", "fraction", "trigger #1 on T_s (the output torque lags A_o: earlier)")
     trigger_2_torque: float = param(0.5, "fraction", "fraction", "trigger #2 on T_s")
-    slip_angle: float = param(0.7, "rad", "positive", "trigger #3: off-going slip angle theta_1 - theta_2/R_1 accumulated since shift start")
-    slip_detect: float = param(6.0, "rad/s", "positive", "windowed off-going slip above which its torque counts as sliding")
-    lock_angle: float = param(0.3, "rad", "positive", "on-coming lock: largest spread of theta_1 - theta_2/R_2 over lock_cycles")
-    lock_cycles: int = param(4, "cycles", "positive", "cycles over which the on-coming slip angle must stand still")
-    speed_window: int = param(4, "cycles", "positive", "window of the slip speeds taken from shaft angles")
-    output_window: int = param(8, "cycles", "positive", "Schemes I/II: window of the output speed w_2 from its shaft angle")
-    accel_window: int = param(6, "cycles", "positive", "window of the input acceleration from shaft angles (second difference)")
+    slip_angle: float = param(0.7, "rad", "positive", "trigger #3: off-going slip angle theta_1 - theta_2/R_1 accumulated since shift start", lo=0.001, hi=100)
+    slip_detect: float = param(6.0, "rad/s", "positive", "windowed off-going slip above which its torque counts as sliding", lo=0.001, hi=1000)
+    lock_angle: float = param(0.3, "rad", "positive", "on-coming lock: largest spread of theta_1 - theta_2/R_2 over lock_cycles", lo=0.001, hi=100)
+    lock_cycles: int = param(4, "cycles", "positive", "cycles over which the on-coming slip angle must stand still", lo=1, hi=1000)
+    speed_window: int = param(4, "cycles", "positive", "window of the slip speeds taken from shaft angles", lo=1, hi=1000)
+    output_window: int = param(8, "cycles", "positive", "Schemes I/II: window of the output speed w_2 from its shaft angle", lo=1, hi=1000)
+    accel_window: int = param(6, "cycles", "positive", "window of the input acceleration from shaft angles (second difference)", lo=1, hi=1000)
 
     # --- desired speed-phase trajectory (Figs. 3.2, 3.3)
-    speed_time: float = param(0.75, "s", "positive", "desired speed-phase time (sets the inertia torque)")
+    speed_time: float = param(0.75, "s", "positive", "desired speed-phase time (sets the inertia torque)", lo=0.01, hi=10)
     speed_edge: float = param(0.25, "fraction", "fraction", "fraction of speed_time spent raising and lowering the slip rate")
-    slip_gain: float = param(4.0, "1/s", "nonnegative", "correction of the desired trajectory by the on-coming slip error")
+    slip_gain: float = param(4.0, "1/s", "nonnegative", "correction of the desired trajectory by the on-coming slip error", lo=0, hi=1000)
 
     # --- acceleration-based sliding surface S = A_o - A_od (§3.2.3)
-    alpha_3: float = param(400.0, "rad/s^3", "positive", "sliding gain alpha_3 (eq. 26)")
-    phi_3: float = param(20.0, "rad/s^2", "positive", "boundary layer of S = A_o - A_od")
+    alpha_3: float = param(400.0, "rad/s^3", "positive", "sliding gain alpha_3 (eq. 26)", lo=0.001, hi=1000000.0)
+    phi_3: float = param(20.0, "rad/s^2", "positive", "boundary layer of S = A_o - A_od", lo=0.001, hi=10000.0)
 
     # --- torque-based multiple-surface sliding control (§3.2.2, appendix B design inputs)
-    delta_1: float = param(60.0, "N m", "positive", "desired regulation bound of S_1 = T_s - T_sd")
-    B_1: float = param(400.0, "N m/s", "nonnegative", "B1,B2,B3 of surface 1: bound on cycle change of dT_sd, dT_s and model error")
-    B_2: float = param(15.0, "rad/s^2", "nonnegative", "B1,B2,B3 of surface 2: bound on cycle change of dw_2d, dw_2 and model error")
-    C_1: float = param(0.1, "-", "nonnegative", "relative uncertainty of g_1 = K_s2 R_d")
-    C_2: float = param(0.3, "-", "nonnegative", "relative uncertainty of g_2 = 1/(R_2 I_2)")
+    delta_1: float = param(60.0, "N m", "positive", "desired regulation bound of S_1 = T_s - T_sd", lo=0.001, hi=10000.0)
+    B_1: float = param(400.0, "N m/s", "nonnegative", "B1,B2,B3 of surface 1: bound on cycle change of dT_sd, dT_s and model error", lo=0, hi=1000000.0)
+    B_2: float = param(15.0, "rad/s^2", "nonnegative", "B1,B2,B3 of surface 2: bound on cycle change of dw_2d, dw_2 and model error", lo=0, hi=100000.0)
+    C_1: float = param(0.1, "-", "nonnegative", "relative uncertainty of g_1 = K_s2 R_d", lo=0, hi=10)
+    C_2: float = param(0.3, "-", "nonnegative", "relative uncertainty of g_2 = 1/(R_2 I_2)", lo=0, hi=10)
 
     # --- Schemes I and II (§6.2): output-speed sliding control
-    scheme_lambda: float = param(3.0, "1/s", "positive", "output-speed surface gain (S = w_2 - w_2d)")
-    scheme_phi: float = param(1.0, "rad/s", "positive", "boundary layer of the output-speed surface")
-    scheme_torque_time: float = param(0.15, "s", "nonnegative", "Schemes I/II: desired trajectory holds the torque-phase target this long before the speed-phase profile")
-    scheme2_off_rate: float = param(4000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate")
+    scheme_lambda: float = param(3.0, "1/s", "positive", "output-speed surface gain (S = w_2 - w_2d)", lo=0.001, hi=1000)
+    scheme_phi: float = param(1.0, "rad/s", "positive", "boundary layer of the output-speed surface", lo=0.001, hi=1000)
+    scheme_torque_time: float = param(0.15, "s", "nonnegative", "Schemes I/II: desired trajectory holds the torque-phase target this long before the speed-phase profile", lo=0, hi=10)
+    scheme2_off_rate: float = param(4000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate", lo=1, hi=100000.0)
 
-    P_max: float = param(400.0, "kPa", "positive", "largest pressure command")
-    shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request")
+    P_max: float = param(400.0, "kPa", "positive", "largest pressure command", lo=1, hi=2000)
+    shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request", lo=0.05, hi=60)
 
     TOML_TABLE = "tcu"
 
     def check(self):
+        if self.sensor_kind not in SENSOR_KINDS:
+            raise ParameterError(f"Calibration.sensor_kind = {self.sensor_kind!r}: choose from {', '.join(SENSOR_KINDS)}")
         if not self.R_1 < self.R_2:
             raise ParameterError("Calibration.R_1 must be < R_2 (1-2 upshift)")
         if not (self.trigger_1 < self.trigger_2 and self.trigger_1_torque < self.trigger_2_torque):
@@ -130,6 +135,11 @@ class Calibration(ParameterSet):
         """Vehicle-side inertia referred to w_2 (downstream + wheels + mass), kg m^2."""
         wheel = self.I_wf + self.I_wr * (self.h_f / self.h_r) ** 2 + self.M_h * self.h_f ** 2
         return self.I_2 + wheel * self.R_d ** 2
+
+    @property
+    def teeth(self):
+        """Teeth of the (input shaft, output shaft, driven wheel) sensor wheels."""
+        return self.teeth_input, self.teeth_output, self.teeth_wheel
 
     def gear_ratio(self, gear):
         return self.R_1 if gear == 1 else self.R_2

@@ -79,27 +79,27 @@ WEIGHTS_VERSION = 2   # 2: Checks on slip angles (check2_angle, lock_angle, lock
 class NNConfig(ParameterSet):
     """The TCU's partial model of the transmission and the estimator's design constants."""
 
-    I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia (Table 4.1), for the start of eq. (29)")
-    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia (Table 4.1)")
-    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia")
-    R_1: float = param(0.3609, "-", "positive", "first gear ratio")
-    R_2: float = param(0.6481, "-", "positive", "second gear ratio")
-    R_d: float = param(0.288, "-", "positive", "final drive ratio")
-    hidden: int = param(8, "-", "count", "hidden neurons per network")
-    scale_K1: float = param(4000.0, "N m/rad", "positive", "NN1 output range (input shaft stiffness)")
-    scale_K2: float = param(16000.0, "N m/rad", "positive", "NN2 output range (output shaft stiffness)")
-    scale_C1: float = param(150.0, "N m s/rad", "positive", "NN3 output range (input damping)")
-    scale_C2: float = param(600.0, "N m s/rad", "positive", "NN4 output range (output damping)")
-    scale_mu: float = param(3.0, "N m/kPa", "positive", "NN5/NN6 output range (friction x area)")
-    in_slip: float = param(1.0, "rad/s", "positive", "normalising twist rate")
-    in_speed: float = param(300.0, "rad/s", "positive", "normalising speed")
-    in_pressure: float = param(300.0, "kPa", "positive", "normalising pressure")
-    lam_rate: float = param(0.02, "-", "nonnegative", "λ(p) = 1/(1 + lam_rate p), appendix A")
-    check1_factor: float = param(3.0, "-", "positive", "Check 1: residual / first-gear residual max")
-    check2_angle: float = param(0.05, "rad", "positive", "Check 2: off-going slip angle since the shift command")
-    lock_angle: float = param(0.02, "rad", "positive", "end of the speed phase: on-coming slip angle spread over lock_window")
-    lock_window: float = param(0.064, "s", "positive", "end of the speed phase: window of the on-coming slip angle")
-    start_cycles: int = param(16, "-", "count", "first-gear cycles whose w_1 slope starts T_i, T_s (eqs. 29-30)")
+    I_e: float = param(0.1995, "kg m^2", "positive", "engine + pump inertia (Table 4.1), for the start of eq. (29)", lo=0.01, hi=10)
+    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia (Table 4.1)", lo=0.001, hi=10)
+    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia", lo=0.001, hi=10)
+    R_1: float = param(0.3609, "-", "positive", "first gear ratio", lo=0.05, hi=5)
+    R_2: float = param(0.6481, "-", "positive", "second gear ratio", lo=0.05, hi=5)
+    R_d: float = param(0.288, "-", "positive", "final drive ratio", lo=0.05, hi=5)
+    hidden: int = param(8, "-", "count", "hidden neurons per network", lo=1, hi=256)
+    scale_K1: float = param(4000.0, "N m/rad", "positive", "NN1 output range (input shaft stiffness)", lo=1, hi=10000000.0)
+    scale_K2: float = param(16000.0, "N m/rad", "positive", "NN2 output range (output shaft stiffness)", lo=1, hi=10000000.0)
+    scale_C1: float = param(150.0, "N m s/rad", "positive", "NN3 output range (input damping)", lo=0.001, hi=100000.0)
+    scale_C2: float = param(600.0, "N m s/rad", "positive", "NN4 output range (output damping)", lo=0.001, hi=100000.0)
+    scale_mu: float = param(3.0, "N m/kPa", "positive", "NN5/NN6 output range (friction x area)", lo=0.001, hi=1000.0)
+    in_slip: float = param(1.0, "rad/s", "positive", "normalising twist rate", lo=0.001, hi=10000.0)
+    in_speed: float = param(300.0, "rad/s", "positive", "normalising speed", lo=0.001, hi=10000.0)
+    in_pressure: float = param(300.0, "kPa", "positive", "normalising pressure", lo=0.001, hi=10000.0)
+    lam_rate: float = param(0.02, "-", "nonnegative", "λ(p) = 1/(1 + lam_rate p), appendix A", lo=0, hi=100)
+    check1_factor: float = param(3.0, "-", "positive", "Check 1: residual / first-gear residual max", lo=0.001, hi=1000.0)
+    check2_angle: float = param(0.05, "rad", "positive", "Check 2: off-going slip angle since the shift command", lo=0.0001, hi=100)
+    lock_angle: float = param(0.02, "rad", "positive", "end of the speed phase: on-coming slip angle spread over lock_window", lo=0.0001, hi=100)
+    lock_window: float = param(0.064, "s", "positive", "end of the speed phase: window of the on-coming slip angle", lo=0.001, hi=10)
+    start_cycles: int = param(16, "-", "count", "first-gear cycles whose w_1 slope starts T_i, T_s (eqs. 29-30)", lo=1, hi=10000)
 
     @classmethod
     def for_pulse_counts(cls, teeth_input: int, teeth_output: int, **values):
@@ -114,6 +114,21 @@ class NNConfig(ParameterSet):
         q1 = 2 * np.pi / teeth_input + 2 * np.pi / (teeth_output * c.R_1)
         q2 = 2 * np.pi / teeth_input + 2 * np.pi / (teeth_output * c.R_2)
         return c.replace(check2_angle=2.0 * q1, lock_angle=1.3 * q2)
+
+    @classmethod
+    def for_sensors(cls, kind: str, teeth_input: int, teeth_output: int, **values):
+        """The configuration for the TCU's speeds of sensor kind ``kind``.
+
+        ``edge-time`` speeds resolve the slip angles far below the defaults' Checks (the
+        exact-speed configuration); ``pulse-count`` ones only to a tooth (:meth:`for_pulse_counts`);
+        ``noisy-speed`` ones integrate the noise into the slip angles (a random walk of about
+        0.02 rad per cycle at 0.22 (rad/s)^2, 0.12 rad over the 30 cycles to the slip: measured,
+        the default Check 2 fires 8 cycles after the shift command), so they take the 69-tooth
+        quanta's thresholds too.
+        """
+        if kind == "edge-time":
+            return cls(**values)
+        return cls.for_pulse_counts(teeth_input, teeth_output, **values)
 
     def out_scale(self, name):
         return {"NN1": self.scale_K1, "NN2": self.scale_K2, "NN3": self.scale_C1, "NN4": self.scale_C2,

@@ -4,11 +4,14 @@ Ownership (docs/parameters.md): :class:`~shiftbench.plant.PlantParams` and
 :class:`~shiftbench.plant.sensors.SensorParams` are the truth and go to the
 plant only; :class:`~shiftbench.tcu.calibration.Calibration` is the TCU's belief
 and goes to the TCU only; a :class:`Scenario` says what is run.  None of them
-is ever rewritten from another, with one defined exception: the *fill-time
-error* e.  The plant's true fill time is the calibration's fill time + e
-(:func:`true_fill_time`), in every command; a scenario that sets both the
-plant's fill time and e is refused, one that sets only the plant's fill time
-has e = plant - calibration.
+is ever rewritten from another, with two defined exceptions: the *fill-time
+error* e and the *sensor kind*.  The plant's true fill time is the
+calibration's fill time + e (:func:`true_fill_time`), in every command; a
+scenario that sets both the plant's fill time and e is refused, one that sets
+only the plant's fill time has e = plant - calibration.  ``--sensors KIND``
+(``load_setup(sensor_kind=...)``) sets the plant's ``SensorParams.kind`` and the
+TCU's ``Calibration.sensor_kind`` alike; a set-up whose two disagree is refused
+before anything runs (the TCU would refuse the plant's frames).
 
 A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
 ``[sensors]`` and ``[tcu]`` (any of them optional; any other table is an error).
@@ -20,6 +23,7 @@ read, as a sweep does for each of its runs); ``simulate``, ``bench``, the
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from ..errors import ParameterError
 from ..params import ParameterSet, check_tables, param, read_toml
@@ -33,6 +37,12 @@ __all__ = ["Scenario", "Setup", "load_setup", "setup_from_tables", "make_setup",
            "SCENARIO_TABLES", "TABLE_SETS"]
 
 SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu")
+#: the largest run: cycles (3.6 h at 16 ms) and truth samples (kept in memory by simulate: ~0.5 GB)
+MAX_CYCLES = 800_000
+MAX_TRUTH_SAMPLES = 2_000_000
+#: pulses a wheel may count in one cycle at the initial speed: a quarter of what the 16-bit counter's
+#: unwrapping follows (2^15), so the shaft may speed up 4x during the run
+MAX_PULSES_PER_CYCLE = 1 << 13
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,13 +53,13 @@ class Scenario(ParameterSet):
     quality: str = param("accel", check=None, doc="quality indicator of the hybrid: accel or torque")
     estimator: str = param("true", check=None, doc="quality-indicator source (the TCU's --estimator)")
     fill_time_error: float = param(None, "s", "finite", "plant's true fill time minus the TCU's calibrated one "
-                                   "(unset: 0, or the plant's own dt_c2 when [plant] sets it)", kind=float)
-    duration: float = param(2.6, "s", "positive", "simulated time")
-    t_shift: float = param(0.5, "s", "nonnegative", "time of the shift request")
+                                   "(unset: 0, or the plant's own dt_c2 when [plant] sets it)", kind=float, lo=-2, hi=10)
+    duration: float = param(2.6, "s", "positive", "simulated time", lo=0, hi=3600)
+    t_shift: float = param(0.5, "s", "nonnegative", "time of the shift request", lo=0, hi=3600)
     loop_time: float = param(None, "s", "positive", "TCU loop time and plant cycle (unset: the DBC's, 16 ms)",
-                             kind=float)
-    truth_per_cycle: int = param(None, "", "count", "truth samples per plant cycle (unset: the DBC's, 4)", kind=int)
-    speed: float = param(8.0, "m/s", "positive", "initial vehicle speed")
+                             kind=float, lo=0.001, hi=0.1)
+    truth_per_cycle: int = param(None, "", "count", "truth samples per plant cycle (unset: the DBC's, 4)", kind=int, lo=1, hi=64)
+    speed: float = param(8.0, "m/s", "positive", "initial vehicle speed", lo=0.5, hi=60)
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
@@ -59,12 +69,23 @@ class Scenario(ParameterSet):
     def check(self):
         if self.strategy not in STRATEGIES:
             raise ParameterError(f"Scenario.strategy = {self.strategy!r}: choose from {', '.join(STRATEGIES)}")
-        check_source(self.estimator, self.quality)
+        try:
+            check_source(self.estimator, self.quality)
+        except ParameterError as exc:
+            raise ParameterError(f"Scenario: {exc}") from None
         if self.estimator == "true" and not self.truth:
             raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
         if self.duration <= self.t_shift:
             raise ParameterError(f"Scenario.duration = {self.duration} s must exceed the shift request time "
                                  f"t_shift = {self.t_shift} s")
+        from ..dbc.spec import contract
+        dt, per, cycles, _ = self.timing(contract())
+        if cycles < 1:
+            raise ParameterError(f"Scenario.duration = {self.duration:g} s is shorter than one cycle ({dt:g} s)")
+        if cycles > MAX_CYCLES or cycles * per > MAX_TRUTH_SAMPLES:
+            raise ParameterError(f"Scenario: duration {self.duration:g} s at {dt:g} s per cycle and {per} truth samples "
+                                 f"per cycle is {cycles} cycles and {cycles * per} samples (at most {MAX_CYCLES} and "
+                                 f"{MAX_TRUTH_SAMPLES}: a run's loops and memory are bounded before it starts)")
 
     def timing(self, contract):
         """(loop time s, truth samples per cycle, cycles to run, cycle of the shift request)."""
@@ -118,26 +139,26 @@ class Setup:
 
 def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
                sensors: SensorParams | None = None, calibration: Calibration | None = None,
-               **overrides) -> Setup:
+               sensor_kind: str | None = None, **overrides) -> Setup:
     """The :class:`Setup` of a scenario file (optional) with overrides.
 
     ``overrides`` are :class:`Scenario` fields (None values are ignored: an option
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
-    which a scenario file may not give as well.  The true fill time is resolved
-    by :func:`true_fill_time`.
+    which a scenario file may not give as well; ``sensor_kind`` sets the sensor kind of
+    both the plant and the TCU.  The true fill time is resolved by :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
         data = read_toml(path)
         check_tables(data, path, SCENARIO_TABLES)
     return setup_from_tables(data, str(path or ""), calibration_file=calibration_file, plant=plant, sensors=sensors,
-                             calibration=calibration, **overrides)
+                             calibration=calibration, sensor_kind=sensor_kind, **overrides)
 
 
 def setup_from_tables(data: dict, source: str = "", *, calibration_file=None, plant: PlantParams | None = None,
                       sensors: SensorParams | None = None, calibration: Calibration | None = None,
-                      **overrides) -> Setup:
+                      sensor_kind: str | None = None, **overrides) -> Setup:
     """The :class:`Setup` of the tables of a scenario file already read (``data``: table name -> mapping).
 
     As :func:`load_setup` (``source``: the file they came from, for messages and
@@ -165,16 +186,45 @@ def setup_from_tables(data: dict, source: str = "", *, calibration_file=None, pl
             calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
         else:
             calibration = Calibration()
+    if sensor_kind is not None:
+        sensors = sensors.replace(kind=sensor_kind)
+        calibration = calibration.replace(sensor_kind=sensor_kind)
     return make_setup(scenario, plant, sensors, calibration, source)
 
 
 def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
                calibration: Calibration | None = None, source: str = "") -> Setup:
-    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved."""
+    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved.
+
+    Refuses plant sensors and a TCU calibration of different sensor kinds.
+    """
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()
+    sensors = sensors or SensorParams()
+    if sensors.kind != calibration.sensor_kind:
+        raise ParameterError(f"the plant's sensors are {sensors.kind} ([sensors] kind) but the TCU calibration "
+                             f"expects {calibration.sensor_kind} ([tcu] sensor_kind): give --sensors KIND to set both")
     plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
-    return Setup(scenario, plant, sensors or SensorParams(), calibration, source)
+    check_pulse_rates(scenario, plant, sensors)
+    return Setup(scenario, plant, sensors, calibration, source)
+
+
+def check_pulse_rates(scenario, plant, sensors):
+    """Refuse sensors that count more pulses per cycle at the start than the 16-bit counters can follow.
+
+    The start is first gear at the scenario's speed V, the wheels rolling:
+    w_wf = V/h_f, w_2 = w_wf/R_d, w_1 = w_2/R_1 (rad/s); pulses per cycle = teeth w dt / 2 pi.
+    """
+    from ..dbc.spec import contract
+    dt = scenario.timing(contract())[0]
+    w_wf = scenario.speed / plant.h_f
+    for name, w in (("teeth_input", w_wf / plant.R_d / plant.R_1), ("teeth_output", w_wf / plant.R_d),
+                    ("teeth_wheel", w_wf)):
+        pulses = getattr(sensors, name) * w * dt / (2 * math.pi)
+        if pulses > MAX_PULSES_PER_CYCLE:
+            raise ParameterError(f"SensorParams.{name} = {getattr(sensors, name)} counts {pulses:.0f} pulses per "
+                                 f"{dt:g} s cycle at {scenario.speed:g} m/s (at most {MAX_PULSES_PER_CYCLE}: the "
+                                 f"16-bit counter must not wrap ambiguously)")
 
 
 #: table of a scenario file -> the parameter set it holds

@@ -263,7 +263,9 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
                 tables["sensors"]["seed"] = seeds[i]
             run = len(runs)
             try:
-                setup = setup_from_tables(tables, spec.path)
+                # a sensor kind sets the plant's sensors and the TCU's alike (as --sensors KIND) unless [tcu] has one
+                kind = tables["sensors"].get("kind") if "sensor_kind" not in tables["tcu"] else None
+                setup = setup_from_tables(tables, spec.path, sensor_kind=kind)
                 if not truth_given:
                     truth = setup.scenario.estimator == "true" or keep_logs
                     setup = dataclasses.replace(setup, scenario=setup.scenario.replace(truth=truth))
