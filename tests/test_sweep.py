@@ -67,7 +67,7 @@ def _same(a, b):
     ('"plant.M_h" = { normal = [1600, 0] }', "axis plant.M_h: normal std 0 must be > 0"),
     ('"plant.M_h" = { gamma = [1, 2] }', "unknown kind 'gamma'"),
     ('"plant.M_h" = [1600, -3]', "PlantParams.M_h = -3 kg must be > 0"),
-    ('"plant.M_h" = { normal = [10, 100] }', "PlantParams.M_h = -"),
+    ('"plant.M_h" = { normal = [10, 100] }', "kg is outside its range"),   # a drawn value, named with its run
     ('"sensors.teeth_output" = [69, 0.5]', "SensorParams.teeth_output = 0.5 must be a whole number"),
     ('"scenario.strategy" = ["hybrid", "scheme3"]', "Scenario.strategy = 'scheme3'"),
     ('"plant.dt_c2" = [0.2]', "sets both the plant's fill time"),
@@ -121,6 +121,11 @@ def test_the_design_crosses_lists_with_seeded_draws_shared_by_every_combination(
     assert sorted(strata) == list(range(10))
     assert all(isinstance(r.setup.sensors.teeth_output, int) for r in runs)
     assert not any(r.setup.scenario.truth for r in runs)
+    # a sensor kind axis sets the plant's sensors and the TCU's calibration alike, as --sensors KIND does
+    kinds = write(tmp_path / "kinds.toml", "[sweep]\nsampling = \"grid\"\n[sweep.axes]\n"
+                  "\"sensors.kind\" = [\"edge-time\", \"pulse-count\", \"noisy-speed\"]\n")
+    assert [(r.setup.sensors.kind, r.setup.calibration.sensor_kind) for r in design(load_spec(kinds))] == \
+        [("edge-time",) * 2, ("pulse-count",) * 2, ("noisy-speed",) * 2]
 
 
 def test_a_sweep_runs_the_closed_loop_keeps_logs_and_resumes(tmp_path, spec_file, capsys):
@@ -170,15 +175,15 @@ def test_a_sweep_runs_the_closed_loop_keeps_logs_and_resumes(tmp_path, spec_file
 
 def test_runs_that_raise_time_out_or_abort_are_rows(tmp_path):
     """A plant that cannot hold first gear raises at its start; a run past its wall-time limit stops there;
-    a shift the supervisor aborts (here before the off-going clutch released: the TCU went back to first
-    gear, so no lock either) is a bad shift, counted as an abort — none of them ends the sweep."""
+    a shift the supervisor aborts (here before trigger #3: the TCU went back to first gear, so the
+    on-coming clutch never locks) is a bad shift, counted as an abort — none of them ends the sweep."""
     spec = write(tmp_path / "faults.toml", "[scenario]\nduration = 3.5\n[sweep]\nsampling = \"grid\"\n"
-                 "[sweep.axes]\n\"plant.T_e\" = [150.0, 2000.0]\n\"tcu.shift_timeout\" = [2.5, 0.6]\n")
+                 "[sweep.axes]\n\"plant.T_e\" = [120.0, 400.0]\n\"tcu.shift_timeout\" = [2.5, 0.6]\n")
     summary = run_sweep(load_spec(spec), tmp_path / "sw", workers=0)
     table = read_results(tmp_path / "sw")
-    assert table["plant.T_e"] == [150.0, 150.0, 2000.0, 2000.0]
+    assert table["plant.T_e"] == [120.0, 120.0, 400.0, 400.0]
     assert table["status"] == ["complete", "incomplete", "failed", "failed"]
-    assert table["reason"][1] == "the off-going clutch never released after t_cmd"
+    assert table["reason"][1] == "the on-coming clutch never locked for good after t_slip"
     assert all("ParameterError: off-going pressure" in r for r in table["reason"][2:])
     assert table["tcu_outcome"][:2] == ["done", "fault"]
     g = summary["groups"]["hybrid"]
@@ -186,7 +191,7 @@ def test_runs_that_raise_time_out_or_abort_are_rows(tmp_path):
     limited = write(tmp_path / "limited.toml", spec.read_text().replace("[sweep]\n", "[sweep]\ntimeout = 1e-6\n"))
     run_sweep(load_spec(limited), tmp_path / "limited", workers=0)
     reasons = read_results(tmp_path / "limited")["reason"]
-    assert sum("TimeLimit: wall-time limit of 1e-06 s exceeded" in r for r in reasons) == 2   # the T_e = 150 runs
+    assert sum("TimeLimit: wall-time limit of 1e-06 s exceeded" in r for r in reasons) == 2   # the T_e = 120 runs
 
 
 def test_csv_results_resume_after_a_line_cut_by_a_kill(tmp_path, spec_file):
