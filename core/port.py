@@ -36,6 +36,11 @@ def shut(bus):
         can.BusABC.shutdown(bus)
 
 
+def _anyone(arbitration_id):
+    """A bus that cannot tell who hears a frame: anyone may."""
+    return True
+
+
 @dataclasses.dataclass
 class NodeSummary:
     """What every node reports when it stops (subclasses add their own counters)."""
@@ -168,12 +173,22 @@ class Port:
                            {k: bits for spec in specs for k, bits in spec.wrap_bits.items()})
 
     def send_group(self, packer: GroupPacker, matrix):
-        """Send a frame of each message of ``packer`` per row of ``matrix`` (truth frames go to the truth bus)."""
+        """Send a frame of each message of ``packer`` per row of ``matrix`` (truth frames go to the truth bus).
+
+        Frames that no attachment of an in-process bus would queue (its ``heard``,
+        :class:`~shiftbench.tools.lockstep.SharedBus`) are counted as sent but not
+        built when the port has no tap: truth frames a sweep's TCU does not read.
+        """
         for message, frames in zip(packer.messages, packer.pack(matrix)):
             spec = self.contract.by_name[message.name]
-            self._transmit(self.truth_bus if spec.group == "Truth" else self.bus,
-                           [can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
-                                        dlc=spec.length) for data in frames])
+            bus = self.truth_bus if spec.group == "Truth" else self.bus
+            if self.tap is None and self.lost is None and not getattr(bus, "heard", _anyone)(spec.frame_id):
+                # an in-process bus on which no attachment would queue them, and no log: sent, never built
+                self.sent += len(frames)
+                self._own.add(spec.frame_id)
+                continue
+            self._transmit(bus, [can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
+                                             dlc=spec.length) for data in frames])
 
     def recv(self, timeout: float | None, bus: can.BusABC | None = None):
         """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""

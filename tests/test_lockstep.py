@@ -45,6 +45,27 @@ def test_the_shared_and_the_virtual_bus_give_the_same_frames_and_runs(tmp_path, 
         assert 0 < x.frames_received < y.frames_received
 
 
+def test_truth_frames_nobody_hears_are_counted_not_built_and_change_nothing():
+    """Without a log, the plant builds only the truth frames the ideal-mode TCU reads (the shared bus tells
+    it who hears what): the same run and counts as with every frame built (python-can's virtual bus
+    cannot tell who hears a frame)."""
+    truth_ids = {s.frame_id for s in C.messages if s.group == "Truth"}
+    filtered = SharedBus("test-heard", can_filters=[{"can_id": min(truth_ids), "can_mask": 0x7FF, "extended": False}])
+    alone = SharedBus("test-heard")
+    try:
+        assert filtered.heard(max(truth_ids))                                   # `alone` hears every ID
+        assert alone.heard(min(truth_ids)) and not alone.heard(max(truth_ids))  # `filtered` one
+    finally:
+        filtered.shutdown()
+        alone.shutdown()
+    shared, virtual = simulate(Scenario()), simulate(Scenario(), interface="virtual")
+    assert np.array_equal(shared.truth, virtual.truth) and np.array_equal(shared.commands, virtual.commands)
+    assert np.array_equal(shared.phase, virtual.phase) and shared.metrics == virtual.metrics
+    for node in ("plant_summary", "tcu_summary"):
+        x, y = getattr(shared, node), getattr(virtual, node)
+        assert (x.cycles, x.frames_sent, x.rejected) == (y.cycles, y.frames_sent, y.rejected)
+
+
 def test_the_shared_bus_filters_at_send_time_shares_frames_and_wakes_a_waiting_reader():
     channel = "test-shared-bus"
     sender = SharedBus(channel)
@@ -60,6 +81,7 @@ def test_the_shared_bus_filters_at_send_time_shares_frames_and_wakes_a_waiting_r
         assert reader.recv(0.0) is frames[0] and reader.recv(0.0) is None      # the filter's ID, 11-bit only
         assert [everything.recv(0.0) for _ in frames] == frames and everything.recv(0.0) is None
         assert sender.recv(0.0) is None                                         # no echo of its own frames
+        assert sender.heard(command) and sender.heard(command + 1)             # `everything` hears any ID
         got = []
         waiting = threading.Thread(target=lambda: got.append(reader.recv(timeout=60.0)))
         waiting.start()

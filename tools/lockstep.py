@@ -36,7 +36,9 @@ class SharedBus(can.BusABC):
     same ``channel`` whose filters (python-can ``can_filters``) accept it; the
     filters are applied at send time, so a frame an attachment does not consume
     is never queued for it, as a CAN controller's acceptance filter drops it
-    before the software sees it.  Receivers must treat frames as read-only
+    before the software sees it (:meth:`heard` tells a sender whether anyone
+    would queue an ID: a node with no log to feed need not build the frames).
+    Receivers must treat frames as read-only
     (shiftbench's nodes and log writers do); frames keep the sender's
     timestamp, channel and direction fields.  Thread-safe: ``recv`` with a
     timeout waits for a frame.
@@ -74,6 +76,23 @@ class SharedBus(can.BusABC):
                 if bus._waiting:
                     with bus._ready:
                         bus._ready.notify()
+
+    def heard(self, arbitration_id: int) -> bool:
+        """Whether another attachment of this channel would queue a standard frame with this ID (its filters)."""
+        probe = None
+        for bus in self._registry.get(self._channel, ()):
+            if bus is self and not self.receive_own_messages:
+                continue
+            if bus._ids is not None:
+                if arbitration_id in bus._ids:
+                    return True
+            elif bus._accepts is None:
+                return True
+            else:
+                probe = probe or can.Message(arbitration_id=arbitration_id, is_extended_id=False)
+                if bus._accepts(probe):
+                    return True
+        return False
 
     def recv(self, timeout=None):
         """As :meth:`can.BusABC.recv`; a frame already queued is taken without its per-call bookkeeping."""
