@@ -233,6 +233,20 @@ def _plain(value):
     return value.item() if isinstance(value, np.generic) else value
 
 
+def _built(cache: dict, table: str, mapping: dict, where):
+    """The parameter set of ``table`` from ``mapping``, checked once per distinct mapping (most runs share
+    their plant and calibration: checking each again made building the design a serial cost of the
+    sweep); None for a mapping holding lists, which :func:`.scenario.setup_from_tables` builds itself."""
+    key = (table, tuple(sorted(mapping.items())))
+    try:
+        found = cache.get(key)
+    except TypeError:   # unhashable values
+        return None
+    if found is None:
+        found = cache[key] = TABLE_SETS[table].from_mapping(mapping, where=f"{where} [{table}]")
+    return found
+
+
 def design(spec: SweepSpec, keep_logs: bool = False) -> list:
     """Every :class:`Run` of the sweep, its Setup built (and so checked) before anything runs.
 
@@ -250,7 +264,7 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
     keys = {a.key for a in spec.axes}
     seed_given = "sensors.seed" in keys or "seed" in spec.tables.get("sensors", {})
     truth_given = "scenario.truth" in keys or "truth" in spec.tables.get("scenario", {})
-    runs = []
+    runs, built = [], {}
     for combo in itertools.product(*(a.params for a in grid)):
         for i in range(samples):
             values = dict(zip((a.key for a in grid), combo))
@@ -262,10 +276,13 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
             if not seed_given:
                 tables["sensors"]["seed"] = seeds[i]
             run = len(runs)
+            # a sensor kind sets the plant's sensors and the TCU's alike (as --sensors KIND) unless [tcu] has one
+            if "kind" in tables["sensors"] and "sensor_kind" not in tables["tcu"]:
+                tables["tcu"]["sensor_kind"] = tables["sensors"]["kind"]
             try:
-                # a sensor kind sets the plant's sensors and the TCU's alike (as --sensors KIND) unless [tcu] has one
-                kind = tables["sensors"].get("kind") if "sensor_kind" not in tables["tcu"] else None
-                setup = setup_from_tables(tables, spec.path, sensor_kind=kind)
+                sets = {t: _built(built, t, tables[t], spec.path) for t in ("plant", "sensors", "tcu")}
+                setup = setup_from_tables(tables, spec.path, plant=sets["plant"], sensors=sets["sensors"],
+                                          calibration=sets["tcu"])
                 if not truth_given:
                     truth = setup.scenario.estimator == "true" or keep_logs
                     setup = dataclasses.replace(setup, scenario=setup.scenario.replace(truth=truth))
