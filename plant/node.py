@@ -45,6 +45,8 @@ _ENERGIES = ("W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_c
 CONSUMES = ("TcuPressureCmd",)
 # columns of the matrix the truth frames are cut from: the truth row, then the sample index
 _TRUTH_SOURCES = TRUTH_FIELDS + ("SampleIndex",)
+#: truth columns of the shaft speeds the sensors read (w_1, w_2, w_wf)
+_SPEED_COLUMNS = [TRUTH_FIELDS.index(name) for name in ("w_1", "w_2", "w_wf")]
 
 
 @dataclasses.dataclass
@@ -93,6 +95,7 @@ class PlantNode:
         # kernel samples per cycle: the truth samples, or more so that the sensors see the shafts at
         # least every truth sample time of the contract
         self._every = max(1, math.ceil(self.loop_time / self.truth_per_cycle / c.truth_sample_time - 1e-9))
+        self._fractions = np.arange(self.truth_per_cycle * self._every + 1) / (self.truth_per_cycle * self._every)
         self.sensors = make_sensors(self.sensor_params, 0.0, self.state.shaft_angles, self.state.y[1:4])
         self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)]
         self.cycle = 0
@@ -144,13 +147,11 @@ class PlantNode:
     def integrate(self, P_d1, P_d2):
         """Integrate the current cycle under (P_d1, P_d2), publish the next cycle's sensors and this one's truth."""
         n = self.truth_per_cycle * self._every
-        angles = np.empty((n + 1, 3))
-        angles[0] = self.state.shaft_angles
-        w0 = self.state.y[1:4].copy()
+        angles, speeds = np.empty((n + 1, 3)), np.empty((n + 1, 3))
+        angles[0], speeds[0] = self.state.shaft_angles, self.state.y[1:4]
         rows = step(self.state, P_d1, P_d2, self.loop_time, n, angles=angles[1:])
-        t = (self.cycle + np.arange(n + 1) / n) * self.loop_time
-        speeds = np.vstack([w0, np.column_stack([rows["w_1"], rows["w_2"], rows["w_wf"]])])
-        self._read = self.sensors.read(t, angles, speeds)
+        speeds[1:] = rows.view(np.float64).reshape(n, N_TRUTH)[:, _SPEED_COLUMNS]
+        self._read = self.sensors.read((self.cycle + self._fractions) * self.loop_time, angles, speeds)
         truth = np.ascontiguousarray(rows[self._every - 1::self._every])   # rows of one buffer: packed as one matrix
         self.last_truth = truth
         first = self.cycle * self.truth_per_cycle + 1
