@@ -161,21 +161,32 @@ PRESETS["5.2-baseline-b"] = PRESETS["direct"]
 PRESETS["5.3-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.3-baseline-b"] = PRESETS["5.1-baseline-b"]
 
-# The TCU's --estimator names and their presets, per sensor kind of the TCU's calibration.
-# scheme-a/-b take the presets designed for a toothed wheel at 16 ms (Example 5.2's 16-tooth
-# sensor, the coarsest of the bench's wheels): both keep working with 69 teeth, while the
-# Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below pulse-count noise.  One table serves
-# every kind until the closed-loop claims are measured per kind (tests/test_estimation_closed_loop.py).
-_TCU_PRESETS = {
-    "baseline-a": "5.1-baseline-a",
-    "baseline-b": "5.1-baseline-b",
-    "direct": "direct",
-    "scheme-a": "5.2-A",
-    "scheme-b": "pulse-B",
+# Scheme A for edge-time speeds: Example 5.1's design (the 5 rad/s base-line, g = 5/(s + 5), max_e = 2)
+# with K_p = 10.  Edge periods leave ~0.3 rad/s^2 RMS on a direct difference, so |e| is signal, not
+# noise, and the printed thresholds suit them; what the 16 ms loop changes is the gain.  Outside the
+# dead zone fuzzy(e) = e and the correction loop's pole is phi_g - (1 - phi_g) K_p (phi_g = exp(-a dT)
+# = 0.923): 0.54 with the printed K_p = 5, a 39 rad/s loop whose triggers fire two cycles after the
+# ideal run's in the under-filled shift (dip 0.13-0.20 below it, measured); 0.15 with K_p = 10, which
+# also meets (C.36) better (K_p |fuzzy(e)| must cover the base-line's distortion, tens of rad/s^2 in
+# the torque phase) and stays below the loop's stability bound (1 + phi_g)/(1 - phi_g) = 25.
+PRESETS["edge-A"] = PRESETS["5.1-A"].replace(K_p=10.0)
+
+_BASELINES = {"baseline-a": "5.1-baseline-a", "baseline-b": "5.1-baseline-b", "direct": "direct"}
+#: sensor kind -> TCU estimator name -> preset name (a key of PRESETS).  One table per kind, never
+#: per fill case; the closed-loop claims each serves are measured in tests/test_estimation_closed_loop.py.
+#: * noisy-speed: Example 5.1's own presets, the thesis's chapter-6 set-up (its printed Scheme B
+#:   thresholds sit below the filtered noise, so its adapter stays at its big band).
+#: * edge-time: Example 5.1's Scheme B (thresholds above the edge-time noise) and its Scheme A with
+#:   the gain for the 16 ms loop (``edge-A``, above).
+#: * pulse-count: the presets designed for a toothed wheel counted at 16 ms (Example 5.2's 16-tooth
+#:   sensor, the coarsest of the bench's wheels; Scheme B's thresholds raised above the count noise,
+#:   ``pulse-B``): the Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below pulse-count noise.
+ESTIMATOR_PRESETS = {
+    "noisy-speed": {**_BASELINES, "scheme-a": "5.1-A", "scheme-b": "5.1-B"},
+    "edge-time": {**_BASELINES, "scheme-a": "edge-A", "scheme-b": "5.1-B"},
+    "pulse-count": {**_BASELINES, "scheme-a": "5.2-A", "scheme-b": "pulse-B"},
 }
-#: sensor kind -> TCU estimator name -> preset name (a key of PRESETS)
-ESTIMATOR_PRESETS = {kind: dict(_TCU_PRESETS) for kind in SENSOR_KINDS}
-ESTIMATOR_NAMES = tuple(_TCU_PRESETS)
+ESTIMATOR_NAMES = tuple(ESTIMATOR_PRESETS[DEFAULT_SENSOR_KIND])
 
 
 @dataclasses.dataclass(frozen=True)

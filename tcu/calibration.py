@@ -3,11 +3,30 @@
 A real TCU carries its calibration, not the plant: the model constants below are the
 TCU's *nominal* values (Table 4.1 defaults), independent of what the plant simulates,
 so a plant with different parameters is a model error the controllers must tolerate.
-One calibration serves every fill-time case (no per-case tuning).  Pressures in kPa,
-torques in N m, speeds in rad/s; ``A_i`` in N m/kPa as in the plant (T = P A mu).
+One calibration per sensor kind serves every fill-time case (no per-case tuning).
+Pressures in kPa, torques in N m, speeds in rad/s; ``A_i`` in N m/kPa as in the plant
+(T = P A mu).
 
-The shipped defaults are in ``calibration.toml`` beside this module (table
-``[tcu]``); :meth:`Calibration.from_toml` reads any file with such a table.
+The shipped defaults are the calibration of the default sensor kind, ``edge-time``:
+``calibration.toml`` beside this module (table ``[tcu]``; equal to the dataclass
+defaults).  Each other kind has an override file ``calibration-<kind>.toml`` (table
+``[tcu]``) holding only what differs, and :meth:`Calibration.for_kind` lays a run's own
+calibration keys over the shipped calibration of its kind.  What differs is the trigger
+filter, for the noise each kind leaves on the acceleration estimate:
+
+* ``edge-time``: edge periods resolve the speed to 0.003 rad/s; the acceleration
+  estimators smooth what is left, so the triggers see the estimate through a 20 ms
+  filter (``quality_tau``; about one cycle) and trigger #2 fires at 60 % of the drop.
+  Each cycle an estimate's triggers lag the ideal run's costs ~0.07 in the under-filled
+  (+0.1 s) case's dip (measured: trigger #2 one cycle after the ideal run's: dip 0.04
+  lower; two cycles: 0.11), so the trigger filter must not add cycles to an estimator
+  that already lags by one.
+* ``pulse-count``, ``noisy-speed``: one count of a 69-tooth wheel in 16 ms is
+  356 rad/s^2, and 0.22 (rad/s)^2 of speed noise is 41 rad/s^2 RMS on a direct
+  difference; the 80 ms filter and trigger #2 at 80 % keep the noise that gets through
+  the estimators off the triggers (measured on noisy speed with the edge-time filter:
+  Scheme A's dip 0.12-0.14 above the ideal run's at fill errors -0.1 and 0 s, the
+  triggers fired by noise).
 """
 from __future__ import annotations
 
@@ -18,9 +37,12 @@ from pathlib import Path
 from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
-__all__ = ["Calibration", "DEFAULT_TOML", "ParameterError"]
+__all__ = ["Calibration", "DEFAULT_TOML", "KIND_TOML", "ParameterError"]
 
 DEFAULT_TOML = Path(__file__).with_name("calibration.toml")
+#: sensor kind -> the file of what its calibration changes in the default kind's (table [tcu])
+KIND_TOML = {kind: DEFAULT_TOML.with_name(f"calibration-{kind}.toml") for kind in SENSOR_KINDS
+             if kind != DEFAULT_SENSOR_KIND}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,9 +91,9 @@ class Calibration(ParameterSet):
     on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1", lo=1, hi=100000.0)
     P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure", lo=1, hi=2000)
     q0_window: float = param(0.2, "s", "positive", "pre-shift window averaged for the initial quality level and the road load", lo=0.001, hi=5)
-    quality_tau: float = param(0.08, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers", lo=0, hi=5)
+    quality_tau: float = param(0.02, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers", lo=0, hi=5)
     trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1 on A_o: drop of the quality indicator, fraction of initial - target")
-    trigger_2: float = param(0.8, "fraction", "fraction", "trigger #2 on A_o: drop of the quality indicator, fraction of initial - target")
+    trigger_2: float = param(0.6, "fraction", "fraction", "trigger #2 on A_o: drop of the quality indicator, fraction of initial - target")
     trigger_1_torque: float = param(0.1, "fraction", "fraction", "trigger #1 on T_s (the output torque lags A_o: earlier)")
     trigger_2_torque: float = param(0.5, "fraction", "fraction", "trigger #2 on T_s")
     slip_angle: float = param(0.7, "rad", "positive", "trigger #3: off-going slip angle theta_1 - theta_2/R_1 accumulated since shift start", lo=0.001, hi=100)
@@ -121,8 +143,34 @@ class Calibration(ParameterSet):
 
     @classmethod
     def from_toml(cls, path=DEFAULT_TOML, table=None):
-        """Calibration from table ``[tcu]`` of a TOML file (default: the shipped defaults)."""
+        """Calibration from table ``[tcu]`` of a TOML file (default: the shipped defaults).
+
+        Missing keys keep the dataclass defaults (the default kind's); :meth:`for_kind`
+        lays a file over the shipped calibration of its sensor kind instead.
+        """
         return super().from_toml(path, table)
+
+    @classmethod
+    def for_kind(cls, kind: str | None = None, mapping: dict | None = None, where: str | None = None):
+        """The shipped calibration of sensor kind ``kind`` with the keys of ``mapping`` (a ``[tcu]`` table) over it.
+
+        ``kind`` None: the mapping's own ``sensor_kind``, else the default kind.  A
+        ``sensor_kind`` in ``mapping`` other than ``kind`` is replaced by ``kind``
+        (``--sensors KIND`` sets the kind of plant and TCU alike).
+        """
+        from ..params import read_toml
+        if mapping is None:
+            mapping = {}
+        elif not isinstance(mapping, dict):
+            return cls.from_mapping(mapping, where=where)   # says what is wrong with it
+        kind = kind or mapping.get("sensor_kind") or DEFAULT_SENSOR_KIND
+        if kind not in SENSOR_KINDS:
+            raise ParameterError(f"Calibration.sensor_kind = {kind!r}: choose from {', '.join(SENSOR_KINDS)}")
+        shipped = {}
+        if kind in KIND_TOML:
+            shipped = read_toml(KIND_TOML[kind]).get(cls.TOML_TABLE, {})
+        return cls.from_mapping({**shipped, **mapping, "sensor_kind": kind},
+                                where=where or f"calibration for {kind} sensors")
 
     # --- derived nominal quantities
     @property

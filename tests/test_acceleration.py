@@ -135,7 +135,7 @@ def test_pulse_count_speed_resolution():
 def test_quantised_16_teeth_both_schemes_beat_direct_by_3x(ex52):
     direct = error_stats(run_estimator(make_estimator("direct", DT), ex52.speed), ex52.A_true, ex52.scored)
     for name in ("scheme-a", "scheme-b"):
-        est = make_estimator(name, DT)
+        est = make_estimator(name, DT, kind=ex52.kind)     # the TCU's presets for the example's pulse counts
         stats = error_stats(run_estimator(est, ex52.speed), ex52.A_true, ex52.scored)
         assert 3 * stats["rms"] <= direct["rms"], (name, stats, direct)
 

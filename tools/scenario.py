@@ -144,7 +144,11 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
     which a scenario file may not give as well; ``sensor_kind`` sets the sensor kind of
-    both the plant and the TCU.  The true fill time is resolved by :func:`true_fill_time`.
+    both the plant and the TCU.  The TCU calibration is the shipped one of the run's
+    sensor kind (:meth:`~shiftbench.tcu.calibration.Calibration.for_kind`: ``sensor_kind``,
+    else the calibration's own ``sensor_kind``, else the default) with the keys of
+    ``[tcu]`` or ``calibration_file`` over it.  The true fill
+    time is resolved by :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
@@ -165,11 +169,12 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
             raise ParameterError(f"{path} has a [tcu] table and --calibration {calibration_file} was given: "
                                  f"give the calibration once")
         if calibration_file is not None:
-            calibration = Calibration.from_toml(calibration_file)
-        elif "tcu" in data:
-            calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
+            table, at = read_toml(calibration_file).get("tcu", {}), f"{calibration_file} [tcu]"
         else:
-            calibration = Calibration()
+            table, at = data.get("tcu", {}), f"{where} [tcu]"
+        # the shipped calibration of the run's sensor kind, the given keys over it (never the plant's
+        # [sensors] kind: the TCU does not read the truth; --sensors names the kind of both)
+        calibration = Calibration.for_kind(sensor_kind, table, where=at)
     if sensor_kind is not None:
         sensors = sensors.replace(kind=sensor_kind)
         calibration = calibration.replace(sensor_kind=sensor_kind)
@@ -180,7 +185,8 @@ def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = Non
                calibration: Calibration | None = None, source: str = "") -> Setup:
     """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved.
 
-    Refuses plant sensors and a TCU calibration of different sensor kinds.
+    Refuses plant sensors and a TCU calibration of different sensor kinds (neither is
+    derived from the other: the plant's sensors are truth the TCU does not read).
     """
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()

@@ -13,6 +13,7 @@ from ...dbc.enums import SENSOR_KINDS
 from ...tcu.calibration import Calibration
 from ...tcu.nn import load_weights, save_weights
 from ...errors import UsageError
+from ...params import read_toml
 from ..estimation import train_nn_on_logs
 
 
@@ -30,9 +31,8 @@ def add_arguments(p):
 def run(args):
     if args.epochs < 1:
         raise UsageError(f"--epochs {args.epochs}: must be >= 1")
-    cal = Calibration.from_toml(args.calibration) if args.calibration else Calibration()
-    if args.sensors:
-        cal = cal.replace(sensor_kind=args.sensors)
+    table = read_toml(args.calibration).get("tcu", {}) if args.calibration else None
+    cal = Calibration.for_kind(args.sensors, table, where=f"{args.calibration} [tcu]" if table is not None else None)
     nets = load_weights(args.init) if args.init else None
     nets, summary = train_nn_on_logs(args.logs, cal, nets, args.epochs, args.seed)
     save_weights(args.out, nets)
