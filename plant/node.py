@@ -73,11 +73,15 @@ class PlantNode:
     ``torque_sensor=False`` marks the output-shaft torque sensor as switched off;
     ``truth=False`` sends no truth frames (a plant that only has production sensors).
     ``loop_time`` and ``truth_per_cycle`` default to the contract's cycle times.
+    ``tip_in`` > 0: the engine torque is ``(1 - tip_in) T_e`` (and the start quasi-steady
+    there) until the first cycle from ``tip_in_time`` s on, then ``T_e``: a first-gear
+    transient that twists the driveline.
     """
 
     def __init__(self, port: Port, params: PlantParams | None = None, sensors: SensorParams | None = None,
                  loop_time: float | None = None, truth_per_cycle: int | None = None, speed: float = 8.0,
-                 P_hold: float = 250.0, torque_sensor: bool = True, truth: bool = True):
+                 P_hold: float = 250.0, torque_sensor: bool = True, truth: bool = True, tip_in: float = 0.0,
+                 tip_in_time: float = 0.1):
         self.port = port
         self.params = params or PlantParams()
         self.sensor_params = sensors or SensorParams()
@@ -88,21 +92,27 @@ class PlantNode:
         self.P_hold = P_hold
         self.torque_sensor = torque_sensor
         self.truth = truth
-        self.state = initial_state(self.params, V=speed, P_c1=P_hold)
+        self.tip_in, self.tip_in_time = tip_in, tip_in_time
+        self.cycle = 0
+        self.state = initial_state(self.params, V=speed, P_c1=P_hold, T_e=self.engine_torque())
         # kernel samples per cycle: the truth samples, or more so that the sensors see the shafts at
         # least every truth sample time of the contract
         self._every = max(1, math.ceil(self.loop_time / self.truth_per_cycle / c.truth_sample_time - 1e-9))
         self.sensors = make_sensors(self.sensor_params, 0.0, self.state.shaft_angles, self.state.y[1:4])
         self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)]
-        self.cycle = 0
         self.command = (P_hold, 0.0)
         self.summary = PlantSummary()
         self._rejected_then = collections.Counter()   # TcuPressureCmd rejects at the last accepted command
         spec = port.contract.spec
         self._fast = GroupPacker(spec(name).message for name in _TRUTH_FAST)
         self._energy = GroupPacker(spec(f"TruthEnergy_{name}").message for name in _ENERGIES)
-        self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1)   # dt = 0: the truth of the initial state
+        self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1, T_e=self.engine_torque())   # dt = 0: the initial truth
         self._read = self.sensors.read(np.zeros(1), self.state.shaft_angles[None, :], self.state.y[None, 1:4])
+
+    def engine_torque(self) -> float:
+        """T_e (N m) over the current cycle: lower by the tip-in until ``tip_in_time``."""
+        before = self.tip_in > 0 and self.cycle * self.loop_time < self.tip_in_time - 1e-9
+        return self.params.T_e * (1.0 - self.tip_in) if before else self.params.T_e
 
     # --- frames -----------------------------------------------------------------------------------
     def publish_sensors(self):
@@ -132,7 +142,8 @@ class PlantNode:
         return {"node": "plant", "shiftbench": __version__, "PlantParams": self.params.summary(),
                 "SensorParams": self.sensor_params.summary(),
                 "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle, "speed": self.speed,
-                        "P_hold": self.P_hold, "torque_sensor": self.torque_sensor, "truth": self.truth}}
+                        "P_hold": self.P_hold, "torque_sensor": self.torque_sensor, "truth": self.truth,
+                        "tip_in": self.tip_in, "tip_in_time": self.tip_in_time}}
 
     def start(self):
         """Describe the plant (provenance), publish the initial truth sample and the sensor frames of cycle 0."""
@@ -146,7 +157,7 @@ class PlantNode:
         angles = np.empty((n + 1, 3))
         angles[0] = self.state.shaft_angles
         w0 = self.state.y[1:4].copy()
-        rows = step(self.state, P_d1, P_d2, self.loop_time, n, angles=angles[1:])
+        rows = step(self.state, P_d1, P_d2, self.loop_time, n, T_e=self.engine_torque(), angles=angles[1:])
         t = (self.cycle + np.arange(n + 1) / n) * self.loop_time
         speeds = np.vstack([w0, np.column_stack([rows["w_1"], rows["w_2"], rows["w_wf"]])])
         self._read = self.sensors.read(t, angles, speeds)

@@ -43,14 +43,17 @@ Angles, not slip speeds: a pulse-count speed is quantised to 2π/(teeth dt)
 the first cycle after the command, while the integral of pulse-count speeds is
 the counted angle, exact to one tooth.
 
-ω_e: eqs. (29) and (31) need the engine (pump) speed.  The estimator takes it
-as an input; with the converter locked ω_e ≈ ω_1 only at low frequency, and
-the twist rate ω_e - ω_1 is exactly what NN1/NN3 need, so substituting ω_1 would
-freeze T̂_i at its initial value.  The engine speed is not on the bus (the
-16 ms budget has no room for it), so the TCU (and ``nn-train`` on its logs)
-uses ω_1 for ω_e: NN1/NN3 then contribute nothing and T̂_i stays at its
-quasi-static start; T̂_s (NN2, the quality indicator) and the clutch torques
-(NN5, NN6) are unaffected by the substitution.
+ω_e: eqs. (29) and (31) need the engine (pump) speed, which the bus does not carry (the
+engine controller reports its torque, not its speed).  A record without it (``w_e`` None:
+the TCU, ``nn-train`` on its logs) takes the input-shaft torque from the reported engine
+torque instead: T̂_i(k) = T̂_i(0) + T_e(k) - T_e(0), the quasi-static torque of the locked
+converter (eq. 29 at steady twist; the I_e dω_1/dt part of a change is ~1 N m in first
+gear), so NN1/NN3 contribute nothing there.  Substituting ω_1 for ω_e instead would freeze
+T̂_i at its start, and a first-gear engine-torque transient -- the one excitation from
+which stage 1 can identify the output-shaft stiffness (a steady first gear does not twist
+the shafts) -- would then be fitted by a soft NN2: measured on a 0.85 -> 1 x T_e step at
+16 ms, E of stage 1 is lowest at the smallest stiffness with a frozen T̂_i and has its
+minimum at the plant's K_s2 with T̂_i from T_e (see tests/test_nn.py).
 """
 from __future__ import annotations
 
@@ -149,7 +152,7 @@ class ShiftRecord:
     """
 
     dt: float
-    w_e: np.ndarray
+    w_e: np.ndarray | None   # None: the engine speed is not measured (T̂_i from T_e, see the module)
     w_1: np.ndarray
     w_2: np.ndarray
     w_wf: np.ndarray
@@ -161,6 +164,8 @@ class ShiftRecord:
     def __post_init__(self):
         n = len(self.w_1)
         for f in ("w_e", "w_1", "w_2", "w_wf", "P_c1", "P_c2", "T_e"):
+            if f == "w_e" and self.w_e is None:
+                continue
             a = np.asarray(getattr(self, f), dtype=float)
             if a.shape != (n,) or not np.all(np.isfinite(a)):
                 raise ParameterError(f"shift record: {f} must be {n} finite samples")
@@ -230,8 +235,10 @@ class TorqueNetworks:
 
 
 def _signals(rec: ShiftRecord, c: NNConfig):
-    return {"w_e": rec.w_e, "w_1": rec.w_1, "w_2": rec.w_2, "w_wf": rec.w_wf, "P_c1": rec.P_c1,
-            "P_c2": rec.P_c2, "d1": rec.w_e - rec.w_1, "d2": c.R_d * rec.w_2 - rec.w_wf}
+    # without an engine speed NN1/NN3 see no twist rate (d1 = 0) and T̂_i follows T_e (see the module)
+    w_e = rec.w_1 if rec.w_e is None else rec.w_e
+    return {"w_e": w_e, "w_1": rec.w_1, "w_2": rec.w_2, "w_wf": rec.w_wf, "P_c1": rec.P_c1,
+            "P_c2": rec.P_c2, "d1": w_e - rec.w_1, "d2": c.R_d * rec.w_2 - rec.w_wf}
 
 
 def start_acceleration(w_1, dt):
@@ -306,7 +313,8 @@ def _predict(rec: ShiftRecord, nets: TorqueNetworks, offsets, stage, grads_for=(
     inc_i = out["NN1"] * dt * sig["d1"]
     inc_s = out["NN2"] * dt * sig["d2"]
     T = {
-        "T_i": T_i0 + np.concatenate([[0.0], np.cumsum(inc_i)[:-1]]),    # eq. (29)
+        "T_i": T_i0 + (np.concatenate([[0.0], np.cumsum(inc_i)[:-1]]) if rec.w_e is not None   # eq. (29)
+                       else rec.T_e - rec.T_e[0]),                                             # no w_e: T_e
         "T_s": T_s0 + np.concatenate([[0.0], np.cumsum(inc_s)[:-1]]),    # eq. (30)
         "T_fu": out["NN3"] * sig["d1"],                                   # eq. (31)
         "T_fd": out["NN4"] * sig["d2"],                                   # eq. (32)
@@ -466,15 +474,19 @@ class NNTorqueEstimator:
         self.reset()
 
     def reset(self):
-        self._T_i = self._T_s = None
+        self._T_i = self._T_s = self._T_e0 = None
         self._w1_start = []
         self.torques = dict.fromkeys(("T_i", "T_s", "T_fu", "T_fd", "T_c1", "T_c2"), 0.0)
 
     def update(self, w_e, w_1, w_2, w_wf, P_c1, P_c2, T_e) -> dict:
-        """One cycle's measurements (rad/s, kPa, N m) -> estimated torques (N m), eqs. (29)-(34)."""
+        """One cycle's measurements (rad/s, kPa, N m) -> estimated torques (N m), eqs. (29)-(34).
+
+        ``w_e`` None: no engine speed (the bus); T̂_i then follows the reported ``T_e`` (see the module).
+        """
         c = self.nets.config
+        measured_w_e = w_e is not None
         sig = {k: np.array([float(v)]) for k, v in
-               dict(w_e=w_e, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=P_c1, P_c2=P_c2).items()}
+               dict(w_e=w_e if measured_w_e else w_1, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=P_c1, P_c2=P_c2).items()}
         sig["d1"], sig["d2"] = sig["w_e"] - sig["w_1"], c.R_d * sig["w_2"] - sig["w_wf"]
         f = {name: float(self.nets.forward(name, sig)[0]) for name in NETWORKS}
         if self._T_i is None:
@@ -487,7 +499,10 @@ class NNTorqueEstimator:
             if len(self._w1_start) < c.start_cycles:
                 self.torques = {**self.torques, "T_i": T_i, "T_s": T_s}
                 return self.torques
-            self._T_i, self._T_s = T_i, T_s
+            self._T_i, self._T_s, self._T_e0 = T_i, T_s, float(T_e)
+        if not measured_w_e:
+            self._T_i += float(T_e) - self._T_e0
+            self._T_e0 = float(T_e)
         self.torques = {"T_i": self._T_i, "T_s": self._T_s, "T_fu": f["NN3"] * float(sig["d1"][0]),
                         "T_fd": f["NN4"] * float(sig["d2"][0]), "T_c1": f["NN6"] * P_c1, "T_c2": f["NN5"] * P_c2}
         self._T_i += f["NN1"] * self.dt * float(sig["d1"][0])

@@ -98,7 +98,7 @@ class AccelerationEstimate(QualitySource):
 
 
 class NNTorque(QualitySource):
-    """The chapter-4 NN torque estimator (T̂_s); w_1 stands in for the engine speed, which is not on the bus."""
+    """The chapter-4 NN torque estimator (T̂_s); the engine speed is not on the bus (T̂_i follows T_e)."""
 
     def __init__(self, name, quality, loop_time, weights):
         super().__init__(name, quality)
@@ -111,7 +111,7 @@ class NNTorque(QualitySource):
     def value(self, meas, speeds_ready):
         if not speeds_ready:
             return None
-        return self.nn.update(meas.w_1, meas.w_1, meas.w_2, meas.w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
+        return self.nn.update(None, meas.w_1, meas.w_2, meas.w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
 
     def status_frames(self):
         T = self.nn.torques

@@ -41,7 +41,7 @@ from .logs import read_log
 
 __all__ = ["ExampleData", "example_data", "example_data_from_log", "run_example_on_bus", "OpenLoopCommander",
            "pulse_count_speeds", "log_speeds", "error_stats", "run_estimator", "evaluate_example",
-           "example_sensors", "EXAMPLES", "TESTCELL_TOML"]
+           "example_sensors", "EXAMPLES", "TESTCELL_TOML", "NN_TEST_SHIFT", "nn_test_shift"]
 
 EXAMPLES = ("5.1", "5.2", "5.3")
 TESTCELL_TOML = "testcell.toml"
@@ -347,8 +347,9 @@ def shift_record_from_log(decoded, teeth):
     speed sensors of the log's kind (teeth of input shaft, output shaft, driven wheel)
     through the TCU's front end (:func:`log_speeds`), as the TCU sees them; engine
     torque and clutch pressures from ``PlantEngineHydraulics``; the shift instant from
-    ``BenchShiftRequest``.  No truth is read.  ω_e is not on the bus: the record uses ω_1
-    for it (locked converter, see :mod:`shiftbench.tcu.nn`).  The loop time is the log's own.
+    ``BenchShiftRequest``.  No truth is read.  ω_e is not on the bus: the record has none
+    (``w_e`` None; T̂_i follows the reported engine torque, see :mod:`shiftbench.tcu.nn`).  The loop
+    time is the log's own.
     """
     loop_time = decoded.loop_time
     m = decoded.messages
@@ -362,8 +363,23 @@ def shift_record_from_log(decoded, teeth):
     # the speed of cycle k is a mean over the cycle ending at k (pulse counts, edge periods): half a cycle old
     t_shift = (float(m["BenchShiftRequest"]["AtCycle"][0]) - float(common[1])) * loop_time
     w_1, w_2, w_wf = speeds[1:].T
-    return ShiftRecord(dt=loop_time, w_e=w_1, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=eng["PressureC1"],
+    return ShiftRecord(dt=loop_time, w_e=None, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=eng["PressureC1"],
                        P_c2=eng["PressureC2"], T_e=eng["EngineTorque"], t_shift=t_shift)
+
+
+#: The NN's test shift (§4.2.3: "test shifts are conducted and the measured speed signals are used as
+#: training signals"): the torque-sensor hybrid with a first-gear tip-in, the engine torque stepping from
+#: 0.85 T_e to T_e at 0.1 s.  Its transient twists the driveline, from which stage 1 identifies the
+#: output-shaft stiffness (NN2); a steady first gear does not twist the shafts (measured on edge-time
+#: speeds: NN2 at 505 N m/rad from a steady first gear, 5491 from the tip-in, against the plant's 6221).
+NN_TEST_SHIFT = {"quality": "torque", "estimator": "sensor", "tip_in": 0.15, "tip_in_time": 0.1}
+
+
+def nn_test_shift(log, sensor_kind: str | None = None, **overrides):
+    """Simulate the NN's test shift (:data:`NN_TEST_SHIFT`, Scenario ``overrides`` over it) into CAN log ``log``."""
+    from .scenario import load_setup
+    from .simulation import simulate
+    return simulate(load_setup(sensor_kind=sensor_kind, **{**NN_TEST_SHIFT, **overrides}), log=log)
 
 
 def fresh_networks(cal: Calibration, seed: int = 0) -> TorqueNetworks:

@@ -37,6 +37,9 @@ OPTIONS = {
     "t_shift": ("--t-shift", dict(type=float, metavar="SECONDS",
                                   help=f"shift request time (default {_DEFAULTS.t_shift:g})")),
     "speed": ("--speed", dict(type=float, metavar="M/S", help=f"initial vehicle speed (default {_DEFAULTS.speed:g})")),
+    "tip_in": ("--tip-in", dict(type=float, metavar="FRACTION",
+                                help=f"first-gear engine-torque tip-in: start at (1 - FRACTION) T_e, step to T_e at "
+                                     f"tip_in_time ({_DEFAULTS.tip_in_time:g} s; an NN test shift; default none)")),
     "loop_time": ("--loop-time", dict(type=float, metavar="SECONDS",
                                       help="cycle time (default: the DBC's GenMsgCycleTime, 0.016)")),
     "truth": ("--no-truth", dict(action="store_false", default=None,

@@ -61,6 +61,10 @@ class Scenario(ParameterSet):
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
+    tip_in: float = param(0.0, "-", "fraction", "engine-torque tip-in in first gear: the run starts quasi-steady at "
+                          "(1 - tip_in) T_e and the engine torque steps to T_e at tip_in_time (0: none); the "
+                          "transient twists the driveline (an NN test shift, see nn-train)", hi=0.5)
+    tip_in_time: float = param(0.1, "s", "nonnegative", "time of the tip-in's engine-torque step", lo=0, hi=3600)
 
     TOML_TABLE = "scenario"
 
@@ -73,6 +77,9 @@ class Scenario(ParameterSet):
             raise ParameterError(f"Scenario: {exc}") from None
         if self.estimator == "true" and not self.truth:
             raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
+        if self.tip_in > 0 and self.tip_in_time >= self.t_shift:
+            raise ParameterError(f"Scenario.tip_in_time = {self.tip_in_time:g} s must come before the shift request "
+                                 f"(t_shift = {self.t_shift:g} s): the tip-in is a first-gear transient")
         if self.duration <= self.t_shift:
             raise ParameterError(f"Scenario.duration = {self.duration} s must exceed the shift request time "
                                  f"t_shift = {self.t_shift} s")

@@ -74,7 +74,8 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
             truth_in = buses.bus("truth") if sc.estimator == "true" else None
             plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=truth_out, tap=logger), setup.plant,
                               setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, cal.P_hold,
-                              torque_sensor=sc.torque_sensor, truth=sc.truth)
+                              torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
+                              tip_in_time=sc.tip_in_time)
             tcu = TcuNode(Port(buses.bus(), consumed_frames(sc.estimator), tap=logger), sc.strategy, sc.quality,
                           sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None,
                           nn_weights=sc.nn_weights or None, truth_source=truth_in)

@@ -18,7 +18,7 @@ from . import tcu as tcu_command
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
 FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
-          "speed", "loop_time", "truth", "torque_sensor")
+          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):

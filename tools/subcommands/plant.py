@@ -16,7 +16,7 @@ from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_lo
 from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
 from ..runargs import add_setup_arguments, setup_from_args
 
-FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
@@ -56,7 +56,8 @@ def run(args):
         port = Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True,
                     reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect)
         node = PlantNode(port, setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
-                         setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
+                         setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth,
+                         tip_in=sc.tip_in, tip_in_time=sc.tip_in_time)
         cycles = sc.timing(node.port.contract)[2]
         settle()
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles, fill-time error "

@@ -13,7 +13,7 @@ from ..metrics import METRIC_NAMES
 from ..runargs import add_setup_arguments, setup_from_args
 
 FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
-          "speed", "loop_time", "truth", "torque_sensor")
+          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
