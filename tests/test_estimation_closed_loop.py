@@ -1,111 +1,90 @@
 """Acceleration estimators in the closed loop over CAN (Figs. 6.1-6.3).
 
-The acceleration-based hybrid runs on the TCU from its speed sensors only, at
-the 16 ms loop: the default edge-time sensors (69 teeth on the transmission
-output shaft, the wheel whose speed feeds the estimators), and for the claims
-about 69-tooth pulse counts the ``pulse-count`` sensors.  Each case is compared
-with the ideal run (``estimator='true'``, known true acceleration) of the same
-fill error.
+The acceleration-based hybrid runs on the TCU from its speed sensors only, at the
+16 ms loop, with the sensor kind's calibration and estimator presets.  The thesis's
+claims are defined once in ``shiftbench.tools.reproduce`` (``shiftbench reproduce``
+reports them); each claim x case is one test here, a missed one a strict xfail whose
+reason gives the measured numbers:
 
-Measured on edge-time speeds: the estimates are smooth (pre-shift std 0.02-0.3
-rad/s^2 against the 7.3 rad/s^2 quality drop the triggers act on) but lag, so
-triggers #1/#2 fire 50-110 ms after the ideal run's and the on-coming clutch
-takes the torque late: a deeper dip.  The estimator presets were designed for
-16-tooth pulse counts (Scheme A's correction stays in its dead zone and its
-shift is its 5 rad/s base-line's).  On 69-tooth pulse counts the estimators cannot
-resolve the triggers at all: the quality drop is far below the estimates' own
-spread before the shift (std 11-22 rad/s^2 for the schemes and the 5 rad/s
-baseline, 147 for the 80 rad/s one; one count of a 69-tooth wheel in 16 ms is
-356 rad/s^2), so triggers #1 and #2 fire in the request cycle with every
-estimator and the torque phase is carried by the off-going hold floor and
+* Fig. 6.1 under ``noisy-speed`` (Example 5.1's noise and presets, the thesis's set-up)
+  and under ``edge-time`` (69-tooth wheels timed at 1 us, Scheme A with K_p = 10): Schemes
+  A and B keep the true-acceleration run's dip and overshoot within 0.1;
+* Figs. 6.2 / 6.3 under ``noisy-speed``: the base-lines of Example 5.1 degrade the shift.
+
+On 69-tooth pulse counts (below) the estimators cannot resolve the triggers at all: the
+quality drop is far below the estimates' own spread before the shift (std 11-22 rad/s^2
+for the schemes and the 5 rad/s baseline, 147 for the 80 rad/s one; one count of a
+69-tooth wheel in 16 ms is 356 rad/s^2), so triggers #1 and #2 fire in the request cycle
+with every estimator and the torque phase is carried by the off-going hold floor and
 trigger #3 (the counted slip angle): the same shift whatever the estimator.
-Each thesis claim is one test per case; a claim the bench misses is a strict
-xfail whose reason gives the measured numbers.
 """
 import numpy as np
 import pytest
 
+from conftest import claim_cases
 from shiftbench.tcu import trajectories as tj
 from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tools.estimation import log_speeds
 from shiftbench.tools.logs import read_log
+from shiftbench.tools.reproduce import claim
 from shiftbench.tools.scenario import load_setup
 from shiftbench.tools.simulation import simulate
 
 FILL_ERRORS = (0.0, 0.1, -0.1)
 ESTIMATORS = ("true", "scheme-a", "scheme-b", "baseline-a", "baseline-b")
-# the slowest of these shifts locks 1.26 s after the 0.5 s request: 3 s leaves t_lock + 0.4 s in the log
-DURATION = 3.0
-WHY = ("on edge-time speeds the estimate lags: triggers #1/#2 fire 50-110 ms after the true A_o run's, the "
-       "on-coming takes the torque late (presets designed for 16-tooth pulse counts)")
+# the slowest of these shifts locks 1.3 s after the 0.5 s request: 2.3 s leaves t_lock + 0.4 s in the log
+DURATION = 2.3
 
-# Fig. 6.1 measured |dip - dip_true| for the cases outside 0.1 (estimator, fill error), default sensors
-FIG_6_1_MISSED = {
-    ("scheme-a", 0.0): 0.164, ("scheme-a", 0.1): 0.324,
-    ("scheme-b", 0.1): 0.255,
+_NOISE_FIRES_THE_TRIGGERS = (
+    "Example 5.1's Scheme B thresholds (max_e 2, max_fuz 4 rad/s^2) sit below the filtered noise of 0.22 (rad/s)^2 "
+    "at 16 ms: its bandwidth adapter runs at 112 rad/s on average, the estimate's pre-shift std is 16 rad/s^2 "
+    "against the 7.3 rad/s^2 trigger span, triggers #1/#2 fire in the request cycle and the off-going's hold floor "
+    "carries the torque phase -- a shallower dip than the ideal run's.  With the thresholds raised above the noise "
+    "(max_e 20-80 rad/s^2) Scheme B is smooth but lags: dip 0.26 below the ideal run's at +0.1 s (measured)")
+#: the claims' cases the bench misses: (claim, case) -> the measured numbers and why
+MISSED = {
+    ("6.1/noisy-speed", "scheme-b, fill -0.1 s"): "measured dip 1.044 against the true-acceleration run's 0.908 "
+                                                  "(+0.136), overshoot -0.033: " + _NOISE_FIRES_THE_TRIGGERS,
+    ("6.1/noisy-speed", "scheme-b, fill +0.0 s"): "measured dip 1.041 against the true-acceleration run's 0.916 "
+                                                  "(+0.125), overshoot -0.017: " + _NOISE_FIRES_THE_TRIGGERS,
+    ("6.3/noisy-speed", "any fill case"): (
+        "measured (fill -0.1 / 0 / +0.1 s): dip higher by 0.137 / 0.128 / 0.037, overshoot lower by 0.035 / 0.019 / "
+        "0.001, shift shorter by 0.092 / 0.056 / 0.000 s than the true-acceleration run: the 80 rad/s base-line's "
+        "noise (pre-shift std 18 rad/s^2) fires triggers #1/#2 in the request cycle and the off-going's hold floor "
+        "carries the torque phase, a better dip; the speed phase's integral sliding law averages the noise out"),
 }
-# Figs. 6.2/6.3 measured (dip lower, overshoot higher, shift longer) than the ideal run, per fill 0 / +0.1 / -0.1,
-# for the claims missed (baseline-a's dip is 0.164/0.372 lower at fill 0/+0.1: met)
-FIG_6_2_6_3_MISSED = {
-    "baseline-b": "dip lower by +0.010/+0.109/+0.001, overshoot higher by -0.002/+0.000/+0.002, "
-                  "shift longer by -0.000/+0.016/+0.016 s",
-}
-WHY_6_3 = ("the 80 rad/s base-line follows the edge-time speed closely: triggers #1/#2 within 30 ms of the ideal "
-           "run's")
 
 
-def _runs(kind):
-    return {(est, fe): simulate(load_setup(estimator=est, fill_time_error=fe, duration=DURATION,
-                                           sensor_kind=kind)).metrics
-            for est in ESTIMATORS for fe in FILL_ERRORS}
+@pytest.mark.parametrize("key, label", list(claim_cases(("6.1/noisy-speed", "6.1/edge-time"), MISSED)))
+def test_fig_6_1_the_schemes_keep_the_ideal_dip_and_overshoot(claims_matrix, key, label):
+    outcome = claim(key).evaluate(claims_matrix, label)
+    assert outcome.met, outcome.measured
 
 
-@pytest.fixture(scope="module")
-def runs():
-    """The 5 quality sources x 3 fill cases on the default sensors."""
-    return _runs(None)
+@pytest.mark.parametrize("key, label", list(claim_cases(("6.2/noisy-speed", "6.3/noisy-speed"), MISSED)))
+def test_fig_6_2_6_3_the_baselines_degrade_the_shift(claims_matrix, key, label):
+    """In at least one fill case the dip is >= 0.15 lower, the overshoot >= 0.15 higher or the shift >= 0.15 s longer."""
+    outcome = claim(key).evaluate(claims_matrix, label)
+    assert outcome.met, outcome.measured
+
+
+def test_the_noisy_base_line_fires_the_triggers_in_the_request_cycle(tmp_path):
+    """Why Fig. 6.3 (and Scheme B's Fig. 6.1) miss on noisy speed: the 80 rad/s base-line's noise exceeds the span."""
+    log = tmp_path / "baseline-b.blf"
+    setup = load_setup(estimator="baseline-b", duration=1.0, sensor_kind="noisy-speed")
+    dt = simulate(setup, log=log).loop_time
+    status = read_log(log).messages["TcuStatus"]
+    k = int(round(setup.scenario.t_shift / dt))
+    assert np.flatnonzero(status["Trigger1"])[0] - k <= 1 and np.flatnonzero(status["Trigger2"])[0] - k <= 1
 
 
 @pytest.fixture(scope="module")
 def pulse_runs():
-    """The same on 69-tooth pulse counts."""
-    return _runs("pulse-count")
-
-
-def _dev(runs, est, fe, metric="torque_phase_dip_ratio"):
-    m, ideal = runs[est, fe], runs["true", fe]
-    assert m["complete"] and ideal["complete"], (m, ideal)
-    return abs(m[metric] - ideal[metric])
-
-
-def _fig_6_1_cases():
-    for est in ("scheme-a", "scheme-b"):
-        for fe in FILL_ERRORS:
-            measured = FIG_6_1_MISSED.get((est, fe))
-            marks = () if measured is None else pytest.mark.xfail(
-                strict=True, reason=f"|dip - dip_true| measured {measured}: {WHY}")
-            yield pytest.param(est, fe, marks=marks, id=f"{est}-fill{fe:+.1f}")
-
-
-@pytest.mark.parametrize("est, fe", list(_fig_6_1_cases()))
-def test_fig_6_1_scheme_keeps_the_ideal_dip_and_overshoot(runs, est, fe):
-    assert _dev(runs, est, fe) <= 0.1
-    assert _dev(runs, est, fe, "overshoot_ratio") <= 0.1
-
-
-@pytest.mark.parametrize("baseline", [
-    pytest.param(b, marks=() if b not in FIG_6_2_6_3_MISSED else pytest.mark.xfail(
-        strict=True, reason=f"measured {FIG_6_2_6_3_MISSED[b]}: {WHY_6_3}"))
-    for b in ("baseline-a", "baseline-b")])
-def test_fig_6_2_6_3_the_baseline_degrades_the_shift(runs, baseline):
-    """In at least one fill case the dip is >= 0.15 lower, the overshoot >= 0.15 higher or the shift >= 0.15 s longer."""
-    def degraded(fe):
-        m, ideal = runs[baseline, fe], runs["true", fe]
-        return (ideal["torque_phase_dip_ratio"] - m["torque_phase_dip_ratio"] >= 0.15
-                or m["overshoot_ratio"] - ideal["overshoot_ratio"] >= 0.15
-                or m["shift_time_s"] - ideal["shift_time_s"] >= 0.15)
-    assert any(degraded(fe) for fe in FILL_ERRORS)
+    """The 5 quality sources x 3 fill cases on 69-tooth pulse counts."""
+    return {(est, fe): simulate(load_setup(estimator=est, fill_time_error=fe, duration=DURATION,
+                                           sensor_kind="pulse-count")).metrics
+            for est in ESTIMATORS for fe in FILL_ERRORS}
 
 
 @pytest.mark.parametrize("fe", FILL_ERRORS)
@@ -143,7 +122,7 @@ def test_scheme_state_is_on_the_status_frames(tmp_path, kind):
     assert np.allclose(est["AccelEstimate"][done], quality[done], atol=0.011)
     assert np.allclose(est["AccelEstimate"][done], [r.A_hat for r in rec], atol=0.006)
     assert np.allclose(est["EstimatorError"][done], [r.e for r in rec], atol=0.006)
-    assert np.allclose(fz["FilterBandwidth"][done], [r.c for r in rec], atol=0.25)
+    assert np.allclose(fz["FilterBandwidth"][done], [r.c for r in rec], atol=0.5)   # its 1 rad/s LSB: 200 rad/s fits
     assert np.allclose(fz["MembershipSmall"][done], [r.mem_S for r in rec], atol=0.0021)
     members = fz["MembershipSmall"] + fz["MembershipMedium"] + fz["MembershipBig"]
     assert np.allclose(members[first:], 1.0, atol=0.013)

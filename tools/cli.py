@@ -24,6 +24,7 @@ COMMANDS = {
     "analyze": ("analyze", "shifts, shift-quality metrics, provenance and health of CAN logs"),
     "plot": ("plot", "PNG of chosen signals or of one thesis-style figure of a CAN log"),
     "figures": ("figures", "regenerate the thesis figures from simulated CAN logs (+ index.md)"),
+    "reproduce": ("reproduce", "the thesis's closed-loop claims over CAN per sensor kind: logs, figures, report.md"),
     "export": ("export", "decoded signals of a CAN log to mf4, csv or parquet"),
     "estimate": ("estimate", "run an acceleration-estimation example (5.1, 5.2, 5.3)"),
     "nn-train": ("nn_train", "train the NN torque estimator from test-shift logs"),

@@ -371,7 +371,8 @@ def shift_record_from_log(decoded, teeth):
 #: training signals"): the torque-sensor hybrid with a first-gear tip-in, the engine torque stepping from
 #: 0.85 T_e to T_e at 0.1 s.  Its transient twists the driveline, from which stage 1 identifies the
 #: output-shaft stiffness (NN2); a steady first gear does not twist the shafts (measured on edge-time
-#: speeds: NN2 at 505 N m/rad from a steady first gear, 5491 from the tip-in, against the plant's 6221).
+#: speeds, two test shifts at fill errors 0 and +0.1 s, nn-train's 150 epochs: NN2 at 318 N m/rad from
+#: steady first gears, 5168 from the tip-ins, against the plant's 6221).
 NN_TEST_SHIFT = {"quality": "torque", "estimator": "sensor", "tip_in": 0.15, "tip_in_time": 0.1}
 
 

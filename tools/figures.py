@@ -351,12 +351,12 @@ def nn_training(decoded, seed=0):
     from ..tcu.calibration import Calibration
     from ..tcu.nn import NNTorqueEstimator, train
     from .estimation import fresh_networks, record_cycles, shift_record_from_log
-    cal = Calibration(sensor_kind=decoded.sensor_kind)
+    cal = Calibration.for_kind(decoded.sensor_kind)
     rec = shift_record_from_log(decoded, cal.teeth)
     nets = fresh_networks(cal, seed)
     result = train(rec, nets)
     nn = NNTorqueEstimator(nets, rec.dt)
-    estimates = [dict(nn.update(rec.w_e[i], rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
+    estimates = [dict(nn.update(None, rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
                  for i in range(len(rec.w_1))]
     return result, {k: np.array([e[k] for e in estimates]) for k in estimates[0]}, record_cycles(decoded)
 
@@ -512,6 +512,14 @@ def _testcell_specs():
                                                        ("versus", versus), ("torque", torque)))
 
 
+# Figs. 6.1-6.3 as the thesis ran them: the model's speeds with Example 5.1's white noise, its estimators
+_NOISY_NOTE = "noisy-speed sensors (Example 5.1's 0.22 (rad/s)^2 on the speeds) and Example 5.1's estimator presets"
+
+
+def _noisy(*runs):
+    return tuple((label, dict(kw, sensors="noisy-speed")) for label, kw in runs)
+
+
 _CLOSED_LOOP_NOTE = ("estimates from the TCU's measured speeds (the default edge-time sensors) in a closed-loop "
                      "hybrid shift, not Example 5.1's noisy simulated speed")
 
@@ -548,14 +556,16 @@ def _thesis_figures():
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
-                   (hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
-                    ("Estimation Scheme B", {"estimator": "scheme-b"})), family=accel),
+                   _noisy(hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
+                          ("Estimation Scheme B", {"estimator": "scheme-b"})), note=_NOISY_NOTE, family=accel),
         FigureSpec("6.2", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme A in Example 5.1", "accel",
-                   (hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"})), family=accel),
+                   _noisy(hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"})),
+                   note=_NOISY_NOTE, family=accel),
         FigureSpec("6.3", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme B in Example 5.1", "accel",
-                   (hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"})), family=accel),
+                   _noisy(hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"})),
+                   note=_NOISY_NOTE, family=accel),
         FigureSpec("6.4", "Vehicle acceleration during a 1-2 upshift using Control Scheme I, Control Scheme II, "
                    "and Hybrid approach with true acceleration (No fill-time uncertainty)", "accel",
                    (("Control Scheme I", {"strategy": "scheme1"}), ("Control Scheme II", {"strategy": "scheme2"}),
@@ -602,56 +612,66 @@ def figure_spec(number):
 
 
 def run_slug(kwargs):
-    """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10``."""
+    """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10`` (``-noisy-speed`` with ``sensors``)."""
     from .scenario import Scenario
     if "example" in kwargs:
         return f"example-{kwargs['example']}"
+    kwargs = dict(kwargs)
+    kind = kwargs.pop("sensors", None)
     sc = Scenario(**kwargs)
-    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}"
+    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}" + (f"-{kind}" if kind else "")
+
+
+def simulate_run(kwargs, log):
+    """Simulate one figure run (Scenario keyword arguments, ``sensors``: the sensor kind) into CAN log ``log``."""
+    from .scenario import load_setup
+    from .simulation import simulate
+    kwargs = dict(kwargs)
+    return simulate(load_setup(sensor_kind=kwargs.pop("sensors", None), **kwargs), log=log)
 
 
 def train_nn_from_test_shift(out_dir, log_suffix=".blf"):
-    """Weights for Fig. 4.9: a logged torque-sensor test shift, trained as ``shiftbench nn-train`` does."""
+    """Weights for Fig. 4.9: the NN's logged test shift (:data:`.estimation.NN_TEST_SHIFT`), trained as
+    ``shiftbench nn-train`` does."""
     from ..tcu.nn import save_weights
-    from .estimation import train_nn_on_logs
-    from .scenario import Scenario
-    from .simulation import simulate
+    from .estimation import nn_test_shift, train_nn_on_logs
     log = os.path.join(out_dir, "nn-test-shift" + log_suffix)
-    simulate(Scenario(quality="torque", estimator="sensor"), log=log)
+    nn_test_shift(log)
     nets, _ = train_nn_on_logs([log])
     weights = os.path.join(out_dir, "nn-weights.npz")
     save_weights(weights, nets)
     return weights
 
 
-def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None):
+def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None, done=None):
     """Simulate the runs of ``specs``, write their CAN logs and the PNGs into ``out_dir``, and ``index.md``.
 
     Every figure is drawn from the logs read back (never from the in-process
-    results).  Returns a list of dicts: number, caption, png (or None), logs,
-    legends (each log's run label, with the TCU's failure to lock if so), rows (the shift metrics of each log), note, missing.
+    results).  ``done``: run slug -> CAN log in ``out_dir`` already written (read, not run again).
+    Returns a list of dicts: number, caption, png (or None), logs, legends (each log's run
+    label, with the TCU's failure to lock if so), rows (the shift metrics of each log), note, missing.
     """
     from .analysis import shift_rows
     from .logs import read_log
     from .estimation import run_example_on_bus
-    from .scenario import Scenario
-    from .simulation import simulate
     os.makedirs(out_dir, exist_ok=True)
-    needed = {}
+    needed, done = {}, dict(done or {})
     for spec in specs:
         for _, kwargs in spec.runs:
             needed.setdefault(run_slug(kwargs), kwargs)
-    if any(kw.get("estimator") == "nn" for kw in needed.values()):
+    if any(kw.get("estimator") == "nn" and slug not in done for slug, kw in needed.items()):
         weights = train_nn_from_test_shift(out_dir, log_suffix)
         needed = {slug: ({**kw, "nn_weights": weights} if kw.get("estimator") == "nn" else kw)
                   for slug, kw in needed.items()}
     decoded, rows = {}, {}
     for slug, kwargs in needed.items():
-        log = os.path.join(out_dir, slug + log_suffix)
-        if "example" in kwargs:
-            run_example_on_bus(kwargs["example"], log)
-        else:
-            simulate(Scenario(**kwargs), log=log)
+        log = done.get(slug)
+        if log is None:
+            log = os.path.join(out_dir, slug + log_suffix)
+            if "example" in kwargs:
+                run_example_on_bus(kwargs["example"], log)
+            else:
+                simulate_run(kwargs, log)
         decoded[slug] = read_log(log, progress=False)
         rows[slug] = shift_rows(decoded[slug], os.path.basename(log))
         if progress is not None:
@@ -668,7 +688,7 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
                  "legends": [], "rows": [], "note": spec.note, "missing": spec.missing}
         if entry["png"]:
             slugs = [run_slug(kw) for _, kw in spec.runs]
-            entry.update(logs=[s + log_suffix for s in slugs],
+            entry.update(logs=[os.path.basename(done.get(s, s + log_suffix)) for s in slugs],
                          legends=[run_legend(label, shift_outcome(decoded[s]))
                                   for (label, _), s in zip(spec.runs, slugs)],
                          rows=[rows[s][0] for s in slugs])
