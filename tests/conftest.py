@@ -63,3 +63,25 @@ def cli_in_a_fresh_interpreter(argvs, preamble=""):
     proc = subprocess.run([sys.executable, "-c", preamble + _DRIVER, json.dumps(argvs)], capture_output=True,
                           text=True, timeout=120, check=True)
     return [tuple(r) for r in json.loads(proc.stdout.splitlines()[-1])]
+
+
+@pytest.fixture(scope="session")
+def claims_matrix(tmp_path_factory):
+    """The closed-loop runs behind the thesis claims (``shiftbench.tools.reproduce``), each simulated once.
+
+    Runs are made when a claim first asks for them, so a module alone runs only its own; the claims
+    that share a run (the true-acceleration runs, the NN's test shifts) share its numbers.
+    """
+    from shiftbench.tools.reproduce import Matrix
+    return Matrix(tmp_path_factory.mktemp("claims"))
+
+
+def claim_cases(keys, missed):
+    """pytest params (claim key, case label) of every case of the claims ``keys``; the ``missed`` ones,
+    {(key, label): measured numbers and why}, as strict xfails with that reason."""
+    from shiftbench.tools.reproduce import claim
+    for key in keys:
+        for label in claim(key).labels:
+            why = missed.get((key, label))
+            yield pytest.param(key, label, marks=pytest.mark.xfail(strict=True, reason=why) if why else (),
+                               id=f"{key}:{label}")

@@ -152,42 +152,35 @@ def test_bad_weights_file_is_one_clear_error(tmp_path):
 
 
 # --- the NN in the TCU, trained from test-shift logs over CAN ------------------------------------
+import dataclasses  # noqa: E402
+import math  # noqa: E402
+
+from conftest import claim_cases  # noqa: E402
 from shiftbench.dbc import contract  # noqa: E402
 from shiftbench.plant.sensors import SensorParams  # noqa: E402
 from shiftbench.tcu.calibration import Calibration  # noqa: E402
 from shiftbench.tcu.quality import make_source  # noqa: E402
-from shiftbench.tcu.signals import ShiftPhase  # noqa: E402
-from shiftbench.tools.cli import main  # noqa: E402
 from shiftbench.tools.logs import read_log  # noqa: E402
-from shiftbench.tools.scenario import Scenario, make_setup  # noqa: E402
+from shiftbench.tools.reproduce import claim, eq_30_error, nn_stiffness  # noqa: E402
+from shiftbench.tools.scenario import Scenario, load_setup, make_setup  # noqa: E402
 from shiftbench.tools.simulation import simulate  # noqa: E402
 
-
-@pytest.fixture(scope="module")
-def trained_from_logs(tmp_path_factory):
-    d = tmp_path_factory.mktemp("nn")
-    logs = []
-    for i, fe in enumerate((0.0, 0.1)):
-        logs.append(str(d / f"shift{i}.blf"))
-        simulate(Scenario(quality="torque", estimator="sensor", fill_time_error=fe), log=logs[-1])
-    out = str(d / "weights.npz")
-    assert main(["nn-train", *logs, "--out", out, "--epochs", "60"]) == 0
-    sensor = simulate(Scenario(quality="torque", estimator="sensor")).metrics
-    log = str(d / "nn.blf")
-    run = simulate(Scenario(quality="torque", estimator="nn", nn_weights=out), log=log)
-    return out, logs, sensor, run, read_log(log)
+KIND = "edge-time"      # the default sensors, on which the chapter-4 claims are made
 
 
-def test_nn_train_from_logs_lowers_the_first_gear_error(trained_from_logs):
-    _, logs, *_ = trained_from_logs
-    rec = shift_record_from_log(read_log(logs[0]), (69, 69, 69))
+def test_nn_train_from_logs_lowers_the_first_gear_error(claims_matrix):
+    rec = shift_record_from_log(read_log(claims_matrix.test_shift(KIND)), (69, 69, 69))
+    assert rec.w_e is None                          # the bus has no engine speed: T_i follows T_e
     result = nn.train(rec, nn.TorqueNetworks(nn.NNConfig(), seed=0), epochs=20)
     E = np.array(result.history[1])
-    assert E[10] < 0.2 * E[0] and E[-1] < 0.15 * E[0], E     # measured 0.066 and 0.060
+    assert E[10] < 0.5 * E[0] and E[-1] < 0.4 * E[0], E     # measured 0.38 and 0.32
 
 
-def test_tcu_runs_the_nn_and_logs_its_torques(trained_from_logs):
-    *_, decoded = trained_from_logs
+def test_tcu_runs_the_nn_and_logs_its_torques(tmp_path, claims_matrix):
+    log = tmp_path / "nn.blf"
+    simulate(load_setup(quality="torque", estimator="nn", nn_weights=claims_matrix.nn_weights(KIND), duration=1.2),
+             log=log)
+    decoded = read_log(log)
     est = decoded.messages["TcuTorqueEstimate"]
     quality = decoded.messages["TcuControl"]["QualityTorque"]
     # the T_s estimate is the quality indicator, sent twice at the same 0.1 N m scale (measured: 0 apart)
@@ -202,53 +195,88 @@ def test_nn_needs_weights():
         make_source("nn", "torque", contract().loop_time, nn_weights="/nonexistent.npz")
 
 
-def _eq_30_error_with_the_true_stiffness(decoded, teeth):
-    """T_s from eq. (30) with f_n2 = K_s2 exactly, on a log's measured speeds: error against truth (N m)."""
-    rec = shift_record_from_log(decoded, (teeth,) * 3)
-    cycles = record_cycles(decoded)
-    ts = decoded.messages["TruthShaftTorques"]
-    per_cycle = Scenario().timing(contract())[1]
-    T_true = np.interp(cycles * per_cycle, ts["SampleIndex"].astype(int), ts["T_s"])
-    cal = Calibration()
-    twist = np.cumsum(cal.R_d * rec.w_2 - rec.w_wf) * rec.dt
-    return T_true[0] + cal.K_s2 * (twist - twist[0]) - T_true, np.ptp(T_true)
-
-
 def _pulse_count_test_shift(path, teeth):
     wheels = dict(teeth_input=teeth, teeth_output=teeth, teeth_wheel=teeth)
-    simulate(make_setup(Scenario(quality="torque", estimator="sensor"),
-                        calibration=Calibration(sensor_kind="pulse-count", **wheels),
+    cal = Calibration.for_kind("pulse-count").replace(**wheels)
+    simulate(make_setup(Scenario(quality="torque", estimator="sensor"), calibration=cal,
                         sensors=SensorParams(kind="pulse-count", **wheels)), log=path)
-    return read_log(path)
+    return read_log(path), cal
 
 
-def test_eq_30_resolves_the_output_torque_only_with_fine_speed_sensors(tmp_path, trained_from_logs):
+def _rms(e):
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def test_eq_30_resolves_the_output_torque_only_with_fine_speed_sensors(tmp_path, claims_matrix):
     """Why Fig. 4.9 is out of reach on 69-tooth pulse counts: the twist angle behind eq. (30) is under two teeth.
 
     Even the plant's own stiffness cannot make T_s from 69-tooth counts (a tooth of the wheel
     ring is 0.091 rad of twist, 566 N m); 1024-line encoders resolve it (thesis §4.4 (d)), and so do
-    the default edge times of the same 69-tooth wheels (the test-shift logs).
+    the default edge times of the same 69-tooth wheels; the noisy speeds' integrated noise is a
+    random walk of the twist (the test shifts of shiftbench reproduce's table).
     """
-    _, logs, *_ = trained_from_logs
-    err69, span = _eq_30_error_with_the_true_stiffness(_pulse_count_test_shift(tmp_path / "pulses.blf", 69), 69)
-    err1024, _ = _eq_30_error_with_the_true_stiffness(_pulse_count_test_shift(tmp_path / "encoders.blf", 1024), 1024)
-    edges = read_log(logs[0])
-    assert edges.sensor_kind == "edge-time"
-    err_edges, _ = _eq_30_error_with_the_true_stiffness(edges, 69)
-    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    err69, T_s = eq_30_error(*_pulse_count_test_shift(tmp_path / "pulses.blf", 69))
+    err1024, _ = eq_30_error(*_pulse_count_test_shift(tmp_path / "encoders.blf", 1024))
+    span = np.ptp(T_s)
+    errors = {kind: eq_30_error(read_log(claims_matrix.test_shift(kind)), Calibration.for_kind(kind))[0]
+              for kind in ("edge-time", "noisy-speed")}
     assert span > 300.0                                      # 863 -> 508 N m through the shift
-    assert rms(err69) > 0.5 * span                            # measured 283 N m
-    assert np.abs(err1024).max() < 0.15 * span and rms(err1024) < 0.1 * span   # measured 43 / 23 N m
-    assert np.abs(err_edges).max() < 0.25 * span and rms(err_edges) < 0.15 * span   # measured 61 / 38 N m
+    assert _rms(err69) > 0.5 * span                          # measured 283 N m (266 on the tip-in test shift)
+    assert np.abs(err1024).max() < 0.15 * span and _rms(err1024) < 0.1 * span   # measured 43 / 23 N m
+    edges = errors["edge-time"]
+    assert np.abs(edges).max() < 0.25 * span and _rms(edges) < 0.15 * span   # measured 66 / 44 N m
+    assert 0.15 * span < _rms(errors["noisy-speed"]) < 0.6 * span            # measured 172 N m
 
 
-@pytest.mark.xfail(strict=True, reason="measured on the default edge-time sensors: eq. (30) with the true "
-                                       "stiffness resolves T_s to 38 N m RMS (see the test above), but stage 1 "
-                                       "identifies NN2 at ~500 N m/rad against the plant's 6221 (~2450 on 69-tooth "
-                                       "pulse counts: a steady first gear has no twist to learn from); T_s reads "
-                                       "842 against 566 in the torque phase, the shift never locks (sensor dip 0.823)")
-def test_fig_4_9_nn_hybrid_keeps_the_sensor_dip(trained_from_logs):
-    _, _, sensor, run, _ = trained_from_logs
-    assert run.metrics["complete"], run.metrics
-    assert ShiftPhase.FAULT not in run.phase       # the NN carried the shift, not the supervisor's forced lock
-    assert abs(run.metrics["torque_phase_dip_ratio"] - sensor["torque_phase_dip_ratio"]) <= 0.15
+def _stage_1_error(rec, K):
+    """E of stage 1 (eq. 35) with NN2 = K (N m/rad) and NN4 = C_t everywhere, the best T_s(0)."""
+    cfg = nn.NNConfig()
+    nets = nn.TorqueNetworks(cfg)
+    for name, value, scale in (("NN2", K, cfg.scale_K2), ("NN4", 186.63, cfg.scale_C2)):
+        nets.weights[f"{name}_V"] = np.zeros_like(nets.weights[f"{name}_V"])
+        nets.weights[f"{name}_W"] = np.zeros(cfg.hidden + 1)
+        nets.weights[f"{name}_W"][-1] = math.log(value / scale / (1 - value / scale))
+    k = int(round(rec.t_shift / rec.dt))
+    start = nn.initial_torques(cfg, rec.T_e[0], nn.start_acceleration(rec.w_1[:cfg.start_cycles], rec.dt))
+    base = nn._predict(rec, nets, start, 1)
+    step = nn._predict(rec, nets, (start[0], start[1] + 1.0), 1)
+    r, g = (base[0] - base[1])[:k, 0], (step[0] - base[0])[:k, 0]
+    return float(np.sum((r - np.dot(g, r) / np.dot(g, g) * g) ** 2))
+
+
+def test_a_first_gear_tip_in_identifies_the_stiffness_with_the_input_torque_from_t_e(claims_matrix):
+    """Why NN2 came out at ~500 N m/rad, and what identifies it (tools/estimation.NN_TEST_SHIFT).
+
+    A steady first gear does not twist the shafts: nothing to identify.  The tip-in's transient does, if
+    T_i follows the reported engine torque: E of stage 1 is then lowest near the plant's stiffness
+    (measured at 4500 of 6221 N m/rad on edge-time speeds at 16 ms); with omega_1 standing in for the
+    missing engine speed, eq. (29) freezes T_i and E is lowest at the softest NN2.
+    """
+    rec = shift_record_from_log(read_log(claims_matrix.test_shift(KIND)), (69, 69, 69))
+    frozen = dataclasses.replace(rec, w_e=rec.w_1)
+    Ks = (500, 1000, 2000, 4000, 6221, 8000, 12000)
+    from_T_e = [_stage_1_error(rec, K) for K in Ks]
+    from_w_1 = [_stage_1_error(frozen, K) for K in Ks]
+    assert Ks[int(np.argmin(from_T_e))] == 4000 and from_T_e[4] < 0.5 * from_T_e[0]    # measured 0.41
+    assert Ks[int(np.argmin(from_w_1))] <= 1000 and from_w_1[4] > 5 * from_w_1[0]       # measured 12.8
+    # and the training (nn-train's) finds it: NN2 over the first gear, steady against tip-in test shifts
+    steady = shift_record_from_log(read_log(claims_matrix.test_shift(KIND, tip_in=False)), (69, 69, 69))
+    K_steady = nn_stiffness(claims_matrix.networks(KIND, tip_in=False), steady)
+    K_tip_in = nn_stiffness(claims_matrix.networks(KIND), rec)
+    assert K_steady < 0.2 * 6221 and 0.7 * 6221 < K_tip_in < 1.1 * 6221, (K_steady, K_tip_in)   # measured 318, 5168
+
+
+#: Fig. 4.9 measured (shiftbench reproduce) and why it misses
+MISSED_4_9 = {("4.9/edge-time", "trained on the tip-in test shifts"): (
+    "measured: the supervisor forces the lock at the 2.5 s shift timeout (shift 2.548 s, dip 0.705 against the "
+    "torque sensor's 0.823).  Stage 1 identifies NN2 at 5168 N m/rad on the tip-in test shifts (318 from steady "
+    "first gears; the plant's 6221), but eq. (30) integrates the network's stiffness, which varies with the twist "
+    "rate outside the first gear's range: T_s_hat ends the speed phase 180 N m above the truth and the multiple-"
+    "surface speed phase never lets the on-coming lock (with NN2 = K_s2 exactly the shift locks by itself, dip "
+    "0.739).  Thesis §4.4 (c): a 16 ms loop under-samples the 65 Hz output-shaft mode the recurrence integrates")}
+
+
+@pytest.mark.parametrize("key, label", list(claim_cases(("4.9/edge-time",), MISSED_4_9)))
+def test_fig_4_9_the_nn_hybrid_keeps_the_sensor_shift(claims_matrix, key, label):
+    outcome = claim(key).evaluate(claims_matrix, label)
+    assert outcome.met, outcome.measured

@@ -202,3 +202,52 @@ def test_analyze_reports_what_the_tcu_frames_show_without_truth(tmp_path, capsys
     assert tcu["t_trigger_1"] <= tcu["t_trigger_3"] <= tcu["t_speed"] < tcu["t_done"]
     assert main(["analyze", str(log)]) == 1
     assert "(TcuStatus): request" in capsys.readouterr().out
+
+
+# --- one calibration and one estimator preset table per sensor kind -------------------------------
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS  # noqa: E402
+from shiftbench.params import read_toml  # noqa: E402
+from shiftbench.tcu.acceleration import ESTIMATOR_NAMES, ESTIMATOR_PRESETS, PRESETS  # noqa: E402
+from shiftbench.tcu.calibration import KIND_TOML  # noqa: E402
+
+
+def test_every_sensor_kind_has_its_calibration_and_presets():
+    assert set(KIND_TOML) | {DEFAULT_SENSOR_KIND} == set(SENSOR_KINDS) == set(ESTIMATOR_PRESETS)
+    assert Calibration.for_kind() == Calibration() == Calibration.from_toml()
+    for kind in SENSOR_KINDS:
+        cal = Calibration.for_kind(kind)
+        assert cal.sensor_kind == kind
+        assert set(ESTIMATOR_PRESETS[kind]) == set(ESTIMATOR_NAMES)
+        assert all(p in PRESETS for p in ESTIMATOR_PRESETS[kind].values())
+        assert load_setup(sensor_kind=kind).calibration == cal       # --sensors KIND picks it
+    for kind, path in KIND_TOML.items():
+        table = read_toml(path)["tcu"]
+        assert table["sensor_kind"] == kind
+        # an override file holds only what the kind changes (docs/parameters.md lists these)
+        assert set(table) == {"sensor_kind", "quality_tau", "trigger_2"}
+        assert Calibration.for_kind(kind).non_default() == table
+
+
+def test_a_calibration_file_is_laid_over_the_shipped_calibration_of_the_runs_kind(tmp_path, capsys):
+    path = tmp_path / "mine.toml"
+    path.write_text("[tcu]\nslip_angle = 0.8\n")
+    for kind in SENSOR_KINDS:
+        cal = load_setup(calibration_file=path, sensor_kind=kind).calibration
+        assert cal == Calibration.for_kind(kind).replace(slip_angle=0.8)
+    # the file's own kind, without --sensors; the plant's [sensors] kind never chooses the TCU's calibration
+    path.write_text('[tcu]\nsensor_kind = "noisy-speed"\nslip_angle = 0.8\n')
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('[sensors]\nkind = "noisy-speed"\n')
+    setup = load_setup(scenario, calibration_file=path)
+    assert setup.calibration == Calibration.for_kind("noisy-speed").replace(slip_angle=0.8)
+    scenario.write_text('[sensors]\nkind = "pulse-count"\n')
+    with pytest.raises(ParameterError, match="expects edge-time"):
+        load_setup(scenario)
+    # a scenario's [tcu] table alike, and a bad key still named
+    scenario.write_text('[tcu]\nsensor_kind = "pulse-count"\ntrigger_1 = 0.7\n[sensors]\nkind = "pulse-count"\n')
+    assert load_setup(scenario).calibration == Calibration.for_kind("pulse-count").replace(trigger_1=0.7)
+    path.write_text("[tcu]\nno_such = 1\n")
+    assert main(["simulate", "--calibration", str(path), "--sensors", "noisy-speed", "--duration", "0.6",
+                 "--log", str(tmp_path / "x.blf")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no_such" in err[0], err

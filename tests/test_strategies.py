@@ -1,4 +1,4 @@
-"""Scenario tests of the shift strategies over CAN (issue 5), through ``simulate``.
+"""Scenario tests of the shift strategies over CAN (issue 5), through ``simulate``; Figs. 6.4-6.8.
 
 Plant and TCU nodes run in lockstep over python-can's virtual bus; the TCU sees
 speeds only through the default edge-time sensors (69-tooth wheels: pulse
@@ -7,11 +7,17 @@ at the cycle instant), torques and pressures at their DBC resolution.  Scenario:
 upshift from quasi-steady first gear at 8 m/s, true fill time 0.3 s + e with the
 TCU calibrated for 0.3 s, one calibration for every case.  Metrics come from the
 plant's truth frames; controller-side signals are decoded from the CAN log.
+
+The thesis's claims of Figs. 6.4-6.8 are checked as ``shiftbench reproduce`` states
+them (``shiftbench.tools.reproduce``): on the default edge-time sensors with Estimation
+Scheme A as the quality source, the realistic closed loop (the ideal true-acceleration
+runs are the matrix below).
 """
 import can
 import numpy as np
 import pytest
 
+from conftest import claim_cases
 from shiftbench.dbc import contract
 from shiftbench.dbc.enums import FaultFlag
 from shiftbench.params import ParameterError
@@ -26,6 +32,7 @@ from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tcu.strategies import make_strategy
 from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import shift_metrics
+from shiftbench.tools.reproduce import claim
 from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
 from shiftbench.tools.scenario import Scenario
 from shiftbench.tools.simulation import send_shift_request, simulate
@@ -92,7 +99,7 @@ def test_ideal_fill_overshoot_ratios_agree_within_0_15(table):
 
 
 def test_ideal_fill_dip_ratios_agree_within_0_15(table):
-    # measured on edge-time sensors: hybrid 0.919, Scheme I 0.893, Scheme II 1.023 (spread 0.130); on 69-tooth
+    # measured on edge-time sensors: hybrid 0.923, Scheme I 0.893, Scheme II 1.023 (spread 0.130); on 69-tooth
     # pulse counts 0.927 / 0.807 / 1.017 (spread 0.21: Scheme I's output speed from 8-cycle angle windows)
     dips = [table[(s, 0.0)]["torque_phase_dip_ratio"] for s in STRATS]
     assert max(dips) - min(dips) <= 0.15, dips
@@ -118,6 +125,18 @@ def test_torque_based_hybrid_with_torque_sensor_meets_the_ideal_bounds(table):
     m = table[("hybrid-torque", 0.0)]
     assert m["torque_phase_dip_ratio"] >= 0.8 and m["overshoot_ratio"] <= 1.8, m
     assert abs(m["overshoot_ratio"] - table[("hybrid", 0.0)]["overshoot_ratio"]) <= 0.15
+
+
+#: Figs. 6.4-6.8 on edge times with Scheme A (the schemes' road load from it): every case met, measured
+#: (shiftbench reproduce) hybrid dip 0.912 / 0.908 / 0.964 at fill -0.1 / 0 / +0.1 s; Scheme I's 0.856 /
+#: 0.894 / -0.008, Scheme II's 1.001 / 1.023 / 0.452
+FIGS_6_4_6_8 = ("6.4/edge-time", "6.5/edge-time", "6.6/edge-time", "6.7/edge-time", "6.8/edge-time")
+
+
+@pytest.mark.parametrize("key, label", list(claim_cases(FIGS_6_4_6_8, {})))
+def test_figs_6_4_6_8_with_scheme_a_on_edge_times(claims_matrix, key, label):
+    outcome = claim(key).evaluate(claims_matrix, label)
+    assert outcome.met, outcome.measured
 
 
 def test_hybrid_triggers_fire_in_order_and_hand_over_to_the_speed_phase(runs):
