@@ -61,6 +61,10 @@ class Scenario(ParameterSet):
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
+    tip_in: float = param(0.0, "-", "fraction", "engine-torque tip-in in first gear: the run starts quasi-steady at "
+                          "(1 - tip_in) T_e and the engine torque steps to T_e at tip_in_time (0: none); the "
+                          "transient twists the driveline (an NN test shift, see nn-train)", hi=0.5)
+    tip_in_time: float = param(0.1, "s", "nonnegative", "time of the tip-in's engine-torque step", lo=0, hi=3600)
 
     TOML_TABLE = "scenario"
 
@@ -73,6 +77,9 @@ class Scenario(ParameterSet):
             raise ParameterError(f"Scenario: {exc}") from None
         if self.estimator == "true" and not self.truth:
             raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
+        if self.tip_in > 0 and self.tip_in_time >= self.t_shift:
+            raise ParameterError(f"Scenario.tip_in_time = {self.tip_in_time:g} s must come before the shift request "
+                                 f"(t_shift = {self.t_shift:g} s): the tip-in is a first-gear transient")
         if self.duration <= self.t_shift:
             raise ParameterError(f"Scenario.duration = {self.duration} s must exceed the shift request time "
                                  f"t_shift = {self.t_shift} s")
@@ -144,7 +151,11 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
     which a scenario file may not give as well; ``sensor_kind`` sets the sensor kind of
-    both the plant and the TCU.  The true fill time is resolved by :func:`true_fill_time`.
+    both the plant and the TCU.  The TCU calibration is the shipped one of the run's
+    sensor kind (:meth:`~shiftbench.tcu.calibration.Calibration.for_kind`: ``sensor_kind``,
+    else the calibration's own ``sensor_kind``, else the default) with the keys of
+    ``[tcu]`` or ``calibration_file`` over it.  The true fill
+    time is resolved by :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
@@ -165,11 +176,12 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
             raise ParameterError(f"{path} has a [tcu] table and --calibration {calibration_file} was given: "
                                  f"give the calibration once")
         if calibration_file is not None:
-            calibration = Calibration.from_toml(calibration_file)
-        elif "tcu" in data:
-            calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
+            table, at = read_toml(calibration_file).get("tcu", {}), f"{calibration_file} [tcu]"
         else:
-            calibration = Calibration()
+            table, at = data.get("tcu", {}), f"{where} [tcu]"
+        # the shipped calibration of the run's sensor kind, the given keys over it (never the plant's
+        # [sensors] kind: the TCU does not read the truth; --sensors names the kind of both)
+        calibration = Calibration.for_kind(sensor_kind, table, where=at)
     if sensor_kind is not None:
         sensors = sensors.replace(kind=sensor_kind)
         calibration = calibration.replace(sensor_kind=sensor_kind)
@@ -180,7 +192,8 @@ def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = Non
                calibration: Calibration | None = None, source: str = "") -> Setup:
     """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved.
 
-    Refuses plant sensors and a TCU calibration of different sensor kinds.
+    Refuses plant sensors and a TCU calibration of different sensor kinds (neither is
+    derived from the other: the plant's sensors are truth the TCU does not read).
     """
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()
