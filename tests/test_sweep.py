@@ -17,6 +17,7 @@ from shiftbench.tools.cli import main
 from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import METRIC_NAMES
 from shiftbench.tools.analysis import run_description, shift_rows
+from shiftbench.tools.scenario import load_setup
 from shiftbench.tools.simulation import simulate
 from shiftbench.tools.sweep import design, load_spec, read_results, run_sweep
 
@@ -124,8 +125,11 @@ def test_the_design_crosses_lists_with_seeded_draws_shared_by_every_combination(
     # a sensor kind axis sets the plant's sensors and the TCU's calibration alike, as --sensors KIND does
     kinds = write(tmp_path / "kinds.toml", "[sweep]\nsampling = \"grid\"\n[sweep.axes]\n"
                   "\"sensors.kind\" = [\"edge-time\", \"pulse-count\", \"noisy-speed\"]\n")
-    assert [(r.setup.sensors.kind, r.setup.calibration.sensor_kind) for r in design(load_spec(kinds))] == \
+    runs = design(load_spec(kinds))
+    assert [(r.setup.sensors.kind, r.setup.calibration.sensor_kind) for r in runs] == \
         [("edge-time",) * 2, ("pulse-count",) * 2, ("noisy-speed",) * 2]
+    assert [r.setup.calibration for r in runs] == [load_setup(sensor_kind=r.setup.sensors.kind).calibration
+                                                   for r in runs]   # the shipped calibration of each kind
 
 
 def test_a_sweep_runs_the_closed_loop_keeps_logs_and_resumes(tmp_path, spec_file, capsys):

@@ -55,7 +55,7 @@ import numpy as np
 from ..errors import ParameterError, TimeLimit, UsageError
 from ..params import check_tables, read_toml
 from .metrics import METRIC_NAMES
-from .scenario import SCENARIO_TABLES, TABLE_SETS, setup_from_tables
+from .scenario import SCENARIO_TABLES, TABLE_SETS, setup_from_tables, table_set
 
 __all__ = ["SweepSpec", "Axis", "Run", "load_spec", "design", "run_one", "run_batch", "run_sweep", "read_results",
            "summarize", "strategy_groups", "bad_shifts", "wilson", "columns", "FORMATS", "DIP_LIMIT"]
@@ -243,7 +243,7 @@ def _built(cache: dict, table: str, mapping: dict, where):
     except TypeError:   # unhashable values
         return None
     if found is None:
-        found = cache[key] = TABLE_SETS[table].from_mapping(mapping, where=f"{where} [{table}]")
+        found = cache[key] = table_set(table, mapping, f"{where} [{table}]")
     return found
 
 

@@ -18,7 +18,7 @@ from . import tcu as tcu_command
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
 FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
-          "speed", "loop_time", "truth", "torque_sensor")
+          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
@@ -33,7 +33,7 @@ def run(args):
     from ...errors import UsageError
     from ..children import Child
     from ..decode import FrameTable
-    from ..hub import start_hub
+    from ..hub import start_hub, stop_hub
     from ..simulation import send_shift_request
     from ...port import Port
     config = bus_config(args)
@@ -94,8 +94,7 @@ def run(args):
         for child in reversed(children):
             child.stop()
         if hub is not None:
-            hub.shutdown()
-            hub.server_close()
+            stop_hub(hub)
     return report(args, table, children)
 
 

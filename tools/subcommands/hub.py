@@ -21,7 +21,7 @@ def add_arguments(p):
 
 
 def run(args):
-    from ..hub import start_hub
+    from ..hub import start_hub, stop_hub
     stop = StopFlag()
     if args.realtime:
         realtime_priority(args.rt_priority, "hub")
@@ -32,7 +32,6 @@ def run(args):
         while not stop():
             time.sleep(0.2)
     finally:
-        server.shutdown()
-        server.server_close()
+        stop_hub(server)
     print("hub: stopped", flush=True)
     return 0
