@@ -11,6 +11,7 @@ import logging
 import socket
 import sys
 import threading
+import time
 
 from can_remote.server import RemoteServer
 
@@ -75,15 +76,21 @@ def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
     return server
 
 
-def stop_hub(server):
-    """Stop a hub from :func:`start_hub`, with the virtual bus of every client session still open.
+def stop_hub(server, wait=2.0):
+    """Stop a hub from :func:`start_hub`, and the sessions of clients still connected.
 
-    A session ends in its own daemon thread once its client has gone; a process
-    that exits (Ctrl-C) before those threads have run would leave their buses
-    to the garbage collector, which python-can reports as "not properly shut down".
+    Each session's sender thread shuts down the session's virtual bus when it
+    ends.  A process that exits (Ctrl-C) before those daemon threads have ended
+    leaves the buses to the garbage collector, which python-can reports as "not
+    properly shut down"; so each is told to end and waited for (within ``wait``
+    seconds).  The thread does the shutting down itself: two threads shutting
+    down one VirtualBus race on its channel list.
     """
     server.shutdown()
     server.server_close()
-    for session in list(server.clients):
+    sessions = list(server.clients)
+    for session in sessions:
         session.running = False
-        session.bus.shutdown()
+    deadline = time.monotonic() + wait
+    for session in sessions:
+        session._send_thread.join(max(0.0, deadline - time.monotonic()))
