@@ -47,10 +47,12 @@ def param(default, unit="", check="finite", doc="", kind=None, lo=None, hi=None)
 
     The type of the parameter is ``kind``, or that of the default: a float
     parameter takes any real number but not a boolean, an int one only whole
-    numbers, a bool one only true/false, a str one only text; a default of None
-    means "not set" (give ``kind`` for its type).  ``check`` names a numeric rule
-    of ``_CHECKS`` (None: none); ``lo``/``hi`` close the physically sensible
-    range (inclusive; :func:`range_text` writes it as the docs show it).
+    numbers, a bool one only true/false, a str one only text, a tuple one a list
+    of real numbers (TOML ``[0.3, 0.32]``; ``check``, ``lo`` and ``hi`` hold for
+    each); a default of None means "not set" (give ``kind`` for its type).
+    ``check`` names a numeric rule of ``_CHECKS`` (None: none); ``lo``/``hi``
+    close the physically sensible range (inclusive; :func:`range_text` writes it
+    as the docs show it).
     """
     return dataclasses.field(default=default, metadata={"unit": unit, "check": check, "doc": doc, "kind": kind,
                                                         "lo": lo, "hi": hi})
@@ -83,7 +85,7 @@ def kind_of(f):
     """The type of a parameter field: ``kind``, else that of its default (None: untyped)."""
     if f.metadata.get("kind") is not None:
         return f.metadata["kind"]
-    for kind in (bool, int, float, str):   # bool before int: True is an int to Python
+    for kind in (bool, int, float, str, tuple):   # bool before int: True is an int to Python
         if isinstance(f.default, kind):
             return kind
     return None
@@ -103,6 +105,11 @@ def _coerce(owner, f, value):
         if not isinstance(value, str):
             raise ParameterError(f"{name} = {value!r} must be text")
         return value
+    if kind is tuple:
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                       for v in value):
+            raise ParameterError(f"{name} = {value!r} must be a list of numbers")
+        return tuple(float(v) for v in value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{name} = {value!r} is not a number")
     if kind is int:
@@ -119,20 +126,28 @@ def _validate(obj):
         coerced = _coerce(owner, f, value)
         if coerced is not value:
             object.__setattr__(obj, f.name, coerced)
-        check = f.metadata.get("check")
-        if check is None or not isinstance(coerced, (int, float)) or isinstance(coerced, bool):
+        if f.metadata.get("check") is None:
             continue
-        if not math.isfinite(coerced):
-            raise ParameterError(f"{owner}.{f.name} = {value!r} must be finite")
-        unit = f" {f.metadata['unit']}" if f.metadata.get("unit") else ""
-        ok, what = _CHECKS[check]
-        if not ok(coerced):
-            raise ParameterError(f"{owner}.{f.name} = {value!r}{unit} {what}")
-        lower, upper = _bounds(f)
-        if (lower is not None and (coerced < lower[0] or lower[1] and coerced == lower[0])
-                or upper is not None and coerced > upper):
-            raise ParameterError(f"{owner}.{f.name} = {value!r}{unit} is outside its range {range_text(f)}"
-                                 f"{unit} ({f.metadata.get('doc') or 'see docs/parameters.md'})")
+        if isinstance(coerced, tuple):
+            for i, item in enumerate(coerced):
+                _check_number(f"{owner}.{f.name}[{i}]", f, item, item)
+        elif isinstance(coerced, (int, float)) and not isinstance(coerced, bool):
+            _check_number(f"{owner}.{f.name}", f, value, coerced)
+
+
+def _check_number(name, f, value, coerced):
+    """Field ``f``'s check and range on one number (``value`` as given, for the message)."""
+    if not math.isfinite(coerced):
+        raise ParameterError(f"{name} = {value!r} must be finite")
+    unit = f" {f.metadata['unit']}" if f.metadata.get("unit") else ""
+    ok, what = _CHECKS[f.metadata["check"]]
+    if not ok(coerced):
+        raise ParameterError(f"{name} = {value!r}{unit} {what}")
+    lower, upper = _bounds(f)
+    if (lower is not None and (coerced < lower[0] or lower[1] and coerced == lower[0])
+            or upper is not None and coerced > upper):
+        raise ParameterError(f"{name} = {value!r}{unit} is outside its range {range_text(f)}"
+                             f"{unit} ({f.metadata.get('doc') or 'see docs/parameters.md'})")
 
 
 def read_toml(path):

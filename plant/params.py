@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ..params import ParameterError, ParameterSet, param
+from ..params import ParameterError, ParameterSet, kind_of, param
 
 __all__ = ["PlantParams", "ParameterError", "STABLE_STEP", "MAX_SUBSTEPS_PER_SECOND"]
 
@@ -64,9 +64,27 @@ class PlantParams(ParameterSet):
     v_reg: float = param(0.1, "m/s", "positive", "tire-law regularisation speed near standstill", lo=0.001, hi=10)
     max_substep: float = param(1e-3, "s", "positive", "largest integration substep of the fixed-step kernel", lo=1e-05, hi=0.01)
 
+    # --- drift over a series of shifts (shiftbench series): the truth of shift n is for_shift(n)
+    dt_c2_drift: float = param(0.0, "s/shift", "finite", "series: change of the fill time dt_c2 from one shift to the "
+                               "next", lo=-0.5, hi=0.5)
+    mu_1_drift: float = param(0.0, "1/shift", "finite", "series: change of mu_1_static from one shift to the next",
+                              lo=-0.05, hi=0.05)
+    mu_2_drift: float = param(0.0, "1/shift", "finite", "series: change of mu_2_static from one shift to the next "
+                              "(a wearing on-coming clutch)", lo=-0.05, hi=0.05)
+    dt_c2_shifts: tuple = param((), "s", "nonnegative", "series: the fill time of each shift, first to last (replaces "
+                                "dt_c2 and its drift)", lo=0, hi=10)
+    mu_1_shifts: tuple = param((), "-", "positive", "series: mu_1_static of each shift (replaces it and its drift)",
+                               lo=0.01, hi=1)
+    mu_2_shifts: tuple = param((), "-", "positive", "series: mu_2_static of each shift (replaces it and its drift)",
+                               lo=0.01, hi=1)
+
     def check(self):
         if self.R_1 == self.R_2:
             raise ParameterError("PlantParams.R_1 and R_2 must differ (one gear per clutch)")
+        for name, drift, listed in SERIES_DRIFT:
+            if getattr(self, drift) and getattr(self, listed):
+                raise ParameterError(f"PlantParams sets both {drift} and {listed}: give a drift per shift or a list "
+                                     f"of values of {name}, not both")
         # the kernel's loop is bounded before it runs: its substep at worst, and stability at max_substep
         rate = self.tire_rate()
         if rate / STABLE_STEP > MAX_SUBSTEPS_PER_SECOND:
@@ -104,11 +122,40 @@ class PlantParams(ParameterSet):
                 "on-coming actuator": self.omega_n * (1 + 2 * self.zeta)}
 
     def as_array(self):
-        """The parameters packed in field order, for the compiled kernels (see ``P_*`` indices)."""
-        return np.array([float(getattr(self, f.name)) for f in dataclasses.fields(self)])
+        """The numeric parameters packed in field order, for the compiled kernels (see ``P_*`` indices)."""
+        return np.array([float(getattr(self, f.name)) for f in _KERNEL_FIELDS])
+
+    def for_shift(self, n: int) -> "PlantParams":
+        """The truth of shift ``n`` (0: the first) of a series: each drifting value moved ``n`` drifts, or listed.
+
+        ``dt_c2``, ``mu_1_static`` and ``mu_2_static`` are the values of the first shift (the fill-time rule
+        of the scenario sets dt_c2, ``tools.scenario.true_fill_time``); ``*_drift`` adds its change per
+        shift, ``*_shifts`` lists the value of every shift instead.  A list shorter than the series, or a
+        drift that leaves a value's range, is a :class:`ParameterError` naming the shift.
+        """
+        changes = {}
+        for name, drift, listed in SERIES_DRIFT:
+            values = getattr(self, listed)
+            if values:
+                if n >= len(values):
+                    raise ParameterError(f"PlantParams.{listed} lists {len(values)} shift(s): no value for shift {n + 1}")
+                changes[name] = values[n]
+            elif getattr(self, drift):
+                changes[name] = getattr(self, name) + n * getattr(self, drift)
+        if not changes:
+            return self
+        try:
+            return self.replace(**changes)
+        except ParameterError as exc:
+            raise ParameterError(f"shift {n + 1} of the series: {exc}") from None
 
 
-# Indices into PlantParams.as_array(), generated from the field order so they never drift.
-for _i, _f in enumerate(dataclasses.fields(PlantParams)):
+#: (value, its drift per shift, its list per shift) of the parameters that may change over a series
+SERIES_DRIFT = (("dt_c2", "dt_c2_drift", "dt_c2_shifts"), ("mu_1_static", "mu_1_drift", "mu_1_shifts"),
+                ("mu_2_static", "mu_2_drift", "mu_2_shifts"))
+# The kernel's parameters: the numeric ones (the lists of a series are not).  Indices into
+# PlantParams.as_array(), generated from the field order so they never drift.
+_KERNEL_FIELDS = [f for f in dataclasses.fields(PlantParams) if kind_of(f) is not tuple]
+for _i, _f in enumerate(_KERNEL_FIELDS):
     globals()[f"P_{_f.name}"] = _i
-N_PARAMS = len(dataclasses.fields(PlantParams))
+N_PARAMS = len(_KERNEL_FIELDS)

@@ -61,6 +61,9 @@ class Scenario(ParameterSet):
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
+    shifts: int = param(1, "", "count", "shifts of a series (shiftbench series): each in a segment of `duration` s "
+                        "that starts with a test-cell reset to first gear", lo=1, hi=10000)
+    adapt: bool = param(False, check=None, doc="the TCU learns its fill time from shift to shift (tcu/adaptation.py)")
 
     TOML_TABLE = "scenario"
 
@@ -80,13 +83,21 @@ class Scenario(ParameterSet):
         dt, per, cycles, _ = self.timing(contract())
         if cycles < 1:
             raise ParameterError(f"Scenario.duration = {self.duration:g} s is shorter than one cycle ({dt:g} s)")
-        if cycles > MAX_CYCLES or cycles * per > MAX_TRUTH_SAMPLES:
-            raise ParameterError(f"Scenario: duration {self.duration:g} s at {dt:g} s per cycle and {per} truth samples "
-                                 f"per cycle is {cycles} cycles and {cycles * per} samples (at most {MAX_CYCLES} and "
+        if self.shifts > 1 and cycles >= 1 << 15:
+            raise ParameterError(f"Scenario.duration = {self.duration:g} s is {cycles} cycles: a series' shifts are "
+                                 f"scheduled by their 16-bit plant cycle, so each lasts under {1 << 15} cycles")
+        total = cycles * self.shifts
+        if total > MAX_CYCLES or total * per > MAX_TRUTH_SAMPLES:
+            run = f"{self.shifts} x {self.duration:g} s" if self.shifts > 1 else f"duration {self.duration:g} s"
+            raise ParameterError(f"Scenario: {run} at {dt:g} s per cycle and {per} truth samples "
+                                 f"per cycle is {total} cycles and {total * per} samples (at most {MAX_CYCLES} and "
                                  f"{MAX_TRUTH_SAMPLES}: a run's loops and memory are bounded before it starts)")
 
     def timing(self, contract):
-        """(loop time s, truth samples per cycle, cycles to run, cycle of the shift request)."""
+        """(loop time s, truth samples per cycle, cycles of one shift's segment, cycle of the shift request in it).
+
+        A series (``shifts`` > 1) runs ``shifts`` segments one after the other: ``shifts`` times the cycles.
+        """
         dt = self.loop_time or contract.loop_time
         per = self.truth_per_cycle or max(1, round(dt / contract.truth_sample_time))
         return dt, per, int(round(self.duration / dt)), int(round(self.t_shift / dt))
@@ -98,12 +109,21 @@ def true_fill_time(plant: PlantParams, calibration: Calibration, fill_time_error
     ``fill_time_error`` None means the scenario did not set e: a plant whose
     ``dt_c2`` was set explicitly keeps it (e = plant - calibration), any other
     plant gets the calibration's fill time (e = 0).  Setting both is refused.
+    This is the fill time of the first shift of a series; a list of fill times
+    (``dt_c2_shifts``) sets the plant's fill time like ``dt_c2`` does, from its first value.
     """
-    if fill_time_error is not None and "dt_c2" in plant.explicit:
+    listed = plant.dt_c2_shifts
+    if listed:
+        if "dt_c2" in plant.explicit and plant.dt_c2 != listed[0]:
+            raise ParameterError(f"the plant sets both dt_c2 = {plant.dt_c2:g} s and dt_c2_shifts (first shift "
+                                 f"{listed[0]:g} s): give one of them")
+        plant = plant.replace(dt_c2=listed[0])
+    explicit = "dt_c2" in plant.explicit
+    if fill_time_error is not None and explicit:
         raise ParameterError(f"the scenario sets both the plant's fill time (dt_c2 = {plant.dt_c2:g} s) and a "
                              f"fill-time error ({fill_time_error:+g} s): give one of them")
     if fill_time_error is None:
-        if "dt_c2" in plant.explicit:
+        if explicit:
             return plant
         fill_time_error = 0.0
     true = calibration.fill_time + fill_time_error
