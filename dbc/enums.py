@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason", "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS",
+__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "AdaptOutcome", "RejectReason", "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS",
            "SENSOR_SIGNALS", "CAPTURE_BITS", "CAPTURE_LSB"]
 
 #: The speed-sensor kinds a plant can put on the bus (DBC message attribute ``SensorKinds``,
@@ -67,6 +67,17 @@ class QualityKind(enum.IntEnum):
 
     OutputAcceleration = 0
     OutputShaftTorque = 1
+
+
+class AdaptOutcome(enum.IntEnum):
+    """``TcuAdaptation.AdaptOutcome`` (value table ``AdaptOutcome``): what the last shift did to the adaptation memory."""
+
+    NONE = 0          # no shift evaluated yet
+    LEARNED = 1       # the fill end was detected and the memory updated
+    FROZEN = 2        # the fill end was detected; adaptation is off, the memory unchanged
+    ABORTED = 3       # the shift aborted (supervisor): not evaluated
+    INTERRUPTED = 4   # a test-cell reset ended the shift: not evaluated
+    IMPLAUSIBLE = 5   # the detection failed a plausibility check: the memory unchanged
 
 
 class RejectReason(str, enum.Enum):
