@@ -13,8 +13,15 @@ contract, 4 ms), so a cycle published again (start-up) repeats its values.
 Before cycle 0 the node describes itself on ``PlantProvenance`` (its parameter
 sets, loop time, initial speed; see :mod:`shiftbench.dbc.provenance`).
 
+A series of shifts (``BenchReset``, a test-cell reset): from the cycle the frame
+names, the node integrates from the quasi-steady first-gear state at its initial
+speed with the parameters of the shift it names (``PlantParams.for_shift``: the
+drifting fill time and friction); the shaft angles (the sensors' wheels), time
+and the energy and mode-switch counters carry on.
+
 * **lockstep** (:meth:`PlantNode.run_lockstep`): waits for the command that
-  echoes k; a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle.
+  echoes k (cycle 0 and its truth sample are published again every 0.2 s until
+  the first one); a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle.
 * **real time** (:meth:`PlantNode.run_realtime`): cycles on the monotonic
   clock and applies the latest valid command; late and missing commands are
   counted, three missing in a row flag the TCU as lost (the node keeps running
@@ -29,11 +36,13 @@ import time
 
 import numpy as np
 
+from ..dbc.counters import counter_delta
 from ..dbc.vector import GroupPacker
 from ..errors import PeerLost
 from ..port import NodeSummary, Port, percentiles_ms
 from .truth import TRUTH_FIELDS
 from .params import PlantParams
+from . import model as m
 from .powertrain import initial_state, step
 from .sensors import SensorParams, make_sensors
 
@@ -43,7 +52,9 @@ __all__ = ["PlantNode", "PlantSummary", "CONSUMES"]
 _TRUTH_FAST = ("TruthSpeeds1", "TruthSpeeds2", "TruthShaftTorques", "TruthClutchTorques",
                "TruthPressures", "TruthCommandsModes", "TruthAcceleration")
 _ENERGIES = ("W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_clutch_2", "E_tire", "E_aero")
-CONSUMES = ("TcuPressureCmd",)
+CONSUMES = ("TcuPressureCmd", "BenchReset")
+#: state that carries on through a test-cell reset: the energy terms and the shaft angles (model.Y_*)
+_CARRIED = slice(m.Y_WENG, m.N_Y)
 
 
 @dataclasses.dataclass
@@ -88,7 +99,8 @@ class PlantNode:
         self.P_hold = P_hold
         self.torque_sensor = torque_sensor
         self.truth = truth
-        self.state = initial_state(self.params, V=speed, P_c1=P_hold)
+        self.state = initial_state(self.params.for_shift(0), V=speed, P_c1=P_hold)
+        self._reset = None          # (at cycle, shift index) of a pending BenchReset
         # kernel samples per cycle: the truth samples, or more so that the sensors see the shafts at
         # least every truth sample time of the contract
         self._every = max(1, math.ceil(self.loop_time / self.truth_per_cycle / c.truth_sample_time - 1e-9))
@@ -140,8 +152,23 @@ class PlantNode:
         self.publish_truth(self.last_truth, 0)
         self.publish_sensors()
 
+    def reset(self, shift):
+        """Test-cell reset: quasi-steady first gear at the initial speed with the truth of shift ``shift``.
+
+        The physical state is replaced; the shaft angles (what the speed sensors count), the time and the
+        energy and mode-switch counters continue, so the sensors and the truth stay continuous counters.
+        """
+        old = self.state
+        new = initial_state(self.params.for_shift(shift), V=self.speed, P_c1=self.P_hold)
+        new.y[_CARRIED] = old.y[_CARRIED]
+        new.z[m.Z_SWITCHES], new.z[m.Z_T] = old.z[m.Z_SWITCHES], old.z[m.Z_T]
+        self.state = new
+
     def integrate(self, P_d1, P_d2):
         """Integrate the current cycle under (P_d1, P_d2), publish the next cycle's sensors and this one's truth."""
+        if self._reset is not None and counter_delta(self.cycle % 65536, self._reset[0]) >= 0:
+            self.reset(self._reset[1])
+            self._reset = None
         n = self.truth_per_cycle * self._every
         angles = np.empty((n + 1, 3))
         angles[0] = self.state.shaft_angles
@@ -159,8 +186,11 @@ class PlantNode:
         self.publish_sensors()
 
     def command_for(self, frame):
-        """(P_d1, P_d2, echoed cycle) of an accepted TcuPressureCmd frame."""
+        """(P_d1, P_d2, echoed cycle) of an accepted TcuPressureCmd frame; None for a BenchReset (noted)."""
         s = frame.signals
+        if frame.name == "BenchReset":
+            self._reset = (int(s["AtCycle"]), int(s["ShiftIndex"]))
+            return None
         return s["P_d1"], s["P_d2"], int(s["CycleEcho"])
 
     def poll(self, timeout):
@@ -170,7 +200,10 @@ class PlantNode:
             frame = self.port.recv(timeout)
             if frame is None:
                 return False
-            P_d1, P_d2, echo = self.command_for(frame)
+            command = self.command_for(frame)
+            if command is None:
+                continue
+            P_d1, P_d2, echo = command
             if echo == want:
                 self.command = (P_d1, P_d2)
                 self._heard()
@@ -212,6 +245,8 @@ class PlantNode:
                 why = self.silence()
                 raise PeerLost(f"plant: no TcuPressureCmd for cycle 0 within {first_timeout:g} s "
                                f"({'is the TCU running on this bus?' if why == 'TCU silent' else why})")
+            # cycle 0 again, its truth sample too: a TCU in the ideal mode that joined late needs both
+            self.publish_truth(self.last_truth, 0)
             self.publish_sensors()
         while self.cycle < cycles and not stop():
             self.integrate(*self.command)
@@ -240,9 +275,10 @@ class PlantNode:
                 if left <= 0:
                     break
                 frame = self.port.recv(left)
-                if frame is None:
+                command = None if frame is None else self.command_for(frame)
+                if command is None:
                     continue
-                P_d1, P_d2, echo = self.command_for(frame)
+                P_d1, P_d2, echo = command
                 if echo == want:
                     self.command = (P_d1, P_d2)
                     got = True
