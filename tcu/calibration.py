@@ -107,6 +107,23 @@ class Calibration(ParameterSet):
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command", lo=1, hi=2000)
     shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request", lo=0.05, hi=60)
 
+    # --- shift-to-shift adaptation (tcu/adaptation.py; the TCU's --adapt)
+    adapt_gain: float = param(0.5, "fraction", "fraction", "share of the detected fill-time and friction error the "
+                              "memory corrects after each shift", lo=0.05)
+    adapt_step: float = param(0.05, "s", "positive", "largest change of the learned fill time in one shift", lo=0.001, hi=1)
+    adapt_range: float = param(0.25, "s", "positive", "the learned fill time stays within fill_time +- this", lo=0.001, hi=5)
+    adapt_friction_step: float = param(0.05, "-", "positive", "largest change of the learned on-coming friction "
+                                       "factor in one shift", lo=0.001, hi=1)
+    adapt_friction_range: float = param(0.3, "-", "positive", "the learned friction factor stays within 1 +- this",
+                                        lo=0.01, hi=0.5)
+    adapt_onset: float = param(20.0, "N m", "positive", "on-coming torque, observed from speeds and engine torque, "
+                               "that marks its onset (the observer's pre-shift noise must stay below a third of it)",
+                               lo=1, hi=1000)
+    adapt_window: int = param(2, "cycles", "positive", "half-width of the centred angle differences of the on-coming "
+                              "torque observer", lo=1, hi=20)
+    adapt_fit_cycles: int = param(8, "cycles", "positive", "cycles after the onset that the fill-end fit uses",
+                                  lo=1, hi=100)
+
     TOML_TABLE = "tcu"
 
     def check(self):

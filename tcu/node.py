@@ -12,7 +12,13 @@ strategy and answers ``TcuPressureCmd`` echoing k, then its status frames.
 Shift requests (``BenchShiftRequest``) take effect at their ``AtCycle``.  The
 node never reads truth except for ``--estimator true`` (the thesis's "known
 true acceleration/torque").  Before its first command it describes itself on
-``TcuProvenance`` (calibration, strategy, quality source).
+``TcuProvenance`` (calibration, strategy, quality source, adaptation).
+
+Shift-to-shift adaptation (:mod:`.adaptation`): the node feeds every cycle to its
+:class:`~.adaptation.Adaptation`, runs each shift on the calibration it gives
+(the learned fill time and friction with ``--adapt``) and reports it on
+``TcuAdaptation``.  A test-cell reset (``BenchReset``) restarts the shift state
+(a new strategy in first gear) at its ``AtCycle`` and keeps the memory.
 """
 from __future__ import annotations
 
@@ -24,6 +30,7 @@ from ..dbc.enums import SENSOR_KINDS, FaultFlag, QualityKind, RejectReason
 from ..dbc.spec import contract
 from ..errors import ParameterError
 from ..port import NodeSummary, Port, percentiles_ms
+from .adaptation import Adaptation
 from .calibration import Calibration
 from .quality import make_source
 from .signals import Measurements, ShiftPhase
@@ -43,7 +50,7 @@ def plant_frames(c) -> tuple:
 
 def consumed_frames(estimator):
     """The frames a TCU with this quality source listens to (truth only in the ideal mode)."""
-    return plant_frames(contract()) + ("BenchShiftRequest",) + (TRUTH_FRAMES if estimator == "true" else ())
+    return plant_frames(contract()) + ("BenchShiftRequest", "BenchReset") + (TRUTH_FRAMES if estimator == "true" else ())
 
 
 @dataclasses.dataclass
@@ -67,12 +74,14 @@ class TcuNode:
     ``truth_source``: where the ideal mode (``estimator='true'``) reads the truth
     frames when they travel apart from the control frames (a second bus, or a
     ``can.BufferedReader`` fed from one); ``loop_time`` and ``truth_per_cycle``
-    default to the contract's cycle times.
+    default to the contract's cycle times; ``adaptation``: its
+    :class:`~.adaptation.Adaptation` (default: off, detecting only).
     """
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float | None = None,
-                 truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None):
+                 truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None,
+                 adaptation: Adaptation | None = None):
         self.port = port
         self.cal = calibration or Calibration()
         c = port.contract
@@ -81,6 +90,8 @@ class TcuNode:
         self.quality = quality
         self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
         self.strategy = make_strategy(strategy, quality, self.cal, loop_time)
+        self.adaptation = adaptation or Adaptation(self.cal, loop_time)
+        self._reset = None         # raw plant cycle of a pending test-cell reset
         self.truth_source = truth_source
         self.log = log
         self.kind = self.cal.sensor_kind
@@ -106,6 +117,9 @@ class TcuNode:
         name, s = frame.name, frame.signals
         if name == "BenchShiftRequest":
             self._request = (int(s["TargetGear"]), int(s["RequestCounter"]), int(s["AtCycle"]))
+            return False
+        if name == "BenchReset":
+            self._reset = int(s["AtCycle"])
             return False
         if name in TRUTH_FRAMES:
             self._truth[name] = (s["SampleIndex"], s)
@@ -187,7 +201,7 @@ class TcuNode:
         """What this TCU runs with, for ``TcuProvenance``."""
         from .. import __version__
         return {"node": "tcu", "shiftbench": __version__, "Calibration": self.cal.summary(),
-                "strategy": self.strategy.name, **self.source.describe(),
+                "strategy": self.strategy.name, **self.source.describe(), "adaptation": self.adaptation.describe(),
                 "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle}}
 
     def _control(self, raw_cycle):
@@ -196,9 +210,15 @@ class TcuNode:
         t0 = time.perf_counter()
         meas = self._measurements(raw_cycle)
         quality = self.source.value(meas, self.speeds.ready)
+        if self._reset is not None and counter_delta(raw_cycle, self._reset) >= 0:
+            # the test cell put the powertrain back in first gear: a new shift state, the same memory
+            self._reset = None
+            self.adaptation.interrupt()
+            self.strategy = make_strategy(self.strategy.name, self.quality, self.cal, self.loop_time)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
             self._request = None
+            self.strategy.cal = self.adaptation.calibration()   # the learned values, for the shift it may start
             accepted, reason = self.strategy.request_shift(target, meas)
             self._request_echo = counter
             if accepted:
@@ -207,6 +227,7 @@ class TcuNode:
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
         commands, status = self.strategy.update(meas, quality)
+        self.adaptation.observe(meas, commands, status)
         self._check_faults()
         self._compute.append(time.perf_counter() - t0)
         self.port.send("TcuPressureCmd", {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle})
@@ -240,6 +261,7 @@ class TcuNode:
                            "ShiftPhase": int(st.phase), "Trigger1": int(st.trigger_1), "Trigger2": int(st.trigger_2),
                            "Trigger3": int(st.trigger_3), "FaultFlags": int(self._faults | FaultFlag(st.fault)),
                            "RequestEcho": self._request_echo, "w_2d": st.w_2d})
+        send("TcuAdaptation", self.adaptation.signals())
         if self.quality == "accel":
             send("TcuControl", {"QualityKind": int(QualityKind.OutputAcceleration), "S_2": st.S_2,
                                 "QualityAccel": st.quality, "DesiredAccel": st.desired, "S_1Accel": st.S_1})
