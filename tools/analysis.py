@@ -21,7 +21,7 @@ import numpy as np
 from ..plant.params import PlantParams
 from .metrics import METRIC_NAMES, log_shifts, tcu_shifts
 
-__all__ = ["shift_rows", "exit_code", "plant_ratios", "run_description", "EXIT_OK", "EXIT_NO_SHIFT",
+__all__ = ["shift_rows", "exit_code", "plant_ratios", "run_description", "resets", "EXIT_OK", "EXIT_NO_SHIFT",
            "EXIT_DAMAGED", "ROW_KEYS", "write_output"]
 
 EXIT_OK, EXIT_NO_SHIFT, EXIT_DAMAGED = 0, 1, 3
@@ -51,6 +51,17 @@ def plant_ratios(decoded):
         if measured != [default.R_1, default.R_2]:
             return measured[0], measured[1], "truth"
     return default.R_1, default.R_2, "Table 4.1"
+
+
+def resets(decoded):
+    """(times s, shift indices) of the test-cell resets of a series in a decoded log (``BenchReset``), in order."""
+    cols = decoded.messages.get("BenchReset")
+    if cols is None:
+        return np.zeros(0), np.zeros(0, dtype=int)
+    from ..dbc.counters import unwrap
+    at = unwrap(cols["AtCycle"].astype(np.int64)) * decoded.loop_time
+    order = np.argsort(at, kind="stable")
+    return at[order], cols["ShiftIndex"].astype(int)[order]
 
 
 def run_description(decoded) -> dict | None:
@@ -88,7 +99,7 @@ def shift_rows(decoded, log_name):
         why = "no shift found: the log has no truth frames" if decoded.frames else "no shift found: the log is empty"
         return [{"log": log_name, "shift": None, "complete": False, "reason": why}]
     R_1, R_2, _ = plant_ratios(decoded)
-    shifts = log_shifts(decoded.truth, R_1, R_2, decoded.tcu)
+    shifts = log_shifts(decoded.truth, R_1, R_2, decoded.tcu, resets(decoded)[0])
     if not shifts:
         return [{"log": log_name, "shift": None, "complete": False, "reason": "no shift found in the log"}]
     rows = []

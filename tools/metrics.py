@@ -50,8 +50,11 @@ def _window_mean(t, a, lo, hi):
     return float(a[sel].mean()) if sel.any() else math.nan
 
 
-def shift_metrics(truth, t_cmd, R_1, R_2):
+def shift_metrics(truth, t_cmd, R_1, R_2, t_end=None):
     """Metrics of the shift requested at ``t_cmd`` (s) for speed ratios R_1, R_2.
+
+    ``t_end`` (s): the truth after it belongs to something else (the next shift's
+    request, a test-cell reset of a series) and is not looked at.
 
     Returns a dict: ``complete`` (bool); when True, every name of
     :data:`METRIC_NAMES`; when False, ``reason`` (no off-going release, no lasting
@@ -66,6 +69,9 @@ def shift_metrics(truth, t_cmd, R_1, R_2):
     |T_ci (w_1 - w_2/R_i)| over [t_cmd, t_lock]; the engine flare is
     max(0, max(w_1 - w_2/R_1)) over the same window, in rpm.
     """
+    if t_end is not None:
+        truth = {name: _array(truth, name)[_array(truth, "t") <= t_end + 1e-9]
+                 for name in ("t", "a_v", "lock_1", "lock_2", "w_1", "w_2", "T_c1", "T_c2")}
     t = _array(truth, "t")
     a = _array(truth, "a_v")
     lock1 = _array(truth, "lock_1") > 0.5
@@ -191,14 +197,16 @@ def tcu_shifts(tcu):
     return out
 
 
-def log_shifts(truth, R_1, R_2, tcu=None):
+def log_shifts(truth, R_1, R_2, tcu=None, resets=()):
     """Metrics of every shift in a decoded log: ``truth`` rows and (optional) TCU status columns.
 
     ``R_1``, ``R_2``: the plant's speed ratios (see :func:`.analysis.plant_ratios`).
 
     ``tcu`` is a mapping with ``t`` and ``ShiftPhase`` (as decoded from
     ``TcuStatus``); without it the shift starts are taken from the truth channel
-    (see :func:`find_shifts`).  Returns a list of :func:`shift_metrics` dicts.
+    (see :func:`find_shifts`).  ``resets``: times (s) of the test-cell resets of a
+    series.  Each shift is measured up to the next shift start or reset, whichever
+    comes first.  Returns a list of :func:`shift_metrics` dicts.
     """
     if truth is None or len(truth) == 0:
         return []
@@ -206,4 +214,6 @@ def log_shifts(truth, R_1, R_2, tcu=None):
         starts = find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"])
     else:
         starts = find_shifts(truth)
-    return [shift_metrics(truth, t_cmd, R_1, R_2) for t_cmd in starts]
+    bounds = sorted(set(starts) | {float(r) for r in resets})
+    return [shift_metrics(truth, t_cmd, R_1, R_2, next((b for b in bounds if b > t_cmd + 1e-9), None))
+            for t_cmd in starts]
