@@ -17,6 +17,7 @@ COMMANDS = {
     "demo": ("demo", "3 strategies x 3 fill cases: CAN logs, metrics table and key figures"),
     "simulate": ("simulate", "plant + TCU in one process over the virtual bus (lockstep), log + metrics"),
     "bench": ("bench", "hub + plant + TCU as processes, logged, with a shift request"),
+    "series": ("series", "N upshifts in one CAN session with test-cell resets; the TCU adapts its fill time"),
     "plant": ("plant", "run the plant node on a CAN bus"),
     "tcu": ("tcu", "run the TCU node on a CAN bus"),
     "request": ("request", "send a shift request to a running TCU"),

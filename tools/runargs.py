@@ -10,12 +10,15 @@ hands the options it got to its plant and TCU children
 """
 from __future__ import annotations
 
+import argparse
+
 from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..tcu.quality import QUALITIES, QUALITY_SOURCES
 from ..tcu.strategies import STRATEGIES
 from .scenario import Scenario, load_setup
 
-__all__ = ["add_setup_arguments", "setup_from_args", "setup_argv"]
+__all__ = ["add_setup_arguments", "setup_from_args", "setup_argv", "add_adaptation_argument", "adaptation_from_args",
+           "check_adaptation_args"]
 
 _SOURCES = "; ".join(f"{q}: {', '.join(names)}" for q, names in QUALITY_SOURCES.items())
 _DEFAULTS = Scenario()
@@ -43,6 +46,10 @@ OPTIONS = {
                                  help="no truth/instrumentation frames (no metrics then; the TCU needs an estimator)")),
     "torque_sensor": ("--no-torque-sensor", dict(action="store_false", default=None,
                                                  help="the output-shaft torque sensor is switched off")),
+    "shifts": ("--shifts", dict(type=int, metavar="N", help="shifts of the series, each in a --duration segment "
+                                                            "after a test-cell reset (default 1)")),
+    "adapt": ("--adapt", dict(action=argparse.BooleanOptionalAction, default=None,
+                              help="the TCU learns its fill time from shift to shift (default: off)")),
 }
 
 
@@ -76,6 +83,36 @@ def setup_argv(args, fields) -> list:
         flag, kwargs = OPTIONS[field]
         if kwargs.get("action") == "store_false":
             out += [flag] if value is False else []
+        elif kwargs.get("action") is argparse.BooleanOptionalAction:
+            out += [flag if value else f"--no-{flag[2:]}"]
         else:
             out += [flag, str(value)]
     return out
+
+
+def add_adaptation_argument(parser):
+    parser.add_argument("--adaptation", metavar="FILE",
+                        help="the TCU's adaptation memory: read at start (a corrupt or foreign file is refused and "
+                             "the TCU starts from its calibration), written back on a clean stop; needs --adapt")
+
+
+def check_adaptation_args(args, setup):
+    """The ``--adaptation`` path (or None); a usage error without ``--adapt``."""
+    from ..errors import UsageError
+    path = getattr(args, "adaptation", None)
+    if path is not None and not setup.scenario.adapt:
+        raise UsageError(f"--adaptation {path} needs --adapt (without it the TCU runs on its calibration)")
+    return path
+
+
+def adaptation_from_args(args, setup, loop_time, say=print):
+    """The TCU's :class:`~shiftbench.tcu.adaptation.Adaptation` from ``--adapt`` and ``--adaptation FILE``.
+
+    A refused file is said in one line (``say``); ``--adaptation`` without ``--adapt`` is a usage error.
+    """
+    from ..tcu.adaptation import Adaptation
+    path = check_adaptation_args(args, setup)
+    adaptation = Adaptation.from_file(setup.calibration, loop_time, setup.scenario.adapt, path)
+    if adaptation.note:
+        say(f"tcu: {adaptation.note}")
+    return adaptation

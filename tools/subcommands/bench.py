@@ -3,9 +3,10 @@
 Serves a loopback hub from its own process when no bus is given (otherwise uses
 the bus, e.g. ``--interface socketcan --channel vcan0``), starts the TCU and the
 plant as subprocesses with the same scenario and calibration, records the bus
-to a log (its own provenance first), schedules the shift request, waits for the
-plant to finish (or --timeout), stops everything and prints the metrics decoded
-from what it recorded.
+to a log (its own provenance first), schedules the shift request (a series'
+resets and requests as the plant's cycles pass: shiftbench series --bench),
+waits for the plant to finish (or --timeout), stops everything and prints the
+metrics decoded from what it recorded.
 """
 from __future__ import annotations
 
@@ -30,18 +31,24 @@ def add_arguments(p):
 
 
 def run(args):
+    setup = setup_from_args(args)   # refuse bad parameters before anything starts
+    table, children = run_bench(args, setup)
+    return report(args, table, children)
+
+
+def run_bench(args, setup):
+    """Run ``setup`` on a bench of processes; (the recorded :class:`FrameTable`, the children)."""
     from ...errors import UsageError
     from ..children import Child
     from ..decode import FrameTable
     from ..hub import start_hub
-    from ..simulation import send_shift_request
+    from ..series import PlantCycles, Scheduler, schedule, send_event
     from ...port import Port
     config = bus_config(args)
     if config.get("interface") == "virtual":
         raise UsageError("a python-can virtual bus lives inside one process and cannot carry a bench of processes: "
                          "use the hub (no --interface), --interface socketcan --channel vcan0, or "
                          "shiftbench simulate for one process")
-    setup = setup_from_args(args)   # refuse bad parameters before anything starts
     sc = setup.scenario
     children = []
     table = FrameTable()
@@ -58,7 +65,8 @@ def run(args):
         # FIRST_COMMAND_WAIT s for its first answer; the real-time plant starts its clock at once, so
         # it comes after the TCU.  Real time: the plant (the clock) runs above the TCU, so a burst of
         # frames being forwarded never delays the cycle itself
-        tcu = Child("tcu", ["tcu", *node_args, "--rt-priority", "15", *setup_argv(args, tcu_command.FIELDS)])
+        memory = ["--adaptation", args.adaptation] if getattr(args, "adaptation", None) else []
+        tcu = Child("tcu", ["tcu", *node_args, "--rt-priority", "15", *setup_argv(args, tcu_command.FIELDS), *memory])
         children.append(tcu)
         plant_args = ["plant", *node_args, "--rt-priority", "20", *setup_argv(args, plant_command.FIELDS)]
         plant = None
@@ -68,14 +76,18 @@ def run(args):
         tcu.wait_for(r"^tcu: ready", FIRST_COMMAND_WAIT)
         # the TCU is on the bus now: it hears the request (a hub forwards to connected clients only)
         port.describe("BenchProvenance", setup.provenance())
-        send_shift_request(port, sc.timing(port.contract)[3])
+        scheduler, cycles = Scheduler(schedule(sc, port.contract)), PlantCycles(port.contract)
+        for event in scheduler.due(-1):
+            send_event(port, event)
         if plant is None:
             plant = Child("plant", plant_args)
             children.append(plant)
         deadline = time.monotonic() + args.timeout
         reported = set()
         while plant.poll() is None:
-            bus = record(bus, table, logger, port)
+            bus = record(bus, table, logger, port, cycles)
+            for event in scheduler.due(cycles.newest):
+                send_event(port, event)
             for child in children:   # a child that ends on its own is said at once, with its last line
                 if child.poll() is not None and child not in reported and child is not plant:
                     reported.add(child)
@@ -96,13 +108,14 @@ def run(args):
         if hub is not None:
             hub.shutdown()
             hub.server_close()
-    return report(args, table, children)
+    return table, children
 
 
-def record(bus, table, logger, port):
+def record(bus, table, logger, port, cycles=None):
     """Record what arrives within 50 ms (not the bench's own frames looped back: ``port`` logged them).
 
-    Returns the bus, or None once its transport failed (said in one line).
+    ``cycles``: a :class:`~..series.PlantCycles` that follows the plant's cycle.  Returns the bus, or None
+    once its transport failed (said in one line).
     """
     if bus is None:
         time.sleep(0.05)
@@ -117,6 +130,8 @@ def record(bus, table, logger, port):
     if msg is not None and not port.echo(msg):
         table.on_message_received(msg)
         logger.on_message_received(msg)
+        if cycles is not None:
+            cycles.see(msg)
     return bus
 
 
@@ -134,18 +149,23 @@ def first_code(children):
     return code if code > 0 else 3
 
 
-def report(args, table, children):
-    """Print the children's summaries and fates, the recorded shift's metrics; the exit code."""
-    from ..analysis import shift_rows
-    from ..decode import decode_frames
-    from ..metrics import METRIC_NAMES
+def report_children(children):
+    """Print the children's summaries and fates; the exit code they give (see :func:`first_code`)."""
     for child in children:
         for line in child.lines:
             if line.startswith(("plant: ", "tcu: ", "shiftbench ")) and "ready" not in line:
                 print(line)
     for child in children:
         print(f"bench: {child.name} {child.fate()}")
-    code = first_code(children)
+    return first_code(children)
+
+
+def report(args, table, children):
+    """Print the children's summaries and fates, the recorded shift's metrics; the exit code."""
+    from ..analysis import shift_rows
+    from ..decode import decode_frames
+    from ..metrics import METRIC_NAMES
+    code = report_children(children)
     decoded = decode_frames(table)
     row = shift_rows(decoded, args.log)[0]
     print(f"bench: {decoded.frames} frames recorded -> {args.log}")

@@ -7,6 +7,8 @@ TCU's pressure commands, in lockstep (waits for the command that echoes each
 cycle, at most --timeout s, the first one too: start the TCU first) or in real
 time (on the clock, latest valid command).  Stops after the scenario's duration
 or on SIGINT/SIGTERM with a summary line; exit code 3 when the TCU was lost.
+A series (--shifts N) runs N segments of --duration; BenchReset frames put the
+plant back in first gear with the truth of the shift they name.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_lo
 from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
 from ..runargs import add_setup_arguments, setup_from_args
 
-FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor", "shifts")
 
 
 def add_arguments(p):
@@ -57,7 +59,7 @@ def run(args):
                     reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect)
         node = PlantNode(port, setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
                          setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
-        cycles = sc.timing(node.port.contract)[2]
+        cycles = sc.timing(node.port.contract)[2] * sc.shifts
         settle()
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles, fill-time error "
               f"{setup.fill_time_error:+.3g} s", flush=True)

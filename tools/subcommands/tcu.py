@@ -2,9 +2,11 @@
 
 Answers every complete plant cycle with the pressure commands and its status
 frames (describing itself on TcuProvenance before the first), executes shift
-requests (BenchShiftRequest: shiftbench request, or a bench), and stops on
-SIGINT/SIGTERM, or --idle-exit seconds after the last plant cycle, with a
-summary line.
+requests (BenchShiftRequest: shiftbench request, or a bench) and test-cell
+resets (BenchReset), learns its fill time from shift to shift with --adapt
+(--adaptation FILE: its memory, read at start and written back on a clean stop),
+and stops on SIGINT/SIGTERM, or --idle-exit seconds after the last plant cycle,
+with a summary line.
 """
 from __future__ import annotations
 
@@ -12,9 +14,9 @@ import time
 
 from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
 from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
-from ..runargs import add_setup_arguments, setup_from_args
+from ..runargs import add_adaptation_argument, adaptation_from_args, add_setup_arguments, setup_from_args
 
-FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "loop_time")
+FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "loop_time", "adapt")
 
 
 def add_arguments(p):
@@ -22,6 +24,7 @@ def add_arguments(p):
     add_node_arguments(p)
     add_priority_argument(p)
     add_setup_arguments(p, FIELDS)
+    add_adaptation_argument(p)
     p.add_argument("--idle-exit", type=float, metavar="SECONDS",
                    help="exit this long after the last plant cycle (default: run until stopped)")
     add_reconnect_argument(p)
@@ -30,6 +33,7 @@ def add_arguments(p):
 def run(args):
     import can
 
+    from ...dbc import contract
     from ...errors import PeerLost, UsageError
     from ...port import Port
     from ...tcu.node import TcuNode, consumed_frames
@@ -40,6 +44,7 @@ def run(args):
     stop = node_process(args, "tcu")
     setup = setup_from_args(args)
     sc = setup.scenario
+    adaptation = adaptation_from_args(args, setup, sc.timing(contract())[0], lambda text: print(text, flush=True))
     config = bus_config(args)
     log = open_log(args.log) if args.log else None
     bus = truth_bus = notifier = node = None
@@ -56,7 +61,7 @@ def run(args):
                     reconnect_s=args.reconnect)
         node = TcuNode(port, sc.strategy, sc.quality, sc.estimator, setup.calibration, sc.loop_time,
                        sc.truth_per_cycle, log=lambda text: print(text, flush=True),
-                       nn_weights=sc.nn_weights or None, truth_source=reader)
+                       nn_weights=sc.nn_weights or None, truth_source=reader, adaptation=adaptation)
         settle()
         print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
         try:
@@ -72,6 +77,9 @@ def run(args):
         if log is not None:
             log.stop()
     print(node.finish().line(), flush=True)
+    saved = adaptation.save()   # a clean stop: the adaptation memory goes back to its file
+    if saved:
+        print(f"tcu: {saved}", flush=True)
     return 0
 
 
