@@ -15,6 +15,7 @@ import os
 
 import numpy as np
 
+from ..errors import ParameterError
 from ..plant.node import CONSUMES as PLANT_CONSUMES
 from ..plant.node import PlantNode
 from ..port import Port
@@ -67,6 +68,8 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     """
     setup = scenario if isinstance(scenario, Setup) else make_setup(scenario, plant_params, sensors, calibration)
     sc, cal = setup.scenario, setup.calibration
+    if sc.shifts > 1:
+        raise ParameterError(f"Scenario.shifts = {sc.shifts}: simulate runs one shift (shiftbench series runs a series)")
     logger = open_log(log) if log is not None else None
     try:
         with VirtualBuses("sim") as buses:
