@@ -106,13 +106,14 @@ def _in_process(args, setup, dt, cycles):
 
 
 def _on_bench(args, setup, simulated):
-    from ..decode import decode_frames
+    from ..logs import read_log
     from ..series import rows_from_log
     from . import bench
     check_adaptation_args(args, setup)
     if args.timeout is None:
         args.timeout = 60.0 + 2.0 * simulated
-    table, children = bench.run_bench(args, setup)
+    _, children = bench.run_bench(args, setup)
     code = bench.report_children(children)
     saved = next((line for c in children for line in c.lines if "adaptation written" in line), None)
-    return rows_from_log(decode_frames(table)), code, saved
+    # the log, not the bench's recording: the resets and requests the bench sent itself are only in the log
+    return rows_from_log(read_log(args.log)), code, saved
