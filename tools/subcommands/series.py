@@ -13,6 +13,7 @@ table or --json, and draws dip ratio and fill times against the shift number
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -60,7 +61,9 @@ def run(args):
     sc = setup.scenario
     dt, _, cycles, _ = sc.timing(contract())
     if args.bench:
-        rows, code, saved = _on_bench(args, setup, dt * cycles * sc.shifts)
+        # the bench's and its nodes' lines go to stderr with --json: stdout is the JSON document alone
+        with contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
+            rows, code, saved = _on_bench(args, setup, dt * cycles * sc.shifts)
     else:
         rows, code, saved = _in_process(args, setup, dt, cycles * sc.shifts)
     figure = None
