@@ -1,0 +1,316 @@
+"""Series of shifts and shift-to-shift adaptation of the fill time (issue 16), in lockstep.
+
+Every series runs N 1-2 upshifts in one CAN session (``tools/series.run_series``):
+a test-cell reset (``BenchReset``) puts the plant back in quasi-steady first gear
+before each shift while the TCU keeps its adaptation memory.  The TCU learns from
+speeds, engine torque and its own commands only (``tcu/adaptation.py``); the tests
+compare what it detects with the plant's true fill time and the on-coming
+pressure sensor.  Each series is run once per module and shared by its tests.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from shiftbench.dbc import contract
+from shiftbench.params import ParameterError
+from shiftbench.plant import PlantParams
+from shiftbench.plant.sensors import SensorParams
+from shiftbench.tcu.adaptation import Adaptation, Learned, load_memory, save_memory
+from shiftbench.tcu.calibration import Calibration
+from shiftbench.tools.analysis import shift_rows
+from shiftbench.tools.cli import main
+from shiftbench.tools.logs import read_log
+from shiftbench.tools.scenario import Scenario, make_setup
+from shiftbench.tools.series import run_series, schedule
+
+CAL = Calibration()
+C = contract()
+DT = C.loop_time
+SHIFTS = 20
+#: shifts a scheme may take to reach dip >= 0.8 (issue 16)
+CONVERGE = 5
+#: detection error (s) the robustness envelope allows: the fill-end fit's error bound that
+#: test_fill_end_from_speeds_matches_the_truth_and_the_pressure_sensor asserts (measured at most 19 ms,
+#: on the first shift of a +0.1 s series, whose torque phase the late fill spoils)
+EPS = 0.020
+
+
+@pytest.fixture(scope="module")
+def series(tmp_path_factory):
+    """``series(name, **scenario)``: the result of a lockstep series, run once per module for each name."""
+    done = {}
+    folder = tmp_path_factory.mktemp("series")
+
+    def run(name, plant=None, sensors=None, calibration=None, adaptation=None, **scenario):
+        if name not in done:
+            setup = make_setup(Scenario(**scenario), plant, sensors, calibration)
+            done[name] = run_series(setup, adaptation, log=folder / f"{name}.blf")
+        return done[name]
+    return run
+
+
+def constant(series, strategy, error, adapt):
+    shifts = SHIFTS if adapt else 3   # without adaptation every shift of a series is the same one
+    return series(f"{strategy}{error:+}{'-adapt' if adapt else ''}", strategy=strategy, fill_time_error=error,
+                  shifts=shifts, adapt=adapt)
+
+
+def column(rows, key):
+    return np.array([np.nan if r.get(key) is None else r[key] for r in rows], dtype=float)
+
+
+CASES = [(s, e) for s in ("scheme1", "scheme2") for e in (0.1, -0.1)]
+
+
+# ------------------------------------------------------------------------------- constant fill-time error
+@pytest.mark.parametrize("strategy, error", CASES)
+def test_adaptation_recovers_the_dip_within_5_shifts_and_keeps_it(series, strategy, error):
+    rows = constant(series, strategy, error, True).rows
+    dip = column(rows, "torque_phase_dip_ratio")
+    assert len(rows) == SHIFTS and all(r["complete"] for r in rows)
+    first = int(np.flatnonzero(dip >= 0.8)[0]) + 1
+    assert first <= CONVERGE, f"dip >= 0.8 first at shift {first}: {np.round(dip, 3)}"
+    assert np.all(dip[first - 1:] >= 0.8), f"dip after shift {first}: {np.round(dip[first - 1:], 3)}"
+
+
+@pytest.mark.parametrize("strategy, error", CASES)
+def test_learned_fill_time_is_within_20_ms_of_the_true_one_after_convergence(series, strategy, error):
+    rows = constant(series, strategy, error, True).rows
+    gap = column(rows, "fill_time_learned")[CONVERGE - 1:] - column(rows, "fill_time_true")[CONVERGE - 1:]
+    assert np.all(np.abs(gap) <= 0.020), f"learned - true after shift {CONVERGE} (ms): {np.round(1e3 * gap, 1)}"
+    assert all(r["outcome"] == "learned" for r in rows)
+
+
+NO_ADAPT = [pytest.param(s, e, marks=pytest.mark.xfail(reason=why, strict=True)) if why else (s, e)
+            for (s, e), why in zip(CASES, (
+                None, "measured: Scheme I at e = -0.1 s keeps dip 0.856 without adaptation (an early fill only "
+                      "steepens the torque phase; issue 5: both schemes are above 0.8 at -0.1 s)",
+                None, "measured: Scheme II at e = -0.1 s keeps dip 1.001 without adaptation (issue 5)"))]
+
+
+@pytest.mark.parametrize("strategy, error", NO_ADAPT)
+def test_without_adaptation_the_dip_stays_below_one_half(series, strategy, error):
+    result = constant(series, strategy, error, False)
+    dip = column(result.rows, "torque_phase_dip_ratio")
+    assert all(r["fill_time_used"] == CAL.fill_time and r["outcome"] == "frozen" for r in result.rows)
+    assert result.adaptation.learned == Learned(CAL.fill_time)
+    assert np.all(dip < 0.5), f"dip without adaptation: {np.round(dip, 3)}"
+
+
+def test_fill_end_from_speeds_matches_the_truth_and_the_pressure_sensor(series):
+    """The TCU's detection (speeds, engine torque, its commands) against truth and the pressure it does not use."""
+    for strategy, error in CASES:
+        rows = constant(series, strategy, error, True).rows
+        detected, true = column(rows, "fill_time_detected"), column(rows, "fill_time_true")
+        pressure = column(rows, "fill_time_pressure")
+        miss = np.round(1e3 * (detected - true), 1)
+        assert np.all(np.abs(detected - true) <= EPS), (strategy, error, miss)
+        assert np.all(np.abs(detected - true)[CONVERGE - 1:] <= 0.010), (strategy, error, miss)
+        # the sensor reads above zero in the first cycle after the true fill end
+        assert np.all((pressure > true) & (pressure <= true + DT + 1e-9)), (strategy, error, pressure)
+
+
+# ------------------------------------------------------------------------------- drifting fill time
+DRIFT = PlantParams(dt_c2=0.30, dt_c2_drift=0.15 / 59)
+
+
+@pytest.fixture(scope="module")
+def drifting(series):
+    return series("drift", plant=DRIFT, strategy="hybrid", shifts=60, adapt=True)
+
+
+def test_drifting_fill_time_is_tracked_within_30_ms_after_5_shifts(drifting):
+    rows = drifting.rows
+    true = column(rows, "fill_time_true")
+    assert true[0] == pytest.approx(0.30) and true[-1] == pytest.approx(0.45)
+    lag = column(rows, "fill_time_used")[CONVERGE:] - true[CONVERGE:]
+    assert np.all(np.abs(lag) <= 0.030), f"fill time used - true (ms): {np.round(1e3 * lag, 1)}"
+
+
+def test_the_hybrid_with_adaptation_keeps_its_dip_through_the_drift(drifting):
+    dip = column(drifting.rows, "torque_phase_dip_ratio")
+    assert len(dip) == 60 and np.all(dip >= 0.8), f"dip: min {np.nanmin(dip):.3f} at shift {np.nanargmin(dip) + 1}"
+
+
+# ------------------------------------------------------------------------------- robustness
+def envelope(rows, e0):
+    """The bound the learning law guarantees (tcu/adaptation.py): |x_n - t_f| <= (1 - gamma)^k |e_0| + EPS,
+    k the shifts learned so far, while the detection error stays within EPS."""
+    k = np.cumsum([r["outcome"] == "learned" for r in rows])
+    return (1.0 - CAL.adapt_gain) ** k * abs(e0) + EPS
+
+
+@pytest.mark.parametrize("seed", (1, 2, 3))
+def test_edge_time_sensors_with_pitch_errors_and_jitter_never_diverge(series, seed):
+    sensors = SensorParams(pitch_error=0.01, jitter=5e-6, seed=seed)
+    rows = series(f"edge-{seed}", sensors=sensors, strategy="scheme2", fill_time_error=0.1, shifts=10,
+                  adapt=True).rows
+    learned, true = column(rows, "fill_time_learned"), column(rows, "fill_time_true")
+    steps = np.diff(np.concatenate([[CAL.fill_time], learned]))
+    assert np.all(np.abs(steps) <= CAL.adapt_step + 1e-12)
+    assert np.all(np.abs(learned - true) <= envelope(rows, 0.1)), np.round(1e3 * (learned - true), 1)
+    assert sum(r["outcome"] == "learned" for r in rows) >= 8   # they do learn: few refused as implausible
+
+
+@pytest.mark.parametrize("seed", (1, 2, 3))
+def test_noisy_speed_sensors_are_refused_and_leave_the_memory_alone(series, seed):
+    """Example 5.1's speed noise integrates to 10-30 N m on the observer: every shift is implausible."""
+    sensors = SensorParams(kind="noisy-speed", seed=seed)
+    result = series(f"noisy-{seed}", sensors=sensors, calibration=Calibration(sensor_kind="noisy-speed"),
+                    strategy="scheme2", fill_time_error=0.1, shifts=3, adapt=True)
+    assert [r["outcome"] for r in result.rows] == ["implausible"] * 3
+    assert "noise" in result.adaptation.estimate.problem
+    assert result.adaptation.learned == Learned(CAL.fill_time)
+
+
+@pytest.fixture(scope="module")
+def aborted(series):
+    """Shift 3 of 5 cannot fill before the supervisor's time-out (2 s fill, 1.8 s time-out): it aborts."""
+    return series("abort", plant=PlantParams(dt_c2_shifts=(0.4, 0.4, 2.0, 0.4, 0.4)),
+                  calibration=Calibration(shift_timeout=1.8), strategy="scheme2", shifts=5, adapt=True)
+
+
+def test_an_aborted_shift_leaves_the_memory_unchanged(aborted):
+    rows = aborted.rows
+    assert [r["outcome"] for r in rows] == ["learned", "learned", "aborted", "learned", "learned"]
+    assert rows[2]["fill_time_learned"] == rows[1]["fill_time_learned"] == rows[3]["fill_time_used"]
+    assert aborted.adaptation.learned.shifts == 4
+    # and the series goes on learning after it
+    assert rows[4]["fill_time_learned"] > rows[2]["fill_time_learned"]
+
+
+def test_analyze_finds_every_shift_of_a_series_log_also_after_an_abort(aborted):
+    decoded = read_log(aborted.log)
+    found = shift_rows(decoded, "abort")
+    assert len(found) == 5
+    assert [r["complete"] for r in found] == [r["complete"] for r in aborted.rows] == [True, True, False, True, True]
+    for mine, theirs in zip(aborted.rows, found):
+        if mine["complete"]:   # the log's truth is at its DBC resolution, the run's at full precision
+            assert theirs["torque_phase_dip_ratio"] == pytest.approx(mine["torque_phase_dip_ratio"], abs=2e-3)
+    # the adaptation is on a status frame every cycle and in the TCU's provenance
+    assert decoded.messages["TcuAdaptation"]["_t"].size == decoded.messages["TcuStatus"]["_t"].size
+    described = decoded.provenance["tcu"][-1]["adaptation"]
+    assert described["enabled"] is True and described["memory"]["1-2"]["fill_time"] == CAL.fill_time
+
+
+def test_rows_from_the_log_are_the_rows_of_the_run(aborted):
+    from shiftbench.tools.series import rows_from_log
+    again = rows_from_log(read_log(aborted.log))
+    assert [r["outcome"] for r in again] == [r["outcome"] for r in aborted.rows]
+    for key in ("fill_time_used", "fill_time_detected", "fill_time_learned", "fill_time_true"):
+        assert column(again, key) == pytest.approx(column(aborted.rows, key), abs=1e-4, nan_ok=True), key
+
+
+# ------------------------------------------------------------------------------- schedule and drift parameters
+def test_the_schedule_resets_before_every_shift_but_the_first():
+    sc = Scenario(shifts=3)
+    _, _, K, k_shift = sc.timing(C)
+    assert [(e.kind, e.at_cycle, e.shift) for e in schedule(sc, C)] == [
+        ("request", k_shift, 0), ("reset", K, 1), ("request", K + k_shift, 1), ("reset", 2 * K, 2),
+        ("request", 2 * K + k_shift, 2)]
+
+
+def test_plant_drift_per_shift_and_lists():
+    p = PlantParams(dt_c2=0.3, dt_c2_drift=0.01, mu_2_drift=-0.001)
+    assert p.for_shift(0) == p
+    assert p.for_shift(5).dt_c2 == pytest.approx(0.35) and p.for_shift(5).mu_2_static == pytest.approx(
+        p.mu_2_static - 0.005)
+    listed = PlantParams(dt_c2_shifts=(0.3, 0.5))
+    assert listed.for_shift(1).dt_c2 == 0.5
+    with pytest.raises(ParameterError, match="no value for shift 3"):
+        listed.for_shift(2)
+    with pytest.raises(ParameterError, match="both dt_c2_drift and dt_c2_shifts"):
+        PlantParams(dt_c2_drift=0.01, dt_c2_shifts=(0.3,))
+    with pytest.raises(ParameterError, match="shift 101"):
+        PlantParams(dt_c2=0.3, dt_c2_drift=-0.01).for_shift(100)
+
+
+# ------------------------------------------------------------------------------- the adaptation file
+def test_the_adaptation_file_round_trips(tmp_path):
+    path = tmp_path / "adapt.json"
+    memory = {"1-2": Learned(0.3712345678901, 1.0321, 7)}
+    save_memory(path, memory, CAL)
+    loaded, why, writable = load_memory(path, CAL)
+    assert (loaded, why, writable) == (memory, None, True)
+    adaptation = Adaptation.from_file(CAL, DT, True, path)
+    assert adaptation.note is None and adaptation.calibration().fill_time == 0.3712345678901
+    assert adaptation.describe()["memory"]["1-2"] == {"fill_time": 0.3712345678901, "friction": 1.0321, "shifts": 7}
+
+
+def _refusal(path):
+    adaptation = Adaptation.from_file(CAL, DT, True, path)
+    assert adaptation.learned == Learned(CAL.fill_time) and adaptation.calibration() == CAL
+    return adaptation
+
+
+@pytest.mark.parametrize("change, says, writable", [
+    (lambda doc: doc["shifts"]["1-2"].update(fill_time=0.35), "corrupt: its checksum", True),
+    (lambda doc: doc.update(version=99), "foreign: format version 99", True),
+    (lambda doc: doc.update(format="other"), "not a shiftbench adaptation file", False),
+])
+def test_a_corrupt_or_foreign_file_is_refused_and_the_tcu_starts_from_its_calibration(tmp_path, change, says,
+                                                                                       writable):
+    path = tmp_path / "adapt.json"
+    save_memory(path, {"1-2": Learned(0.37, 1.0, 3)}, CAL)
+    doc = json.loads(path.read_text())
+    change(doc)
+    path.write_text(json.dumps(doc))
+    adaptation = _refusal(path)
+    assert says in adaptation.note and "\n" not in adaptation.note
+    assert adaptation.writable is writable
+
+
+def test_a_file_learned_with_another_calibration_or_not_json_is_refused(tmp_path):
+    path = tmp_path / "adapt.json"
+    save_memory(path, {"1-2": Learned(0.37, 1.0, 3)}, CAL.replace(fill_time=0.31))
+    assert "another calibration" in _refusal(path).note
+    path.write_bytes(b"\x00\xff not json")
+    assert "not a shiftbench adaptation file" in _refusal(path).note
+
+
+def test_series_cli_reads_and_writes_the_memory_and_refuses_a_bad_file_in_one_line(tmp_path, capsys):
+    memory = tmp_path / "adapt.json"
+    base = ["series", "--shifts", "1", "--strategy", "scheme2", "--fill-time-error", "0.1", "--adapt",
+            "--adaptation", str(memory), "--log", str(tmp_path / "s.blf"), "--figure", str(tmp_path / "s.png")]
+    assert main(base) == 0
+    first = json.loads(memory.read_text())["shifts"]["1-2"]
+    capsys.readouterr()
+    assert first["shifts"] == 1 and CAL.fill_time < first["fill_time"] < 0.4
+    assert main(base + ["--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["rows"][0]["fill_time_used"] == pytest.approx(first["fill_time"])
+    second = json.loads(memory.read_text())["shifts"]["1-2"]
+    assert second["shifts"] == 2 and first["fill_time"] < second["fill_time"] < 0.4
+    memory.write_text(memory.read_text().replace('"shifts": 2', '"shifts": 3'))
+    capsys.readouterr()
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    refused = [line for line in out.splitlines() if "refused" in line]
+    assert len(refused) == 1 and "corrupt" in refused[0] and "Traceback" not in out
+    assert json.loads(memory.read_text())["shifts"]["1-2"]["shifts"] == 1   # started afresh from the calibration
+    assert (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_adaptation_file_without_adapt_is_a_usage_error(tmp_path, capsys):
+    assert main(["series", "--shifts", "1", "--adaptation", str(tmp_path / "a.json"),
+                 "--log", str(tmp_path / "s.blf")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs --adapt" in err[0]
+
+
+# ------------------------------------------------------------------------------- over a bench of processes
+def test_a_real_time_bench_series_runs_and_adapts(tmp_path, capsys):
+    """Real time on the loopback hub: no deadline counts; the TCU learned what it reported, towards the truth."""
+    memory = tmp_path / "adapt.json"
+    main(["series", "--bench", "--mode", "realtime", "--shifts", "2", "--strategy", "scheme2",
+          "--fill-time-error", "0.1", "--adapt", "--adaptation", str(memory), "--log", str(tmp_path / "rt.blf"),
+          "--figure", "", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    rows, saved = doc["rows"], json.loads(memory.read_text())["shifts"]["1-2"]
+    assert [r["shift"] for r in rows] == [1, 2]
+    assert saved["fill_time"] == pytest.approx(rows[-1]["fill_time_learned"], abs=1e-4)
+    assert saved["shifts"] == sum(r["outcome"] == "learned" for r in rows)
+    assert rows[0]["fill_time_used"] == CAL.fill_time
+    for r in rows:
+        if r["outcome"] == "learned":
+            assert r["fill_time_used"] < r["fill_time_learned"] <= 0.4 + EPS
