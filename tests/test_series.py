@@ -133,6 +133,18 @@ def test_the_hybrid_with_adaptation_keeps_its_dip_through_the_drift(drifting):
     assert len(dip) == 60 and np.all(dip >= 0.8), f"dip: min {np.nanmin(dip):.3f} at shift {np.nanargmin(dip) + 1}"
 
 
+def test_the_learned_friction_follows_a_wearing_on_coming_clutch(series):
+    """mu_2 falls by 0.003 per shift (1.8 % of mu_2 per shift): the friction factor follows with the law's lag."""
+    rows = series("wear", plant=PlantParams(mu_2_drift=-0.003), strategy="scheme2", shifts=6, adapt=True).rows
+    learned, true = column(rows, "friction_learned"), column(rows, "friction_true")
+    d = true[0] - true[1]
+    assert np.all(np.diff(learned) < 0)
+    # lag d (1 - gamma) / gamma plus the fit's friction bias (measured +0.009 to +0.019)
+    lag = learned[2:] - true[2:]
+    assert np.all((lag > 0) & (lag <= d * (1 - CAL.adapt_gain) / CAL.adapt_gain + 0.025)), np.round(lag, 4)
+    assert np.all(column(rows, "torque_phase_dip_ratio") >= 0.8)
+
+
 # ------------------------------------------------------------------------------- robustness
 def envelope(rows, e0):
     """The bound the learning law guarantees (tcu/adaptation.py): |x_n - t_f| <= (1 - gamma)^k |e_0| + EPS,
