@@ -226,3 +226,23 @@ def test_a_realtime_bench_over_udp_multicast_runs_and_shifts(tmp_path):
     assert decoded.frames > 0 and decoded.damage is None
     assert proc.returncode in (0, 3), out                  # 3 when load made the plant lose the TCU
     assert re.search(r"^  shift_time_s +\d", out, re.M), out   # the shift completed and was analysed
+
+
+def test_stopping_a_hub_shuts_down_the_bus_of_every_session_still_open():
+    """A bench stopped by Ctrl-C stops its hub with clients still connected: their sessions' virtual
+    buses must be shut down then, not left to the garbage collector ("VirtualBus was not properly
+    shut down" on the bench's last line)."""
+    import can
+    from shiftbench.tools.hub import start_hub, stop_hub
+    server = start_hub(port=0, channel="test-stop-hub")
+    client = can.Bus(interface="remote", channel=server.url)
+    try:
+        deadline = time.monotonic() + 30
+        while not server.clients and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sessions = list(server.clients)
+        assert len(sessions) == 1
+        stop_hub(server)
+        assert all(s.bus._is_shutdown for s in sessions)
+    finally:
+        client.shutdown()

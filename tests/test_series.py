@@ -169,7 +169,7 @@ def test_edge_time_sensors_with_pitch_errors_and_jitter_never_diverge(series, se
 def test_noisy_speed_sensors_are_refused_and_leave_the_memory_alone(series, seed):
     """Example 5.1's speed noise integrates to 10-30 N m on the observer: every shift is implausible."""
     sensors = SensorParams(kind="noisy-speed", seed=seed)
-    result = series(f"noisy-{seed}", sensors=sensors, calibration=Calibration(sensor_kind="noisy-speed"),
+    result = series(f"noisy-{seed}", sensors=sensors, calibration=Calibration.for_kind("noisy-speed"),
                     strategy="scheme2", fill_time_error=0.1, shifts=3, adapt=True)
     assert [r["outcome"] for r in result.rows] == ["implausible"] * 3
     assert "noise" in result.adaptation.estimate.problem

@@ -16,7 +16,7 @@ from can_remote.server import RemoteServer
 
 from ..errors import BusError, UsageError
 
-__all__ = ["start_hub", "DEFAULT_PORT"]
+__all__ = ["start_hub", "stop_hub", "DEFAULT_PORT"]
 
 DEFAULT_PORT = 54701
 
@@ -58,7 +58,7 @@ def _quiet_vanished_clients(hook=threading.excepthook):
 def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
     """A running hub (in a daemon thread); ``server.server_port`` is the bound port, ``url`` its address.
 
-    Stop it with ``server.shutdown(); server.server_close()``.
+    Stop it with :func:`stop_hub`.
     """
     if not 0 <= port <= 65535:
         raise UsageError(f"--port {port}: a TCP port is 0..65535 (0: any free one)")
@@ -73,3 +73,17 @@ def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
         threading.excepthook.shiftbench = True
     threading.Thread(target=server.serve_forever, name="shiftbench-hub", daemon=True).start()
     return server
+
+
+def stop_hub(server):
+    """Stop a hub from :func:`start_hub`, with the virtual bus of every client session still open.
+
+    A session ends in its own daemon thread once its client has gone; a process
+    that exits (Ctrl-C) before those threads have run would leave their buses
+    to the garbage collector, which python-can reports as "not properly shut down".
+    """
+    server.shutdown()
+    server.server_close()
+    for session in list(server.clients):
+        session.running = False
+        session.bus.shutdown()

@@ -150,7 +150,8 @@ def run_series(setup: Setup, adaptation: Adaptation | None = None, log=None, pro
             truth_in = buses.bus("truth") if sc.estimator == "true" else None
             plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=truth_out, tap=logger), setup.plant,
                               setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, cal.P_hold,
-                              torque_sensor=sc.torque_sensor, truth=sc.truth)
+                              torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
+                              tip_in_time=sc.tip_in_time)
             dt = sc.timing(plant.port.contract)[0]
             adaptation = adaptation or Adaptation(cal, dt, sc.adapt)
             tcu = TcuNode(Port(buses.bus(), consumed_frames(sc.estimator), tap=logger), sc.strategy, sc.quality,

@@ -19,7 +19,7 @@ from . import tcu as tcu_command
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
 FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
-          "speed", "loop_time", "truth", "torque_sensor")
+          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
@@ -41,7 +41,7 @@ def run_bench(args, setup):
     from ...errors import UsageError
     from ..children import Child
     from ..decode import FrameTable
-    from ..hub import start_hub
+    from ..hub import start_hub, stop_hub
     from ..series import PlantCycles, Scheduler, schedule, send_event
     from ...port import Port
     config = bus_config(args)
@@ -106,8 +106,7 @@ def run_bench(args, setup):
         for child in reversed(children):
             child.stop()
         if hub is not None:
-            hub.shutdown()
-            hub.server_close()
+            stop_hub(hub)
     return table, children
 
 
