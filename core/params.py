@@ -47,8 +47,8 @@ def param(default, unit="", check="finite", doc="", kind=None, lo=None, hi=None)
 
     The type of the parameter is ``kind``, or that of the default: a float
     parameter takes any real number but not a boolean, an int one only whole
-    numbers, a bool one only true/false, a str one only text; a default of None
-    means "not set" (give ``kind`` for its type).  ``check`` names a numeric rule
+    numbers, a bool one only true/false, a str one only text, a dict one a table
+    of name = number; a default of None means "not set" (give ``kind`` for its type).  ``check`` names a numeric rule
     of ``_CHECKS`` (None: none); ``lo``/``hi`` close the physically sensible
     range (inclusive; :func:`range_text` writes it as the docs show it).
     """
@@ -103,6 +103,12 @@ def _coerce(owner, f, value):
         if not isinstance(value, str):
             raise ParameterError(f"{name} = {value!r} must be text")
         return value
+    if kind is dict:
+        if not isinstance(value, dict) or not all(
+                isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for k, v in value.items()):
+            raise ParameterError(f"{name} = {value!r} must be a table of name = number")
+        return {k: float(v) for k, v in value.items()}
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{name} = {value!r} is not a number")
     if kind is int:

@@ -5,7 +5,10 @@ Both nodes (plant and TCU) talk to a python-can ``Bus`` through a
 :class:`Receiver`, optionally copies every frame it sends (and, for a node
 that keeps its own log, every frame it receives) to a ``tap`` (a python-can
 ``Listener`` such as ``can.Logger``) and counts what went through.  Truth
-frames may go to a separate bus.
+frames may go to a separate bus.  With a SecOC layer (:class:`~shiftbench.dbc.secoc.SecOC`)
+the frames it secures leave as secured PDUs and the secured PDUs it verifies
+are checked before the E2E check; a bus that records what it really sends
+(a fault layer: ``records_sent``) is its own tap for sent frames.
 """
 from __future__ import annotations
 
@@ -67,13 +70,16 @@ class Port:
     """Send and receive contract frames on ``bus`` (and truth frames on ``truth_bus``)."""
 
     def __init__(self, bus: can.BusABC, consumes, truth_bus: can.BusABC | None = None, tap=None,
-                 deadline_cycles: int = 3, tap_received: bool = False, reopen=None, reconnect_s: float = 5.0):
+                 deadline_cycles: int = 3, tap_received: bool = False, reopen=None, reconnect_s: float = 5.0,
+                 secoc=None):
         self.bus = bus
         self.truth_bus = truth_bus if truth_bus is not None else bus
         self.tap = tap
         self.tap_received = tap_received and tap is not None
         self.contract = contract()
         self.sender = Sender(self.contract)
+        self.secoc = secoc
+        consumes = tuple(consumes) + (secoc.consumes if secoc is not None else ())
         self.receiver = Receiver(consumes, self.contract, deadline_cycles=deadline_cycles)
         self.sent = 0
         self.received = 0
@@ -135,14 +141,29 @@ class Port:
             return
         self.sent += 1
         self._own.add(msg.arbitration_id)
-        if self.tap is not None:
+        if self.tap is not None and not getattr(bus, "records_sent", False):
             if not msg.timestamp:
                 msg.timestamp = time.time()
             self.tap.on_message_received(msg)
 
     def send(self, name: str, signals: dict):
-        """Encode and send one frame of the contract."""
-        self._transmit(self.bus, self.sender.encode(name, signals))
+        """Encode and send one frame of the contract (as its secured PDU where SecOC secures it)."""
+        msg = self.sender.encode(name, signals)
+        if self.secoc is not None:
+            msg = self.secoc.protect(msg)
+        self._transmit(self.bus, msg)
+        self._secoc_out()
+
+    def announce(self):
+        """Announce the SecOC session values this node verifies with (a no-op without SecOC)."""
+        if self.secoc is not None:
+            self.secoc.announce()
+            self._secoc_out()
+
+    def _secoc_out(self):
+        while self.secoc is not None and self.secoc.outbox:
+            name, signals = self.secoc.outbox.pop(0)
+            self._transmit(self.bus, self.sender.encode(name, signals))
 
     def describe(self, name: str, document: dict):
         """Send a provenance document as the segments of message ``name`` (see :mod:`shiftbench.dbc.provenance`)."""
@@ -184,14 +205,24 @@ class Port:
                 self._failed(exc)
                 continue
             if msg is None:
+                if self.secoc is not None:
+                    self.secoc.idle()
+                    self._secoc_out()
                 return None
             if self.echo(msg):
                 continue
             self.received += 1
             if self.tap_received:
                 self.tap.on_message_received(msg)
+            if self.secoc is not None:
+                msg = self.secoc.accept(msg, self.receiver.rejects)
+                self._secoc_out()
+                if msg is None:
+                    continue
             frame = self.receiver.receive(msg)
             if frame is not None:
+                if self.secoc is not None and self.secoc.hear(frame):
+                    continue
                 return frame
 
     def echo(self, msg) -> bool:

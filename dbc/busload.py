@@ -6,12 +6,19 @@ schedulability analysis: refuted, revisited and revised", eq. (2)):
 ``34 + 8s + 13 + floor((34 + 8s - 1) / 4)`` bit times.  Cyclic messages count
 once per ``GenMsgCycleTime``, event-driven ones once per ``GenMsgDelayTime``
 (their fastest legal rate).
+
+CAN FD frames (the SecOC-secured commands, :func:`fd_frame_bits`) are counted
+from the frame format of ISO 11898-1:2015: the arbitration phase and the tail at
+the nominal bit rate, the data phase (ESI, DLC, data, stuff count, CRC) at the
+contract's data bit rate when the frame switches bit rate.  A run sends either
+the classic commands (SecOC off) or their secured FD frames and the session
+frames (SecOC on): ``secoc`` chooses the set (attribute ``SecOCOnBus``).
 """
 from __future__ import annotations
 
 from .spec import Contract, contract
 
-__all__ = ["frame_bits", "message_loads", "bus_load", "once_per_run", "LOAD_LIMIT"]
+__all__ = ["frame_bits", "fd_frame_bits", "spec_bits", "message_loads", "bus_load", "once_per_run", "LOAD_LIMIT"]
 
 #: the contract's budget for the default message set without truth frames
 LOAD_LIMIT = 0.15
@@ -23,28 +30,56 @@ def frame_bits(data_bytes: int) -> int:
     return g + 13 + (g - 1) // 4
 
 
-def message_loads(bitrate: float = 500_000, contract_: Contract | None = None):
-    """Rows (name, group, dlc, period s, bits, load fraction) for every repeating message.
+def fd_frame_bits(data_bytes: int, data_ratio: float = 1.0) -> float:
+    """Worst-case length of a CAN FD data frame with an 11-bit ID, in nominal bit times.
 
-    The ``OnStart`` messages (sent once per run) are not a load; see :func:`once_per_run`.
+    Dynamically stuffed: SOF, ID, RRS, IDE, FDF, res, BRS (17 bits, nominal rate) and ESI,
+    DLC, data (5 + 8s bits, data phase), at most floor((17 + 5 + 8s - 1)/4) stuff bits, of
+    which floor((17 - 1)/4) = 4 fall in the nominal phase at worst.  Then the stuff count
+    (4 bits) and the CRC (17 bits up to 16 data bytes, else 21) with their fixed stuff bits
+    (one before the stuff count and after every 4 bits: ceil((4 + CRC)/4)), at the data rate;
+    CRC delimiter, ACK, ACK delimiter, EOF and intermission (13 bits) at the nominal rate.
+    ``data_ratio`` is nominal / data bit rate (1 without bit-rate switch).
+    """
+    crc = 17 if data_bytes <= 16 else 21
+    stuff = (17 + 5 + 8 * data_bytes - 1) // 4
+    nominal = 17 + 4 + 13
+    data = 5 + 8 * data_bytes + (stuff - 4) + 4 + crc + -(-(4 + crc) // 4)
+    return nominal + data * data_ratio
+
+
+def spec_bits(spec, bitrate: float = 500_000, contract_: Contract | None = None) -> float:
+    """Worst-case frame length of one message in nominal bit times (classic or CAN FD)."""
+    if not spec.fd:
+        return frame_bits(spec.length)
+    c = contract_ or contract()
+    return fd_frame_bits(spec.length, bitrate / c.data_bitrate if spec.brs else 1.0)
+
+
+def message_loads(bitrate: float = 500_000, contract_: Contract | None = None, secoc: bool = False):
+    """Rows (name, group, dlc, period s, bits, load fraction) for every repeating message of a run.
+
+    ``secoc``: the messages of a run with SecOC on (else off).  The ``OnStart`` messages (sent
+    once per run) and the sporadic diagnostic ones are not a load; see :func:`once_per_run`.
     """
     c = contract_ or contract()
     rows = []
     for spec in c.messages:
-        if spec.period is None:
+        if spec.period is None or not spec.on_bus_with(secoc):
             continue
-        bits = frame_bits(spec.length)
+        bits = spec_bits(spec, bitrate, c)
         rows.append((spec.name, spec.group, spec.length, spec.period, bits, bits / spec.period / bitrate))
     return rows
 
 
-def bus_load(bitrate: float = 500_000, include_truth: bool = False, contract_: Contract | None = None) -> float:
+def bus_load(bitrate: float = 500_000, include_truth: bool = False, contract_: Contract | None = None,
+             secoc: bool = False) -> float:
     """Worst-case bus load (fraction of ``bitrate``) of the contract, with or without truth frames."""
-    return sum(load for _, group, _, _, _, load in message_loads(bitrate, contract_)
+    return sum(load for _, group, _, _, _, load in message_loads(bitrate, contract_, secoc)
                if include_truth or group != "Truth")
 
 
 def once_per_run(contract_: Contract | None = None):
     """Names of the messages sent once at the start of a run (``GenMsgSendType`` OnStart)."""
     c = contract_ or contract()
-    return [spec.name for spec in c.messages if spec.period is None]
+    return [spec.name for spec in c.messages if spec.send_type == "OnStart"]

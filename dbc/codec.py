@@ -116,7 +116,8 @@ class Sender:
         if spec.protected:
             protect(data, spec.data_id, self.counters[name])
             self.counters[name] = (self.counters[name] + 1) % COUNTER_MODULO
-        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=spec.length)
+        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=spec.length,
+                           is_fd=spec.fd, bitrate_switch=spec.brs)
 
 
 class Receiver:

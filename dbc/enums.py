@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason"]
+__all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "RejectReason", "SafeState", "FaultKind", "FaultHost",
+           "CommandState"]
 
 
 class ShiftPhase(enum.IntEnum):
@@ -64,6 +65,9 @@ class RejectReason(str, enum.Enum):
     WRONGCRC = "e2e_wrongcrc"
     WRONGSEQUENCE = "e2e_wrongsequence"
     REPEATED = "e2e_repeated"
+    SECOC_MAC = "secoc_mac"               # the truncated MAC does not verify (forged, corrupted, another session)
+    SECOC_FRESHNESS = "secoc_freshness"   # the freshness value is outside the acceptance window (repeated, late)
+    SECOC_UNSECURED = "secoc_unsecured"   # the authentic PDU alone where the receiver requires it secured
 
     def __str__(self):
         return self.value
@@ -72,3 +76,50 @@ class RejectReason(str, enum.Enum):
     def e2e(self) -> bool:
         """True for the reasons the E2E Profile 1 check gives."""
         return self.value.startswith("e2e_")
+
+    @property
+    def secoc(self) -> bool:
+        """True for the reasons the SecOC verification gives."""
+        return self.value.startswith("secoc_")
+
+
+class SafeState(enum.IntEnum):
+    """``TcuStatus.SafeState`` (value table ``SafeState``): the TCU's reaction to an active fault."""
+
+    NoFault = 0       # no fault active
+    RefuseShift = 1   # before a shift: the request is refused
+    OldGear = 2       # fill or torque phase: back to the old gear
+    ForceLock = 3     # speed phase: the lock completed with the on-coming at full pressure
+    HoldGear = 4      # after a shift (or refused): the gear held, no shift while the fault is active
+
+
+class FaultKind(enum.IntEnum):
+    """``FaultInjection.Kind`` (value table ``FaultKind``): what a fault layer injected."""
+
+    Drop = 0
+    Delay = 1
+    Duplicate = 2
+    Flip = 3
+    Freeze = 4
+    Replay = 5
+    Forge = 6
+    Babble = 7
+    Blocked = 8       # a frame that lost arbitration to a babbling node (held in its transmit mailbox)
+
+
+class FaultHost(enum.IntEnum):
+    """``FaultInjection.Host`` (value table ``FaultHost``): which fault layer injected it."""
+
+    Bench = 0
+    Plant = 1
+    Tcu = 2
+    Intruder = 3
+
+
+class CommandState(enum.IntEnum):
+    """``PlantCommandState.State`` (value table ``CommandState``): the plant's command watchdog."""
+
+    Fresh = 0       # a valid command for this cycle
+    Held = 1        # no valid command: the last valid one held (at most PlantParams.command_hold)
+    Ramp = 2        # ramping both commands to the fail-safe state
+    FailSafe = 3    # in the fail-safe state

@@ -3,9 +3,11 @@
 Everything the codec needs is read from the DBC itself (it is the single
 source of truth): the cycle time (``GenMsgCycleTime``) or, for event-driven
 messages, the minimum gap (``GenMsgDelayTime``), the group (``MessageGroup``:
-Control / Status / Truth), the E2E protection (``E2EProfile``, ``E2EDataID``)
-and which counters wrap around instead of saturating (signal attribute
-``WrapAround``).
+Control / Status / Truth / Diagnostic), the E2E protection (``E2EProfile``,
+``E2EDataID``), which counters wrap around instead of saturating (signal
+attribute ``WrapAround``), the CAN FD frames (``VFrameFormat``, ``CANFD_BRS``)
+and the SecOC-secured PDUs (``SecOCAuthenticPdu``, ``SecOCDataID``,
+``SecOCSession``, ``SecOCOnBus``: :class:`SecOCSpec`).
 """
 from __future__ import annotations
 
@@ -18,11 +20,35 @@ import cantools
 
 from ..errors import ContractError
 
-__all__ = ["MessageSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER"]
+__all__ = ["MessageSpec", "SecOCSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER", "FD_LENGTHS"]
 
 DBC_RESOURCE = "shiftbench.dbc"
 # Signals of the E2E Profile 1 header: filled by the sender, checked by the receiver.
 E2E_HEADER = ("CRC", "AliveCounter")
+# Signals a secured PDU adds after its authentic PDU (AUTOSAR SecOC: truncated freshness value, authenticator).
+SECOC_TRAILER = ("FreshnessValue", "MAC")
+#: the data lengths a CAN FD frame can have (ISO 11898-1:2015)
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+@dataclasses.dataclass(frozen=True)
+class SecOCSpec:
+    """How a secured PDU is built from its authentic PDU (docs/contract.md, SecOC).
+
+    Bytes ``0 .. authentic_length - 1`` are the authentic PDU (an E2E-protected frame
+    of message ``authentic``), byte ``fv_byte`` the truncated freshness value
+    (``fv_bits``), then the truncated MAC (``mac_bits``, big-endian) from
+    ``mac_byte``; the verifier announces its session value on message ``session``.
+    """
+
+    authentic: str
+    authentic_length: int
+    data_id: int
+    session: str
+    fv_byte: int
+    fv_bits: int
+    mac_byte: int
+    mac_bits: int
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +70,11 @@ class MessageSpec:
     wrap_bits: dict                # name -> bit length of the counters that wrap
     multiplexer: str | None        # name of the multiplexer signal, if any
     message: cantools.database.Message = dataclasses.field(repr=False, compare=False)
+    send_type: str = "Cyclic"      # GenMsgSendType: Cyclic, Event, OnStart or Sporadic
+    fd: bool = False               # a CAN FD frame (VFrameFormat StandardCAN_FD)
+    brs: bool = False              # CAN FD with bit-rate switch (data phase at the contract's data bit rate)
+    secoc: SecOCSpec | None = None   # set for a secured PDU
+    on_bus: str = "Always"         # SecOCOnBus: on the bus always, only with SecOC off, or only with SecOC on
 
     @property
     def protected(self):
@@ -53,9 +84,14 @@ class MessageSpec:
     def period(self):
         """Worst-case repetition time, s: the cycle time, or the minimum gap of an event message.
 
-        None for the ``OnStart`` messages (the provenance): sent once at the start of a run.
+        None for the ``OnStart`` messages (the provenance), sent once at the start of a run, and for
+        the ``Sporadic`` diagnostic ones (annotations, fault-memory changes): not a cyclic load.
         """
         return self.cycle_time if self.cycle_time is not None else self.min_interval
+
+    def on_bus_with(self, secoc: bool) -> bool:
+        """True if the message is sent in a run with SecOC on (``secoc``) or off."""
+        return self.on_bus == "Always" or self.on_bus == ("SecOCOn" if secoc else "SecOCOff")
 
 
 def _attr(obj, name, default=None):
@@ -73,8 +109,10 @@ def _enum_attr(db, obj, name, default):
 
 
 def _spec(db, msg):
-    if msg.is_extended_frame or msg.length > 8 or msg.frame_id > 0x7FF:
-        raise ContractError(f"message {msg.name}: not a classic CAN frame with an 11-bit ID and <= 8 bytes")
+    fd = _enum_attr(db, msg, "VFrameFormat", "StandardCAN") == "StandardCAN_FD"
+    if msg.is_extended_frame or msg.frame_id > 0x7FF or (msg.length > 8 and not fd) or msg.length not in FD_LENGTHS:
+        raise ContractError(f"message {msg.name}: not a classic CAN frame with an 11-bit ID and <= 8 bytes "
+                            f"(nor a CAN FD frame, VFrameFormat StandardCAN_FD, of a CAN FD length)")
     cycle = msg.cycle_time
     delay = _attr(msg, "GenMsgDelayTime", 0)
     send_type = _enum_attr(db, msg, "GenMsgSendType", "Cyclic")
@@ -102,8 +140,41 @@ def _spec(db, msg):
         data_id=data_id, signals=names,
         payload=tuple(n for n in names if data_id is None or n not in E2E_HEADER),
         ranges={s.name: (float(s.minimum), float(s.maximum)) for s in msg.signals},
-        wrap_bits=wrap, multiplexer=mux, message=msg,
+        wrap_bits=wrap, multiplexer=mux, message=msg, send_type=send_type, fd=fd,
+        brs=fd and _enum_attr(db, msg, "CANFD_BRS", "0") == "1", secoc=_secoc(db, msg),
+        on_bus=_enum_attr(db, msg, "SecOCOnBus", "Always"),
     )
+
+
+def _secoc(db, msg):
+    """The :class:`SecOCSpec` of a secured PDU (attribute SecOCAuthenticPdu), else None."""
+    authentic = _attr(msg, "SecOCAuthenticPdu", "")
+    if not authentic:
+        return None
+    try:
+        inner = db.get_message_by_name(authentic)
+    except KeyError:
+        raise ContractError(f"message {msg.name}: SecOCAuthenticPdu {authentic!r} is no message") from None
+    layout = {s.name: (s.start, s.length, s.scale, s.offset, s.is_signed) for s in msg.signals}
+    for s in inner.signals:
+        if layout.pop(s.name, None) != (s.start, s.length, s.scale, s.offset, s.is_signed):
+            raise ContractError(f"message {msg.name}: signal {s.name} is not laid out as in its authentic PDU {authentic}")
+    if set(layout) != set(SECOC_TRAILER):
+        raise ContractError(f"message {msg.name}: a secured PDU has its authentic PDU's signals and "
+                            f"{' and '.join(SECOC_TRAILER)} only")
+    (fv_start, fv_bits, *_), (mac_start, mac_bits, *_) = (layout[n] for n in SECOC_TRAILER)
+    if fv_start != 8 * inner.length or mac_start != fv_start + fv_bits or fv_bits % 8 or mac_bits % 8 \
+            or mac_start + mac_bits > 8 * msg.length:
+        raise ContractError(f"message {msg.name}: FreshnessValue and MAC must follow the authentic PDU "
+                            f"({inner.length} bytes) in whole bytes")
+    session = _attr(msg, "SecOCSession", "")
+    try:
+        db.get_message_by_name(session)
+    except KeyError:
+        raise ContractError(f"message {msg.name}: SecOCSession {session!r} is no message") from None
+    return SecOCSpec(authentic=authentic, authentic_length=inner.length, data_id=int(_attr(msg, "SecOCDataID", 0)),
+                     session=session, fv_byte=fv_start // 8, fv_bits=fv_bits, mac_byte=mac_start // 8,
+                     mac_bits=mac_bits)
 
 
 class Contract:
@@ -118,6 +189,11 @@ class Contract:
         ids = [s.data_id for s in specs if s.protected]
         if len(ids) != len(set(ids)):
             raise ContractError(f"{source}: E2E data IDs are not unique per message")
+        secured = [s.secoc.data_id for s in specs if s.secoc is not None]
+        if len(secured) != len(set(secured)):
+            raise ContractError(f"{source}: SecOC data IDs are not unique per secured PDU")
+        #: authentic PDU name -> its secured PDU's spec
+        self.secured = {s.secoc.authentic: s for s in specs if s.secoc is not None}
 
     @classmethod
     def from_file(cls, path):
@@ -139,6 +215,12 @@ class Contract:
     def loop_time(self) -> float:
         """The plant cycle and TCU loop time, s: ``GenMsgCycleTime`` of ``PlantPulses`` (Table 4.1's 16 ms)."""
         return self.spec("PlantPulses").cycle_time
+
+    @property
+    def data_bitrate(self) -> float:
+        """Bit rate of the data phase of CAN FD frames with bit-rate switch, bit/s (attribute DataBaudrate)."""
+        attrs = self.db.dbc.attributes if self.db.dbc is not None else {}
+        return float(attrs["DataBaudrate"].value) if "DataBaudrate" in attrs else 2_000_000.0
 
     @property
     def truth_sample_time(self) -> float:

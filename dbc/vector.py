@@ -24,7 +24,9 @@ class Layout:
         self.message = message
         self.length = message.length
         self.signals = list(message.signals)
-        self.vectorised = all(s.byte_order == "little_endian" and not s.is_float for s in self.signals)
+        # one 64-bit word per frame: classic frames (the CAN FD ones of the contract go through cantools)
+        self.vectorised = self.length <= 8 and all(s.byte_order == "little_endian" and not s.is_float
+                                                   for s in self.signals)
         mux = [s for s in self.signals if s.is_multiplexer]
         self.multiplexer = mux[0].name if mux else None
         self._row = [(s.name, s.start, (1 << s.length) - 1, s.scale, s.offset,
@@ -44,7 +46,7 @@ class Layout:
                 continue
             raw = round((value - offset) / scale)
             word |= (min(max(raw, lo), hi) & mask) << start
-        return word.to_bytes(8, "little")[:self.length]
+        return word.to_bytes(max(8, self.length), "little")[:self.length]
 
     def pack(self, columns: dict, n: int | None = None) -> np.ndarray:
         """An (n, length) uint8 array of frames from physical columns (one per signal).

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, bus_load, contract, frame_bits
-from shiftbench.dbc.busload import once_per_run
+from shiftbench.dbc.busload import fd_frame_bits, message_loads, once_per_run, spec_bits
 from shiftbench.dbc.spec import Contract
 from shiftbench.errors import ContractError
 from shiftbench.dbc.e2e import crc_ok
@@ -47,13 +47,15 @@ def test_every_message_and_signal_is_documented():
     # (classic frames, cycle times and unique data IDs are the contract's own checks: see the test below)
     # only the provenance is sent once per run; everything else repeats at its cycle or delay time
     assert set(once_per_run()) == {"BenchProvenance", "PlantProvenance", "TcuProvenance"}
+    # protocol fields and identifiers: no unit, no value table
+    protocol = ("CRC", "AliveCounter", "FreshnessValue", "MAC", "Session", "FrameId", "Code", "Detail")
     for spec in C.messages:
         msg = spec.message
         assert msg.comment and spec.sender in nodes and set(spec.receivers) <= nodes
         for sig in msg.signals:
             assert sig.comment, f"{spec.name}.{sig.name} has no comment"
             assert sig.minimum is not None and sig.maximum is not None
-            physical = sig.unit or sig.choices or sig.name in ("CRC", "AliveCounter") or sig.name in spec.wrap_bits \
+            physical = sig.unit or sig.choices or sig.name in protocol or sig.name in spec.wrap_bits \
                 or sig.length == 1 or sig.name.startswith("Membership")
             assert physical, f"{spec.name}.{sig.name} has neither unit nor value table"
 
@@ -95,7 +97,7 @@ def test_truth_carries_every_model_field():
     for spec in C.messages:
         if spec.group == "Truth":
             assert "SampleIndex" in spec.signals, spec.name
-        if spec.sender == "PLANT" and spec.group == "Control":
+        if spec.sender == "PLANT" and spec.group == "Control" and spec.cycle_time is not None:
             assert "PlantCycle" in spec.signals
         if spec.name in ("TcuPressureCmd", "TcuStatus"):
             assert "CycleEcho" in spec.signals
@@ -103,7 +105,11 @@ def test_truth_carries_every_model_field():
 
 def test_control_frames_are_protected_with_unique_data_ids():
     protected = {s.name for s in C.messages if s.protected}
-    assert protected == {s.name for s in C.messages if s.group == "Control"}
+    # a secured PDU carries its authentic PDU's E2E header (and the SecOC trailer after it)
+    secured = {s.name for s in C.messages if s.secoc is not None}
+    assert secured == {"TcuPressureCmdSecured", "BenchShiftRequestSecured"}
+    assert all(C.spec(C.spec(n).secoc.authentic).protected for n in secured)
+    assert protected | secured == {s.name for s in C.messages if s.group == "Control"}
     # (unique data IDs: the contract refuses a DBC without them, see test_the_contract_refuses_...)
 
 
@@ -183,7 +189,7 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
     # an unprotected frame whose phase is not in its value table: all ones in the DBC's ShiftPhase bits
     status = sender.encode("TcuStatus", {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 0,
                                          "Trigger1": 0, "Trigger2": 0, "Trigger3": 0, "FaultFlags": 0,
-                                         "RequestEcho": 0, "w_2d": 0.0}).data
+                                         "RequestEcho": 0, "w_2d": 0.0, "SafeState": 0}).data
     phase = status_spec.message.get_signal_by_name("ShiftPhase")
     assert phase.byte_order == "little_endian" and (1 << phase.length) - 1 not in C.choices("TcuStatus", "ShiftPhase")
     word = int.from_bytes(status, "little") | ((1 << phase.length) - 1) << phase.start
@@ -206,11 +212,28 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
 
 def test_bus_load_budget():
     assert frame_bits(8) == 135 and frame_bits(0) == 47 + 8  # Davis et al. 2007: 55 + 10 s worst case
-    expected = sum(frame_bits(s.length) / s.period for s in C.messages
-                   if s.group != "Truth" and s.period is not None) / 500_000
-    assert bus_load() == pytest.approx(expected)
-    assert bus_load() <= 0.15
-    assert bus_load(include_truth=True) > bus_load()
+    for secoc in (False, True):
+        expected = sum(spec_bits(s) / s.period for s in C.messages
+                       if s.group != "Truth" and s.period is not None and s.on_bus_with(secoc)) / 500_000
+        assert bus_load(secoc=secoc) == pytest.approx(expected)
+        assert bus_load(secoc=secoc) <= 0.15
+        assert bus_load(include_truth=True, secoc=secoc) > bus_load(secoc=secoc)
+    # either the classic command or its secured FD frame is on the bus, never both
+    names = {secoc: {row[0] for row in message_loads(secoc=secoc)} for secoc in (False, True)}
+    assert "TcuPressureCmd" in names[False] - names[True] and "TcuPressureCmdSecured" in names[True] - names[False]
+
+
+def test_can_fd_frame_bits():
+    """ISO 11898-1:2015 CAN FD, 11-bit ID: 34 nominal-rate bits (17 before the bit-rate switch, at most 4
+    stuff bits among them, 13 after the CRC); the data phase has ESI, DLC, the data, the rest of the
+    dynamic stuff bits (floor((21 + 8 s)/4) in all), the stuff count and CRC-17 (CRC-21 above 16 bytes)
+    with one fixed stuff bit per 4 bits."""
+    assert fd_frame_bits(12) == 34 + 5 + 96 + (117 // 4 - 4) + 4 + 17 + 6 == 187
+    assert fd_frame_bits(20) == 34 + 5 + 160 + (181 // 4 - 4) + 4 + 21 + 7
+    secured = C.spec("TcuPressureCmdSecured")
+    assert secured.fd and secured.brs and C.data_bitrate == 2_000_000
+    # 34 bits at 500 kbit/s and 153 at 2 Mbit/s: shorter than the classic 8-byte frame it replaces (135)
+    assert spec_bits(secured) == pytest.approx(34 + 153 / 4) and spec_bits(secured) < frame_bits(8)
 
 
 def test_busload_cli(capsys, tmp_path):
@@ -280,6 +303,9 @@ def test_our_packers_write_the_bytes_cantools_writes(rnd):
         expected = bytes(spec.message.encode(values, scaling=True, padding=False, strict=True))
         layout = Layout(spec.message)
         assert layout.pack_one(values) == expected, spec.name
+        if not layout.vectorised:   # the CAN FD frames (longer than one 64-bit word) go through cantools
+            assert spec.fd and spec.length > 8, spec.name
+            continue
         columns = {k: np.array([v, v]) for k, v in values.items()}
         assert layout.pack(columns, 2).tobytes() == expected * 2, spec.name
     # the plant's group of truth frames, cut from one set of columns in one pass
