@@ -10,11 +10,17 @@ Before cycle 0 the node describes itself on ``PlantProvenance`` (its parameter
 sets, loop time, initial speed; see :mod:`shiftbench.dbc.provenance`).
 
 * **lockstep** (:meth:`PlantNode.run_lockstep`): waits for the command that
-  echoes k; a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle.
+  echoes k; a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle
+  (with ``miss_after``, a command that has not come within it is lost: the cycle
+  runs without it, and only ``timeout`` s without any ends the run).
 * **real time** (:meth:`PlantNode.run_realtime`): cycles on the monotonic
   clock and applies the latest valid command; late and missing commands are
-  counted, three missing in a row flag the TCU as lost (the node keeps running
-  on the last command).
+  counted, three missing in a row flag the TCU as lost (the node keeps running).
+
+A cycle without a valid command runs on what the hydraulics do then
+(:class:`~.failsafe.CommandWatch`: the last valid command held for
+``PlantParams.command_hold``, then a ramp to the fail-safe state); each change of
+that state is a ``PlantCommandState`` frame.
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ import numpy as np
 from ..dbc.vector import GroupPacker
 from ..errors import PeerLost
 from ..port import NodeSummary, Port, percentiles_ms
+from .failsafe import CommandState, CommandWatch
 from .truth import TRUTH_FIELDS
 from .params import PlantParams
 from .powertrain import initial_state, step
@@ -48,6 +55,8 @@ class PlantSummary(NodeSummary):
     missed_cycles: list = dataclasses.field(default_factory=list)   # the first few of them
     tcu_lost: bool = False
     jitter_ms: dict = dataclasses.field(default_factory=dict)   # p50/p99/max of cycle start lateness
+    outages: int = 0              # times the plant lost its valid command (Fresh -> Held)
+    failsafe_cycles: int = 0      # cycles ramping to or in the fail-safe state
 
     def line(self):
         text = self.head("plant", self.missed_commands)
@@ -55,6 +64,8 @@ class PlantSummary(NodeSummary):
             text += f" (cycles {', '.join(map(str, self.missed_cycles))}{', ...' if self.missed_commands > 10 else ''})"
         if self.late_commands:
             text += f", {self.late_commands} late commands"
+        if self.outages:
+            text += f", {self.outages} command outages ({self.failsafe_cycles} cycles towards or in the fail-safe state)"
         if self.jitter_ms:
             text += ", cycle jitter p50/p99/max {p50:.2f}/{p99:.2f}/{max:.2f} ms".format(**self.jitter_ms)
         if self.tcu_lost:
@@ -86,7 +97,10 @@ class PlantNode:
         self.state = initial_state(self.params, V=speed, P_c1=P_hold)
         self.sensors = ShaftSensors(self.sensor_params, self.state.shaft_angles)
         self.cycle = 0
-        self.command = (P_hold, 0.0)
+        self.command = (P_hold, 0.0)   # the command the current cycle is integrated with
+        self._received = None          # the valid command echoing the current cycle, once it came
+        p = self.params
+        self.watch = CommandWatch(p.command_hold, p.failsafe_rate, p.P_failsafe, self.loop_time, self.command)
         self.summary = PlantSummary()
         self._rejected_then = collections.Counter()   # TcuPressureCmd rejects at the last accepted command
         spec = port.contract.spec
@@ -129,6 +143,7 @@ class PlantNode:
 
     def start(self):
         """Describe the plant (provenance), publish the initial truth sample and the sensor frames of cycle 0."""
+        self.port.announce()   # the SecOC session the TCU's commands must carry (SecOC on)
         self.port.describe("PlantProvenance", self.provenance())
         self.publish_truth(self.last_truth, 0)
         self.publish_sensors()
@@ -157,9 +172,30 @@ class PlantNode:
                 return False
             P_d1, P_d2, echo = self.command_for(frame)
             if echo == want:
-                self.command = (P_d1, P_d2)
+                self._received = (P_d1, P_d2)
                 self._heard()
                 return True
+
+    def apply_command(self):
+        """The command to integrate the current cycle with: the valid one received for it, else the watchdog's."""
+        before, stale = self.watch.state, self.watch.stale
+        self.command = self.watch.update(self._received)
+        got, self._received = self._received is not None, None
+        if not got:
+            self.summary.missed_commands += 1
+            if len(self.summary.missed_cycles) < 10:
+                self.summary.missed_cycles.append(self.cycle)
+        state = self.watch.state
+        if state in (CommandState.Ramp, CommandState.FailSafe):
+            self.summary.failsafe_cycles += 1
+        if state != before:
+            if before == CommandState.Fresh:
+                self.summary.outages += 1
+            rejected = sum(self.port.receiver.rejects.get("TcuPressureCmd", {}).values())
+            self.port.send("PlantCommandState", {"PlantCycle": self.cycle, "State": int(state),
+                                                 "StaleCycles": stale if got else self.watch.stale,
+                                                 "Rejected": rejected})
+        return self.command
 
     def _heard(self):
         """Note the TCU's rejected commands so far (an accepted command just came)."""
@@ -178,12 +214,16 @@ class PlantNode:
         return self.summary.take_counts(self.port)
 
     # --- run loops --------------------------------------------------------------------------------
-    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False, first_timeout=None):
+    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False, first_timeout=None,
+                     miss_after: float | None = None):
         """Run ``cycles`` cycles in lockstep with the TCU; returns the :class:`PlantSummary`.
 
         Until the first command arrives, cycle 0 is re-published every 0.2 s (the
         TCU may have missed it); a command missing for ``timeout`` s is a
         :class:`PeerLost`, the first one after ``first_timeout`` s (default: ``timeout``).
+        With ``miss_after`` (s; faults injected on the bus) a command that has not come
+        within it is taken as lost, and the cycle runs without it (:meth:`apply_command`);
+        only ``timeout`` s without any command end the run.
         """
         first_timeout = timeout if first_timeout is None else first_timeout
         self.start()
@@ -198,11 +238,17 @@ class PlantNode:
                 raise PeerLost(f"plant: no TcuPressureCmd for cycle 0 within {first_timeout:g} s "
                                f"({'is the TCU running on this bus?' if why == 'TCU silent' else why})")
             self.publish_sensors()
+        wait = timeout if miss_after is None else min(miss_after, timeout)
+        silent = 0.0
         while self.cycle < cycles and not stop():
-            self.integrate(*self.command)
+            self.integrate(*self.apply_command())
             if self.cycle >= cycles:
                 break
-            if not self.poll(timeout):
+            if self.poll(wait):
+                silent = 0.0
+                continue
+            silent += wait
+            if silent >= timeout - 1e-9:
                 self.finish()
                 raise PeerLost(f"plant: no TcuPressureCmd echoing cycle {self.cycle} within {timeout:g} s "
                                f"({self.silence()}; {self.cycle} cycles done)")
@@ -229,7 +275,7 @@ class PlantNode:
                     continue
                 P_d1, P_d2, echo = self.command_for(frame)
                 if echo == want:
-                    self.command = (P_d1, P_d2)
+                    self._received = (P_d1, P_d2)
                     got = True
                     self._heard()
                 else:
@@ -237,9 +283,6 @@ class PlantNode:
             if got:
                 missing = 0
             else:
-                self.summary.missed_commands += 1
-                if len(self.summary.missed_cycles) < 10:
-                    self.summary.missed_cycles.append(self.cycle)
                 missing += 1
                 if missing >= lost_after and not self.summary.tcu_lost:
                     self.summary.tcu_lost = True
@@ -247,6 +290,6 @@ class PlantNode:
                         on_lost(self.cycle, self.silence() if self.port.lost is None else
                                 f"the transport is down: {self.port.lost}")
             lateness.append(max(0.0, time.monotonic() - deadline))
-            self.integrate(*self.command)
+            self.integrate(*self.apply_command())
         self.summary.jitter_ms = percentiles_ms(lateness)
         return self.finish()

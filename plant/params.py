@@ -63,6 +63,13 @@ class PlantParams(ParameterSet):
     T_e: float = param(102.721, "N m", "finite", "engine indicated torque (no engine control)", lo=-100, hi=400)
     v_reg: float = param(0.1, "m/s", "positive", "tire-law regularisation speed near standstill", lo=0.001, hi=10)
     max_substep: float = param(1e-3, "s", "positive", "largest integration substep of the fixed-step kernel", lo=1e-05, hi=0.01)
+    # --- the hydraulics without a valid command (plant/failsafe.py; not used by the kernel)
+    command_hold: float = param(0.1, "s", "nonnegative", "a missing or rejected command: the last valid one is held "
+                                "this long", lo=0, hi=10)
+    failsafe_rate: float = param(1000.0, "kPa/s", "positive", "then both commands ramp to the fail-safe state at this "
+                                 "rate", lo=1, hi=100000.0)
+    P_failsafe: float = param(250.0, "kPa", "positive", "fail-safe state: line pressure on the clutch that held the "
+                              "larger command (the other exhausts)", lo=1, hi=2000)
 
     def check(self):
         if self.R_1 == self.R_2:

@@ -104,6 +104,21 @@ class Calibration(ParameterSet):
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command", lo=1, hi=2000)
     shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request", lo=0.05, hi=60)
 
+    # --- fault memory and safe states (tcu/safety.py)
+    frame_timeout: float = param(0.1, "s", "positive", "a plant frame lost this long (k = round(frame_timeout / its "
+                                 "GenMsgCycleTime) cycles) sets its fault", lo=0.001, hi=10)
+    error_window: int = param(16, "cycles", "count", "window of the corrupt-frame count (E2E CRC, length, range, SecOC)",
+                              lo=1, hi=1000)
+    error_limit: int = param(3, "frames", "count", "corrupt frames of one message within error_window that set its fault",
+                             lo=1, hi=1000)
+    max_shaft_accel: float = param(2000.0, "rad/s^2", "positive", "a shaft speed changing faster (plus two pulse "
+                                   "quanta per cycle) is implausible", lo=1, hi=1000000.0)
+    pressure_tolerance: float = param(50.0, "kPa", "positive", "a pressure sensor this far from the model of the "
+                                      "commands is off", lo=1, hi=2000)
+    pressure_cycles: int = param(5, "cycles", "count", "cycles a pressure sensor must be off to be implausible",
+                                 lo=1, hi=1000)
+    heal_cycles: int = param(8, "cycles", "count", "consecutive good cycles after which a fault heals", lo=1, hi=10000)
+
     TOML_TABLE = "tcu"
 
     def check(self):

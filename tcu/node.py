@@ -9,6 +9,14 @@ Shift requests (``BenchShiftRequest``) take effect at their ``AtCycle``.  The
 node never reads truth except for ``--estimator true`` (the thesis's "known
 true acceleration/torque").  Before its first command it describes itself on
 ``TcuProvenance`` (calibration, strategy, quality source).
+
+A cycle whose frames do not all come is answered with what came, the missing
+frames' last values standing in for them: when a frame of a later cycle
+arrives, or ``partial_wait`` s after the cycle's first frame (in-process
+lockstep: as soon as nothing more is queued).  A frame of a cycle already
+answered is late and dropped (counted in ``late``).  What each cycle showed goes
+to the fault memory (:class:`~.safety.Safety`); its changes are sent as
+``TcuFaultMemory`` frames and the strategy reacts while an entry is active.
 """
 from __future__ import annotations
 
@@ -20,6 +28,7 @@ from ..dbc.enums import FaultFlag, QualityKind, RejectReason
 from ..port import NodeSummary, Port, percentiles_ms
 from .calibration import Calibration
 from .quality import make_source
+from .safety import Safety
 from .signals import Measurements, ShiftPhase
 from .speed import PulseSpeed
 from .strategies import make_strategy
@@ -28,6 +37,9 @@ __all__ = ["TcuNode", "TcuSummary", "consumed_frames", "PLANT_FRAMES", "TRUTH_FR
 
 PLANT_FRAMES = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics")
 TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
+#: reject reasons of a frame that arrived corrupt (not merely repeated or out of sequence)
+CORRUPT = frozenset({RejectReason.WRONGCRC, RejectReason.DLC, RejectReason.RANGE, RejectReason.DECODE,
+                     RejectReason.SECOC_MAC, RejectReason.SECOC_FRESHNESS, RejectReason.SECOC_UNSECURED})
 
 
 def consumed_frames(estimator):
@@ -40,9 +52,16 @@ class TcuSummary(NodeSummary):
     deadline_misses: int = 0
     compute_ms: dict = dataclasses.field(default_factory=dict)   # strategy + estimator per cycle
     latency_ms: dict = dataclasses.field(default_factory=dict)   # last plant frame in -> command out
+    lost: dict = dataclasses.field(default_factory=dict)      # plant frame -> cycles answered or skipped without it
+    late: dict = dataclasses.field(default_factory=dict)      # plant frame -> frames of a cycle already answered
+    faults: dict = dataclasses.field(default_factory=dict)    # fault code -> (count, first cycle, last cycle, active)
 
     def line(self):
         text = self.head("tcu", self.deadline_misses)
+        if any(self.lost.values()) or any(self.late.values()):
+            text += f", {sum(self.lost.values())} plant frames lost, {sum(self.late.values())} late"
+        if self.faults:
+            text += f", fault memory {len(self.faults)} entries ({sum(a for *_, a in self.faults.values())} active)"
         if self.compute_ms:
             text += ", compute p50/p99/max {p50:.3f}/{p99:.3f}/{max:.3f} ms".format(**self.compute_ms)
         if self.latency_ms:
@@ -61,7 +80,8 @@ class TcuNode:
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float | None = None,
-                 truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None):
+                 truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None,
+                 partial_wait: float = 0.0):
         self.port = port
         self.cal = calibration or Calibration()
         c = port.contract
@@ -75,7 +95,12 @@ class TcuNode:
         self.speeds = (PulseSpeed(self.cal.teeth_input, loop_time), PulseSpeed(self.cal.teeth_output, loop_time),
                        PulseSpeed(self.cal.teeth_wheel, loop_time))
         self.cycles = Unwrapper(16)
-        self._frames = {}          # plant frame name -> signals of the newest cycle
+        self.partial_wait = partial_wait
+        self._frames = {}          # plant frame name -> signals of the cycle being collected
+        self._pending = None       # raw cycle being collected (None: none)
+        self._pending_since = 0.0  # monotonic time its first frame came
+        self._repeat = set()       # frames of the answered cycle heard again (a plant re-publishing it)
+        self._valid = {}           # plant frame name -> its newest valid signals (they stand in for a missing one)
         self._truth = {}           # truth frame name -> (unwrapped sample index, signals)
         self._request = None       # (target gear, request counter, at cycle)
         self._request_echo = 0
@@ -84,8 +109,13 @@ class TcuNode:
         self._rejected_before = {}    # (plant frame, reject reason) -> count at the last cycle
         self._compute = []
         self._latency = []
-        self.summary = TcuSummary()
+        self.summary = TcuSummary(lost=dict.fromkeys(PLANT_FRAMES, 0), late=dict.fromkeys(PLANT_FRAMES, 0))
         self.last = None           # (Measurements, Commands, ShiftStatus) of the last cycle
+        spec = c.spec
+        self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in PLANT_FRAMES},
+                             {n: spec(n).frame_id for n in consumed_frames(estimator) if n not in TRUTH_FRAMES})
+        self._codes = {}           # fault codes sent in TcuFaultMemory (entry state last sent)
+        port.announce()            # the SecOC session shift requests must carry (SecOC on)
 
     # --- frames -----------------------------------------------------------------------------------
     def handle(self, frame) -> bool:
@@ -96,31 +126,51 @@ class TcuNode:
             return False
         if name in TRUTH_FRAMES:
             self._truth[name] = (s["SampleIndex"], s)
-        else:
-            self._frames[name] = s
-        return self._try_cycle()
+            return self._try_cycle()
+        raw = int(s["PlantCycle"])
+        done = False
+        if self._answered is not None and counter_delta(raw, self._answered) <= 0:
+            if raw != self._answered:
+                self.summary.late[name] += 1            # a frame of a cycle long answered
+                return False
+            self._repeat.add(name)
+            if len(self._repeat) == len(PLANT_FRAMES):
+                # the plant re-published a cycle it is still waiting on (start-up): answer it again, unchanged
+                self.port.send("TcuPressureCmd", {"P_d1": self.last[1].P_d1, "P_d2": self.last[1].P_d2,
+                                                  "CycleEcho": raw})
+                self._repeat = set()
+            return False
+        if self._pending is not None and raw != self._pending:
+            done = self._complete()                      # a later cycle began: answer this one with what came
+        if self._pending is None:
+            self._pending, self._pending_since = raw, time.monotonic()
+            self.summary.late.update({n: self.summary.late[n] + 1 for n in self._repeat})
+            self._repeat = set()
+        self._frames[name] = s
+        self._valid[name] = s
+        return self._try_cycle() or done
 
     def _try_cycle(self):
-        frames = self._frames
-        if len(frames) < len(PLANT_FRAMES):
-            return False
-        cycle = {int(f["PlantCycle"]) for f in frames.values()}
-        if len(cycle) != 1:
-            return False
-        (raw,) = cycle
-        if raw == self._answered:
-            # the plant re-published a cycle it is still waiting on (start-up): answer it again, unchanged
-            self.port.send("TcuPressureCmd", {"P_d1": self.last[1].P_d1, "P_d2": self.last[1].P_d2, "CycleEcho": raw})
-            self._frames = {}
+        """Answer the cycle being collected once all its frames (and its truth, in the ideal mode) are in."""
+        if self._pending is None or len(self._frames) < len(PLANT_FRAMES):
             return False
         if self.source.reads_truth:
-            want = (raw * self.truth_per_cycle) % 65536
+            want = (self._pending * self.truth_per_cycle) % 65536
             if any(self._truth.get(n, (None,))[0] != want for n in TRUTH_FRAMES):
                 return False
+        return self._complete()
+
+    def _complete(self):
+        """Run the control cycle of the cycle being collected (frames missing: their last valid values)."""
+        raw = self._pending
+        if any(n not in self._valid for n in PLANT_FRAMES) or (
+                self.source.reads_truth and any(n not in self._truth for n in TRUTH_FRAMES)):
+            return False   # nothing yet to stand in for a frame that never came: wait for it
         t_rx = time.perf_counter()
         self._control(raw)
         self._latency.append(time.perf_counter() - t_rx)
         self._frames = {}
+        self._pending = None
         self._answered = raw
         return True
 
@@ -142,19 +192,30 @@ class TcuNode:
                 return done + self._drain(0.0, self.truth_source)
 
     def _drain(self, timeout, bus=None):
+        """Handle frames until none comes within ``timeout`` s; a cycle missing frames is answered
+        ``partial_wait`` s after its first frame (at once with nothing more queued, for 0)."""
         done = 0
         while True:
-            frame = self.port.recv(timeout, bus)
-            if frame is None:
-                return done
-            done += self.handle(frame)
+            wait = timeout
+            if self._pending is not None and bus is None:
+                wait = min(timeout, max(0.0, self._pending_since + self.partial_wait - time.monotonic()))
+            frame = self.port.recv(wait, bus)
+            if frame is not None:
+                done += self.handle(frame)
+                continue
+            if self._pending is not None and bus is None and \
+                    time.monotonic() >= self._pending_since + self.partial_wait and self._complete():
+                done += 1
+                continue
+            return done
 
     # --- one control cycle ------------------------------------------------------------------------
     def _measurements(self, raw_cycle):
-        pulses, wheel, engine = (self._frames[n] for n in PLANT_FRAMES)
+        pulses, wheel, engine = (self._frames.get(n, self._valid[n]) for n in PLANT_FRAMES)
         k = self.cycles.update(raw_cycle)
         raw = [int(c) for c in (pulses["PulsesInputShaft"], pulses["PulsesOutputShaft"], wheel["PulsesDrivenWheel"])]
-        w = [sp.update(c, raw_cycle) for sp, c in zip(self.speeds, raw)]
+        # a frame standing in for a missing one carries its own cycle: no new interval, the speed is held
+        w = [sp.update(c, int(f["PlantCycle"])) for sp, c, f in zip(self.speeds, raw, (pulses, pulses, wheel))]
         if w[0] is None:   # first cycle: no counter difference yet
             w = [0.0, 0.0, 0.0]
         theta = [sp.angle for sp in self.speeds]
@@ -179,52 +240,93 @@ class TcuNode:
         if self.last is None:
             self.port.describe("TcuProvenance", self.provenance())
         t0 = time.perf_counter()
+        skipped = counter_delta(raw_cycle, self._answered) - 1 if self._answered is not None else 0
         meas = self._measurements(raw_cycle)
         quality = self.source.value(meas, self.speeds[1].speed is not None)
+        faults = self._monitor(meas, skipped)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
             self._request = None
-            accepted, reason = self.strategy.request_shift(target, meas)
+            accepted, reason = self.strategy.request_shift(target, meas, faults)
             self._request_echo = counter
             if accepted:
                 self._faults &= ~FaultFlag.RequestRejected
             else:
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
-        commands, status = self.strategy.update(meas, quality)
-        self._check_faults()
+        timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
+        commands, status = self.strategy.update(meas, quality, faults)
+        if status.fault & FaultFlag.ShiftTimeout and not timeouts_before:
+            self._report(self.safety.supervisor_timeout(meas.cycle))
         self._compute.append(time.perf_counter() - t0)
         self.port.send("TcuPressureCmd", {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle})
         self._send_status(raw_cycle, status)
         self.last = (meas, commands, status)
         self.summary.cycles += 1
 
+    def _monitor(self, meas, skipped):
+        """Feed this cycle to the fault memory; the codes of the active entries (the strategy reacts to them)."""
+        fresh = {n: n in self._frames for n in PLANT_FRAMES}
+        for n, f in fresh.items():
+            self.summary.lost[n] += skipped + (not f)
+        corrupt = self._check_faults()
+        ready = all(fresh.values()) and self.speeds[0].speed is not None
+        applied = (self.last[1].P_d1, self.last[1].P_d2) if self.last is not None else None
+        self._report(self.safety.update(meas.cycle, fresh, corrupt, meas, applied, ready, all(fresh.values()),
+                                        skipped))
+        if self.safety.pressure_off():
+            self._faults |= FaultFlag.PressureImplausible
+        else:
+            self._faults &= ~FaultFlag.PressureImplausible
+        if self.safety.speed_off():
+            self._faults |= FaultFlag.SpeedImplausible
+        else:
+            self._faults &= ~FaultFlag.SpeedImplausible
+        return self.safety.active
+
+    def _report(self, changed):
+        """A TcuFaultMemory frame for each fault-memory entry that changed (its newest state)."""
+        for code in changed:
+            e = self.safety.memory.entries[code]
+            self.summary.faults[code] = (e.count, e.first, e.last, e.active)
+            self.port.send("TcuFaultMemory", {"Code": code, "Count": min(e.count, 255), "FirstCycle": e.first,
+                                              "LastCycle": e.last, "Active": int(e.active)})
+
     def _check_faults(self):
         """The plant-frame fault bits of this cycle: what the plant's own frames showed since the last one.
 
         Frames of other IDs (unknown, not read here, or a flood of them) are counted by the
-        receiver and are no fault of the plant's frames.
+        receiver and are no fault of the plant's frames.  Returns the corrupt frames of each
+        consumed message since the last cycle (the fault memory's frame-error monitor).
         """
         receiver = self.port.receiver
-        counts = {(name, reason): n for name in PLANT_FRAMES for reason, n in receiver.rejects.get(name, {}).items()}
-        new = [key[1] for key, n in counts.items() if n > self._rejected_before.get(key, 0)]
+        watched = self.safety.watched
+        counts = {(name, reason): n for name in watched for reason, n in receiver.rejects.get(name, {}).items()}
+        new = {key: n - self._rejected_before.get(key, 0) for key, n in counts.items()
+               if n > self._rejected_before.get(key, 0)}
         self._rejected_before = counts
         self._faults &= ~FaultFlag.plant_frame()
-        if any(RejectReason(r).e2e for r in new):
+        plant = [RejectReason(r) for (name, r) in new if name in PLANT_FRAMES]
+        if any(r.e2e for r in plant):
             self._faults |= FaultFlag.PlantFrameE2E
-        if any(not RejectReason(r).e2e for r in new):
+        if any(not r.e2e for r in plant):
             self._faults |= FaultFlag.PlantFrameInvalid
         receiver.end_cycle()
         if any(receiver.timed_out(n) for n in PLANT_FRAMES):
             self._faults |= FaultFlag.PlantFrameTimeout
             self.summary.deadline_misses += 1
+        corrupt = dict.fromkeys(watched, 0)
+        for (name, reason), n in new.items():
+            if RejectReason(reason) in CORRUPT:
+                corrupt[name] += n
+        return corrupt
 
     def _send_status(self, raw_cycle, st):
         send = self.port.send
         send("TcuStatus", {"CycleEcho": raw_cycle, "Gear": st.gear, "TargetGear": st.target_gear,
                            "ShiftPhase": int(st.phase), "Trigger1": int(st.trigger_1), "Trigger2": int(st.trigger_2),
                            "Trigger3": int(st.trigger_3), "FaultFlags": int(self._faults | FaultFlag(st.fault)),
-                           "RequestEcho": self._request_echo, "w_2d": st.w_2d})
+                           "RequestEcho": self._request_echo, "w_2d": st.w_2d, "SafeState": int(st.safe_state)})
         if self.quality == "accel":
             send("TcuControl", {"QualityKind": int(QualityKind.OutputAcceleration), "S_2": st.S_2,
                                 "QualityAccel": st.quality, "DesiredAccel": st.desired, "S_1Accel": st.S_1})

@@ -64,3 +64,4 @@ class ShiftStatus:
     S_1: float = 0.0           # first sliding surface
     S_2: float = 0.0           # second sliding surface
     fault: int = 0             # fault flags (bit field, see the DBC value table)
+    safe_state: int = 0        # the reaction to an active fault (SafeState value table)

@@ -38,7 +38,7 @@ import abc
 import collections
 import math
 
-from ..dbc.enums import FaultFlag
+from ..dbc.enums import FaultFlag, SafeState
 from ..errors import ParameterError
 from . import trajectories as tj
 from .calibration import Calibration
@@ -142,13 +142,19 @@ class ShiftStrategy(abc.ABC):
         self._q_recent = collections.deque(maxlen=max(1, round(cal.q0_window / self.dt)))
         self._pending = False   # a request accepted: the shift starts (t0) in the next update
         self.t0 = None          # s, start of the current or last shift
+        self._aborted_as = SafeState.OldGear   # the reaction of the last abort (phase FAULT)
 
     # ------------------------------------------------------------------ requests
-    def request_shift(self, target_gear: int, meas: Measurements):
-        """Accept a 1-2 upshift when in first gear and idle; returns (accepted, reason)."""
+    def request_shift(self, target_gear: int, meas: Measurements, faults=()):
+        """Accept a 1-2 upshift when in first gear, idle and without an active fault; returns (accepted, reason).
+
+        ``faults``: the codes of the active fault-memory entries (:mod:`.safety`).
+        """
         st = self.status
         if st.phase in _SHIFTING:
             return False, f"shift {st.gear}-{st.target_gear} in progress"
+        if faults:
+            return False, f"fault active ({', '.join(f'0x{c:04X}' for c in faults)}): no shift"
         if st.gear != 1 or target_gear != 2:
             return False, f"only the 1-2 upshift is implemented (in gear {st.gear}, requested {target_gear})"
         self._pending = True
@@ -157,8 +163,12 @@ class ShiftStrategy(abc.ABC):
         return True, "accepted"
 
     # ------------------------------------------------------------------ cycle
-    def update(self, meas: Measurements, quality: float | None):
-        """One control cycle: pressure commands (kPa) and status for measurements ``meas``."""
+    def update(self, meas: Measurements, quality: float | None, faults=()):
+        """One control cycle: pressure commands (kPa) and status for measurements ``meas``.
+
+        ``faults``: the codes of the active fault-memory entries; while there are any, a
+        shift under way goes to its safe state (:meth:`_abort`) and none starts.
+        """
         cal, st = self.cal, self.status
         if quality is not None and not math.isfinite(quality):
             quality = None
@@ -174,7 +184,10 @@ class ShiftStrategy(abc.ABC):
             if st.phase == ShiftPhase.SPEED:
                 self._check_lock(meas)
             if st.phase != ShiftPhase.DONE and meas.t - self.t0 > cal.shift_timeout:
+                self._abort(FaultFlag.ShiftTimeout)
+            elif faults and st.phase in _SHIFTING:
                 self._abort()
+        st.safe_state = int(self._reaction(bool(faults)))
         if st.phase in (ShiftPhase.IDLE, ShiftPhase.DONE, ShiftPhase.FAULT):
             self._P_d1, self._P_d2 = (cal.P_hold, 0.0) if st.gear == 1 else (0.0, cal.P_full)
         st.quality = float(quality) if quality is not None else 0.0
@@ -228,18 +241,29 @@ class ShiftStrategy(abc.ABC):
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
 
-    def _abort(self):
-        """Shift time-out: before the off-going slips, back to first gear; after, force the lock.
+    def _abort(self, flag=FaultFlag(0)):
+        """The shift's safe state: before the off-going slips, back to first gear; after, force the lock.
 
         Until trigger #3 the off-going still carries the input torque and re-applying it is
         a tie-up the engine pulls through; once the speed phase started, re-engaging first gear
-        would flare the engine, so the on-coming goes to full pressure instead.
+        would flare the engine, so the on-coming goes to full pressure instead.  Called on a
+        shift time-out (``flag`` ShiftTimeout) and while a fault-memory entry is active.
         """
         st = self.status
+        self._aborted_as = SafeState.ForceLock if st.phase == ShiftPhase.SPEED else SafeState.OldGear
         st.gear = 2 if st.phase == ShiftPhase.SPEED else 1
         st.target_gear = st.gear
         st.phase = ShiftPhase.FAULT
-        st.fault |= FaultFlag.ShiftTimeout
+        st.fault |= flag
+
+    def _reaction(self, faulted: bool) -> SafeState:
+        """What the TCU does about faults now: the reaction of an aborted shift, else refuse or hold."""
+        st = self.status
+        if st.phase == ShiftPhase.FAULT:
+            return self._aborted_as
+        if not faulted:
+            return SafeState.NoFault
+        return SafeState.RefuseShift if st.phase == ShiftPhase.IDLE else SafeState.HoldGear
 
     # ------------------------------------------------------------------ helpers
     def _slips(self):

@@ -13,6 +13,7 @@ file name.
 """
 from __future__ import annotations
 
+import collections
 import math
 import sys
 
@@ -22,7 +23,7 @@ from ..plant.params import PlantParams
 from .metrics import METRIC_NAMES, log_shifts, tcu_shifts
 
 __all__ = ["shift_rows", "exit_code", "plant_ratios", "run_description", "EXIT_OK", "EXIT_NO_SHIFT",
-           "EXIT_DAMAGED", "ROW_KEYS", "write_output"]
+           "EXIT_DAMAGED", "ROW_KEYS", "write_output", "fault_summary", "EVIDENCE"]
 
 EXIT_OK, EXIT_NO_SHIFT, EXIT_DAMAGED = 0, 1, 3
 #: columns of one shift row: the log, the shift's number in it, complete/reason, then the metrics
@@ -128,3 +129,85 @@ def exit_code(rows, decoded_logs):
     if any(d.damage for d in decoded_logs):
         return EXIT_DAMAGED
     return EXIT_OK if any(r["complete"] for r in rows) else EXIT_NO_SHIFT
+
+
+#: what in a log shows each kind of injected fault on the message it hit: frames missing from the
+#: message's cycle sequence, frames that came after a later cycle's, or the checks' reject reasons
+EVIDENCE = {
+    "Drop": ("missing",),
+    "Blocked": ("missing",),
+    "Delay": ("late",),
+    "Duplicate": ("e2e_repeated", "secoc_freshness"),
+    "Flip": ("e2e_wrongcrc", "out_of_range", "wrong_dlc", "secoc_mac", "secoc_freshness"),
+    "Freeze": ("e2e_repeated", "secoc_mac"),
+    "Forge": ("secoc_mac", "secoc_freshness", "secoc_unsecured"),
+    "Replay": ("secoc_mac", "secoc_freshness", "secoc_unsecured"),
+    "Babble": ("unknown_id",),
+}
+
+
+def fault_summary(decoded, contract=None) -> dict:
+    """What a log says of faults: injected (its FaultInjection frames) against detected (what the log shows).
+
+    Returns ``{"injected": [row], "rejects": {message: {reason: n}}, "missing": {..}, "late": {..},
+    "fault_memory": [entry], "safe_states": {name: first cycle}, "plant_commands": {...}, "secoc": {...}}``;
+    each injected row is (kind, host, message, frames, detected, evidence): ``detected`` the frames of
+    that message the log shows with the evidence of that kind (:data:`EVIDENCE`).  Forged and replayed
+    frames with a correct E2E CRC are evidence only for SecOC (verified with the key): without it the
+    contract cannot tell them from the sender's.
+    """
+    from ..dbc.enums import CommandState, FaultHost, FaultKind, SafeState
+    from ..dbc.spec import contract as default_contract
+    from ..tcu.safety import describe_code
+    from .faults import annotations
+    c = contract or default_contract()
+    names = {s.frame_id: s.name for s in c.messages}
+    authentic = {s.frame_id: s.secoc.authentic for s in c.secured.values()}
+
+    def message(fid):
+        return authentic.get(fid, names.get(fid, f"0x{fid:03X}"))
+
+    evidence = {}
+    for name, reasons in decoded.rejected.items():
+        evidence[name] = dict(reasons)
+    for key, n in decoded.unknown_ids.items():
+        evidence.setdefault(key, {})["unknown_id"] = n
+    for name, n in decoded.missing.items():
+        evidence.setdefault(name, {})["missing"] = n
+    for name, n in decoded.late.items():
+        evidence.setdefault(name, {})["late"] = n
+    injected = collections.Counter()
+    for kind, host, fid, _, count, _ in annotations(decoded):
+        injected[(FaultKind(kind).name, FaultHost(host).name, fid)] += count
+    rows = []
+    for (kind, host, fid), n in sorted(injected.items()):
+        name = message(fid) if fid in names else f"0x{fid:03X}"
+        shown = {r: v for r, v in evidence.get(name, {}).items() if r in EVIDENCE.get(kind, ())}
+        rows.append({"kind": kind, "host": host, "message": name, "frames": n,
+                     "detected": sum(shown.values()), "evidence": shown})
+    memory = {}
+    cols = decoded.messages.get("TcuFaultMemory")
+    if cols is not None:
+        for i in range(len(cols["Code"])):
+            code = int(cols["Code"][i])
+            memory[code] = {"code": f"0x{code:04X}", "what": describe_code(code, names), "count": int(cols["Count"][i]),
+                            "first_cycle": int(cols["FirstCycle"][i]), "last_cycle": int(cols["LastCycle"][i]),
+                            "active": bool(cols["Active"][i])}
+    safe = {}
+    if decoded.tcu is not None and "SafeState" in decoded.tcu:
+        states, cycles = decoded.tcu["SafeState"].astype(int), decoded.tcu["CycleEcho"].astype(int)
+        for value in np.unique(states):
+            if value:
+                safe[SafeState(int(value)).name] = int(cycles[np.argmax(states == value)])
+    watch = {}
+    cols = decoded.messages.get("PlantCommandState")
+    if cols is not None:
+        states = cols["State"].astype(int)
+        watch = {"outages": int(np.sum(states == CommandState.Held)),
+                 "fail_safe_ramps": int(np.sum(states == CommandState.Ramp)),
+                 "longest_outage_cycles": int(cols["StaleCycles"][states == CommandState.Fresh].max())
+                 if np.any(states == CommandState.Fresh) else None}
+    return {"injected": rows, "rejects": {k: dict(v) for k, v in decoded.rejected.items()},
+            "unknown_ids": dict(decoded.unknown_ids), "missing": dict(decoded.missing), "late": dict(decoded.late),
+            "fault_memory": list(memory.values()), "safe_states": safe, "plant_commands": watch,
+            "secoc": dict(decoded.secured)}

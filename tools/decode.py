@@ -17,6 +17,15 @@ frames without a counter from the ``TcuStatus`` frame logged just before them
 Unknown IDs are counted; frames of a wrong length and protected frames that fail
 the E2E Profile 1 check are left out and counted per message and reason; error
 and remote frames are counted and skipped.  Nothing here raises on bad frames.
+
+SecOC-secured PDUs (CAN FD) are decoded as their authentic message (its bytes
+before the freshness value), with the E2E check in log order among them, and
+their freshness values and MACs as the secured message's own columns; a log
+that has secured frames of a message rejects its bare authentic frames
+(``secoc_unsecured``), as a receiver with SecOC on does.  With the key
+(``secoc_key``) the MACs are verified as the receiver verified them: the
+session values are in the log (:func:`shiftbench.dbc.secoc.verify_stream`);
+without it they are reported unverified.
 """
 from __future__ import annotations
 
@@ -29,8 +38,8 @@ import numpy as np
 from ..dbc.busload import frame_bits
 from ..dbc.codec import EXTENDED, Receiver, e2e_reason, id_name
 from ..dbc.spec import contract as default_contract
-from ..dbc.counters import unwrap
-from ..dbc.e2e import ACCEPTED
+from ..dbc.counters import counter_delta, unwrap
+from ..dbc.e2e import ACCEPTED, crc_ok
 from ..dbc.enums import RejectReason
 from ..dbc.provenance import PROVENANCE_MESSAGES, documents
 from ..dbc.vector import Layout
@@ -61,6 +70,9 @@ class Decoded:
     loop_time: float = 0.0         # s, the plant cycle the times were rebuilt with
     truth_dt: float = 0.0          # s, the truth sample interval likewise
     bad_lines: int = 0             # text logs: lines skipped (not text, or not a frame the reader could parse)
+    secured: dict = dataclasses.field(default_factory=dict)      # secured message -> frames (MAC verified: True/False/None)
+    missing: dict = dataclasses.field(default_factory=dict)      # cyclic message -> cycles in its span without a frame
+    late: dict = dataclasses.field(default_factory=dict)         # cyclic message -> frames whose cycle counter went back
 
     @property
     def damage(self) -> str | None:
@@ -99,6 +111,7 @@ class Decoded:
             "bad_lines": self.bad_lines,
             "damage": self.damage,
             "provenance_problems": list(self.provenance_problems),
+            "secured": dict(self.secured),
         }
 
 
@@ -169,17 +182,20 @@ class FrameTable(can.Listener):
         payloads = self.data.get(key)
         if payloads:
             lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
-            if (lengths == lengths[0]).all() and lengths[0] <= 8:
+            width = max(8, int(lengths.max()))   # CAN FD frames: up to 64 bytes
+            if (lengths == lengths[0]).all():
                 raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), int(lengths[0]))
             else:
-                raw = np.frombuffer(b"".join(bytes(p[:8]).ljust(8, b"\0") for p in payloads),
-                                    dtype=np.uint8).reshape(len(payloads), 8)
-            data = np.zeros((len(payloads), 8), dtype=np.uint8)
+                raw = np.frombuffer(b"".join(bytes(p).ljust(width, b"\0") for p in payloads),
+                                    dtype=np.uint8).reshape(len(payloads), width)
+            data = np.zeros((len(payloads), width), dtype=np.uint8)
             data[:, :raw.shape[1]] = raw
             parts.append((data, lengths, np.asarray(self.stamps[key], dtype=float),
                           np.asarray(self.order[key], dtype=np.int64)))
         if len(parts) == 1:
             return parts[0]
+        width = max(p[0].shape[1] for p in parts)
+        parts = [(np.pad(d, ((0, 0), (0, width - d.shape[1]))), *rest) for d, *rest in parts]
         cols = [np.concatenate(c) for c in zip(*parts)]
         sort = np.argsort(cols[3], kind="stable")
         return tuple(c[sort] for c in cols)
@@ -244,33 +260,74 @@ def _timing(provenance, contract, loop_time, truth_dt):
     return loop_time, truth_dt
 
 
-def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bitrate=500_000.0) -> Decoded:
+def _cycle_signal(spec):
+    """(start bit, mask, bits) of a message's cycle counter (PlantCycle or CycleEcho), or None."""
+    for s in spec.message.signals:
+        if s.name in ("PlantCycle", "CycleEcho") and s.byte_order == "little_endian":
+            return s.start, (1 << s.length) - 1, s.length
+    return None
+
+
+def _unpack(spec, data):
+    """Columns of the frames ``data`` (n, length) of one message: vectorised, or cantools frame by frame."""
+    layout = Layout(spec.message)
+    if layout.vectorised:
+        return layout.unpack(data)
+    decoded = [spec.message.decode(bytes(r), decode_choices=False) for r in data]
+    return {s.name: np.array([d.get(s.name, np.nan) for d in decoded], dtype=float) for s in spec.message.signals}
+
+
+def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bitrate=500_000.0,
+                  secoc_key=None) -> Decoded:
     """Decode a :class:`FrameTable` with the contract (or another :class:`shiftbench.dbc.Contract`).
 
     Simulated time is rebuilt with ``loop_time`` and ``truth_dt`` when given, else
     with the plant's own (its provenance in the log), else with the contract's cycle times.
+    ``secoc_key``: verify the MACs of the secured PDUs (else they are decoded unverified).
     """
+    from ..dbc.busload import spec_bits
     c = dbc or default_contract()
     receiver = Receiver(contract_=c)
     messages, unknown, rejected, orders = {}, {}, {}, {}
     stamps_all = []
     bits = 0
-    for key in table.keys():
-        frames, lengths, stamps, order = table.columns(key)
-        stamps_all.append(stamps)
-        bits += int(frame_bits(lengths).sum())
-        spec = c.by_id.get(key)
-        if spec is None:
-            unknown[id_name(key)] = len(lengths)
-            continue
-        good = lengths == spec.length
-        reasons = collections.Counter()
-        if not good.all():
-            reasons[RejectReason.DLC.value] = int((~good).sum())
+    keys = table.keys()
+    # the authentic PDUs that travel secured in this log: their bare frames are unsecured
+    secured = {c.by_name[s.secoc.authentic].frame_id: s for s in c.secured.values() if s.frame_id in keys}
+
+    missing, late, seen = {}, {}, {}
+
+    def _sequence(spec, frames, good, cycle):
+        """Cycles of a cyclic message without a frame, and frames that came after a later cycle's (the log as sent)."""
+        if not good.any():
+            return
+        raw = (frames[good, :8].copy().view("<u8").reshape(-1) >> np.uint64(cycle[0])) & np.uint64(cycle[1]) \
+            if frames.shape[1] >= 8 else None
+        if raw is None:
+            return
+        k = unwrap(raw.astype(np.int64), cycle[2])
+        seen[spec.name] = k
+        back = int(np.sum(k < np.maximum.accumulate(k)))
+        if back:
+            late[spec.name] = back
+
+    def accept(spec, frames, lengths, stamps, order, reasons, good):
+        """E2E-check (in log order) and decode the frames of ``spec`` still ``good``."""
         checker = receiver.checkers.get(spec.name)
+        cycle = _cycle_signal(spec) if spec.cycle_time is not None else None
+        if cycle is not None:
+            _sequence(spec, frames, good, cycle)
+        last = None
         if checker is not None:   # the Profile 1 state machine runs frame by frame, as on the receiver
             for i in np.flatnonzero(good):
-                status = checker.check(frames[i, :spec.length].tobytes())
+                data = frames[i, :spec.length].tobytes()
+                if cycle is not None and crc_ok(data, spec.data_id):
+                    # a receiver checks once per cycle: a cycle without this frame was a NONEWDATA check
+                    k = (int.from_bytes(data[:8], "little") >> cycle[0]) & cycle[1]
+                    for _ in range(min(counter_delta(k, last, cycle[2]) - 1, 14) if last is not None else 0):
+                        checker.check(None)
+                    last = k
+                status = checker.check(data)
                 if status not in ACCEPTED:
                     reasons[e2e_reason(status).value] += 1
                     good[i] = False
@@ -278,17 +335,70 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
             rejected[spec.name] = dict(reasons)
         data = frames[:, :spec.length] if good.all() else frames[good, :spec.length]
         if not len(data):
-            continue
-        layout = Layout(spec.message)
-        if layout.vectorised:
-            cols = layout.unpack(data)
-        else:
-            decoded = [spec.message.decode(bytes(r), decode_choices=False) for r in data]
-            cols = {s.name: np.array([d.get(s.name, np.nan) for d in decoded], dtype=float)
-                    for s in spec.message.signals}
+            return None
+        cols = _unpack(spec, data)
         cols["_timestamp"] = stamps[good]
         messages[spec.name] = cols
         orders[spec.name] = order[good]
+        return cols
+
+    for key in keys:
+        frames, lengths, stamps, order = table.columns(key)
+        stamps_all.append(stamps)
+        spec = c.by_id.get(key)
+        bits += int(frame_bits(lengths).sum()) if spec is None or not spec.fd else \
+            int(np.ceil(spec_bits(spec, bitrate, c))) * len(lengths)
+        if spec is None:
+            unknown[id_name(key)] = len(lengths)
+            continue
+        if spec.secoc is not None:
+            continue                    # below, with its authentic PDU, once the session values are known
+        reasons = collections.Counter()
+        if key in secured:
+            reasons[RejectReason.SECOC_UNSECURED.value] = len(lengths)
+            rejected[spec.name] = dict(reasons)
+            continue
+        good = lengths == spec.length
+        if not good.all():
+            reasons[RejectReason.DLC.value] = int((~good).sum())
+        accept(spec, frames, lengths, stamps, order, reasons, good)
+    secured_frames = {}
+    for key, sec in secured.items():
+        frames, lengths, stamps, order = table.columns(sec.frame_id)
+        inner, sc = c.spec(sec.secoc.authentic), sec.secoc
+        reasons = collections.Counter(rejected.pop(inner.name, {}))
+        good = lengths == sec.length
+        if not good.all():
+            reasons[RejectReason.DLC.value] += int((~good).sum())
+        verified = None
+        if secoc_key is not None:
+            from ..dbc.secoc import verify_stream
+            session = messages.get(sc.session, {})
+            window = ((_provenance(messages)[0].get("bench") or [{}])[-1].get("secoc") or {}).get("window", 32)
+            events = verify_stream(secoc_key, sc, frames[good, :sec.length], order[good],
+                                   orders.get(sc.session, np.zeros(0, dtype=np.int64)),
+                                   session.get("Session", np.zeros(0)), window)
+            for i, reason in zip(np.flatnonzero(good), events):
+                if reason is not None:
+                    reasons[reason.value] += 1
+                    good[i] = False
+            verified = True
+        trailer = frames[good, sc.fv_byte:sc.mac_byte + sc.mac_bits // 8]
+        messages[sec.name] = {"FreshnessValue": trailer[:, 0].astype(float),
+                              "MAC": np.array([int.from_bytes(bytes(r[1:]), "big") for r in trailer], dtype=float),
+                              "_timestamp": stamps[good]}
+        orders[sec.name] = order[good]
+        accept(inner, frames[:, :sc.authentic_length], lengths, stamps, order, reasons, good)
+        secured_frames[sec.name] = {"frames": int(len(lengths)), "mac_verified": verified}
+    # the plant's cycles span the run: its frames from the first to the last, the TCU's answers up to the one before
+    plant = [k for name, k in seen.items() if c.by_name[name].sender == "PLANT"]
+    if plant:
+        first, end = min(int(k.min()) for k in plant), max(int(k.max()) for k in plant)
+        for name, k in seen.items():
+            last = end if c.by_name[name].sender == "PLANT" else end - 1
+            gaps = int(np.setdiff1d(np.arange(first, last + 1), k).size)
+            if gaps:
+                missing[name] = gaps
     provenance, problems = _provenance(messages)
     loop_time, truth_dt = _timing(provenance, c, loop_time, truth_dt)
     for cols in messages.values():
@@ -323,4 +433,5 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
         span = float(allst.max() - allst.min()) if allst.size else 0.0
     return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
                    sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped,
-                   provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt)
+                   provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt,
+                   secured=secured_frames, missing=missing, late=late)

@@ -24,7 +24,21 @@ def _timing(spec):
         return f"every {spec.cycle_time * 1000:g} ms"
     if spec.min_interval is not None:
         return f"event, at most every {spec.min_interval * 1000:g} ms"
+    if spec.send_type == "Sporadic":
+        return "sporadic (diagnostic events)"
     return "once at the start of a run"
+
+
+def _extras(spec):
+    """What else the header line says: CAN FD, E2E, SecOC, and in which runs the message is on the bus."""
+    out = ["CAN FD with bit-rate switch" if spec.brs else "CAN FD"] if spec.fd else []
+    if spec.protected:
+        out.append(f"E2E data ID 0x{spec.data_id:04X}")
+    if spec.secoc is not None:
+        out.append(f"SecOC data ID 0x{spec.secoc.data_id:04X} over {spec.secoc.authentic}")
+    if spec.on_bus != "Always":
+        out.append("with --secoc on only" if spec.on_bus == "SecOCOn" else "with --secoc off only")
+    return "".join(f", {x}" for x in out)
 
 
 def _rows(spec):
@@ -48,9 +62,8 @@ def signal_tables(c=None) -> str:
             continue
         out += [f"### {group} messages", ""]
         for spec in specs:
-            e2e = f", E2E data ID 0x{spec.data_id:04X}" if spec.protected else ""
             out += [f"**0x{spec.frame_id:03X} {spec.name}** ({spec.sender} -> {', '.join(spec.receivers)}; "
-                    f"{spec.length} bytes; {_timing(spec)}{e2e}) — {spec.message.comment}", "",
+                    f"{spec.length} bytes; {_timing(spec)}{_extras(spec)}) — {spec.message.comment}", "",
                     "| signal | bits | resolution | range | unit |", "|---|---|---|---|---|", *_rows(spec), ""]
         out.append("")
     return "\n".join(out).rstrip() + "\n"
@@ -85,6 +98,8 @@ def _cell(text):
 def _range(f):
     from ..params import kind_of, range_text
     kind = kind_of(f)
+    if kind is dict:
+        return "table of name = number"
     return "true or false" if kind is bool else "text" if kind is str else range_text(f)
 
 

@@ -13,8 +13,6 @@ import os
 
 import can
 
-from ..errors import PeerLost
-
 __all__ = ["VirtualBuses", "run_lockstep"]
 
 _channels = itertools.count()
@@ -53,16 +51,17 @@ def run_lockstep(plant, controllers, cycles: int, after_cycle=None, progress=Non
     Each controller has ``service(timeout)`` (handle what arrived; answer the
     cycle).  ``after_cycle()`` is called once the plant has integrated a cycle
     (the controllers still hold the state they answered it with);
-    ``progress(1)`` after each cycle.  A cycle without a command is
-    :class:`~shiftbench.errors.PeerLost`.
+    ``progress(1)`` after each cycle.  Everything sent has arrived when the
+    controllers have been serviced, so a cycle without a command had it lost or
+    rejected on the bus: the plant runs it without one (its command watchdog) and
+    counts it.
     """
     plant.start()
     for _ in range(cycles):
         for controller in controllers:
             controller.service(0.0)
-        if not plant.poll(0.0):
-            raise PeerLost(f"lockstep: no command for plant cycle {plant.cycle}")
-        plant.integrate(*plant.command)
+        plant.poll(0.0)
+        plant.integrate(*plant.apply_command())
         if after_cycle is not None:
             after_cycle()
         if progress is not None:

@@ -387,16 +387,17 @@ def _read(path, progress):
     return table, stopped, 0
 
 
-def read_log(path, dbc=None, loop_time=None, truth_dt=None, progress=None):
+def read_log(path, dbc=None, loop_time=None, truth_dt=None, progress=None, secoc_key=None):
     """Decode the log at ``path`` (format by extension, ``.gz`` too, ``-`` for stdin); returns a :class:`Decoded`.
 
     ``dbc``: a :class:`shiftbench.dbc.Contract` (see :func:`load_dbc`) or None for the
     packaged contract.  ``loop_time``/``truth_dt``: see :func:`.decode.decode_frames`
     (default: the log's own, from its provenance).  ``progress``: True/False forces
-    the progress bar on/off; None shows it on a terminal only.
+    the progress bar on/off; None shows it on a terminal only.  ``secoc_key``: verify
+    the MACs of SecOC-secured frames.
     """
     table, stopped, bad = read_frames(path, progress)
-    decoded = decode_frames(table, dbc, loop_time, truth_dt)
+    decoded = decode_frames(table, dbc, loop_time, truth_dt, secoc_key=secoc_key)
     decoded.stopped = stopped
     decoded.bad_lines = bad
     return decoded

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["print_table", "health_line", "provenance_line", "tcu_line", "COLUMNS"]
+__all__ = ["print_table", "health_line", "provenance_line", "tcu_line", "fault_lines", "COLUMNS"]
 
 # terminal table: (row key, header, format)
 COLUMNS = (
@@ -23,8 +23,8 @@ def _cell(row, key, fmt):
     return "-" if value is None else fmt.format(value)
 
 
-def print_table(rows, health, out=None, provenance=None):
-    """The terminal table of shift rows, then one provenance and one health line per log."""
+def print_table(rows, health, out=None, provenance=None, faults=None):
+    """The terminal table of shift rows, then per log its provenance, health and fault lines."""
     out = out or sys.stdout
     header = ["log"] + [h for _, h, _ in COLUMNS]
     body = []
@@ -48,6 +48,32 @@ def print_table(rows, health, out=None, provenance=None):
         if provenance is not None:
             print(provenance_line(log, provenance.get(log)), file=out)
         print(health_line(log, h), file=out)
+        for line in fault_lines(log, (faults or {}).get(log)):
+            print(line, file=out)
+
+
+def fault_lines(log, f):
+    """Injected against detected faults, the TCU's fault memory and safe states, the plant's command watchdog."""
+    if not f:
+        return []
+    lines = []
+    for r in f["injected"]:
+        how = ", ".join(f"{n} {reason}" for reason, n in r["evidence"].items()) or "nothing in the log"
+        lines.append(f"{log}: injected {r['frames']} {r['kind'].lower()} on {r['message']} ({r['host'].lower()}) "
+                     f"-> detected {r['detected']} ({how})")
+    for e in f["fault_memory"]:
+        lines.append(f"{log}: TCU fault memory {e['code']} {e['what']}: {e['count']}x, cycles {e['first_cycle']}-"
+                     f"{e['last_cycle']}, {'active' if e['active'] else 'healed'}")
+    if f["safe_states"]:
+        lines.append(f"{log}: TCU safe states " + ", ".join(f"{k} from cycle {v}" for k, v in f["safe_states"].items()))
+    w = f["plant_commands"]
+    if w:
+        lines.append(f"{log}: plant without a valid command {w['outages']}x (longest {w['longest_outage_cycles']} "
+                     f"cycles), {w['fail_safe_ramps']}x to the fail-safe state")
+    for name, s in f["secoc"].items():
+        state = {True: "MACs verified", None: "MACs not verified (no key: analyze --secoc-key)"}.get(s["mac_verified"])
+        lines.append(f"{log}: {s['frames']} {name} frames, {state}")
+    return lines
 
 
 def tcu_line(row):

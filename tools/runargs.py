@@ -1,10 +1,12 @@
 """The command-line options that make a :class:`~.scenario.Setup`, shared by simulate, bench, plant and tcu.
 
-Every option is a :class:`~.scenario.Scenario` field (or the scenario and
-calibration files); an option not given leaves the scenario file's value or
-the default.  ``bench`` hands the options it got to its plant and TCU children
-(:func:`setup_argv`), and each loads the same :class:`Setup` with
-:func:`setup_from_args`, so the three processes agree on every parameter.
+Every option is a :class:`~.scenario.Scenario` field (or the scenario,
+calibration and fault files, SecOC on or off); an option not given leaves the
+scenario file's value or the default.  ``bench`` hands the options it got to its
+plant and TCU children (:func:`setup_argv`), and each loads the same
+:class:`Setup` with :func:`setup_from_args`, so the three processes agree on
+every parameter.  The SecOC key is named on the command line only (a file or an
+environment variable, :func:`secoc_key`), never in a scenario file.
 """
 from __future__ import annotations
 
@@ -42,27 +44,58 @@ OPTIONS = {
 
 
 def add_setup_arguments(parser, fields):
-    """--scenario, --calibration and the options of the Scenario ``fields``."""
+    """--scenario, --calibration, --faults, the SecOC options and the options of the Scenario ``fields``."""
     g = parser.add_argument_group("run (scenario options override the scenario file)")
-    g.add_argument("--scenario", metavar="TOML", help="scenario file: tables [scenario], [plant], [sensors], [tcu]")
+    g.add_argument("--scenario", metavar="TOML",
+                   help="scenario file: tables [scenario], [plant], [sensors], [tcu], [faults], [secoc]")
     g.add_argument("--calibration", metavar="TOML", help="TCU calibration, table [tcu] (default: the shipped one)")
+    g.add_argument("--faults", metavar="TOML", help="faults to inject: a file with a [faults] table "
+                                                    "(e.g. examples/faults-drop5.toml)")
+    add_secoc_arguments(g)
     for field in fields:
         flag, kwargs = OPTIONS[field]
         g.add_argument(flag, dest=field, **kwargs)
 
 
+def add_secoc_arguments(group):
+    """--secoc on|off and where the key is: --secoc-key FILE or --secoc-key-env NAME."""
+    group.add_argument("--secoc", choices=("on", "off"),
+                       help="AUTOSAR SecOC on the pressure commands and shift requests (default: off, or the "
+                            "scenario's [secoc] table)")
+    group.add_argument("--secoc-key", metavar="FILE", help="SecOC key: 32 hex digits (or 16 raw bytes) in FILE")
+    group.add_argument("--secoc-key-env", metavar="NAME", help="SecOC key: 32 hex digits in environment variable NAME")
+
+
 def setup_from_args(args):
     """The :class:`~.scenario.Setup` the parsed options describe."""
     overrides = {field: getattr(args, field) for field in OPTIONS if hasattr(args, field)}
-    return load_setup(args.scenario, calibration_file=args.calibration, **overrides)
+    secoc = {"on": True, "off": False}.get(getattr(args, "secoc", None))
+    return load_setup(args.scenario, calibration_file=args.calibration, faults_file=getattr(args, "faults", None),
+                      secoc=secoc, **overrides)
+
+
+def secoc_key(args, enabled: bool):
+    """The SecOC key the options name (None with SecOC off); a missing or bad key is one line."""
+    if not enabled:
+        return None
+    from ..dbc.secoc import load_key
+    return load_key(getattr(args, "secoc_key", None), getattr(args, "secoc_key_env", None))
+
+
+def check_log_format(path, secoc: bool):
+    """Refuse a log format that cannot hold the CAN FD frames of SecOC (python-can's TRC writer has no FD)."""
+    from ..errors import UsageError
+    if secoc and path is not None and str(path).lower().removesuffix(".gz").endswith(".trc"):
+        raise UsageError(f"{path}: a .trc log cannot hold the CAN FD frames SecOC sends (python-can's TRC writer "
+                         f"has no CAN FD); use .blf, .asc, .log or .mf4")
 
 
 def setup_argv(args, fields) -> list:
     """The options of ``args`` that another process needs for the same setup (those given only)."""
     out = []
-    for name in ("scenario", "calibration"):
+    for name in ("scenario", "calibration", "faults", "secoc", "secoc_key", "secoc_key_env"):
         if getattr(args, name, None):
-            out += [f"--{name}", getattr(args, name)]
+            out += [f"--{name.replace('_', '-')}", getattr(args, name)]
     for field in fields:
         value = getattr(args, field, None)
         if value is None:

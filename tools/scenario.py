@@ -11,16 +11,19 @@ plant's fill time and e is refused, one that sets only the plant's fill time
 has e = plant - calibration.
 
 A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
-``[sensors]`` and ``[tcu]`` (any of them optional; any other table is an error).
-:func:`load_setup` reads one, applies command-line overrides and returns a
-:class:`Setup`; ``simulate``, ``bench``, the ``plant`` and ``tcu`` nodes and
-everything later take their parameters from it.
+``[sensors]``, ``[tcu]``, ``[faults]`` (the faults injected, :mod:`.faults`) and
+``[secoc]`` (SecOC of the commands; the key only ever on the command line), any
+of them optional; any other table is an error.  :func:`load_setup` reads one,
+applies command-line overrides and returns a :class:`Setup`; ``simulate``,
+``bench``, the ``plant`` and ``tcu`` nodes and everything later take their
+parameters from it.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 
+from ..dbc.secoc import SecOCParams
 from ..errors import ParameterError
 from ..params import ParameterSet, check_tables, param, read_toml
 from ..plant.params import PlantParams
@@ -28,10 +31,11 @@ from ..plant.sensors import SensorParams
 from ..tcu.calibration import Calibration
 from ..tcu.quality import check_source
 from ..tcu.strategies import STRATEGIES
+from .faults import FaultPlan, load_faults
 
 __all__ = ["Scenario", "Setup", "load_setup", "make_setup", "true_fill_time", "SCENARIO_TABLES"]
 
-SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu")
+SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu", "faults", "secoc")
 #: the largest run: cycles (3.6 h at 16 ms) and truth samples (kept in memory by simulate: ~0.5 GB)
 MAX_CYCLES = 800_000
 MAX_TRUTH_SAMPLES = 2_000_000
@@ -119,6 +123,8 @@ class Setup:
     sensors: SensorParams
     calibration: Calibration
     source: str = ""        # the scenario file, if any
+    faults: FaultPlan | None = None          # the faults injected (None: none)
+    secoc: SecOCParams = SecOCParams()       # SecOC of the commands (off by default)
 
     @property
     def fill_time_error(self) -> float:
@@ -128,20 +134,25 @@ class Setup:
     def provenance(self) -> dict:
         """What the bench runs, for ``BenchProvenance`` (the plant and TCU describe their own sets)."""
         from .. import __version__
-        return {"node": "bench", "shiftbench": __version__, "scenario": self.scenario.values(),
-                "fill_time_error": round(self.fill_time_error, 12), "source": self.source}
+        out = {"node": "bench", "shiftbench": __version__, "scenario": self.scenario.values(),
+               "fill_time_error": round(self.fill_time_error, 12), "source": self.source,
+               "secoc": self.secoc.values()}
+        if self.faults is not None:
+            out["faults"] = self.faults.describe()
+        return out
 
 
 def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
                sensors: SensorParams | None = None, calibration: Calibration | None = None,
-               **overrides) -> Setup:
+               faults_file=None, secoc: bool | None = None, **overrides) -> Setup:
     """The :class:`Setup` of a scenario file (optional) with overrides.
 
     ``overrides`` are :class:`Scenario` fields (None values are ignored: an option
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
-    which a scenario file may not give as well.  The true fill time is resolved
-    by :func:`true_fill_time`.
+    which a scenario file may not give as well, ``faults_file`` likewise the
+    ``[faults]`` table; ``secoc`` (None: the file's) turns SecOC on or off.  The
+    true fill time is resolved by :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
@@ -167,18 +178,26 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
             calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
         else:
             calibration = Calibration()
-    return make_setup(scenario, plant, sensors, calibration, str(path or ""))
+    if faults_file is not None and "faults" in data:
+        raise ParameterError(f"{path} has a [faults] table and --faults {faults_file} was given: give the faults once")
+    faults = load_faults(faults_file) if faults_file is not None else \
+        FaultPlan.from_mapping(data["faults"], where=f"{where} [faults]") if "faults" in data else None
+    secoc_params = SecOCParams.from_mapping(data.get("secoc", {}), where=f"{where} [secoc]")
+    if secoc is not None:
+        secoc_params = secoc_params.replace(enabled=secoc)
+    return make_setup(scenario, plant, sensors, calibration, str(path or ""), faults, secoc_params)
 
 
 def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
-               calibration: Calibration | None = None, source: str = "") -> Setup:
+               calibration: Calibration | None = None, source: str = "", faults: FaultPlan | None = None,
+               secoc: SecOCParams | None = None) -> Setup:
     """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved."""
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()
     plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
     sensors = sensors or SensorParams()
     check_pulse_rates(scenario, plant, sensors)
-    return Setup(scenario, plant, sensors, calibration, source)
+    return Setup(scenario, plant, sensors, calibration, source, faults, secoc or SecOCParams())
 
 
 def check_pulse_rates(scenario, plant, sensors):

@@ -6,20 +6,26 @@ them); the bench part of the run describes the scenario on
 ``BenchProvenance`` and schedules the shift with ``BenchShiftRequest``.  Truth
 frames travel on a second virtual channel (heard by the TCU only in the ideal
 mode).  Every frame a node sends is also handed to the log writer (python-can
-``Logger``, format by file extension).
+``Logger``, format by file extension).  With faults (:mod:`.faults`) each node's
+control bus is a :class:`~.faults.FaultBus` (the log then has what it really
+sent, and the annotations), and a third sender, the intruder, answers each
+cycle first; with SecOC on every node gets its layer (the key is the caller's).
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import os
 
 import numpy as np
 
+from ..errors import UsageError
 from ..plant.node import CONSUMES as PLANT_CONSUMES
 from ..plant.node import PlantNode
 from ..port import Port
 from ..tcu.node import TcuNode, consumed_frames
 from .canbus import open_log
+from .faults import FaultBus, FaultLayer, Intruder, replay_frames
 from .lockstep import VirtualBuses, run_lockstep
 from .metrics import shift_metrics
 from .scenario import Scenario, Setup, make_setup
@@ -39,6 +45,7 @@ class SimulationResult:
     tcu_summary: object
     log: str | None
     loop_time: float             # s, the cycle the run used
+    injected: dict = dataclasses.field(default_factory=dict)   # (FaultKind, frame ID) -> frames injected
 
     @property
     def scenario(self) -> Scenario:
@@ -57,29 +64,52 @@ def send_shift_request(port: Port, at_cycle: int, request_counter: int = 1, gear
 
 
 def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibration=None, sensors=None,
-             log: str | os.PathLike | None = None, progress=None) -> SimulationResult:
+             log: str | os.PathLike | None = None, progress=None, secoc_key: bytes | None = None) -> SimulationResult:
     """Run one scenario in lockstep; write the CAN log to ``log`` when given (any python-can format).
 
     ``scenario`` is a :class:`Scenario` (with the parameter sets given apart, each
     defaulting to Table 4.1) or a whole :class:`Setup`; the plant's true fill time
-    follows :func:`.scenario.true_fill_time`.
+    follows :func:`.scenario.true_fill_time`.  ``secoc_key``: the 16-byte key when
+    the setup has SecOC on.
     """
+    from ..dbc.secoc import SecOC
+    from ..dbc.spec import contract
     setup = scenario if isinstance(scenario, Setup) else make_setup(scenario, plant_params, sensors, calibration)
-    sc, cal = setup.scenario, setup.calibration
+    sc, cal, plan = setup.scenario, setup.calibration, setup.faults
+    c = contract()
+    dt, _, cycles, k_shift = sc.timing(c)
+    if setup.secoc.enabled and secoc_key is None:
+        raise UsageError("SecOC is on: give the key (--secoc-key FILE or --secoc-key-env NAME)")
     logger = open_log(log) if log is not None else None
+    layers, wrappers = [], []
+
+    def attach(bus, node):
+        """A node's control bus: behind its fault layer when faults are injected."""
+        if plan is None:
+            return bus
+        layers.append(FaultLayer(plan, node, c, dt, tap=logger))
+        wrappers.append(FaultBus(bus, layers[-1]))
+        return wrappers[-1]
+
+    def secoc(node):
+        return SecOC(secoc_key, c, node, setup.secoc) if setup.secoc.enabled else None
     try:
         with VirtualBuses("sim") as buses:
             truth_out = buses.bus("truth")
             truth_in = buses.bus("truth") if sc.estimator == "true" else None
-            plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=truth_out, tap=logger), setup.plant,
-                              setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, cal.P_hold,
-                              torque_sensor=sc.torque_sensor, truth=sc.truth)
-            tcu = TcuNode(Port(buses.bus(), consumed_frames(sc.estimator), tap=logger), sc.strategy, sc.quality,
-                          sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None,
-                          nn_weights=sc.nn_weights or None, truth_source=truth_in)
-            dt, _, cycles, k_shift = sc.timing(plant.port.contract)
-            bench_bus = buses.bus()
-            bench = Port(bench_bus, (), tap=logger)
+            plant_bus, tcu_bus, bench_bus = buses.bus(), buses.bus(), buses.bus()   # all attached before anyone sends
+            intruder = None
+            if plan is not None and plan.third_sender():
+                sources = {f.source: replay_frames(f.source, c) for _, f in plan.third_sender() if f.source}
+                intruder = Intruder(buses.bus(), plan, c, dt, tap=logger, sources=sources)
+            plant = PlantNode(Port(attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
+                                   secoc=secoc("PLANT")), setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle,
+                              sc.speed, cal.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
+            tcu = TcuNode(Port(attach(tcu_bus, "TCU"), consumed_frames(sc.estimator), tap=logger, secoc=secoc("TCU")),
+                          sc.strategy, sc.quality, sc.estimator, cal, sc.loop_time, sc.truth_per_cycle,
+                          log=lambda *_: None, nn_weights=sc.nn_weights or None, truth_source=truth_in)
+            bench = Port(attach(bench_bus, "BENCH"), (), tap=logger, secoc=secoc("BENCH"))
+            bench.recv(0.0)          # the TCU's SecOC session, if it announced one
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift)
             buses.close(bench_bus)   # the bench only schedules the shift; it must not queue every frame after
@@ -91,11 +121,17 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
                 commands.append((cmd.P_d1, cmd.P_d2))
                 truth.append(plant.last_truth)
 
-            plant_summary = run_lockstep(plant, [tcu], cycles, record, progress)
+            controllers = [tcu] if intruder is None else [intruder, tcu]   # the intruder wins each cycle's race
+            plant_summary = run_lockstep(plant, controllers, cycles, record, progress)
             truth = np.concatenate(truth)
     finally:
+        for bus in wrappers:
+            bus.shutdown()
         if logger is not None:
             logger.stop()
     metrics = shift_metrics(truth, k_shift * dt, setup.plant.R_1, setup.plant.R_2)
+    injected = collections.Counter()
+    for source in layers + ([intruder] if intruder is not None else []):
+        injected.update(source.injected)
     return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands), metrics,
-                            plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt)
+                            plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt, dict(injected))

@@ -3,7 +3,9 @@
 Reads any python-can log (.blf .asc .log .trc .csv .mf4, gzip too; - reads
 candump lines from stdin), decodes it with the DBC and rebuilds simulated time
 from the frame counters.  Several logs give one row per shift per log; each
-log's provenance (what produced it) is printed with it.  Exit codes: 0
+log's provenance (what produced it) is printed with it, and the faults: those
+injected (the log's FaultInjection frames) against what the log shows of them,
+the TCU's fault memory and safe states, the plant's command watchdog.  Exit codes: 0
 complete shifts found, 1 no complete shift, 2 not a log, 3 a log is truncated
 or corrupt (what was readable is reported).
 """
@@ -14,7 +16,7 @@ import csv
 import json
 import sys
 
-from ..analysis import ROW_KEYS, exit_code, run_description, shift_rows
+from ..analysis import ROW_KEYS, exit_code, fault_summary, run_description, shift_rows
 from ..logs import load_dbc, read_log
 from ..report import print_table
 
@@ -25,22 +27,27 @@ def add_arguments(p):
                      help='print {"shifts": [row, ...], "health": {log: {...}}, "provenance": {log: {...}}}')
     fmt.add_argument("--csv", action="store_true", help="print one CSV row per shift")
     p.add_argument("--dbc", metavar="FILE", help="decode with this DBC instead of the packaged shiftbench.dbc")
+    p.add_argument("--secoc-key", metavar="FILE", help="verify the SecOC MACs with this key (32 hex digits)")
+    p.add_argument("--secoc-key-env", metavar="NAME", help="verify the SecOC MACs with the key in this variable")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar (default: on a terminal)")
 
 
 def run(args):
+    from ...dbc.secoc import load_key
     dbc = load_dbc(args.dbc)
-    rows, health, provenance, decoded_logs = [], {}, {}, []
+    key = load_key(args.secoc_key, args.secoc_key_env) if args.secoc_key or args.secoc_key_env else None
+    rows, health, provenance, faults, decoded_logs = [], {}, {}, {}, []
     for path in args.logs:
-        decoded = read_log(path, dbc=dbc, progress=args.progress)
+        decoded = read_log(path, dbc=dbc, progress=args.progress, secoc_key=key)
         decoded_logs.append(decoded)
         name = "stdin" if path == "-" else path
         rows.extend(shift_rows(decoded, name))
         health[name] = decoded.health()
         provenance[name] = run_description(decoded)
+        faults[name] = fault_summary(decoded, dbc)
     if args.json:
-        json.dump({"shifts": rows, "health": health, "provenance": provenance}, sys.stdout, indent=2)
+        json.dump({"shifts": rows, "health": health, "provenance": provenance, "faults": faults}, sys.stdout, indent=2)
         print()
     elif args.csv:
         w = csv.DictWriter(sys.stdout, fieldnames=ROW_KEYS, lineterminator="\n", extrasaction="ignore")
@@ -50,5 +57,5 @@ def run(args):
             if h["damage"]:
                 print(f"shiftbench analyze: {name}: {h['damage']}", file=sys.stderr)
     else:
-        print_table(rows, health, provenance=provenance)
+        print_table(rows, health, provenance=provenance, faults=faults)
     return exit_code(rows, decoded_logs)

@@ -10,7 +10,7 @@ import json
 import sys
 
 from ..metrics import METRIC_NAMES
-from ..runargs import add_setup_arguments, setup_from_args
+from ..runargs import add_setup_arguments, check_log_format, secoc_key, setup_from_args
 
 FIELDS = ("strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift", "speed",
           "loop_time", "truth", "torque_sensor")
@@ -28,21 +28,29 @@ def run(args):
     from ...dbc import contract
     from ..simulation import simulate
     setup = setup_from_args(args)
+    key = secoc_key(args, setup.secoc.enabled)
+    check_log_format(args.log, setup.secoc.enabled)
     sc = setup.scenario
     cycles = sc.timing(contract())[2]
     with tqdm(total=cycles, unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
-        result = simulate(setup, log=args.log, progress=bar.update)
+        result = simulate(setup, log=args.log, progress=bar.update, secoc_key=key)
     m = result.metrics
+    injected = {f"{kind.name} {contract().by_id[fid].name if fid in contract().by_id else f'0x{fid:03X}'}": n
+                for (kind, fid), n in sorted(result.injected.items())}
     if args.json:
         out = {"scenario": sc.values(), "fill_time_error": setup.fill_time_error, "log": result.log,
-               "metrics": m, "plant": result.plant_summary.line(), "tcu": result.tcu_summary.line()}
+               "metrics": m, "plant": result.plant_summary.line(), "tcu": result.tcu_summary.line(),
+               "injected": injected, "secoc": setup.secoc.enabled}
         json.dump(out, sys.stdout, indent=2)
         print()
         return 0 if m["complete"] else 1
     print(f"simulate: {sc.strategy} ({sc.quality}, estimator {sc.estimator}), fill-time error "
-          f"{setup.fill_time_error:+.3g} s, {sc.duration:g} s -> {result.log}")
+          f"{setup.fill_time_error:+.3g} s, {sc.duration:g} s{', SecOC on' if setup.secoc.enabled else ''} "
+          f"-> {result.log}")
     print("  " + result.plant_summary.line())
     print("  " + result.tcu_summary.line())
+    if injected:
+        print("  injected: " + ", ".join(f"{n} {what}" for what, n in injected.items()))
     if not m["complete"]:
         print(f"  no complete shift: {m['reason']}")
         return 1
