@@ -179,6 +179,7 @@ class PlantNode:
     def apply_command(self):
         """The command to integrate the current cycle with: the valid one received for it, else the watchdog's."""
         before, stale = self.watch.state, self.watch.stale
+        self.port.receiver.end_cycle()   # one E2E check per cycle: a command that did not come is NONEWDATA
         self.command = self.watch.update(self._received)
         got, self._received = self._received is not None, None
         if not got:

@@ -107,8 +107,9 @@ class Calibration(ParameterSet):
     # --- fault memory and safe states (tcu/safety.py)
     frame_timeout: float = param(0.1, "s", "positive", "a plant frame lost this long (k = round(frame_timeout / its "
                                  "GenMsgCycleTime) cycles) sets its fault", lo=0.001, hi=10)
-    error_window: int = param(16, "cycles", "count", "window of the corrupt-frame count (E2E CRC, length, range, SecOC)",
-                              lo=1, hi=1000)
+    error_window: int = param(16, "cycles", "count", "window of the lost-frame and corrupt-frame counts", lo=1, hi=1000)
+    loss_limit: int = param(5, "frames", "count", "frames of one plant message lost within error_window that set its "
+                            "fault", lo=1, hi=1000)
     error_limit: int = param(3, "frames", "count", "corrupt frames of one message within error_window that set its fault",
                              lo=1, hi=1000)
     max_shaft_accel: float = param(2000.0, "rad/s^2", "positive", "a shaft speed changing faster (plus two pulse "

@@ -114,7 +114,7 @@ class TcuNode:
         spec = c.spec
         self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in PLANT_FRAMES},
                              {n: spec(n).frame_id for n in consumed_frames(estimator) if n not in TRUTH_FRAMES})
-        self._codes = {}           # fault codes sent in TcuFaultMemory (entry state last sent)
+        self.refused = 0           # shift requests refused
         port.announce()            # the SecOC session shift requests must carry (SecOC on)
 
     # --- frames -----------------------------------------------------------------------------------
@@ -218,7 +218,9 @@ class TcuNode:
         w = [sp.update(c, int(f["PlantCycle"])) for sp, c, f in zip(self.speeds, raw, (pulses, pulses, wheel))]
         if w[0] is None:   # first cycle: no counter difference yet
             w = [0.0, 0.0, 0.0]
-        theta = [sp.angle for sp in self.speeds]
+        # an angle whose frame is missing runs on at its last speed (a held one would read as a standstill)
+        theta = [sp.angle + (sp.speed or 0.0) * self.loop_time * counter_delta(raw_cycle, sp.cycle)
+                 for sp in self.speeds]
         meas = Measurements(
             cycle=k, t=k * self.loop_time, w_1=w[0], w_2=w[1], w_wf=w[2],
             theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=engine["EngineTorque"],
@@ -252,6 +254,7 @@ class TcuNode:
             if accepted:
                 self._faults &= ~FaultFlag.RequestRejected
             else:
+                self.refused += 1
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout

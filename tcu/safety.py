@@ -7,7 +7,9 @@ message arrived, the measurements, its previous commands).  Monitors
 
 * **frame lost** (code ``0x1000 | frame ID``): a frame without a fresh valid copy
   for k consecutive cycles, k = max(1, round(``frame_timeout`` / its
-  ``GenMsgCycleTime``)) from the DBC;
+  ``GenMsgCycleTime``)) from the DBC, or in ``loss_limit`` of the last
+  ``error_window`` cycles (a loss rate that starves the estimators and controllers
+  even without a long gap); it passes a cycle only when its window holds no loss;
 * **frame errors** (``0x2000 | frame ID``): at least ``error_limit`` corrupt frames
   of a consumed message (E2E WRONGCRC, a wrong length, a value out of range, a
   SecOC failure) within the last ``error_window`` cycles.  A repeated or out-of-
@@ -183,6 +185,7 @@ class Safety:
         self.watched = watched
         self.limit = {name: max(1, round(cal.frame_timeout / (period or dt))) for name, (_, period) in frames.items()}
         self.missing = {name: 0 for name in frames}
+        self.losses = {name: collections.deque(maxlen=cal.error_window) for name in frames}
         self.errors = {name: collections.deque(maxlen=cal.error_window) for name in watched}
         self.memory = FaultMemory(cal.heal_cycles)
         self.pressure = PressureModel(cal.tau_c1, cal.omega_n, cal.zeta, dt, cal.P_hold)
@@ -203,8 +206,16 @@ class Safety:
         """
         failed, passed = set(), set()
         for name, (frame_id, _) in self.frames.items():
-            self.missing[name] = 0 if fresh.get(name) else self.missing[name] + 1 + skipped
-            (failed if self.missing[name] >= self.limit[name] else passed).add(dtc(Monitor.FrameLost, frame_id))
+            # cycles the TCU did not run lost every frame: an outage that ended with this cycle still happened
+            outage = self.missing[name] + skipped + (not fresh.get(name))
+            self.missing[name] = 0 if fresh.get(name) else outage
+            window = self.losses[name]
+            window.extend([1] * min(skipped, window.maxlen) + [int(not fresh.get(name))])
+            code = dtc(Monitor.FrameLost, frame_id)
+            if outage >= self.limit[name] or sum(window) >= self.cal.loss_limit:
+                failed.add(code)
+            elif not any(window):
+                passed.add(code)
         for name, frame_id in self.watched.items():
             window = self.errors[name]
             window.append(corrupt.get(name, 0))

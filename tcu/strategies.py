@@ -211,6 +211,9 @@ class ShiftStrategy(abc.ABC):
         self._pending = False
         self.t0 = meas.t
         self._t1 = meas.t + cal.fill_time   # s, calibrated end of the fill (t1)
+        n = cal.speed_window
+        # rad, the off-going slip angle at shift start (a mean: pulses jitter): has it slipped since?
+        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
         self._learn(meas, q0)
         st.phase = ShiftPhase.FILL
         st.desired = self.q_target
@@ -241,17 +244,24 @@ class ShiftStrategy(abc.ABC):
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
 
+    def _off_going_slipped(self) -> bool:
+        """The off-going slip angle theta_1 - theta_2/R_1 has left its value at shift start (trigger #3's test)."""
+        return abs(self.angles.slip_angles()[0] - self._phi1_ref) > self.cal.slip_angle
+
     def _abort(self, flag=FaultFlag(0)):
         """The shift's safe state: before the off-going slips, back to first gear; after, force the lock.
 
-        Until trigger #3 the off-going still carries the input torque and re-applying it is
-        a tie-up the engine pulls through; once the speed phase started, re-engaging first gear
-        would flare the engine, so the on-coming goes to full pressure instead.  Called on a
-        shift time-out (``flag`` ShiftTimeout) and while a fault-memory entry is active.
+        Until the off-going slips (trigger #3's test on the shaft angles, whatever the phase
+        says: the plant may have done something else while commands were lost) it still carries
+        the input torque and re-applying it is a tie-up the engine pulls through; once it slips,
+        re-engaging first gear would flare the engine, so the on-coming goes to full pressure
+        instead.  Called on a shift time-out (``flag`` ShiftTimeout) and while a fault-memory
+        entry is active.
         """
         st = self.status
-        self._aborted_as = SafeState.ForceLock if st.phase == ShiftPhase.SPEED else SafeState.OldGear
-        st.gear = 2 if st.phase == ShiftPhase.SPEED else 1
+        lock = st.phase == ShiftPhase.SPEED or self._off_going_slipped()
+        self._aborted_as = SafeState.ForceLock if lock else SafeState.OldGear
+        st.gear = 2 if lock else 1
         st.target_gear = st.gear
         st.phase = ShiftPhase.FAULT
         st.fault |= flag
@@ -331,9 +341,6 @@ class Hybrid(ShiftStrategy):
     def _start(self, meas, q0):
         super()._start(meas, q0)
         self._off_start, self._off_t = self._P_d1, meas.t
-        n = self.cal.speed_window
-        # rad, the off-going slip angle at shift start that trigger #3 watches (a mean: pulses jitter)
-        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
         self._fast = False
 
     def _control(self, meas, quality):
@@ -377,7 +384,7 @@ class Hybrid(ShiftStrategy):
         ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
         self._P_d1 = max(ramp, self._hold_floor(meas))
         # (e): the off-going slip angle leaving its value at shift start.
-        if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
+        if self._off_going_slipped():
             st.trigger_3 = True
             self._P_d1 = 0.0
             self._start_speed_phase(meas)

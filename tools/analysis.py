@@ -141,7 +141,7 @@ EVIDENCE = {
     "Flip": ("e2e_wrongcrc", "out_of_range", "wrong_dlc", "secoc_mac", "secoc_freshness"),
     "Freeze": ("e2e_repeated", "secoc_mac"),
     "Forge": ("secoc_mac", "secoc_freshness", "secoc_unsecured"),
-    "Replay": ("secoc_mac", "secoc_freshness", "secoc_unsecured"),
+    "Replay": ("secoc_mac", "secoc_freshness", "secoc_unsecured", "e2e_wrongsequence"),
     "Babble": ("unknown_id",),
 }
 
@@ -156,6 +156,7 @@ def fault_summary(decoded, contract=None) -> dict:
     frames with a correct E2E CRC are evidence only for SecOC (verified with the key): without it the
     contract cannot tell them from the sender's.
     """
+    from ..dbc.counters import counter_delta
     from ..dbc.enums import CommandState, FaultHost, FaultKind, SafeState
     from ..dbc.spec import contract as default_contract
     from ..tcu.safety import describe_code
@@ -176,15 +177,22 @@ def fault_summary(decoded, contract=None) -> dict:
         evidence.setdefault(name, {})["missing"] = n
     for name, n in decoded.late.items():
         evidence.setdefault(name, {})["late"] = n
-    injected = collections.Counter()
-    for kind, host, fid, _, count, _ in annotations(decoded):
-        injected[(FaultKind(kind).name, FaultHost(host).name, fid)] += count
+    injected, beyond = collections.Counter(), collections.Counter()
+    span = decoded.cycle_span
+    for kind, host, fid, cycle, count, detail in annotations(decoded):
+        key = (FaultKind(kind).name, FaultHost(host).name, fid)
+        injected[key] += count
+        if span is not None and FaultKind(kind) in (FaultKind.Drop, FaultKind.Blocked, FaultKind.Delay):
+            # a frame lost (or held back) at the end of the log: no later frame shows it missing (late)
+            k = span[0] + counter_delta(cycle, span[0] % 65536) + (detail if FaultKind(kind) == FaultKind.Delay else 0)
+            last = span[1] if c.by_id.get(fid) is None or c.by_id[fid].sender == "PLANT" else span[1] - 1
+            beyond[key] += count * (k > last)
     rows = []
     for (kind, host, fid), n in sorted(injected.items()):
         name = message(fid) if fid in names else f"0x{fid:03X}"
         shown = {r: v for r, v in evidence.get(name, {}).items() if r in EVIDENCE.get(kind, ())}
         rows.append({"kind": kind, "host": host, "message": name, "frames": n,
-                     "detected": sum(shown.values()), "evidence": shown})
+                     "after_end": beyond[(kind, host, fid)], "detected": sum(shown.values()), "evidence": shown})
     memory = {}
     cols = decoded.messages.get("TcuFaultMemory")
     if cols is not None:

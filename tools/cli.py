@@ -20,6 +20,7 @@ COMMANDS = {
     "plant": ("plant", "run the plant node on a CAN bus"),
     "tcu": ("tcu", "run the TCU node on a CAN bus"),
     "request": ("request", "send a shift request to a running TCU"),
+    "intrude": ("intrude", "a third sender forging and replaying frames (--faults: forge, replay)"),
     "hub": ("hub", "loopback CAN hub for processes without SocketCAN (python-can-remote)"),
     "analyze": ("analyze", "shifts, shift-quality metrics, provenance and health of CAN logs"),
     "plot": ("plot", "PNG of chosen signals or of one thesis-style figure of a CAN log"),

@@ -72,6 +72,7 @@ class Decoded:
     bad_lines: int = 0             # text logs: lines skipped (not text, or not a frame the reader could parse)
     secured: dict = dataclasses.field(default_factory=dict)      # secured message -> frames (MAC verified: True/False/None)
     missing: dict = dataclasses.field(default_factory=dict)      # cyclic message -> cycles in its span without a frame
+    cycle_span: tuple | None = None   # (first, last) plant cycle of the log's plant frames (unwrapped), None without
     late: dict = dataclasses.field(default_factory=dict)         # cyclic message -> frames whose cycle counter went back
 
     @property
@@ -297,26 +298,19 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
 
     missing, late, seen = {}, {}, {}
 
-    def _sequence(spec, frames, good, cycle):
-        """Cycles of a cyclic message without a frame, and frames that came after a later cycle's (the log as sent)."""
-        if not good.any():
+    def _sequence(spec, frames, good, cycle, order):
+        """The unwrapped cycle counters of a cyclic message's frames (of the right length) and where they are."""
+        if not good.any() or frames.shape[1] < 8:
             return
-        raw = (frames[good, :8].copy().view("<u8").reshape(-1) >> np.uint64(cycle[0])) & np.uint64(cycle[1]) \
-            if frames.shape[1] >= 8 else None
-        if raw is None:
-            return
-        k = unwrap(raw.astype(np.int64), cycle[2])
-        seen[spec.name] = k
-        back = int(np.sum(k < np.maximum.accumulate(k)))
-        if back:
-            late[spec.name] = back
+        raw = (frames[good, :8].copy().view("<u8").reshape(-1) >> np.uint64(cycle[0])) & np.uint64(cycle[1])
+        seen[spec.name] = (unwrap(raw.astype(np.int64), cycle[2]), order[good])
 
     def accept(spec, frames, lengths, stamps, order, reasons, good):
         """E2E-check (in log order) and decode the frames of ``spec`` still ``good``."""
         checker = receiver.checkers.get(spec.name)
         cycle = _cycle_signal(spec) if spec.cycle_time is not None else None
         if cycle is not None:
-            _sequence(spec, frames, good, cycle)
+            _sequence(spec, frames, good, cycle, order)
         last = None
         if checker is not None:   # the Profile 1 state machine runs frame by frame, as on the receiver
             for i in np.flatnonzero(good):
@@ -391,14 +385,29 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
         accept(inner, frames[:, :sc.authentic_length], lengths, stamps, order, reasons, good)
         secured_frames[sec.name] = {"frames": int(len(lengths)), "mac_verified": verified}
     # the plant's cycles span the run: its frames from the first to the last, the TCU's answers up to the one before
-    plant = [k for name, k in seen.items() if c.by_name[name].sender == "PLANT"]
+    plant = [k for name, (k, _) in seen.items() if c.by_name[name].sender == "PLANT"]
+    cycle_span = None
     if plant:
         first, end = min(int(k.min()) for k in plant), max(int(k.max()) for k in plant)
-        for name, k in seen.items():
+        cycle_span = (first, end)
+        for name, (k, _) in seen.items():
             last = end if c.by_name[name].sender == "PLANT" else end - 1
             gaps = int(np.setdiff1d(np.arange(first, last + 1), k).size)
             if gaps:
                 missing[name] = gaps
+    # late: a plant frame logged after the TCU answered its cycle, a TCU answer after the plant moved past it
+    for name, (k, where) in seen.items():
+        mine = c.by_name[name].sender
+        others = [(kk + (mine == "TCU"), ww) for n, (kk, ww) in seen.items() if c.by_name[n].sender not in (mine, "BENCH")]
+        if not others:
+            continue
+        ks, ws = (np.concatenate(x) for x in zip(*others))
+        sort = np.argsort(ws, kind="stable")
+        ahead = np.maximum.accumulate(ks[sort])            # the furthest cycle the other party had shown so far
+        before = np.searchsorted(ws[sort], where) - 1
+        n = int(np.sum((before >= 0) & (ahead[np.maximum(before, 0)] >= k + (mine == "TCU"))))
+        if n:
+            late[name] = n
     provenance, problems = _provenance(messages)
     loop_time, truth_dt = _timing(provenance, c, loop_time, truth_dt)
     for cols in messages.values():
@@ -434,4 +443,4 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
     return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
                    sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped,
                    provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt,
-                   secured=secured_frames, missing=missing, late=late)
+                   secured=secured_frames, missing=missing, late=late, cycle_span=cycle_span)

@@ -237,6 +237,7 @@ class FaultLayer:
         self._flooded = None                # the last cycle flooded
         self._sender = Sender(contract)
         self.injected = collections.Counter()   # (kind, frame ID) -> frames
+        self.records = []                       # (kind, frame ID, cycle, count, detail) of every injection
         self.pending = []                       # annotations not yet sent
 
     # --- the frames of one send --------------------------------------------------------------------
@@ -250,7 +251,7 @@ class FaultLayer:
         if self.floods:
             out += self._flood(cycle)
         blocking = self._blocking(cycle)
-        if not blocking and self._mailbox:      # the flood is over: the mailboxes go out, in priority order
+        if blocking is None and self._mailbox:  # the flood is over: the mailboxes go out, in priority order
             out += [self._mailbox.pop(k) for k in sorted(self._mailbox)]
         due = [f for c, f in self._held if c <= (cycle if cycle is not None else -1)]
         if due:
@@ -338,6 +339,7 @@ class FaultLayer:
     # --- annotations -------------------------------------------------------------------------------
     def _note(self, kind, frame_id, cycle, count=1, detail=0, host=None):
         self.injected[(kind, frame_id)] += count
+        self.records.append((kind, frame_id, cycle, count, detail))
         self.pending.append({"Kind": int(kind), "Host": int(self.host if host is None else host),
                              "FrameId": frame_id, "Cycle": (cycle or 0) % 65536, "Count": count, "Detail": detail})
 
@@ -411,7 +413,8 @@ class Intruder:
         self._history = collections.defaultdict(lambda: collections.deque(maxlen=1001))   # ID -> (cycle, frame)
         self._sender = Sender(contract)
         self.injected = collections.Counter()
-        self.pending = []
+        self.records = []
+        self.heard = 0                                    # frames heard
         plant_cyclic = [s for s in contract.messages if s.sender == "PLANT" and s.cycle_time is not None
                         and s.frame_id in self.frames.cycle_field]
         self._clock_ids = {s.frame_id for s in plant_cyclic}
@@ -426,6 +429,7 @@ class Intruder:
             self.hear(msg)
 
     def hear(self, msg):
+        self.heard += 1
         raw = self.frames.cycle_of(msg)
         cycle = self._unwrap.update(raw) if raw is not None and msg.arbitration_id in self._clock_ids else None
         frame_cycle = raw
@@ -448,6 +452,7 @@ class Intruder:
                 kind = FaultKind.Forge if f.kind == "forge" else FaultKind.Replay
                 detail = 0 if f.kind == "forge" or f.fault.source else f.fault.cycles
                 self.injected[(kind, fid)] += 1
+                self.records.append((kind, fid, cycle, 1, detail))
                 self._send(self._sender.encode("FaultInjection", {
                     "Kind": int(kind), "Host": int(FaultHost.Intruder), "FrameId": fid, "Cycle": cycle % 65536,
                     "Count": 1, "Detail": detail}))

@@ -59,7 +59,8 @@ def fault_lines(log, f):
     lines = []
     for r in f["injected"]:
         how = ", ".join(f"{n} {reason}" for reason, n in r["evidence"].items()) or "nothing in the log"
-        lines.append(f"{log}: injected {r['frames']} {r['kind'].lower()} on {r['message']} ({r['host'].lower()}) "
+        end = f", {r['after_end']} after the log's last cycle" if r["after_end"] else ""
+        lines.append(f"{log}: injected {r['frames']} {r['kind'].lower()} on {r['message']} ({r['host'].lower()}{end}) "
                      f"-> detected {r['detected']} ({how})")
     for e in f["fault_memory"]:
         lines.append(f"{log}: TCU fault memory {e['code']} {e['what']}: {e['count']}x, cycles {e['first_cycle']}-"

@@ -106,3 +106,15 @@ def setup_argv(args, fields) -> list:
         else:
             out += [flag, str(value)]
     return out
+
+
+def node_layers(setup, node: str, key, tap=None):
+    """(wrap, secoc) of one node process: ``wrap(bus)`` puts the node's fault layer before a bus (one layer,
+    kept across reconnects: its frames and cycles go on), ``secoc`` its SecOC layer (None with SecOC off)."""
+    from ..dbc.secoc import SecOC
+    from ..dbc.spec import contract
+    from .faults import FaultBus, FaultLayer
+    c = contract()
+    layer = FaultLayer(setup.faults, node, c, setup.scenario.loop_time, tap=tap) if setup.faults else None
+    secoc = SecOC(key, c, node, setup.secoc) if setup.secoc.enabled else None
+    return (lambda bus: FaultBus(bus, layer)) if layer is not None else (lambda bus: bus), secoc

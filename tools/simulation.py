@@ -46,6 +46,13 @@ class SimulationResult:
     log: str | None
     loop_time: float             # s, the cycle the run used
     injected: dict = dataclasses.field(default_factory=dict)   # (FaultKind, frame ID) -> frames injected
+    injections: list = dataclasses.field(default_factory=list)   # (FaultKind, frame ID, cycle, count, detail)
+    applied: np.ndarray | None = None   # (cycles, 2) P_d1, P_d2 the plant integrated each cycle with
+    fresh: np.ndarray | None = None     # (cycles,) the plant had a valid command for the cycle
+    rejects: dict = dataclasses.field(default_factory=dict)    # node -> message -> reason -> frames rejected
+    tcu_gear: int = 1                   # the gear the TCU reports at the end
+    safe_state: int = 0                 # its SafeState at the end
+    request_refused: bool = False       # it refused the shift request
 
     @property
     def scenario(self) -> Scenario:
@@ -113,12 +120,18 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift)
             buses.close(bench_bus)   # the bench only schedules the shift; it must not queue every frame after
-            truth, phase, commands = [plant.last_truth], [], []
+            truth, phase, commands, applied, fresh = [plant.last_truth], [], [], [], []
 
             def record():
-                _, cmd, status = tcu.last
-                phase.append(int(status.phase))
-                commands.append((cmd.P_d1, cmd.P_d2))
+                applied.append(plant.command)
+                fresh.append(plant.watch.stale == 0)
+                if tcu.last is None:   # the TCU has not run yet (its first frames lost): what the plant applied
+                    phase.append(0)
+                    commands.append(plant.command)
+                else:
+                    _, cmd, status = tcu.last
+                    phase.append(int(status.phase))
+                    commands.append((cmd.P_d1, cmd.P_d2))
                 truth.append(plant.last_truth)
 
             controllers = [tcu] if intruder is None else [intruder, tcu]   # the intruder wins each cycle's race
@@ -130,8 +143,14 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
         if logger is not None:
             logger.stop()
     metrics = shift_metrics(truth, k_shift * dt, setup.plant.R_1, setup.plant.R_2)
-    injected = collections.Counter()
+    injected, injections = collections.Counter(), []
     for source in layers + ([intruder] if intruder is not None else []):
         injected.update(source.injected)
+        injections += source.records
+    rejects = {node: {name: {str(r): n for r, n in reasons.items()} for name, reasons in port.receiver.rejects.items()}
+               for node, port in (("plant", plant.port), ("tcu", tcu.port))}
+    status = tcu.last[2] if tcu.last is not None else None
     return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands), metrics,
-                            plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt, dict(injected))
+                            plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt, dict(injected),
+                            injections, np.array(applied), np.array(fresh, dtype=bool), rejects,
+                            status.gear if status else 1, status.safe_state if status else 0, tcu.refused > 0)

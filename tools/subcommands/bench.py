@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 
 from ..canbus import add_bus_arguments, bus_argv, bus_config, close_bus, open_bus, open_log
-from ..runargs import add_setup_arguments, setup_argv, setup_from_args
+from ..runargs import add_setup_arguments, check_log_format, node_layers, secoc_key, setup_argv, setup_from_args
 from . import plant as plant_command
 from . import tcu as tcu_command
 
@@ -42,6 +42,8 @@ def run(args):
                          "use the hub (no --interface), --interface socketcan --channel vcan0, or "
                          "shiftbench simulate for one process")
     setup = setup_from_args(args)   # refuse bad parameters before anything starts
+    key = secoc_key(args, setup.secoc.enabled)
+    check_log_format(args.log, setup.secoc.enabled)
     sc = setup.scenario
     children = []
     table = FrameTable()
@@ -51,8 +53,9 @@ def run(args):
         if "interface" not in config:
             hub = start_hub()
             config = {"interface": "remote", "channel": hub.url}
-        bus = open_bus(config, "bench bus")
-        port = Port(bus, (), tap=logger)
+        wrap, secoc = node_layers(setup, "BENCH", key, logger)
+        bus = wrap(open_bus(config, "bench bus"))
+        port = Port(bus, (), tap=logger, secoc=secoc)
         node_args = bus_argv(config) + ["--mode", args.mode]
         # the lockstep plant starts with the TCU (an interpreter start-up each) and waits up to
         # FIRST_COMMAND_WAIT s for its first answer; the real-time plant starts its clock at once, so
@@ -66,6 +69,13 @@ def run(args):
             plant = Child("plant", plant_args + ["--first-timeout", str(FIRST_COMMAND_WAIT)])
             children.append(plant)
         tcu.wait_for(r"^tcu: ready", FIRST_COMMAND_WAIT)
+        if setup.faults is not None and setup.faults.third_sender():
+            intruder = Child("intrude", ["intrude", *bus_argv(config), "--faults", args.faults or args.scenario])
+            children.append(intruder)
+            intruder.wait_for(r"^intrude: ready", FIRST_COMMAND_WAIT)
+        deadline = time.monotonic() + FIRST_COMMAND_WAIT
+        while secoc is not None and not secoc.heard and time.monotonic() < deadline:
+            bus = record(bus, table, logger, port)   # the TCU's SecOC session: the request must carry it
         # the TCU is on the bus now: it hears the request (a hub forwards to connected clients only)
         port.describe("BenchProvenance", setup.provenance())
         send_shift_request(port, sc.timing(port.contract)[3])
@@ -117,6 +127,10 @@ def record(bus, table, logger, port):
     if msg is not None and not port.echo(msg):
         table.on_message_received(msg)
         logger.on_message_received(msg)
+        if port.secoc is not None and msg.arbitration_id in {port.contract.spec(n).frame_id for n in port.secoc.consumes}:
+            frame = port.receiver.receive(msg)   # the TCU's SecOC session value
+            if frame is not None:
+                port.secoc.hear(frame)
     return bus
 
 
@@ -136,12 +150,13 @@ def first_code(children):
 
 def report(args, table, children):
     """Print the children's summaries and fates, the recorded shift's metrics; the exit code."""
-    from ..analysis import shift_rows
+    from ..analysis import fault_summary, shift_rows
     from ..decode import decode_frames
+    from ..report import fault_lines
     from ..metrics import METRIC_NAMES
     for child in children:
         for line in child.lines:
-            if line.startswith(("plant: ", "tcu: ", "shiftbench ")) and "ready" not in line:
+            if line.startswith(("plant: ", "tcu: ", "intrude: ", "shiftbench ")) and "ready" not in line:
                 print(line)
     for child in children:
         print(f"bench: {child.name} {child.fate()}")
@@ -149,6 +164,8 @@ def report(args, table, children):
     decoded = decode_frames(table)
     row = shift_rows(decoded, args.log)[0]
     print(f"bench: {decoded.frames} frames recorded -> {args.log}")
+    for line in fault_lines("bench", fault_summary(decoded)):
+        print(line)
     if not row["complete"]:
         print(f"bench: no complete shift ({row['reason']})")
         return code or 1

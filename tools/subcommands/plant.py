@@ -13,7 +13,7 @@ import sys
 
 from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
 from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
-from ..runargs import add_setup_arguments, setup_from_args
+from ..runargs import add_setup_arguments, check_log_format, node_layers, secoc_key, setup_from_args
 
 FIELDS = ("fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
 
@@ -27,6 +27,9 @@ def add_arguments(p):
                    help="lockstep: seconds to wait for each TCU command before giving up (default: %(default)s)")
     p.add_argument("--first-timeout", type=float, metavar="SECONDS",
                    help="lockstep: seconds to wait for the TCU's first command (default: --timeout)")
+    p.add_argument("--miss-after", type=float, metavar="SECONDS",
+                   help="lockstep: a command not come within this long is lost, the cycle runs without it "
+                        "(default with --faults: 0.25; without: a lost command ends the run after --timeout)")
     add_reconnect_argument(p)
 
 
@@ -34,26 +37,31 @@ def run(args):
     from ...errors import PeerLost, UsageError
     from ...plant.node import CONSUMES, PlantNode
     from ...port import Port
-    for name in ("timeout", "first_timeout", "reconnect"):
+    for name in ("timeout", "first_timeout", "reconnect", "miss_after"):
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
     stop = node_process(args, "plant")
     setup = setup_from_args(args)
+    key = secoc_key(args, setup.secoc.enabled)
+    check_log_format(args.log, setup.secoc.enabled)
     sc = setup.scenario
     config = bus_config(args)
     truth_config = {**config, "channel": args.truth_channel} if args.truth_channel else None
     log = open_log(args.log) if args.log else None
     bus = truth_bus = node = None
+    wrap, secoc = node_layers(setup, "PLANT", key, log)
+    miss_after = args.miss_after if args.miss_after is not None else 0.25 if setup.faults is not None else None
 
     def reopen(which):
-        return open_bus(truth_config if which == "truth" else config, f"plant {which} bus")
+        bus = open_bus(truth_config if which == "truth" else config, f"plant {which} bus")
+        return bus if which == "truth" else wrap(bus)
     try:
-        bus = open_bus(config, "plant bus")
+        bus = wrap(open_bus(config, "plant bus"))
         if truth_config:
             truth_bus = open_bus(truth_config, "truth bus")
         port = Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True,
-                    reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect)
+                    reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect, secoc=secoc)
         node = PlantNode(port, setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
                          setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
         cycles = sc.timing(node.port.contract)[2]
@@ -62,7 +70,8 @@ def run(args):
               f"{setup.fill_time_error:+.3g} s", flush=True)
         try:
             if args.mode == "lockstep":
-                summary = node.run_lockstep(cycles, timeout=args.timeout, stop=stop, first_timeout=args.first_timeout)
+                summary = node.run_lockstep(cycles, timeout=args.timeout, stop=stop, first_timeout=args.first_timeout,
+                                            miss_after=miss_after)
             else:
                 def lost(cycle, why):
                     print(f"plant: TCU lost at cycle {cycle} (3 cycles without a valid command: {why}); "

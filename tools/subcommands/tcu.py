@@ -12,7 +12,7 @@ import time
 
 from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
 from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
-from ..runargs import add_setup_arguments, setup_from_args
+from ..runargs import add_setup_arguments, check_log_format, node_layers, secoc_key, setup_from_args
 
 FIELDS = ("strategy", "quality", "estimator", "nn_weights", "loop_time")
 
@@ -39,24 +39,29 @@ def run(args):
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
     stop = node_process(args, "tcu")
     setup = setup_from_args(args)
+    key = secoc_key(args, setup.secoc.enabled)
+    check_log_format(args.log, setup.secoc.enabled)
     sc = setup.scenario
     config = bus_config(args)
     log = open_log(args.log) if args.log else None
     bus = truth_bus = notifier = node = None
     realtime = args.mode == "realtime"
+    wrap, secoc = node_layers(setup, "TCU", key, log)
     try:
-        bus = open_bus(config, "TCU bus")
+        bus = wrap(open_bus(config, "TCU bus"))
         reader = None
         if args.truth_channel and sc.estimator == "true":
             truth_bus = open_bus({**config, "channel": args.truth_channel}, "truth bus")
             reader = can.BufferedReader()
             notifier = can.Notifier(truth_bus, [reader] + ([log] if log else []), timeout=0.1)
         port = Port(bus, consumed_frames(sc.estimator), tap=log, tap_received=True,
-                    reopen=(lambda which: open_bus(config, "TCU bus")) if realtime else None,
-                    reconnect_s=args.reconnect)
+                    reopen=(lambda which: wrap(open_bus(config, "TCU bus"))) if realtime else None,
+                    reconnect_s=args.reconnect, secoc=secoc)
+        # the frames of one plant cycle arrive back to back: one missing after a quarter cycle is lost
         node = TcuNode(port, sc.strategy, sc.quality, sc.estimator, setup.calibration, sc.loop_time,
                        sc.truth_per_cycle, log=lambda text: print(text, flush=True),
-                       nn_weights=sc.nn_weights or None, truth_source=reader)
+                       nn_weights=sc.nn_weights or None, truth_source=reader,
+                       partial_wait=0.25 * (sc.loop_time or port.contract.loop_time))
         settle()
         print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
         try:
