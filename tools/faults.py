@@ -275,7 +275,8 @@ class FaultLayer:
         kind, rng = f.kind, f.rng
         if kind == "freeze":
             return [self._freeze(f, m, cycle) for m in frames]
-        if not rng.random() < f.fault.p:
+        # draw for every frame, even one an earlier fault took away: each fault's choices stay its own
+        if not rng.random() < f.fault.p or not frames:
             return frames
         msg = frames[0]
         if kind == "drop":
