@@ -244,6 +244,11 @@ def test_busload_cli(capsys, tmp_path):
     import json
     data = json.loads(capsys.readouterr().out)
     assert data["load_without_truth"] == pytest.approx(bus_load(1_000_000))
+    assert main(["busload", "--secoc", "on", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["secoc"] and data["load_without_truth"] == pytest.approx(bus_load(secoc=True))
+    assert {"TcuPressureCmdSecured", "PlantSecOCSession"} <= {m["name"] for m in data["messages"]}
+    assert "TcuPressureCmd" not in {m["name"] for m in data["messages"]}
     bad = tmp_path / "bad.dbc"
     bad.write_text("BO_ nonsense")
     assert main(["busload", "--dbc", str(bad)]) == 2
