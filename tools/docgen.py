@@ -77,10 +77,14 @@ def _parameter_sets():
     from ..tcu.acceleration import EstimatorParams
     from ..tcu.calibration import Calibration
     from ..tcu.nn import NNConfig
+    from ..dbc.secoc import SecOCParams
+    from .faults import Fault, FaultSettings
     from .scenario import Scenario
     return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams), ("TCU", Calibration),
             ("TCU (estimator presets)", EstimatorParams), ("TCU (NN torque estimator)", NNConfig),
-            ("bench (what runs)", Scenario), ("plant-run (open-loop commands)", OpenLoopSchedule))
+            ("bench (what runs)", Scenario), ("bench (faults injected)", FaultSettings),
+            ("bench (one fault)", Fault), ("every node (SecOC)", SecOCParams),
+            ("plant-run (open-loop commands)", OpenLoopSchedule))
 
 
 def _default(value):
@@ -107,7 +111,8 @@ def parameter_tables() -> str:
     """The ``## Every parameter`` section: one table per set (name, default, unit, range, meaning)."""
     out = [PARAMETERS_HEADING, ""]
     for owner, cls in _parameter_sets():
-        table = f"TOML table `[{cls.TOML_TABLE}]`" if cls.TOML_TABLE else "set in code (no TOML table)"
+        where = cls.TOML_TABLE or getattr(cls, "TOML_SUBTABLE", None)
+        table = f"TOML table `[{where}]`" if where else "set in code (no TOML table)"
         out += [f"### {cls.__name__} — owner: {owner}, {table}", "",
                 "| parameter | default | unit | range | meaning |", "|---|---|---|---|---|"]
         for f in dataclasses.fields(cls):

@@ -97,6 +97,8 @@ class Fault(ParameterSet):
         if self.kind == "forge" and not self.values:
             raise ParameterError("Fault: a forge fault needs values = {SIGNAL = number, ...}")
 
+    TOML_SUBTABLE = "faults.NAME"   # one sub-table per fault (docs/parameters.md)
+
 
 @dataclasses.dataclass(frozen=True)
 class FaultSettings(ParameterSet):
