@@ -1,8 +1,8 @@
 """Transmission output acceleration from measured speed (chapter 5, appendix C).
 
 All estimators take one measured output speed per control cycle (rad/s, e.g.
-the toothed-wheel pulse count of the last cycle turned into a speed) and
-return an acceleration estimate in rad/s^2.
+a toothed wheel's edge period or pulse count over the last cycle) and return an
+acceleration estimate in rad/s^2.
 
 Signal flow (Figs. 5.1 and 5.2, Theorem C.1)
 --------------------------------------------
@@ -53,6 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = [
@@ -155,24 +156,45 @@ PRESETS: dict[str, EstimatorParams] = {
 # its small band rarely (c <= 15 rad/s) and the ratio is 10x.  The adapter is
 # bistable in between: the thresholds must sit clear above the noise.
 PRESETS["pulse-B"] = PRESETS["5.2-B"].replace(e_max=450.0, c_max=200.0)
+# Example 5.3's Scheme B retuned the same way for its 69-tooth wheel: the largest |e| the quantisation
+# noise makes in the Example 5.3 run is 48 rad/s^2 (71 with the printed 10 rad/s small band), far beyond the
+# printed Small region (|e| < 0.2 x 100 rad/s^2), so the printed adapter switches bands on the noise and
+# biases the estimate (low-pass error 48 rad/s^2, docs/estimation.md).  max_e = 300 puts the Small region
+# (< 60 rad/s^2) above the noise, max_fuz keeps the printed max_fuz/max_e = 0.1; the adapter then rests in its
+# small band, and the printed 10 rad/s lags the shift by 52 ms (more than the 80 rad/s base-line's 17 ms + 2
+# cycles): the small band is widened to 30 rad/s, whose noise is still a sixth of the direct difference's.
+PRESETS["5.3-B-retuned"] = PRESETS["5.3-B"].replace(e_max=300.0, c_max=30.0, band_small=30.0)
 PRESETS["5.2-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.2-baseline-b"] = PRESETS["direct"]
 PRESETS["5.3-baseline-a"] = PRESETS["5.1-baseline-a"]
 PRESETS["5.3-baseline-b"] = PRESETS["5.1-baseline-b"]
 
-# The TCU's --estimator names.  The TCU measures pulse-count speeds, so scheme-a/-b
-# default to the presets designed for a toothed wheel at 16 ms (Example 5.2's
-# 16-tooth sensor, the coarsest of the bench's wheels): both keep working with
-# 69 teeth, while the Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below
-# pulse-count noise.
+# Scheme A for edge-time speeds: Example 5.1's design (the 5 rad/s base-line, g = 5/(s + 5), max_e = 2)
+# with K_p = 10.  Edge periods leave ~0.3 rad/s^2 RMS on a direct difference, so |e| is signal, not
+# noise, and the printed thresholds suit them; what the 16 ms loop changes is the gain.  Outside the
+# dead zone fuzzy(e) = e and the correction loop's pole is phi_g - (1 - phi_g) K_p (phi_g = exp(-a dT)
+# = 0.923): 0.54 with the printed K_p = 5, a 39 rad/s loop whose triggers fire two cycles after the
+# ideal run's in the under-filled shift (dip 0.13-0.20 below it, measured); 0.15 with K_p = 10, which
+# also meets (C.36) better (K_p |fuzzy(e)| must cover the base-line's distortion, tens of rad/s^2 in
+# the torque phase) and stays below the loop's stability bound (1 + phi_g)/(1 - phi_g) = 25.
+PRESETS["edge-A"] = PRESETS["5.1-A"].replace(K_p=10.0)
+
+_BASELINES = {"baseline-a": "5.1-baseline-a", "baseline-b": "5.1-baseline-b", "direct": "direct"}
+#: sensor kind -> TCU estimator name -> preset name (a key of PRESETS).  One table per kind, never
+#: per fill case; the closed-loop claims each serves are measured in tests/test_estimation_closed_loop.py.
+#: * noisy-speed: Example 5.1's own presets, the thesis's chapter-6 set-up (its printed Scheme B
+#:   thresholds sit below the filtered noise, so its adapter stays at its big band).
+#: * edge-time: Example 5.1's Scheme B (thresholds above the edge-time noise) and its Scheme A with
+#:   the gain for the 16 ms loop (``edge-A``, above).
+#: * pulse-count: the presets designed for a toothed wheel counted at 16 ms (Example 5.2's 16-tooth
+#:   sensor, the coarsest of the bench's wheels; Scheme B's thresholds raised above the count noise,
+#:   ``pulse-B``): the Example 5.1 thresholds (max_e = 2 rad/s^2) sit far below pulse-count noise.
 ESTIMATOR_PRESETS = {
-    "baseline-a": "5.1-baseline-a",
-    "baseline-b": "5.1-baseline-b",
-    "direct": "direct",
-    "scheme-a": "5.2-A",
-    "scheme-b": "pulse-B",
+    "noisy-speed": {**_BASELINES, "scheme-a": "5.1-A", "scheme-b": "5.1-B"},
+    "edge-time": {**_BASELINES, "scheme-a": "edge-A", "scheme-b": "5.1-B"},
+    "pulse-count": {**_BASELINES, "scheme-a": "5.2-A", "scheme-b": "pulse-B"},
 }
-ESTIMATOR_NAMES = tuple(ESTIMATOR_PRESETS)
+ESTIMATOR_NAMES = tuple(ESTIMATOR_PRESETS[DEFAULT_SENSOR_KIND])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -274,12 +296,13 @@ class AccelerationEstimator:
         return A_hat
 
 
-def make_estimator(name: str, dt: float, params: EstimatorParams | None = None) -> AccelerationEstimator:
-    """The estimator behind a TCU ``--estimator`` name or a preset name (``PRESETS``).
+def make_estimator(name: str, dt: float, params: EstimatorParams | None = None,
+                   kind: str = DEFAULT_SENSOR_KIND) -> AccelerationEstimator:
+    """The estimator behind a TCU ``--estimator`` name (its preset for sensor kind ``kind``) or a preset name.
 
     ``params`` overrides the preset (e.g. from a TOML calibration).
     """
-    preset = ESTIMATOR_PRESETS.get(name, name)
+    preset = ESTIMATOR_PRESETS[kind].get(name, name)
     if params is None:
         if preset not in PRESETS:
             known = ", ".join(ESTIMATOR_NAMES + tuple(sorted(PRESETS)))

@@ -1,8 +1,12 @@
 """The TCU node: strategies and estimators behind a python-can ``Bus``, frames only.
 
-Each plant cycle k arrives as three protected sensor frames stamped
-``PlantCycle`` = k.  When all three are in (and, in the ideal mode, the truth
-sample of the same instant), the node turns pulse counts into speeds, forms
+Each plant cycle k arrives as the protected sensor frames of the calibration's
+sensor kind (``Contract.sensor_frames``), each stamped ``PlantCycle`` = k; a
+frame of another kind is refused with a :class:`~shiftbench.errors.ParameterError`
+naming both kinds (the plant and the calibration disagree).  When all of the
+cycle's frames are in (and, in the ideal mode, the truth sample of the same
+instant), the node turns the sensor signals into speeds and shaft angles
+(:class:`~.speed.ShaftSpeeds`), forms
 the quality indicator from its :class:`~.quality.QualitySource`, runs the
 strategy and answers ``TcuPressureCmd`` echoing k, then its status frames.
 Shift requests (``BenchShiftRequest``) take effect at their ``AtCycle``.  The
@@ -24,27 +28,34 @@ import dataclasses
 import time
 
 from ..dbc.counters import Unwrapper, counter_delta
-from ..dbc.enums import FaultFlag, QualityKind, RejectReason
+from ..dbc.enums import SENSOR_KINDS, FaultFlag, QualityKind, RejectReason
+from ..dbc.spec import contract
+from ..errors import ParameterError
 from ..port import NodeSummary, Port, percentiles_ms
 from .calibration import Calibration
 from .quality import make_source
 from .safety import Safety
 from .signals import Measurements, ShiftPhase
-from .speed import PulseSpeed
+from .speed import ShaftSpeeds
 from .strategies import make_strategy
 
-__all__ = ["TcuNode", "TcuSummary", "consumed_frames", "PLANT_FRAMES", "TRUTH_FRAMES"]
+__all__ = ["TcuNode", "TcuSummary", "consumed_frames", "plant_frames", "TRUTH_FRAMES"]
 
-PLANT_FRAMES = ("PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics")
 TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
 #: reject reasons of a frame that arrived corrupt (not merely repeated or out of sequence)
 CORRUPT = frozenset({RejectReason.WRONGCRC, RejectReason.DLC, RejectReason.RANGE, RejectReason.DECODE,
                      RejectReason.SECOC_MAC, RejectReason.SECOC_FRESHNESS, RejectReason.SECOC_UNSECURED})
 
 
+def plant_frames(c) -> tuple:
+    """The plant's cyclic frames of every sensor kind in contract ``c`` (a TCU hears them all, to refuse
+    another kind's)."""
+    return tuple(dict.fromkeys(n for kind in SENSOR_KINDS for n in c.sensor_frames(kind)))
+
+
 def consumed_frames(estimator):
     """The frames a TCU with this quality source listens to (truth only in the ideal mode)."""
-    return PLANT_FRAMES + ("BenchShiftRequest",) + (TRUTH_FRAMES if estimator == "true" else ())
+    return plant_frames(contract()) + ("BenchShiftRequest",) + (TRUTH_FRAMES if estimator == "true" else ())
 
 
 @dataclasses.dataclass
@@ -88,12 +99,14 @@ class TcuNode:
         self.loop_time = loop_time = loop_time or c.loop_time
         self.truth_per_cycle = truth_per_cycle or max(1, round(loop_time / c.truth_sample_time))
         self.quality = quality
-        self.source = make_source(estimator, quality, loop_time, nn_weights)
+        self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
         self.strategy = make_strategy(strategy, quality, self.cal, loop_time)
         self.truth_source = truth_source
         self.log = log
-        self.speeds = (PulseSpeed(self.cal.teeth_input, loop_time), PulseSpeed(self.cal.teeth_output, loop_time),
-                       PulseSpeed(self.cal.teeth_wheel, loop_time))
+        self.kind = self.cal.sensor_kind
+        self.plant_frames = tuple(c.sensor_frames(self.kind))
+        self._foreign = {n: " or ".join(c.spec(n).sensor_kinds) for n in plant_frames(c) if n not in self.plant_frames}
+        self.speeds = ShaftSpeeds(self.kind, self.cal.teeth, loop_time)
         self.cycles = Unwrapper(16)
         self.partial_wait = partial_wait
         self._frames = {}          # plant frame name -> signals of the cycle being collected
@@ -109,10 +122,10 @@ class TcuNode:
         self._rejected_before = {}    # (plant frame, reject reason) -> count at the last cycle
         self._compute = []
         self._latency = []
-        self.summary = TcuSummary(lost=dict.fromkeys(PLANT_FRAMES, 0), late=dict.fromkeys(PLANT_FRAMES, 0))
+        self.summary = TcuSummary(lost=dict.fromkeys(self.plant_frames, 0), late=dict.fromkeys(self.plant_frames, 0))
         self.last = None           # (Measurements, Commands, ShiftStatus) of the last cycle
         spec = c.spec
-        self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in PLANT_FRAMES},
+        self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in self.plant_frames},
                              {n: spec(n).frame_id for n in consumed_frames(estimator) if n not in TRUTH_FRAMES})
         self.refused = 0           # shift requests refused
         port.announce()            # the SecOC session shift requests must carry (SecOC on)
@@ -127,6 +140,9 @@ class TcuNode:
         if name in TRUTH_FRAMES:
             self._truth[name] = (s["SampleIndex"], s)
             return self._try_cycle()
+        if name in self._foreign:
+            raise ParameterError(f"{name} frames are {self._foreign[name]} sensors, but the TCU's calibration "
+                                 f"expects {self.kind} (Calibration.sensor_kind; --sensors sets plant and TCU alike)")
         raw = int(s["PlantCycle"])
         done = False
         if self._answered is not None and counter_delta(raw, self._answered) <= 0:
@@ -134,7 +150,7 @@ class TcuNode:
                 self.summary.late[name] += 1            # a frame of a cycle long answered
                 return False
             self._repeat.add(name)
-            if len(self._repeat) == len(PLANT_FRAMES):
+            if len(self._repeat) == len(self.plant_frames):
                 # the plant re-published a cycle it is still waiting on (start-up): answer it again, unchanged
                 self.port.send("TcuPressureCmd", {"P_d1": self.last[1].P_d1, "P_d2": self.last[1].P_d2,
                                                   "CycleEcho": raw})
@@ -142,6 +158,10 @@ class TcuNode:
             return False
         if self._pending is not None and raw != self._pending:
             done = self._complete()                      # a later cycle began: answer this one with what came
+            if not done:                                 # nothing yet to stand in for a lost frame (the first
+                for n in self.plant_frames:              # cycles): that cycle goes unanswered, its frames lost
+                    self.summary.lost[n] += n not in self._frames
+                self._frames, self._pending = {}, None
         if self._pending is None:
             self._pending, self._pending_since = raw, time.monotonic()
             self.summary.late.update({n: self.summary.late[n] + 1 for n in self._repeat})
@@ -152,7 +172,7 @@ class TcuNode:
 
     def _try_cycle(self):
         """Answer the cycle being collected once all its frames (and its truth, in the ideal mode) are in."""
-        if self._pending is None or len(self._frames) < len(PLANT_FRAMES):
+        if self._pending is None or len(self._frames) < len(self.plant_frames):
             return False
         if self.source.reads_truth:
             want = (self._pending * self.truth_per_cycle) % 65536
@@ -163,7 +183,7 @@ class TcuNode:
     def _complete(self):
         """Run the control cycle of the cycle being collected (frames missing: their last valid values)."""
         raw = self._pending
-        if any(n not in self._valid for n in PLANT_FRAMES) or (
+        if any(n not in self._valid for n in self.plant_frames) or (
                 self.source.reads_truth and any(n not in self._truth for n in TRUTH_FRAMES)):
             return False   # nothing yet to stand in for a frame that never came: wait for it
         t_rx = time.perf_counter()
@@ -211,21 +231,21 @@ class TcuNode:
 
     # --- one control cycle ------------------------------------------------------------------------
     def _measurements(self, raw_cycle):
-        pulses, wheel, engine = (self._frames.get(n, self._valid[n]) for n in PLANT_FRAMES)
+        s, fresh = {}, set()
+        for name in self.plant_frames:   # the kind's frames of one cycle: no signal name twice but PlantCycle
+            frame = self._frames.get(name)
+            if frame is not None:
+                fresh.update(frame)
+            s.update(frame if frame is not None else self._valid[name])   # a missing frame: its last values
         k = self.cycles.update(raw_cycle)
-        raw = [int(c) for c in (pulses["PulsesInputShaft"], pulses["PulsesOutputShaft"], wheel["PulsesDrivenWheel"])]
-        # a frame standing in for a missing one carries its own cycle: no new interval, the speed is held
-        w = [sp.update(c, int(f["PlantCycle"])) for sp, c, f in zip(self.speeds, raw, (pulses, pulses, wheel))]
-        if w[0] is None:   # first cycle: no counter difference yet
-            w = [0.0, 0.0, 0.0]
-        # an angle whose frame is missing runs on at its last speed (a held one would read as a standstill)
-        theta = [sp.angle + (sp.speed or 0.0) * self.loop_time * counter_delta(raw_cycle, sp.cycle)
-                 for sp in self.speeds]
+        # a pick-up whose frame is missing keeps its speed, its angle runs on at it (ShaftSpeeds.update)
+        w = [0.0 if v is None else v for v in self.speeds.update(s, raw_cycle, fresh)]   # None: no speed known yet
+        theta = self.speeds.angles
         meas = Measurements(
             cycle=k, t=k * self.loop_time, w_1=w[0], w_2=w[1], w_wf=w[2],
-            theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=engine["EngineTorque"],
-            P_c1=engine["PressureC1"], P_c2=engine["PressureC2"],
-            T_s=wheel["OutputShaftTorque"] if wheel["TorqueSensorValid"] else None)
+            theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=s["EngineTorque"],
+            P_c1=s["PressureC1"], P_c2=s["PressureC2"],
+            T_s=s["OutputShaftTorque"] if s["TorqueSensorValid"] else None)
         if self.source.reads_truth:
             meas.truth_A_o = self._truth["TruthAcceleration"][1]["A_o"]
             meas.truth_T_s = self._truth["TruthShaftTorques"][1]["T_s"]
@@ -244,7 +264,7 @@ class TcuNode:
         t0 = time.perf_counter()
         skipped = counter_delta(raw_cycle, self._answered) - 1 if self._answered is not None else 0
         meas = self._measurements(raw_cycle)
-        quality = self.source.value(meas, self.speeds[1].speed is not None)
+        quality = self.source.value(meas, self.speeds.ready)
         faults = self._monitor(meas, skipped)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
@@ -269,11 +289,11 @@ class TcuNode:
 
     def _monitor(self, meas, skipped):
         """Feed this cycle to the fault memory; the codes of the active entries (the strategy reacts to them)."""
-        fresh = {n: n in self._frames for n in PLANT_FRAMES}
+        fresh = {n: n in self._frames for n in self.plant_frames}
         for n, f in fresh.items():
             self.summary.lost[n] += skipped + (not f)
         corrupt = self._check_faults()
-        ready = all(fresh.values()) and self.speeds[0].speed is not None
+        ready = all(fresh.values()) and self.speeds.sensors[0].speed is not None
         applied = (self.last[1].P_d1, self.last[1].P_d2) if self.last is not None else None
         self._report(self.safety.update(meas.cycle, fresh, corrupt, meas, applied, ready, all(fresh.values()),
                                         skipped))
@@ -309,13 +329,13 @@ class TcuNode:
                if n > self._rejected_before.get(key, 0)}
         self._rejected_before = counts
         self._faults &= ~FaultFlag.plant_frame()
-        plant = [RejectReason(r) for (name, r) in new if name in PLANT_FRAMES]
+        plant = [RejectReason(r) for (name, r) in new if name in self.plant_frames]
         if any(r.e2e for r in plant):
             self._faults |= FaultFlag.PlantFrameE2E
         if any(not r.e2e for r in plant):
             self._faults |= FaultFlag.PlantFrameInvalid
         receiver.end_cycle()
-        if any(receiver.timed_out(n) for n in PLANT_FRAMES):
+        if any(receiver.timed_out(n) for n in self.plant_frames):
             self._faults |= FaultFlag.PlantFrameTimeout
             self.summary.deadline_misses += 1
         corrupt = dict.fromkeys(watched, 0)

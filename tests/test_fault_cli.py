@@ -9,10 +9,14 @@ import sys
 
 import pytest
 
+from shiftbench.dbc import contract
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND
 from shiftbench.tools.cli import main
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "faults-drop5.toml"
+#: the sensor frames of the default sensor kind (what a default plant sends)
+SENSORS = contract().sensor_frames(DEFAULT_SENSOR_KIND)
 KEY = "000102030405060708090a0b0c0d0e0f"
 FORGE = """[faults]
 seed = 3
@@ -45,7 +49,7 @@ def test_simulate_with_the_example_faults_and_analyze_lists_injected_against_det
     code, faults, shifts = analyzed(capsys, log)
     assert code == 0 and shifts[0]["complete"]
     drops = by_message(faults, "Drop")
-    assert set(drops) == {"PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics", "TcuPressureCmd"}
+    assert set(drops) == set(SENSORS) | {"TcuPressureCmd"}
     # lockstep: every dropped frame is one the receiver missed, no more, no fewer
     for name, r in drops.items():
         assert r["frames"] > 0 and r["detected"] == r["frames"] - r["after_end"], (name, r)
@@ -93,10 +97,10 @@ def realtime(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rt")
     # the example's sensor-frame loss (not its command loss: under load, real time loses commands of its own, and
     # three in a row are a lost TCU to the plant, issue 13's monitor, whatever the fault plan)
-    (tmp / "forge.toml").write_text(FORGE + """
+    (tmp / "forge.toml").write_text(FORGE + f"""
 [faults.sensor_loss]
 kind = "drop"
-message = "PlantPulses PlantWheelTorque PlantEngineHydraulics"
+message = "{' '.join(SENSORS)}"
 p = 0.05
 """)
     (tmp / "key.hex").write_text(KEY + "\n")
@@ -120,7 +124,7 @@ def test_a_realtime_bench_with_faults_reports_injected_against_detected(realtime
     assert "bench: injected" in proc.stdout and "intrude: " in proc.stdout
     _, f, _ = analyzed(capsys, log, "--secoc-key", str(tmp / "key.hex"))
     drops = by_message(f, "Drop")
-    assert set(drops) == {"PlantPulses", "PlantWheelTorque", "PlantEngineHydraulics"}
+    assert set(drops) == set(SENSORS)
     # real time may lose more frames than were dropped (a late frame is missing too), never fewer
     for name, r in drops.items():
         assert r["frames"] > 0 and r["detected"] >= r["frames"] - r["after_end"], (name, r)

@@ -103,7 +103,7 @@ def test_the_same_seed_gives_the_same_log(tmp_path):
 
 def test_a_fault_after_the_shift_holds_the_gear():
     """Sensor frames lost after the lock: the TCU keeps second gear (limp home) and reports HoldGear."""
-    plan = FaultPlan.from_mapping({"after": {"kind": "drop", "message": "PlantPulses", "p": 1.0, "start": 2.0}})
+    plan = FaultPlan.from_mapping({"after": {"kind": "drop", "message": "PlantEdgesOutputShaft", "p": 1.0, "start": 2.0}})
     r = simulate(make_setup(Scenario(duration=2.4), faults=plan))
     assert r.metrics["complete"] and ShiftPhase(int(r.phase[-1])) == ShiftPhase.DONE
     assert SafeState(r.safe_state) == SafeState.HoldGear and r.tcu_gear == 2

@@ -13,7 +13,7 @@ import can
 import pytest
 
 from shiftbench.dbc import contract
-from shiftbench.dbc.enums import FaultFlag
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND, FaultFlag
 from shiftbench.errors import PeerLost
 from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
 from shiftbench.plant.node import PlantNode
@@ -25,6 +25,7 @@ from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
 from shiftbench.tools.logs import read_log
 
 C = contract()
+PLANT_FRAME = C.sensor_frames(DEFAULT_SENSOR_KIND)[0]   # a frame of every plant cycle under the default sensors
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 
 
@@ -75,7 +76,7 @@ def test_a_killed_bench_leaves_no_child_and_its_blf_up_to_the_last_second(tmp_pa
     decoded = read_log(log)
     assert decoded.frames > 0 and decoded.damage.startswith("truncated")   # exit 3, what was written decoded
     # the loss window: what the last flush (every second) had not yet written
-    assert "PlantPulses" in decoded.messages                  # the run itself, not only the bench's first frames
+    assert PLANT_FRAME in decoded.messages                     # the run itself, not only the bench's first frames
 
 
 def test_a_dead_tcu_is_reported_and_the_plants_exit_code_passed_on(tmp_path):
@@ -160,7 +161,7 @@ def tcu_bench(extra_frames):
 
 
 def test_frames_of_other_ids_are_no_plant_frame_fault():
-    pulses = C.spec("PlantPulses")
+    pulses = C.spec(PLANT_FRAME)
     unknown = [can.Message(arbitration_id=0x7E8, data=bytes(8), is_extended_id=False)] * 50   # a flood
     other = [can.Message(arbitration_id=C.spec("TruthSpeeds1").frame_id, data=bytes(8), is_extended_id=False)]
     extended = [can.Message(arbitration_id=pulses.frame_id, data=bytes(8), is_extended_id=True)]
@@ -169,7 +170,7 @@ def test_frames_of_other_ids_are_no_plant_frame_fault():
 
 
 def test_a_wrong_length_plant_frame_is_invalid_not_an_e2e_error_and_clears():
-    pulses = C.spec("PlantPulses")
+    pulses = C.spec(PLANT_FRAME)
     short = can.Message(arbitration_id=pulses.frame_id, data=bytes(pulses.length - 2), is_extended_id=False)
     faults = tcu_bench(lambda k: [short] if k == 8 else [])
     flagged = [k for k, f in enumerate(faults) if f & FaultFlag.PlantFrameInvalid]
@@ -225,3 +226,23 @@ def test_a_realtime_bench_over_udp_multicast_runs_and_shifts(tmp_path):
     assert decoded.frames > 0 and decoded.damage is None
     assert proc.returncode in (0, 3), out                  # 3 when load made the plant lose the TCU
     assert re.search(r"^  shift_time_s +\d", out, re.M), out   # the shift completed and was analysed
+
+
+def test_stopping_a_hub_shuts_down_the_bus_of_every_session_still_open():
+    """A bench stopped by Ctrl-C stops its hub with clients still connected: their sessions' virtual
+    buses must be shut down then, not left to the garbage collector ("VirtualBus was not properly
+    shut down" on the bench's last line)."""
+    import can
+    from shiftbench.tools.hub import start_hub, stop_hub
+    server = start_hub(port=0, channel="test-stop-hub")
+    client = can.Bus(interface="remote", channel=server.url)
+    try:
+        deadline = time.monotonic() + 30
+        while not server.clients and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sessions = list(server.clients)
+        assert len(sessions) == 1
+        stop_hub(server)
+        assert all(s.bus._is_shutdown for s in sessions)
+    finally:
+        client.shutdown()

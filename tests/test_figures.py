@@ -13,6 +13,8 @@ from shiftbench.tools.decode import Decoded
 from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, draw_figures,
                                       figure_spec, make_figures, run_slug, signal_figure)
 from shiftbench.tools.logs import read_log
+from shiftbench.tools.scenario import load_setup
+from shiftbench.tools.simulation import simulate
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +98,7 @@ def test_every_producible_figure_is_written_next_to_its_logs(figures):
             assert e["missing"] and e["missing"] in index
 
 
-@pytest.mark.parametrize("number", ["3.1", "3.2", "5.4", "6.1", "6.5", "6.9"])
+@pytest.mark.parametrize("number", ["3.1", "3.2", "6.1", "6.5", "6.9"])
 def test_figure_data_equals_the_decoded_log(figures, number):
     out, entries = figures
     spec = next(s for s in THESIS_FIGURES if s.number == number)
@@ -152,10 +154,13 @@ def test_demo_writes_logs_metrics_and_figures(tmp_path, capsys):
     assert (out / "fig-6_4.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("number", ["5.8", "5.9", "5.17", "5.22"])
-def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figures, number):
-    """Figs. 5.8-5.24 analogues: every line is the log's data or an estimator rerun on the log's pulse counts."""
-    from shiftbench.tools.figures import example_estimates
+@pytest.mark.parametrize("number", ["5.4", "5.5", "5.8", "5.9", "5.17", "5.22"])
+def test_example_figures_plot_the_estimators_rerun_on_the_logged_speeds_with_their_scores(figures, number):
+    """Figs. 5.4/5.5 (Example 5.1, noisy speed) and the Figs. 5.8-5.24 analogues (pulse counts): every line is the
+    log's data or an estimator rerun on the log's speed sensor; the box and index.md give the scores that
+    ``shiftbench estimate`` gives (docs/estimation.md)."""
+    from shiftbench.tools.estimation import evaluate_example
+    from shiftbench.tools.figures import example_estimates, scores_text
     out, entries = figures
     spec = next(s for s in THESIS_FIGURES if s.number == number)
     entry = next(e for e in entries if e["number"] == number)
@@ -164,7 +169,8 @@ def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figure
     (label, _), = spec.runs
     decoded = read_log(out / entry["logs"][0])
     fig = draw(spec.kind, [(label, decoded)], **options)
-    data, est = example_estimates(decoded, options["example"], options["scheme"])
+    data, est, result = example_estimates(decoded, options["example"], options["scheme"])
+    assert data.kind == ("noisy-speed" if options["example"] == "5.1" else "pulse-count")
     k = data.scored
     expected = {"true": data.A_true, options["versus"]: est[options["versus"]], "scheme": est["scheme"]}
     lines = {line.get_gid().split("|")[1]: line for ax in fig.axes for line in ax.get_lines()}
@@ -176,6 +182,27 @@ def test_test_cell_figures_plot_the_estimators_rerun_on_the_logged_pulses(figure
     # the scheme is the smoother estimate, as in the thesis's figures
     direct = est["direct"][k]
     assert np.std(np.diff(est["scheme"][k])) < np.std(np.diff(direct))
+    # its scores: those of estimate on the same data, in the figure's box and in the index row
+    assert result == evaluate_example(options["example"], options["scheme"], data=data)
+    box, = [t for ax in fig.axes for t in ax.texts if t.get_gid() == f"{label}|scores"]
+    assert box.get_text() == scores_text(result, ("scheme", options["versus"]))
+    assert f"{result['scheme']['noise']:6.1f} {result['scheme']['lowpass_rms']:8.1f}" in box.get_text()
+    assert entry["scores"][0] == result
+    row = next(line for line in (out / "index.md").read_text().splitlines() if line.startswith(f"| {number} |"))
+    for c in result["claims"]:
+        assert f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}" in row
+
+
+def test_plot_draws_a_thesis_example_figure_with_its_example_and_scheme(figures, tmp_path):
+    """``plot --figure 5.17`` on Example 5.3's log: the figure's own options (example 5.3, Scheme A, torque)."""
+    from shiftbench.tools.subcommands.plot import figure_kind
+    out, entries = figures
+    entry = next(e for e in entries if e["number"] == "5.17")
+    png = tmp_path / "fig-5_17.png"
+    assert main(["plot", str(out / entry["logs"][0]), "--figure", "5.17", "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    assert figure_kind("5.17") == ("example", {"example": "5.3", "scheme": "A", "versus": "baseline", "torque": True})
+    assert figure_kind("accel") == ("accel", {})
 
 
 @pytest.mark.parametrize("number, stage", [
@@ -276,14 +303,16 @@ def test_samples_at_the_dbc_range_limit_are_marked_as_clipped():
     assert CLIPPED in legend_texts(signals)
 
 
-def test_the_base_line_estimate_of_fig_5_5_fits_its_dbc_range(figures, decoded_log):
-    """Scheme B's base-line from pulse counts goes beyond +-327.68 rad/s^2: the DBC carries it unclipped."""
-    spec = figure_spec("5.5")
-    d = decoded_log(run_slug(spec.runs[0][1]))
+def test_the_pulse_count_base_line_estimate_fits_its_dbc_range(tmp_path):
+    """Scheme B's base-line (a direct difference) from 69-tooth pulse counts goes beyond +-327.68 rad/s^2 in
+    steps of 356: the DBC carries it unclipped, and Fig. 5.5's kind of figure draws it without clipping marks."""
+    log = tmp_path / "pulse-count-scheme-b.blf"
+    simulate(load_setup(estimator="scheme-b", sensor_kind="pulse-count"), log=log)
+    d = read_log(log)
     baseline = d.messages["TcuEstimator"]["AccelBaseline"]
     assert np.nanmax(np.abs(baseline)) > 327.68 + 1.0     # beyond the old range by more than its rounding
     assert not at_range_limit("TcuEstimator", "AccelBaseline", baseline).any()
-    assert CLIPPED not in legend_texts(draw(spec.kind, spec_runs(spec, decoded_log)))
+    assert CLIPPED not in legend_texts(draw("estimation", [("scheme B", d)]))
 
 
 def test_a_run_the_tcu_did_not_lock_says_so_on_its_curve():

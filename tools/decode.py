@@ -58,7 +58,7 @@ class Decoded:
     frames: int = 0
     unknown_ids: dict = dataclasses.field(default_factory=dict)   # id_name(key) -> count
     rejected: dict = dataclasses.field(default_factory=dict)      # message -> {RejectReason value: count}
-    missed_cycles: int = 0         # plant cycles absent from the PlantPulses sequence
+    missed_cycles: int = 0         # plant cycles absent from the PlantEngineHydraulics sequence
     duration_s: float = 0.0        # wall time spanned by the log timestamps
     stopped: str | None = None     # where reading a damaged file stopped, and why
     sim_duration_s: float = 0.0    # simulated time spanned by the frame counters
@@ -74,6 +74,7 @@ class Decoded:
     missing: dict = dataclasses.field(default_factory=dict)      # cyclic message -> cycles in its span without a frame
     cycle_span: tuple | None = None   # (first, last) plant cycle of the log's plant frames (unwrapped), None without
     late: dict = dataclasses.field(default_factory=dict)         # cyclic message -> frames whose cycle counter went back
+    sensor_kind: str | None = None  # the speed-sensor kind of the plant frames (None: no speed-sensor frames)
 
     @property
     def damage(self) -> str | None:
@@ -103,6 +104,7 @@ class Decoded:
             "rejected": {k: dict(v) for k, v in self.rejected.items()},
             "error_or_remote_frames": self.skipped,
             "missed_cycles": self.missed_cycles,
+            "sensor_kind": self.sensor_kind,
             "log_duration_s": self.duration_s,
             "sim_duration_s": self.sim_duration_s,
             # lockstep logs run faster than real time: the wall load is then above what a real bus would carry
@@ -427,8 +429,8 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
                 cols["_t"] = np.where(i >= 0, st["_t"][np.maximum(i, 0)], np.nan)
     missed = 0
     sim_span = 0.0
-    if "PlantPulses" in messages:
-        cyc = unwrap(messages["PlantPulses"]["PlantCycle"].astype(np.int64))
+    if "PlantEngineHydraulics" in messages:   # the plant frame of every sensor kind
+        cyc = unwrap(messages["PlantEngineHydraulics"]["PlantCycle"].astype(np.int64))
         steps = np.diff(cyc)
         missed = int(np.sum(steps[steps > 1] - 1))
         sim_span = float(cyc.max() - cyc.min()) * loop_time if cyc.size else 0.0
@@ -443,4 +445,19 @@ def decode_frames(table: FrameTable, dbc=None, loop_time=None, truth_dt=None, bi
     return Decoded(messages, truth, tcu, table.count, unknown, rejected, missed, span,
                    sim_duration_s=sim_span, bits=bits, bitrate=bitrate, skipped=table.skipped,
                    provenance=provenance, provenance_problems=problems, loop_time=loop_time, truth_dt=truth_dt,
-                   secured=secured_frames, missing=missing, late=late, cycle_span=cycle_span)
+                   secured=secured_frames, missing=missing, late=late, cycle_span=cycle_span,
+                   sensor_kind=_sensor_kind(messages, c))
+
+
+def _sensor_kind(messages, c):
+    """The one sensor kind all of the log's kind-specific plant frames belong to (None without such frames).
+
+    Read from the frames, not the provenance: a log from before the sensor kinds has pulse-count
+    frames and no kind in its SensorParams.
+    """
+    kinds = None
+    for name in messages:
+        own = c.by_name[name].sensor_kinds
+        if own:
+            kinds = set(own) if kinds is None else kinds & set(own)
+    return next(iter(kinds)) if kinds and len(kinds) == 1 else None

@@ -38,6 +38,8 @@ def _extras(spec):
         out.append(f"SecOC data ID 0x{spec.secoc.data_id:04X} over {spec.secoc.authentic}")
     if spec.on_bus != "Always":
         out.append("with --secoc on only" if spec.on_bus == "SecOCOn" else "with --secoc off only")
+    if spec.sensor_kinds:
+        out.append(f"sensor kind {' or '.join(spec.sensor_kinds)}")
     return "".join(f", {x}" for x in out)
 
 

@@ -26,8 +26,9 @@ import tempfile
 
 import numpy as np
 
-from ..dbc.enums import FaultKind, SafeState, ShiftPhase
+from ..dbc.enums import DEFAULT_SENSOR_KIND, FaultKind, SafeState, ShiftPhase
 from ..dbc.secoc import SecOCParams
+from ..dbc.spec import contract
 from .faults import FaultPlan
 from .scenario import Scenario, make_setup
 from .simulation import simulate
@@ -35,7 +36,8 @@ from .simulation import simulate
 __all__ = ["CASES", "STRATEGIES", "Case", "Outcome", "run_matrix", "markdown", "MATRIX_HEADING", "DIP_TOLERANCE",
            "FLARE_LIMIT", "SEED", "DURATION"]
 
-SENSORS = "PlantPulses PlantWheelTorque PlantEngineHydraulics"
+#: the plant's sensor frames (the default sensor kind's)
+SENSORS = " ".join(contract().sensor_frames(DEFAULT_SENSOR_KIND))
 COMMAND = "TcuPressureCmd"
 #: cycles 40..90 at 16 ms: the window of the attack measured in issue 15
 ATTACK = {"start": 0.64, "stop": 1.456}
@@ -158,9 +160,9 @@ def judge(case, strategy, result, reference, contract, log_summary=None, log_dam
     o = Outcome(case, strategy)
     cycles = len(result.phase)
     kind = FaultKind[case.table["kind"].capitalize()]
-    # what a receiver could see: frames read before the run ended (the last sensor frames are never read)
+    # what a receiver could see: frames due before the run ended (a frame delayed past the last cycle never comes)
     seen = [(k, fid, c, n, d) for k, fid, c, n, d in result.injections if k == kind and
-            c + (d if k == FaultKind.Delay else 0) < cycles - (k == FaultKind.Delay)]
+            c + (d if k == FaultKind.Delay else 0) < cycles]
     o.injected = sum(n for *_, n, _ in seen)
     ids = {fid for _, fid, *_ in result.injections if _ == kind} | {fid for _, fid, *_ in seen}
     o.rejected = _evidence(result, kind, ids, contract)
@@ -226,7 +228,6 @@ def run_matrix(key: bytes | None = None, cases=CASES, strategies=STRATEGIES, fol
     ``key``: the SecOC key of the runs with SecOC on (default: a fresh random one);
     ``folder``: where the logs go (default: a temporary folder, removed after).
     """
-    from ..dbc.spec import contract
     from .analysis import fault_summary
     from .logs import read_log
     c = contract()

@@ -8,7 +8,7 @@ a ``seed`` and one sub-table per fault::
 
     [faults.sensor_loss]
     kind = "drop"                       # drop delay duplicate flip freeze replay forge babble
-    message = "PlantPulses PlantWheelTorque PlantEngineHydraulics"   # names (or id = 0x110)
+    message = "PlantEdgesOutputShaft PlantEngineHydraulics"   # names (or id = 0x115)
     p = 0.05                            # per frame
     start = 0.0                         # s, window of simulated time [start, stop)
     stop = 3600.0

@@ -74,6 +74,11 @@ SIGNAL_LABELS = {
     # plant sensors
     "PulsesInputShaft": "pulse count, input shaft (ω_1)", "PulsesOutputShaft": "pulse count, output shaft (ω_2)",
     "PulsesDrivenWheel": "pulse count, driven wheel (ω_wf)",
+    "EdgeTimeInputShaft": "edge capture time, input shaft (ω_1)",
+    "EdgeTimeOutputShaft": "edge capture time, output shaft (ω_2)",
+    "EdgeTimeDrivenWheel": "edge capture time, driven wheel (ω_wf)",
+    "SpeedInputShaft": "measured input speed ω_1 (noisy)", "SpeedOutputShaft": "measured output speed ω_2 (noisy)",
+    "SpeedDrivenWheel": "measured wheel speed ω_wf (noisy)",
     "TorqueSensorValid": "torque sensor valid", "OutputShaftTorque": "torque sensor T_s",
     "EngineTorque": "reported engine torque T_e",
     "PressureC1": "pressure sensor P_c1 (off-going)", "PressureC2": "pressure sensor P_c2 (on-coming)",
@@ -300,27 +305,36 @@ def kind_estimation(fig, runs):
 
 
 def example_estimates(decoded, example, scheme):
-    """(ExampleData, {role: estimate}) of an Example 5.2/5.3 log: the TCU-side estimators rerun on its pulses."""
-    from ..tcu.acceleration import PRESETS, AccelerationEstimator
-    from .estimation import example_data_from_log, run_estimator, testcell_config
-    teeth = int(testcell_config(example)[1]["teeth"])
-    data = example_data_from_log(decoded, teeth)
-    presets = {"baseline": f"{example}-baseline-{scheme.lower()}", "direct": "direct", "scheme": f"{example}-{scheme}"}
-    return data, {role: run_estimator(AccelerationEstimator(PRESETS[p], data.dt), data.speed)
-                  for role, p in presets.items()}
+    """(ExampleData, {role: estimate}, scores) of an Example 5.1-5.3 log: the TCU-side estimators rerun on its
+    measured speeds, scored as ``shiftbench estimate`` scores them (:func:`~.estimation.evaluate_log`)."""
+    from .estimation import evaluate_log
+    return evaluate_log(decoded, example, scheme)
+
+
+def scores_text(result, roles=("scheme", "baseline", "direct")):
+    """Monospace lines of an example's scores: noise, low-pass error and lag of each role (docs/estimation.md)."""
+    names = {"scheme": f"Scheme {result['scheme_name']}", "baseline": "base-line Ã", "direct": "finite difference"}
+    lines = [f"{'':17s} {'noise':>6s} {'low-pass':>8s} {'lag':>6s}"]
+    for role in roles:
+        r = result[role]
+        lines.append(f"{names[role]:17s} {r['noise']:6.1f} {r['lowpass_rms']:8.1f} {r['lag_ms']:4.0f} ms")
+    lines.append(f"rad/s², split at {result['split_hz']:g} Hz")
+    return "\n".join(lines)
 
 
 def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque=False):
-    """Figs. 5.8-5.24 analogues: Scheme A/B against the base-line or the direct difference, from pulse counts.
+    """Figs. 5.4/5.5 and 5.8-5.24: Scheme A/B against the base-line or the direct difference, from an example's log.
 
-    The estimates are the TCU's estimators rerun on the log's ``PlantPulses``
-    (drawn after their start-up transient, the samples the errors are scored on);
-    the reference is the true output acceleration of the log's truth frames
-    averaged over each cycle; ``torque`` adds the output-shaft torque (the test
-    cell's torque meter, from the truth frames) on a second axis.
+    The estimates are the TCU's estimators rerun on the log's output-shaft speed
+    sensor (Example 5.1 noisy speed, 5.2/5.3 pulse counts), drawn after their
+    start-up transient, over the samples that are scored; the reference is the
+    true output acceleration of the log's truth frames averaged over each cycle;
+    a box gives the noise, low-pass error and lag of the plotted estimates
+    (docs/estimation.md); ``torque`` adds the output-shaft torque (the test cell's
+    torque meter, from the truth frames) on a second axis.
     """
     label, d = runs[0]
-    data, est = example_estimates(d, example, scheme)
+    data, est, result = example_estimates(d, example, scheme)
     k = data.scored   # after the estimators' start-up transient, as the errors are scored
     ax = fig.add_subplot()
     # the reruns are not DBC signals: their legends say which estimate of the table each one is
@@ -332,6 +346,9 @@ def kind_example(fig, runs, example="5.2", scheme="A", versus="baseline", torque
     ax.plot(data.t[k], est["scheme"][k], label=SIGNAL_LABELS["AccelEstimate"].format(estimator=f"Scheme {scheme}"),
             gid=f"{label}|scheme")
     ax.set(xlabel="time (s)", ylabel="output acceleration (rad/s$^2$)", title=label or None)
+    ax.text(0.99, 0.02, scores_text(result, ("scheme", versus)), transform=ax.transAxes, ha="right", va="bottom",
+            family="monospace", fontsize="x-small", bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+            gid=f"{label}|scores")
     entries = ax.get_legend_handles_labels()
     if torque:
         twin = ax.twinx()
@@ -346,12 +363,12 @@ def nn_training(decoded, seed=0):
     from ..tcu.calibration import Calibration
     from ..tcu.nn import NNTorqueEstimator, train
     from .estimation import fresh_networks, record_cycles, shift_record_from_log
-    cal = Calibration()
-    rec = shift_record_from_log(decoded, (cal.teeth_input, cal.teeth_output, cal.teeth_wheel))
+    cal = Calibration.for_kind(decoded.sensor_kind)
+    rec = shift_record_from_log(decoded, cal.teeth)
     nets = fresh_networks(cal, seed)
     result = train(rec, nets)
     nn = NNTorqueEstimator(nets, rec.dt)
-    estimates = [dict(nn.update(rec.w_e[i], rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
+    estimates = [dict(nn.update(None, rec.w_1[i], rec.w_2[i], rec.w_wf[i], rec.P_c1[i], rec.P_c2[i], rec.T_e[i]))
                  for i in range(len(rec.w_1))]
     return result, {k: np.array([e[k] for e in estimates]) for k in estimates[0]}, record_cycles(decoded)
 
@@ -462,17 +479,23 @@ class FigureSpec:
 
 
 _NN_TRAINING = ("networks trained as shiftbench nn-train does, on the TCU-side signals of the logged test shift "
-                "(pulse-count speeds, engine torque, pressures; omega_1 for omega_e); errors against the log's truth")
+                "(the speed sensors' speeds, engine torque, pressures; omega_1 for omega_e); errors against the "
+                "log's truth")
 _TESTCELL_NOTE = ("emulated test cell (plant/testcell.toml) over CAN: pulse counts of the output wheel, "
                   "estimators rerun on them, truth from the log")
 _TESTCELL_REPEAT = ("the thesis shows a further test-cell run here; the emulation has one run per example "
                     "(see the figure of the same comparison)")
 # figure -> (example, scheme, compared with, torque trace) for the ones drawn; the rest repeat a comparison
-_TESTCELL_FIGURES = {
+_EXAMPLE_FIGURES = {
+    "5.4": ("5.1", "A", "baseline", False), "5.5": ("5.1", "B", "baseline", False),
     "5.8": ("5.2", "A", "baseline", False), "5.9": ("5.2", "A", "direct", False),
     "5.14": ("5.2", "B", "baseline", False),
     "5.17": ("5.3", "A", "baseline", True), "5.18": ("5.3", "A", "direct", False),
     "5.21": ("5.3", "B", "baseline", True), "5.22": ("5.3", "B", "direct", False),
+}
+_EXAMPLE_5_1_CAPTIONS = {
+    "5.4": "Estimation using Scheme A, base-line estimation, and true acceleration",
+    "5.5": "Estimation using Scheme B, base-line estimation, and true acceleration",
 }
 _TESTCELL_CAPTIONS = {
     "5.8": "Estimation using Scheme A and base-line estimation",
@@ -495,19 +518,23 @@ _TESTCELL_CAPTIONS = {
 }
 
 
-def _testcell_specs():
-    for number, caption in _TESTCELL_CAPTIONS.items():
-        if number not in _TESTCELL_FIGURES:
+def _example_specs(captions, note=""):
+    for number, caption in captions.items():
+        if number not in _EXAMPLE_FIGURES:
             yield FigureSpec(number, caption, None, missing=_TESTCELL_REPEAT)
             continue
-        example, scheme, versus, torque = _TESTCELL_FIGURES[number]
+        example, scheme, versus, torque = _EXAMPLE_FIGURES[number]
         yield FigureSpec(number, caption, "example", ((f"Example {example}", {"example": example}),),
-                         note=_TESTCELL_NOTE, options=(("example", example), ("scheme", scheme),
-                                                       ("versus", versus), ("torque", torque)))
+                         note=note, options=(("example", example), ("scheme", scheme),
+                                             ("versus", versus), ("torque", torque)))
 
 
-_CLOSED_LOOP_NOTE = ("estimates from the TCU's pulse-count speeds in a closed-loop hybrid shift, "
-                     "not Example 5.1's noisy simulated speed")
+# Figs. 6.1-6.3 as the thesis ran them: the model's speeds with Example 5.1's white noise, its estimators
+_NOISY_NOTE = "noisy-speed sensors (Example 5.1's 0.22 (rad/s)^2 on the speeds) and Example 5.1's estimator presets"
+
+
+def _noisy(*runs):
+    return tuple((label, dict(kw, sensors="noisy-speed")) for label, kw in runs)
 
 
 def _thesis_figures():
@@ -530,26 +557,24 @@ def _thesis_figures():
     figs.append(FigureSpec("4.9", cap49, "torque", (("ideal (true torque)", {"quality": "torque"}),
                                                     ("neural-network estimator", {"quality": "torque",
                                                                                   "estimator": "nn"}))))
-    figs += [
-        FigureSpec("5.4", "Estimation using Scheme A, base-line estimation, and true acceleration", "estimation",
-                   (("scheme A", {"estimator": "scheme-a"}),), note=_CLOSED_LOOP_NOTE),
-        FigureSpec("5.5", "Estimation using Scheme B, base-line estimation, and true acceleration", "estimation",
-                   (("scheme B", {"estimator": "scheme-b"}),), note=_CLOSED_LOOP_NOTE),
-    ]
-    figs += list(_testcell_specs())
+    # Example 5.1 is the thesis's own data (the model's output speed + white noise): no analogue
+    figs += list(_example_specs(_EXAMPLE_5_1_CAPTIONS))
+    figs += list(_example_specs(_TESTCELL_CAPTIONS, _TESTCELL_NOTE))
     # one family is compared side by side: one y-range, so that a taller axis cannot pass for a smaller dip
     accel, pressures = ACCEL_FAMILY, PRESSURE_FAMILY
     figs += [
         FigureSpec("6.1", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with acceleration estimated using the proposed schemes", "accel",
-                   (hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
-                    ("Estimation Scheme B", {"estimator": "scheme-b"})), family=accel),
+                   _noisy(hybrid_true, ("Estimation Scheme A", {"estimator": "scheme-a"}),
+                          ("Estimation Scheme B", {"estimator": "scheme-b"})), note=_NOISY_NOTE, family=accel),
         FigureSpec("6.2", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme A in Example 5.1", "accel",
-                   (hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"})), family=accel),
+                   _noisy(hybrid_true, ("base-line estimate Ã of Scheme A", {"estimator": "baseline-a"})),
+                   note=_NOISY_NOTE, family=accel),
         FigureSpec("6.3", "Vehicle acceleration during a 1-2 upshift using Hybrid approach with true acceleration "
                    "and with the base-line estimation of Estimation Scheme B in Example 5.1", "accel",
-                   (hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"})), family=accel),
+                   _noisy(hybrid_true, ("base-line estimate Ã of Scheme B", {"estimator": "baseline-b"})),
+                   note=_NOISY_NOTE, family=accel),
         FigureSpec("6.4", "Vehicle acceleration during a 1-2 upshift using Control Scheme I, Control Scheme II, "
                    "and Hybrid approach with true acceleration (No fill-time uncertainty)", "accel",
                    (("Control Scheme I", {"strategy": "scheme1"}), ("Control Scheme II", {"strategy": "scheme2"}),
@@ -596,56 +621,66 @@ def figure_spec(number):
 
 
 def run_slug(kwargs):
-    """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10``."""
+    """File stem of the CAN log of one run, e.g. ``hybrid-accel-scheme-a-fill+0.10`` (``-noisy-speed`` with ``sensors``)."""
     from .scenario import Scenario
     if "example" in kwargs:
         return f"example-{kwargs['example']}"
+    kwargs = dict(kwargs)
+    kind = kwargs.pop("sensors", None)
     sc = Scenario(**kwargs)
-    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}"
+    return f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}" + (f"-{kind}" if kind else "")
+
+
+def simulate_run(kwargs, log):
+    """Simulate one figure run (Scenario keyword arguments, ``sensors``: the sensor kind) into CAN log ``log``."""
+    from .scenario import load_setup
+    from .simulation import simulate
+    kwargs = dict(kwargs)
+    return simulate(load_setup(sensor_kind=kwargs.pop("sensors", None), **kwargs), log=log)
 
 
 def train_nn_from_test_shift(out_dir, log_suffix=".blf"):
-    """Weights for Fig. 4.9: a logged torque-sensor test shift, trained as ``shiftbench nn-train`` does."""
+    """Weights for Fig. 4.9: the NN's logged test shift (:data:`.estimation.NN_TEST_SHIFT`), trained as
+    ``shiftbench nn-train`` does."""
     from ..tcu.nn import save_weights
-    from .estimation import train_nn_on_logs
-    from .scenario import Scenario
-    from .simulation import simulate
+    from .estimation import nn_test_shift, train_nn_on_logs
     log = os.path.join(out_dir, "nn-test-shift" + log_suffix)
-    simulate(Scenario(quality="torque", estimator="sensor"), log=log)
+    nn_test_shift(log)
     nets, _ = train_nn_on_logs([log])
     weights = os.path.join(out_dir, "nn-weights.npz")
     save_weights(weights, nets)
     return weights
 
 
-def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None):
+def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None, done=None):
     """Simulate the runs of ``specs``, write their CAN logs and the PNGs into ``out_dir``, and ``index.md``.
 
     Every figure is drawn from the logs read back (never from the in-process
-    results).  Returns a list of dicts: number, caption, png (or None), logs,
-    legends (each log's run label, with the TCU's failure to lock if so), rows (the shift metrics of each log), note, missing.
+    results).  ``done``: run slug -> CAN log in ``out_dir`` already written (read, not run again).
+    Returns a list of dicts: number, caption, png (or None), logs, legends (each log's run
+    label, with the TCU's failure to lock if so), rows (the shift metrics of each log), note, missing.
     """
     from .analysis import shift_rows
     from .logs import read_log
     from .estimation import run_example_on_bus
-    from .scenario import Scenario
-    from .simulation import simulate
     os.makedirs(out_dir, exist_ok=True)
-    needed = {}
+    needed, done = {}, dict(done or {})
     for spec in specs:
         for _, kwargs in spec.runs:
             needed.setdefault(run_slug(kwargs), kwargs)
-    if any(kw.get("estimator") == "nn" for kw in needed.values()):
+    if any(kw.get("estimator") == "nn" and slug not in done for slug, kw in needed.items()):
         weights = train_nn_from_test_shift(out_dir, log_suffix)
         needed = {slug: ({**kw, "nn_weights": weights} if kw.get("estimator") == "nn" else kw)
                   for slug, kw in needed.items()}
     decoded, rows = {}, {}
     for slug, kwargs in needed.items():
-        log = os.path.join(out_dir, slug + log_suffix)
-        if "example" in kwargs:
-            run_example_on_bus(kwargs["example"], log)
-        else:
-            simulate(Scenario(**kwargs), log=log)
+        log = done.get(slug)
+        if log is None:
+            log = os.path.join(out_dir, slug + log_suffix)
+            if "example" in kwargs:
+                run_example_on_bus(kwargs["example"], log)
+            else:
+                simulate_run(kwargs, log)
         decoded[slug] = read_log(log, progress=False)
         rows[slug] = shift_rows(decoded[slug], os.path.basename(log))
         if progress is not None:
@@ -662,10 +697,12 @@ def make_figures(out_dir, specs=THESIS_FIGURES, log_suffix=".blf", progress=None
                  "legends": [], "rows": [], "note": spec.note, "missing": spec.missing}
         if entry["png"]:
             slugs = [run_slug(kw) for _, kw in spec.runs]
-            entry.update(logs=[s + log_suffix for s in slugs],
+            entry.update(logs=[os.path.basename(done.get(s, s + log_suffix)) for s in slugs],
                          legends=[run_legend(label, shift_outcome(decoded[s]))
                                   for (label, _), s in zip(spec.runs, slugs)],
                          rows=[rows[s][0] for s in slugs])
+            if spec.kind == "example":
+                entry["scores"] = example_scores(decoded[slugs[0]], **dict(spec.options))
         entries.append(entry)
     write_index(os.path.join(out_dir, "index.md"), entries)
     return entries
@@ -708,16 +745,40 @@ def _metrics_text(row):
             f"jerk {row['peak_jerk']:.1f} m/s^3")
 
 
+def example_scores(decoded, example, scheme, **_):
+    """The scores and claims of an example figure's scheme: the printed preset's, and the retuned one's where
+    :data:`~.estimation.RETUNED` names one (:func:`~.estimation.evaluate_log`)."""
+    from .estimation import RETUNED, evaluate_log
+    presets = (None,) + ((RETUNED[example, scheme],) if (example, scheme) in RETUNED else ())
+    return [evaluate_log(decoded, example, scheme, preset)[2] for preset in presets]
+
+
+def _scores_cell(results):
+    """index.md's cell of an example figure: each preset's noise / low-pass error / lag and claim verdicts."""
+    def numbers(r):
+        return f"noise {r['noise']:.1f}, low-pass error {r['lowpass_rms']:.1f}, lag {r['lag_ms']:.0f} ms"
+    first = results[0]
+    cells = [f"base-line ({first['baseline']['preset']}): {numbers(first['baseline'])}",
+             f"direct difference: {numbers(first['direct'])}"]
+    for r in results:
+        verdicts = "; ".join(f"{c['claim']} (vs {c['versus']}) {'met' if c['met'] else 'not met'}"
+                             for c in r["claims"])
+        cells.append(f"Scheme {r['scheme_name']} ({r['scheme']['preset']}): {numbers(r['scheme'])}; {verdicts}")
+    return "<br>".join(cells) + f"<br>(rad/s², split at {first['split_hz']:g} Hz, docs/estimation.md)"
+
+
 def write_index(path, entries):
     """``index.md``: figure -> PNG -> logs -> thesis caption -> metric values; missing figures with the reason."""
     lines = ["# Thesis figures drawn from CAN logs", "",
              "Each PNG is drawn from the decoded CAN logs next to it (`shiftbench analyze LOG` gives the metrics).", "",
-             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log |", "|---|---|---|---|---|"]
+             "| figure | PNG | legend entry: CAN log | thesis caption | metrics per log (estimation figures: scores) |",
+             "|---|---|---|---|---|"]
     for e in entries:
         if e["png"]:
             logs = "<br>".join(f"{legend}: `{log}`" if legend else f"`{log}`"
                                for legend, log in zip(e["legends"], e["logs"]))
-            metrics = "<br>".join(_metrics_text(r) for r in e["rows"])
+            metrics = (_scores_cell(e["scores"]) if e.get("scores") else
+                       "<br>".join(_metrics_text(r) for r in e["rows"]))
             caption = e["caption"] + (f" *(analogue: {e['note']})*" if e["note"] else "")
             lines.append(f"| {e['number']} | [{e['png']}]({e['png']}) | {logs} | {caption} | {metrics} |")
     missing = [e for e in entries if not e["png"]]

@@ -1,15 +1,18 @@
 """The command-line options that make a :class:`~.scenario.Setup`, shared by simulate, bench, plant and tcu.
 
 Every option is a :class:`~.scenario.Scenario` field (or the scenario,
-calibration and fault files, SecOC on or off); an option not given leaves the
-scenario file's value or the default.  ``bench`` hands the options it got to its
-plant and TCU children (:func:`setup_argv`), and each loads the same
-:class:`Setup` with :func:`setup_from_args`, so the three processes agree on
-every parameter.  The SecOC key is named on the command line only (a file or an
-environment variable, :func:`secoc_key`), never in a scenario file.
+calibration and fault files, SecOC on or off), but ``--sensors``, which sets the
+sensor kind of the plant (``SensorParams.kind``) and of the TCU
+(``Calibration.sensor_kind``) alike; an option not given leaves the scenario
+file's value or the default.  ``bench`` hands the options it got to its plant
+and TCU children (:func:`setup_argv`), and each loads the same :class:`Setup`
+with :func:`setup_from_args`, so the three processes agree on every parameter.
+The SecOC key is named on the command line only (a file or an environment
+variable, :func:`secoc_key`), never in a scenario file.
 """
 from __future__ import annotations
 
+from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..tcu.quality import QUALITIES, QUALITY_SOURCES
 from ..tcu.strategies import STRATEGIES
 from .scenario import Scenario, load_setup
@@ -19,8 +22,10 @@ __all__ = ["add_setup_arguments", "setup_from_args", "setup_argv"]
 _SOURCES = "; ".join(f"{q}: {', '.join(names)}" for q, names in QUALITY_SOURCES.items())
 _DEFAULTS = Scenario()
 
-#: Scenario field -> (flag, argparse keywords)
+#: Scenario field (or "sensors") -> (flag, argparse keywords)
 OPTIONS = {
+    "sensors": ("--sensors", dict(choices=SENSOR_KINDS, help="speed-sensor kind of plant and TCU alike "
+                                                             f"(default: the files' or {DEFAULT_SENSOR_KIND})")),
     "strategy": ("--strategy", dict(choices=STRATEGIES, help=f"shift strategy (default {_DEFAULTS.strategy})")),
     "quality": ("--quality", dict(choices=QUALITIES, help=f"quality indicator (default {_DEFAULTS.quality})")),
     "estimator": ("--estimator", dict(help=f"quality-indicator source ({_SOURCES}; default {_DEFAULTS.estimator})")),
@@ -34,6 +39,9 @@ OPTIONS = {
     "t_shift": ("--t-shift", dict(type=float, metavar="SECONDS",
                                   help=f"shift request time (default {_DEFAULTS.t_shift:g})")),
     "speed": ("--speed", dict(type=float, metavar="M/S", help=f"initial vehicle speed (default {_DEFAULTS.speed:g})")),
+    "tip_in": ("--tip-in", dict(type=float, metavar="FRACTION",
+                                help=f"first-gear engine-torque tip-in: start at (1 - FRACTION) T_e, step to T_e at "
+                                     f"tip_in_time ({_DEFAULTS.tip_in_time:g} s; an NN test shift; default none)")),
     "loop_time": ("--loop-time", dict(type=float, metavar="SECONDS",
                                       help="cycle time (default: the DBC's GenMsgCycleTime, 0.016)")),
     "truth": ("--no-truth", dict(action="store_false", default=None,
@@ -69,9 +77,10 @@ def add_secoc_arguments(group):
 def setup_from_args(args):
     """The :class:`~.scenario.Setup` the parsed options describe."""
     overrides = {field: getattr(args, field) for field in OPTIONS if hasattr(args, field)}
+    kind = overrides.pop("sensors", None)
     secoc = {"on": True, "off": False}.get(getattr(args, "secoc", None))
-    return load_setup(args.scenario, calibration_file=args.calibration, faults_file=getattr(args, "faults", None),
-                      secoc=secoc, **overrides)
+    return load_setup(args.scenario, calibration_file=args.calibration, sensor_kind=kind,
+                      faults_file=getattr(args, "faults", None), secoc=secoc, **overrides)
 
 
 def secoc_key(args, enabled: bool):

@@ -4,11 +4,14 @@ Ownership (docs/parameters.md): :class:`~shiftbench.plant.PlantParams` and
 :class:`~shiftbench.plant.sensors.SensorParams` are the truth and go to the
 plant only; :class:`~shiftbench.tcu.calibration.Calibration` is the TCU's belief
 and goes to the TCU only; a :class:`Scenario` says what is run.  None of them
-is ever rewritten from another, with one defined exception: the *fill-time
-error* e.  The plant's true fill time is the calibration's fill time + e
-(:func:`true_fill_time`), in every command; a scenario that sets both the
-plant's fill time and e is refused, one that sets only the plant's fill time
-has e = plant - calibration.
+is ever rewritten from another, with two defined exceptions: the *fill-time
+error* e and the *sensor kind*.  The plant's true fill time is the
+calibration's fill time + e (:func:`true_fill_time`), in every command; a
+scenario that sets both the plant's fill time and e is refused, one that sets
+only the plant's fill time has e = plant - calibration.  ``--sensors KIND``
+(``load_setup(sensor_kind=...)``) sets the plant's ``SensorParams.kind`` and the
+TCU's ``Calibration.sensor_kind`` alike; a set-up whose two disagree is refused
+before anything runs (the TCU would refuse the plant's frames).
 
 A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
 ``[sensors]``, ``[tcu]``, ``[faults]`` (the faults injected, :mod:`.faults`) and
@@ -62,6 +65,10 @@ class Scenario(ParameterSet):
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
+    tip_in: float = param(0.0, "-", "fraction", "engine-torque tip-in in first gear: the run starts quasi-steady at "
+                          "(1 - tip_in) T_e and the engine torque steps to T_e at tip_in_time (0: none); the "
+                          "transient twists the driveline (an NN test shift, see nn-train)", hi=0.5)
+    tip_in_time: float = param(0.1, "s", "nonnegative", "time of the tip-in's engine-torque step", lo=0, hi=3600)
 
     TOML_TABLE = "scenario"
 
@@ -74,6 +81,9 @@ class Scenario(ParameterSet):
             raise ParameterError(f"Scenario: {exc}") from None
         if self.estimator == "true" and not self.truth:
             raise ParameterError("Scenario.estimator 'true' reads the truth frames: it needs truth = true")
+        if self.tip_in > 0 and self.tip_in_time >= self.t_shift:
+            raise ParameterError(f"Scenario.tip_in_time = {self.tip_in_time:g} s must come before the shift request "
+                                 f"(t_shift = {self.t_shift:g} s): the tip-in is a first-gear transient")
         if self.duration <= self.t_shift:
             raise ParameterError(f"Scenario.duration = {self.duration} s must exceed the shift request time "
                                  f"t_shift = {self.t_shift} s")
@@ -144,15 +154,20 @@ class Setup:
 
 def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
                sensors: SensorParams | None = None, calibration: Calibration | None = None,
-               faults_file=None, secoc: bool | None = None, **overrides) -> Setup:
+               sensor_kind: str | None = None, faults_file=None, secoc: bool | None = None, **overrides) -> Setup:
     """The :class:`Setup` of a scenario file (optional) with overrides.
 
     ``overrides`` are :class:`Scenario` fields (None values are ignored: an option
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
     which a scenario file may not give as well, ``faults_file`` likewise the
-    ``[faults]`` table; ``secoc`` (None: the file's) turns SecOC on or off.  The
-    true fill time is resolved by :func:`true_fill_time`.
+    ``[faults]`` table; ``secoc`` (None: the file's) turns SecOC on or off;
+    ``sensor_kind`` sets the sensor kind of both the plant and the TCU.  The TCU
+    calibration is the shipped one of the run's sensor kind
+    (:meth:`~shiftbench.tcu.calibration.Calibration.for_kind`: ``sensor_kind``, else
+    the calibration's own ``sensor_kind``, else the default) with the keys of
+    ``[tcu]`` or ``calibration_file`` over it.  The true fill time is resolved by
+    :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
@@ -173,11 +188,15 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
             raise ParameterError(f"{path} has a [tcu] table and --calibration {calibration_file} was given: "
                                  f"give the calibration once")
         if calibration_file is not None:
-            calibration = Calibration.from_toml(calibration_file)
-        elif "tcu" in data:
-            calibration = Calibration.from_mapping(data["tcu"], where=f"{where} [tcu]")
+            table, at = read_toml(calibration_file).get("tcu", {}), f"{calibration_file} [tcu]"
         else:
-            calibration = Calibration()
+            table, at = data.get("tcu", {}), f"{where} [tcu]"
+        # the shipped calibration of the run's sensor kind, the given keys over it (never the plant's
+        # [sensors] kind: the TCU does not read the truth; --sensors names the kind of both)
+        calibration = Calibration.for_kind(sensor_kind, table, where=at)
+    if sensor_kind is not None:
+        sensors = sensors.replace(kind=sensor_kind)
+        calibration = calibration.replace(sensor_kind=sensor_kind)
     if faults_file is not None and "faults" in data:
         raise ParameterError(f"{path} has a [faults] table and --faults {faults_file} was given: give the faults once")
     faults = load_faults(faults_file) if faults_file is not None else \
@@ -191,11 +210,18 @@ def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = 
 def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
                calibration: Calibration | None = None, source: str = "", faults: FaultPlan | None = None,
                secoc: SecOCParams | None = None) -> Setup:
-    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved."""
+    """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved.
+
+    Refuses plant sensors and a TCU calibration of different sensor kinds (neither is
+    derived from the other: the plant's sensors are truth the TCU does not read).
+    """
     scenario = scenario or Scenario()
     calibration = calibration or Calibration()
-    plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
     sensors = sensors or SensorParams()
+    if sensors.kind != calibration.sensor_kind:
+        raise ParameterError(f"the plant's sensors are {sensors.kind} ([sensors] kind) but the TCU calibration "
+                             f"expects {calibration.sensor_kind} ([tcu] sensor_kind): give --sensors KIND to set both")
+    plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
     check_pulse_rates(scenario, plant, sensors)
     return Setup(scenario, plant, sensors, calibration, source, faults, secoc or SecOCParams())
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import os
 
 import numpy as np
@@ -40,6 +41,7 @@ class SimulationResult:
     phase: np.ndarray            # TCU shift phase per cycle
     t_cycle: np.ndarray          # s, time of each TCU cycle
     commands: np.ndarray         # (cycles, 2) P_d1, P_d2 sent
+    measured: np.ndarray         # (cycles, 3) rad/s, w_1, w_2, w_wf as the TCU measured them from its sensors
     metrics: dict                # shift_metrics of the run (complete False with a reason otherwise)
     plant_summary: object
     tcu_summary: object
@@ -111,7 +113,8 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
                 intruder = Intruder(buses.bus(), plan, c, dt, tap=logger, sources=sources)
             plant = PlantNode(Port(attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
                                    secoc=secoc("PLANT")), setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle,
-                              sc.speed, cal.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
+                              sc.speed, cal.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
+                              tip_in_time=sc.tip_in_time)
             tcu = TcuNode(Port(attach(tcu_bus, "TCU"), consumed_frames(sc.estimator), tap=logger, secoc=secoc("TCU")),
                           sc.strategy, sc.quality, sc.estimator, cal, sc.loop_time, sc.truth_per_cycle,
                           log=lambda *_: None, nn_weights=sc.nn_weights or None, truth_source=truth_in)
@@ -120,7 +123,7 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift)
             buses.close(bench_bus)   # the bench only schedules the shift; it must not queue every frame after
-            truth, phase, commands, applied, fresh = [plant.last_truth], [], [], [], []
+            truth, phase, commands, measured, applied, fresh = [plant.last_truth], [], [], [], [], []
 
             def record():
                 applied.append(plant.command)
@@ -128,10 +131,12 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
                 if tcu.last is None:   # the TCU has not run yet (its first frames lost): what the plant applied
                     phase.append(0)
                     commands.append(plant.command)
+                    measured.append((math.nan,) * 3)
                 else:
-                    _, cmd, status = tcu.last
+                    meas, cmd, status = tcu.last
                     phase.append(int(status.phase))
                     commands.append((cmd.P_d1, cmd.P_d2))
+                    measured.append((meas.w_1, meas.w_2, meas.w_wf))
                 truth.append(plant.last_truth)
 
             controllers = [tcu] if intruder is None else [intruder, tcu]   # the intruder wins each cycle's race
@@ -150,7 +155,8 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     rejects = {node: {name: {str(r): n for r, n in reasons.items()} for name, reasons in port.receiver.rejects.items()}
                for node, port in (("plant", plant.port), ("tcu", tcu.port))}
     status = tcu.last[2] if tcu.last is not None else None
-    return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands), metrics,
-                            plant_summary, tcu.finish(), None if log is None else os.fspath(log), dt, dict(injected),
-                            injections, np.array(applied), np.array(fresh, dtype=bool), rejects,
-                            status.gear if status else 1, status.safe_state if status else 0, tcu.refused > 0)
+    return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands),
+                            np.array(measured), metrics, plant_summary, tcu.finish(),
+                            None if log is None else os.fspath(log), dt, dict(injected), injections, np.array(applied),
+                            np.array(fresh, dtype=bool), rejects, status.gear if status else 1,
+                            status.safe_state if status else 0, tcu.refused > 0)

@@ -17,8 +17,8 @@ from . import plant as plant_command
 from . import tcu as tcu_command
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
-FIELDS = ("strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift", "speed",
-          "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
+          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
@@ -33,7 +33,7 @@ def run(args):
     from ...errors import UsageError
     from ..children import Child
     from ..decode import FrameTable
-    from ..hub import start_hub
+    from ..hub import start_hub, stop_hub
     from ..simulation import send_shift_request
     from ...port import Port
     config = bus_config(args)
@@ -104,8 +104,7 @@ def run(args):
         for child in reversed(children):
             child.stop()
         if hub is not None:
-            hub.shutdown()
-            hub.server_close()
+            stop_hub(hub)
     return report(args, table, children)
 
 

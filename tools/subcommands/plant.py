@@ -1,7 +1,8 @@
 """shiftbench plant: the powertrain model as a CAN node on any python-can bus.
 
-Describes itself (PlantProvenance), publishes the sensor frames (pulse
-counters, torques, pressures) and the truth frames each cycle and applies the
+Describes itself (PlantProvenance), publishes the sensor frames (the speed
+sensors of its kind, --sensors; torques, pressures) and the truth frames each
+cycle and applies the
 TCU's pressure commands, in lockstep (waits for the command that echoes each
 cycle, at most --timeout s, the first one too: start the TCU first) or in real
 time (on the clock, latest valid command).  Stops after the scenario's duration
@@ -15,7 +16,7 @@ from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_lo
 from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
 from ..runargs import add_setup_arguments, check_log_format, node_layers, secoc_key, setup_from_args
 
-FIELDS = ("fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
@@ -63,7 +64,8 @@ def run(args):
         port = Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True,
                     reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect, secoc=secoc)
         node = PlantNode(port, setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
-                         setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth)
+                         setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth,
+                         tip_in=sc.tip_in, tip_in_time=sc.tip_in_time)
         cycles = sc.timing(node.port.contract)[2]
         settle()
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles, fill-time error "

@@ -12,8 +12,8 @@ import sys
 from ..metrics import METRIC_NAMES
 from ..runargs import add_setup_arguments, check_log_format, secoc_key, setup_from_args
 
-FIELDS = ("strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift", "speed",
-          "loop_time", "truth", "torque_sensor")
+FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
+          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
