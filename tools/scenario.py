@@ -145,8 +145,9 @@ class Setup:
         """What the bench runs, for ``BenchProvenance`` (the plant and TCU describe their own sets)."""
         from .. import __version__
         out = {"node": "bench", "shiftbench": __version__, "scenario": self.scenario.values(),
-               "fill_time_error": round(self.fill_time_error, 12), "source": self.source,
-               "secoc": self.secoc.values()}
+               "fill_time_error": round(self.fill_time_error, 12), "source": self.source}
+        if self.secoc.enabled:   # off: today's frames, and today's document (each key costs frames)
+            out["secoc"] = self.secoc.values()
         if self.faults is not None:
             out["faults"] = self.faults.describe()
         return out
