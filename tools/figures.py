@@ -96,6 +96,15 @@ SIGNAL_LABELS = {
     "E_spring": "shaft spring energy E_spring", "E_damper": "shaft damper loss E_damper",
     "E_clutch_1": "clutch loss E_clutch_1 (off-going)", "E_clutch_2": "clutch loss E_clutch_2 (on-coming)",
     "E_tire": "tire slip loss E_tire", "E_aero": "road load loss E_aero",
+    # faults, safe states and SecOC (issue 15)
+    "SafeState": "TCU safe state", "State": "plant command state (fresh, held, ramp, fail-safe)",
+    "StaleCycles": "plant cycles without a valid command", "Rejected": "commands rejected by the plant",
+    "Code": "TCU fault code", "Count": "occurrences / frames", "FirstCycle": "first cycle of the fault",
+    "LastCycle": "last cycle of the fault", "Active": "fault active",
+    "Kind": "fault kind injected", "Host": "fault injected by", "FrameId": "frame ID affected",
+    "Cycle": "plant cycle of the injection", "Detail": "fault detail (cycles, bits, age)",
+    "FreshnessValue": "SecOC truncated freshness value", "MAC": "SecOC truncated MAC",
+    "Session": "SecOC session value",
 }
 #: The TCU's quality-indicator sources by their name in the log's provenance, as a legend says them.
 ESTIMATOR_LABELS = {"scheme-a": "Scheme A", "scheme-b": "Scheme B", "baseline-a": "base-line A",
