@@ -97,7 +97,8 @@ def test_cross_process_lockstep_on_vcan_equals_simulate(tmp_path, simulated):
 # The plant's summary line: counts, the first missed cycles, late commands, cycle jitter, TCU lost.
 PLANT_LINE = re.compile(r"^plant: (?P<cycles>\d+) cycles, \d+ frames sent, \d+ received, (?P<rejected>\d+) rejected, "
                         r"(?P<misses>\d+) deadline misses(?: \(cycles [\d, .]+\))?(?:, (?P<late>\d+) late commands)?"
-                        r", cycle jitter p50/p99/max (?P<p50>[\d.]+)/(?P<p99>[\d.]+)/(?P<max>[\d.]+) ms"
+                        r"(?:, (?P<outages>\d+) command outages \((?P<failsafe>\d+) cycles towards or in the fail-safe "
+                        r"state\))?, cycle jitter p50/p99/max (?P<p50>[\d.]+)/(?P<p99>[\d.]+)/(?P<max>[\d.]+) ms"
                         r"(?P<lost>, TCU LOST)?$", re.M)
 
 
