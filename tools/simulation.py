@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import ParameterError, UsageError
 from ..plant.node import CONSUMES as PLANT_CONSUMES
 from ..plant.node import PlantNode
 from ..port import Port
@@ -85,6 +85,8 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     from ..dbc.spec import contract
     setup = scenario if isinstance(scenario, Setup) else make_setup(scenario, plant_params, sensors, calibration)
     sc, cal, plan = setup.scenario, setup.calibration, setup.faults
+    if sc.shifts > 1:
+        raise ParameterError(f"Scenario.shifts = {sc.shifts}: simulate runs one shift (shiftbench series runs a series)")
     c = contract()
     dt, _, cycles, k_shift = sc.timing(c)
     if setup.secoc.enabled and secoc_key is None:
