@@ -278,12 +278,15 @@ class TcuNode:
         skipped = counter_delta(raw_cycle, self._answered) - 1 if self._answered is not None else 0
         meas = self._measurements(raw_cycle)
         quality = self.source.value(meas, self.speeds.ready)
-        faults = self._monitor(meas, skipped)
-        if self._reset is not None and counter_delta(raw_cycle, self._reset) >= 0:
-            # the test cell put the powertrain back in first gear: a new shift state, the same memory
+        reset = self._reset is not None and counter_delta(raw_cycle, self._reset) >= 0
+        if reset:
+            # the test cell put the powertrain back in first gear: a new shift state, the same memory; the
+            # fault monitors start afresh (the step is the test cell's, not a fault)
             self._reset = None
             self.adaptation.interrupt()
             self.strategy = make_strategy(self.strategy.name, self.quality, self.cal, self.loop_time)
+            self.safety.restart()
+        faults = self._monitor(meas, skipped, reset)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
             self._request = None
@@ -307,14 +310,17 @@ class TcuNode:
         self.last = (meas, commands, status)
         self.summary.cycles += 1
 
-    def _monitor(self, meas, skipped):
-        """Feed this cycle to the fault memory; the codes of the active entries (the strategy reacts to them)."""
+    def _monitor(self, meas, skipped, reset=False):
+        """Feed this cycle to the fault memory; the codes of the active entries (the strategy reacts to them).
+
+        ``reset``: a test-cell reset took effect this cycle (the commands before it do not explain the
+        pressures after it)."""
         fresh = {n: n in self._frames for n in self.plant_frames}
         for n, f in fresh.items():
             self.summary.lost[n] += skipped + (not f)
         corrupt = self._check_faults()
         ready = all(fresh.values()) and self.speeds.sensors[0].speed is not None
-        applied = (self.last[1].P_d1, self.last[1].P_d2) if self.last is not None else None
+        applied = (self.last[1].P_d1, self.last[1].P_d2) if self.last is not None and not reset else None
         self._report(self.safety.update(meas.cycle, fresh, corrupt, meas, applied, ready, all(fresh.values()),
                                         skipped))
         if self.safety.pressure_off():

@@ -188,10 +188,17 @@ class Safety:
         self.losses = {name: collections.deque(maxlen=cal.error_window) for name in frames}
         self.errors = {name: collections.deque(maxlen=cal.error_window) for name in watched}
         self.memory = FaultMemory(cal.heal_cycles)
-        self.pressure = PressureModel(cal.tau_c1, cal.omega_n, cal.zeta, dt, cal.P_hold)
+        self.restart()
+        self._quanta = [2.0 * math.pi / (teeth * dt) for teeth in (cal.teeth_input, cal.teeth_output, cal.teeth_wheel)]
+
+    def restart(self):
+        """Start the monitors that compare with earlier cycles afresh (a test-cell reset, ``BenchReset``, puts
+        the powertrain in first gear at once: a speed step and pressures no command explains); the fault
+        memory stays."""
+        cal = self.cal
+        self.pressure = PressureModel(cal.tau_c1, cal.omega_n, cal.zeta, self.dt, cal.P_hold)
         self._speeds = None        # (cycle, w_1, w_2, w_wf) of the last fresh pulse reading
         self._off = {"P_c1": 0, "P_c2": 0}
-        self._quanta = [2.0 * math.pi / (teeth * dt) for teeth in (cal.teeth_input, cal.teeth_output, cal.teeth_wheel)]
 
     def update(self, cycle: int, fresh: dict, corrupt: dict, meas, applied, pulses_fresh: bool,
                pressures_fresh: bool, skipped: int = 0) -> list[int]:
