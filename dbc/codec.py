@@ -137,8 +137,9 @@ def _encoder_function(spec, names):
     lines.append(f"data = bytearray(w.to_bytes({spec.length}, 'little'))")
     if spec.protected:
         lines.append(f"_protect(data, {spec.data_id}, _counter)")
+    fd = f", is_fd=True, bitrate_switch={spec.brs}" if spec.fd else ""
     lines.append(f"return _Message(arbitration_id={spec.frame_id}, data=data, is_extended_id=False, "
-                 f"dlc={spec.length})")
+                 f"dlc={spec.length}{fd})")
     return _function(f"encode_{spec.name}", ["_clamped", "_counter"] + [f"v{i}" for i in range(len(names))],
                      lines, env)
 
@@ -252,7 +253,8 @@ class Sender:
             raise ContractError(f"{spec.name}: cannot encode ({type(exc).__name__}: {exc})") from None
         if spec.protected:
             protect(data, spec.data_id, counter)
-        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=spec.length)
+        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=spec.length,
+                           is_fd=spec.fd, bitrate_switch=spec.brs)
 
 
 class Receiver:

@@ -3,10 +3,13 @@
 Everything the codec needs is read from the DBC itself (it is the single
 source of truth): the cycle time (``GenMsgCycleTime``) or, for event-driven
 messages, the minimum gap (``GenMsgDelayTime``), the group (``MessageGroup``:
-Control / Status / Truth), the E2E protection (``E2EProfile``, ``E2EDataID``),
-which counters wrap around instead of saturating (signal attribute
-``WrapAround``) and which sensor kinds a plant frame belongs to (``SensorKinds``,
-a space-separated list of :data:`~.enums.SENSOR_KINDS`; none: every kind).
+Control / Status / Truth / Diagnostic), the E2E protection (``E2EProfile``,
+``E2EDataID``), which counters wrap around instead of saturating (signal
+attribute ``WrapAround``), which sensor kinds a plant frame belongs to
+(``SensorKinds``, a space-separated list of :data:`~.enums.SENSOR_KINDS`; none:
+every kind), the CAN FD frames (``VFrameFormat``, ``CANFD_BRS``) and the
+SecOC-secured PDUs (``SecOCAuthenticPdu``, ``SecOCDataID``, ``SecOCSession``,
+``SecOCOnBus``: :class:`SecOCSpec`).
 """
 from __future__ import annotations
 
@@ -20,11 +23,35 @@ import cantools
 from ..errors import ContractError
 from .enums import SENSOR_KINDS
 
-__all__ = ["MessageSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER"]
+__all__ = ["MessageSpec", "SecOCSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER", "FD_LENGTHS"]
 
 DBC_RESOURCE = "shiftbench.dbc"
 # Signals of the E2E Profile 1 header: filled by the sender, checked by the receiver.
 E2E_HEADER = ("CRC", "AliveCounter")
+# Signals a secured PDU adds after its authentic PDU (AUTOSAR SecOC: truncated freshness value, authenticator).
+SECOC_TRAILER = ("FreshnessValue", "MAC")
+#: the data lengths a CAN FD frame can have (ISO 11898-1:2015)
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+@dataclasses.dataclass(frozen=True)
+class SecOCSpec:
+    """How a secured PDU is built from its authentic PDU (docs/contract.md, SecOC).
+
+    Bytes ``0 .. authentic_length - 1`` are the authentic PDU (an E2E-protected frame
+    of message ``authentic``), byte ``fv_byte`` the truncated freshness value
+    (``fv_bits``), then the truncated MAC (``mac_bits``, big-endian) from
+    ``mac_byte``; the verifier announces its session value on message ``session``.
+    """
+
+    authentic: str
+    authentic_length: int
+    data_id: int
+    session: str
+    fv_byte: int
+    fv_bits: int
+    mac_byte: int
+    mac_bits: int
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +74,11 @@ class MessageSpec:
     multiplexer: str | None        # name of the multiplexer signal, if any
     sensor_kinds: tuple            # the sensor kinds whose plant sends this message; () for every kind
     message: cantools.database.Message = dataclasses.field(repr=False, compare=False)
+    send_type: str = "Cyclic"      # GenMsgSendType: Cyclic, Event, OnStart or Sporadic
+    fd: bool = False               # a CAN FD frame (VFrameFormat StandardCAN_FD)
+    brs: bool = False              # CAN FD with bit-rate switch (data phase at the contract's data bit rate)
+    secoc: SecOCSpec | None = None   # set for a secured PDU
+    on_bus: str = "Always"         # SecOCOnBus: on the bus always, only with SecOC off, or only with SecOC on
 
     @property
     def protected(self):
@@ -56,9 +88,14 @@ class MessageSpec:
     def period(self):
         """Worst-case repetition time, s: the cycle time, or the minimum gap of an event message.
 
-        None for the ``OnStart`` messages (the provenance): sent once at the start of a run.
+        None for the ``OnStart`` messages (the provenance), sent once at the start of a run, and for
+        the ``Sporadic`` diagnostic ones (annotations, fault-memory changes): not a cyclic load.
         """
         return self.cycle_time if self.cycle_time is not None else self.min_interval
+
+    def on_bus_with(self, secoc: bool) -> bool:
+        """True if the message is sent in a run with SecOC on (``secoc``) or off."""
+        return self.on_bus == "Always" or self.on_bus == ("SecOCOn" if secoc else "SecOCOff")
 
 
 def _attr(obj, name, default=None):
@@ -76,8 +113,10 @@ def _enum_attr(db, obj, name, default):
 
 
 def _spec(db, msg):
-    if msg.is_extended_frame or msg.length > 8 or msg.frame_id > 0x7FF:
-        raise ContractError(f"message {msg.name}: not a classic CAN frame with an 11-bit ID and <= 8 bytes")
+    fd = _enum_attr(db, msg, "VFrameFormat", "StandardCAN") == "StandardCAN_FD"
+    if msg.is_extended_frame or msg.frame_id > 0x7FF or (msg.length > 8 and not fd) or msg.length not in FD_LENGTHS:
+        raise ContractError(f"message {msg.name}: not a classic CAN frame with an 11-bit ID and <= 8 bytes "
+                            f"(nor a CAN FD frame, VFrameFormat StandardCAN_FD, of a CAN FD length)")
     cycle = msg.cycle_time
     delay = _attr(msg, "GenMsgDelayTime", 0)
     send_type = _enum_attr(db, msg, "GenMsgSendType", "Cyclic")
@@ -110,8 +149,41 @@ def _spec(db, msg):
         data_id=data_id, signals=names,
         payload=tuple(n for n in names if data_id is None or n not in E2E_HEADER),
         ranges={s.name: (float(s.minimum), float(s.maximum)) for s in msg.signals},
-        wrap_bits=wrap, multiplexer=mux, sensor_kinds=kinds, message=msg,
+        wrap_bits=wrap, multiplexer=mux, sensor_kinds=kinds, message=msg, send_type=send_type, fd=fd,
+        brs=fd and _enum_attr(db, msg, "CANFD_BRS", "0") == "1", secoc=_secoc(db, msg),
+        on_bus=_enum_attr(db, msg, "SecOCOnBus", "Always"),
     )
+
+
+def _secoc(db, msg):
+    """The :class:`SecOCSpec` of a secured PDU (attribute SecOCAuthenticPdu), else None."""
+    authentic = _attr(msg, "SecOCAuthenticPdu", "")
+    if not authentic:
+        return None
+    try:
+        inner = db.get_message_by_name(authentic)
+    except KeyError:
+        raise ContractError(f"message {msg.name}: SecOCAuthenticPdu {authentic!r} is no message") from None
+    layout = {s.name: (s.start, s.length, s.scale, s.offset, s.is_signed) for s in msg.signals}
+    for s in inner.signals:
+        if layout.pop(s.name, None) != (s.start, s.length, s.scale, s.offset, s.is_signed):
+            raise ContractError(f"message {msg.name}: signal {s.name} is not laid out as in its authentic PDU {authentic}")
+    if set(layout) != set(SECOC_TRAILER):
+        raise ContractError(f"message {msg.name}: a secured PDU has its authentic PDU's signals and "
+                            f"{' and '.join(SECOC_TRAILER)} only")
+    (fv_start, fv_bits, *_), (mac_start, mac_bits, *_) = (layout[n] for n in SECOC_TRAILER)
+    if fv_start != 8 * inner.length or mac_start != fv_start + fv_bits or fv_bits % 8 or mac_bits % 8 \
+            or mac_start + mac_bits > 8 * msg.length:
+        raise ContractError(f"message {msg.name}: FreshnessValue and MAC must follow the authentic PDU "
+                            f"({inner.length} bytes) in whole bytes")
+    session = _attr(msg, "SecOCSession", "")
+    try:
+        db.get_message_by_name(session)
+    except KeyError:
+        raise ContractError(f"message {msg.name}: SecOCSession {session!r} is no message") from None
+    return SecOCSpec(authentic=authentic, authentic_length=inner.length, data_id=int(_attr(msg, "SecOCDataID", 0)),
+                     session=session, fv_byte=fv_start // 8, fv_bits=fv_bits, mac_byte=mac_start // 8,
+                     mac_bits=mac_bits)
 
 
 class Contract:
@@ -126,6 +198,11 @@ class Contract:
         ids = [s.data_id for s in specs if s.protected]
         if len(ids) != len(set(ids)):
             raise ContractError(f"{source}: E2E data IDs are not unique per message")
+        secured = [s.secoc.data_id for s in specs if s.secoc is not None]
+        if len(secured) != len(set(secured)):
+            raise ContractError(f"{source}: SecOC data IDs are not unique per secured PDU")
+        #: authentic PDU name -> its secured PDU's spec
+        self.secured = {s.secoc.authentic: s for s in specs if s.secoc is not None}
 
     @classmethod
     def from_file(cls, path):
@@ -151,12 +228,16 @@ class Contract:
         """
         return self.spec("PlantEngineHydraulics").cycle_time
 
-    def control_set(self, kind: str) -> list:
-        """Names of the ``Control`` messages a bench with sensor kind ``kind`` sends: what the closed loop needs."""
+    def control_set(self, kind: str, secoc: bool = False) -> list:
+        """Names of the ``Control`` messages a bench with sensor kind ``kind`` sends: what the closed loop needs.
+
+        ``secoc``: a run with SecOC on (the secured commands and the session values instead of the
+        classic commands) or off.
+        """
         if kind not in SENSOR_KINDS:
             raise ContractError(f"unknown sensor kind {kind!r} (known: {', '.join(SENSOR_KINDS)})")
         return [s.name for s in sorted(self.messages, key=lambda s: s.frame_id)
-                if s.group == "Control" and (not s.sensor_kinds or kind in s.sensor_kinds)]
+                if s.group == "Control" and (not s.sensor_kinds or kind in s.sensor_kinds) and s.on_bus_with(secoc)]
 
     def sensor_frames(self, kind: str) -> list:
         """Names of the plant's cyclic control frames under sensor kind ``kind``, in frame-ID order.
@@ -164,7 +245,14 @@ class Contract:
         The frames every plant cycle k consists of (each stamped ``PlantCycle`` = k): the
         kind's speed-sensor frames and those of every kind (engine torque, pressures).
         """
-        return [name for name in self.control_set(kind) if self.by_name[name].sender == "PLANT"]
+        return [name for name in self.control_set(kind)
+                if self.by_name[name].sender == "PLANT" and self.by_name[name].cycle_time is not None]
+
+    @property
+    def data_bitrate(self) -> float:
+        """Bit rate of the data phase of CAN FD frames with bit-rate switch, bit/s (attribute DataBaudrate)."""
+        attrs = self.db.dbc.attributes if self.db.dbc is not None else {}
+        return float(attrs["DataBaudrate"].value) if "DataBaudrate" in attrs else 2_000_000.0
 
     @property
     def truth_sample_time(self) -> float:

@@ -24,7 +24,9 @@ class Layout:
         self.message = message
         self.length = message.length
         self.signals = list(message.signals)
-        self.vectorised = all(s.byte_order == "little_endian" and not s.is_float for s in self.signals)
+        # one 64-bit word per frame: classic frames (the CAN FD ones of the contract go through cantools)
+        self.vectorised = self.length <= 8 and all(s.byte_order == "little_endian" and not s.is_float
+                                                   for s in self.signals)
         mux = [s for s in self.signals if s.is_multiplexer]
         self.multiplexer = mux[0].name if mux else None
 

@@ -21,11 +21,17 @@ and the energy and mode-switch counters carry on.
 
 * **lockstep** (:meth:`PlantNode.run_lockstep`): waits for the command that
   echoes k (cycle 0 and its truth sample are published again every 0.2 s until
-  the first one); a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle.
+  the first one); a silent TCU is a :class:`~shiftbench.errors.PeerLost` naming the cycle
+  (with ``miss_after``, a command that has not come within it is lost: the cycle
+  runs without it, and only ``timeout`` s without any ends the run).
 * **real time** (:meth:`PlantNode.run_realtime`): cycles on the monotonic
   clock and applies the latest valid command; late and missing commands are
-  counted, three missing in a row flag the TCU as lost (the node keeps running
-  on the last command).
+  counted, three missing in a row flag the TCU as lost (the node keeps running).
+
+A cycle without a valid command runs on what the hydraulics do then
+(:class:`~.failsafe.CommandWatch`: the last valid command held for
+``PlantParams.command_hold``, then a ramp to the fail-safe state); each change of
+that state is a ``PlantCommandState`` frame.
 """
 from __future__ import annotations
 
@@ -39,6 +45,7 @@ import numpy as np
 from ..dbc.counters import counter_delta
 from ..errors import PeerLost
 from ..port import NodeSummary, Port, percentiles_ms
+from .failsafe import CommandState, CommandWatch
 from .truth import N_TRUTH, TRUTH_FIELDS
 from .params import PlantParams
 from . import model as m
@@ -67,6 +74,8 @@ class PlantSummary(NodeSummary):
     missed_cycles: list = dataclasses.field(default_factory=list)   # the first few of them
     tcu_lost: bool = False
     jitter_ms: dict = dataclasses.field(default_factory=dict)   # p50/p99/max of cycle start lateness
+    outages: int = 0              # times the plant lost its valid command (Fresh -> Held)
+    failsafe_cycles: int = 0      # cycles ramping to or in the fail-safe state
 
     def line(self):
         text = self.head("plant", self.missed_commands)
@@ -74,6 +83,8 @@ class PlantSummary(NodeSummary):
             text += f" (cycles {', '.join(map(str, self.missed_cycles))}{', ...' if self.missed_commands > 10 else ''})"
         if self.late_commands:
             text += f", {self.late_commands} late commands"
+        if self.outages:
+            text += f", {self.outages} command outages ({self.failsafe_cycles} cycles towards or in the fail-safe state)"
         if self.jitter_ms:
             text += ", cycle jitter p50/p99/max {p50:.2f}/{p99:.2f}/{max:.2f} ms".format(**self.jitter_ms)
         if self.tcu_lost:
@@ -116,7 +127,10 @@ class PlantNode:
         self._fractions = np.arange(self.truth_per_cycle * self._every + 1) / (self.truth_per_cycle * self._every)
         self.sensors = make_sensors(self.sensor_params, 0.0, self.state.shaft_angles, self.state.y[1:4])
         self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)]
-        self.command = (P_hold, 0.0)
+        self.command = (P_hold, 0.0)   # the command the current cycle is integrated with
+        self._received = None          # the valid command echoing the current cycle, once it came
+        p = self.params
+        self.watch = CommandWatch(p.command_hold, p.failsafe_rate, p.P_failsafe, self.loop_time, self.command)
         self.summary = PlantSummary()
         self._rejected_then = collections.Counter()   # TcuPressureCmd rejects at the last accepted command
         self._fast = port.group(_TRUTH_FAST, _TRUTH_SOURCES)
@@ -163,6 +177,7 @@ class PlantNode:
 
     def start(self):
         """Describe the plant (provenance), publish the initial truth sample and the sensor frames of cycle 0."""
+        self.port.announce()   # the SecOC session the TCU's commands must carry (SecOC on)
         self.port.describe("PlantProvenance", self.provenance())
         self.publish_truth(self.last_truth, 0)
         self.publish_sensors()
@@ -218,9 +233,31 @@ class PlantNode:
                 continue
             P_d1, P_d2, echo = command
             if echo == want:
-                self.command = (P_d1, P_d2)
+                self._received = (P_d1, P_d2)
                 self._heard()
                 return True
+
+    def apply_command(self):
+        """The command to integrate the current cycle with: the valid one received for it, else the watchdog's."""
+        before, stale = self.watch.state, self.watch.stale
+        self.port.receiver.end_cycle()   # one E2E check per cycle: a command that did not come is NONEWDATA
+        self.command = self.watch.update(self._received)
+        got, self._received = self._received is not None, None
+        if not got:
+            self.summary.missed_commands += 1
+            if len(self.summary.missed_cycles) < 10:
+                self.summary.missed_cycles.append(self.cycle)
+        state = self.watch.state
+        if state in (CommandState.Ramp, CommandState.FailSafe):
+            self.summary.failsafe_cycles += 1
+        if state != before:
+            if before == CommandState.Fresh:
+                self.summary.outages += 1
+            rejected = sum(self.port.receiver.rejects.get("TcuPressureCmd", {}).values())
+            self.port.send("PlantCommandState", {"PlantCycle": self.cycle, "State": int(state),
+                                                 "StaleCycles": stale if got else self.watch.stale,
+                                                 "Rejected": rejected})
+        return self.command
 
     def _heard(self):
         """Note the TCU's rejected commands so far (an accepted command just came)."""
@@ -239,12 +276,16 @@ class PlantNode:
         return self.summary.take_counts(self.port)
 
     # --- run loops --------------------------------------------------------------------------------
-    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False, first_timeout=None):
+    def run_lockstep(self, cycles: int, timeout: float = 2.0, stop=lambda: False, first_timeout=None,
+                     miss_after: float | None = None):
         """Run ``cycles`` cycles in lockstep with the TCU; returns the :class:`PlantSummary`.
 
         Until the first command arrives, cycle 0 is re-published every 0.2 s (the
         TCU may have missed it); a command missing for ``timeout`` s is a
         :class:`PeerLost`, the first one after ``first_timeout`` s (default: ``timeout``).
+        With ``miss_after`` (s; faults injected on the bus) a command that has not come
+        within it is taken as lost, and the cycle runs without it (:meth:`apply_command`);
+        only ``timeout`` s without any command end the run.
         """
         first_timeout = timeout if first_timeout is None else first_timeout
         self.start()
@@ -261,11 +302,17 @@ class PlantNode:
             # cycle 0 again, its truth sample too: a TCU in the ideal mode that joined late needs both
             self.publish_truth(self.last_truth, 0)
             self.publish_sensors()
+        wait = timeout if miss_after is None else min(miss_after, timeout)
+        silent = 0.0
         while self.cycle < cycles and not stop():
-            self.integrate(*self.command)
+            self.integrate(*self.apply_command())
             if self.cycle >= cycles:
                 break
-            if not self.poll(timeout):
+            if self.poll(wait):
+                silent = 0.0
+                continue
+            silent += wait
+            if silent >= timeout - 1e-9:
                 self.finish()
                 raise PeerLost(f"plant: no TcuPressureCmd echoing cycle {self.cycle} within {timeout:g} s "
                                f"({self.silence()}; {self.cycle} cycles done)")
@@ -293,7 +340,7 @@ class PlantNode:
                     continue
                 P_d1, P_d2, echo = command
                 if echo == want:
-                    self.command = (P_d1, P_d2)
+                    self._received = (P_d1, P_d2)
                     got = True
                     self._heard()
                 else:
@@ -301,9 +348,6 @@ class PlantNode:
             if got:
                 missing = 0
             else:
-                self.summary.missed_commands += 1
-                if len(self.summary.missed_cycles) < 10:
-                    self.summary.missed_cycles.append(self.cycle)
                 missing += 1
                 if missing >= lost_after and not self.summary.tcu_lost:
                     self.summary.tcu_lost = True
@@ -311,6 +355,6 @@ class PlantNode:
                         on_lost(self.cycle, self.silence() if self.port.lost is None else
                                 f"the transport is down: {self.port.lost}")
             lateness.append(max(0.0, time.monotonic() - deadline))
-            self.integrate(*self.command)
+            self.integrate(*self.apply_command())
         self.summary.jitter_ms = percentiles_ms(lateness)
         return self.finish()

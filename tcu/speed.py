@@ -189,15 +189,26 @@ class ShaftSpeeds:
             cls = EdgeSpeed if kind == "edge-time" else PulseSpeed
             self.sensors = tuple(cls(n, dt) for n in teeth)
         self.signals = tuple(tuple(prefix + p for prefix in SENSOR_SIGNALS[kind]) for p in PICKUPS)
+        self._cycle = None   # the raw cycle of the last update
 
-    def update(self, signals: dict, cycle: int):
-        """Speeds (rad/s, None where not known yet) after the cycle's ``signals`` (name -> value)."""
-        return [s.update(*(signals[n] for n in names), cycle) for s, names in zip(self.sensors, self.signals)]
+    def update(self, signals: dict, cycle: int, fresh=None):
+        """Speeds (rad/s, None where not known yet) after the cycle's ``signals`` (name -> value).
+
+        ``fresh``: the names of the signals that came this cycle (None: all).  A pick-up whose
+        signals did not (its frame lost) is not updated: it keeps its speed, and its angle runs
+        on at that speed (:attr:`angles`; a held angle would read as a standstill).
+        """
+        self._cycle = cycle
+        for s, names in zip(self.sensors, self.signals):
+            if fresh is None or all(n in fresh for n in names):
+                s.update(*(signals[n] for n in names), cycle)
+        return [s.speed for s in self.sensors]
 
     @property
     def angles(self):
-        """Shaft angles (rad) at the last reading's cycle instant."""
-        return [s.angle for s in self.sensors]
+        """Shaft angles (rad) at the last cycle instant (a pick-up not read then: run on at its speed)."""
+        return [s.angle if s.cycles.raw is None else
+                s.angle + (s.speed or 0.0) * s.dt * counter_delta(self._cycle, s.cycles.raw) for s in self.sensors]
 
     @property
     def ready(self) -> bool:

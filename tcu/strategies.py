@@ -41,7 +41,7 @@ import abc
 import collections
 import math
 
-from ..dbc.enums import FaultFlag
+from ..dbc.enums import FaultFlag, SafeState
 from ..errors import ParameterError
 from . import trajectories as tj
 from .calibration import Calibration
@@ -146,13 +146,19 @@ class ShiftStrategy(abc.ABC):
         self._q_recent = collections.deque(maxlen=max(1, round(cal.q0_window / self.dt)))
         self._pending = False   # a request accepted: the shift starts (t0) in the next update
         self.t0 = None          # s, start of the current or last shift
+        self._aborted_as = SafeState.OldGear   # the reaction of the last abort (phase FAULT)
 
     # ------------------------------------------------------------------ requests
-    def request_shift(self, target_gear: int, meas: Measurements):
-        """Accept a 1-2 upshift when in first gear and idle; returns (accepted, reason)."""
+    def request_shift(self, target_gear: int, meas: Measurements, faults=()):
+        """Accept a 1-2 upshift when in first gear, idle and without an active fault; returns (accepted, reason).
+
+        ``faults``: the codes of the active fault-memory entries (:mod:`.safety`).
+        """
         st = self.status
         if st.phase in _SHIFTING:
             return False, f"shift {st.gear}-{st.target_gear} in progress"
+        if faults:
+            return False, f"fault active ({', '.join(f'0x{c:04X}' for c in faults)}): no shift"
         if st.gear != 1 or target_gear != 2:
             return False, f"only the 1-2 upshift is implemented (in gear {st.gear}, requested {target_gear})"
         self._pending = True
@@ -161,8 +167,12 @@ class ShiftStrategy(abc.ABC):
         return True, "accepted"
 
     # ------------------------------------------------------------------ cycle
-    def update(self, meas: Measurements, quality: float | None):
-        """One control cycle: pressure commands (kPa) and status for measurements ``meas``."""
+    def update(self, meas: Measurements, quality: float | None, faults=()):
+        """One control cycle: pressure commands (kPa) and status for measurements ``meas``.
+
+        ``faults``: the codes of the active fault-memory entries; while there are any, a
+        shift under way goes to its safe state (:meth:`_abort`) and none starts.
+        """
         cal, st = self.cal, self.status
         if quality is not None and not math.isfinite(quality):
             quality = None
@@ -178,7 +188,10 @@ class ShiftStrategy(abc.ABC):
             if st.phase == ShiftPhase.SPEED:
                 self._check_lock(meas)
             if st.phase != ShiftPhase.DONE and meas.t - self.t0 > cal.shift_timeout:
+                self._abort(FaultFlag.ShiftTimeout)
+            elif faults and st.phase in _SHIFTING:
                 self._abort()
+        st.safe_state = int(self._reaction(bool(faults)))
         if st.phase in (ShiftPhase.IDLE, ShiftPhase.DONE, ShiftPhase.FAULT):
             self._P_d1, self._P_d2 = (cal.P_hold, 0.0) if st.gear == 1 else (0.0, cal.P_full)
         st.quality = float(quality) if quality is not None else 0.0
@@ -202,6 +215,9 @@ class ShiftStrategy(abc.ABC):
         self._pending = False
         self.t0 = meas.t
         self._t1 = meas.t + cal.fill_time   # s, calibrated end of the fill (t1)
+        n = cal.speed_window
+        # rad, the off-going slip angle at shift start (a mean: pulses jitter): has it slipped since?
+        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
         self._learn(meas, q0)
         st.phase = ShiftPhase.FILL
         st.desired = self.q_target
@@ -232,18 +248,36 @@ class ShiftStrategy(abc.ABC):
             st = self.status
             st.phase, st.gear = ShiftPhase.DONE, 2
 
-    def _abort(self):
-        """Shift time-out: before the off-going slips, back to first gear; after, force the lock.
+    def _off_going_slipped(self) -> bool:
+        """The off-going slip angle theta_1 - theta_2/R_1 has left its value at shift start (trigger #3's test)."""
+        return abs(self.angles.slip_angles()[0] - self._phi1_ref) > self.cal.slip_angle
 
-        Until trigger #3 the off-going still carries the input torque and re-applying it is
-        a tie-up the engine pulls through; once the speed phase started, re-engaging first gear
-        would flare the engine, so the on-coming goes to full pressure instead.
+    def _abort(self, flag=FaultFlag(0)):
+        """The shift's safe state: before the off-going slips, back to first gear; after, force the lock.
+
+        Until the off-going slips (trigger #3's test on the shaft angles, whatever the phase
+        says: the plant may have done something else while commands were lost) it still carries
+        the input torque and re-applying it is a tie-up the engine pulls through; once it slips,
+        re-engaging first gear would flare the engine, so the on-coming goes to full pressure
+        instead.  Called on a shift time-out (``flag`` ShiftTimeout) and while a fault-memory
+        entry is active.
         """
         st = self.status
-        st.gear = 2 if st.phase == ShiftPhase.SPEED else 1
+        lock = st.phase == ShiftPhase.SPEED or self._off_going_slipped()
+        self._aborted_as = SafeState.ForceLock if lock else SafeState.OldGear
+        st.gear = 2 if lock else 1
         st.target_gear = st.gear
         st.phase = ShiftPhase.FAULT
-        st.fault |= FaultFlag.ShiftTimeout
+        st.fault |= flag
+
+    def _reaction(self, faulted: bool) -> SafeState:
+        """What the TCU does about faults now: the reaction of an aborted shift, else refuse or hold."""
+        st = self.status
+        if st.phase == ShiftPhase.FAULT:
+            return self._aborted_as
+        if not faulted:
+            return SafeState.NoFault
+        return SafeState.RefuseShift if st.phase == ShiftPhase.IDLE else SafeState.HoldGear
 
     # ------------------------------------------------------------------ helpers
     def _slips(self):
@@ -311,9 +345,6 @@ class Hybrid(ShiftStrategy):
     def _start(self, meas, q0):
         super()._start(meas, q0)
         self._off_start, self._off_t = self._P_d1, meas.t
-        n = self.cal.speed_window
-        # rad, the off-going slip angle at shift start that trigger #3 watches (a mean: pulses jitter)
-        self._phi1_ref = sum(self.angles.slip_angles(k)[0] for k in range(n + 1)) / (n + 1)
         self._fast = False
 
     def _control(self, meas, quality):
@@ -357,7 +388,7 @@ class Hybrid(ShiftStrategy):
         ramp = self._off_ramp(t, rate) if self._off_start > 0.0 else 0.0
         self._P_d1 = max(ramp, self._hold_floor(meas))
         # (e): the off-going slip angle leaving its value at shift start.
-        if abs(self.angles.slip_angles()[0] - self._phi1_ref) > cal.slip_angle:
+        if self._off_going_slipped():
             st.trigger_3 = True
             self._P_d1 = 0.0
             self._start_speed_phase(meas)

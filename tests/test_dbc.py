@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, contract, frame_bits, group_loads
-from shiftbench.dbc.busload import LOAD_LIMIT, once_per_run
+from shiftbench.dbc.busload import LOAD_LIMIT, fd_frame_bits, message_loads, once_per_run, spec_bits
 from shiftbench.dbc.enums import SENSOR_KINDS
 from shiftbench.dbc.spec import Contract
 from shiftbench.errors import ContractError
@@ -48,13 +48,15 @@ def test_every_message_and_signal_is_documented():
     # (classic frames, cycle times and unique data IDs are the contract's own checks: see the test below)
     # only the provenance is sent once per run; everything else repeats at its cycle or delay time
     assert set(once_per_run()) == {"BenchProvenance", "PlantProvenance", "TcuProvenance"}
+    # protocol fields and identifiers: no unit, no value table
+    protocol = ("CRC", "AliveCounter", "FreshnessValue", "MAC", "Session", "FrameId", "Code", "Detail")
     for spec in C.messages:
         msg = spec.message
         assert msg.comment and spec.sender in nodes and set(spec.receivers) <= nodes
         for sig in msg.signals:
             assert sig.comment, f"{spec.name}.{sig.name} has no comment"
             assert sig.minimum is not None and sig.maximum is not None
-            physical = sig.unit or sig.choices or sig.name in ("CRC", "AliveCounter") or sig.name in spec.wrap_bits \
+            physical = sig.unit or sig.choices or sig.name in protocol or sig.name in spec.wrap_bits \
                 or sig.length == 1 or sig.name.startswith("Membership")
             assert physical, f"{spec.name}.{sig.name} has neither unit nor value table"
 
@@ -96,7 +98,7 @@ def test_truth_carries_every_model_field():
     for spec in C.messages:
         if spec.group == "Truth":
             assert "SampleIndex" in spec.signals, spec.name
-        if spec.sender == "PLANT" and spec.group == "Control":
+        if spec.sender == "PLANT" and spec.group == "Control" and spec.cycle_time is not None:
             assert "PlantCycle" in spec.signals
         if spec.name in ("TcuPressureCmd", "TcuStatus"):
             assert "CycleEcho" in spec.signals
@@ -104,7 +106,11 @@ def test_truth_carries_every_model_field():
 
 def test_control_frames_are_protected_with_unique_data_ids():
     protected = {s.name for s in C.messages if s.protected}
-    assert protected == {s.name for s in C.messages if s.group == "Control"}
+    # a secured PDU carries its authentic PDU's E2E header (and the SecOC trailer after it)
+    secured = {s.name for s in C.messages if s.secoc is not None}
+    assert secured == {"TcuPressureCmdSecured", "BenchShiftRequestSecured"}
+    assert all(C.spec(C.spec(n).secoc.authentic).protected for n in secured)
+    assert protected | secured == {s.name for s in C.messages if s.group == "Control"}
     # (unique data IDs: the contract refuses a DBC without them, see test_the_contract_refuses_...)
 
 
@@ -184,7 +190,7 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
     # an unprotected frame whose phase is not in its value table: all ones in the DBC's ShiftPhase bits
     status = sender.encode("TcuStatus", {"CycleEcho": 0, "Gear": 1, "TargetGear": 1, "ShiftPhase": 0,
                                          "Trigger1": 0, "Trigger2": 0, "Trigger3": 0, "FaultFlags": 0,
-                                         "RequestEcho": 0, "w_2d": 0.0}).data
+                                         "RequestEcho": 0, "w_2d": 0.0, "SafeState": 0}).data
     phase = status_spec.message.get_signal_by_name("ShiftPhase")
     assert phase.byte_order == "little_endian" and (1 << phase.length) - 1 not in C.choices("TcuStatus", "ShiftPhase")
     word = int.from_bytes(status, "little") | ((1 << phase.length) - 1) << phase.start
@@ -209,14 +215,32 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
 def test_bus_load_budget(kind):
     """The control set of every sensor kind -- its plant sensor frames, the command, the request -- within 20 %."""
     assert frame_bits(8) == 135 and frame_bits(0) == 47 + 8  # Davis et al. 2007: 55 + 10 s worst case
-    control = C.control_set(kind)
-    assert {"TcuPressureCmd", "BenchShiftRequest", "PlantEngineHydraulics"} <= set(control)
-    assert all(C.spec(n).group == "Control" for n in control)
-    expected = sum(frame_bits(C.spec(n).length) / C.spec(n).period for n in control) / 500_000
-    loads = group_loads(kind)
-    assert loads["Control"] == pytest.approx(expected)
-    assert loads["Control"] <= LOAD_LIMIT == 0.20
-    assert loads["Status"] > 0 and loads["Truth"] > loads["Control"]
+    for secoc in (False, True):
+        control = C.control_set(kind, secoc)
+        assert {"TcuPressureCmdSecured" if secoc else "TcuPressureCmd", "PlantEngineHydraulics"} <= set(control)
+        assert all(C.spec(n).group == "Control" for n in control)
+        expected = sum(spec_bits(C.spec(n)) / C.spec(n).period for n in control) / 500_000
+        loads = group_loads(kind, secoc=secoc)
+        assert loads["Control"] == pytest.approx(expected)
+        assert loads["Control"] <= LOAD_LIMIT == 0.20
+        assert loads["Status"] > 0 and loads["Truth"] > loads["Control"]
+    # either the classic command or its secured FD frame is on the bus, never both
+    names = {secoc: {row[0] for row in message_loads(kind=kind, secoc=secoc)} for secoc in (False, True)}
+    assert "TcuPressureCmd" in names[False] - names[True] and "TcuPressureCmdSecured" in names[True] - names[False]
+    assert {"BenchShiftRequest", "BenchShiftRequestSecured"} & names[False] == {"BenchShiftRequest"}
+
+
+def test_can_fd_frame_bits():
+    """ISO 11898-1:2015 CAN FD, 11-bit ID: 34 nominal-rate bits (17 before the bit-rate switch, at most 4
+    stuff bits among them, 13 after the CRC); the data phase has ESI, DLC, the data, the rest of the
+    dynamic stuff bits (floor((21 + 8 s)/4) in all), the stuff count and CRC-17 (CRC-21 above 16 bytes)
+    with one fixed stuff bit per 4 bits."""
+    assert fd_frame_bits(12) == 34 + 5 + 96 + (117 // 4 - 4) + 4 + 17 + 6 == 187
+    assert fd_frame_bits(20) == 34 + 5 + 160 + (181 // 4 - 4) + 4 + 21 + 7
+    secured = C.spec("TcuPressureCmdSecured")
+    assert secured.fd and secured.brs and C.data_bitrate == 2_000_000
+    # 34 bits at 500 kbit/s and 153 at 2 Mbit/s: shorter than the classic 8-byte frame it replaces (135)
+    assert spec_bits(secured) == pytest.approx(34 + 153 / 4) and spec_bits(secured) < frame_bits(8)
 
 
 def test_busload_cli(capsys, tmp_path):
@@ -231,6 +255,12 @@ def test_busload_cli(capsys, tmp_path):
     assert list(data["sensor_kinds"]) == ["edge-time"]
     assert data["sensor_kinds"]["edge-time"]["control"] == pytest.approx(group_loads("edge-time", 1_000_000)["Control"])
     assert "PlantPulses" not in {m["name"] for m in data["messages"]}   # another kind's frames are not counted
+    assert main(["busload", "--secoc", "on", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["secoc"] and all(data["sensor_kinds"][k]["control"] == pytest.approx(group_loads(k, secoc=True)["Control"])
+                                 for k in SENSOR_KINDS)
+    assert {"TcuPressureCmdSecured", "PlantSecOCSession"} <= {m["name"] for m in data["messages"]}
+    assert "TcuPressureCmd" not in {m["name"] for m in data["messages"]}
     bad = tmp_path / "bad.dbc"
     bad.write_text("BO_ nonsense")
     assert main(["busload", "--dbc", str(bad)]) == 2
@@ -277,6 +307,9 @@ def test_contract_doc_states_the_bus_load():
     for kind in SENSOR_KINDS:
         g = group_loads(kind)
         assert f"| {kind} | {g['Control'] * 100:.2f} % | {g['Status'] * 100:.2f} % | {g['Truth'] * 100:.2f} % |" in doc
+        g = group_loads(kind, secoc=True)
+        assert f"| {kind} | {g['Control'] * 100:.2f} % | {g['Status'] * 100:.2f} % | {g['Truth'] * 100:.2f} % |" in \
+            doc.split("SecOC on (`shiftbench busload --secoc on`", 1)[1]
 
 
 @settings(max_examples=30, deadline=None)
@@ -296,6 +329,11 @@ def test_our_codecs_write_and_read_the_bytes_cantools_does(rnd):
             protect(expected, spec.data_id, header["AliveCounter"])
         frame = sender.encode(spec.name, values)
         assert bytes(frame.data) == bytes(expected), spec.name
+        assert (frame.is_fd, frame.bitrate_switch) == (spec.fd, spec.brs), spec.name
+        layout = Layout(spec.message)
+        if not layout.vectorised:   # the CAN FD frames (longer than one 64-bit word) go through cantools
+            assert spec.fd and spec.length > 8, spec.name
+            continue
         if spec.multiplexer is None:
             decoded = compile_decoder(spec)(bytes(expected))
             reference = spec.message.decode(bytes(expected), decode_choices=False, scaling=True)
@@ -303,7 +341,7 @@ def test_our_codecs_write_and_read_the_bytes_cantools_does(rnd):
                 [type(reference[k]) for k in decoded], spec.name
         columns = {k: np.array([v, v]) for k, v in {**values, **header}.items()}
         plain = bytes(spec.message.encode({**values, **header}, scaling=True, padding=False, strict=True))
-        assert Layout(spec.message).pack(columns, 2).tobytes() == plain * 2, spec.name
+        assert layout.pack(columns, 2).tobytes() == plain * 2, spec.name
     # the plant's group of truth frames, cut from one matrix of values in one pass
     truth = [spec for spec in C.messages if spec.group == "Truth"]
     index = rnd.randrange(0, 65536)

@@ -24,7 +24,23 @@ def _timing(spec):
         return f"every {spec.cycle_time * 1000:g} ms"
     if spec.min_interval is not None:
         return f"event, at most every {spec.min_interval * 1000:g} ms"
+    if spec.send_type == "Sporadic":
+        return "sporadic (diagnostic events)"
     return "once at the start of a run"
+
+
+def _extras(spec):
+    """What else the header line says: CAN FD, E2E, SecOC, and in which runs the message is on the bus."""
+    out = ["CAN FD with bit-rate switch" if spec.brs else "CAN FD"] if spec.fd else []
+    if spec.protected:
+        out.append(f"E2E data ID 0x{spec.data_id:04X}")
+    if spec.secoc is not None:
+        out.append(f"SecOC data ID 0x{spec.secoc.data_id:04X} over {spec.secoc.authentic}")
+    if spec.on_bus != "Always":
+        out.append("with --secoc on only" if spec.on_bus == "SecOCOn" else "with --secoc off only")
+    if spec.sensor_kinds:
+        out.append(f"sensor kind {' or '.join(spec.sensor_kinds)}")
+    return "".join(f", {x}" for x in out)
 
 
 def _rows(spec):
@@ -48,10 +64,8 @@ def signal_tables(c=None) -> str:
             continue
         out += [f"### {group} messages", ""]
         for spec in specs:
-            e2e = f", E2E data ID 0x{spec.data_id:04X}" if spec.protected else ""
-            e2e += f", sensor kind {' or '.join(spec.sensor_kinds)}" if spec.sensor_kinds else ""
             out += [f"**0x{spec.frame_id:03X} {spec.name}** ({spec.sender} -> {', '.join(spec.receivers)}; "
-                    f"{spec.length} bytes; {_timing(spec)}{e2e}) — {spec.message.comment}", "",
+                    f"{spec.length} bytes; {_timing(spec)}{_extras(spec)}) — {spec.message.comment}", "",
                     "| signal | bits | resolution | range | unit |", "|---|---|---|---|---|", *_rows(spec), ""]
         out.append("")
     return "\n".join(out).rstrip() + "\n"
@@ -65,10 +79,14 @@ def _parameter_sets():
     from ..tcu.acceleration import EstimatorParams
     from ..tcu.calibration import Calibration
     from ..tcu.nn import NNConfig
+    from ..dbc.secoc import SecOCParams
+    from .faults import Fault, FaultSettings
     from .scenario import Scenario
     return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams), ("TCU", Calibration),
             ("TCU (estimator presets)", EstimatorParams), ("TCU (NN torque estimator)", NNConfig),
-            ("bench (what runs)", Scenario), ("plant-run (open-loop commands)", OpenLoopSchedule))
+            ("bench (what runs)", Scenario), ("bench (faults injected)", FaultSettings),
+            ("bench (one fault)", Fault), ("every node (SecOC)", SecOCParams),
+            ("plant-run (open-loop commands)", OpenLoopSchedule))
 
 
 def _default(value):
@@ -86,6 +104,8 @@ def _cell(text):
 def _range(f):
     from ..params import kind_of, range_text
     kind = kind_of(f)
+    if kind is dict:
+        return "table of name = number"
     return "true or false" if kind is bool else "text" if kind is str else range_text(f)
 
 
@@ -93,7 +113,8 @@ def parameter_tables() -> str:
     """The ``## Every parameter`` section: one table per set (name, default, unit, range, meaning)."""
     out = [PARAMETERS_HEADING, ""]
     for owner, cls in _parameter_sets():
-        table = f"TOML table `[{cls.TOML_TABLE}]`" if cls.TOML_TABLE else "set in code (no TOML table)"
+        where = cls.TOML_TABLE or getattr(cls, "TOML_SUBTABLE", None)
+        table = f"TOML table `[{where}]`" if where else "set in code (no TOML table)"
         out += [f"### {cls.__name__} — owner: {owner}, {table}", "",
                 "| parameter | default | unit | range | meaning |", "|---|---|---|---|---|"]
         for f in dataclasses.fields(cls):

@@ -14,17 +14,20 @@ TCU's ``Calibration.sensor_kind`` alike; a set-up whose two disagree is refused
 before anything runs (the TCU would refuse the plant's frames).
 
 A scenario file is TOML with the tables ``[scenario]``, ``[plant]``,
-``[sensors]`` and ``[tcu]`` (any of them optional; any other table is an error).
-:func:`load_setup` reads one, applies command-line overrides and returns a
-:class:`Setup` (:func:`setup_from_tables` does the same for tables already
-read, as a sweep does for each of its runs); ``simulate``, ``bench``, the
-``plant`` and ``tcu`` nodes and everything later take their parameters from it.
+``[sensors]``, ``[tcu]``, ``[faults]`` (the faults injected, :mod:`.faults`) and
+``[secoc]`` (SecOC of the commands; the key only ever on the command line), any
+of them optional; any other table is an error.  :func:`load_setup` reads one,
+applies command-line overrides and returns a :class:`Setup` (:func:`setup_from_tables`
+does the same for tables already read, as a sweep does for each of its runs);
+``simulate``, ``bench``, the ``plant`` and ``tcu`` nodes and everything later take
+their parameters from it.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 
+from ..dbc.secoc import SecOCParams
 from ..errors import ParameterError
 from ..params import ParameterSet, check_tables, param, read_toml
 from ..plant.params import PlantParams
@@ -32,11 +35,12 @@ from ..plant.sensors import SensorParams
 from ..tcu.calibration import Calibration
 from ..tcu.quality import check_source
 from ..tcu.strategies import STRATEGIES
+from .faults import FaultPlan, load_faults
 
 __all__ = ["Scenario", "Setup", "load_setup", "setup_from_tables", "make_setup", "true_fill_time",
            "SCENARIO_TABLES", "TABLE_SETS", "table_set"]
 
-SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu")
+SCENARIO_TABLES = ("scenario", "plant", "sensors", "tcu", "faults", "secoc")
 #: the largest run: cycles (3.6 h at 16 ms) and truth samples (kept in memory by simulate: ~0.5 GB)
 MAX_CYCLES = 800_000
 MAX_TRUTH_SAMPLES = 2_000_000
@@ -151,6 +155,8 @@ class Setup:
     sensors: SensorParams
     calibration: Calibration
     source: str = ""        # the scenario file, if any
+    faults: FaultPlan | None = None          # the faults injected (None: none)
+    secoc: SecOCParams = SecOCParams()       # SecOC of the commands (off by default)
 
     @property
     def fill_time_error(self) -> float:
@@ -160,36 +166,45 @@ class Setup:
     def provenance(self) -> dict:
         """What the bench runs, for ``BenchProvenance`` (the plant and TCU describe their own sets)."""
         from .. import __version__
-        return {"node": "bench", "shiftbench": __version__, "scenario": self.scenario.values(),
-                "fill_time_error": round(self.fill_time_error, 12), "source": self.source}
+        out = {"node": "bench", "shiftbench": __version__, "scenario": self.scenario.values(),
+               "fill_time_error": round(self.fill_time_error, 12), "source": self.source}
+        if self.secoc.enabled:   # off: today's frames, and today's document (each key costs frames)
+            out["secoc"] = self.secoc.values()
+        if self.faults is not None:
+            out["faults"] = self.faults.describe()
+        return out
 
 
 def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
                sensors: SensorParams | None = None, calibration: Calibration | None = None,
-               sensor_kind: str | None = None, **overrides) -> Setup:
+               sensor_kind: str | None = None, faults_file=None, secoc: bool | None = None, **overrides) -> Setup:
     """The :class:`Setup` of a scenario file (optional) with overrides.
 
     ``overrides`` are :class:`Scenario` fields (None values are ignored: an option
     not given on the command line); ``plant``/``sensors``/``calibration`` replace
     the file's tables; ``calibration_file`` is a TCU calibration (table ``[tcu]``),
-    which a scenario file may not give as well; ``sensor_kind`` sets the sensor kind of
-    both the plant and the TCU.  The TCU calibration is the shipped one of the run's
-    sensor kind (:meth:`~shiftbench.tcu.calibration.Calibration.for_kind`: ``sensor_kind``,
-    else the calibration's own ``sensor_kind``, else the default) with the keys of
-    ``[tcu]`` or ``calibration_file`` over it.  The true fill
-    time is resolved by :func:`true_fill_time`.
+    which a scenario file may not give as well, ``faults_file`` likewise the
+    ``[faults]`` table; ``secoc`` (None: the file's) turns SecOC on or off;
+    ``sensor_kind`` sets the sensor kind of both the plant and the TCU.  The TCU
+    calibration is the shipped one of the run's sensor kind
+    (:meth:`~shiftbench.tcu.calibration.Calibration.for_kind`: ``sensor_kind``, else
+    the calibration's own ``sensor_kind``, else the default) with the keys of
+    ``[tcu]`` or ``calibration_file`` over it.  The true fill time is resolved by
+    :func:`true_fill_time`.
     """
     data = {}
     if path is not None:
         data = read_toml(path)
         check_tables(data, path, SCENARIO_TABLES)
     return setup_from_tables(data, str(path or ""), calibration_file=calibration_file, plant=plant, sensors=sensors,
-                             calibration=calibration, sensor_kind=sensor_kind, **overrides)
+                             calibration=calibration, sensor_kind=sensor_kind, faults_file=faults_file,
+                             secoc=secoc, **overrides)
 
 
 def setup_from_tables(data: dict, source: str = "", *, calibration_file=None, plant: PlantParams | None = None,
                       sensors: SensorParams | None = None, calibration: Calibration | None = None,
-                      sensor_kind: str | None = None, **overrides) -> Setup:
+                      sensor_kind: str | None = None, faults_file=None, secoc: bool | None = None,
+                      **overrides) -> Setup:
     """The :class:`Setup` of the tables of a scenario file already read (``data``: table name -> mapping).
 
     As :func:`load_setup` (``source``: the file they came from, for messages and
@@ -221,11 +236,19 @@ def setup_from_tables(data: dict, source: str = "", *, calibration_file=None, pl
     if sensor_kind is not None:
         sensors = sensors.replace(kind=sensor_kind)
         calibration = calibration.replace(sensor_kind=sensor_kind)
-    return make_setup(scenario, plant, sensors, calibration, source)
+    if faults_file is not None and "faults" in data:
+        raise ParameterError(f"{where} has a [faults] table and --faults {faults_file} was given: give the faults once")
+    faults = load_faults(faults_file) if faults_file is not None else \
+        FaultPlan.from_mapping(data["faults"], where=f"{where} [faults]") if "faults" in data else None
+    secoc_params = SecOCParams.from_mapping(data.get("secoc", {}), where=f"{where} [secoc]")
+    if secoc is not None:
+        secoc_params = secoc_params.replace(enabled=secoc)
+    return make_setup(scenario, plant, sensors, calibration, source, faults, secoc_params)
 
 
 def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = None, sensors: SensorParams | None = None,
-               calibration: Calibration | None = None, source: str = "") -> Setup:
+               calibration: Calibration | None = None, source: str = "", faults: FaultPlan | None = None,
+               secoc: SecOCParams | None = None) -> Setup:
     """A :class:`Setup` from the sets themselves (defaults for those not given), fill time resolved.
 
     Refuses plant sensors and a TCU calibration of different sensor kinds (neither is
@@ -239,7 +262,7 @@ def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = Non
                              f"expects {calibration.sensor_kind} ([tcu] sensor_kind): give --sensors KIND to set both")
     plant = true_fill_time(plant or PlantParams(), calibration, scenario.fill_time_error)
     check_pulse_rates(scenario, plant, sensors)
-    return Setup(scenario, plant, sensors, calibration, source)
+    return Setup(scenario, plant, sensors, calibration, source, faults, secoc or SecOCParams())
 
 
 def check_pulse_rates(scenario, plant, sensors):

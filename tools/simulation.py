@@ -7,24 +7,30 @@ the bench part of the run describes the scenario on ``BenchProvenance`` and
 schedules the shift with ``BenchShiftRequest``.  Truth frames travel on a
 second channel (heard by the TCU only in the ideal mode).  Every frame a node
 sends is also handed to the log writer (python-can ``Logger``, format by file
-extension).  The metrics come from the plant's truth rows taken in-process, so
-a run without truth frames (``Scenario.truth = false``) is measured all the same.
+extension).  With faults (:mod:`.faults`) each node's control bus is a
+:class:`~.faults.FaultBus` (the log then has what it really sent, and the
+annotations), and a third sender, the intruder, answers each cycle first; with
+SecOC on every node gets its layer (the key is the caller's).  The metrics come
+from the plant's truth rows taken in-process, so a run without truth frames
+(``Scenario.truth = false``) is measured all the same.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import math
 import os
 
 import numpy as np
 
-from ..dbc.spec import contract
-from ..errors import ParameterError
+from ..errors import ParameterError, UsageError
 from ..plant.node import CONSUMES as PLANT_CONSUMES
 from ..plant.node import PlantNode
 from ..plant.truth import TRUTH_DTYPE
 from ..port import Port
 from ..tcu.node import TcuNode, consumed_frames
 from .canbus import open_log
+from .faults import FaultBus, FaultLayer, Intruder, replay_frames
 from .lockstep import VirtualBuses, run_lockstep
 from .metrics import ShiftEnd, shift_metrics
 from .scenario import Scenario, Setup, make_setup
@@ -45,6 +51,14 @@ class SimulationResult:
     tcu_summary: object
     log: str | None
     loop_time: float             # s, the cycle the run used
+    injected: dict = dataclasses.field(default_factory=dict)   # (FaultKind, frame ID) -> frames injected
+    injections: list = dataclasses.field(default_factory=list)   # (FaultKind, frame ID, cycle, count, detail)
+    applied: np.ndarray | None = None   # (cycles, 2) P_d1, P_d2 the plant integrated each cycle with
+    fresh: np.ndarray | None = None     # (cycles,) the plant had a valid command for the cycle
+    rejects: dict = dataclasses.field(default_factory=dict)    # node -> message -> reason -> frames rejected
+    tcu_gear: int = 1                   # the gear the TCU reports at the end
+    safe_state: int = 0                 # its SafeState at the end
+    request_refused: bool = False       # it refused the shift request
 
     @property
     def scenario(self) -> Scenario:
@@ -63,65 +77,112 @@ def send_shift_request(port: Port, at_cycle: int, request_counter: int = 1, gear
 
 
 def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibration=None, sensors=None,
-             log: str | os.PathLike | None = None, progress=None, interface: str = "shared",
-             stop_after_shift: bool = False) -> SimulationResult:
+             log: str | os.PathLike | None = None, progress=None, secoc_key: bytes | None = None,
+             interface: str = "shared", stop_after_shift: bool = False) -> SimulationResult:
     """Run one scenario in lockstep; write the CAN log to ``log`` when given (any python-can format).
 
     ``scenario`` is a :class:`Scenario` (with the parameter sets given apart, each
     defaulting to Table 4.1) or a whole :class:`Setup`; the plant's true fill time
-    follows :func:`.scenario.true_fill_time`.  ``interface``: the in-process bus,
-    ``"shared"`` or python-can's ``"virtual"`` (the same frames either way).
+    follows :func:`.scenario.true_fill_time`.  ``secoc_key``: the 16-byte key when
+    the setup has SecOC on.  ``interface``: the in-process bus, ``"shared"`` or
+    python-can's ``"virtual"`` (the same frames either way).
     ``stop_after_shift``: end the run, before its duration, at the first cycle
     by which the on-coming clutch has held its lock for 0.4 s (every metric
     window is covered, :class:`.metrics.ShiftEnd`) and the TCU's shift has ended
     (DONE or FAULT), so a supervisor abort is never cut off.
     """
+    from ..dbc.secoc import SecOC
+    from ..dbc.spec import contract
     setup = scenario if isinstance(scenario, Setup) else make_setup(scenario, plant_params, sensors, calibration)
-    sc, cal = setup.scenario, setup.calibration
+    sc, cal, plan = setup.scenario, setup.calibration, setup.faults
     if sc.shifts > 1:
         raise ParameterError(f"Scenario.shifts = {sc.shifts}: simulate runs one shift (shiftbench series runs a series)")
+    c = contract()
+    dt, _, cycles, k_shift = sc.timing(c)
+    if setup.secoc.enabled and secoc_key is None:
+        raise UsageError("SecOC is on: give the key (--secoc-key FILE or --secoc-key-env NAME)")
     logger = open_log(log) if log is not None else None
+    layers, wrappers = [], []
+
+    def attach(bus, node):
+        """A node's control bus: behind its fault layer when faults are injected."""
+        if plan is None:
+            return bus
+        layers.append(FaultLayer(plan, node, c, dt, tap=logger))
+        wrappers.append(FaultBus(bus, layers[-1]))
+        return wrappers[-1]
+
+    def secoc(node):
+        return SecOC(secoc_key, c, node, setup.secoc) if setup.secoc.enabled else None
     try:
         with VirtualBuses("sim", interface) as buses:
-            c = consumed_frames(sc.estimator)
-            ids = lambda names: [contract().spec(n).frame_id for n in names]   # noqa: E731  (receive filters)
-            truth_out = buses.bus("truth", consumes=())
-            truth_in = buses.bus("truth", consumes=ids(c)) if sc.estimator == "true" else None
-            plant = PlantNode(Port(buses.bus(consumes=ids(PLANT_CONSUMES)), PLANT_CONSUMES, truth_bus=truth_out,
-                                   tap=logger), setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
-                              cal.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
+            consumed = consumed_frames(sc.estimator)
+            # receive filters on the plain path: a frame a node does not consume is never queued for it.  With
+            # faults or SecOC every attachment hears everything (their layers read frames beside the node's own).
+            plain = plan is None and not setup.secoc.enabled
+            ids = (lambda names: [c.spec(n).frame_id for n in names]) if plain else (lambda names: None)
+            truth_out = buses.bus("truth", consumes=ids(()))
+            truth_in = buses.bus("truth", consumes=ids(consumed)) if sc.estimator == "true" else None
+            # all attached before anyone sends
+            plant_bus, tcu_bus, bench_bus = (buses.bus(consumes=ids(PLANT_CONSUMES)), buses.bus(consumes=ids(consumed)),
+                                             buses.bus(consumes=ids(())))
+            intruder = None
+            if plan is not None and plan.third_sender():
+                sources = {f.source: replay_frames(f.source, c) for _, f in plan.third_sender() if f.source}
+                intruder = Intruder(buses.bus(), plan, c, dt, tap=logger, sources=sources)
+            plant = PlantNode(Port(attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
+                                   secoc=secoc("PLANT")), setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle,
+                              sc.speed, cal.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
                               tip_in_time=sc.tip_in_time)
-            tcu = TcuNode(Port(buses.bus(consumes=ids(c)), c, tap=logger), sc.strategy, sc.quality,
-                          sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None,
-                          nn_weights=sc.nn_weights or None, truth_source=truth_in)
-            dt, _, cycles, k_shift = sc.timing(plant.port.contract)
-            bench_bus = buses.bus(consumes=())
-            bench = Port(bench_bus, (), tap=logger)
+            tcu = TcuNode(Port(attach(tcu_bus, "TCU"), consumed, tap=logger, secoc=secoc("TCU")),
+                          sc.strategy, sc.quality, sc.estimator, cal, sc.loop_time, sc.truth_per_cycle,
+                          log=lambda *_: None, nn_weights=sc.nn_weights or None, truth_source=truth_in)
+            bench = Port(attach(bench_bus, "BENCH"), (), tap=logger, secoc=secoc("BENCH"))
+            bench.recv(0.0)          # the TCU's SecOC session, if it announced one
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift)
             buses.close(bench_bus)   # the bench only schedules the shift; it must not queue every frame after
             rows = [plant.last_truth.tobytes()]   # joined once at the end: one copy, not one per cycle
-            phase, commands, measured = [], [], []
+            phase, commands, measured, applied, fresh = [], [], [], [], []
             end = ShiftEnd(k_shift * dt)
             measurable = False
 
             def record():
                 nonlocal measurable
-                meas, cmd, status = tcu.last
-                phase.append(int(status.phase))
-                commands.append((cmd.P_d1, cmd.P_d2))
-                measured.append((meas.w_1, meas.w_2, meas.w_wf))
+                applied.append(plant.command)
+                fresh.append(plant.watch.stale == 0)
+                if tcu.last is None:   # the TCU has not run yet (its first frames lost): what the plant applied
+                    phase.append(0)
+                    commands.append(plant.command)
+                    measured.append((math.nan,) * 3)
+                else:
+                    meas, cmd, status = tcu.last
+                    phase.append(int(status.phase))
+                    commands.append((cmd.P_d1, cmd.P_d2))
+                    measured.append((meas.w_1, meas.w_2, meas.w_wf))
                 rows.append(plant.last_truth.tobytes())
                 if stop_after_shift and not measurable:
                     measurable = end.update(plant.last_truth)
 
+            controllers = [tcu] if intruder is None else [intruder, tcu]   # the intruder wins each cycle's race
             until = (lambda: measurable and not tcu.phase.active) if stop_after_shift else None
-            plant_summary = run_lockstep(plant, [tcu], cycles, record, progress, until)
+            plant_summary = run_lockstep(plant, controllers, cycles, record, progress, until)
             truth = np.frombuffer(bytearray(b"".join(rows)), dtype=TRUTH_DTYPE)
     finally:
+        for bus in wrappers:
+            bus.shutdown()
         if logger is not None:
             logger.stop()
     metrics = shift_metrics(truth, k_shift * dt, setup.plant.R_1, setup.plant.R_2)
+    injected, injections = collections.Counter(), []
+    for source in layers + ([intruder] if intruder is not None else []):
+        injected.update(source.injected)
+        injections += source.records
+    rejects = {node: {name: {str(r): n for r, n in reasons.items()} for name, reasons in port.receiver.rejects.items()}
+               for node, port in (("plant", plant.port), ("tcu", tcu.port))}
+    status = tcu.last[2] if tcu.last is not None else None
     return SimulationResult(setup, truth, np.array(phase), np.arange(len(phase)) * dt, np.array(commands),
                             np.array(measured), metrics, plant_summary, tcu.finish(),
-                            None if log is None else os.fspath(log), dt)
+                            None if log is None else os.fspath(log), dt, dict(injected), injections, np.array(applied),
+                            np.array(fresh, dtype=bool), rejects, status.gear if status else 1,
+                            status.safe_state if status else 0, tcu.refused > 0)

@@ -123,9 +123,9 @@ class Run:
 
 def _field(key, where):
     table, _, name = key.partition(".")
-    if table not in SCENARIO_TABLES or not name:
+    if table not in TABLE_SETS or not name:
         raise ParameterError(f"{where}: axis {key!r} must be table.key with a table of "
-                             f"{', '.join(SCENARIO_TABLES)}")
+                             f"{', '.join(TABLE_SETS)}")
     fields = {f.name: f for f in dataclasses.fields(TABLE_SETS[table])}
     if name not in fields:
         raise ParameterError(f"{where}: axis {key!r}: {TABLE_SETS[table].__name__} has no parameter {name!r} "
@@ -269,7 +269,9 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
         for i in range(samples):
             values = dict(zip((a.key for a in grid), combo))
             values.update({key: _plain(x[i]) for key, x in draws.items()})
-            tables = {t: dict(spec.tables.get(t, {})) for t in SCENARIO_TABLES}
+            # the parameter tables (axes write into them) and any other table of the SPEC as it is ([faults])
+            tables = {**{t: v for t, v in spec.tables.items() if t in SCENARIO_TABLES},
+                      **{t: dict(spec.tables.get(t, {})) for t in TABLE_SETS}}
             for key, value in values.items():
                 table, _, name = key.partition(".")
                 tables[table][name] = value
