@@ -174,6 +174,22 @@ class Setup:
             out["faults"] = self.faults.describe()
         return out
 
+    def plant_node(self, port):
+        """The plant of this setup on ``port`` (the one place a Setup's sets become a :class:`PlantNode`)."""
+        from ..plant.node import PlantNode
+        sc = self.scenario
+        return PlantNode(port, self.plant, self.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
+                         self.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
+                         tip_in_time=sc.tip_in_time)
+
+    def tcu_node(self, port, log=lambda *_: None, **options):
+        """The TCU of this setup on ``port``; ``options``: the :class:`TcuNode` keywords a run adds
+        (``truth_source``, ``adaptation``, ``partial_wait``)."""
+        from ..tcu.node import TcuNode
+        sc = self.scenario
+        return TcuNode(port, sc.strategy, sc.quality, sc.estimator, self.calibration, sc.loop_time,
+                       sc.truth_per_cycle, log=log, nn_weights=sc.nn_weights or None, **options)
+
 
 def load_setup(path=None, *, calibration_file=None, plant: PlantParams | None = None,
                sensors: SensorParams | None = None, calibration: Calibration | None = None,

@@ -30,10 +30,9 @@ import numpy as np
 from ..dbc.counters import Unwrapper
 from ..dbc.enums import AdaptOutcome, ShiftPhase
 from ..plant.node import CONSUMES as PLANT_CONSUMES
-from ..plant.node import PlantNode
 from ..port import Port
 from ..tcu.adaptation import Adaptation
-from ..tcu.node import TcuNode, consumed_frames
+from ..tcu.node import consumed_frames
 from .canbus import open_log
 from .lockstep import VirtualBuses, run_lockstep
 from .metrics import METRIC_NAMES, find_shifts, shift_metrics
@@ -148,15 +147,11 @@ def run_series(setup: Setup, adaptation: Adaptation | None = None, log=None, pro
         with VirtualBuses("series") as buses:
             truth_out = buses.bus("truth")
             truth_in = buses.bus("truth") if sc.estimator == "true" else None
-            plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=truth_out, tap=logger), setup.plant,
-                              setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed, cal.P_hold,
-                              torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
-                              tip_in_time=sc.tip_in_time)
+            plant = setup.plant_node(Port(buses.bus(), PLANT_CONSUMES, truth_bus=truth_out, tap=logger))
             dt = sc.timing(plant.port.contract)[0]
             adaptation = adaptation or Adaptation(cal, dt, sc.adapt)
-            tcu = TcuNode(Port(buses.bus(), consumed_frames(sc.estimator), tap=logger), sc.strategy, sc.quality,
-                          sc.estimator, cal, sc.loop_time, sc.truth_per_cycle, log=lambda *_: None,
-                          nn_weights=sc.nn_weights or None, truth_source=truth_in, adaptation=adaptation)
+            tcu = setup.tcu_node(Port(buses.bus(), consumed_frames(sc.estimator), tap=logger), truth_source=truth_in,
+                                 adaptation=adaptation)
             events = schedule(sc, plant.port.contract)
             scheduler = Scheduler(events)
 

@@ -25,10 +25,9 @@ import numpy as np
 
 from ..errors import ParameterError, UsageError
 from ..plant.node import CONSUMES as PLANT_CONSUMES
-from ..plant.node import PlantNode
 from ..plant.truth import TRUTH_DTYPE
 from ..port import Port
-from ..tcu.node import TcuNode, consumed_frames
+from ..tcu.node import consumed_frames
 from .canbus import open_log
 from .faults import FaultBus, FaultLayer, Intruder, replay_frames
 from .lockstep import VirtualBuses, run_lockstep
@@ -94,7 +93,7 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     from ..dbc.secoc import SecOC
     from ..dbc.spec import contract
     setup = scenario if isinstance(scenario, Setup) else make_setup(scenario, plant_params, sensors, calibration)
-    sc, cal, plan = setup.scenario, setup.calibration, setup.faults
+    sc, plan = setup.scenario, setup.faults
     if sc.shifts > 1:
         raise ParameterError(f"Scenario.shifts = {sc.shifts}: simulate runs one shift (shiftbench series runs a series)")
     c = contract()
@@ -130,13 +129,10 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
             if plan is not None and plan.third_sender():
                 sources = {f.source: replay_frames(f.source, c) for _, f in plan.third_sender() if f.source}
                 intruder = Intruder(buses.bus(), plan, c, dt, tap=logger, sources=sources)
-            plant = PlantNode(Port(attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
-                                   secoc=secoc("PLANT")), setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle,
-                              sc.speed, cal.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
-                              tip_in_time=sc.tip_in_time)
-            tcu = TcuNode(Port(attach(tcu_bus, "TCU"), consumed, tap=logger, secoc=secoc("TCU")),
-                          sc.strategy, sc.quality, sc.estimator, cal, sc.loop_time, sc.truth_per_cycle,
-                          log=lambda *_: None, nn_weights=sc.nn_weights or None, truth_source=truth_in)
+            plant = setup.plant_node(Port(attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
+                                          secoc=secoc("PLANT")))
+            tcu = setup.tcu_node(Port(attach(tcu_bus, "TCU"), consumed, tap=logger, secoc=secoc("TCU")),
+                                 truth_source=truth_in)
             bench = Port(attach(bench_bus, "BENCH"), (), tap=logger, secoc=secoc("BENCH"))
             bench.recv(0.0)          # the TCU's SecOC session, if it announced one
             bench.describe("BenchProvenance", setup.provenance())

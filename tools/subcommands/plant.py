@@ -39,7 +39,7 @@ def add_arguments(p):
 
 def run(args):
     from ...errors import PeerLost, UsageError
-    from ...plant.node import CONSUMES, PlantNode
+    from ...plant.node import CONSUMES
     from ...port import Port
     for name in ("timeout", "first_timeout", "reconnect", "miss_after"):
         value = getattr(args, name)
@@ -66,9 +66,7 @@ def run(args):
             truth_bus = open_bus(truth_config, "truth bus")
         port = Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True,
                     reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect, secoc=secoc)
-        node = PlantNode(port, setup.plant, setup.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
-                         setup.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth,
-                         tip_in=sc.tip_in, tip_in_time=sc.tip_in_time)
+        node = setup.plant_node(port)
         cycles = sc.timing(node.port.contract)[2] * sc.shifts
         settle()
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles, fill-time error "

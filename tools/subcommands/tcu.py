@@ -37,7 +37,7 @@ def run(args):
     from ...dbc import contract
     from ...errors import PeerLost, UsageError
     from ...port import Port
-    from ...tcu.node import TcuNode, consumed_frames
+    from ...tcu.node import consumed_frames
     for name in ("idle_exit", "reconnect"):
         value = getattr(args, name)
         if value is not None and not value > 0:
@@ -64,10 +64,8 @@ def run(args):
                     reopen=(lambda which: wrap(open_bus(config, "TCU bus"))) if realtime else None,
                     reconnect_s=args.reconnect, secoc=secoc)
         # the frames of one plant cycle arrive back to back: one missing after a quarter cycle is lost
-        node = TcuNode(port, sc.strategy, sc.quality, sc.estimator, setup.calibration, sc.loop_time,
-                       sc.truth_per_cycle, log=lambda text: print(text, flush=True),
-                       nn_weights=sc.nn_weights or None, truth_source=reader, adaptation=adaptation,
-                       partial_wait=0.25 * (sc.loop_time or port.contract.loop_time))
+        node = setup.tcu_node(port, log=lambda text: print(text, flush=True), truth_source=reader,
+                              adaptation=adaptation, partial_wait=0.25 * (sc.loop_time or port.contract.loop_time))
         settle()
         print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
         try:
