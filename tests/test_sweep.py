@@ -301,3 +301,22 @@ def test_the_example_spec_is_the_thesis_fill_time_comparison():
     assert axes["scenario.strategy"].params == ("hybrid", "scheme1", "scheme2")
     assert (axes["scenario.fill_time_error"].kind, axes["scenario.fill_time_error"].params) == ("uniform", (-0.1, 0.1))
     assert spec.samples == 200 and len(design(spec)) == 600
+
+
+def test_a_specs_faults_table_is_injected_in_every_run(tmp_path):
+    """A SPEC's [faults] table is part of every run's setup, as a scenario file's is for simulate: 20 % of
+    the sensor frames lost trips the TCU's loss-rate monitor, which refuses the shift (or aborts it); the
+    same SPEC without the table shifts, with no fault."""
+    base = ("[scenario]\nduration = 2.4\n[sweep]\nsampling = \"grid\"\n"
+            "[sweep.axes]\n\"scenario.strategy\" = [\"hybrid\", \"scheme1\"]\n")
+    faults = ("[faults]\nseed = 1\n[faults.sensor_loss]\nkind = \"drop\"\np = 0.2\nmessage = \""
+              + " ".join(contract().sensor_frames(load_setup(None).sensors.kind)) + "\"\n")
+    run_sweep(load_spec(write(tmp_path / "clean.toml", base)), tmp_path / "clean", workers=0)
+    clean = read_results(tmp_path / "clean")
+    assert clean["status"] == ["complete"] * 2 and clean["safe_state"] == ["NoFault"] * 2
+    assert clean["faults_injected"] == [0, 0]
+    run_sweep(load_spec(write(tmp_path / "lossy.toml", base + faults)), tmp_path / "lossy", workers=0)
+    lossy = read_results(tmp_path / "lossy")
+    assert all(n > 0.1 * 5 * 2.4 / contract().loop_time for n in lossy["faults_injected"]), lossy["faults_injected"]
+    assert lossy["status"] == ["incomplete"] * 2
+    assert all(s in ("RefuseShift", "OldGear", "HoldGear") for s in lossy["safe_state"]), lossy["safe_state"]

@@ -309,18 +309,20 @@ def columns(spec: SweepSpec) -> dict:
             return "int"
         return "float" if types <= {int, float} else "str"
     return {"run": "int", **{a.key: kind(a) for a in spec.axes}, "seed": "int", "status": "str", "reason": "str",
-            "tcu_outcome": "str", **{name: "float" for name in METRIC_NAMES}, "t_end_s": "float", "wall_s": "float",
-            "log": "str"}
+            "tcu_outcome": "str", "safe_state": "str", "faults_injected": "int",
+            **{name: "float" for name in METRIC_NAMES}, "t_end_s": "float", "wall_s": "float", "log": "str"}
 
 
 def _row(run, values, seed):
     return {"run": run, **values, "seed": seed, "status": "failed", "reason": "", "tcu_outcome": "",
+            "safe_state": "", "faults_injected": 0,
             **{name: math.nan for name in METRIC_NAMES}, "t_end_s": math.nan, "wall_s": math.nan, "log": ""}
 
 
 def run_one(run: int, values: dict, setup, stop_after_shift: bool = True, timeout: float | None = None,
             log: str | None = None) -> dict:
     """The results row of one run; an exception or the wall-time limit ``timeout`` (s) is the row's reason."""
+    from ..dbc.enums import SafeState
     from .metrics import tcu_shifts
     from .simulation import simulate
     row = _row(run, values, setup.sensors.seed)
@@ -341,6 +343,7 @@ def run_one(run: int, values: dict, setup, stop_after_shift: bool = True, timeou
     shifts = tcu_shifts({"t": result.t_cycle, "ShiftPhase": result.phase})
     row.update(status="complete" if m["complete"] else "incomplete", reason=m.get("reason", ""),
                tcu_outcome=shifts[0]["outcome"] if shifts else "none",
+               safe_state=SafeState(result.safe_state).name, faults_injected=sum(result.injected.values()),
                t_end_s=len(result.phase) * result.loop_time, wall_s=time.perf_counter() - start,
                log="" if log is None else os.path.relpath(log, os.path.dirname(os.path.dirname(log))))
     row.update({name: float(m[name]) for name in METRIC_NAMES if name in m})
