@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import contract
+from shiftbench.errors import ParameterError
 from shiftbench.tools.cli import main
 from shiftbench.tools.logs import read_log
 from shiftbench.tools.metrics import METRIC_NAMES
@@ -320,3 +321,11 @@ def test_a_specs_faults_table_is_injected_in_every_run(tmp_path):
     assert all(n > 0.1 * 5 * 2.4 / contract().loop_time for n in lossy["faults_injected"]), lossy["faults_injected"]
     assert lossy["status"] == ["incomplete"] * 2
     assert all(s in ("RefuseShift", "OldGear", "HoldGear") for s in lossy["safe_state"]), lossy["safe_state"]
+    # --faults FILE: the same table from a file of its own gives the same rows; twice is refused
+    spec = load_spec(tmp_path / "clean.toml", faults_file=write(tmp_path / "drop20.toml", faults))
+    run_sweep(spec, tmp_path / "from-file", workers=0)
+    from_file = read_results(tmp_path / "from-file")
+    for key in ("faults_injected", "safe_state", "status", "tcu_outcome"):
+        assert from_file[key] == lossy[key], key
+    with pytest.raises(ParameterError, match="give the faults once"):
+        load_spec(tmp_path / "lossy.toml", faults_file=tmp_path / "drop20.toml")

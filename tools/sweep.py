@@ -55,6 +55,7 @@ import numpy as np
 from ..errors import ParameterError, TimeLimit, UsageError
 from ..params import check_tables, read_toml
 from .metrics import METRIC_NAMES
+from .faults import load_faults
 from .scenario import SCENARIO_TABLES, TABLE_SETS, setup_from_tables, table_set
 
 __all__ = ["SweepSpec", "Axis", "Run", "load_spec", "design", "run_one", "run_batch", "run_sweep", "read_results",
@@ -183,10 +184,20 @@ def _axis(key, value, where):
     return Axis(key, kind, params, integer)
 
 
-def load_spec(path) -> SweepSpec:
-    """Read and check a sweep SPEC (the [sweep] table; the run tables are checked by :func:`design`)."""
+def load_spec(path, faults_file=None) -> SweepSpec:
+    """Read and check a sweep SPEC (the [sweep] table; the run tables are checked by :func:`design`).
+
+    ``faults_file``: a ``--faults FILE`` whose ``[faults]`` table every run injects, as a SPEC's own would
+    (a SPEC that has one as well is refused).
+    """
     data = read_toml(path)
     check_tables(data, path, SCENARIO_TABLES + ("sweep",))
+    if faults_file is not None:
+        if "faults" in data:
+            raise ParameterError(f"{path} has a [faults] table and --faults {faults_file} was given: give the "
+                                 f"faults once")
+        load_faults(faults_file)   # says what is wrong with it, before any run
+        data["faults"] = read_toml(faults_file)["faults"]
     where = f"{path} [sweep]"
     sweep = data.get("sweep")
     if not isinstance(sweep, dict):

@@ -24,6 +24,8 @@ def add_arguments(p):
     p.add_argument("--format", choices=FORMATS, default="parquet", help="results table format (default: %(default)s)")
     p.add_argument("--keep-logs", action="store_true", help="write each run's CAN log (with truth and provenance) "
                                                             "to DIR/logs for analyze and plot")
+    p.add_argument("--faults", metavar="FILE", help="a [faults] table injected in every run (the SPEC may "
+                                                    "hold its own instead; see examples/faults-drop5.toml)")
     p.add_argument("--batch", type=int, metavar="RUNS", help="runs per Dask task (default: automatic)")
 
 
@@ -36,7 +38,7 @@ def run(args):
         raise UsageError("--workers must be >= 0 and --batch >= 1")
     if args.scheduler and args.workers is not None:
         raise UsageError("--workers is for the local cluster; an existing scheduler (--scheduler) has its own")
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec, faults_file=args.faults)
     out = args.out or f"sweep-{spec.name}"
     failed = 0
     with tqdm(unit="run", disable=None, file=sys.stderr, dynamic_ncols=True) as bar:
