@@ -188,16 +188,18 @@ class Safety:
         self.losses = {name: collections.deque(maxlen=cal.error_window) for name in frames}
         self.errors = {name: collections.deque(maxlen=cal.error_window) for name in watched}
         self.memory = FaultMemory(cal.heal_cycles)
-        self.restart()
+        self.restart(step=False)
         self._quanta = [2.0 * math.pi / (teeth * dt) for teeth in (cal.teeth_input, cal.teeth_output, cal.teeth_wheel)]
 
-    def restart(self):
+    def restart(self, step: bool = True):
         """Start the monitors that compare with earlier cycles afresh (a test-cell reset, ``BenchReset``, puts
         the powertrain in first gear at once: a speed step and pressures no command explains); the fault
         memory stays."""
         cal = self.cal
         self.pressure = PressureModel(cal.tau_c1, cal.omega_n, cal.zeta, self.dt, cal.P_hold)
         self._speeds = None        # (cycle, w_1, w_2, w_wf) of the last fresh pulse reading
+        # the first reading after a step spans it (a period over edges, or counts, from both sides): no reference
+        self._straddled = step
         self._off = {"P_c1": 0, "P_c2": 0}
 
     def update(self, cycle: int, fresh: dict, corrupt: dict, meas, applied, pulses_fresh: bool,
@@ -264,6 +266,9 @@ class Safety:
         if not pulses_fresh:
             return
         now = (cycle, meas.w_1, meas.w_2, meas.w_wf)
+        if self._straddled:
+            self._straddled = False
+            return
         last, self._speeds = self._speeds, now
         if last is None or cycle - last[0] > 1:
             return          # a speed over a longer interval is not comparable with the last one

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import contract
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND
 from shiftbench.params import ParameterError
 from shiftbench.plant import PlantParams
 from shiftbench.plant.sensors import SensorParams
@@ -326,3 +327,17 @@ def test_a_real_time_bench_series_runs_and_adapts(tmp_path, capsys):
     for r in rows:
         if r["outcome"] == "learned":
             assert r["fill_time_used"] < r["fill_time_learned"] <= 0.4 + EPS
+
+
+@pytest.mark.parametrize("kind", ["edge-time", "pulse-count"])
+def test_a_test_cell_reset_is_not_a_fault(series, kind):
+    """A clean series leaves the TCU's fault memory empty: the reset steps the shaft speeds at once, and a
+    speed measured over the cycle of the step (edge periods, pulse counts) straddles it, so it is no
+    reference for the speed-jump monitor (it was an implausible-w_1 entry at every reset)."""
+    if kind == DEFAULT_SENSOR_KIND:
+        result = constant(series, "scheme2", 0.1, True)
+    else:
+        result = series(f"clean-{kind}", strategy="scheme2", fill_time_error=0.1, shifts=3, adapt=True,
+                        sensors=SensorParams(kind=kind), calibration=Calibration.for_kind(kind))
+    assert all(r["complete"] for r in result.rows)
+    assert result.tcu_summary.faults == {}
