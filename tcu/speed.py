@@ -51,15 +51,13 @@ class _Cycles:
         self.raw = int(cycle)
 
 
-class PulseSpeed:
-    """Mean speed (rad/s) of one shaft between successive counter readings (sensor kind ``pulse-count``).
-
-    ``teeth``: teeth per revolution of its wheel; ``dt``: plant cycle time, s.
-    """
+class _ToothWheel:
+    """What every pick-up of a toothed wheel keeps: ``teeth`` per revolution, the plant cycle time ``dt`` (s),
+    the last 16-bit counter, the cycles, the speed (rad/s) and the unwrapped pulse count ``pulses``."""
 
     __slots__ = ("teeth", "dt", "count", "cycles", "speed", "pulses")
 
-    def __init__(self, teeth: int, dt: float):
+    def __init__(self, teeth: int, dt: float, pulses):
         if teeth < 1 or not dt > 0:
             raise ValueError(f"teeth = {teeth!r} must be >= 1 and dt = {dt!r} s > 0")
         self.teeth = teeth
@@ -67,7 +65,19 @@ class PulseSpeed:
         self.count = None
         self.cycles = _Cycles()
         self.speed = None
-        self.pulses = None   # unwrapped pulse count since the first reading (its raw value)
+        self.pulses = pulses
+
+
+class PulseSpeed(_ToothWheel):
+    """Mean speed (rad/s) of one shaft between successive counter readings (sensor kind ``pulse-count``).
+
+    ``teeth``: teeth per revolution of its wheel; ``dt``: plant cycle time, s.
+    """
+
+    __slots__ = ()
+
+    def __init__(self, teeth: int, dt: float):
+        super().__init__(teeth, dt, None)   # pulses: the first reading's raw count, then unwrapped from it
 
     def update(self, counter: int, cycle: int) -> float | None:
         """Speed over the cycles since the last reading (``None`` before two readings).
@@ -92,7 +102,7 @@ class PulseSpeed:
         return _TWO_PI * self.pulses / self.teeth
 
 
-class EdgeSpeed:
+class EdgeSpeed(_ToothWheel):
     """Speed by period over tooth edges and the angle at the cycle instant (sensor kind ``edge-time``).
 
     ``teeth``: teeth per revolution; ``dt``: plant cycle time, s.  The capture
@@ -102,17 +112,10 @@ class EdgeSpeed:
     the previous frame received.
     """
 
-    __slots__ = ("teeth", "dt", "count", "cycles", "speed", "pulses", "edge_t", "t")
+    __slots__ = ("edge_t", "t")
 
     def __init__(self, teeth: int, dt: float):
-        if teeth < 1 or not dt > 0:
-            raise ValueError(f"teeth = {teeth!r} must be >= 1 and dt = {dt!r} s > 0")
-        self.teeth = teeth
-        self.dt = dt
-        self.count = None
-        self.cycles = _Cycles()
-        self.speed = None
-        self.pulses = 0        # edges since the first reading
+        super().__init__(teeth, dt, 0)   # pulses: edges since the first reading
         self.edge_t = None     # s, time of the last edge
         self.t = None          # s, the latch instant of the last reading
 
