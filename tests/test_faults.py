@@ -246,3 +246,56 @@ def test_stopping_a_hub_shuts_down_the_bus_of_every_session_still_open():
         assert all(s.bus._is_shutdown for s in sessions)
     finally:
         client.shutdown()
+
+
+def test_a_client_killed_while_frames_reach_it_leaves_no_bus_on_the_hub():
+    """A client that vanishes while the hub forwards it frames ends the session's sender thread with an
+    OSError before python-can-remote shuts the session's virtual bus down: the bus stayed on the hub's
+    channel, queueing every frame for no reader (memory of a long-running hub), and was "not properly
+    shut down" at exit.  Killed three times under a flood: every session's bus is shut down as soon as
+    the session ends, with the hub still running."""
+    import threading
+    from shiftbench.tools.hub import start_hub, stop_hub
+    server = start_hub(port=0, channel="test-killed-client")
+    sender = can.Bus(interface="remote", channel=server.url)
+    flooding = threading.Event()
+    flooding.set()
+
+    def flood():
+        while flooding.is_set():
+            sender.send(can.Message(arbitration_id=0x123, data=bytes(8)))
+            time.sleep(0.0005)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    ended = []
+    try:
+        for _ in range(3):
+            before = list(server.clients)
+            client = subprocess.Popen([sys.executable, "-c",
+                                       "import can, sys\n"
+                                       f"bus = can.Bus(interface='remote', channel='{server.url}')\n"
+                                       "print('ready', flush=True)\n"
+                                       "while True: bus.recv(0.1)\n"],
+                                      stdout=subprocess.PIPE, text=True)
+            try:
+                assert client.stdout.readline().strip() == "ready"
+                deadline = time.monotonic() + 30     # the hub lists a session after answering its bus request
+                while not [s for s in server.clients if s not in before] and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                session, = [s for s in server.clients if s not in before]
+                time.sleep(0.2)                   # frames are being forwarded to it
+            finally:
+                client.kill()
+                client.wait(30)
+            deadline = time.monotonic() + 30
+            while session in server.clients and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert session not in server.clients
+            ended.append(session)
+        assert [s.bus._is_shutdown for s in ended] == [True, True, True]
+    finally:
+        flooding.clear()
+        flooder.join(10)
+        sender.shutdown()
+        stop_hub(server)

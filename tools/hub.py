@@ -22,12 +22,47 @@ __all__ = ["start_hub", "stop_hub", "DEFAULT_PORT"]
 DEFAULT_PORT = 54701
 
 
+class _Sessions(list):
+    """python-can-remote's list of client sessions, which shuts down the bus of each session that ends.
+
+    A session's sender thread shuts its virtual bus down when it ends normally,
+    but a client that vanishes while a frame is forwarded to it (killed, or
+    Ctrl-C'd with the bench) ends that thread with an OSError first.  The bus
+    then stays on the hub's channel, queueing every frame for no reader until
+    the process ends, when python-can says "VirtualBus was not properly shut
+    down".
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._closing = threading.Lock()   # two threads shutting down one VirtualBus race on its channel list
+
+    def remove(self, session):
+        super().remove(session)
+        self.close(session)
+
+    def close(self, session, wait=3.0):
+        """End ``session``: its sender thread within ``wait`` s, then its bus (idempotent)."""
+        session.running = False
+        sender = session._send_thread
+        if sender.ident is None:   # listed a moment before its handler starts it: the handler ends it
+            return
+        sender.join(wait)
+        if not sender.is_alive():  # the thread is done with the bus: no race with its own shutdown
+            with self._closing:
+                session.bus.shutdown()
+
+
 class _NoDelayServer(RemoteServer):
     """The python-can-remote server with Nagle's algorithm off on every client socket.
 
     A cycle is a burst of small frames; with Nagle on, the kernel holds them
     back until the peer's (delayed, up to 40 ms) ACK, which misses 16 ms cycles.
     """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.clients = _Sessions()
 
     def get_request(self):
         sock, address = super().get_request()
@@ -38,6 +73,17 @@ class _NoDelayServer(RemoteServer):
         """A client that vanished (killed, its socket reset) ends its session quietly; anything else is printed."""
         if not issubclass(sys.exc_info()[0] or type(None), OSError):
             super().handle_error(request, client_address)
+
+    def shutdown_request(self, request):
+        """However a client's handler ended, its session ends with it.
+
+        python-can-remote unlists a session when its handler returns; a handler
+        that raised (the client's socket reset while python-can-remote told the
+        client why the session ends) left it listed, and its bus open, for ever.
+        """
+        for session in [s for s in self.clients if s._ws.socket is request]:
+            self.clients.remove(session)
+        super().shutdown_request(request)
 
 
 def _quiet_vanished_clients(hook=threading.excepthook):
@@ -79,12 +125,10 @@ def start_hub(host="127.0.0.1", port=0, channel="shiftbench-hub"):
 def stop_hub(server, wait=2.0):
     """Stop a hub from :func:`start_hub`, and the sessions of clients still connected.
 
-    Each session's sender thread shuts down the session's virtual bus when it
-    ends.  A process that exits (Ctrl-C) before those daemon threads have ended
-    leaves the buses to the garbage collector, which python-can reports as "not
-    properly shut down"; so each is told to end and waited for (within ``wait``
-    seconds).  The thread does the shutting down itself: two threads shutting
-    down one VirtualBus race on its channel list.
+    A process that exits (Ctrl-C) while sessions are open would leave their
+    virtual buses to the garbage collector, which python-can reports as "not
+    properly shut down"; so each session is told to end, its sender thread is
+    waited for (within ``wait`` seconds), and its bus is shut down.
     """
     server.shutdown()
     server.server_close()
@@ -93,4 +137,4 @@ def stop_hub(server, wait=2.0):
         session.running = False
     deadline = time.monotonic() + wait
     for session in sessions:
-        session._send_thread.join(max(0.0, deadline - time.monotonic()))
+        server.clients.close(session, max(0.0, deadline - time.monotonic()))
