@@ -20,7 +20,6 @@ from shiftbench.plant.node import PlantNode
 from shiftbench.port import Port
 from shiftbench.tcu.node import TcuNode, consumed_frames
 from shiftbench.tools.children import Child
-from shiftbench.tools.cli import main
 from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
 from shiftbench.tools.logs import read_log
 
