@@ -240,7 +240,8 @@ def test_ctrl_c_leaves_every_finished_row_readable_and_the_rerun_resumes(tmp_pat
     assert set(first["status"]) == {"complete"}
     assert json.loads((out / "summary.json").read_text())["session"]["interrupted"]
 
-    def stop(rows):
+    def stop(rows, total):
+        assert total == 2000 - len(first["run"])
         raise KeyboardInterrupt
     with pytest.raises(KeyboardInterrupt):
         run_sweep(load_spec(spec), out, workers=0, batch=3, progress=stop)

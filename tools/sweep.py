@@ -714,8 +714,8 @@ def run_sweep(spec: SweepSpec, out, *, scheduler=None, workers=None, fmt="parque
     ``workers``: processes of a new LocalCluster (default: one per core; 0: no
     Dask, in this process); ``scheduler``: the address of an existing Dask
     scheduler instead.  ``batch``: runs per task (default: about 8 tasks per
-    worker, at most 8 runs each).  ``progress(rows)`` is called with each
-    batch's rows as it finishes.  A KeyboardInterrupt stops the sweep with
+    worker, at most 8 runs each).  ``progress(rows, total)`` is called with
+    each batch's rows as it finishes; ``total``: the runs of this session.  A KeyboardInterrupt stops the sweep with
     every finished row written (and the summary), then propagates.
     """
     if fmt not in FORMATS:
@@ -743,7 +743,7 @@ def run_sweep(spec: SweepSpec, out, *, scheduler=None, workers=None, fmt="parque
                 session["runs"] += len(rows)
                 session["failed"] += sum(1 for row in rows if row["status"] == "failed")
                 if progress is not None:
-                    progress(rows)
+                    progress(rows, len(todo))
             session["wall_s"] = time.perf_counter() - start
             session["memory_mb"] = executor.memory_mb()
     except KeyboardInterrupt:

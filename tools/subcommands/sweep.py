@@ -42,9 +42,10 @@ def run(args):
     out = args.out or f"sweep-{spec.name}"
     failed = 0
     with tqdm(unit="run", disable=None, file=sys.stderr, dynamic_ncols=True) as bar:
-        def progress(rows):
+        def progress(rows, total):
             nonlocal failed
             failed += sum(1 for row in rows if row["status"] == "failed")
+            bar.total = total
             bar.update(len(rows))
             bar.set_postfix(failed=failed, refresh=False)
         try:
