@@ -63,7 +63,6 @@ import numpy as np
 from numba import njit
 
 from . import params as _p
-from .truth import N_TRUTH, TRUTH_DTYPE, TRUTH_FIELDS  # noqa: F401  (the kernel writes rows of these)
 
 N_Y = 20
 N_Z = 8

@@ -12,6 +12,7 @@ from scipy.optimize import fsolve
 
 from . import model as m
 from .params import ParameterError, PlantParams
+from .truth import N_TRUTH, TRUTH_DTYPE
 
 __all__ = ["PlantState", "initial_state", "step", "energy_residual", "gear_ratio"]
 
@@ -121,12 +122,12 @@ def step(state: PlantState, P_d1: float, P_d2: float, dt: float, samples: int = 
     ``angles``: an optional (samples, 3) float array that receives the shaft angles
     (rad, :attr:`PlantState.shaft_angles`) at the same instants.
     """
-    out = np.empty((samples, m.N_TRUTH))
+    out = np.empty((samples, N_TRUTH))
     if angles is None:
         angles = np.empty((samples, 3))
     T_e = state.params.T_e if T_e is None else float(T_e)
     m.advance(state.y, state.z, state.p, float(P_d1), float(P_d2), T_e, float(dt), int(samples), out, angles)
-    return out.view(m.TRUTH_DTYPE).reshape(samples)
+    return out.view(TRUTH_DTYPE).reshape(samples)
 
 
 def energy_residual(truth):

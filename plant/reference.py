@@ -12,6 +12,7 @@ from scipy.integrate import solve_ivp
 
 from . import model as m
 from .powertrain import PlantState
+from .truth import N_TRUTH, TRUTH_DTYPE
 
 
 def _event(index, z, p, P_d1, P_d2, T_e):
@@ -33,7 +34,7 @@ def reference_step(state: PlantState, P_d1, P_d2, dt, samples=1, T_e=None, rtol=
     """Like :func:`.powertrain.step` (same arguments and result), solved by Radau."""
     y, z, p = state.y, state.z, state.p
     T_e = state.params.T_e if T_e is None else float(T_e)
-    out = np.empty((samples, m.N_TRUTH))
+    out = np.empty((samples, N_TRUTH))
     dy = np.empty(m.N_Y)
     q = np.empty(m.N_Q)
 
@@ -76,4 +77,4 @@ def reference_step(state: PlantState, P_d1, P_d2, dt, samples=1, T_e=None, rtol=
         if z[m.Z_FILL] == m.FILL_FILLING and z[m.Z_FILL_LEFT] <= 1e-12:
             z[m.Z_FILL] = m.FILL_DONE
         m.write_truth(y, z, p, P_d1, P_d2, T_e, out[s], dy, q)
-    return out.view(m.TRUTH_DTYPE).reshape(samples)
+    return out.view(TRUTH_DTYPE).reshape(samples)

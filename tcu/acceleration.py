@@ -53,7 +53,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
+from ..dbc.enums import DEFAULT_SENSOR_KIND
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = [

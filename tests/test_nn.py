@@ -4,7 +4,7 @@ import pytest
 
 from shiftbench.params import ParameterError
 from shiftbench.tcu import nn
-from shiftbench.tools.estimation import nn_shift_record, record_cycles, shift_record_from_log
+from shiftbench.tools.estimation import nn_shift_record, shift_record_from_log
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,6 @@ from shiftbench.dbc import Unwrapper, contract
 from shiftbench.dbc.enums import CAPTURE_BITS, CAPTURE_LSB, PICKUPS, SENSOR_KINDS, SENSOR_SIGNALS
 from shiftbench.params import ParameterError
 from shiftbench.plant import PlantParams, initial_state, step
-from shiftbench.plant.openloop import OpenLoopSchedule
 from shiftbench.plant.sensors import (EdgeCapture, EdgeTimeSensors, SensorParams, ToothedWheel, hermite_time,
                                       make_sensors)
 from shiftbench.tcu.speed import EdgeSpeed, PulseSpeed
