@@ -323,8 +323,8 @@ class PlantNode:
         dt = self.loop_time
         lateness = []
         missing = 0
-        t0 = time.monotonic()
         self.start()
+        t0 = time.monotonic()   # cycle 0 begins with its sensor frames on the bus, after the provenance
         while self.cycle < cycles and not stop():
             self.port.maintain()   # a transport that went down: reconnect, or TransportLost after its bound
             deadline = t0 + (self.cycle + 1) * dt

@@ -272,8 +272,6 @@ class TcuNode:
                 "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle}}
 
     def _control(self, raw_cycle):
-        if self.last is None:
-            self.port.describe("TcuProvenance", self.provenance())
         t0 = time.perf_counter()
         skipped = counter_delta(raw_cycle, self._answered) - 1 if self._answered is not None else 0
         meas = self._measurements(raw_cycle)
@@ -307,6 +305,8 @@ class TcuNode:
         self._compute.append(time.perf_counter() - t0)
         self.port.send("TcuPressureCmd", {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle})
         self._send_status(raw_cycle, status)
+        if self.last is None:   # after the first command, which a real-time plant awaits within its cycle
+            self.port.describe("TcuProvenance", self.provenance())
         self.last = (meas, commands, status)
         self.summary.cycles += 1
 

@@ -147,6 +147,19 @@ def test_provenance_survives_conversion_to_every_format(scenario_log, suffix, ca
     assert f"shiftbench {prov['shiftbench']}" in text and "fill-time error +0.05 s" in text
 
 
+def test_the_tcus_first_command_is_not_queued_behind_its_provenance(scenario_log):
+    """The plant sends its provenance before the sensors of cycle 0, the TCU right after its first command:
+    a real-time plant waits one cycle for that command, which ~40 provenance frames in front of it had
+    made late in every real-time run (the plant reported cycle 0 as a deadline miss)."""
+    _, log = scenario_log
+    ids = {contract().spec(n).frame_id: n for n in ("PlantProvenance", "TcuProvenance", "TcuPressureCmd")}
+    with can.LogReader(str(log)) as reader:
+        order = [ids[m.arbitration_id] for m in reader if m.arbitration_id in ids]
+    first_command, first_tcu = order.index("TcuPressureCmd"), order.index("TcuProvenance")
+    assert order.index("PlantProvenance") < first_command < first_tcu
+    assert set(order[first_tcu:first_tcu + 20]) == {"TcuProvenance"}     # one burst, once
+
+
 def _without(log, names, out):
     """A copy of ``log`` without the frames of the messages ``names`` (an older or foreign log)."""
     ids = {contract().spec(n).frame_id for n in names}
