@@ -11,8 +11,8 @@ the quality indicator from its :class:`~.quality.QualitySource`, runs the
 strategy and answers ``TcuPressureCmd`` echoing k, then its status frames.
 Shift requests (``BenchShiftRequest``) take effect at their ``AtCycle``.  The
 node never reads truth except for ``--estimator true`` (the thesis's "known
-true acceleration/torque").  Before its first command it describes itself on
-``TcuProvenance`` (calibration, strategy, quality source, adaptation).
+true acceleration/torque").  Right after its first command it describes itself
+on ``TcuProvenance`` (calibration, strategy, quality source, adaptation).
 
 A cycle whose frames do not all come is answered with what came, the missing
 frames' last values standing in for them: when a frame of a later cycle

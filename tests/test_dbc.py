@@ -133,7 +133,7 @@ def _values(spec, draw_float):
     return values
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)   # the same examples every run
 @given(st.randoms(use_true_random=False))
 def test_every_message_round_trips(rnd):
     sender, receiver = Sender(), Receiver()
@@ -312,7 +312,7 @@ def test_contract_doc_states_the_bus_load():
             doc.split("SecOC on (`shiftbench busload --secoc on`", 1)[1]
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)   # the same examples every run
 @given(st.randoms(use_true_random=False))
 def test_our_codecs_write_and_read_the_bytes_cantools_does(rnd):
     """The compiled per-message codec, Layout.pack and GroupPacker against cantools' own encoder and

@@ -109,8 +109,10 @@ def test_a_hub_that_goes_away_is_one_line_and_the_summary(tmp_path, mode):
     port = free_port()
     hub = Child("hub", ["hub", "--port", str(port)])
     url = hub.wait_for(r"listening on (ws://\S+)", 30).group(1)
-    node = ["--interface", "remote", "--channel", url, "--mode", mode]
-    tcu = Child("tcu", ["tcu", *node, "--idle-exit", "3"])
+    # real time: the hub's restart (an interpreter start-up) may take seconds on a loaded machine
+    node = ["--interface", "remote", "--channel", url, "--mode", mode] + \
+        (["--reconnect", "60"] if mode == "realtime" else [])
+    tcu = Child("tcu", ["tcu", *node, "--idle-exit", "3"])   # its idle clock stops while the hub is down
     plant = None
     try:
         tcu.wait_for("^tcu: ready", 30)

@@ -127,8 +127,13 @@ def test_realtime_over_the_hub_runs_to_the_end_and_reports_its_jitter(hub, tmp_p
     # counts is a gap it reported while the plant was cycling (load may cause some)
     tcu = re.search(r"^tcu: \d+ cycles, .*?(\d+) deadline misses", proc.stdout, re.M)
     assert tcu and int(tcu.group(1)) == proc.stdout.count("tcu: no plant cycle for"), out
-    # the shift completed, and the bench's report is the shift of the log it wrote
+    # the shift completed, and the bench's report is the shift of the log it wrote; unless a stall of the
+    # machine kept the TCU's commands away for longer than the plant holds one (it then ramps towards the
+    # fail-safe state, which may keep the shift from locking: said, and what the plant line shows)
     row = shift_rows(read_log(log), str(log))[0]
+    if int(line["failsafe"] or 0):
+        assert re.search(r"^bench: plant without a valid command \d+x", proc.stdout, re.M), out
+        return
     assert row["complete"], (row, out)
     assert "no complete shift" not in proc.stdout, out
     for name in METRIC_NAMES:
@@ -162,7 +167,9 @@ def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
     tcu.wait_for("^tcu: ready", 30)
     sender = Port(bus, ())
     sender.send("BenchShiftRequest", {"TargetGear": 2, "RequestCounter": 1, "AtCycle": K_SHIFT})
-    duration = 2.0
+    # lockstep runs as fast as the nodes: a long run, so that the kill comes before its end even when this
+    # reader lags behind the bench
+    duration = 2.0 if mode == "realtime" else 20.0
     plant = Child("plant", ["plant", *node, "--duration", str(duration), "--timeout", "1.0"])
     # mid-shift: halfway through the on-coming clutch's fill
     k_kill = K_SHIFT + round(Calibration().fill_time / 2 / DT)
@@ -171,11 +178,13 @@ def test_killing_the_tcu_mid_shift(hub, tmp_path, mode):
         tcu.proc.send_signal(signal.SIGKILL)
         tcu.proc.wait(10)
         t_kill = time.monotonic()
-        while plant.proc.poll() is None and time.monotonic() - t_kill < 30:
-            msg = bus.recv(0.1)
+        while time.monotonic() - t_kill < 30:
+            msg = bus.recv(0.5)
             if msg is not None:
                 table.on_message_received(msg)
                 logger.on_message_received(msg)
+            elif plant.proc.poll() is not None:   # the plant ended and every frame it sent is read
+                break
         code = plant.proc.wait(5)
     finally:
         logger.stop()

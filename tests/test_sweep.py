@@ -275,10 +275,13 @@ def test_the_same_seed_gives_the_same_table_on_one_worker_two_workers_and_a_clus
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     workers = None
     try:
-        deadline = time.monotonic() + 60
-        while not address_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        address = json.loads(address_file.read_text())["address"]
+        deadline, address = time.monotonic() + 60, None
+        while address is None and time.monotonic() < deadline:
+            try:   # Dask writes the file in place: it may be seen empty or half written
+                address = json.loads(address_file.read_text())["address"]
+            except (FileNotFoundError, json.JSONDecodeError, KeyError):
+                time.sleep(0.2)
+        assert address is not None, "no scheduler file within 60 s"
         assert address.startswith("tcp://127.0.0.1:")
         workers = subprocess.Popen(_dask_cli("worker") + [address, "--nworkers", "2", "--nthreads", "1", "--host",
                                                           "127.0.0.1", "--no-dashboard"],

@@ -38,8 +38,8 @@ class _Sessions(list):
         self._closing = threading.Lock()   # two threads shutting down one VirtualBus race on its channel list
 
     def remove(self, session):
+        self.close(session)   # first: a session off the list has its bus shut down
         super().remove(session)
-        self.close(session)
 
     def close(self, session, wait=3.0):
         """End ``session``: its sender thread within ``wait`` s, then its bus (idempotent)."""

@@ -673,10 +673,12 @@ class _Dask:
             # group, and this process, not each worker, stops the sweep (and then the workers).  Their
             # statistical profiler (a stack sample every 10 ms) and event-loop tick (every 20 ms) feed a
             # dashboard this cluster does not serve, and interrupt every run for the GIL: off and slowed.
+            # Their logs are silenced below CRITICAL: a run that fails is a row with its error, and a
+            # worker stopped mid-task by Ctrl-C logs its last heartbeat's failure with a traceback.
             with _sigint_ignored(), dask.config.set(_QUIET_WORKERS):
                 self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                             processes=True, host="127.0.0.1", dashboard_address=None,
-                                            silence_logs=logging.ERROR)
+                                            silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
         self.client.run(_warm)
         self.address = self.client.scheduler.address
@@ -702,9 +704,21 @@ class _Dask:
         return {w: mb for w, mb in self.client.run(_rss_mb).items()}
 
     def close(self):
-        self.client.close()
-        if self.cluster is not None:
+        """Close the client, and the cluster this sweep started; its teardown says nothing.
+
+        After a Ctrl-C its scheduler may still write to the client that just left, which it logs
+        at CRITICAL with a traceback (1 sweep in 4 measured): a race of the teardown, nothing lost.
+        """
+        import logging
+        if self.cluster is None:
+            self.client.close()
+            return
+        logging.disable(logging.CRITICAL)
+        try:
+            self.client.close()
             self.cluster.close()
+        finally:
+            logging.disable(logging.NOTSET)
 
 
 def run_sweep(spec: SweepSpec, out, *, scheduler=None, workers=None, fmt="parquet", keep_logs=False,

@@ -18,6 +18,7 @@ from . import plant as plant_command
 from . import tcu as tcu_command
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
+DRAIN_QUIET, DRAIN_MAX = 0.3, 10.0   # s: the recording ends this long after the last frame, at the latest
 FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
           "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
@@ -105,9 +106,14 @@ def run_bench(args, setup):
                           flush=True)
             if time.monotonic() > deadline:
                 raise UsageError(f"the plant did not finish within {args.timeout:g} s (raise --timeout?)")
-        drain_until = time.monotonic() + 0.2   # the last frames still on their way
-        while time.monotonic() < drain_until and bus is not None:
+        # the last frames still on their way (a loaded machine: a backlog behind the recorder): until
+        # DRAIN_QUIET s pass without one, within DRAIN_MAX s
+        quiet_from, give_up = time.monotonic(), time.monotonic() + DRAIN_MAX
+        while bus is not None and time.monotonic() - quiet_from < DRAIN_QUIET and time.monotonic() < give_up:
+            seen = table.count + table.skipped
             bus = record(bus, table, logger, port)
+            if table.count + table.skipped != seen:
+                quiet_from = time.monotonic()
     finally:
         if logger is not None:
             logger.stop()

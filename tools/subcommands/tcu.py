@@ -27,7 +27,8 @@ def add_arguments(p):
     add_setup_arguments(p, FIELDS)
     add_adaptation_argument(p)
     p.add_argument("--idle-exit", type=float, metavar="SECONDS",
-                   help="exit this long after the last plant cycle (default: run until stopped)")
+                   help="exit this long after the last plant cycle, not counting time with the transport "
+                        "down (default: run until stopped)")
     add_reconnect_argument(p)
 
 
@@ -63,9 +64,13 @@ def run(args):
         port = Port(bus, consumed_frames(sc.estimator), tap=log, tap_received=True,
                     reopen=(lambda which: wrap(open_bus(config, "TCU bus"))) if realtime else None,
                     reconnect_s=args.reconnect, secoc=secoc)
-        # the frames of one plant cycle arrive back to back: one missing after a quarter cycle is lost
+        # the frames of one plant cycle arrive back to back: in real time one missing after a quarter
+        # cycle is lost; in lockstep a stall of the transport must not make the TCU answer with stale
+        # values (the run would no longer be simulate's), so it waits LOCKSTEP_PARTIAL_WAIT s, within
+        # the plant's wait for a command when faults drop frames
+        dt = sc.loop_time or port.contract.loop_time
         node = setup.tcu_node(port, log=lambda text: print(text, flush=True), truth_source=reader,
-                              adaptation=adaptation, partial_wait=0.25 * (sc.loop_time or port.contract.loop_time))
+                              adaptation=adaptation, partial_wait=0.25 * dt if realtime else LOCKSTEP_PARTIAL_WAIT)
         settle()
         print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
         try:
@@ -87,10 +92,15 @@ def run(args):
     return 0
 
 
+#: s a lockstep TCU waits for the rest of a plant cycle's frames (the plant's --miss-after default is 0.25 s)
+LOCKSTEP_PARTIAL_WAIT = 0.1
+
+
 def serve(node, args, stop, realtime):
     """Answer plant cycles until stopped (or --idle-exit after the last one); count gaps in real time."""
     dt = node.loop_time
     last_cycle_at = None      # monotonic time of the last plant cycle answered
+    idle_since = None         # ... or of the transport coming back: no plant is heard while it is down
     silent = False            # realtime: the plant has been silent for more than 3 cycles
     while not stop():
         node.port.maintain()
@@ -102,11 +112,14 @@ def serve(node, args, stop, realtime):
                 node.summary.deadline_misses += 1
                 print(f"tcu: no plant cycle for {1e3 * (now - last_cycle_at):.0f} ms before cycle "
                       f"{node.summary.cycles}", flush=True)
-            last_cycle_at, silent = now, False
+            last_cycle_at = idle_since = now
+            silent = False
             continue
         if last_cycle_at is None:
             continue
+        if node.port.lost is not None:
+            idle_since = now
         if realtime and now - last_cycle_at > 3 * dt:
             silent = True
-        if args.idle_exit is not None and now - last_cycle_at > args.idle_exit:
+        if args.idle_exit is not None and now - idle_since > args.idle_exit:
             break
