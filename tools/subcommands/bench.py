@@ -43,6 +43,7 @@ def run_bench(args, setup):
     from ..children import Child
     from ..decode import FrameTable
     from ..hub import start_hub, stop_hub
+    from ..noderun import settle
     from ..series import PlantCycles, Scheduler, schedule, send_event
     from ...port import Port
     config = bus_config(args)
@@ -56,6 +57,9 @@ def run_bench(args, setup):
     children = []
     table = FrameTable()
     logger = bus = hub = None
+    # this process serves the hub: a full garbage collection over the libraries it imported (numba, scipy,
+    # pyarrow, cantools) paused it for 24-92 ms, every node missing its cycles meanwhile
+    settle()
     try:
         logger = open_log(args.log)
         if "interface" not in config:
