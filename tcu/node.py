@@ -17,7 +17,7 @@ on ``TcuProvenance`` (calibration, strategy, quality source, adaptation).
 A cycle whose frames do not all come is answered with what came, the missing
 frames' last values standing in for them: when a frame of a later cycle
 arrives, or ``partial_wait`` s after the cycle's first frame (in-process
-lockstep: as soon as nothing more is queued).  A frame of a cycle already
+lockstep: as soon as nothing more is queued; docs/time.md).  A frame of a cycle already
 answered is late and dropped (counted in ``late``).  What each cycle showed goes
 to the fault memory (:class:`~.safety.Safety`); its changes are sent as
 ``TcuFaultMemory`` frames and the strategy reacts while an entry is active.
