@@ -18,7 +18,6 @@ import hashlib
 import json
 import math
 import sys
-from pathlib import Path
 
 from .errors import ParameterError
 
@@ -27,7 +26,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-__all__ = ["ParameterError", "ParameterSet", "param", "range_text", "kind_of", "read_toml", "check_tables"]
+__all__ = ["ParameterError", "ParameterSet", "param", "range_text", "kind_of", "read_toml", "check_tables", "MAX_TOML_DEPTH"]
 
 _CHECKS = {
     "positive": (lambda v: v > 0, "must be > 0"),
@@ -156,18 +155,34 @@ def _check_number(name, f, value, coerced):
                              f"{unit} ({f.metadata.get('doc') or 'see docs/parameters.md'})")
 
 
+#: tables and lists nested inside each other, at most (the shipped files nest 3 deep)
+MAX_TOML_DEPTH = 32
+
+
 def read_toml(path):
-    """Read a TOML file, turning missing files and syntax errors into :class:`ParameterError`."""
-    path = Path(path)
+    """Read a parameter TOML file (:func:`shiftbench.files.read_input`: a regular file of at most 1 MiB);
+    missing files, syntax errors and nesting deeper than :data:`MAX_TOML_DEPTH` are a :class:`ParameterError`."""
+    from .files import read_input
+    raw = read_input(path, "toml", ParameterError)
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such parameter file") from None
-    except IsADirectoryError:
-        raise ParameterError(f"{path}: is a directory, not a parameter file") from None
+        data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ParameterError(f"{path}: nested deeper than {MAX_TOML_DEPTH} levels") from None
+    _check_depth(data, path)
+    return data
+
+
+def _check_depth(data, path):
+    """Refuse values nested deeper than :data:`MAX_TOML_DEPTH` (walked without recursion)."""
+    level = [data]
+    for depth in range(MAX_TOML_DEPTH + 1):
+        level = [v for item in level for v in (item.values() if isinstance(item, dict) else item)
+                 if isinstance(v, (dict, list))]
+        if not level:
+            return
+    raise ParameterError(f"{path}: nested deeper than {MAX_TOML_DEPTH} levels")
 
 
 def check_tables(data, path, allowed):

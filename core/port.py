@@ -55,11 +55,13 @@ class NodeSummary:
 
     gaps: list = dataclasses.field(default_factory=list)   # s, transport outages ended by a reconnect
     unsent: int = 0               # frames not sent while the transport was down
+    withheld: int = 0             # SecOC: secured frames not sent before the verifier's session value was known
 
     def take_counts(self, port):
         """Copy the frame and transport counters of ``port``; returns self."""
         self.frames_sent, self.frames_received, self.rejected = port.sent, port.received, port.rejected()
         self.gaps, self.unsent = list(port.gaps), port.unsent
+        self.withheld = port.secoc.withheld if port.secoc is not None else 0
         return self
 
     def head(self, node, misses):
@@ -69,6 +71,8 @@ class NodeSummary:
             text += f", transport lost and back {len(self.gaps)}x ({', '.join(f'{1e3 * g:.0f} ms' for g in self.gaps)})"
         if self.unsent:
             text += f", {self.unsent} frames unsent (transport down)"
+        if self.withheld:
+            text += f", {self.withheld} secured frames withheld (no SecOC session of their receiver yet)"
         return text
 
 
@@ -85,8 +89,8 @@ class Port:
         self.contract = contract()
         self.sender = Sender(self.contract)
         self.secoc = secoc
-        consumes = tuple(consumes) + (secoc.consumes if secoc is not None else ())
         self.receiver = Receiver(consumes, self.contract, deadline_cycles=deadline_cycles)
+        self.consumes = tuple(consumes)
         self.sent = 0
         self.received = 0
         self.reopen = reopen          # "control"/"truth" -> a new bus as configured (real time: reconnect), or None
@@ -96,10 +100,21 @@ class Port:
         self.lost = None              # why the transport went down (None: it is up)
         self._down_at = self._tried_at = 0.0
         self._own = set()             # IDs this node sent: one sender per ID (the contract), so these are echoes
+        self.hosted = {}              # frame ID -> the Port of a node run on this attachment that consumes it
+        self.transport = self         # the port whose attachment sends this port's frames (its host's, if hosted)
         self.echoes = 0               # own frames heard back (udp_multicast loops every datagram back)
+        self.side = {}                # standard ID -> callable(msg): frames outside the contract for another layer (UDS)
+
+    def host(self, port: "Port"):
+        """Receive for ``port`` too: a node run in this node's process on its bus attachment (the engine
+        controller in the plant's).  The frames it consumes are checked by its receiver and returned by
+        :meth:`recv` as its frames; what this port's SecOC layer verifies, it verifies for both.  Its frames
+        go out through this port's attachment (counted, tapped and reconnected with this port's)."""
+        self.hosted.update({self.contract.spec(name).frame_id: port for name in port.consumes})
+        port.transport = self
 
     # --- the transport ----------------------------------------------------------------------------
-    def _failed(self, exc):
+    def fail(self, exc):
         """The bus raised: TransportLost, or (with ``reopen``) the transport is down until :meth:`maintain`."""
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if self.reopen is None:
@@ -136,51 +151,79 @@ class Port:
         return True
 
     def _transmit(self, bus, messages):
-        """Send ``messages`` (frames of one ID) on ``bus``, each also to the tap (stamped with the wall clock if
-        unstamped) unless the bus records what it sends itself.  While the transport is down, or from the
-        frame it fails on (:meth:`_failed`), the frames are counted as unsent."""
+        """Send ``messages`` (frames of one ID) on ``bus``, the sent ones also to the tap (stamped with the wall clock
+        if unstamped; all at once to a tap with ``on_messages_received``) unless the bus records what it sends
+        itself.  While the transport is down, or from the frame it fails on (:meth:`fail`), the frames are
+        counted as unsent."""
+        if self.transport is not self:
+            return self.transport._transmit(self.transport.bus, messages)
         send = bus.send
         tap = None if getattr(bus, "records_sent", False) else self.tap
-        sent = 0
+        sent, failure = 0, None
         if self.lost is None:
             for msg in messages:
                 try:
                     send(msg)
                 except Exception as exc:  # any interface's failure (OSError, CanError, a closed websocket)
-                    self._failed(exc)
+                    failure = exc
                     break
                 sent += 1
-                if tap is not None:
+            if tap is not None and sent:
+                done = messages if sent == len(messages) else messages[:sent]
+                for msg in done:
                     if not msg.timestamp:
                         msg.timestamp = time.time()
-                    tap.on_message_received(msg)
+                # a log writer takes the frames of one call at once (a truth group is 40 frames a cycle)
+                many = getattr(tap, "on_messages_received", None)
+                if many is not None:
+                    many(done)
+                else:
+                    for msg in done:
+                        tap.on_message_received(msg)
         self.sent += sent
         self.unsent += len(messages) - sent
         if sent:
             self._own.add(messages[0].arbitration_id)
+        if failure is not None:
+            self.fail(failure)
 
     def send(self, name: str, signals: dict):
-        """Encode and send one frame of the contract (as its secured PDU where SecOC secures it)."""
+        """Encode and send one frame of the contract (as its secured PDUs where SecOC secures it)."""
         msg = self.sender.encode(name, signals)
-        if self.secoc is not None:
-            msg = self.secoc.protect(msg)
-        self._transmit(self.bus, (msg,))
+        for frame in (self.secoc.protect(msg) if self.secoc is not None else (msg,)):
+            self._transmit(self.bus, (frame,))
         self._secoc_out()
 
+    def send_frame(self, msg: can.Message):
+        """Send a frame outside the contract as it is (another layer's: ISO-TP), to the tap too."""
+        self._transmit(self.bus, (msg,))
+
     def announce(self):
-        """Announce the SecOC session values this node verifies with (a no-op without SecOC)."""
+        """Announce this node's SecOC session value (a no-op without SecOC)."""
         if self.secoc is not None:
             self.secoc.announce()
             self._secoc_out()
 
+    def hear(self, msg):
+        """Pass a frame received elsewhere (a recorder reading the bus itself) to the SecOC layer: its sessions;
+        None: nothing arrived (an idle node re-announces)."""
+        if self.secoc is not None:
+            if msg is None:
+                self.secoc.idle()
+            else:
+                self.secoc.accept(msg, self.receiver.rejects)
+            self._secoc_out()
+
     def _secoc_out(self):
         while self.secoc is not None and self.secoc.outbox:
-            name, signals = self.secoc.outbox.pop(0)
-            self._transmit(self.bus, (self.sender.encode(name, signals),))
+            self._transmit(self.bus, (self.secoc.outbox.pop(0),))
 
     def describe(self, name: str, document: dict):
-        """Send a provenance document as the segments of message ``name`` (see :mod:`shiftbench.dbc.provenance`)."""
+        """Send a provenance document as the segments of message ``name`` (see :mod:`shiftbench.dbc.provenance`);
+        with SecOC, the document carries the layer's settings and the key's fingerprint (``secoc``)."""
         from .dbc.provenance import segments
+        if self.secoc is not None:
+            document = {**document, "secoc": self.secoc.describe()}
         for signals in segments(document):
             self.send(name, signals)
 
@@ -198,7 +241,7 @@ class Port:
         """Send a frame of each message of ``packer`` per row of ``matrix`` (truth frames go to the truth bus).
 
         Frames that no attachment of an in-process bus would queue (its ``heard``,
-        :class:`~shiftbench.tools.lockstep.SharedBus`) are counted as sent but not
+        :class:`~shiftbench.tools.running.lockstep.SharedBus`) are counted as sent but not
         built when the port has no tap: truth frames a sweep's TCU does not read.
         """
         for message, frames in zip(packer.messages, packer.pack(matrix)):
@@ -214,40 +257,48 @@ class Port:
                                  for data in frames])
 
     def recv(self, timeout: float | None, bus: can.BusABC | None = None):
-        """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped)."""
+        """The next accepted frame within ``timeout`` s, or None (rejected frames are counted and skipped).
+
+        Once ``timeout`` (> 0) has run out it returns None even while frames keep coming (a flood of frames
+        it rejects must not hold a real-time cycle); ``timeout`` 0 takes what is queued, None waits for ever.
+        """
         bus = self.bus if bus is None else bus
         # a python-can Bus, or a BufferedReader fed by a Notifier (several buses into one queue)
         get = bus.recv if hasattr(bus, "recv") else bus.get_message
         deadline = None if not timeout else time.monotonic() + timeout
+        tried = False
         while True:
             left = timeout if deadline is None else max(0.0, deadline - time.monotonic())
+            if tried and left == 0.0 and deadline is not None:
+                return None
+            tried = True
             if self.lost is not None:   # nothing arrives while the transport is down
                 time.sleep(left if left is not None else 0.05)
                 return None
             try:
                 msg = get(left)
             except Exception as exc:  # any interface's failure (OSError, CanError, a closed websocket)
-                self._failed(exc)
+                self.fail(exc)
                 continue
             if msg is None:
-                if self.secoc is not None:
-                    self.secoc.idle()
-                    self._secoc_out()
+                self.hear(None)
                 return None
             if self.echo(msg):
                 continue
             self.received += 1
             if self.tap_received:
                 self.tap.on_message_received(msg)
+            side = self.side.get(msg.arbitration_id) if not msg.is_extended_id else None
+            if side is not None:
+                side(msg)
+                continue
             if self.secoc is not None:
                 msg = self.secoc.accept(msg, self.receiver.rejects)
                 self._secoc_out()
                 if msg is None:
                     continue
-            frame = self.receiver.receive(msg)
+            frame = self.hosted.get(msg.arbitration_id, self).receiver.receive(msg)
             if frame is not None:
-                if self.secoc is not None and self.secoc.hear(frame):
-                    continue
                 return frame
 
     def echo(self, msg) -> bool:

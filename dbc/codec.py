@@ -4,8 +4,8 @@
 beyond a signal's range are saturated to it (and counted), wrap-around counters
 are taken modulo their width, and protected messages get their alive counter
 and CRC.  :class:`Receiver` takes any ``can.Message`` and never raises: frames
-with an unknown ID, a wrong length, an E2E error or a value outside its
-signal's range are rejected and counted per message and reason.
+with an unknown ID, a wrong length, the wrong frame format (classic CAN or CAN
+FD, as the DBC says), an E2E error or a value outside its signal's range are rejected and counted per message and reason.
 
 Both work frame by frame, a few hundred times per simulated second per node,
 so each message's codec is compiled once (:func:`compile_encoder`,
@@ -302,6 +302,8 @@ class Receiver:
             data = bytes(msg.data)
             if len(data) != spec.length:
                 return self._reject(spec.name, RejectReason.DLC)
+            if bool(msg.is_fd) != spec.fd:
+                return self._reject(spec.name, RejectReason.FORMAT)
             status = None
             if checker is not None:
                 self._seen.add(spec.name)

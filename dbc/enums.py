@@ -10,7 +10,8 @@ from __future__ import annotations
 import enum
 
 __all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "AdaptOutcome", "RejectReason", "SafeState", "FaultKind",
-           "FaultHost", "CommandState", "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS", "SENSOR_SIGNALS",
+           "FaultHost", "CommandState", "Lever", "TorqueRequestType", "InterventionState",
+           "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS", "SENSOR_SIGNALS",
            "CAPTURE_BITS", "CAPTURE_LSB"]
 
 #: The speed-sensor kinds a plant can put on the bus (DBC message attribute ``SensorKinds``,
@@ -79,6 +80,7 @@ class AdaptOutcome(enum.IntEnum):
     ABORTED = 3       # the shift aborted (supervisor): not evaluated
     INTERRUPTED = 4   # a test-cell reset ended the shift: not evaluated
     IMPLAUSIBLE = 5   # the detection failed a plausibility check: the memory unchanged
+    MISSED = 6        # the plant ran a cycle of the shift without the TCU's command: not evaluated
 
 
 class RejectReason(str, enum.Enum):
@@ -87,6 +89,7 @@ class RejectReason(str, enum.Enum):
     UNKNOWN_ID = "unknown_id"
     NOT_DATA = "not_data_frame"           # remote, error or extended-ID frame
     DLC = "wrong_dlc"
+    FORMAT = "wrong_format"               # classic CAN where the contract says CAN FD, or the reverse
     DECODE = "decode_error"
     RANGE = "out_of_range"
     WRONGCRC = "e2e_wrongcrc"
@@ -150,3 +153,33 @@ class CommandState(enum.IntEnum):
     Held = 1        # no valid command: the last valid one held (at most PlantParams.command_hold)
     Ramp = 2        # ramping both commands to the fail-safe state
     FailSafe = 3    # in the fail-safe state
+
+
+class Lever(enum.IntEnum):
+    """``BenchDriver.Lever`` (value table ``Lever``): the selector lever."""
+
+    P = 0   # park
+    R = 1   # reverse
+    N = 2   # neutral
+    D = 3   # drive: the shift schedule chooses the gear
+    M = 4   # manual: tiptronic +/- chooses it
+
+
+class TorqueRequestType(enum.IntEnum):
+    """``TcuTorqueRequest.RequestType`` (value table ``TorqueRequestType``): what the TCU asks of the engine."""
+
+    None_ = 0          # no request: back to the driver's demand
+    Limit = 1          # engine torque at most RequestedTorque
+    FastReduction = 2  # down to RequestedTorque by spark retard / fuel cut (about one combustion cycle)
+    SlowReduction = 3  # down to RequestedTorque by the air path (a first-order lag)
+
+
+class InterventionState(enum.IntEnum):
+    """``EcmTorqueStatus.InterventionState`` (value table ``InterventionState``): what the ECM does with it."""
+
+    None_ = 0      # torque = driver demand
+    Limit = 1
+    Fast = 2
+    Slow = 3
+    Denied = 4     # the request cannot be met (type unknown, or the torque out of reach): driver demand
+    TimedOut = 5   # the request's frames stopped coming: back to driver demand

@@ -7,9 +7,11 @@ Control / Status / Truth / Diagnostic), the E2E protection (``E2EProfile``,
 ``E2EDataID``), which counters wrap around instead of saturating (signal
 attribute ``WrapAround``), which sensor kinds a plant frame belongs to
 (``SensorKinds``, a space-separated list of :data:`~.enums.SENSOR_KINDS`; none:
-every kind), the CAN FD frames (``VFrameFormat``, ``CANFD_BRS``) and the
-SecOC-secured PDUs (``SecOCAuthenticPdu``, ``SecOCDataID``, ``SecOCSession``,
-``SecOCOnBus``: :class:`SecOCSpec`).
+every kind), which bench process sends a node's frames (node attribute ``SimulatedBy``:
+the plant sends the engine controller's, ``ECM``, until it is a node of its own), the
+CAN FD frames (``VFrameFormat``, ``CANFD_BRS``) and the SecOC-secured PDUs (``SecOCAuthenticPdu``, ``SecOCDataID``, ``SecOCSession``,
+``SecOCOnBus``: :class:`SecOCSpec`) and the SecOC session announcements
+(``SecOCDataID`` without ``SecOCAuthenticPdu``: :class:`AnnouncementSpec`).
 """
 from __future__ import annotations
 
@@ -21,9 +23,11 @@ from pathlib import Path
 import cantools
 
 from ..errors import ContractError
+from ..files import read_input
 from .enums import SENSOR_KINDS
 
-__all__ = ["MessageSpec", "SecOCSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER", "FD_LENGTHS"]
+__all__ = ["MessageSpec", "SecOCSpec", "AnnouncementSpec", "Contract", "contract", "DBC_RESOURCE", "E2E_HEADER",
+           "FD_LENGTHS"]
 
 DBC_RESOURCE = "shiftbench.dbc"
 # Signals of the E2E Profile 1 header: filled by the sender, checked by the receiver.
@@ -55,6 +59,24 @@ class SecOCSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class AnnouncementSpec:
+    """A SecOC session announcement (docs/contract.md, SecOC): the sender's session value, the value it heard
+    from each other node, a truncated MAC over them (all in whole bytes, the values little-endian).
+
+    Signal ``Session`` (from byte ``value_byte``, ``value_bits``), one signal ``<Node>Session`` per other node
+    (``slots``: node -> first byte), then ``MAC`` (``mac_bits``, big-endian, from ``mac_byte``) over
+    SecOCDataID (``data_id``) and every byte before it.
+    """
+
+    data_id: int
+    value_byte: int
+    value_bits: int
+    slots: dict
+    mac_byte: int
+    mac_bits: int
+
+
+@dataclasses.dataclass(frozen=True)
 class MessageSpec:
     """One message of the contract, with what the codec needs precomputed."""
 
@@ -63,6 +85,7 @@ class MessageSpec:
     length: int                    # bytes (DLC)
     sender: str
     receivers: tuple
+    host: str                      # the bench process that sends it: the sender, or the node that simulates it
     group: str                     # "Control", "Status", "Truth" or "Diagnostic"
     cycle_time: float | None       # s; None for event-driven and start-up messages
     min_interval: float | None     # s; minimum gap of an event-driven message (None: cyclic or OnStart)
@@ -78,6 +101,7 @@ class MessageSpec:
     fd: bool = False               # a CAN FD frame (VFrameFormat StandardCAN_FD)
     brs: bool = False              # CAN FD with bit-rate switch (data phase at the contract's data bit rate)
     secoc: SecOCSpec | None = None   # set for a secured PDU
+    announcement: AnnouncementSpec | None = None   # set for a SecOC session announcement
     on_bus: str = "Always"         # SecOCOnBus: on the bus always, only with SecOC off, or only with SecOC on
 
     @property
@@ -112,6 +136,16 @@ def _enum_attr(db, obj, name, default):
     return choices[value] if isinstance(value, int) else value
 
 
+def _host(db, node):
+    """The bench process that sends ``node``'s frames: the node itself, or its ``SimulatedBy`` node."""
+    if not node:
+        return node
+    other = _attr(db.get_node_by_name(node), "SimulatedBy", "") or node
+    if other not in {n.name for n in db.nodes}:
+        raise ContractError(f"node {node}: SimulatedBy {other!r} is no node")
+    return other
+
+
 def _spec(db, msg):
     fd = _enum_attr(db, msg, "VFrameFormat", "StandardCAN") == "StandardCAN_FD"
     if msg.is_extended_frame or msg.frame_id > 0x7FF or (msg.length > 8 and not fd) or msg.length not in FD_LENGTHS:
@@ -140,9 +174,10 @@ def _spec(db, msg):
     if unknown:
         raise ContractError(f"message {msg.name}: unknown sensor kind(s) {', '.join(unknown)} in SensorKinds "
                             f"(known: {', '.join(SENSOR_KINDS)})")
+    sender = msg.senders[0] if msg.senders else ""
     return MessageSpec(
-        name=msg.name, frame_id=msg.frame_id, length=msg.length,
-        sender=msg.senders[0] if msg.senders else "", receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
+        name=msg.name, frame_id=msg.frame_id, length=msg.length, sender=sender, host=_host(db, sender),
+        receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
         group=_enum_attr(db, msg, "MessageGroup", "Status"),
         cycle_time=cycle / 1000.0 if send_type == "Cyclic" else None,
         min_interval=delay / 1000.0 if send_type == "Event" else None,
@@ -151,8 +186,36 @@ def _spec(db, msg):
         ranges={s.name: (float(s.minimum), float(s.maximum)) for s in msg.signals},
         wrap_bits=wrap, multiplexer=mux, sensor_kinds=kinds, message=msg, send_type=send_type, fd=fd,
         brs=fd and _enum_attr(db, msg, "CANFD_BRS", "0") == "1", secoc=_secoc(db, msg),
-        on_bus=_enum_attr(db, msg, "SecOCOnBus", "Always"),
+        announcement=_announcement(db, msg), on_bus=_enum_attr(db, msg, "SecOCOnBus", "Always"),
     )
+
+
+ANNOUNCED = "Session"   # the signal of an announcement with the sender's own session value
+
+
+def _announcement(db, msg):
+    """The :class:`AnnouncementSpec` of a session announcement (SecOCDataID, no SecOCAuthenticPdu), else None."""
+    if _attr(msg, "SecOCAuthenticPdu", "") or _attr(msg, "SecOCDataID") is None:
+        return None
+    layout = {s.name: s for s in msg.signals}
+    # a slot for every other node that announces (the nodes that take part in SecOC)
+    announcers = {m.senders[0] for m in db.messages if m.senders and _attr(m, "SecOCDataID") is not None
+                  and not _attr(m, "SecOCAuthenticPdu", "")}
+    others = sorted(n for n in announcers if msg.senders and n != msg.senders[0])
+    slots = {node: f"{node.capitalize()}{ANNOUNCED}" for node in others}
+    if set(layout) != {ANNOUNCED, "MAC", *slots.values()}:
+        raise ContractError(f"message {msg.name}: a session announcement has the signals {ANNOUNCED}, "
+                            f"{', '.join(slots.values())} and MAC")
+    values = [layout[ANNOUNCED]] + [layout[n] for n in slots.values()]
+    mac = layout["MAC"]
+    if any(v.start % 8 or v.length != values[0].length or v.byte_order != "little_endian" or v.is_signed
+           for v in values) or mac.start % 8 or mac.length % 8 or mac.start < max(v.start + v.length for v in values) \
+            or mac.start + mac.length > 8 * msg.length:
+        raise ContractError(f"message {msg.name}: the session values (equal, unsigned, little-endian) and then the "
+                            f"MAC must lie in whole bytes")
+    return AnnouncementSpec(data_id=int(_attr(msg, "SecOCDataID")), value_byte=values[0].start // 8,
+                            value_bits=values[0].length, slots={node: layout[n].start // 8 for node, n in slots.items()},
+                            mac_byte=mac.start // 8, mac_bits=mac.length)
 
 
 def _secoc(db, msg):
@@ -198,20 +261,34 @@ class Contract:
         ids = [s.data_id for s in specs if s.protected]
         if len(ids) != len(set(ids)):
             raise ContractError(f"{source}: E2E data IDs are not unique per message")
-        secured = [s.secoc.data_id for s in specs if s.secoc is not None]
+        secured = [s.secoc.data_id for s in specs if s.secoc is not None] + \
+            [s.announcement.data_id for s in specs if s.announcement is not None]
         if len(secured) != len(set(secured)):
-            raise ContractError(f"{source}: SecOC data IDs are not unique per secured PDU")
-        #: authentic PDU name -> its secured PDU's spec
-        self.secured = {s.secoc.authentic: s for s in specs if s.secoc is not None}
+            raise ContractError(f"{source}: SecOC data IDs are not unique per secured PDU and announcement")
+        #: authentic PDU name -> its secured PDUs' specs (one per verifier), in frame-ID order
+        self.secured = {}
+        for s in sorted(specs, key=lambda s: s.frame_id):
+            if s.secoc is not None:
+                self.secured[s.secoc.authentic] = self.secured.get(s.secoc.authentic, ()) + (s,)
+        #: node -> the spec of its SecOC session announcement
+        self.announcements = {}
+        for s in specs:
+            if s.announcement is not None:
+                if s.sender in self.announcements:
+                    raise ContractError(f"{source}: node {s.sender} has two session announcements")
+                self.announcements[s.sender] = s
+        for s in specs:
+            if s.secoc is not None and self.by_name[s.secoc.session].announcement is None:
+                raise ContractError(f"message {s.name}: SecOCSession {s.secoc.session} is no session announcement")
 
     @classmethod
     def from_file(cls, path):
         """Load a DBC file strictly; any problem is one :class:`ContractError` line."""
         path = Path(path)
+        # read within bounds (a regular file, at most 16 MiB), then parsed as cantools' load_file would
+        text = read_input(path, "dbc", ContractError).decode("cp1252", errors="replace")
         try:
-            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
-        except FileNotFoundError:
-            raise ContractError(f"{path}: no such DBC file") from None
+            db = cantools.database.load_string(text, database_format="dbc", strict=True)
         except Exception as exc:  # cantools raises several parser error types
             raise ContractError(f"{path}: not a valid DBC file ({type(exc).__name__}: {exc})") from None
         return cls(db, source=str(path))
@@ -222,11 +299,11 @@ class Contract:
 
     @property
     def loop_time(self) -> float:
-        """The plant cycle and TCU loop time, s: ``GenMsgCycleTime`` of ``PlantEngineHydraulics`` (Table 4.1's 16 ms).
+        """The plant cycle and TCU loop time, s: ``GenMsgCycleTime`` of ``PlantPressures`` (Table 4.1's 16 ms).
 
         That frame is sent every cycle whatever the sensor kind.
         """
-        return self.spec("PlantEngineHydraulics").cycle_time
+        return self.spec("PlantPressures").cycle_time
 
     def control_set(self, kind: str, secoc: bool = False) -> list:
         """Names of the ``Control`` messages a bench with sensor kind ``kind`` sends: what the closed loop needs.
@@ -243,10 +320,11 @@ class Contract:
         """Names of the plant's cyclic control frames under sensor kind ``kind``, in frame-ID order.
 
         The frames every plant cycle k consists of (each stamped ``PlantCycle`` = k): the
-        kind's speed-sensor frames and those of every kind (engine torque, pressures).
+        kind's speed-sensor frames and those of every kind (pressures, and the engine
+        controller's engine speed and torque, which the plant sends for it).
         """
         return [name for name in self.control_set(kind)
-                if self.by_name[name].sender == "PLANT" and self.by_name[name].cycle_time is not None]
+                if self.by_name[name].host == "PLANT" and self.by_name[name].cycle_time is not None]
 
     @property
     def data_bitrate(self) -> float:
