@@ -23,9 +23,13 @@ What the plant models (one cycle at a time, :class:`CommandWatch`):
 """
 from __future__ import annotations
 
+import dataclasses
+
 from ..dbc.enums import CommandState
 
-__all__ = ["CommandWatch", "CommandState"]
+__all__ = ["CommandWatch", "CommandState", "Outages"]
+
+_FAIL_SAFE = (CommandState.Ramp, CommandState.FailSafe)
 
 
 class CommandWatch:
@@ -59,3 +63,47 @@ class CommandWatch:
         self.applied = tuple(p + max(-step, min(step, goal - p)) for p, goal in zip(self.applied, self._target))
         self.state = CommandState.FailSafe if self.applied == self._target else CommandState.Ramp
         return self.applied
+
+
+@dataclasses.dataclass
+class Outages:
+    """The watchdog's outages, counted from its state changes (the ``PlantCommandState`` frames).
+
+    The one count behind the plant's summary line and ``analyze``: ``outages``, the times the
+    plant lost its valid command (Fresh to Held, or at once to the ramp when nothing is held);
+    ``longest``, the longest of them in cycles (one still going at the end counts to the end);
+    ``to_failsafe``, the outages that outlasted ``command_hold`` and went on to the fail-safe
+    state (ramping to it, or in it at once when the commands were there already);
+    ``failsafe_cycles``, the cycles spent ramping to or in the fail-safe state.
+    """
+
+    outages: int = 0
+    longest: int = 0
+    to_failsafe: int = 0
+    failsafe_cycles: int = 0
+
+    @classmethod
+    def from_changes(cls, changes, end: int) -> "Outages":
+        """From ``changes``, (cycle, state) of each change in order; ``end``: the cycle after the last one run."""
+        out = cls()
+        state, lost_at, failing_at = CommandState.Fresh, None, None
+        for cycle, new in changes:
+            new = CommandState(int(new))
+            if state == CommandState.Fresh and new != CommandState.Fresh:
+                out.outages, lost_at = out.outages + 1, cycle
+            if new in _FAIL_SAFE and state not in _FAIL_SAFE:
+                out.to_failsafe, failing_at = out.to_failsafe + 1, cycle
+            if new == CommandState.Fresh and lost_at is not None:
+                out.longest, lost_at = max(out.longest, cycle - lost_at), None
+            if new not in _FAIL_SAFE and failing_at is not None:
+                out.failsafe_cycles, failing_at = out.failsafe_cycles + cycle - failing_at, None
+            state = new
+        if lost_at is not None:
+            out.longest = max(out.longest, end - lost_at)
+        if failing_at is not None:
+            out.failsafe_cycles += end - failing_at
+        return out
+
+    def text(self) -> str:
+        return (f"{self.outages} command outages (longest {self.longest} cycles), {self.to_failsafe} to the fail-safe "
+                f"state ({self.failsafe_cycles} cycles ramping to or in it)")

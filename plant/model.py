@@ -2,52 +2,63 @@
 
 State vector ``y`` (the 11 model states of §2.1, then integrated bookkeeping):
 
-====  ========  =====================================================
- idx  name      meaning
-====  ========  =====================================================
-  0   w_e       engine speed, rad/s
-  1   w_1       transmission upstream speed, rad/s
-  2   w_2       transmission downstream speed, rad/s
-  3   w_wf      front (driven) wheel speed, rad/s
-  4   w_wr      rear (undriven) wheel speed, rad/s
-  5   T_i       input shaft torque, N m
-  6   T_s       output shaft torque, N m
-  7   V         vehicle speed, m/s
-  8   P_c1      off-going clutch pressure, kPa
-  9   P_c2      on-coming clutch pressure, kPa
- 10   dP_c2     its rate, kPa/s
- 11   W_engine  engine work  integral T_e w_e dt, J
- 12   E_damper  damper loss  integral T_fu (w_e - w_1) + T_fd (R_d w_2 - w_wf) dt
- 13   E_clutch_1 / 14 E_clutch_2: slip losses integral T_ci (w_1 - w_2/R_i) dt
- 15   E_tire    tire slip loss integral F_rf (h_f w_wf - V) + F_rr (h_r w_wr - V) dt
- 16   E_aero    road-load loss integral F_a V dt
- 17   theta_1, 18 theta_2, 19 theta_wf: shaft angles, rad (the toothed wheels)
-====  ========  =====================================================
+====  ==========  =====================================================
+ idx  name        meaning
+====  ==========  =====================================================
+  0   w_e         engine speed, rad/s
+  1   w_1         transmission upstream speed, rad/s
+  2   w_2         transmission downstream speed, rad/s
+  3   w_wf        front (driven) wheel speed, rad/s
+  4   w_wr        rear (undriven) wheel speed, rad/s
+  5   T_i         input shaft torque, N m
+  6   T_s         output shaft torque, N m
+  7   V           vehicle speed, m/s
+  8   P_c1        slot-1 element pressure, kPa (the thesis's off-going clutch C1)
+  9   P_c2        slot-2 element pressure, kPa (the on-coming clutch C2)
+ 10   dP_c2       its rate, kPa/s
+ 11   W_engine    engine work  integral T_e w_e dt, J
+ 12   E_damper    damper loss  integral T_fu (w_e - w_1) + T_fd (R_d w_2 - w_wf) dt
+ 13   E_clutch_i  slip losses integral T_ci (w_1 - w_2/R_i) dt: slot 1 at index 13, slot 2 at 14
+ 15   E_tire      tire slip loss integral F_rf (h_f w_wf - V) + F_rr (h_r w_wr - V) dt
+ 16   E_aero      road-load loss integral F_a V + F_g V + T_bf w_wf + T_br w_wr dt (aero, rolling, grade, brakes)
+ 17   theta_1     shaft angles, rad (the toothed wheels): theta_1, theta_2, theta_wf at 17-19
+ 20   theta_e     engine (crank) angle, rad: the engine controller's mean engine speed per cycle
+ 21   dP_c1       slot-1 pressure rate, kPa/s (a second-order slot-1 actuator)
+====  ==========  =====================================================
 
-Discrete state ``z``: lock flags of C1/C2, the direction (+1/-1) in which a
-slipping clutch transmits torque, the fill phase of the on-coming actuator
-(0 = no fill command yet, 1 = filling, 2 = filled), the fill time left, a
-count of lock/unlock switches, and time.
+Slots (docs/gearbox.md, "The reduction"): the kernel is the chapter-2 model of one single-step pair
+(g, g+1) of an N-speed gearbox.  Slot 1 is the element engaged in g only (C1 of the thesis), slot 2 the
+one engaged in g+1 only (C2); R_1 := R_g, R_2 := R_{g+1}.  Each slot has its own actuator (first or
+second order) and fill state, read from the kernel block of ``p`` (from ``S1`` and ``S2``, the
+``SLOT_FIELDS``, after the PlantParams values; :func:`shiftbench.plant.powertrain.kernel_parameters`), so either slot may be the
+on-coming one.  With the two-speed gearbox of Table 4.1 the operations are those of chapter 2.
+
+Discrete state ``z``: lock flags of slots 1/2, the direction (+1/-1) in which a
+slipping element transmits torque, the fill phase of the slot-2 actuator
+(0 = no fill command yet, 1 = filling, 2 = filled), its fill time left, a
+count of lock/unlock switches, time, and the fill phase and fill time left of slot 1.
 
 Equations (derived from the free-body diagrams; the printed ones have typos,
-see the README, "Modelling choices"):
+see docs/modelling.md):
 
 * engine, locked converter (2)-(3):   I_e dw_e = T_e - T_i - T_fu,  dT_i = K_s1 (w_e - w_1)
 * both clutches slipping (11)-(13):   I_1 dw_1 = T_i + T_fu - T_c1 - T_c2
                                       I_2 dw_2 = T_c1/R_1 + T_c2/R_2 - R_d (T_s + T_fd)
 * clutch i locked (4), (7), (9), (10): (I_1 + I_2 R_i^2) dw_1 = T_i + T_fu - (1 - R_i/R_j) T_cj
-                                                                - R_i R_d (T_s + T_fd),  w_2 = R_i w_1
-  with the torque it must carry  T_ci^0 = T_i + T_fu - T_cj - I_1 dw_1  (replaces (5), (8), (14),
-  which omit the damping torques)
+  - R_i R_d (T_s + T_fd),  w_2 = R_i w_1, with the torque it must carry
+  T_ci^0 = T_i + T_fu - T_cj - I_1 dw_1  (replaces (5), (8), (14), which omit the damping torques)
 * driveline (15)-(18):  dT_s = K_s2 (R_d w_2 - w_wf),  I_wf dw_wf = T_s + T_fd - h_f F_rf,
-                        I_wr dw_wr = -h_r F_rr,  M_h dV = F_rf + F_rr - F_a
+  I_wr dw_wr = -h_r F_rr,  M_h dV = F_rf + F_rr - F_a,
+  with the road load of grade and brakes: M_h dV gets - F_g = - M_h g sin(atan(grade)) and each wheel
+  - T_b,i h_i w_i / sqrt((h_i w_i)^2 + v_reg^2) (regularised at standstill as the tire law)
 * tire law (19), regularised:  F = k (h w - V) / sqrt((h w)^2 + v_reg^2).  Away from standstill
   this is k (1 - V/(h w)) to a relative 0.5 (v_reg/(h w))^2 (8e-5 at 8 m/s); at h w -> 0 it stays
   finite and smooth.  The road load is F_a = k_3 V |V| + k_4 V/sqrt(V^2 + v_reg^2) for the same
   reason.
 * friction:  T_ci = max(P_ci, 0) A_i (mu_i,static + mu_i,slope |w_1 - w_2/R_i|) * direction
-* actuators (20)-(21): tau_c1 dP_c1 = P_d1 - P_c1; after the fill time has elapsed since the first
-  P_d2 > 0, ddP_c2 = w_n^2 (P_d2 - P_c2) - 2 zeta w_n dP_c2, before it P_c2 = dP_c2 = 0.
+* actuators (20)-(21), per slot, first order tau dP_ci = P_di - P_ci or second order
+  ddP_ci = w_n^2 (P_di - P_ci) - 2 zeta w_n dP_ci; after the slot's fill time has elapsed since the
+  first P_di > 0, before it P_ci = dP_ci = 0 (Table 4.1: C1 first order, filled; C2 second order).
 
 Lock-up logic (§2.2) runs on events: a slipping clutch whose slip crosses zero locks if the
 torque it would have to carry does not exceed its static capacity (the state is then projected
@@ -63,13 +74,16 @@ import numpy as np
 from numba import njit
 
 from . import params as _p
+from .sensors import hermite_time
 
-N_Y = 20
-N_Z = 8
+N_Y = 22
+N_Z = 10
 (Y_WE, Y_W1, Y_W2, Y_WWF, Y_WWR, Y_TI, Y_TS, Y_V, Y_PC1, Y_PC2, Y_DPC2,
- Y_WENG, Y_EDAMP, Y_ECL1, Y_ECL2, Y_ETIRE, Y_EAERO, Y_TH1, Y_TH2, Y_THWF) = range(N_Y)
-Z_LOCK1, Z_LOCK2, Z_DIR1, Z_DIR2, Z_FILL, Z_FILL_LEFT, Z_SWITCHES, Z_T = range(N_Z)
+ Y_WENG, Y_EDAMP, Y_ECL1, Y_ECL2, Y_ETIRE, Y_EAERO, Y_TH1, Y_TH2, Y_THWF, Y_THE, Y_DPC1) = range(N_Y)
+Z_LOCK1, Z_LOCK2, Z_DIR1, Z_DIR2, Z_FILL2, Z_FILL2_LEFT, Z_SWITCHES, Z_T, Z_FILL1, Z_FILL1_LEFT = range(N_Z)
 FILL_NONE, FILL_FILLING, FILL_DONE = 0, 1, 2
+#: an element without command below this pressure (kPa) and rate (kPa/s) is exhausted: it must fill again
+EXHAUSTED_PRESSURE, EXHAUSTED_RATE = 0.5, 5.0
 
 # Derived quantities written by _evaluate into q.
 N_Q = 10
@@ -78,12 +92,18 @@ Q_TC1, Q_TC2, Q_CAP1, Q_CAP2, Q_TFU, Q_TFD, Q_FRF, Q_FRR, Q_FA, Q_LAMBDA = range
 # Events located inside a substep.
 EV_NONE, EV_UNLOCK1, EV_UNLOCK2, EV_CROSS1, EV_CROSS2 = -1, 0, 1, 2, 3
 
-I_e, I_1, I_2, I_wf, I_wr = _p.P_I_e, _p.P_I_1, _p.P_I_2, _p.P_I_wf, _p.P_I_wr
+I_e, I_wf, I_wr = _p.P_I_e, _p.P_I_wf, _p.P_I_wr
 K_s1, K_s2, C_e, C_t, M_h = _p.P_K_s1, _p.P_K_s2, _p.P_C_e, _p.P_C_t, _p.P_M_h
 h_f, h_r, k_1, k_2, k_3, k_4 = _p.P_h_f, _p.P_h_r, _p.P_k_1, _p.P_k_2, _p.P_k_3, _p.P_k_4
-R_1, R_2, R_d, A_1, A_2 = _p.P_R_1, _p.P_R_2, _p.P_R_d, _p.P_A_1, _p.P_A_2
-MU1S, MU1K, MU2S, MU2K = _p.P_mu_1_static, _p.P_mu_1_slope, _p.P_mu_2_static, _p.P_mu_2_slope
-TAU, WN, ZETA, DT_C2, V_REG, H_MAX = _p.P_tau_c1, _p.P_omega_n, _p.P_zeta, _p.P_dt_c2, _p.P_v_reg, _p.P_max_substep
+V_REG, H_MAX = _p.P_v_reg, _p.P_max_substep
+# The kernel block after the PlantParams values (powertrain.kernel_parameters): the gearbox's inertias
+# and final drive, the road load, then per slot its element and actuator (SLOT_FIELDS from S1 / S2).
+(I_1, I_2, R_d, F_GRADE, T_BRAKE_F, T_BRAKE_R) = range(_p.N_PARAMS, _p.N_PARAMS + 6)
+SLOT_FIELDS = ("R", "A", "mu_static", "mu_slope", "order", "tau", "omega_n", "zeta", "fill_time")
+S1 = _p.N_PARAMS + 6
+S2 = S1 + len(SLOT_FIELDS)
+_R, _A, _MUS, _MUK, _ORDER, _TAU, _WN, _ZETA, _FILL = range(len(SLOT_FIELDS))
+R_1, R_2 = S1 + _R, S2 + _R
 
 # the substep is kept at STABLE_STEP tire slip time constants (see PlantParams.check)
 STABLE_STEP = _p.STABLE_STEP
@@ -92,18 +112,29 @@ MAX_EVENTS = 1000
 
 
 @njit(cache=True)
+def _actuator(p, slot, fill, P_d, P, dP):
+    """(dP/dt, d(dP/dt)/dt) of the actuator of ``slot`` (S1 / S2): eq. (20) or (21), frozen until filled."""
+    if fill != FILL_DONE:
+        return 0.0, 0.0
+    if p[slot + _ORDER] == 1.0:
+        return (P_d - P) / p[slot + _TAU], 0.0
+    wn = p[slot + _WN]
+    return dP, wn * wn * (P_d - P) - 2.0 * p[slot + _ZETA] * wn * dP
+
+
+@njit(cache=True)
 def _evaluate(y, z, p, P_d1, P_d2, T_e, dy, q):
     """Right-hand side dy = f(y) for the current mode z, and derived quantities q."""
     w_e, w1, w2, wwf, wwr = y[Y_WE], y[Y_W1], y[Y_W2], y[Y_WWF], y[Y_WWR]
-    Ti, Ts, V, Pc1, Pc2, dPc2 = y[Y_TI], y[Y_TS], y[Y_V], y[Y_PC1], y[Y_PC2], y[Y_DPC2]
+    Ti, Ts, V, Pc1, Pc2, dPc1, dPc2 = y[Y_TI], y[Y_TS], y[Y_V], y[Y_PC1], y[Y_PC2], y[Y_DPC1], y[Y_DPC2]
     r1, r2, rd = p[R_1], p[R_2], p[R_d]
 
     T_fu = p[C_e] * (w_e - w1)
     T_fd = p[C_t] * (rd * w2 - wwf)
     slip1 = w1 - w2 / r1
     slip2 = w1 - w2 / r2
-    cap1 = max(Pc1, 0.0) * p[A_1] * (p[MU1S] + p[MU1K] * abs(slip1))
-    cap2 = max(Pc2, 0.0) * p[A_2] * (p[MU2S] + p[MU2K] * abs(slip2))
+    cap1 = max(Pc1, 0.0) * p[S1 + _A] * (p[S1 + _MUS] + p[S1 + _MUK] * abs(slip1))
+    cap2 = max(Pc2, 0.0) * p[S2 + _A] * (p[S2 + _MUS] + p[S2 + _MUK] * abs(slip2))
 
     vf = wwf * p[h_f]
     vr = wwr * p[h_r]
@@ -112,6 +143,9 @@ def _evaluate(y, z, p, P_d1, P_d2, T_e, dy, q):
     F_rf = p[k_1] * (vf - V) / den_f
     F_rr = p[k_2] * (vr - V) / den_r
     F_a = p[k_3] * V * abs(V) + p[k_4] * V / math.sqrt(V * V + p[V_REG] * p[V_REG])
+    # brakes regularised at standstill as the tire law (0 without brakes: the chapter-2 operations)
+    T_bf = p[T_BRAKE_F] * vf / den_f
+    T_br = p[T_BRAKE_R] * vr / den_r
 
     lock1 = z[Z_LOCK1] > 0.5
     lock2 = z[Z_LOCK2] > 0.5
@@ -134,27 +168,23 @@ def _evaluate(y, z, p, P_d1, P_d2, T_e, dy, q):
     dy[Y_WE] = (T_e - Ti - T_fu) / p[I_e]
     dy[Y_W1] = dw1
     dy[Y_W2] = dw2
-    dy[Y_WWF] = (Ts + T_fd - p[h_f] * F_rf) / p[I_wf]
-    dy[Y_WWR] = -p[h_r] * F_rr / p[I_wr]
+    dy[Y_WWF] = (Ts + T_fd - p[h_f] * F_rf - T_bf) / p[I_wf]
+    dy[Y_WWR] = (-p[h_r] * F_rr - T_br) / p[I_wr]
     dy[Y_TI] = p[K_s1] * (w_e - w1)
     dy[Y_TS] = p[K_s2] * (rd * w2 - wwf)
-    dy[Y_V] = (F_rf + F_rr - F_a) / p[M_h]
-    dy[Y_PC1] = (P_d1 - Pc1) / p[TAU]
-    if z[Z_FILL] == FILL_DONE:
-        dy[Y_PC2] = dPc2
-        dy[Y_DPC2] = p[WN] * p[WN] * (P_d2 - Pc2) - 2.0 * p[ZETA] * p[WN] * dPc2
-    else:
-        dy[Y_PC2] = 0.0
-        dy[Y_DPC2] = 0.0
+    dy[Y_V] = (F_rf + F_rr - F_a - p[F_GRADE]) / p[M_h]
+    dy[Y_PC1], dy[Y_DPC1] = _actuator(p, S1, z[Z_FILL1], P_d1, Pc1, dPc1)
+    dy[Y_PC2], dy[Y_DPC2] = _actuator(p, S2, z[Z_FILL2], P_d2, Pc2, dPc2)
     dy[Y_WENG] = T_e * w_e
     dy[Y_EDAMP] = T_fu * (w_e - w1) + T_fd * (rd * w2 - wwf)
     dy[Y_ECL1] = 0.0 if lock1 else T_c1 * slip1
     dy[Y_ECL2] = 0.0 if lock2 else T_c2 * slip2
     dy[Y_ETIRE] = F_rf * (vf - V) + F_rr * (vr - V)
-    dy[Y_EAERO] = F_a * V
+    dy[Y_EAERO] = F_a * V + (p[F_GRADE] * V + T_bf * wwf + T_br * wwr)
     dy[Y_TH1] = w1
     dy[Y_TH2] = w2
     dy[Y_THWF] = wwf
+    dy[Y_THE] = w_e
 
     q[Q_TC1] = T_c1
     q[Q_TC2] = T_c2
@@ -292,6 +322,62 @@ def _locate(y, k1, z, p, P_d1, P_d2, T_e, event, g_lo, g_hi, h_guess, h_hi, y1, 
 
 
 @njit(cache=True)
+def exhaust(y, z, p, P_d1, P_d2):
+    """A filled slot element with a fill time, no command and its pressure gone is exhausted (in place): its
+    next command starts a new fill."""
+    for slot, P_d, iy, idy, fill, left in ((S1, P_d1, Y_PC1, Y_DPC1, Z_FILL1, Z_FILL1_LEFT),
+                                           (S2, P_d2, Y_PC2, Y_DPC2, Z_FILL2, Z_FILL2_LEFT)):
+        if (P_d <= 0.0 and z[fill] == FILL_DONE and p[slot + _FILL] > 0.0
+                and abs(y[iy]) < EXHAUSTED_PRESSURE and abs(y[idy]) < EXHAUSTED_RATE):
+            y[iy] = 0.0
+            y[idy] = 0.0
+            z[fill] = FILL_NONE
+            z[left] = 0.0
+
+
+@njit(cache=True)
+def start_fill(z, p, P_d1, P_d2):
+    """A slot whose element is unfilled starts filling at its first command > 0 (eq. 21's fill time)."""
+    if z[Z_FILL1] == FILL_NONE and P_d1 > 0.0:
+        z[Z_FILL1] = FILL_FILLING
+        z[Z_FILL1_LEFT] = p[S1 + _FILL]
+    if z[Z_FILL2] == FILL_NONE and P_d2 > 0.0:
+        z[Z_FILL2] = FILL_FILLING
+        z[Z_FILL2_LEFT] = p[S2 + _FILL]
+
+
+@njit(cache=True)
+def end_fill(z):
+    """Mark a slot whose fill time has run out as filled; True if one did."""
+    ended = False
+    for fill, left in ((Z_FILL1, Z_FILL1_LEFT), (Z_FILL2, Z_FILL2_LEFT)):
+        if z[fill] == FILL_FILLING and z[left] <= 1e-12:
+            z[fill] = FILL_DONE
+            z[left] = 0.0
+            ended = True
+    return ended
+
+
+@njit(cache=True)
+def fill_left(z, h):
+    """The step h, shortened to end where a filling slot's fill time runs out."""
+    if z[Z_FILL1] == FILL_FILLING:
+        h = min(h, z[Z_FILL1_LEFT])
+    if z[Z_FILL2] == FILL_FILLING:
+        h = min(h, z[Z_FILL2_LEFT])
+    return h
+
+
+@njit(cache=True)
+def count_fill(z, h):
+    """Count a step of h off the fill time of each filling slot."""
+    if z[Z_FILL1] == FILL_FILLING:
+        z[Z_FILL1_LEFT] -= h
+    if z[Z_FILL2] == FILL_FILLING:
+        z[Z_FILL2_LEFT] -= h
+
+
+@njit(cache=True)
 def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
     """Advance (y, z) by dt under constant commands, writing n_samples truth rows into out.
 
@@ -318,17 +404,14 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
     g1 = np.empty(4)
     gm = np.empty(4)
     sample_dt = dt / n_samples
-    if z[Z_FILL] == FILL_NONE and P_d2 > 0.0:
-        z[Z_FILL] = FILL_FILLING
-        z[Z_FILL_LEFT] = p[DT_C2]
+    exhaust(y, z, p, P_d1, P_d2)
+    start_fill(z, p, P_d1, P_d2)
     fresh = True
     for s in range(n_samples):
         left = sample_dt
         events = 0
         while left > 1e-12 * sample_dt:
-            if z[Z_FILL] == FILL_FILLING and z[Z_FILL_LEFT] <= 1e-12:
-                z[Z_FILL] = FILL_DONE
-                z[Z_FILL_LEFT] = 0.0
+            if end_fill(z):
                 fresh = True
             if fresh:
                 _evaluate(y, z, p, P_d1, P_d2, T_e, k1, q)
@@ -336,8 +419,7 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
                 lam = q[Q_LAMBDA]
                 fresh = False
             h = min(left, p[H_MAX], STABLE_STEP / lam)
-            if z[Z_FILL] == FILL_FILLING:
-                h = min(h, z[Z_FILL_LEFT])
+            h = min(h, fill_left(z, h))
             _rk4(y, k1, z, p, P_d1, P_d2, T_e, h, y1, k2, k3, k4, tmp, q)
             _evaluate(y1, z, p, P_d1, P_d2, T_e, kn, q)
             event_values(y1, z, p, q, g1)
@@ -356,8 +438,7 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
                 y[i] = y1[i]
             left -= h
             z[Z_T] += h
-            if z[Z_FILL] == FILL_FILLING:
-                z[Z_FILL_LEFT] -= h
+            count_fill(z, h)
             if event != EV_NONE:
                 apply_event(y, z, p, P_d1, P_d2, T_e, event, kn, q)
                 fresh = True
@@ -371,9 +452,7 @@ def advance(y, z, p, P_d1, P_d2, T_e, dt, n_samples, out, angles):
                 for e in range(4):
                     g0[e] = g1[e]
                 lam = q[Q_LAMBDA]
-        if z[Z_FILL] == FILL_FILLING and z[Z_FILL_LEFT] <= 1e-12:
-            z[Z_FILL] = FILL_DONE
-            z[Z_FILL_LEFT] = 0.0
+        if end_fill(z):
             fresh = True
         write_truth(y, z, p, P_d1, P_d2, T_e, out[s], kn, q)
         for i in range(3):
@@ -398,7 +477,7 @@ def write_truth(y, z, p, P_d1, P_d2, T_e, row, dy, q):
     row[18] = T_e
     row[19] = P_d1
     row[20] = P_d2
-    row[21] = z[Z_FILL]
+    row[21] = z[Z_FILL2]
     row[22] = y[Y_WENG]
     row[23] = kinetic_energy(y, p)
     row[24] = spring_energy(y, p)
@@ -416,3 +495,8 @@ def derivatives(y, z, p, P_d1, P_d2, T_e):
     q = np.empty(N_Q)
     _evaluate(y, z, p, P_d1, P_d2, T_e, dy, q)
     return dy, q
+
+
+#: the edge-time sensors' edge search (:func:`.sensors.hermite_time`) compiled: the same operations in the
+#: same order, so the same times bit for bit (tests/test_sensors.py), without a Python call per Newton step
+hermite_time_compiled = njit(cache=True)(hermite_time)

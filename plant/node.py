@@ -2,11 +2,14 @@
 
 Per cycle k (loop time dt) the node publishes the sensor frames of the state
 at t = k dt (those of its sensor kind, ``Contract.sensor_frames``: e.g.
-``PlantEdges*``, ``PlantTorqueSensor`` and ``PlantEngineHydraulics`` for
-``edge-time``, each stamped ``PlantCycle`` = k), takes the TCU's
-``TcuPressureCmd`` that echoes k, integrates [k dt, (k+1) dt] with it and
+``PlantEdges*``, ``PlantTorqueSensor`` and ``PlantPressures`` for
+``edge-time``, each stamped ``PlantCycle`` = k), and the engine controller it runs
+(:class:`~.ecm_node.EcmNode`, a node of its own on this process's bus attachment) its
+``EcmEngineStatus`` (the engine torque and the mean engine speed of the cycle before) and
+``EcmTorqueStatus``; the node takes the TCU's ``TcuPressureCmd`` that echoes k, integrates
+[k dt, (k+1) dt] with it at the engine torque the engine controller sets and
 publishes the truth samples of that interval (``SampleIndex`` n, t = n dt /
-truth_per_cycle).  The sensors are read once per cycle from the kernel's samples
+truth_per_cycle; with the fuel burnt so far, ``TruthFuel``, and the gearbox's state, ``TruthGearbox``).  The sensors are read once per cycle from the kernel's samples
 of the interval (angles and speeds at most every truth sample time of the
 contract, 4 ms), so a cycle published again (start-up) repeats its values.
 
@@ -28,6 +31,13 @@ and the energy and mode-switch counters carry on.
   clock and applies the latest valid command; late and missing commands are
   counted, three missing in a row flag the TCU as lost (the node keeps running).
 
+An N-speed gearbox (``gearbox``; default the two-speed of the parameters): the command's
+``ActivePair`` names the lower gear g of the pair (g, g+1) whose elements P_d1 / P_d2 command; the
+node loads that pair into the model's slots (:func:`.powertrain.set_pair`, in a gear of both pairs;
+another pair, or 15 (reverse: the plant runs forward gears only), is refused as out of range and the
+slots stay), 0 exhausts both slots (neutral).  The
+pressure sensors report the two slots' pressures.
+
 A cycle without a valid command runs on what the hydraulics do then
 (:class:`~.failsafe.CommandWatch`: the last valid command held for
 ``PlantParams.command_hold``, then a ramp to the fail-safe state); each change of
@@ -43,24 +53,31 @@ import time
 import numpy as np
 
 from ..dbc.counters import counter_delta
-from ..errors import PeerLost
+from ..dbc.enums import RejectReason
+from ..errors import ParameterError, PeerLost
 from ..port import NodeSummary, Port, percentiles_ms
-from .failsafe import CommandState, CommandWatch
+from .failsafe import CommandWatch, Outages
+from .ecm_node import CONSUMES as ECM_CONSUMES
+from .ecm_node import EcmNode
+from .engine import EngineParams
 from .truth import N_TRUTH, TRUTH_FIELDS
 from .params import PlantParams
 from . import model as m
-from .powertrain import initial_state, step
+from .powertrain import initial_state, set_pair, step
 from .sensors import SensorParams, make_sensors
 
-__all__ = ["PlantNode", "PlantSummary", "CONSUMES"]
+__all__ = ["PlantNode", "PlantSummary", "CONSUMES", "HEARS"]
 
 # Truth frames and their signals (all but SampleIndex come from the truth row of the same name).
 _TRUTH_FAST = ("TruthSpeeds1", "TruthSpeeds2", "TruthShaftTorques", "TruthClutchTorques",
                "TruthPressures", "TruthCommandsModes", "TruthAcceleration")
 _ENERGIES = ("W_engine", "E_kinetic", "E_spring", "E_damper", "E_clutch_1", "E_clutch_2", "E_tire", "E_aero")
 CONSUMES = ("TcuPressureCmd", "BenchReset")
+_GEARBOX_SIGNALS = ("ActivePair", "Gear", "Slot1Element", "Slot2Element", "BrakeTorque", "Grade")
+#: what the plant process's bus attachment takes: the plant's frames and its engine controller's
+HEARS = CONSUMES + ECM_CONSUMES
 #: state that carries on through a test-cell reset: the energy terms and the shaft angles (model.Y_*)
-_CARRIED = slice(m.Y_WENG, m.N_Y)
+_CARRIED = slice(m.Y_WENG, m.Y_THE + 1)
 # columns of the matrix the truth frames are cut from: the truth row, then the sample index
 _TRUTH_SOURCES = TRUTH_FIELDS + ("SampleIndex",)
 #: truth columns of the shaft speeds the sensors read (w_1, w_2, w_wf)
@@ -72,19 +89,21 @@ class PlantSummary(NodeSummary):
     late_commands: int = 0        # real time: commands that arrived after their cycle was integrated
     missed_commands: int = 0      # cycles integrated without the command that echoes them
     missed_cycles: list = dataclasses.field(default_factory=list)   # the first few of them
+    overrun_misses: int = 0       # real time: of them, cycles whose sensor frames it sent after their deadline
     tcu_lost: bool = False
     jitter_ms: dict = dataclasses.field(default_factory=dict)   # p50/p99/max of cycle start lateness
-    outages: int = 0              # times the plant lost its valid command (Fresh -> Held)
-    failsafe_cycles: int = 0      # cycles ramping to or in the fail-safe state
+    watchdog: Outages = dataclasses.field(default_factory=Outages)   # its command outages (failsafe.Outages)
 
     def line(self):
         text = self.head("plant", self.missed_commands)
         if self.missed_cycles:
             text += f" (cycles {', '.join(map(str, self.missed_cycles))}{', ...' if self.missed_commands > 10 else ''})"
+        if self.overrun_misses:
+            text += f", {self.overrun_misses} of them in cycles it overran (sensor frames sent after the deadline)"
         if self.late_commands:
             text += f", {self.late_commands} late commands"
-        if self.outages:
-            text += f", {self.outages} command outages ({self.failsafe_cycles} cycles towards or in the fail-safe state)"
+        if self.watchdog.outages:
+            text += f", {self.watchdog.text()}"
         if self.jitter_ms:
             text += ", cycle jitter p50/p99/max {p50:.2f}/{p99:.2f}/{max:.2f} ms".format(**self.jitter_ms)
         if self.tcu_lost:
@@ -100,13 +119,18 @@ class PlantNode:
     ``loop_time`` and ``truth_per_cycle`` default to the contract's cycle times.
     ``tip_in`` > 0: the engine torque is ``(1 - tip_in) T_e`` (and the start quasi-steady
     there) until the first cycle from ``tip_in_time`` s on, then ``T_e``: a first-gear
-    transient that twists the driveline.
+    transient that twists the driveline.  ``engine``: the engine (default: Table 4.1's constant T_e),
+    run by the engine controller with the accelerator at ``pedal`` (0 .. 1) until ``BenchDriver`` says.
+    ``gearbox`` (a :class:`~shiftbench.gearbox.Gearbox`; None: the two-speed of ``params``) starts
+    quasi-steady in ``gear``, its engaged slot element at ``P_hold``; the road load ``grade`` (per cent)
+    and ``brake`` (wheel brake torque, N m).
     """
 
     def __init__(self, port: Port, params: PlantParams | None = None, sensors: SensorParams | None = None,
                  loop_time: float | None = None, truth_per_cycle: int | None = None, speed: float = 8.0,
                  P_hold: float = 250.0, torque_sensor: bool = True, truth: bool = True, tip_in: float = 0.0,
-                 tip_in_time: float = 0.1):
+                 tip_in_time: float = 0.1, gearbox=None, gear: int = 1, grade: float = 0.0, brake: float = 0.0,
+                 engine: EngineParams | None = None, pedal: float = 1.0):
         self.port = port
         self.params = params or PlantParams()
         self.sensor_params = sensors or SensorParams()
@@ -118,30 +142,59 @@ class PlantNode:
         self.torque_sensor = torque_sensor
         self.truth = truth
         self.tip_in, self.tip_in_time = tip_in, tip_in_time
+        self.gearbox, self.gear, self.grade, self.brake = gearbox, gear, grade, brake
         self.cycle = 0
-        self.state = initial_state(self.params.for_shift(0), V=speed, P_c1=P_hold, T_e=self.engine_torque())
-        self._reset = None          # (at cycle, shift index) of a pending BenchReset
+        self.engine = engine or EngineParams()
+        self.ecm = EcmNode(Port(port.bus, ECM_CONSUMES), self.engine, self.loop_time,
+                           self.engine_torque(), pedal)
+        port.host(self.ecm.port)
+        self.state = self.start_state(self.params.for_shift(0))
+        self._reset = None          # (at cycle, PlantParams of the shift) of a pending BenchReset
         # kernel samples per cycle: the truth samples, or more so that the sensors see the shafts at
         # least every truth sample time of the contract
         self._every = max(1, math.ceil(self.loop_time / self.truth_per_cycle / c.truth_sample_time - 1e-9))
         self._fractions = np.arange(self.truth_per_cycle * self._every + 1) / (self.truth_per_cycle * self._every)
-        self.sensors = make_sensors(self.sensor_params, 0.0, self.state.shaft_angles, self.state.y[1:4])
-        self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)]
-        self.command = (P_hold, 0.0)   # the command the current cycle is integrated with
+        self.sensors = make_sensors(self.sensor_params, 0.0, self.state.shaft_angles, self.state.y[1:4],
+                                    m.hermite_time_compiled)
+        self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)
+                              if c.spec(name).sender == "PLANT"]
+        # the command the current cycle is integrated with: the engaged slot at P_hold
+        self.command = (P_hold, 0.0) if self.state.lock_1 else (0.0, P_hold)
         self._received = None          # the valid command echoing the current cycle, once it came
+        self.active_pair = self.state.pair   # of the last valid command (0: neutral)
         p = self.params
         self.watch = CommandWatch(p.command_hold, p.failsafe_rate, p.P_failsafe, self.loop_time, self.command)
         self.summary = PlantSummary()
+        self._changes = []              # (cycle, CommandState) of each change of the command watchdog
         self._rejected_then = collections.Counter()   # TcuPressureCmd rejects at the last accepted command
         self._fast = port.group(_TRUTH_FAST, _TRUTH_SOURCES)
         self._energy = port.group([f"TruthEnergy_{name}" for name in _ENERGIES], _TRUTH_SOURCES)
-        self.last_truth = step(self.state, P_hold, 0.0, 0.0, 1, T_e=self.engine_torque())   # dt = 0: the initial truth
+        self._fuel = port.group(["TruthFuel"], ("SampleIndex", "m_fuel"))
+        self._gearbox = port.group(["TruthGearbox"], ("SampleIndex",) + _GEARBOX_SIGNALS)
+        self.last_truth = step(self.state, *self.command, 0.0, 1, T_e=self.start_torque())   # dt = 0: the initial truth
+        self.engine_speed = float(self.state.y[m.Y_WE])   # rad/s, the engine controller's: at cycle 0 the instant's
         self._read = self.sensors.read(np.zeros(1), self.state.shaft_angles[None, :], self.state.y[None, 1:4])
+
+    def start_state(self, truth: PlantParams):
+        """The quasi-steady start in the initial gear at the initial speed, with ``truth``."""
+        return initial_state(truth, V=self.speed, P_c1=self.P_hold, T_e=self.start_torque(), gearbox=self.gearbox,
+                             gear=self.gear, grade=self.grade, T_brake=self.brake)
 
     def engine_torque(self) -> float:
         """T_e (N m) over the current cycle: lower by the tip-in until ``tip_in_time``."""
         before = self.tip_in > 0 and self.cycle * self.loop_time < self.tip_in_time - 1e-9
         return self.params.T_e * (1.0 - self.tip_in) if before else self.params.T_e
+
+    def start_torque(self) -> float:
+        """The engine torque of a quasi-steady start (N m): the constant engine's, or the map engine's at the
+        pedal and the initial gear's engine speed at the initial vehicle speed."""
+        if not self.engine.is_map:
+            return self.engine_torque()
+        p, gearbox = self.params, self.gearbox or self.params.gearbox()
+        w_e = self.speed / (p.h_f * gearbox.final_drive * gearbox.ratio(self.gear))
+        T_e = min(max(self.engine.torque(self.ecm.pedal, w_e), -self.engine.friction(w_e)), self.engine.full_load(w_e))
+        self.ecm.ecm.T_air = self.ecm.ecm.T_e = T_e
+        return T_e
 
     # --- frames -----------------------------------------------------------------------------------
     def publish_sensors(self):
@@ -149,10 +202,11 @@ class PlantNode:
         row = self.last_truth[-1]
         values = {**self._read, "PlantCycle": self.cycle,
                   "OutputShaftTorque": row["T_s"] if self.torque_sensor else 0.0,
-                  "TorqueSensorValid": int(self.torque_sensor), "EngineTorque": row["T_e"],
+                  "TorqueSensorValid": int(self.torque_sensor),
                   "PressureC1": max(row["P_c1"], 0.0), "PressureC2": max(row["P_c2"], 0.0)}
         for name, payload in self.sensor_frames:
             self.port.send(name, {sig: values[sig] for sig in payload})
+        self.ecm.publish(self.cycle, self.engine_speed, row["T_e"])
 
     def publish_truth(self, truth, first_index):
         """Truth frames of rows ``truth`` whose first sample index is ``first_index``."""
@@ -165,6 +219,17 @@ class PlantNode:
         self.port.send_group(self._fast, matrix)
         # energies change slowly: one frame each per cycle, stamped with the cycle's last sample
         self.port.send_group(self._energy, matrix[-1:])
+        self.port.send_group(self._fuel, np.array([[first_index + n - 1, 1e3 * self.ecm.fuel]]))
+        self.port.send_group(self._gearbox, np.array([[first_index + n - 1, *self.gearbox_truth()]]))
+
+    def gearbox_truth(self) -> tuple:
+        """The values of ``TruthGearbox`` (but its sample index): pair, gear, the slots' elements (1-based positions
+        in the sorted names of the gearbox's elements), brake torque N m, grade per cent."""
+        st = self.state
+        names = sorted(e.name for e in st.gearbox.elements)
+        off, on = st.slots
+        pair = st.pair if self.active_pair else 0
+        return pair, st.gear if pair else 0, names.index(off) + 1, names.index(on) + 1, self.brake, self.grade
 
     def provenance(self) -> dict:
         """What this plant runs with, for ``PlantProvenance``."""
@@ -173,7 +238,13 @@ class PlantNode:
                 "SensorParams": self.sensor_params.summary(),
                 "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle, "speed": self.speed,
                         "P_hold": self.P_hold, "torque_sensor": self.torque_sensor, "truth": self.truth,
-                        "tip_in": self.tip_in, "tip_in_time": self.tip_in_time}}
+                        "tip_in": self.tip_in, "tip_in_time": self.tip_in_time},
+                **({} if self.gearbox is None else {"Gearbox": self.gearbox.summary()}),
+                **({"road": {"gear": self.gear, "grade": self.grade, "brake": self.brake}}
+                   if (self.gear, self.grade, self.brake) != (1, 0.0, 0.0) else {}),
+                # the thesis's constant engine is not named (its provenance as before)
+                **({"EngineParams": self.engine.summary(), "pedal": self.ecm.pedal}
+                   if self.engine != EngineParams() else {})}
 
     def start(self):
         """Describe the plant (provenance), publish the initial truth sample and the sensor frames of cycle 0."""
@@ -182,27 +253,49 @@ class PlantNode:
         self.publish_truth(self.last_truth, 0)
         self.publish_sensors()
 
-    def reset(self, shift):
-        """Test-cell reset: quasi-steady first gear at the initial speed with the truth of shift ``shift``.
+    def reset(self, truth: PlantParams):
+        """Test-cell reset: quasi-steady first gear at the initial speed with ``truth``, the parameters of the
+        shift it prepares (``PlantParams.for_shift``).
 
         The physical state is replaced; the shaft angles (what the speed sensors count), the time and the
         energy and mode-switch counters continue, so the sensors and the truth stay continuous counters.
         """
         old = self.state
-        new = initial_state(self.params.for_shift(shift), V=self.speed, P_c1=self.P_hold, T_e=self.engine_torque())
+        new = self.start_state(truth)
         new.y[_CARRIED] = old.y[_CARRIED]
         new.z[m.Z_SWITCHES], new.z[m.Z_T] = old.z[m.Z_SWITCHES], old.z[m.Z_T]
         self.state = new
+
+    def load_pair(self):
+        """Load the pair of the last valid command into the slots; (P_d1, P_d2) forced to 0 in neutral.
+
+        A pair the model cannot load now (not holding the engaged gear, or mid-shift) is counted as an
+        out-of-range TcuPressureCmd and the slots stay.
+        """
+        if self.active_pair and self.active_pair != self.state.pair:
+            try:
+                set_pair(self.state, self.active_pair)
+            except ParameterError:
+                self.port.receiver.rejects["TcuPressureCmd"][RejectReason.RANGE] += 1
+                self.active_pair = self.state.pair
 
     def integrate(self, P_d1, P_d2):
         """Integrate the current cycle under (P_d1, P_d2), publish the next cycle's sensors and this one's truth."""
         if self._reset is not None and counter_delta(self.cycle % 65536, self._reset[0]) >= 0:
             self.reset(self._reset[1])
             self._reset = None
+        self.load_pair()
+        if not self.active_pair:
+            P_d1 = P_d2 = 0.0
         n = self.truth_per_cycle * self._every
         angles, speeds = np.empty((n + 1, 3)), np.empty((n + 1, 3))
         angles[0], speeds[0] = self.state.shaft_angles, self.state.y[1:4]
-        rows = step(self.state, P_d1, P_d2, self.loop_time, n, T_e=self.engine_torque(), angles=angles[1:])
+        crank = self.state.engine_angle
+        T_e = self.ecm.torque(self.cycle, self.engine_speed, self.engine_torque())
+        rows = step(self.state, P_d1, P_d2, self.loop_time, n, T_e=T_e, angles=angles[1:])
+        self.ecm.burn(self.engine_speed, self.state.engine_angle - crank)
+        # an engine controller's speed from its crank wheel: the mean over the cycle
+        self.engine_speed = (self.state.engine_angle - crank) / self.loop_time
         speeds[1:] = rows.view(np.float64).reshape(n, N_TRUTH)[:, _SPEED_COLUMNS]
         self._read = self.sensors.read((self.cycle + self._fractions) * self.loop_time, angles, speeds)
         truth = np.ascontiguousarray(rows[self._every - 1::self._every])   # rows of one buffer: packed as one matrix
@@ -214,12 +307,23 @@ class PlantNode:
         self.publish_sensors()
 
     def command_for(self, frame):
-        """(P_d1, P_d2, echoed cycle) of an accepted TcuPressureCmd frame; None for a BenchReset (noted)."""
+        """(P_d1, P_d2, echoed cycle, active pair) of an accepted TcuPressureCmd frame; None for a BenchReset
+        (noted).
+
+        A reset to a shift this plant has no truth for (``PlantParams.for_shift`` refuses it: beyond its
+        list, or drifted out of range) is rejected as out of range, counted, and changes nothing.
+        """
         s = frame.signals
-        if frame.name == "BenchReset":
-            self._reset = (int(s["AtCycle"]), int(s["ShiftIndex"]))
+        if frame.name in ECM_CONSUMES:
+            self.ecm.handle(frame)
             return None
-        return s["P_d1"], s["P_d2"], int(s["CycleEcho"])
+        if frame.name == "BenchReset":
+            try:
+                self._reset = (int(s["AtCycle"]), self.params.for_shift(int(s["ShiftIndex"])))
+            except ParameterError:
+                self.port.receiver.rejects[frame.name][RejectReason.RANGE] += 1
+            return None
+        return s["P_d1"], s["P_d2"], int(s["CycleEcho"]), int(s["ActivePair"])
 
     def poll(self, timeout):
         """Consume frames until the command echoing the current cycle arrives; True when it did."""
@@ -231,10 +335,14 @@ class PlantNode:
             command = self.command_for(frame)
             if command is None:
                 continue
-            P_d1, P_d2, echo = command
+            P_d1, P_d2, echo, pair = command
             if echo == want:
                 self._received = (P_d1, P_d2)
+                self.active_pair = pair
                 self._heard()
+                # what else is queued already (the engine controller's request of the cycle): taken now
+                while (frame := self.port.recv(0.0)) is not None:
+                    self.command_for(frame)
                 return True
 
     def apply_command(self):
@@ -248,11 +356,8 @@ class PlantNode:
             if len(self.summary.missed_cycles) < 10:
                 self.summary.missed_cycles.append(self.cycle)
         state = self.watch.state
-        if state in (CommandState.Ramp, CommandState.FailSafe):
-            self.summary.failsafe_cycles += 1
         if state != before:
-            if before == CommandState.Fresh:
-                self.summary.outages += 1
+            self._changes.append((self.cycle, state))
             rejected = sum(self.port.receiver.rejects.get("TcuPressureCmd", {}).values())
             self.port.send("PlantCommandState", {"PlantCycle": self.cycle, "State": int(state),
                                                  "StaleCycles": stale if got else self.watch.stale,
@@ -264,15 +369,23 @@ class PlantNode:
         self._rejected_then = collections.Counter(self.port.receiver.rejects.get("TcuPressureCmd", {}))
 
     def silence(self) -> str:
-        """Why no command came: 'TCU silent', or the TCU's commands rejected since the last accepted one."""
-        now = collections.Counter(self.port.receiver.rejects.get("TcuPressureCmd", {}))
-        since = now - self._rejected_then
-        if not since:
-            return "TCU silent"
-        reasons = ", ".join(f"{n} {reason}" for reason, n in since.most_common())
-        return f"the TCU is sending, but its TcuPressureCmd frames are rejected ({reasons})"
+        """Why no command came: 'TCU silent', the TCU's commands rejected since the last accepted one, or (SecOC)
+        its session announcements refused, so that it withholds its commands."""
+        rejects = self.port.receiver.rejects
+        since = collections.Counter(rejects.get("TcuPressureCmd", {})) - self._rejected_then
+        if since:
+            reasons = ", ".join(f"{n} {reason}" for reason, n in since.most_common())
+            return f"the TCU is sending, but its TcuPressureCmd frames are rejected ({reasons})"
+        announced = self.port.contract.announcements.get("TCU")
+        refused = collections.Counter(rejects.get(announced.name, {})) if announced is not None else None
+        if refused:
+            reasons = ", ".join(f"{n} {reason}" for reason, n in refused.most_common())
+            return (f"the TCU is on the bus, but its {announced.name} announcements are refused ({reasons}: "
+                    f"another SecOC key?), so it cannot secure a command")
+        return "TCU silent"
 
     def finish(self):
+        self.summary.watchdog = Outages.from_changes(self._changes, self.cycle)   # as analyze counts the frames
         return self.summary.take_counts(self.port)
 
     # --- run loops --------------------------------------------------------------------------------
@@ -319,15 +432,21 @@ class PlantNode:
         return self.finish()
 
     def run_realtime(self, cycles: int, stop=lambda: False, lost_after: int = 3, on_lost=None):
-        """Run ``cycles`` cycles on the monotonic clock; returns the :class:`PlantSummary`."""
+        """Run ``cycles`` cycles on the monotonic clock; returns the :class:`PlantSummary`.
+
+        A cycle whose sensor frames the plant itself sent after its deadline (it overran: a stall of its
+        own, or of the machine, and the cycles it then catches up on) is missed without the TCU's doing:
+        counted apart (``overrun_misses``) and not towards losing the TCU.
+        """
         dt = self.loop_time
         lateness = []
         missing = 0
         self.start()
-        t0 = time.monotonic()   # cycle 0 begins with its sensor frames on the bus, after the provenance
+        t0 = sent = time.monotonic()   # cycle 0 begins with its sensor frames on the bus, after the provenance
         while self.cycle < cycles and not stop():
             self.port.maintain()   # a transport that went down: reconnect, or TransportLost after its bound
             deadline = t0 + (self.cycle + 1) * dt
+            overran = sent >= deadline
             got = False
             want = self.cycle % 65536
             while True:
@@ -338,15 +457,18 @@ class PlantNode:
                 command = None if frame is None else self.command_for(frame)
                 if command is None:
                     continue
-                P_d1, P_d2, echo = command
+                P_d1, P_d2, echo, pair = command
                 if echo == want:
                     self._received = (P_d1, P_d2)
+                    self.active_pair = pair
                     got = True
                     self._heard()
                 else:
                     self.summary.late_commands += 1
             if got:
                 missing = 0
+            elif overran:
+                self.summary.overrun_misses += 1
             else:
                 missing += 1
                 if missing >= lost_after and not self.summary.tcu_lost:
@@ -356,5 +478,6 @@ class PlantNode:
                                 f"the transport is down: {self.port.lost}")
             lateness.append(max(0.0, time.monotonic() - deadline))
             self.integrate(*self.apply_command())
+            sent = time.monotonic()
         self.summary.jitter_ms = percentiles_ms(lateness)
         return self.finish()

@@ -1,7 +1,8 @@
-"""A fixed open-loop pressure schedule for a 1-2 upshift (used by ``plant-run`` and the model tests).
+"""Fixed open-loop pressure schedules: the 1-2 upshift of ``plant-run`` and the model tests, and one
+shift of each type on any single-step pair of an N-speed gearbox (the N-speed tests and benchmark).
 
 No feedback: the off-going command ramps from the hold pressure to zero while
-the on-coming clutch gets a fill pulse and then a ramp to its lock-up pressure.
+the on-coming element gets a fill command and then a ramp to its lock-up pressure.
 The closed-loop strategies live in the TCU.
 """
 from __future__ import annotations
@@ -11,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from ..params import ParameterSet, param
-from .powertrain import energy_residual, initial_state, step
+from .powertrain import energy_residual, initial_state, set_pair, step
 from .truth import TRUTH_DTYPE
 
 
@@ -46,6 +47,54 @@ def simulate_open_loop(params, schedule, speed, duration, loop_time, samples):
         P_d1, P_d2 = schedule.commands(k * loop_time)
         rows[k * samples:(k + 1) * samples] = step(state, P_d1, P_d2, loop_time, samples)
     return rows
+
+
+#: coast: the engine's drag torque (N m) with the pedal released (no engine model: a constant)
+COAST_TORQUE = -30.0
+#: a shift of each type on a pair, open loop: (upshift, engine torque (None: PlantParams.T_e), schedule).
+#: Power-on upshift: the 1-2 schedule above.  Coast upshift: the off-going element released at once,
+#: the input falls by itself onto the on-coming element's speed.  Power-on downshift: the off-going
+#: released, the engine torque drives the input up to the lower gear, where the on-coming engages.
+#: Coast downshift: torque phase first, the on-coming element pulls the input up.
+SHIFT_TYPES = {
+    "power-on upshift": (True, None, OpenLoopSchedule(P_lock=400.0, rate_on=1000.0)),
+    "coast upshift": (True, COAST_TORQUE, OpenLoopSchedule(t_off=0.0, rate_off=3000.0, P_fill=20.0, t_ramp=0.3,
+                                                           rate_on=400.0)),
+    "power-on downshift": (False, None, OpenLoopSchedule(t_off=0.0, rate_off=1000.0, P_fill=20.0, t_ramp=0.35,
+                                                         rate_on=400.0)),
+    "coast downshift": (False, COAST_TORQUE, OpenLoopSchedule(t_off=0.35, rate_off=1000.0, P_fill=30.0,
+                                                              t_ramp=0.25, rate_on=600.0)),
+}
+
+
+def pair_shift(params, gearbox, lower, kind, speed):
+    """(initial state, engine torque N m, commands) of one open-loop shift of ``kind`` (a :data:`SHIFT_TYPES`
+    key) on the pair (lower, lower + 1); ``commands(t)`` gives the slots' (P_d1, P_d2) in kPa at t (s).
+
+    Starts quasi-steady in the gear the shift leaves (lower for an upshift, lower + 1 for a downshift) with
+    the pair loaded.
+    """
+    upshift, T_e, schedule = SHIFT_TYPES[kind]
+    T_e = params.T_e if T_e is None else T_e
+    state = initial_state(params, V=speed, P_c1=schedule.P_hold, T_e=T_e, gearbox=gearbox,
+                          gear=lower if upshift else lower + 1)
+    set_pair(state, lower)
+
+    def commands(t):
+        P_off, P_on = schedule.commands(t)
+        return (P_off, P_on) if upshift else (P_on, P_off)
+    return state, T_e, commands
+
+
+def simulate_pair_shift(params, gearbox, lower, kind, speed, duration, loop_time, samples, stepper=step):
+    """Truth rows and final state of :func:`pair_shift`'s shift over ``duration`` s; ``stepper`` is
+    :func:`.powertrain.step` or the Radau reference (same arguments)."""
+    state, T_e, commands = pair_shift(params, gearbox, lower, kind, speed)
+    n = int(round(duration / loop_time))
+    rows = np.empty(n * samples, dtype=TRUTH_DTYPE)
+    for k in range(n):
+        rows[k * samples:(k + 1) * samples] = stepper(state, *commands(k * loop_time), loop_time, samples, T_e=T_e)
+    return rows, state
 
 
 def open_loop_facts(truth, params, t_shift):

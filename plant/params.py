@@ -12,9 +12,15 @@ import math
 
 import numpy as np
 
+from ..gearbox import Gearbox, load_gearbox
 from ..params import ParameterError, ParameterSet, kind_of, param
 
 __all__ = ["PlantParams", "ParameterError", "STABLE_STEP", "MAX_SUBSTEPS_PER_SECOND"]
+
+#: the two-speed gearbox of Table 4.1 (plant/gearboxes/two-speed.toml): the owner of the defaults of
+#: PlantParams' gearbox fields (R_1 ... dt_c2), which PlantParams.gearbox() turns back into a Gearbox
+TWO_SPEED = load_gearbox("two-speed")
+_C1, _C2 = (TWO_SPEED.element(name) for name in TWO_SPEED.pair(1))
 
 #: the kernel's substep is at most STABLE_STEP tire slip time constants (RK4 is stable for real
 #: eigenvalues down to -2.785/h)
@@ -32,8 +38,8 @@ class PlantParams(ParameterSet):
     TOML_TABLE = "plant"
 
     I_e: float = param(0.1995, "kg m^2", "positive", "engine + torque-converter pump inertia", lo=0.01, hi=10)
-    I_1: float = param(0.05623, "kg m^2", "positive", "transmission upstream inertia", lo=0.001, hi=10)
-    I_2: float = param(0.03668, "kg m^2", "positive", "transmission downstream inertia", lo=0.001, hi=10)
+    I_1: float = param(TWO_SPEED.I_1, "kg m^2", "positive", "transmission upstream inertia", lo=0.001, hi=10)
+    I_2: float = param(TWO_SPEED.I_2, "kg m^2", "positive", "transmission downstream inertia", lo=0.001, hi=10)
     I_wf: float = param(0.8822, "kg m^2", "positive", "front (driven) wheel inertia", lo=0.05, hi=50)
     I_wr: float = param(0.8822, "kg m^2", "positive", "rear (undriven) wheel inertia", lo=0.05, hi=50)
     K_s1: float = param(1399.0, "N m/rad", "positive", "input shaft (locked converter) stiffness", lo=10, hi=1000000.0)
@@ -47,19 +53,19 @@ class PlantParams(ParameterSet):
     k_2: float = param(178000.0, "N", "positive", "rear tire force per unit slip ratio", lo=1000.0, hi=10000000.0)
     k_3: float = param(0.38079, "N/(m/s)^2", "nonnegative", "aerodynamic drag coefficient, F_a = k_3 V^2 + k_4", lo=0, hi=10)
     k_4: float = param(110.5825, "N", "nonnegative", "constant road load in F_a", lo=0, hi=5000)
-    R_1: float = param(0.3609, "-", "positive", "first gear speed ratio (w_2 = R_1 w_1 when C1 is locked)", lo=0.05, hi=5)
-    R_2: float = param(0.6481, "-", "positive", "second gear speed ratio (w_2 = R_2 w_1 when C2 is locked)", lo=0.05, hi=5)
-    R_d: float = param(0.288, "-", "positive", "final drive speed ratio (wheel side turns at R_d w_2)", lo=0.05, hi=5)
-    A_1: float = param(6.045, "N m/kPa", "positive", "off-going clutch area x effective radius", lo=0.1, hi=100)
-    A_2: float = param(6.045, "N m/kPa", "positive", "on-coming clutch area x effective radius", lo=0.1, hi=100)
-    mu_1_static: float = param(0.17, "-", "positive", "off-going friction coefficient at zero slip", lo=0.01, hi=1)
-    mu_1_slope: float = param(1e-5, "1/(rad/s)", "finite", "off-going friction slope with |slip|", lo=0, hi=0.001)
-    mu_2_static: float = param(0.17, "-", "positive", "on-coming friction coefficient at zero slip", lo=0.01, hi=1)
-    mu_2_slope: float = param(1e-5, "1/(rad/s)", "finite", "on-coming friction slope with |slip|", lo=0, hi=0.001)
-    tau_c1: float = param(0.025, "s", "positive", "off-going actuator time constant (eq. 20)", lo=0.001, hi=1)
-    omega_n: float = param(2 * math.pi * 8.0, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)", lo=1, hi=1000)
-    zeta: float = param(0.7, "-", "positive", "on-coming actuator damping ratio (eq. 21)", lo=0.05, hi=5)
-    dt_c2: float = param(0.3, "s", "nonnegative", "on-coming hydraulic fill time (eq. 21)", lo=0, hi=10)
+    R_1: float = param(TWO_SPEED.ratios[0], "-", "positive", "first gear speed ratio (w_2 = R_1 w_1 when C1 is locked)", lo=0.05, hi=5)
+    R_2: float = param(TWO_SPEED.ratios[1], "-", "positive", "second gear speed ratio (w_2 = R_2 w_1 when C2 is locked)", lo=0.05, hi=5)
+    R_d: float = param(TWO_SPEED.final_drive, "-", "positive", "final drive speed ratio (wheel side turns at R_d w_2)", lo=0.05, hi=5)
+    A_1: float = param(_C1.A, "N m/kPa", "positive", "off-going clutch area x effective radius", lo=0.1, hi=100)
+    A_2: float = param(_C2.A, "N m/kPa", "positive", "on-coming clutch area x effective radius", lo=0.1, hi=100)
+    mu_1_static: float = param(_C1.mu_static, "-", "positive", "off-going friction coefficient at zero slip", lo=0.01, hi=1)
+    mu_1_slope: float = param(_C1.mu_slope, "1/(rad/s)", "finite", "off-going friction slope with |slip|", lo=0, hi=0.001)
+    mu_2_static: float = param(_C2.mu_static, "-", "positive", "on-coming friction coefficient at zero slip", lo=0.01, hi=1)
+    mu_2_slope: float = param(_C2.mu_slope, "1/(rad/s)", "finite", "on-coming friction slope with |slip|", lo=0, hi=0.001)
+    tau_c1: float = param(_C1.tau, "s", "positive", "off-going actuator time constant (eq. 20)", lo=0.001, hi=1)
+    omega_n: float = param(_C2.omega_n, "rad/s", "positive", "on-coming actuator natural frequency (eq. 21)", lo=1, hi=1000)
+    zeta: float = param(_C2.zeta, "-", "positive", "on-coming actuator damping ratio (eq. 21)", lo=0.05, hi=5)
+    dt_c2: float = param(_C2.fill_time, "s", "nonnegative", "on-coming hydraulic fill time (eq. 21)", lo=0, hi=10)
     T_e: float = param(102.721, "N m", "finite", "engine indicated torque (no engine control)", lo=-100, hi=400)
     v_reg: float = param(0.1, "m/s", "positive", "tire-law regularisation speed near standstill", lo=0.001, hi=10)
     max_substep: float = param(1e-3, "s", "positive", "largest integration substep of the fixed-step kernel", lo=1e-05, hi=0.01)
@@ -104,6 +110,17 @@ class PlantParams(ParameterSet):
                 raise ParameterError(
                     f"PlantParams.max_substep = {self.max_substep:g} s is too long for the {mode} "
                     f"(rate {r:.3g} 1/s): RK4 is stable up to {RK4_LIMIT / r:.3g} s")
+
+    def gearbox(self) -> Gearbox:
+        """The two-speed gearbox of these parameters: two-speed.toml with this set's R_1 ... dt_c2.
+
+        The plant's default gearbox; a thesis run's truth (a [plant] table, a series' drift) changes it here.
+        """
+        C1 = _C1.replace(capacity=self.A_1, mu_static=self.mu_1_static, mu_slope=self.mu_1_slope, tau=self.tau_c1)
+        C2 = _C2.replace(capacity=self.A_2, mu_static=self.mu_2_static, mu_slope=self.mu_2_slope,
+                         omega_n=self.omega_n, zeta=self.zeta, fill_time=self.dt_c2)
+        return TWO_SPEED.replace(ratios=(self.R_1, self.R_2), final_drive=self.R_d, I_1=self.I_1, I_2=self.I_2,
+                                 elements=(C1, C2))
 
     def tire_rate(self):
         """Largest slip decay rate of the tires, 1/s: at standstill, where the regularised law is stiffest.

@@ -1,6 +1,6 @@
 """Reference solution of the plant with scipy's ``solve_ivp`` (Radau), for accuracy checks.
 
-Same right-hand side and the same lock-up logic as the compiled kernel
+Same right-hand side (any gearbox pair, road load) and the same lock-up and fill logic as the compiled kernel
 (:func:`.model.event_values`, :func:`.model.apply_event`), but each mode is
 integrated by an implicit adaptive solver with events located to machine
 precision.  Slow; used by the accuracy test and the speed benchmark only.
@@ -43,18 +43,14 @@ def reference_step(state: PlantState, P_d1, P_d2, dt, samples=1, T_e=None, rtol=
         m._evaluate(yy, z, p, P_d1, P_d2, T_e, d, q)
         return d
 
-    if z[m.Z_FILL] == m.FILL_NONE and P_d2 > 0.0:
-        z[m.Z_FILL] = m.FILL_FILLING
-        z[m.Z_FILL_LEFT] = state.params.dt_c2
+    m.exhaust(y, z, p, P_d1, P_d2)
+    m.start_fill(z, p, P_d1, P_d2)
     sample_dt = dt / samples
     for s in range(samples):
         t = 0.0
         while sample_dt - t > 1e-12 * sample_dt:
-            if z[m.Z_FILL] == m.FILL_FILLING and z[m.Z_FILL_LEFT] <= 1e-12:
-                z[m.Z_FILL] = m.FILL_DONE
-            t_stop = sample_dt
-            if z[m.Z_FILL] == m.FILL_FILLING:
-                t_stop = min(t_stop, t + z[m.Z_FILL_LEFT])
+            m.end_fill(z)
+            t_stop = min(sample_dt, t + m.fill_left(z, np.inf))
             events = [_event(e, z, p, P_d1, P_d2, T_e) for e in range(4)]
             sol = solve_ivp(rhs, (t, t_stop), y, method="Radau", rtol=rtol, atol=atol, events=events)
             if not sol.success:
@@ -67,14 +63,12 @@ def reference_step(state: PlantState, P_d1, P_d2, dt, samples=1, T_e=None, rtol=
                 t_new, event = sol.t[-1], None
             advanced = t_new - t
             z[m.Z_T] += advanced
-            if z[m.Z_FILL] == m.FILL_FILLING:
-                z[m.Z_FILL_LEFT] -= advanced
+            m.count_fill(z, advanced)
             t = t_new
             if event is None:
                 y[:] = sol.y[:, -1]
             else:
                 m.apply_event(y, z, p, P_d1, P_d2, T_e, event, dy, q)
-        if z[m.Z_FILL] == m.FILL_FILLING and z[m.Z_FILL_LEFT] <= 1e-12:
-            z[m.Z_FILL] = m.FILL_DONE
+        m.end_fill(z)
         m.write_truth(y, z, p, P_d1, P_d2, T_e, out[s], dy, q)
     return out.view(TRUTH_DTYPE).reshape(samples)

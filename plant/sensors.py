@@ -16,7 +16,13 @@ depends on :attr:`SensorParams.kind`:
 * ``noisy-speed`` (thesis Example 5.1): the shaft speeds at the cycle instant
   with seeded additive white noise of variance ``noise_input``,
   ``noise_output``, ``noise_wheel`` ((rad/s)^2; 0.22 on w_2 as in Example 5.1,
-  the same on the other two shafts: one sensor quality on every shaft).
+  the same on the other two shafts: one sensor quality on every shaft), or of
+  a ``noise`` preset (:data:`NOISE_PRESETS`: Example 5.1's "covariance 0.22"
+  read as (rad/s)^2 or as rpm^2) on the shafts of ``noise_shafts`` (``all``,
+  or ``output``: w_2 only, as Example 5.1 adds it; the other two read exactly).
+
+:data:`SENSOR_PRESETS` holds the sensor part of each profile (docs/thesis-profile.md):
+the values a run of that profile gives the keys its ``[sensors]`` table leaves unset.
 
 A toothed wheel counts the edges between its start angle and the current angle
 (the plant integrates each shaft's angle, ``PlantState.shaft_angles``), so the
@@ -46,10 +52,19 @@ from ..dbc.enums import CAPTURE_BITS, CAPTURE_LSB, DEFAULT_SENSOR_KIND, PICKUPS,
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = ["ToothedWheel", "EdgeCapture", "SensorParams", "PulseCountSensors", "EdgeTimeSensors",
-           "NoisySpeedSensors", "make_sensors", "hermite_time", "COUNTER_BITS"]
+           "NoisySpeedSensors", "make_sensors", "hermite_time", "COUNTER_BITS", "NOISE_PRESETS", "NOISE_SHAFTS",
+           "SENSOR_PRESETS"]
 
 COUNTER_BITS = 16
 _TWO_PI = 2.0 * math.pi
+#: Example 5.1's "white noise with covariance 0.22 added to the transmission output angular velocity",
+#: in both readings: preset -> variance, (rad/s)^2.  0.22 rpm^2 = 0.22 (2 pi/60)^2 (rad/s)^2.
+NOISE_PRESETS = {"0.22 (rad/s)^2": 0.22, "0.22 rpm^2": 0.22 * (_TWO_PI / 60.0) ** 2}
+#: noise_shafts -> which of (w_1, w_2, w_wf) carry the noise
+NOISE_SHAFTS = {"all": (True, True, True), "output": (False, True, False)}
+#: profile -> the sensor keys it sets (those a run's [sensors] table does not give):
+#: thesis, Example 5.1's noise on w_2 only
+SENSOR_PRESETS = {"shipped": {}, "thesis": {"noise_shafts": "output"}}
 
 
 class ToothedWheel:
@@ -133,9 +148,11 @@ class EdgeCapture:
     are timed: those the register can show.
     """
 
-    def __init__(self, wheel: ToothedWheel, resolution: float, t: float, theta: float, omega: float):
+    def __init__(self, wheel: ToothedWheel, resolution: float, t: float, theta: float, omega: float,
+                 edge_search=hermite_time):
         self.wheel = wheel
         self.resolution = resolution
+        self.edge_search = edge_search   # hermite_time, or the same function compiled (the plant node's)
         self.count = wheel.pulses(theta)
         self._times = {}   # edge index -> capture time (s) of the newest edges timed
         # before the start: the last edge extrapolated back at the start speed
@@ -155,7 +172,8 @@ class EdgeCapture:
         j = int(np.searchsorted(counts, n, side="left"))
         if j == 0:   # passed before this cycle: timed then
             return None
-        return hermite_time(self.wheel.edge_angle(n), t[j - 1], t[j], theta[j - 1], theta[j], omega[j - 1], omega[j])
+        return self.edge_search(self.wheel.edge_angle(n), t[j - 1], t[j], theta[j - 1], theta[j], omega[j - 1],
+                                omega[j])
 
     def latch(self, t, theta, omega):
         """(16-bit counter, capture register in 1-us LSBs mod 2^20) at the last sample ``t[-1]``."""
@@ -202,11 +220,33 @@ class SensorParams(ParameterSet):
                                 "noisy-speed: variance of the white noise on w_2 (Example 5.1: 0.22)", lo=0, hi=100)
     noise_wheel: float = param(0.22, "(rad/s)^2", "nonnegative", "noisy-speed: variance of the white noise on w_wf",
                                lo=0, hi=100)
+    noise: str = param("", check=None, doc=f"noisy-speed: a preset of the noise variance on every noisy shaft, "
+                                           f"{' or '.join(repr(n) for n in NOISE_PRESETS)} (Example 5.1's two "
+                                           f"readings; '': noise_input, noise_output, noise_wheel as given)")
+    noise_shafts: str = param("all", check=None, doc="noisy-speed: the shafts with noise, all (one sensor quality on "
+                                                     "every shaft) or output (w_2 only, as Example 5.1)")
     seed: int = param(0, "", "index", "seed of pitch errors, jitter and speed noise", lo=0, hi=4294967295)
 
     def check(self):
         if self.kind not in SENSOR_KINDS:
             raise ParameterError(f"SensorParams.kind = {self.kind!r}: choose from {', '.join(SENSOR_KINDS)}")
+        if self.noise and self.noise not in NOISE_PRESETS:
+            raise ParameterError(f"SensorParams.noise = {self.noise!r}: choose from "
+                                 f"{', '.join(repr(n) for n in NOISE_PRESETS)} (or give the variances)")
+        if self.noise_shafts not in NOISE_SHAFTS:
+            raise ParameterError(f"SensorParams.noise_shafts = {self.noise_shafts!r}: choose from "
+                                 f"{', '.join(NOISE_SHAFTS)}")
+        # a variance changed from its default is a variance given
+        variances = [f.name for f in dataclasses.fields(self)
+                     if f.name in ("noise_input", "noise_output", "noise_wheel") and getattr(self, f.name) != f.default]
+        if self.noise and variances:
+            raise ParameterError(f"SensorParams sets both noise = {self.noise!r} and {', '.join(variances)}: give "
+                                 f"the preset or the variances")
+        quiet = [name for name, on in zip(("noise_input", "noise_output", "noise_wheel"),
+                                          NOISE_SHAFTS[self.noise_shafts]) if not on and name in variances]
+        if quiet:
+            raise ParameterError(f"SensorParams.noise_shafts = {self.noise_shafts!r} leaves the shaft of "
+                                 f"{', '.join(quiet)} without noise, yet {' and '.join(quiet)} is set: give one of them")
         lsbs = self.timer_resolution / CAPTURE_LSB
         if abs(lsbs - round(lsbs)) > 1e-9 * lsbs or round(lsbs) < 1:
             raise ParameterError(f"SensorParams.timer_resolution = {self.timer_resolution!r} s must be a whole "
@@ -216,6 +256,14 @@ class SensorParams(ParameterSet):
     def teeth(self):
         """Teeth of the (input shaft, output shaft, driven wheel) wheels."""
         return self.teeth_input, self.teeth_output, self.teeth_wheel
+
+    @property
+    def noise_variances(self):
+        """Variances ((rad/s)^2) of the noise on (w_1, w_2, w_wf): the preset's or the given ones, on noise_shafts."""
+        given = (self.noise_input, self.noise_output, self.noise_wheel)
+        if self.noise:
+            given = (NOISE_PRESETS[self.noise],) * 3
+        return tuple(v if on else 0.0 for v, on in zip(given, NOISE_SHAFTS[self.noise_shafts]))
 
 
 def _wheels(params, angles):
@@ -238,8 +286,8 @@ class PulseCountSensors:
 class EdgeTimeSensors:
     """Sensor kind ``edge-time``: per pick-up the pulse counter and the capture time of its latest edge."""
 
-    def __init__(self, params: SensorParams, t0, angles, speeds):
-        self.pickups = [EdgeCapture(w, params.timer_resolution, t0, float(a), float(s))
+    def __init__(self, params: SensorParams, t0, angles, speeds, edge_search=hermite_time):
+        self.pickups = [EdgeCapture(w, params.timer_resolution, t0, float(a), float(s), edge_search)
                         for w, a, s in zip(_wheels(params, angles), angles, speeds)]
 
     def read(self, t, angles, speeds) -> dict:
@@ -254,7 +302,7 @@ class NoisySpeedSensors:
     """Sensor kind ``noisy-speed``: the shaft speeds at the cycle instant plus seeded white noise (Example 5.1)."""
 
     def __init__(self, params: SensorParams, t0, angles, speeds):
-        self.std = np.sqrt([params.noise_input, params.noise_output, params.noise_wheel])
+        self.std = np.sqrt(params.noise_variances)
         self.rng = np.random.default_rng((int(params.seed), 3))
 
     def read(self, t, angles, speeds) -> dict:
@@ -265,6 +313,12 @@ class NoisySpeedSensors:
 _KINDS = {"edge-time": EdgeTimeSensors, "pulse-count": PulseCountSensors, "noisy-speed": NoisySpeedSensors}
 
 
-def make_sensors(params: SensorParams, t0: float, angles, speeds):
-    """The sensors of ``params.kind``, started at time ``t0`` (s) with the shaft ``angles`` (rad) and ``speeds``."""
-    return _KINDS[params.kind](params, t0, np.asarray(angles, dtype=float), np.asarray(speeds, dtype=float))
+def make_sensors(params: SensorParams, t0: float, angles, speeds, edge_search=hermite_time):
+    """The sensors of ``params.kind``, started at time ``t0`` (s) with the shaft ``angles`` (rad) and ``speeds``.
+
+    ``edge_search``: the edge-time sensors' :func:`hermite_time`, or the same function compiled
+    (``model.hermite_time_compiled``: the same operations, bit for bit, 50 times faster).
+    """
+    kind = _KINDS[params.kind]
+    extra = {"edge_search": edge_search} if kind is EdgeTimeSensors else {}
+    return kind(params, t0, np.asarray(angles, dtype=float), np.asarray(speeds, dtype=float), **extra)
