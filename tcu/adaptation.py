@@ -36,6 +36,20 @@ grid of loop_time/16 (1 ms) by least squares, the friction factor g (true mu_2 o
 the calibration's) in closed form for each t_f.  The measured fill time is
 m = t_f - t0.
 
+**Missed cycles.**  The fit replays the commands the TCU sent, so it holds only if the
+plant ran every cycle of the shift with them.  A cycle is *missed* when the plant ran it
+without the TCU's command for that cycle -- the command came late, was lost or rejected,
+and the plant's watchdog held the last one or ramped (``PlantCommandState``: not Fresh
+at that cycle, or Fresh again after ``StaleCycles`` such cycles) -- or when the TCU ran it
+without all of its plant frames (lost or late: their last values stood in) or never saw it
+(a gap in the plant's cycles).  Real time with late commands and lockstep
+with commands dropped on the bus are the same condition, reported the same way.  A shift
+with a missed cycle between its first active cycle and the cycle it ends in (or with the
+plant still without a valid command then) is not evaluated: outcome MISSED, the memory
+unchanged.  (Three commands lost at the start of a 1-2 shift, the plant holding the
+pre-shift one for 48 ms, moved the detected fill time by 29 ms, which the plausibility
+checks pass.)
+
 **Plausibility** (a shift that fails one leaves the memory unchanged): the shift
 completed (an abort or an interruption is never evaluated); the cycles are
 contiguous; the observer's pre-shift RMS is below a third of ``adapt_onset`` (the
@@ -57,10 +71,25 @@ envelope that contracts geometrically to the band |e| <= eps.  A fill time drift
 by d per shift is followed with a lag of at most d (1 - gamma)/gamma + eps.  One bad
 measurement moves the memory by at most ``adapt_step``.
 
+**Per element.**  Fill time and friction belong to a shift element, not to a shift: the
+memory holds one cell (:class:`Learned`) per element, keyed by its name in the gearbox
+(``C2`` for the thesis's two-speed, ``A`` .. ``E`` for the six-speed).  An upshift of the
+pair (g, g+1) is evaluated on the pair's calibration (:meth:`.Calibration.for_pair`: its
+ratios, the on-coming's A, mu, actuator and nominal fill time) and updates the cell of its
+on-coming element; that cell's values go into whichever slot the element takes in any
+pair's calibration (slot 2: ``fill_time``, ``mu_2``; slot 1: ``fill_time_1``, ``mu_1``),
+so a downshift onto an element fills for its learned time.  Downshifts are not evaluated
+(outcome IMPLAUSIBLE, the memory unchanged): their on-coming is slot 1's first-order
+actuator, and the power-on downshift's engages at synchronism, where no fill-end onset
+shows in the observed torque.  The two-speed's only element that learns is C2.
+
 The memory is the TCU's non-volatile adaptation block: read from ``--adaptation
 FILE`` at start (a corrupt or foreign file is refused with one line and the TCU
 starts from its calibration), written back on a clean stop (atomically), shown
-on ``TcuAdaptation`` every cycle and described in the TCU's provenance.
+on ``TcuAdaptation`` every cycle (the cell of the last shift's on-coming element)
+and described in the TCU's provenance.  File format version 2 keys the cells by
+element and names the gearbox; version 1 (one cell, the 1-2 shift, key ``"1-2"``) is
+read as element C2 of the two-speed and refused for any other gearbox.
 """
 from __future__ import annotations
 
@@ -75,14 +104,20 @@ import tempfile
 import numpy as np
 
 from ..dbc.enums import AdaptOutcome, ShiftPhase
+from ..errors import UsageError
+from ..files import check_output, open_input, read_input, write_target
 from .calibration import Calibration
 
 __all__ = ["Learned", "FillEstimate", "Adaptation", "torque_observer", "detect_fill_end", "learn",
-           "load_memory", "save_memory", "SHIFT_TYPE", "FILE_FORMAT", "FILE_VERSION"]
+           "load_memory", "save_memory", "check_memory_file", "TWO_SPEED_PAIR", "LEGACY_SHIFT", "FILE_FORMAT",
+           "FILE_VERSION"]
 
-SHIFT_TYPE = "1-2"
+#: the elements of the thesis's two-speed (its gearbox file): C1 in first gear, C2 in second
+TWO_SPEED_PAIR = ("C1", "C2")
+#: the one key of format version 1: the 1-2 shift, whose on-coming element is the two-speed's C2
+LEGACY_SHIFT = "1-2"
 FILE_FORMAT = "shiftbench-adaptation"
-FILE_VERSION = 1
+FILE_VERSION = 2
 #: the fit's friction factor lies strictly inside these: at a limit the onset is not the on-coming clutch's
 GAIN_LIMITS = (0.5, 2.0)
 #: grid of the fill-end fit: substeps per loop time (1 ms at 16 ms)
@@ -91,10 +126,10 @@ SUBSTEPS = 16
 
 @dataclasses.dataclass(frozen=True)
 class Learned:
-    """What the TCU has learned about one shift type."""
+    """What the TCU has learned about one shift element."""
 
-    fill_time: float        # s, the fill time its next shift runs with
-    friction: float = 1.0   # on-coming friction coefficient over the calibration's mu_2
+    fill_time: float        # s, the fill time it fills for when it comes on next
+    friction: float = 1.0   # its friction coefficient over the calibration's (mu of its slot)
     shifts: int = 0         # shifts that updated it
 
 
@@ -228,16 +263,46 @@ def learn(cal: Calibration, memory: Learned, estimate: FillEstimate) -> Learned:
     return Learned(fill, friction, memory.shifts + 1)
 
 
+def pair_elements(gearbox, g: int) -> tuple:
+    """(slot 1, slot 2) element names of the pair (g, g+1): the low gear's and the high gear's (``gearbox``
+    None: the two-speed's C1, C2)."""
+    return TWO_SPEED_PAIR if gearbox is None else gearbox.pair(g)
+
+
+def nominal_fill_time(cal: Calibration, gearbox, name: str) -> float | None:
+    """The calibrated fill time (s) of element ``name`` (None: the gearbox has none of that name); the two-speed's
+    (``gearbox`` None) are the calibration's own ``fill_time_1`` (C1) and ``fill_time`` (C2)."""
+    if gearbox is None:
+        return dict(zip(TWO_SPEED_PAIR, (cal.fill_time_1, cal.fill_time))).get(name)
+    return next((e.fill_time for e in gearbox.elements if e.name == name), None)
+
+
+def _gearbox_id(gearbox) -> str:
+    return "two-speed" if gearbox is None else gearbox.name
+
+
 # ---------------------------------------------------------------------------------------- the file
 def _checksum(body: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def save_memory(path, memory: dict, cal: Calibration):
-    """Write ``memory`` ({shift type: Learned}) to ``path`` atomically (a crash leaves the old file or the new one)."""
+def check_memory_file(path):
+    """Refuse, before the TCU starts, an adaptation file that could not be read or written back at its stop:
+    not a regular file or larger than one may be (:func:`shiftbench.files.open_input`), its folder missing
+    or not writable (one :class:`~shiftbench.errors.UsageError` line)."""
+    check_output(path)
+    if os.path.exists(path):
+        open_input(path, "adaptation").close()
+
+
+def save_memory(path, memory: dict, cal: Calibration, gearbox=None):
+    """Write ``memory`` ({element name: Learned}) of a TCU on ``gearbox`` (None: the two-speed) to ``path``
+    atomically (a crash leaves the old file or the new one); a symbolic link is written through (its target
+    replaced, the link kept)."""
     body = {"format": FILE_FORMAT, "version": FILE_VERSION, "calibration_sha256": cal.summary()["sha256"],
-            "shifts": {name: dataclasses.asdict(v) for name, v in memory.items()}}
+            "gearbox": _gearbox_id(gearbox), "elements": {name: dataclasses.asdict(v) for name, v in memory.items()}}
     text = json.dumps({**body, "checksum": _checksum(body)}, indent=2, sort_keys=True) + "\n"
+    path = write_target(path)
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".adaptation-", dir=folder)
     try:
@@ -249,94 +314,162 @@ def save_memory(path, memory: dict, cal: Calibration):
         raise
 
 
-def load_memory(path, cal: Calibration) -> tuple[dict | None, str | None, bool]:
-    """(memory or None, why it was refused or None, whether ``path`` may be written back).
+def load_memory(path, cal: Calibration, gearbox=None) -> tuple[dict | None, str | None, bool]:
+    """(memory or None, why it was refused or None, whether ``path`` may be written back) of a TCU on
+    ``gearbox`` (None: the two-speed).
 
     A missing file is no refusal (the memory starts from the calibration and is written on stop).  Refused:
     a file that is not a shiftbench adaptation file (not written back: it is someone else's), or one whose
-    checksum or values are wrong (corrupt), or of another format version or learned for another calibration
-    (foreign; both written back afresh, as a TCU resets its adaptation after a new calibration).
+    checksum or values are wrong (corrupt), or of another format version, learned for another calibration or
+    another gearbox, or naming an element the gearbox does not have (foreign; all written back afresh, as a TCU
+    resets its adaptation after a new calibration).  Format version 1 (key ``"1-2"``) is read as the
+    two-speed's element C2, and is foreign to any other gearbox.
     """
-    try:
-        with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except FileNotFoundError:
+    if not os.path.exists(path):
         return None, None, True
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
+    raw = read_input(path, "adaptation")   # a FIFO, a device, a directory or a huge file: one line, no run
+    try:
+        doc = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
         return None, f"not a shiftbench adaptation file ({type(exc).__name__})", False
     if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
         return None, "not a shiftbench adaptation file", False
-    if doc.get("version") != FILE_VERSION:
-        return None, f"foreign: format version {doc.get('version')!r}, this TCU reads {FILE_VERSION}", True
+    version = doc.get("version")
+    if version not in (1, FILE_VERSION):
+        return None, f"foreign: format version {version!r}, this TCU reads 1 and {FILE_VERSION}", True
     body = {k: v for k, v in doc.items() if k != "checksum"}
     if doc.get("checksum") != _checksum(body):
         return None, "corrupt: its checksum does not match its contents", True
     if doc.get("calibration_sha256") != cal.summary()["sha256"]:
         return None, "foreign: learned with another calibration", True
+    here = _gearbox_id(gearbox)
+    if version == 1:
+        if pair_elements(gearbox, 1) != TWO_SPEED_PAIR or here != "two-speed":
+            return None, f"foreign: format version 1 holds the two-speed's 1-2 shift (its C2), this TCU runs " \
+                         f"gearbox {here!r}", True
+        cells, key = doc.get("shifts"), LEGACY_SHIFT
+    elif doc.get("gearbox") != here:
+        return None, f"foreign: learned on gearbox {doc.get('gearbox')!r}, this TCU runs {here!r}", True
+    else:
+        cells, key = doc.get("elements"), None
     try:
         memory = {name: Learned(float(v["fill_time"]), float(v["friction"]), int(v["shifts"]))
-                  for name, v in doc["shifts"].items()}
-        item = memory[SHIFT_TYPE]
-    except (KeyError, TypeError, ValueError, AttributeError):
-        return None, f"corrupt: no valid {SHIFT_TYPE} values", True
-    fill_ok = abs(item.fill_time - cal.fill_time) <= cal.adapt_range + 1e-12 and item.fill_time >= 0
-    if not (fill_ok and abs(item.friction - 1.0) <= cal.adapt_friction_range + 1e-12 and item.shifts >= 0):
-        return None, "corrupt: learned values outside the calibration's adaptation limits", True
+                  for name, v in cells.items()}
+        if key is not None:
+            memory = {TWO_SPEED_PAIR[1]: memory[key]}
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError):   # "shifts": Infinity, too
+        return None, f"corrupt: no valid {key or 'element'} values", True
+    for name, item in memory.items():
+        nominal = nominal_fill_time(cal, gearbox, name)
+        if nominal is None:
+            return None, f"foreign: gearbox {here!r} has no element {name!r}", True
+        fill_ok = abs(item.fill_time - nominal) <= cal.adapt_range + 1e-12 and item.fill_time >= 0
+        if not (fill_ok and abs(item.friction - 1.0) <= cal.adapt_friction_range + 1e-12 and item.shifts >= 0):
+            return None, "corrupt: learned values outside the calibration's adaptation limits", True
     return memory, None, True
 
 
 # ---------------------------------------------------------------------------------------- in the TCU
 class Adaptation:
-    """The TCU's adaptation: observes every cycle, evaluates each shift that ends, keeps the memory.
+    """The TCU's adaptation: observes every cycle, evaluates each shift that ends, keeps the memory per element.
 
-    ``enabled`` False (the TCU without --adapt): each shift's fill end is still detected and reported
-    (outcome FROZEN), the memory never changes and the shifts run on the calibration.
+    ``enabled`` False (the TCU without --adapt): each upshift's fill end is still detected and reported
+    (outcome FROZEN), the memory never changes and the shifts run on the calibration.  ``gearbox``: the TCU's
+    belief (None: the two-speed of ``cal``), whose pairs' calibrations (:meth:`.Calibration.for_pair`) the
+    observer and the shifts use.
     """
 
     def __init__(self, cal: Calibration, loop_time: float, enabled: bool = False, memory: dict | None = None,
-                 path=None, note: str | None = None, writable: bool = True):
-        self.cal, self.dt, self.enabled = cal, float(loop_time), bool(enabled)
-        self.memory = dict(memory or {SHIFT_TYPE: Learned(cal.fill_time)})
+                 path=None, note: str | None = None, writable: bool = True, gearbox=None):
+        self.cal, self.dt, self.enabled, self.gearbox = cal, float(loop_time), bool(enabled), gearbox
+        self.element = pair_elements(gearbox, 1)[1]   # on-coming of the last (or first) shift: what is shown
+        self.memory = dict(memory or {self.element: Learned(self.pair_calibration(1).fill_time)})
         self.path, self.note, self.writable = path, note, writable
         self.loaded = {k: dataclasses.asdict(v) for k, v in self.memory.items()}
         pre = round(cal.q0_window / self.dt) + cal.adapt_window
         self._cycles = collections.deque(maxlen=pre + math.ceil(cal.shift_timeout / self.dt) + 4)
         self._start = None          # plant cycle of the shift in progress
-        self._actuator = _Actuator(cal, self.dt)
-        self._actuator.pulse((math.ceil(cal.shift_timeout / self.dt) + cal.adapt_fit_cycles + 2) * SUBSTEPS)
+        self._shift = (1, +1)       # (low gear of its pair, direction) of the shift in progress
+        self._actuators = {}        # low gear g -> the on-coming actuator of the pair (g, g+1)'s upshift
+        for g in range(1, (2 if gearbox is None else gearbox.top)):
+            act = self._actuators[g] = _Actuator(self.pair_calibration(g), self.dt)
+            act.pulse((math.ceil(cal.shift_timeout / self.dt) + cal.adapt_fit_cycles + 2) * SUBSTEPS)
         self.outcome = AdaptOutcome.NONE
         self.estimate = FillEstimate()   # of the last evaluated shift
+        self._missed = False        # a cycle of the shift in progress was missed (module docstring)
+        self._outage = False        # the plant's last word: it has no valid command (PlantCommandState)
 
     @classmethod
-    def from_file(cls, cal: Calibration, loop_time: float, enabled: bool, path=None):
+    def from_file(cls, cal: Calibration, loop_time: float, enabled: bool, path=None, gearbox=None):
         """The adaptation of a TCU started with ``--adaptation path`` (None: none); ``note`` says a refusal."""
         if path is None:
-            return cls(cal, loop_time, enabled)
-        memory, why, writable = load_memory(path, cal)
+            return cls(cal, loop_time, enabled, gearbox=gearbox)
+        memory, why, writable = load_memory(path, cal, gearbox)
         note = None if why is None else f"adaptation file {path} refused ({why}): starting from the calibration"
-        return cls(cal, loop_time, enabled, memory, os.fspath(path), note, writable)
+        return cls(cal, loop_time, enabled, memory, os.fspath(path), note, writable, gearbox)
+
+    def cell(self, name: str) -> Learned:
+        """What the memory holds for element ``name`` (not learned yet: its calibrated fill time)."""
+        return self.memory.get(name) or Learned(nominal_fill_time(self.cal, self.gearbox, name))
 
     @property
     def learned(self) -> Learned:
-        return self.memory[SHIFT_TYPE]
+        """The cell of the on-coming element of the last shift (before any: the 1-2 upshift's)."""
+        return self.cell(self.element)
 
-    def calibration(self) -> Calibration:
-        """The calibration the next shift runs with: the learned fill time and on-coming friction when enabled."""
+    def reset(self):
+        """Forget what was learned: every element back to its calibration."""
+        self.memory = {self.element: Learned(nominal_fill_time(self.cal, self.gearbox, self.element))}
+
+    def pair_calibration(self, g: int = 1) -> Calibration:
+        """The calibration of the pair (g, g+1) as calibrated (the two-speed's: the calibration itself)."""
+        return self.cal if self.gearbox is None else self.cal.for_pair(self.gearbox, g)
+
+    def calibration(self, g: int = 1) -> Calibration:
+        """The calibration the next shift of the pair (g, g+1) runs with: when enabled, each slot's element's
+        learned fill time and friction (slot 1: ``fill_time_1``, ``mu_1``; slot 2: ``fill_time``, ``mu_2``)."""
+        cal = self.pair_calibration(g)
         if not self.enabled:
-            return self.cal
-        m = self.learned
-        return self.cal.replace(fill_time=m.fill_time, mu_2=self.cal.mu_2 * m.friction)
+            return cal
+        low, high = pair_elements(self.gearbox, g)
+        learned = {}
+        if low in self.memory:
+            m = self.memory[low]
+            learned.update(fill_time_1=m.fill_time, mu_1=cal.mu_1 * m.friction)
+        if high in self.memory:
+            m = self.memory[high]
+            learned.update(fill_time=m.fill_time, mu_2=cal.mu_2 * m.friction)
+        return cal.replace(**learned) if learned else cal
 
-    def observe(self, meas, commands, status):
-        """One TCU cycle: record what the TCU had and sent; evaluate a shift that has just ended."""
+    def observe(self, meas, commands, status, complete: bool = True, shift=None):
+        """One TCU cycle: record what the TCU had and sent; evaluate a shift that has just ended.
+
+        ``complete`` False: the cycle was answered without all of its plant frames (stand-ins for the rest).
+        ``shift``: the strategy running the cycle (its ``low`` gear and ``direction`` name the shift that
+        starts; None: the two-speed's 1-2 upshift).
+        """
+        if self._start is not None and (not complete or self._cycles and meas.cycle != self._cycles[-1][0] + 1):
+            self._missed = True   # stand-ins for lost plant frames, or plant cycles the TCU never saw
         self._cycles.append((meas.cycle, meas.theta_1, meas.theta_2, meas.theta_wf, meas.T_e, commands.P_d2))
         phase = ShiftPhase(status.phase)
         if phase.active and self._start is None:
-            self._start = meas.cycle
+            self._start, self._missed = meas.cycle, not complete
+            self._shift = (1, +1) if shift is None else (shift.low, shift.direction)
+            low, up = self._shift
+            self.element = pair_elements(self.gearbox, low)[1 if up > 0 else 0]
         elif self._start is not None and phase == ShiftPhase.FAULT:
             self._end(AdaptOutcome.ABORTED)
         elif self._start is not None and phase == ShiftPhase.DONE:
             self._evaluate()
+
+    def plant_commands(self, cycle: int, fresh: bool, stale: int):
+        """The plant's command watchdog changed at plant cycle ``cycle`` (unwrapped; ``PlantCommandState``):
+        ``fresh`` False, it ran ``cycle`` without a valid command; True, it has one again after ``stale`` cycles
+        (``cycle - stale`` .. ``cycle - 1``) without."""
+        self._outage = not fresh
+        last = cycle if not fresh else cycle - 1 if stale > 0 else None
+        if self._start is not None and last is not None and last >= self._start:
+            self._missed = True
 
     def interrupt(self):
         """A test-cell reset: the shift in progress (if any) ends without evaluation."""
@@ -347,21 +480,29 @@ class Adaptation:
         self.outcome, self.estimate, self._start = outcome, estimate, None
 
     def _evaluate(self):
+        if self._missed or self._outage:
+            return self._end(AdaptOutcome.MISSED)
+        low, up = self._shift
+        if up < 0:
+            return self._end(AdaptOutcome.IMPLAUSIBLE, FillEstimate(problem="a downshift: its on-coming's fill "
+                                                                            "end is not observed"))
+        cal = self.pair_calibration(low)
         record = dict(zip(("cycle", "theta_1", "theta_2", "theta_wf", "T_e", "P_d2"),
                           (np.array(c) for c in zip(*self._cycles))))
         i0 = int(np.searchsorted(record["cycle"], self._start))
-        est = detect_fill_end(self.cal, self.dt, record, i0, self._actuator)
+        est = detect_fill_end(cal, self.dt, record, i0, self._actuators[low])
         if est.problem is not None:
             return self._end(AdaptOutcome.IMPLAUSIBLE, est)
         if self.enabled:
-            self.memory[SHIFT_TYPE] = learn(self.cal, self.learned, est)
+            self.memory[self.element] = learn(cal, self.learned, est)
         self._end(AdaptOutcome.LEARNED if self.enabled else AdaptOutcome.FROZEN, est)
 
     # ------------------------------------------------------------------ what it says
     def signals(self) -> dict:
-        """``TcuAdaptation`` of this cycle."""
+        """``TcuAdaptation`` of this cycle: the cell of the last shift's on-coming element."""
         m = self.learned
-        return {"LearnedFillTime": self.calibration().fill_time, "DetectedFillTime": self.estimate.fill_time or 0.0,
+        fill = m.fill_time if self.enabled else nominal_fill_time(self.cal, self.gearbox, self.element)
+        return {"LearnedFillTime": fill, "DetectedFillTime": self.estimate.fill_time or 0.0,
                 "LearnedFriction": m.friction, "ShiftsLearned": m.shifts % 4096, "AdaptOutcome": int(self.outcome),
                 "AdaptEnabled": int(self.enabled)}
 
@@ -375,7 +516,10 @@ class Adaptation:
             return None
         if not self.writable:
             return f"adaptation not written: {self.path} is not a shiftbench adaptation file"
-        save_memory(self.path, self.memory, self.cal)
-        m = self.learned
-        return f"adaptation written to {self.path}: fill time {m.fill_time:.4f} s, friction x{m.friction:.3f}, " \
-               f"{m.shifts} shifts learned"
+        learned = "; ".join(f"{name} fill time {m.fill_time:.4f} s, friction x{m.friction:.3f}, {m.shifts} shifts "
+                            f"learned" for name, m in sorted(self.memory.items()))
+        try:
+            save_memory(self.path, self.memory, self.cal, self.gearbox)
+        except OSError as exc:   # its folder went away during the run: the learned values are in the line
+            raise UsageError(f"adaptation not written to {self.path} ({exc.strerror or exc}): {learned}") from None
+        return f"adaptation written to {self.path}: {learned}"

@@ -27,6 +27,14 @@ filter, for the noise each kind leaves on the acceleration estimate:
   the estimators off the triggers (measured on noisy speed with the edge-time filter:
   Scheme A's dip 0.12-0.14 above the ideal run's at fill errors -0.1 and 0 s, the
   triggers fired by noise).
+
+Two profiles (``profile``; docs/thesis-profile.md): ``shipped``, the calibration above and
+the default, and ``thesis``, the controllers as the thesis prints them.  Every departure of
+``shipped`` from the printed text is one field of this set (a *switch*); :data:`PROFILES`
+gives the printed value of each, and :meth:`Calibration.for_kind` lays the profile's values
+over the kind's calibration and a run's own keys over both, so that one departure can be
+turned on or off alone (e.g. ``profile = "thesis"`` with ``quality_tau = 0.08``, or the
+shipped profile with ``release_at_trigger_2 = true``).
 """
 from __future__ import annotations
 
@@ -37,12 +45,22 @@ from pathlib import Path
 from ..dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from ..params import ParameterError, ParameterSet, param
 
-__all__ = ["Calibration", "DEFAULT_TOML", "KIND_TOML", "ParameterError"]
+__all__ = ["Calibration", "DEFAULT_TOML", "KIND_TOML", "PROFILES", "DEFAULT_PROFILE", "SWITCH_CHOICES",
+           "ParameterError"]
 
 DEFAULT_TOML = Path(__file__).with_name("calibration.toml")
 #: sensor kind -> the file of what its calibration changes in the default kind's (table [tcu])
 KIND_TOML = {kind: DEFAULT_TOML.with_name(f"calibration-{kind}.toml") for kind in SENSOR_KINDS
              if kind != DEFAULT_SENSOR_KIND}
+DEFAULT_PROFILE = "shipped"
+#: the text switches and their values: the shipped choice first, then the printed one
+SWITCH_CHOICES = {
+    "accel_law": ("quasi-static", "eq-27"),
+    "torque_law": ("desired-speed", "eq-25"),
+    "mssc_gains": ("discrete", "continuous"),
+    "scheme_start": ("fill-end", "shift-start"),
+    "speed_target": ("slip-plan", "levels"),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,6 +144,58 @@ class Calibration(ParameterSet):
     scheme_torque_time: float = param(0.15, "s", "nonnegative", "Schemes I/II: desired trajectory holds the torque-phase target this long before the speed-phase profile", lo=0, hi=10)
     scheme2_off_rate: float = param(4000.0, "kPa/s", "positive", "Scheme II off-going ramp-down rate", lo=1, hi=100000.0)
 
+    # --- the thesis as printed (docs/thesis-profile.md): the profile, and each departure of shipped as a switch
+    profile: str = param(DEFAULT_PROFILE, check=None,
+                         doc="shipped (the calibrated controllers) or thesis (as printed: every switch below, "
+                             "quality_tau = 0, one trigger pair for every sensor kind); keys given beside it "
+                             "override its values")
+    release_at_trigger_2: bool = param(False, check=None,
+                                       doc="off-going as §3.2.1 (c)-(d) print it: held at zero slip (the hold floor) "
+                                           "only from trigger #1, command zero from trigger #2 (false: never below "
+                                           "the hold floor until trigger #3)")
+    ramp_from_trigger_1: bool = param(True, check=None,
+                                      doc="trigger #1 during the fill ends it and starts the on-coming ramp (false: "
+                                          "as §3.2.1 (b), the ramp starts at the calibrated fill end t1 only)")
+    accel_law: str = param("quasi-static", check=None,
+                           doc="acceleration-based speed phase: quasi-static (T_c2d of the plan, integrated "
+                               "switching term, actuator lead) or eq-27 (the printed rate law integrated)")
+    torque_law: str = param("desired-speed", check=None,
+                            doc="torque-based speed phase: desired-speed (T_fd at w_2d, S_2 from the torque "
+                                "signal) or eq-25 (as printed: T_fd and S_2 from the measured speeds)")
+    mssc_gains: str = param("discrete", check=None,
+                            doc="MSSC gains: discrete (appendix B, the middle of each gain range) or continuous "
+                                "(§3.2.2: the smallest gains of the sliding conditions (22), (24), no loop-time "
+                                "bound)")
+    speed_target: str = param("slip-plan", check=None,
+                              doc="the hybrid's speed-phase target: slip-plan (half-cosine slip-rate edges, "
+                                  "slip_gain feedback) or levels (Figs. 3.2/3.3: one level that closes the slip in "
+                                  "speed_time, then the end level; no feedback)")
+    scheme_start: str = param("fill-end", check=None,
+                              doc="Schemes I/II: the off-going drops (I) or starts its ramp (II) at fill-end "
+                                  "(the calibrated fill end) or shift-start (§6.2: at the beginning of the shift)")
+
+    # --- downshifts and coast shifts (tcu/strategies.py, docs/shift-types.md): one element slipping under
+    # control takes the input speed to the new gear's synchronous speed, the on-coming engages there
+    fill_time_1: float = param(0.0, "s", "nonnegative", "estimated fill time of the low gear's element (P_d1), the "
+                               "on-coming one of a downshift (Table 4.1's C1 has no fill)", lo=0, hi=10)
+    sync_time: float = param(0.4, "s", "positive", "desired time of a speed phase that a slipping element shapes "
+                             "(downshifts)", lo=0.01, hi=10)
+    sync_gain: float = param(15.0, "1/s", "nonnegative", "feedback of the on-coming slip error in that speed phase",
+                             lo=0, hi=1000)
+    sync_band: float = param(3.0, "rad/s", "positive", "the on-coming engages once its slip is this close to zero",
+                             lo=0.01, hi=100)
+    sync_torque_share: float = param(0.7, "fraction", "fraction", "share of the engine's torque a power-on "
+                                     "downshift's speed phase may spend on the input's inertia: its plan takes at "
+                                     "least that long", lo=0.05)
+    release_rate: float = param(4000.0, "kPa/s", "positive", "an off-going element's release once the on-coming "
+                                "carries the torque (downshifts, coast upshift)", lo=1, hi=100000.0)
+    torque_cut: float = param(0.0, "fraction", "fraction", "share of the driver's torque at shift start the TCU asks "
+                              "the engine controller to take off: a fast reduction in the speed phase of power-on "
+                              "upshifts, a limit over the closing half of a power-on downshift's (0: no "
+                              "intervention, the thesis)", hi=0.9)
+    coast_torque: float = param(0.0, "N m", "finite", "engine torque at or below which a requested shift is a coast "
+                                "shift", lo=-1000, hi=1000)
+
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command", lo=1, hi=2000)
     shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request", lo=0.05, hi=60)
 
@@ -166,6 +236,9 @@ class Calibration(ParameterSet):
     def check(self):
         if self.sensor_kind not in SENSOR_KINDS:
             raise ParameterError(f"Calibration.sensor_kind = {self.sensor_kind!r}: choose from {', '.join(SENSOR_KINDS)}")
+        for name, choices in {"profile": tuple(PROFILES), **SWITCH_CHOICES}.items():
+            if getattr(self, name) not in choices:
+                raise ParameterError(f"Calibration.{name} = {getattr(self, name)!r}: choose from {', '.join(choices)}")
         if not self.R_1 < self.R_2:
             raise ParameterError("Calibration.R_1 must be < R_2 (1-2 upshift)")
         if not (self.trigger_1 < self.trigger_2 and self.trigger_1_torque < self.trigger_2_torque):
@@ -184,11 +257,13 @@ class Calibration(ParameterSet):
 
     @classmethod
     def for_kind(cls, kind: str | None = None, mapping: dict | None = None, where: str | None = None):
-        """The shipped calibration of sensor kind ``kind`` with the keys of ``mapping`` (a ``[tcu]`` table) over it.
+        """The shipped calibration of sensor kind ``kind``, its profile's values and the keys of ``mapping``
+        (a ``[tcu]`` table) over it, in this order.
 
         ``kind`` None: the mapping's own ``sensor_kind``, else the default kind.  A
         ``sensor_kind`` in ``mapping`` other than ``kind`` is replaced by ``kind``
-        (``--sensors KIND`` sets the kind of plant and TCU alike).
+        (``--sensors KIND`` sets the kind of plant and TCU alike).  The profile is the
+        mapping's ``profile`` (default ``shipped``, which changes nothing).
         """
         from ..params import read_toml
         if mapping is None:
@@ -198,10 +273,13 @@ class Calibration(ParameterSet):
         kind = kind or mapping.get("sensor_kind") or DEFAULT_SENSOR_KIND
         if kind not in SENSOR_KINDS:
             raise ParameterError(f"Calibration.sensor_kind = {kind!r}: choose from {', '.join(SENSOR_KINDS)}")
+        profile = mapping.get("profile", DEFAULT_PROFILE)
+        if profile not in PROFILES:
+            raise ParameterError(f"{where or 'Calibration'}: profile = {profile!r}: choose from {', '.join(PROFILES)}")
         shipped = {}
         if kind in KIND_TOML:
             shipped = read_toml(KIND_TOML[kind]).get(cls.TOML_TABLE, {})
-        return cls.from_mapping({**shipped, **mapping, "sensor_kind": kind},
+        return cls.from_mapping({**shipped, **PROFILES[profile], **mapping, "sensor_kind": kind},
                                 where=where or f"calibration for {kind} sensors")
 
     # --- derived nominal quantities
@@ -223,3 +301,42 @@ class Calibration(ParameterSet):
 
     def gear_ratio(self, gear):
         return self.R_1 if gear == 1 else self.R_2
+
+    def for_pair(self, gearbox, g: int) -> "Calibration":
+        """This calibration on the pair (g, g+1) of ``gearbox`` (a :class:`shiftbench.gearbox.Gearbox`, the TCU's
+        belief, read from the shared gearbox format, never from the plant's parameters).
+
+        Slot 1 (R_1, A_1, mu_1, ``tau_c1``, ``fill_time_1``) takes the element engaged in g only, slot 2
+        (R_2, A_2, mu_2, ``omega_n``, ``zeta``, ``fill_time``) the one engaged in g+1 only; the final drive
+        and the reflected inertias are the gearbox's.  The TCU models slot 1 first-order and slot 2
+        second-order (eqs. 20, 21): a second-order slot-1 element is taken as the lag 2 zeta/omega_n, a
+        first-order slot-2 element as zeta = 1, omega_n = 2/tau (the same lag).  Everything else (the
+        shift constants, the vehicle) stays this calibration's, but for the estimated lock-up pressure
+        ``P_lock_bound``, a torque: scaled by the ratio of the on-coming's A mu to this calibration's.
+        """
+        low, high = (gearbox.element(name) for name in gearbox.pair(g))
+        tau = low.tau if low.order == 1 else 2.0 * low.zeta / low.omega_n
+        omega_n, zeta = (high.omega_n, high.zeta) if high.order == 2 else (2.0 / high.tau, 1.0)
+        return self.replace(R_1=gearbox.ratio(g), R_2=gearbox.ratio(g + 1), R_d=gearbox.final_drive,
+                            I_1=gearbox.I_1, I_2=gearbox.I_2, A_1=low.A, A_2=high.A, mu_1=low.mu_static,
+                            mu_2=high.mu_static, tau_c1=tau, omega_n=omega_n, zeta=zeta, fill_time_1=low.fill_time,
+                            fill_time=high.fill_time,
+                            P_lock_bound=self.P_lock_bound * ((self.A_2 * self.mu_2) / (high.A * high.mu_static)))
+
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Calibration)}
+#: profile -> the values it gives the switches (laid over the sensor kind's calibration by
+#: Calibration.for_kind).  ``thesis``: every departure of the shipped calibration from the
+#: printed text turned back (docs/thesis-profile.md has the table, the text and why):
+PROFILES = {
+    DEFAULT_PROFILE: {},
+    "thesis": {
+        "release_at_trigger_2": True,    # §3.2.1 (d): "the off-going clutch pressure command is set to zero"
+        "ramp_from_trigger_1": False,    # §3.2.1 (b): the ramp starts "at the end of the estimated fill time"
+        "quality_tau": 0.0,              # the indicator itself, no low-pass before the triggers
+        # §3.2.1 (c), (d): one "first" and one "second specified percentage"; the default kind's pair for all
+        "trigger_1": _DEFAULTS["trigger_1"], "trigger_2": _DEFAULTS["trigger_2"],
+        # eqs. (25), (27), §3.2.2, §6.2, Figs. 3.2/3.3
+        **{name: choices[1] for name, choices in SWITCH_CHOICES.items()},
+    },
+}

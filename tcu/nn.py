@@ -27,9 +27,14 @@ so the gradient through them is an exact reverse cumulative sum -- vectorised
 numpy, no truncation.  Appendix A prints f' = f(1 - f)/2; the derivative of
 eq. (28) is f(1 - f), used here.
 
-The step is the normalised gradient (length α) with α adapted by the "bold
-driver" rule: grow 10 % after a step that lowered E, halve and undo a step
-that did not.  E is therefore non-increasing, and the best weights are kept.
+The step is the normalised gradient (length α) plus ``MOMENTUM`` times the step
+before (the generalised delta rule), with α adapted by the "bold driver" rule:
+grow 10 % after a step that lowered E, halve α, undo the step and drop the
+momentum after one that did not.  E is therefore non-increasing, and the best
+weights are kept.  Stage 1's E is flat along the joint scale of NN1 and NN2 (the
+first gear pins their ratio; the scale only through I_1 + I_2 R_1² and the
+transient): without momentum 1000 epochs leave NN2 at 0.78 of K_s2 on the edge-time
+test shifts, with it at 0.998 (:data:`EPOCHS`).
 
 Stage changes (Fig. 4.5): Check 1 -- after stage 1, the first-gear model's
 one-step residual |ω̂_1 - ω_1| exceeds ``check1_factor`` times its largest value
@@ -43,39 +48,54 @@ Angles, not slip speeds: a pulse-count speed is quantised to 2π/(teeth dt)
 the first cycle after the command, while the integral of pulse-count speeds is
 the counted angle, exact to one tooth.
 
-ω_e: eqs. (29) and (31) need the engine (pump) speed, which the bus does not carry (the
-engine controller reports its torque, not its speed).  A record without it (``w_e`` None:
-the TCU, ``nn-train`` on its logs) takes the input-shaft torque from the reported engine
-torque instead: T̂_i(k) = T̂_i(0) + T_e(k) - T_e(0), the quasi-static torque of the locked
-converter (eq. 29 at steady twist; the I_e dω_1/dt part of a change is ~1 N m in first
-gear), so NN1/NN3 contribute nothing there.  Substituting ω_1 for ω_e instead would freeze
-T̂_i at its start, and a first-gear engine-torque transient -- the one excitation from
-which stage 1 can identify the output-shaft stiffness (a steady first gear does not twist
-the shafts) -- would then be fitted by a soft NN2: measured on a 0.85 -> 1 x T_e step at
-16 ms, E of stage 1 is lowest at the smallest stiffness with a frozen T̂_i and has its
-minimum at the plant's K_s2 with T̂_i from T_e (see tests/test_nn.py).
+Speeds are the mean over each loop interval, from the shaft angles at its ends
+(:func:`mean_speeds`): what a pulse count and the edge-time angles measure, and how the
+engine controller reports ω_e (``EcmEngineStatus``, eq. 29's engine speed).  Sample k of a
+:class:`ShiftRecord` carries the means ω̄(k) of the interval that ends at kΔT and the
+pressures and T_e of that instant.  Read so, eqs. (29)-(30) are exact integrals: with ω(k)
+the mean of loop interval k, T̂(k+1) = T̂(k) + f ΔT (ω_e - ω_1)(k) is the shaft torque at the
+instant (k+1)ΔT when f is the stiffness; :class:`NNTorqueEstimator` reports the torques of
+the instant.  The stage equations (35)-(38) predict the next interval's mean, and the
+difference of two interval means is the triangle mean of the acceleration about the instant
+between them: so the stage equations take the torques' triangle means about that instant,
+(T(k-1) + 10 T(k) + T(k+1))/12 for those known at the instants (eqs. 29, 30, 33, 34) and, for
+the damping torques (31)-(32), the twist rate's, (-d(k-1) + 13 d(k) + 13 d(k+1) - d(k+2))/24
+from its interval means (both exact for a cubic).  As printed -- a point-sample model whose
+torques of sample k integrate the samples before it -- the equations put the minimum of E off
+the plant on interval means: measured on exact means of the bus-free tip-in, E of stage 1 is
+least at 0.78 of the plant's stiffnesses at 16 ms (0.95 at 4 ms), at 0.99 (1.000) read at the
+instant (tests/test_nn.py; docs/nn.md).
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from ..files import LIMITS, read_input, size_text
 from ..params import ParameterError, ParameterSet, param
 
 __all__ = [
     "NNConfig", "ShiftRecord", "TorqueNetworks", "TrainingResult", "NNTorqueEstimator",
-    "train", "detect_stages", "save_weights", "load_weights", "NETWORKS", "STAGE_NETWORKS",
+    "train", "detect_stages", "save_weights", "load_weights", "mean_speeds", "NETWORKS", "STAGE_NETWORKS", "EPOCHS",
 ]
 
 NETWORKS = ("NN1", "NN2", "NN3", "NN4", "NN5", "NN6")
 N_INPUTS = {"NN1": 2, "NN2": 2, "NN3": 2, "NN4": 2, "NN5": 3, "NN6": 3}
 STAGE_NETWORKS = {1: ("NN1", "NN2", "NN3", "NN4"), 2: ("NN5",), 3: ("NN6",)}
-WEIGHTS_VERSION = 2   # 2: Checks on slip angles (check2_angle, lock_angle, lock_window)
+#: momentum of the descent: the share of the last step carried into the next (see the module)
+MOMENTUM = 0.9
+#: training epochs per stage (``nn-train``'s default): stage 1's E is flat along the joint scale of NN1 and NN2,
+#: which the descent needs this long to follow (measured on the edge-time test shifts: NN2 at 0.66 of K_s2 after
+#: 150 epochs, 0.97 after 600, 0.998 after 1000)
+EPOCHS = 1000
+WEIGHTS_VERSION = 3   # 2: Checks on slip angles; 3: trained on interval means with the engine speed (eq. 29)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,12 +167,14 @@ class NNConfig(ParameterSet):
 class ShiftRecord:
     """One test shift's measured signals at a fixed sampling interval ``dt`` (arrays of equal length).
 
-    Speeds rad/s, pressures kPa, T_e N m (engine torque as reported), t_shift s
-    (when the TCU commanded the shift: the first-gear window ends there).
+    Speeds rad/s, each the mean over the loop interval that ends at its sample (the engine
+    speed as the engine controller reports it; see the module); pressures kPa and T_e N m
+    (engine torque as reported) of the sample; t_shift s (when the TCU commanded the shift:
+    the first-gear window ends there).
     """
 
     dt: float
-    w_e: np.ndarray | None   # None: the engine speed is not measured (T̂_i from T_e, see the module)
+    w_e: np.ndarray
     w_1: np.ndarray
     w_2: np.ndarray
     w_wf: np.ndarray
@@ -164,8 +186,6 @@ class ShiftRecord:
     def __post_init__(self):
         n = len(self.w_1)
         for f in ("w_e", "w_1", "w_2", "w_wf", "P_c1", "P_c2", "T_e"):
-            if f == "w_e" and self.w_e is None:
-                continue
             a = np.asarray(getattr(self, f), dtype=float)
             if a.shape != (n,) or not np.all(np.isfinite(a)):
                 raise ParameterError(f"shift record: {f} must be {n} finite samples")
@@ -234,11 +254,54 @@ class TorqueNetworks:
         return s * y, dV, dW
 
 
+def mean_speeds(theta, theta_before, dt):
+    """Mean speeds (rad/s) over a loop interval of ``dt`` s from the shaft angles (rad) at its end and start:
+    the speeds eqs. (29)-(38) take (see the module)."""
+    return (np.asarray(theta, dtype=float) - np.asarray(theta_before, dtype=float)) / dt
+
+
 def _signals(rec: ShiftRecord, c: NNConfig):
-    # without an engine speed NN1/NN3 see no twist rate (d1 = 0) and T̂_i follows T_e (see the module)
-    w_e = rec.w_1 if rec.w_e is None else rec.w_e
-    return {"w_e": w_e, "w_1": rec.w_1, "w_2": rec.w_2, "w_wf": rec.w_wf, "P_c1": rec.P_c1,
-            "P_c2": rec.P_c2, "d1": w_e - rec.w_1, "d2": c.R_d * rec.w_2 - rec.w_wf}
+    """The networks' inputs: the record's interval means and twist rates (eqs. 29-30, 33-34), and (``*_at``) those
+    about each sample's instant for the damping torques (31)-(32), the speeds as the mean of the intervals on
+    either side and the twist rates as their triangle means (:func:`_rate_about`; the last samples keep their
+    own)."""
+    sig = {"w_e": rec.w_e, "w_1": rec.w_1, "w_2": rec.w_2, "w_wf": rec.w_wf, "P_c1": rec.P_c1,
+           "P_c2": rec.P_c2, "d1": rec.w_e - rec.w_1, "d2": c.R_d * rec.w_2 - rec.w_wf}
+    for name in ("w_e", "w_wf"):
+        sig[name + "_at"] = np.append(0.5 * (sig[name][:-1] + sig[name][1:]), sig[name][-1])
+    for name in ("d1", "d2"):
+        sig[name + "_at"] = _rate_about(sig[name])
+    return sig
+
+
+def _damping_inputs(sig):
+    """``sig`` with the speeds and twist rates about the instants in place of the interval means."""
+    return {**sig, **{name: sig[name + "_at"] for name in ("w_e", "w_wf", "d1", "d2")}}
+
+
+def _about(x):
+    """Triangle mean about each sample of a quantity known at the instants: (x(k-1) + 10 x(k) + x(k+1))/12, exact
+    for a cubic (the end samples held)."""
+    xp = np.concatenate([x[:1], x, x[-1:]])
+    return (xp[:-2] + 10 * xp[1:-1] + xp[2:]) / 12
+
+
+def _about_transposed(g):
+    """The transpose of :func:`_about` applied to ``g`` (the gradient through it)."""
+    y = 10 * g / 12
+    y[1:] += g[:-1] / 12
+    y[:-1] += g[1:] / 12
+    y[0] += g[0] / 12
+    y[-1] += g[-1] / 12
+    return y
+
+
+def _rate_about(d):
+    """Triangle mean about each sample of a rate known as interval means d(k) (the interval ending at sample k):
+    the difference of the interval means of its integral, (-d(k-1) + 13 d(k) + 13 d(k+1) - d(k+2))/24, exact for
+    a cubic integral (the end samples held)."""
+    dp = np.concatenate([d[:1], d, d[-1:], d[-1:]])
+    return (-dp[:-3] + 13 * dp[1:-2] + 13 * dp[2:-1] - dp[3:]) / 24
 
 
 def start_acceleration(w_1, dt):
@@ -302,22 +365,25 @@ def _predict(rec: ShiftRecord, nets: TorqueNetworks, offsets, stage, grads_for=(
     """
     c = nets.config
     sig = _signals(rec, c)
+    at = _damping_inputs(sig)
     dt = rec.dt
     out, g = {}, {}
     for name in NETWORKS:
+        inputs = at if name in ("NN3", "NN4") else sig
         if name in grads_for:
-            out[name], *g[name] = nets.forward(name, sig, grad=True)
+            out[name], *g[name] = nets.forward(name, inputs, grad=True)
         else:
-            out[name] = nets.forward(name, sig)
+            out[name] = nets.forward(name, inputs)
     T_i0, T_s0 = offsets
+    # the torques at each sample's instant (T_i, T_s integrate the intervals up to it; the first sample's ends at
+    # the start), the damping torques as their triangle means about it (see the module)
     inc_i = out["NN1"] * dt * sig["d1"]
     inc_s = out["NN2"] * dt * sig["d2"]
     T = {
-        "T_i": T_i0 + (np.concatenate([[0.0], np.cumsum(inc_i)[:-1]]) if rec.w_e is not None   # eq. (29)
-                       else rec.T_e - rec.T_e[0]),                                             # no w_e: T_e
-        "T_s": T_s0 + np.concatenate([[0.0], np.cumsum(inc_s)[:-1]]),    # eq. (30)
-        "T_fu": out["NN3"] * sig["d1"],                                   # eq. (31)
-        "T_fd": out["NN4"] * sig["d2"],                                   # eq. (32)
+        "T_i": T_i0 + np.concatenate([[0.0], np.cumsum(inc_i[1:])]),     # eq. (29)
+        "T_s": T_s0 + np.concatenate([[0.0], np.cumsum(inc_s[1:])]),     # eq. (30)
+        "T_fu": out["NN3"] * at["d1"],                                    # eq. (31)
+        "T_fd": out["NN4"] * at["d2"],                                    # eq. (32)
         "T_c1": out["NN6"] * rec.P_c1,                                    # eq. (33)
         "T_c2": out["NN5"] * rec.P_c2,                                    # eq. (34)
     }
@@ -336,8 +402,14 @@ def _predict(rec: ShiftRecord, nets: TorqueNetworks, offsets, stage, grads_for=(
         targets = np.stack([rec.w_1[1:], rec.w_2[1:]], axis=1)
         base = np.stack([rec.w_1[:-1], rec.w_2[:-1]], axis=1)
     sens = {k: np.array(v) for k, v in sens.items()}
-    pred = base + sum(T[k][:-1, None] * sens[k][None, :] for k in T)
+    # a difference of two interval means is the triangle mean of the acceleration about the instant between them
+    about = {k: _about(v) if k in AT_INSTANTS else v for k, v in T.items()}
+    pred = base + sum(about[k][:-1, None] * sens[k][None, :] for k in T)
     return pred, targets, T, (sens, out, g, sig)
+
+
+#: the torques known at the instants (the stage equations take their triangle means)
+AT_INSTANTS = ("T_i", "T_s", "T_c1", "T_c2")
 
 
 def _lambda(n, rate):
@@ -357,12 +429,15 @@ def _error_and_grad(rec, nets, offsets, stage, window, train_offsets):
     G = {k: np.zeros(len(rec.w_1)) for k in T}
     for k in T:
         G[k][a:b] = 2 * lam * (r @ sens[k])
+        if k in AT_INSTANTS:
+            G[k] = _about_transposed(G[k])
     dt = rec.dt
+    at = _damping_inputs(sig)
     grads = {}
-    # T_i(p) and T_s(p) sum increments j < p: dE/dinc(j) = sum_{p > j} G(p)
-    rev = lambda x: np.concatenate([np.cumsum(x[::-1])[::-1][1:], [0.0]])  # noqa: E731
+    # T_i(p) and T_s(p) sum the increments 1 <= j <= p: dE/dinc(j) = sum_{p >= j} G(p), none for j = 0
+    rev = lambda x: np.concatenate([[0.0], np.cumsum(x[::-1])[::-1][1:]])  # noqa: E731
     dfn = {"NN1": rev(G["T_i"]) * dt * sig["d1"], "NN2": rev(G["T_s"]) * dt * sig["d2"],
-           "NN3": G["T_fu"] * sig["d1"], "NN4": G["T_fd"] * sig["d2"],
+           "NN3": G["T_fu"] * at["d1"], "NN4": G["T_fd"] * at["d2"],
            "NN5": G["T_c2"] * rec.P_c2, "NN6": G["T_c1"] * rec.P_c1}
     for name in names:
         dV, dW = g[name]
@@ -383,7 +458,7 @@ class TrainingResult:
     offsets: tuple
 
 
-def _descend(rec, nets, offsets, stage, window, epochs, alpha, train_offsets):
+def _descend(rec, nets, offsets, stage, window, epochs, alpha, train_offsets, momentum=MOMENTUM):
     offsets = list(offsets)
 
     def params():
@@ -403,24 +478,27 @@ def _descend(rec, nets, offsets, stage, window, epochs, alpha, train_offsets):
 
     E, grads = _error_and_grad(rec, nets, tuple(offsets), stage, window, train_offsets)
     history = [E]
+    step = {k: 0.0 for k in grads}
     for _ in range(epochs):
         norm = np.sqrt(sum(float(np.sum(v**2)) for v in grads.values()))
         if norm == 0:
             history.append(E)
             continue
         old = {k: np.array(v, copy=True) for k, v in params().items()}
-        apply({k: old[k] - alpha * grads[k] / norm for k in old})
+        step = {k: momentum * step[k] - alpha * grads[k] / norm for k in old}
+        apply({k: old[k] + step[k] for k in old})
         E_new, g_new = _error_and_grad(rec, nets, tuple(offsets), stage, window, train_offsets)
         if E_new < E:
             E, grads, alpha = E_new, g_new, alpha * 1.1
         else:
             apply(old)
             alpha *= 0.5
+            step = {k: 0.0 for k in step}
         history.append(E)
     return tuple(offsets), history
 
 
-def train(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: float = 0.05) -> TrainingResult:
+def train(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = EPOCHS, alpha: float = 0.05) -> TrainingResult:
     """Train the three stages in turn on one test shift (Fig. 4.4); ``nets`` is updated in place."""
     c = nets.config
     n = len(rec.w_1)
@@ -443,7 +521,7 @@ def stage_errors(rec: ShiftRecord, nets: TorqueNetworks, result: TrainingResult)
     return {s: _error_and_grad(rec, nets, result.offsets, s, result.windows[s], s == 1)[0] for s in (1, 2, 3)}
 
 
-def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: float = 0.05):
+def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = EPOCHS, alpha: float = 0.05):
     """Retrain after a shift, keeping the best of the old and new weights on this shift (§4.2.3).
 
     Each stage's networks may come from the old or the new set; later stages' errors depend
@@ -467,28 +545,31 @@ def retrain(rec: ShiftRecord, nets: TorqueNetworks, epochs: int = 150, alpha: fl
 
 
 class NNTorqueEstimator:
-    """Runs eqs. (29)-(34) once per control cycle with trained networks."""
+    """Runs eqs. (29)-(30) and (33)-(34) once per control cycle with trained networks."""
 
     def __init__(self, nets: TorqueNetworks, dt: float):
         self.nets, self.dt = nets, float(dt)
         self.reset()
 
     def reset(self):
-        self._T_i = self._T_s = self._T_e0 = None
+        self._T_i = self._T_s = None
         self._w1_start = []
-        self.torques = dict.fromkeys(("T_i", "T_s", "T_fu", "T_fd", "T_c1", "T_c2"), 0.0)
+        self.torques = dict.fromkeys(("T_i", "T_s", "T_c1", "T_c2"), 0.0)
 
     def update(self, w_e, w_1, w_2, w_wf, P_c1, P_c2, T_e) -> dict:
-        """One cycle's measurements (rad/s, kPa, N m) -> estimated torques (N m), eqs. (29)-(34).
+        """One cycle -> the torques (N m) at its instant.
 
-        ``w_e`` None: no engine speed (the bus); T̂_i then follows the reported ``T_e`` (see the module).
+        ``w_e`` ... ``w_wf``: the mean speeds (rad/s) of the loop interval that ends now (:func:`mean_speeds`;
+        the engine speed as reported); ``P_c1``, ``P_c2`` (kPa) and ``T_e`` (N m) of now.  T̂_i and T̂_s
+        integrate the interval (eqs. 29-30, see the module); the damping torques (31)-(32) need the next
+        interval's twist rate too, so training uses them and the estimate does not.
         """
         c = self.nets.config
-        measured_w_e = w_e is not None
-        sig = {k: np.array([float(v)]) for k, v in
-               dict(w_e=w_e if measured_w_e else w_1, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=P_c1, P_c2=P_c2).items()}
+        sig = {k: np.array([float(v)]) for k, v in dict(w_e=w_e, w_1=w_1, w_2=w_2, w_wf=w_wf, P_c1=P_c1,
+                                                         P_c2=P_c2).items()}
         sig["d1"], sig["d2"] = sig["w_e"] - sig["w_1"], c.R_d * sig["w_2"] - sig["w_wf"]
-        f = {name: float(self.nets.forward(name, sig)[0]) for name in NETWORKS}
+        f = {name: float(self.nets.forward(name, sig)[0]) for name in ("NN1", "NN2", "NN5", "NN6")}
+        clutches = {"T_c1": f["NN6"] * P_c1, "T_c2": f["NN5"] * P_c2}
         if self._T_i is None:
             # (29)-(30) integrate from a quasi-static start whose w_1 slope improves over the first
             # start_cycles cycles (see start_acceleration); until then the estimate is that start
@@ -496,17 +577,13 @@ class NNTorqueEstimator:
             if len(self._w1_start) < 2:
                 return self.torques
             T_i, T_s = initial_torques(c, T_e, start_acceleration(self._w1_start, self.dt))
-            if len(self._w1_start) < c.start_cycles:
-                self.torques = {**self.torques, "T_i": T_i, "T_s": T_s}
-                return self.torques
-            self._T_i, self._T_s, self._T_e0 = T_i, T_s, float(T_e)
-        if not measured_w_e:
-            self._T_i += float(T_e) - self._T_e0
-            self._T_e0 = float(T_e)
-        self.torques = {"T_i": self._T_i, "T_s": self._T_s, "T_fu": f["NN3"] * float(sig["d1"][0]),
-                        "T_fd": f["NN4"] * float(sig["d2"][0]), "T_c1": f["NN6"] * P_c1, "T_c2": f["NN5"] * P_c2}
+            self.torques = {"T_i": T_i, "T_s": T_s, **clutches}
+            if len(self._w1_start) >= c.start_cycles:
+                self._T_i, self._T_s = T_i, T_s
+            return self.torques
         self._T_i += f["NN1"] * self.dt * float(sig["d1"][0])
         self._T_s += f["NN2"] * self.dt * float(sig["d2"][0])
+        self.torques = {"T_i": self._T_i, "T_s": self._T_s, **clutches}
         return self.torques
 
 
@@ -519,8 +596,14 @@ def save_weights(path, nets: TorqueNetworks):
 def load_weights(path) -> TorqueNetworks:
     """Read a weights file written by :func:`save_weights`; a bad file is a ParameterError."""
     path = Path(path)
+    raw = read_input(path, "weights", ParameterError)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:   # what the arrays inflate to, before they are read
+            inflated = sum(member.file_size for member in archive.infolist())
+        if inflated > LIMITS["weights"][0]:
+            raise ParameterError(f"{path}: its arrays hold {inflated} bytes, more than NN weights may "
+                                 f"({size_text(LIMITS['weights'][0])})")
+        with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             if meta.get("version") != WEIGHTS_VERSION:
                 raise ParameterError(f"{path}: NN weights version {meta.get('version')!r}, expected {WEIGHTS_VERSION}")
@@ -528,9 +611,7 @@ def load_weights(path) -> TorqueNetworks:
             weights = {k: data[k] for k in data.files if k != "meta"}
     except ParameterError:
         raise
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such NN weights file") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
         raise ParameterError(f"{path}: not an NN weights file ({exc})") from None
     h = config.hidden
     for name in NETWORKS:

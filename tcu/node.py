@@ -1,9 +1,9 @@
 """The TCU node: strategies and estimators behind a python-can ``Bus``, frames only.
 
 Each plant cycle k arrives as the protected sensor frames of the calibration's
-sensor kind (``Contract.sensor_frames``), each stamped ``PlantCycle`` = k; a
-frame of another kind is refused with a :class:`~shiftbench.errors.ParameterError`
-naming both kinds (the plant and the calibration disagree).  When all of the
+sensor kind and the engine controller's status (``Contract.sensor_frames``), each
+stamped ``PlantCycle`` = k; a frame of another kind is refused with a
+:class:`~shiftbench.errors.ParameterError` naming both kinds (the plant and the calibration disagree).  When all of the
 cycle's frames are in (and, in the ideal mode, the truth sample of the same
 instant), the node turns the sensor signals into speeds and shaft angles
 (:class:`~.speed.ShaftSpeeds`), forms
@@ -22,6 +22,11 @@ answered is late and dropped (counted in ``late``).  What each cycle showed goes
 to the fault memory (:class:`~.safety.Safety`); its changes are sent as
 ``TcuFaultMemory`` frames and the strategy reacts while an entry is active.
 
+Torque intervention (``Calibration.torque_cut`` > 0; once the contract has the frames): the
+strategy's request goes out as ``TcuTorqueRequest`` every cycle (type None between requests); an
+``EcmTorqueStatus`` saying Denied or TimedOut while one is active ends the intervention for the
+rest of the shift, logged, and the shift goes on on clutch pressure alone.
+
 Shift-to-shift adaptation (:mod:`.adaptation`): the node feeds every cycle to its
 :class:`~.adaptation.Adaptation`, runs each shift on the calibration it gives
 (the learned fill time and friction with ``--adapt``) and reports it on
@@ -34,7 +39,8 @@ import dataclasses
 import time
 
 from ..dbc.counters import Unwrapper, counter_delta
-from ..dbc.enums import SENSOR_KINDS, FaultFlag, QualityKind, RejectReason
+from ..dbc.enums import (SENSOR_KINDS, CommandState, FaultFlag, InterventionState, Lever, QualityKind, RejectReason,
+                         TorqueRequestType)
 from ..dbc.spec import contract
 from ..errors import ParameterError
 from ..port import NodeSummary, Port, percentiles_ms
@@ -44,14 +50,20 @@ from .quality import make_source
 from .safety import Safety
 from .signals import Measurements, ShiftPhase
 from .speed import ShaftSpeeds
-from .strategies import make_strategy
+from .schedule import GearSelector
+from .transmission import Transmission
 
 __all__ = ["TcuNode", "TcuSummary", "consumed_frames", "plant_frames", "TRUTH_FRAMES"]
 
 TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
+#: the plant's command watchdog: which cycles it ran without the TCU's command (the adaptation's missed cycles)
+PLANT_COMMAND_STATE = "PlantCommandState"
+#: the engine controller's answer to the TCU's torque requests (TcuTorqueRequest)
+ECM_TORQUE_STATUS = "EcmTorqueStatus"
 #: reject reasons of a frame that arrived corrupt (not merely repeated or out of sequence)
-CORRUPT = frozenset({RejectReason.WRONGCRC, RejectReason.DLC, RejectReason.RANGE, RejectReason.DECODE,
-                     RejectReason.SECOC_MAC, RejectReason.SECOC_FRESHNESS, RejectReason.SECOC_UNSECURED})
+CORRUPT = frozenset({RejectReason.WRONGCRC, RejectReason.DLC, RejectReason.FORMAT, RejectReason.RANGE,
+                     RejectReason.DECODE, RejectReason.SECOC_MAC, RejectReason.SECOC_FRESHNESS,
+                     RejectReason.SECOC_UNSECURED})
 
 
 def plant_frames(c) -> tuple:
@@ -62,7 +74,12 @@ def plant_frames(c) -> tuple:
 
 def consumed_frames(estimator):
     """The frames a TCU with this quality source listens to (truth only in the ideal mode)."""
-    return plant_frames(contract()) + ("BenchShiftRequest", "BenchReset") + (TRUTH_FRAMES if estimator == "true" else ())
+    c = contract()
+    plant = plant_frames(c)
+    # the frames of issue 22's engine controller and driver, once the contract has them
+    extra = tuple(n for n in ("BenchDriver", ECM_TORQUE_STATUS) if n in c.by_name and n not in plant)
+    return plant + ("BenchShiftRequest", "BenchReset", PLANT_COMMAND_STATE) + extra + (
+        TRUTH_FRAMES if estimator == "true" else ())
 
 
 @dataclasses.dataclass
@@ -94,13 +111,22 @@ class TcuNode:
     frames when they travel apart from the control frames (a second bus, or a
     ``can.BufferedReader`` fed from one); ``loop_time`` and ``truth_per_cycle``
     default to the contract's cycle times; ``adaptation``: its
-    :class:`~.adaptation.Adaptation` (default: off, detecting only).
+    :class:`~.adaptation.Adaptation` (default: off, detecting only); ``gap_after`` (s, real time): a gap
+    between two answered cycles longer than this is a deadline miss, counted and said when the plant is
+    back (a plant that has stopped is not one).  ``gearbox`` (the TCU's belief), ``gear``, ``shift_types``:
+    its :class:`~.transmission.Transmission`'s (default: the thesis's two-speed in first gear, its one 1-2 upshift).
+    ``schedule``: a :class:`~.schedule.ShiftSchedule` the TCU runs (every shift type on): each cycle without a
+    shift under way its :class:`~.schedule.GearSelector` picks the gear from :attr:`driver` (``BenchDriver``:
+    pedal, brake, lever, tiptronic counters) and the output speed, and requests the single step towards it
+    (neutral and reverse are the selector's answer only: the transmission runs forward gears); with a
+    schedule a requested gear that the output speed forbids is refused.
     """
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float | None = None,
                  truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None,
-                 adaptation: Adaptation | None = None, partial_wait: float = 0.0):
+                 adaptation: Adaptation | None = None, partial_wait: float = 0.0, gap_after: float | None = None,
+                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None):
         self.port = port
         self.cal = calibration or Calibration()
         c = port.contract
@@ -108,8 +134,27 @@ class TcuNode:
         self.truth_per_cycle = truth_per_cycle or max(1, round(loop_time / c.truth_sample_time))
         self.quality = quality
         self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
-        self.strategy = make_strategy(strategy, quality, self.cal, loop_time)
-        self.adaptation = adaptation or Adaptation(self.cal, loop_time)
+        self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None)
+        self.gearbox, self.schedule = gearbox, schedule
+        self.selector = None
+        if schedule is not None:
+            ratios = gearbox.ratios if gearbox is not None else (self.cal.R_1, self.cal.R_2)
+            self.selector = GearSelector(schedule, ratios)
+        #: the driver's inputs, the signals of the last BenchDriver frame (until one comes: pedal released, D)
+        self.driver = {"Pedal": 0.0, "Brake": 0.0, "Lever": int(Lever.D), "TipUp": 0, "TipDown": 0}
+        self.adaptation = adaptation or Adaptation(self.cal, loop_time, gearbox=gearbox)
+        if self.adaptation.gearbox != gearbox:   # its cells are the elements of the gearbox the TCU shifts
+            raise ParameterError("the TCU's adaptation was made for another gearbox than the TCU's")
+        # each shift starts on its pair's calibration with the learned values of its elements
+        self._transmission["calibrate"] = self.adaptation.calibration
+        self.strategy = Transmission(strategy, quality, self.cal, loop_time, **self._transmission)
+        # the contract's command names the pair its pressures are for (N-speed gearboxes)
+        self._names_pair = "ActivePair" in c.spec("TcuPressureCmd").payload
+        # torque intervention: the request goes out every cycle once the contract has the frame
+        self._requests_torque = "TcuTorqueRequest" in c.by_name
+        self._torque_counter = 0
+        self._intervention_state = InterventionState.None_   # EcmTorqueStatus.InterventionState, last heard
+        self._request_type = TorqueRequestType.None_   # of the last TcuTorqueRequest
         self._reset = None         # raw plant cycle of a pending test-cell reset
         self.truth_source = truth_source
         self.log = log
@@ -119,6 +164,8 @@ class TcuNode:
         self.speeds = ShaftSpeeds(self.kind, self.cal.teeth, loop_time)
         self.cycles = Unwrapper(16)
         self.partial_wait = partial_wait
+        self.gap_after = gap_after
+        self.answered_at = None    # monotonic time the last cycle was answered
         self._frames = {}          # plant frame name -> signals of the cycle being collected
         self._pending = None       # raw cycle being collected (None: none)
         self._pending_since = 0.0  # monotonic time its first frame came
@@ -135,9 +182,12 @@ class TcuNode:
         self.summary = TcuSummary(lost=dict.fromkeys(self.plant_frames, 0), late=dict.fromkeys(self.plant_frames, 0))
         self.last = None           # (Measurements, Commands, ShiftStatus) of the last cycle
         spec = c.spec
+        # corrupt frames count against the TCU's inputs, the plant's frames; a refused request or reset changes
+        # nothing here, and must not make a forger's three frames abort a shift
         self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in self.plant_frames},
-                             {n: spec(n).frame_id for n in consumed_frames(estimator) if n not in TRUTH_FRAMES})
+                             {n: spec(n).frame_id for n in self.plant_frames})
         self.refused = 0           # shift requests refused
+        self.diagnostics = None    # a UDS endpoint (tcu/uds.py): told the end of each cycle
         port.announce()            # the SecOC session shift requests must carry (SecOC on)
 
     # --- frames -----------------------------------------------------------------------------------
@@ -149,6 +199,17 @@ class TcuNode:
             return False
         if name == "BenchReset":
             self._reset = int(s["AtCycle"])
+            return False
+        if name == "BenchDriver":
+            self.driver = {k: s[k] for k in self.driver}
+            return False
+        if name == ECM_TORQUE_STATUS and name not in self.plant_frames:
+            self._intervention_state = InterventionState(int(s["InterventionState"]))
+            return False
+        if name == PLANT_COMMAND_STATE:
+            raw = int(s["PlantCycle"])
+            cycle = raw if self.cycles.value is None else self.cycles.value + counter_delta(raw, self.cycles.raw)
+            self.adaptation.plant_commands(cycle, int(s["State"]) == CommandState.Fresh, int(s["StaleCycles"]))
             return False
         if name in TRUTH_FRAMES:
             self._truth[name] = (s["SampleIndex"], s)
@@ -165,8 +226,7 @@ class TcuNode:
             self._repeat.add(name)
             if len(self._repeat) == len(self.plant_frames):
                 # the plant re-published a cycle it is still waiting on (start-up): answer it again, unchanged
-                self.port.send("TcuPressureCmd", {"P_d1": self.last[1].P_d1, "P_d2": self.last[1].P_d2,
-                                                  "CycleEcho": raw})
+                self._send_command(self.last[1], raw)
                 self._repeat = set()
             return False
         if self._pending is not None and raw != self._pending:
@@ -193,12 +253,23 @@ class TcuNode:
                 return False
         return self._complete()
 
+    def _stand_ins(self) -> bool:
+        """Whether every frame of a cycle has a value to stand in for it if it does not come (its last valid one)."""
+        return all(n in self._valid for n in self.plant_frames) and (
+            not self.source.reads_truth or all(n in self._truth for n in TRUTH_FRAMES))
+
     def _complete(self):
         """Run the control cycle of the cycle being collected (frames missing: their last valid values)."""
         raw = self._pending
-        if any(n not in self._valid for n in self.plant_frames) or (
-                self.source.reads_truth and any(n not in self._truth for n in TRUTH_FRAMES)):
+        if not self._stand_ins():
             return False   # nothing yet to stand in for a frame that never came: wait for it
+        now = time.monotonic()
+        if self.gap_after is not None and self.answered_at is not None and now - self.answered_at > self.gap_after:
+            # the plant came back after a gap (one that has stopped is not a miss): a deadline miss
+            self.summary.deadline_misses += 1
+            self.log(f"tcu: no plant cycle for {1e3 * (now - self.answered_at):.0f} ms before cycle "
+                     f"{self.summary.cycles}")
+        self.answered_at = now
         t_rx = time.perf_counter()
         self._control(raw)
         self._latency.append(time.perf_counter() - t_rx)
@@ -226,18 +297,19 @@ class TcuNode:
 
     def _drain(self, timeout, bus=None):
         """Handle frames until none comes within ``timeout`` s; a cycle missing frames is answered
-        ``partial_wait`` s after its first frame (at once with nothing more queued, for 0)."""
+        ``partial_wait`` s after its first frame (at once with nothing more queued, for 0) -- when its
+        missing frames have values to stand in for them: until then it waits for frames, ``timeout`` s."""
         done = 0
         while True:
+            partial = self._pending is not None and bus is None and self._stand_ins()
             wait = timeout
-            if self._pending is not None and bus is None:
+            if partial:
                 wait = min(timeout, max(0.0, self._pending_since + self.partial_wait - time.monotonic()))
             frame = self.port.recv(wait, bus)
             if frame is not None:
                 done += self.handle(frame)
                 continue
-            if self._pending is not None and bus is None and \
-                    time.monotonic() >= self._pending_since + self.partial_wait and self._complete():
+            if partial and time.monotonic() >= self._pending_since + self.partial_wait and self._complete():
                 done += 1
                 continue
             return done
@@ -256,7 +328,7 @@ class TcuNode:
         theta = self.speeds.angles
         meas = Measurements(
             cycle=k, t=k * self.loop_time, w_1=w[0], w_2=w[1], w_wf=w[2],
-            theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=s["EngineTorque"],
+            theta_1=theta[0], theta_2=theta[1], theta_wf=theta[2], T_e=s["EngineTorque"], w_e=s["EngineSpeed"],
             P_c1=s["PressureC1"], P_c2=s["PressureC2"],
             T_s=s["OutputShaftTorque"] if s["TorqueSensorValid"] else None)
         if self.source.reads_truth:
@@ -267,7 +339,12 @@ class TcuNode:
     def provenance(self) -> dict:
         """What this TCU runs with, for ``TcuProvenance``."""
         from .. import __version__
-        return {"node": "tcu", "shiftbench": __version__, "Calibration": self.cal.summary(),
+        extra = {}
+        if self.gearbox is not None:
+            extra["Gearbox"] = self.gearbox.summary()
+        if self.schedule is not None:
+            extra["ShiftSchedule"] = self.schedule.summary()
+        return {"node": "tcu", "shiftbench": __version__, "Calibration": self.cal.summary(), **extra,
                 "strategy": self.strategy.name, **self.source.describe(), "adaptation": self.adaptation.describe(),
                 "run": {"loop_time": self.loop_time, "truth_per_cycle": self.truth_per_cycle}}
 
@@ -282,14 +359,18 @@ class TcuNode:
             # fault monitors start afresh (the step is the test cell's, not a fault)
             self._reset = None
             self.adaptation.interrupt()
-            self.strategy = make_strategy(self.strategy.name, self.quality, self.cal, self.loop_time)
+            self.strategy = Transmission(self.strategy.name, self.quality, self.cal, self.loop_time,
+                                         **self._transmission)
             self.safety.restart()
         faults = self._monitor(meas, skipped, reset)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
             target, counter, _ = self._request
             self._request = None
-            self.strategy.cal = self.adaptation.calibration()   # the learned values, for the shift it may start
-            accepted, reason = self.strategy.request_shift(target, meas, faults)
+            if self.selector is not None and 1 <= target <= self.schedule.gears and \
+                    not self.selector.allowed(target, meas.w_2):
+                accepted, reason = False, f"gear {target} would take the input above {self.schedule.overspeed} rad/s"
+            else:
+                accepted, reason = self.strategy.request_shift(target, meas, faults)
             self._request_echo = counter
             if accepted:
                 self._faults &= ~FaultFlag.RequestRejected
@@ -297,18 +378,37 @@ class TcuNode:
                 self.refused += 1
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
+        elif self.selector is not None and not self.strategy.status.phase.active and not faults:
+            self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
         commands, status = self.strategy.update(meas, quality, faults)
-        self.adaptation.observe(meas, commands, status)
+        status = self._torque_intervention(meas, status)
+        self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
+                                shift=self.strategy.current)
         if status.fault & FaultFlag.ShiftTimeout and not timeouts_before:
             self._report(self.safety.supervisor_timeout(meas.cycle))
         self._compute.append(time.perf_counter() - t0)
-        self.port.send("TcuPressureCmd", {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle})
+        self._send_command(commands, raw_cycle)
+        if self._requests_torque:
+            self._send_torque_request(status, raw_cycle)
         self._send_status(raw_cycle, status)
         if self.last is None:   # after the first command, which a real-time plant awaits within its cycle
             self.port.describe("TcuProvenance", self.provenance())
         self.last = (meas, commands, status)
         self.summary.cycles += 1
+        if self.diagnostics is not None:
+            self.diagnostics.after_cycle()
+
+    def _schedule(self, meas, faults):
+        """The shift schedule's step, if one is due: requested as a request of the TCU's own."""
+        d = self.driver
+        gear = self.strategy.gear
+        target = self.selector.select(gear, meas.w_2, d["Pedal"], d["Brake"], int(d["Lever"]), int(d["TipUp"]),
+                                      int(d["TipDown"]))
+        if target != gear and target >= 1:
+            accepted, reason = self.strategy.request_shift(target, meas, faults)
+            if not accepted:
+                self.log(f"tcu: scheduled shift {gear}-{target} not started at cycle {meas.cycle}: {reason}")
 
     def _monitor(self, meas, skipped, reset=False):
         """Feed this cycle to the fault memory; the codes of the active entries (the strategy reacts to them).
@@ -370,6 +470,33 @@ class TcuNode:
                 corrupt[name] += n
         return corrupt
 
+    def _torque_intervention(self, meas, status):
+        """A denied or timed-out torque request: clutch pressure alone for the rest of the shift, logged."""
+        state = self._intervention_state
+        if ECM_TORQUE_STATUS in self._valid:   # one of the cycle's frames
+            state = InterventionState(int(self._valid[ECM_TORQUE_STATUS]["InterventionState"]))
+        if status.request_type and state in (InterventionState.Denied, InterventionState.TimedOut):
+            self.strategy.current.refuse_intervention()
+            self.log(f"tcu: torque request {'denied' if state == InterventionState.Denied else 'timed out'} at "
+                     f"cycle {meas.cycle}: the shift goes on on clutch pressure alone")
+            status.intervention_lost, status.request_type, status.torque_request = True, 0, 0.0
+        return status
+
+    def _send_command(self, commands, raw_cycle):
+        signals = {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle}
+        if self._names_pair:
+            signals["ActivePair"] = self.strategy.active_pair
+        self.port.send("TcuPressureCmd", signals)
+
+    def _send_torque_request(self, st, raw_cycle):
+        """``TcuTorqueRequest`` of this cycle; ``RequestCounter`` counts the requests (a new one: a new type)."""
+        if st.request_type and st.request_type != self._request_type:
+            top = int(self.port.contract.spec("TcuTorqueRequest").ranges["RequestCounter"][1])
+            self._torque_counter = (self._torque_counter + 1) % (top + 1)
+        self._request_type = st.request_type
+        self.port.send("TcuTorqueRequest", {"RequestedTorque": st.torque_request, "RequestType": st.request_type,
+                                            "RequestCounter": self._torque_counter, "CycleEcho": raw_cycle})
+
     def _send_status(self, raw_cycle, st):
         send = self.port.send
         send("TcuStatus", {"CycleEcho": raw_cycle, "Gear": st.gear, "TargetGear": st.target_gear,
@@ -385,6 +512,10 @@ class TcuNode:
                                 "QualityTorque": st.quality, "DesiredTorque": st.desired, "S_1Torque": st.S_1})
         for name, signals in self.source.status_frames():
             send(name, signals)
+
+    def test_shift(self, target: int):
+        """A shift request to ``target`` at the next plant cycle (UDS RoutineControl; the request echo kept)."""
+        self._request = (target, self._request_echo, (self._answered + 1) % 65536)
 
     def finish(self):
         s = self.summary.take_counts(self.port)

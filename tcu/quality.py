@@ -21,7 +21,7 @@ from .acceleration import ESTIMATOR_NAMES, ESTIMATOR_PRESETS, make_estimator
 from ..dbc.enums import DEFAULT_SENSOR_KIND
 from ..errors import ParameterError
 
-__all__ = ["QualitySource", "QUALITY_SOURCES", "QUALITIES", "make_source", "check_source"]
+__all__ = ["QualitySource", "QUALITY_SOURCES", "QUALITIES", "make_source", "check_source", "nn_networks"]
 
 QUALITIES = ("accel", "torque")
 #: source names per quality indicator
@@ -98,20 +98,23 @@ class AccelerationEstimate(QualitySource):
 
 
 class NNTorque(QualitySource):
-    """The chapter-4 NN torque estimator (T̂_s); the engine speed is not on the bus (T̂_i follows T_e)."""
+    """The chapter-4 NN torque estimator (T̂_s) on the cycle's mean shaft speeds (from the shaft angles at its
+    ends, :func:`~.nn.mean_speeds`) and the engine controller's engine speed."""
 
     def __init__(self, name, quality, loop_time, weights):
         super().__init__(name, quality)
-        from .nn import NNTorqueEstimator, TorqueNetworks, load_weights
-        if weights is None:
-            raise ParameterError("estimator 'nn' needs trained weights (--nn-weights FILE, see shiftbench nn-train)")
-        self.networks = weights if isinstance(weights, TorqueNetworks) else load_weights(weights)
+        from .nn import NNTorqueEstimator
+        self.networks = nn_networks(weights)
         self.nn = NNTorqueEstimator(self.networks, loop_time)
+        self._angles = None      # the shaft angles of the last cycle with speeds
 
     def value(self, meas, speeds_ready):
-        if not speeds_ready:
+        from .nn import mean_speeds
+        before, self._angles = self._angles, (meas.theta_1, meas.theta_2, meas.theta_wf) if speeds_ready else None
+        if before is None or self._angles is None:
             return None
-        return self.nn.update(None, meas.w_1, meas.w_2, meas.w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
+        w_1, w_2, w_wf = mean_speeds(self._angles, before, self.nn.dt)
+        return self.nn.update(meas.w_e, w_1, w_2, w_wf, meas.P_c1, meas.P_c2, meas.T_e)["T_s"]
 
     def status_frames(self):
         T = self.nn.torques
@@ -120,6 +123,14 @@ class NNTorque(QualitySource):
 
     def describe(self):
         return {**super().describe(), "weights_sha256": self.networks.digest()}
+
+
+def nn_networks(weights):
+    """The trained networks of estimator 'nn': ``weights`` as read (a path) or as given (TorqueNetworks)."""
+    from .nn import TorqueNetworks, load_weights
+    if weights is None:
+        raise ParameterError("estimator 'nn' needs trained weights (--nn-weights FILE, see shiftbench nn-train)")
+    return weights if isinstance(weights, TorqueNetworks) else load_weights(weights)
 
 
 def check_source(name: str, quality: str):

@@ -11,8 +11,8 @@ message arrived, the measurements, its previous commands).  Monitors
   ``error_window`` cycles (a loss rate that starves the estimators and controllers
   even without a long gap); it passes a cycle only when its window holds no loss;
 * **frame errors** (``0x2000 | frame ID``): at least ``error_limit`` corrupt frames
-  of a consumed message (E2E WRONGCRC, a wrong length, a value out of range, a
-  SecOC failure) within the last ``error_window`` cycles.  A repeated or out-of-
+  of a watched message, the plant's (E2E WRONGCRC, a wrong length or frame format,
+  a value out of range, a SecOC failure) within the last ``error_window`` cycles.  A repeated or out-of-
   sequence frame (E2E REPEATED, WRONGSEQUENCE) is not corrupt (AUTOSAR's E2E state
   machine counts only errors): what it costs is a missing fresh frame, which the
   loss monitor sees;
@@ -176,7 +176,7 @@ class Safety:
 
     ``cal``: the calibration; ``dt``: the loop time, s; ``frames``: plant frame name ->
     (frame ID, cycle time s) of the frames whose loss is watched; ``watched``: message
-    name -> frame ID of every consumed message whose corrupt frames are counted.
+    name -> frame ID of the messages whose corrupt frames are counted (the TCU's inputs).
     """
 
     def __init__(self, cal, dt: float, frames: dict, watched: dict):

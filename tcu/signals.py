@@ -1,9 +1,9 @@
 """What the TCU algorithms see and say, independent of any bus.
 
 The TCU node fills a :class:`Measurements` each cycle from CAN frames only
-(speed sensors -> speeds and shaft angles, engine torque, torque sensor,
-pressure sensors); the strategies and estimators are plain functions of these records and their own
-state, and answer with :class:`Commands` and a :class:`ShiftStatus` that the
+(speed sensors -> speeds and shaft angles, the engine controller's engine speed
+and torque, torque sensor, pressure sensors); the strategies and estimators are
+plain functions of these records and their own state, and answer with :class:`Commands` and a :class:`ShiftStatus` that the
 node puts on the bus.
 """
 from __future__ import annotations
@@ -30,6 +30,7 @@ class Measurements:
     w_2: float                 # rad/s, transmission output speed, likewise
     w_wf: float                # rad/s, driven wheel speed, likewise
     T_e: float                 # N m, engine torque reported by the engine controller
+    w_e: float                 # rad/s, engine speed reported by the engine controller (mean over the cycle)
     P_c1: float                # kPa, off-going pressure sensor
     P_c2: float                # kPa, on-coming pressure sensor
     T_s: float | None = None   # N m, output-shaft torque sensor (None when switched off)
@@ -65,3 +66,6 @@ class ShiftStatus:
     S_2: float = 0.0           # second sliding surface
     fault: int = 0             # fault flags (bit field, see the DBC value table)
     safe_state: int = 0        # the reaction to an active fault (SafeState value table)
+    torque_request: float = 0.0   # N m, the engine torque requested of the engine controller (TcuTorqueRequest)
+    request_type: int = 0         # TorqueRequestType of that request (NONE: the driver's demand)
+    intervention_lost: bool = False   # the engine controller denied or timed out this shift's request

@@ -23,7 +23,11 @@ so that
 
     A_od = A_end + G_A rho,   G_A = (J_eng/R_2) / (J_veh + J_eng/R_2^2)
 
-and the torque-based variant's ``T_sd`` follows from the same balance.
+and the torque-based variant's ``T_sd`` follows from the same balance.  A plan of
+``levels`` (Figs. 3.2/3.3 as printed: the end level from the gear ratio and the level
+at shift start, and a desired shift time) has neither the edges nor the correction:
+one closing rate ``(s0 + lock_margin)/speed_time``, so one level of ``A_od`` over
+``speed_time``, then ``A_end``.
 """
 from __future__ import annotations
 
@@ -118,21 +122,23 @@ class SpeedPlan:
     t_start: float
     s0: float
     load: float    # N, road load learnt at shift start
+    levels: bool = False   # Figs. 3.2/3.3's levels: no edges (speed_edge 0), no correction (slip_gain 0)
 
     def slip(self, t: float) -> tuple[float, float]:
         """Desired slip s_d (rad/s) and closing rate rho_d = -ds_d/dt (rad/s^2) at time t."""
         T = self.cal.speed_time
+        edge = 0.0 if self.levels else self.cal.speed_edge
         x = (t - self.t_start) / T
         span = self.s0 + LOCK_MARGIN
-        s_d = self.s0 - span * slip_shape_integral(x, self.cal.speed_edge)
-        return s_d, span / T * slip_rate_shape(x, self.cal.speed_edge)
+        s_d = self.s0 - span * slip_shape_integral(x, edge)
+        return s_d, span / T * slip_rate_shape(x, edge)
 
     def desired(self, t: float, s: float, T_e: float, t_s: float | None = None) -> Desired:
         """Desired trajectory at time t given the on-coming slip s measured at time t_s (default t) and T_e."""
         cal = self.cal
         s_d, rho_d = self.slip(t)
         s_ref = s_d if t_s is None else self.slip(t_s)[0]
-        rho = rho_d + cal.slip_gain * (s - s_ref)
+        rho = rho_d + (0.0 if self.levels else cal.slip_gain) * (s - s_ref)
         A_end = quasi_steady_A_o(cal, 2, T_e, self.load)
         G_A = (cal.J_engine / cal.R_2) / effective_inertia(cal, 2)
         A_od = A_end + G_A * rho

@@ -1,0 +1,105 @@
+"""The TCU's transmission: the gear it is in and, for each requested single-step shift, the strategy of its type.
+
+A :class:`Transmission` stands where a single strategy stood (the TCU node calls
+``request_shift``, ``update``, reads ``status``, sets ``cal``): it holds the strategy of the
+current or last shift and, when a shift is requested that this strategy does not run (another
+pair or direction, a coast shift), builds the one that does
+(:func:`~.strategies.make_shift`, its type from :func:`~.strategies.shift_type`) on the pair's
+calibration, handing over the shaft-angle history, the pre-shift quality samples and the fault
+bits.  With one requested 1-2 power-on upshift from first gear the strategy built first runs it
+(the thesis's runs are unchanged).  Bus-free.
+"""
+from __future__ import annotations
+
+from ..errors import ParameterError
+from .calibration import Calibration
+from .strategies import POWER_ON_UPSHIFT, ShiftStrategy, make_shift, make_strategy, shift_type
+
+__all__ = ["Transmission"]
+
+
+class Transmission:
+    """Gear and shift strategies of an N-speed TCU.
+
+    ``strategy``, ``quality``: the power-on upshift strategy and its quality indicator
+    (:func:`~.strategies.make_strategy`); ``cal``: the calibration, of the pair (1, 2) of the
+    two-speed; ``gearbox``: the TCU's belief of an N-speed gearbox (a :class:`shiftbench.gearbox.Gearbox`,
+    each pair's calibration :meth:`.Calibration.for_pair`; None: the two-speed of ``cal`` itself);
+    ``gear``: the initial gear, held on the pair (gear, gear+1) ((gear-1, gear) in the top gear, as
+    the plant starts);
+    ``shift_types``: run every shift type (off: only the upshift strategy's 1-2, as the thesis);
+    ``calibrate``: g -> the calibration a shift of the pair (g, g+1) starts with (the adaptation's,
+    :meth:`.adaptation.Adaptation.calibration`: each element's learned values in its slot; default the
+    pair's as calibrated).
+    :attr:`active_pair` is the lower gear of the pair whose elements P_d1/P_d2 command
+    (``TcuPressureCmd.ActivePair``).
+    """
+
+    def __init__(self, strategy: str, quality: str, cal: Calibration, loop_time: float, gearbox=None,
+                 gear: int = 1, shift_types: bool = False, calibrate=None):
+        gears = 2 if gearbox is None else gearbox.top
+        if not 1 <= gear <= gears:
+            raise ParameterError(f"initial gear {gear!r}: choose from 1..{gears}")
+        self.strategy_name, self.quality, self.loop_time, self.gears = strategy, quality, loop_time, gears
+        self.shift_types = shift_types
+        self.gearbox = gearbox
+        self.cal = cal
+        self._calibrate = calibrate
+        low = min(gear, gears - 1)
+        self.current: ShiftStrategy = make_strategy(strategy, quality, self._pair_calibration(low), loop_time, low)
+        if gear != self.current.status.gear:   # in the high gear of the first pair: hold it
+            self.current.status.gear = self.current.status.target_gear = gear
+
+    def _pair_calibration(self, g):
+        if self._calibrate is not None:
+            return self._calibrate(g)
+        return self.cal if self.gearbox is None else self.cal.for_pair(self.gearbox, g)
+
+    @property
+    def name(self) -> str:
+        return self.strategy_name
+
+    @property
+    def status(self):
+        return self.current.status
+
+    @property
+    def gear(self) -> int:
+        return self.current.status.gear
+
+    @property
+    def active_pair(self) -> int:
+        """Lower gear g of the pair (g, g+1) whose elements the commands P_d1, P_d2 are for."""
+        return self.current.low
+
+    def request_shift(self, target_gear: int, meas, faults=()):
+        """Accept a single-step shift to ``target_gear``; returns (accepted, reason) as a strategy's.
+
+        Without ``shift_types`` the current strategy decides alone (the upshift strategy of the
+        pair (1, 2): the thesis's one shift)."""
+        st = self.current.status
+        if not self.shift_types or st.phase.active or faults:
+            # the calibration (the adaptation's) for the shift it may start
+            self.current.cal = self._pair_calibration(self.current.low)
+            return self.current.request_shift(target_gear, meas, faults)   # it says why not
+        if abs(target_gear - st.gear) != 1 or not 1 <= target_gear <= self.gears:
+            return False, (f"only single-step shifts within gears 1..{self.gears} (in gear {st.gear}, "
+                           f"requested {target_gear})")
+        kind = shift_type(st.gear, target_gear, meas.T_e, self.cal)
+        low = min(st.gear, target_gear)
+        cal = self._pair_calibration(low)
+        old = self.current
+        if (old.low, old.to_gear, old.name) == (low, target_gear,
+                                             self.strategy_name if kind == POWER_ON_UPSHIFT else kind):
+            old.cal = cal
+        else:
+            self._hand_over(make_shift(kind, self.strategy_name, self.quality, cal, self.loop_time, low))
+        return self.current.request_shift(target_gear, meas, faults)
+
+    def _hand_over(self, new: ShiftStrategy):
+        """Make ``new`` the current strategy, continuing from the old one."""
+        new.take_over(self.current)
+        self.current = new
+
+    def update(self, meas, quality, faults=()):
+        return self.current.update(meas, quality, faults)
