@@ -15,13 +15,18 @@ from ..errors import Infeasible, PeerLost, ShiftbenchError
 #: command -> (module in subcommands/, one-line help), in the order ``--help`` lists them
 COMMANDS = {
     "demo": ("demo", "3 strategies x 3 fill cases: CAN logs, metrics table and key figures"),
+    "examples": ("examples", "list the shipped example files (scenarios, sweep SPECs, faults) or copy them"),
     "simulate": ("simulate", "plant + TCU in one process over the virtual bus (lockstep), log + metrics"),
     "bench": ("bench", "hub + plant + TCU as processes, logged, with a shift request"),
     "series": ("series", "N upshifts in one CAN session with test-cell resets; the TCU adapts its fill time"),
+    "matrix": ("matrix", "every single-step shift x pedal x fill-time error x strategy: table and figures"),
     "plant": ("plant", "run the plant node on a CAN bus"),
     "tcu": ("tcu", "run the TCU node on a CAN bus"),
     "request": ("request", "send a shift request to a running TCU"),
+    "diag": ("diag", "UDS tester (udsoncan over ISO-TP): identifiers, fault memory, routines of a TCU"),
     "intrude": ("intrude", "a third sender forging and replaying frames (--faults: forge, replay)"),
+    "replay": ("replay", "send a CAN log onto a bus at its recorded timing; --against: a TCU's regression test"),
+    "monitor": ("monitor", "live view of a bus: gear, phase, speeds, pressures, message rates, E2E, fault memory"),
     "hub": ("hub", "loopback CAN hub for processes without SocketCAN (python-can-remote)"),
     "analyze": ("analyze", "shifts, shift-quality metrics, provenance and health of CAN logs"),
     "plot": ("plot", "PNG of chosen signals or of one thesis-style figure of a CAN log"),
@@ -65,13 +70,16 @@ def _command_in(argv):
     return next((a for a in argv if not a.startswith("-")), None)
 
 
-def build_parser(command=None):
-    """The parser; only ``command``'s module is imported and given its arguments (the rest are listed)."""
+def build_parser(command=None, every=False):
+    """The parser; only ``command``'s module is imported and given its arguments (the rest are listed).
+
+    ``every``: every subcommand gets its arguments (the CLI reference of the documentation).
+    """
     parser = _Parser(prog="shiftbench", description="CAN-bus bench for clutch-to-clutch transmission shift control.")
     parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        if name != command:
+        if name != command and not every:
             sub.add_parser(name, help=help_text, add_help=False)
             continue
         module = importlib.import_module(f".subcommands.{module_name}", __package__)
@@ -80,6 +88,11 @@ def build_parser(command=None):
         module.add_arguments(p)
         p.set_defaults(func=module.run)
     return parser
+
+
+def reference_parser():
+    """Every subcommand with its arguments, for sphinx-argparse (docs/cli.md)."""
+    return build_parser(every=True)
 
 
 def exit_code(error: ShiftbenchError) -> int:
@@ -108,6 +121,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    from .children import die_with_parent
+    from .running.children import die_with_parent
     die_with_parent()   # a bench's child: never outlive the bench
     sys.exit(main())

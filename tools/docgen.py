@@ -1,9 +1,10 @@
 """The generated parts of ``docs/``: tables written from the DBC and the parameter dataclasses, so they cannot drift.
 
-``python -m shiftbench.tools.docgen`` rewrites, from its heading on, the
-``## Signals`` section of docs/contract.md (:func:`signal_tables`) and the
-``## Every parameter`` section of docs/parameters.md (:func:`parameter_tables`);
-tests check both files against these functions.
+``python -m shiftbench.tools.docgen`` prints them; ``--docs DIR`` (a developer's step in a
+checkout: ``--docs docs``) rewrites instead, from its heading on, the ``## Signals``
+section of DIR/contract.md (:func:`signal_tables`) and the ``## Every parameter``
+section of DIR/parameters.md (:func:`parameter_tables`); tests check both files of the
+repository against these functions.
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ def _extras(spec):
         out.append(f"E2E data ID 0x{spec.data_id:04X}")
     if spec.secoc is not None:
         out.append(f"SecOC data ID 0x{spec.secoc.data_id:04X} over {spec.secoc.authentic}")
+    if spec.announcement is not None:
+        out.append(f"SecOC session announcement, MAC data ID 0x{spec.announcement.data_id:04X}")
     if spec.on_bus != "Always":
         out.append("with --secoc on only" if spec.on_bus == "SecOCOn" else "with --secoc off only")
     if spec.sensor_kinds:
@@ -74,15 +77,17 @@ def signal_tables(c=None) -> str:
 def _parameter_sets():
     """(owner, set) of every parameter set, in the order docs/parameters.md lists them."""
     from ..plant.openloop import OpenLoopSchedule
+    from ..plant.engine import EngineParams
     from ..plant.params import PlantParams
     from ..plant.sensors import SensorParams
     from ..tcu.acceleration import EstimatorParams
     from ..tcu.calibration import Calibration
     from ..tcu.nn import NNConfig
     from ..dbc.secoc import SecOCParams
-    from .faults import Fault, FaultSettings
-    from .scenario import Scenario
-    return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams), ("TCU", Calibration),
+    from .faults.layer import Fault, FaultSettings
+    from .running.scenario import Scenario
+    return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams),
+            ("plant (the engine and its controller)", EngineParams), ("TCU", Calibration),
             ("TCU (estimator presets)", EstimatorParams), ("TCU (NN torque estimator)", NNConfig),
             ("bench (what runs)", Scenario), ("bench (faults injected)", FaultSettings),
             ("bench (one fault)", Fault), ("every node (SecOC)", SecOCParams),
@@ -129,11 +134,30 @@ def parameter_tables() -> str:
 SECTIONS = {"contract.md": (SIGNALS_HEADING, signal_tables), "parameters.md": (PARAMETERS_HEADING, parameter_tables)}
 
 
-def main(docs=pathlib.Path(__file__).resolve().parents[1] / "docs"):
-    for name, (heading, generate) in SECTIONS.items():
-        path = pathlib.Path(docs) / name
-        text = path.read_text(encoding="utf-8")
+def main(argv=None):
+    """Print the generated sections, or with ``--docs DIR`` write them into DIR's files (each checked first)."""
+    import argparse
+    parser = argparse.ArgumentParser(prog="python -m shiftbench.tools.docgen",
+                                     description="The generated sections of docs/contract.md and docs/parameters.md.")
+    parser.add_argument("--docs", metavar="DIR", help="write them into DIR/contract.md and DIR/parameters.md "
+                                                      "(the repository's docs/) instead of printing them")
+    args = parser.parse_args(argv)
+    if args.docs is None:
+        for _, generate in SECTIONS.values():
+            print(generate(), end="")
+        return
+    pages = {}
+    for name, (heading, _) in SECTIONS.items():   # every file read and checked before any is written
+        path = pathlib.Path(args.docs) / name
+        try:
+            pages[path] = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            parser.exit(2, f"{parser.prog}: error: {path}: {exc.strerror}\n")
+        if heading not in pages[path]:
+            parser.exit(2, f"{parser.prog}: error: {path}: no '{heading}' section to write into\n")
+    for (path, text), (heading, generate) in zip(pages.items(), SECTIONS.values()):
         path.write_text(text.split(heading, 1)[0] + generate(), encoding="utf-8")
+        print(f"{path}: '{heading}' written")
 
 
 if __name__ == "__main__":

@@ -16,9 +16,9 @@ import csv
 import json
 import sys
 
-from ..analysis import ROW_KEYS, exit_code, fault_summary, run_description, shift_rows
-from ..logs import load_dbc, read_log
-from ..report import print_table
+from ..logs.analysis import ROW_KEYS, exit_code, fault_summary, run_description, shift_rows
+from ..logs.reading import load_dbc, read_log
+from ..logs.report import print_table
 
 def add_arguments(p):
     p.add_argument("logs", nargs="+", metavar="LOG", help="CAN log file(s), or - for candump lines on stdin")
@@ -34,9 +34,9 @@ def add_arguments(p):
 
 
 def run(args):
-    from ...dbc.secoc import load_key
+    from ..running.runargs import secoc_key
     dbc = load_dbc(args.dbc)
-    key = load_key(args.secoc_key, args.secoc_key_env) if args.secoc_key or args.secoc_key_env else None
+    key = secoc_key(args, bool(args.secoc_key or args.secoc_key_env))
     rows, health, provenance, faults, decoded_logs = [], {}, {}, {}, []
     for path in args.logs:
         decoded = read_log(path, dbc=dbc, progress=args.progress, secoc_key=key)

@@ -12,23 +12,24 @@ from __future__ import annotations
 
 import time
 
-from ..canbus import add_bus_arguments, bus_argv, bus_config, close_bus, open_bus, open_log
-from ..runargs import add_setup_arguments, check_log_format, node_layers, secoc_key, setup_argv, setup_from_args
-from . import plant as plant_command
-from . import tcu as tcu_command
+from ...errors import TransportLost, UsageError
+from ..running.canbus import Tee, add_bus_arguments, bus_argv, bus_config, close_bus, open_bus, open_log
+from ..running.noderun import add_priority_argument, add_reconnect_argument
+from ..running.runargs import (NODE_OPTIONS, ONE_SHIFT_OPTIONS, add_setup_arguments, node_layers, prepare_run,
+                               setup_argv, setup_from_args)
 
 FIRST_COMMAND_WAIT = 60.0   # s: a TCU start-up on a loaded machine, its first answer included
 DRAIN_QUIET, DRAIN_MAX = 0.3, 10.0   # s: the recording ends this long after the last frame, at the latest
-FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
-          "speed", "loop_time", "truth", "torque_sensor", "tip_in")
 
 
 def add_arguments(p):
     add_bus_arguments(p)
-    add_setup_arguments(p, FIELDS)
+    add_setup_arguments(p, ONE_SHIFT_OPTIONS)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    add_priority_argument(p, "bench")
     p.add_argument("--log", default="bench.blf", help="log file, any python-can format (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=120.0, help="wall seconds before the run is abandoned")
+    add_reconnect_argument(p)
 
 
 def run(args):
@@ -39,68 +40,83 @@ def run(args):
 
 def run_bench(args, setup):
     """Run ``setup`` on a bench of processes; (the recorded :class:`FrameTable`, the children)."""
-    from ...errors import UsageError
-    from ..children import Child
-    from ..decode import FrameTable
-    from ..hub import start_hub, stop_hub
-    from ..noderun import settle
-    from ..series import PlantCycles, Scheduler, schedule, send_event
+    from ..running.children import Child
+    from ..running.driver import ConstantDriver
+    from ..logs.decode import FrameTable
+    from ..running.hub import start_hub, stop_hub
+    from ..running.noderun import go_realtime, settle
+    from ..running.series import PlantCycles, Scheduler, schedule, send_event
     from ...port import Port
     config = bus_config(args)
     if config.get("interface") == "virtual":
         raise UsageError("a python-can virtual bus lives inside one process and cannot carry a bench of processes: "
                          "use the hub (no --interface), --interface socketcan --channel vcan0, or "
                          "shiftbench simulate for one process")
-    key = secoc_key(args, setup.secoc.enabled)
-    check_log_format(args.log, setup.secoc.enabled)
+    key, _ = prepare_run(args, setup, args.log)   # what the children will read, too: checked before the log opens
     sc = setup.scenario
     children = []
     table = FrameTable()
-    logger = bus = hub = None
+    logger = port = hub = None
     # this process serves the hub: a full garbage collection over the libraries it imported (numba, scipy,
     # pyarrow, cantools) paused it for 24-92 ms, every node missing its cycles meanwhile
     settle()
     try:
         logger = open_log(args.log)
+        recording = Tee(logger, table)   # what the log gets, the report decodes: the bench's own frames too
+        own = config
         if "interface" not in config:
             hub = start_hub()
-            config = {"interface": "remote", "channel": hub.url}
-        wrap, secoc = node_layers(setup, "BENCH", key, logger)
-        bus = wrap(open_bus(config, "bench bus"))
-        port = Port(bus, (), tap=logger, secoc=secoc)
-        node_args = bus_argv(config) + ["--mode", args.mode]
-        # the lockstep plant starts with the TCU (an interpreter start-up each) and waits up to
-        # FIRST_COMMAND_WAIT s for its first answer; the real-time plant starts its clock at once, so
-        # it comes after the TCU.  Real time: the plant (the clock) runs above the TCU, so a burst of
-        # frames being forwarded never delays the cycle itself
+            # the nodes connect to the hub; the bench attaches to the hub's virtual channel in its own process (a
+            # client of its own hub cost a websocket session: a third of this process's CPU in real time)
+            config, own = {"interface": "remote", "channel": hub.url}, {"interface": "virtual", "channel": hub.channel}
+        wrap, secoc = node_layers(setup, "BENCH", key, recording)
+        realtime = args.mode == "realtime"
+        port = Port(wrap(open_bus(own, "bench bus")), (), tap=recording, secoc=secoc, reconnect_s=args.reconnect,
+                    reopen=(lambda which: wrap(open_bus(own, "bench bus"))) if realtime and hub is None else None)
+        cycles = PlantCycles(port.contract)
+        recorder = Recorder(port, recording, cycles)
+        # real time: each node takes its own default priority (noderun.RT_PRIORITY: the plant, the clock, above
+        # the TCU, so a burst of frames being forwarded never delays the cycle itself), or none with the bench's
+        # 0; and reopens its bus for as long as the bench does
+        node_args = bus_argv(config) + ["--mode", args.mode] + (
+            ["--reconnect", str(args.reconnect)] + (["--rt-priority", "0"] if not args.rt_priority else [])
+            if realtime else [])
+        # the plant starts last, in both modes: once the TCU and an intruder are on the bus and the request is
+        # scheduled, its cycle 0 is everyone's (a lockstep plant started beside the TCU ran ahead of a late
+        # intruder and of the request: faults and the shift then came cycles later than in simulate)
         memory = ["--adaptation", args.adaptation] if getattr(args, "adaptation", None) else []
-        tcu = Child("tcu", ["tcu", *node_args, "--rt-priority", "15", *setup_argv(args, tcu_command.FIELDS), *memory])
+        options = setup_argv(args, NODE_OPTIONS)   # every option to both: each child loads the whole setup
+        tcu = Child("tcu", ["tcu", *node_args, *options, *memory])
         children.append(tcu)
-        plant_args = ["plant", *node_args, "--rt-priority", "20", *setup_argv(args, plant_command.FIELDS)]
-        plant = None
-        if args.mode == "lockstep":
-            plant = Child("plant", plant_args + ["--first-timeout", str(FIRST_COMMAND_WAIT)])
-            children.append(plant)
-        tcu.wait_for(r"^tcu: ready", FIRST_COMMAND_WAIT)
+        intruder = None
         if setup.faults is not None and setup.faults.third_sender():
-            intruder = Child("intrude", ["intrude", *bus_argv(config), "--faults", args.faults or args.scenario])
+            intruder = Child("intrude", ["intrude", *bus_argv(config), "--faults", args.faults or args.scenario,
+                                         "--secoc", "on" if setup.secoc.enabled else "off"])
             children.append(intruder)
+        tcu.wait_for(r"^tcu: ready", FIRST_COMMAND_WAIT)
+        if intruder is not None:
             intruder.wait_for(r"^intrude: ready", FIRST_COMMAND_WAIT)
+        port.announce()   # SecOC: the bench's session value, which the TCU's and the plant's answer
         deadline = time.monotonic() + FIRST_COMMAND_WAIT
-        while secoc is not None and not secoc.heard and time.monotonic() < deadline:
-            bus = record(bus, table, logger, port)   # the TCU's SecOC session: the request must carry it
+        while secoc is not None and not secoc.knows("BenchShiftRequest") and time.monotonic() < deadline:
+            recorder()   # the TCU's SecOC session: the request must carry it
         # the TCU is on the bus now: it hears the request (a hub forwards to connected clients only)
         port.describe("BenchProvenance", setup.provenance())
-        scheduler, cycles = Scheduler(schedule(sc, port.contract)), PlantCycles(port.contract)
+        scheduler = Scheduler(schedule(sc, port.contract))
+        driver = ConstantDriver(port, lambda: cycles.newest, pedal=sc.pedal)
         for event in scheduler.due(-1):
             send_event(port, event)
-        if plant is None:
-            plant = Child("plant", plant_args)
-            children.append(plant)
+        # the lockstep plant waits up to FIRST_COMMAND_WAIT s for its first answer; the real-time one starts its clock
+        lockstep = ["--first-timeout", str(FIRST_COMMAND_WAIT)] if args.mode == "lockstep" else []
+        plant = Child("plant", ["plant", *node_args, *options, *lockstep])
+        children.append(plant)
+        if realtime:   # the hub's threads and the recorder: after the last child started, which must not inherit it
+            go_realtime(args.rt_priority, "bench")
         deadline = time.monotonic() + args.timeout
         reported = set()
         while plant.poll() is None:
-            bus = record(bus, table, logger, port, cycles)
+            recorder()
+            driver.send(cycles.newest)
             for event in scheduler.due(cycles.newest):
                 send_event(port, event)
             for child in children:   # a child that ends on its own is said at once, with its last line
@@ -113,16 +129,16 @@ def run_bench(args, setup):
         # the last frames still on their way (a loaded machine: a backlog behind the recorder): until
         # DRAIN_QUIET s pass without one, within DRAIN_MAX s
         quiet_from, give_up = time.monotonic(), time.monotonic() + DRAIN_MAX
-        while bus is not None and time.monotonic() - quiet_from < DRAIN_QUIET and time.monotonic() < give_up:
+        while recorder.recording and time.monotonic() - quiet_from < DRAIN_QUIET and time.monotonic() < give_up:
             seen = table.count + table.skipped
-            bus = record(bus, table, logger, port)
+            recorder()
             if table.count + table.skipped != seen:
                 quiet_from = time.monotonic()
     finally:
         if logger is not None:
             logger.stop()
-        if bus is not None:
-            close_bus(bus)
+        if port is not None:
+            close_bus(port.bus)   # the one it reopened last
         for child in reversed(children):
             child.stop()
         if hub is not None:
@@ -130,32 +146,62 @@ def run_bench(args, setup):
     return table, children
 
 
-def record(bus, table, logger, port, cycles=None):
-    """Record what arrives within 50 ms (not the bench's own frames looped back: ``port`` logged them).
+class Recorder:
+    """The bench's recording: each frame that arrives on the bench's port (not its own, looped back: the port
+    recorded those) into ``recording`` (the log and the frame table), following the plant's cycle (``cycles``);
+    the port's SecOC layer hears them too (the nodes' sessions, which the requests and resets must carry).
 
-    ``cycles``: a :class:`~..series.PlantCycles` that follows the plant's cycle.  Returns the bus, or None
-    once its transport failed (said in one line).
+    A transport that fails (a hub stopped) is reopened as the port does it (real time: every 0.2 s for up to its
+    ``reconnect_s``); the gap goes into the log as a ``BenchRecordingGap`` frame just before the first plant
+    frame after it, so the log's health counts it.  Without a reopen, or when it does not come back, recording
+    stops with one line (the nodes report their own fate).
     """
-    if bus is None:
-        time.sleep(0.05)
-        return None
-    try:
-        msg = bus.recv(0.05)
-    except Exception as exc:  # the transport went away (a hub stopped): the nodes report their own fate
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"bench: the bench bus failed ({type(exc).__name__}: {reason}); recording stopped", flush=True)
-        close_bus(bus)
-        return None
-    if msg is not None and not port.echo(msg):
-        table.on_message_received(msg)
-        logger.on_message_received(msg)
-        if port.secoc is not None and msg.arbitration_id in {port.contract.spec(n).frame_id for n in port.secoc.consumes}:
-            frame = port.receiver.receive(msg)   # the TCU's SecOC session value
-            if frame is not None:
-                port.secoc.hear(frame)
-        if cycles is not None:
-            cycles.see(msg)
-    return bus
+
+    def __init__(self, port, recording, cycles):
+        self.port, self.listener, self.cycles = port, recording, cycles
+        self.recording = True
+        self._gaps = 0     # outages of the port noted so far
+        self._gap = None   # (newest plant cycle before the gap, its length in s) until a plant frame after it
+
+    def __call__(self):
+        """Record what arrives within 50 ms."""
+        port = self.port
+        try:
+            if not self.recording or not port.maintain():
+                time.sleep(0.05)
+                return
+            if len(port.gaps) > self._gaps:
+                self._gaps = len(port.gaps)
+                self._gap = (self.cycles.newest, port.gaps[-1])
+                print(f"bench: the bench bus is back after {1e3 * port.gaps[-1]:.0f} ms; recording again", flush=True)
+            try:
+                msg = port.bus.recv(0.05)
+            except Exception as exc:  # the transport went away (a hub stopped); TransportLost without a reopen
+                port.fail(exc)
+                print(f"bench: the bench bus failed ({port.lost}); reopening it for up to {port.reconnect_s:g} s",
+                      flush=True)
+                return
+        except TransportLost as exc:
+            print(f"bench: {exc}; recording stopped", flush=True)
+            self.recording = False
+            return
+        if msg is not None and port.echo(msg):
+            return
+        port.hear(msg)   # the nodes' SecOC sessions; None: the bench idle (it re-announces)
+        if msg is None:
+            return
+        cycle = self.cycles.see(msg)
+        if cycle is not None and self._gap is not None:
+            (last, seconds), self._gap = self._gap, None
+            self._write(port.sender.encode("BenchRecordingGap", {
+                "LastCycle": last % 65536, "FirstCycle": cycle % 65536, "GapMs": min(round(1e3 * seconds), 65535)}),
+                msg.timestamp)
+        self._write(msg)
+
+    def _write(self, msg, timestamp=None):
+        if timestamp is not None:
+            msg.timestamp = timestamp
+        self.listener.on_message_received(msg)
 
 
 def first_code(children):
@@ -185,14 +231,16 @@ def report_children(children):
 
 def report(args, table, children):
     """Print the children's summaries and fates, the recorded shift's metrics; the exit code."""
-    from ..analysis import fault_summary, shift_rows
-    from ..decode import decode_frames
-    from ..metrics import METRIC_NAMES
-    from ..report import fault_lines
+    from ..logs.analysis import fault_summary, shift_rows
+    from ..logs.decode import decode_frames
+    from ..logs.metrics import METRIC_NAMES
+    from ..logs.report import fault_lines, recording_gaps
     code = report_children(children)
     decoded = decode_frames(table)
     row = shift_rows(decoded, args.log)[0]
-    print(f"bench: {decoded.frames} frames recorded -> {args.log}")
+    print(f"bench: {decoded.frames} frames recorded -> {args.log}")   # the log's frames, the bench's own too
+    if decoded.recording_gaps:
+        print(f"bench: {recording_gaps(decoded.recording_gaps)}")
     for line in fault_lines("bench", fault_summary(decoded)):
         print(line)
     if not row["complete"]:

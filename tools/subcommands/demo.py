@@ -13,11 +13,11 @@ import sys
 
 from tqdm import tqdm
 
-from ..analysis import ROW_KEYS, shift_rows
-from ..figures import FILL_CASES, demo_figures, make_figures, run_slug
-from ..logs import read_log
+from ..logs.analysis import ROW_KEYS, shift_rows
+from ..logs.figures import FILL_CASES, demo_figures, make_figures, run_slug
+from ..logs.reading import read_log
 from ...tcu.strategies import STRATEGIES
-from ..report import print_table
+from ..logs.report import print_table
 
 
 def add_arguments(p):

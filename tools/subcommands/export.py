@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import os
 
-from ..analysis import write_output
+from ..logs.analysis import write_output
 from ...errors import UsageError
-from ..export import FORMATS, export
-from ..logs import load_dbc, read_log
+from ...files import check_output
+from ..logs.export import FORMATS, export
+from ..logs.reading import load_dbc, read_log
 
 
 def add_arguments(p):
@@ -31,8 +32,9 @@ def default_out(log, fmt):
 
 def run(args):
     dbc = load_dbc(args.dbc)
-    decoded = read_log(args.log, dbc=dbc)
     out = args.out or default_out(args.log, args.to)
     if args.log != "-" and os.path.abspath(out) == os.path.abspath(args.log):
         raise UsageError(f"{out}: the export would overwrite its own log")
+    check_output(out)   # before the log is read, which may take a while
+    decoded = read_log(args.log, dbc=dbc)
     return write_output("export", args.log, decoded, lambda: export(decoded, out, args.to, dbc))

@@ -10,7 +10,7 @@ import sys
 
 from tqdm import tqdm
 
-from ..figures import THESIS_FIGURES, figure_spec, make_figures, run_slug
+from ..logs.figures import THESIS_FIGURES, figure_spec, make_figures, run_slug
 
 
 def add_arguments(p):

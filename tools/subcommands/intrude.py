@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import time
 
-from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
+from ..running.canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
 
 
 def add_arguments(p):
     add_bus_arguments(p)
     p.add_argument("--faults", metavar="TOML", required=True, help="the faults: a file with a [faults] table")
     p.add_argument("--loop-time", type=float, metavar="SECONDS", help="plant cycle (default: the DBC's)")
+    p.add_argument("--secoc", choices=("on", "off"), default="off",
+                   help="the run's SecOC (a message named in a fault is forged as the run carries it: secured or not)")
     p.add_argument("--log", metavar="FILE", help="log the frames this node sends (any python-can format)")
     p.add_argument("--idle-exit", type=float, metavar="SECONDS", help="exit this long after the last plant frame")
 
@@ -25,18 +27,18 @@ def add_arguments(p):
 def run(args):
     from ...dbc.spec import contract
     from ...errors import UsageError
-    from ..faults import Intruder, load_faults, replay_frames
-    from ..noderun import StopFlag
+    from ..faults.layer import Intruder, load_faults, replay_sources
+    from ..running.noderun import StopFlag
     plan = load_faults(args.faults)
     if not plan.third_sender():
         raise UsageError(f"{args.faults}: no forge or replay fault: nothing for an intruder to do")
     c = contract()
-    sources = {f.source: replay_frames(f.source, c) for _, f in plan.third_sender() if f.source}
+    sources = replay_sources(plan, c)
     stop = StopFlag()
     log = open_log(args.log) if args.log else None
     bus = open_bus(bus_config(args), "intruder bus")
     try:
-        intruder = Intruder(bus, plan, c, args.loop_time, tap=log, sources=sources)
+        intruder = Intruder(bus, plan, c, args.loop_time, tap=log, sources=sources, secoc=args.secoc == "on")
         print(f"intrude: ready on {bus.channel_info}, {len(intruder.faults)} faults", flush=True)
         last = None
         while not stop():

@@ -11,10 +11,10 @@ import json
 
 from ...dbc.enums import SENSOR_KINDS
 from ...tcu.calibration import Calibration
-from ...tcu.nn import load_weights, save_weights
+from ...tcu.nn import EPOCHS, load_weights, save_weights
 from ...errors import UsageError
 from ...params import read_toml
-from ..estimation import train_nn_on_logs
+from ..thesis.estimation import train_nn_on_logs
 
 
 def add_arguments(p):
@@ -23,7 +23,7 @@ def add_arguments(p):
     p.add_argument("--init", metavar="NPZ", help="start from these weights (default: seeded random)")
     p.add_argument("--calibration", metavar="TOML", help="TCU calibration (teeth counts), table [tcu]")
     p.add_argument("--sensors", choices=SENSOR_KINDS, help="the logs' sensor kind (default: the calibration's)")
-    p.add_argument("--epochs", type=int, default=150, help="training cycles per stage (default %(default)s)")
+    p.add_argument("--epochs", type=int, default=EPOCHS, help="training cycles per stage (default %(default)s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the training summary as JSON")
 

@@ -14,19 +14,17 @@ from __future__ import annotations
 
 import sys
 
-from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
-from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
-from ..runargs import add_setup_arguments, check_log_format, node_layers, secoc_key, setup_from_args
+from ..running.canbus import add_bus_arguments, close_bus, node_bus_config, open_bus, open_log
+from ..running.noderun import StopFlag, add_node_arguments, add_priority_argument, add_reconnect_argument, go_realtime, settle
+from ..running.runargs import NODE_OPTIONS, add_setup_arguments, node_layers, prepare_run, setup_from_args
 
-FIELDS = ("sensors", "fill_time_error", "duration", "speed", "loop_time", "truth", "torque_sensor", "tip_in",
-          "shifts")
 
 
 def add_arguments(p):
     add_bus_arguments(p)
     add_node_arguments(p)
-    add_priority_argument(p)
-    add_setup_arguments(p, FIELDS)
+    add_priority_argument(p, "plant")
+    add_setup_arguments(p, NODE_OPTIONS)
     p.add_argument("--timeout", type=float, default=2.0,
                    help="lockstep: seconds to wait for each TCU command before giving up (default: %(default)s)")
     p.add_argument("--first-timeout", type=float, metavar="SECONDS",
@@ -39,22 +37,22 @@ def add_arguments(p):
 
 def run(args):
     from ...errors import PeerLost, UsageError
-    from ...plant.node import CONSUMES
+    from ...plant.node import CONSUMES, HEARS
     from ...port import Port
     for name in ("timeout", "first_timeout", "reconnect", "miss_after"):
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
-    stop = node_process(args, "plant")
+    stop = StopFlag()
     setup = setup_from_args(args)
-    key = secoc_key(args, setup.secoc.enabled)
-    check_log_format(args.log, setup.secoc.enabled)
+    key, _ = prepare_run(args, setup, args.log)
     sc = setup.scenario
-    config = bus_config(args)
-    truth_config = {**config, "channel": args.truth_channel} if args.truth_channel else None
     log = open_log(args.log) if args.log else None
     bus = truth_bus = node = None
     wrap, secoc = node_layers(setup, "PLANT", key, log)
+    # the acceptance filter: the plant's frames and those of the engine controller it runs
+    config = node_bus_config(args, HEARS + (secoc.consumes if secoc is not None else ()))
+    truth_config = {**config, "channel": args.truth_channel} if args.truth_channel else None
     miss_after = args.miss_after if args.miss_after is not None else 0.25 if setup.faults is not None else None
 
     def reopen(which):
@@ -69,6 +67,8 @@ def run(args):
         node = setup.plant_node(port)
         cycles = sc.timing(node.port.contract)[2] * sc.shifts
         settle()
+        if args.mode == "realtime":
+            go_realtime(args.rt_priority, "plant")
         print(f"plant: ready on {bus.channel_info}, {args.mode}, {cycles} cycles, fill-time error "
               f"{setup.fill_time_error:+.3g} s", flush=True)
         try:

@@ -6,16 +6,17 @@ takes a figure kind (accel, torque, pressures, phases, trajectory, estimation)
 or a thesis figure number whose kind applies to one log (e.g. 6.9, 3.1).
 Legends name each signal by its meaning and thesis symbol (the figures' one
 label table, ``figures.SIGNAL_LABELS``); samples at their signal's DBC range
-limit are marked as clipped, as on every figure.
+limit are marked as clipped, and each panel against simulated time marks the
+shift request t_cmd, as on every figure (one legend, below the panels).
 """
 from __future__ import annotations
 
 import os
 
-from ..analysis import write_output
+from ..logs.analysis import write_output
 from ...errors import UsageError
-from ..figures import KINDS, draw, figure_spec, signal_figure
-from ..logs import load_dbc, read_log
+from ..logs.figures import KINDS, draw, figure_spec, signal_figure
+from ..logs.reading import load_dbc, read_log
 
 
 def add_arguments(p):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus
+from ..running.canbus import add_bus_arguments, bus_config, close_bus, open_bus
 
 BEFORE_START_CYCLE = 31   # 0.5 s at 16 ms: the default shift time of a scenario
 
@@ -44,7 +44,7 @@ def run(args):
     from ...dbc.enums import FaultFlag
     from ...errors import PeerLost, UsageError
     from ...port import Port
-    from ..simulation import send_shift_request
+    from ..running.simulation import send_shift_request
     if args.at_cycle is not None and not 0 <= args.at_cycle <= 0xFFFF:
         raise UsageError(f"--at-cycle {args.at_cycle}: must be a plant cycle 0..65535")
     bus = open_bus(bus_config(args), "request bus")

@@ -18,12 +18,13 @@ import json
 import math
 import sys
 
-from ..canbus import add_bus_arguments
-from ..runargs import (add_adaptation_argument, adaptation_from_args, add_setup_arguments, check_adaptation_args,
-                       setup_from_args)
+from ..running.canbus import add_bus_arguments
+from ..running.noderun import add_priority_argument, add_reconnect_argument
+from ..running.runargs import add_adaptation_argument, adaptation_from_args, add_setup_arguments, prepare_run, setup_from_args
 
-FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
-          "speed", "loop_time", "truth", "torque_sensor", "shifts", "adapt")
+FIELDS = ("sensors", "profile", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
+          "speed", "loop_time", "truth", "torque_sensor", "shifts", "adapt", "gearbox", "shift", "engine", "pedal",
+          "grade", "mass")
 
 
 def add_arguments(p):
@@ -36,6 +37,8 @@ def add_arguments(p):
     g = p.add_argument_group("on a bench of processes")
     g.add_argument("--bench", action="store_true", help="run hub, TCU and plant as processes (see shiftbench bench)")
     g.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="the bench's mode")
+    add_priority_argument(g, "bench")
+    add_reconnect_argument(g)
     g.add_argument("--timeout", type=float, help="wall seconds before the bench is abandoned "
                                                  "(default: 60 + twice the simulated time)")
     add_bus_arguments(p)
@@ -68,7 +71,7 @@ def run(args):
         rows, code, saved = _in_process(args, setup, dt, cycles * sc.shifts)
     figure = None
     if args.figure:
-        from ..series import series_figure
+        from ..running.series import series_figure
         title = (f"{sc.strategy}, fill-time error {setup.fill_time_error:+.3g} s, "
                  f"adaptation {'on' if sc.adapt else 'off'}")
         figure = series_figure(rows, args.figure, title)
@@ -95,10 +98,11 @@ def _json(row):
 def _in_process(args, setup, dt, cycles):
     from tqdm import tqdm
 
-    from ..series import run_series
+    from ..running.series import run_series
+    _, files = prepare_run(args, setup, args.log)
     adaptation = adaptation_from_args(args, setup, dt)
     with tqdm(total=cycles, unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
-        result = run_series(setup, adaptation, log=args.log, progress=bar.update)
+        result = run_series(setup, adaptation, log=args.log, progress=bar.update, files=files)
     if not args.json:
         print("  " + result.plant_summary.line())
         print("  " + result.tcu_summary.line())
@@ -109,10 +113,9 @@ def _in_process(args, setup, dt, cycles):
 
 
 def _on_bench(args, setup, simulated):
-    from ..logs import read_log
-    from ..series import rows_from_log
+    from ..logs.reading import read_log
+    from ..running.series import rows_from_log
     from . import bench
-    check_adaptation_args(args, setup)
     if args.timeout is None:
         args.timeout = 60.0 + 2.0 * simulated
     _, children = bench.run_bench(args, setup)

@@ -13,7 +13,7 @@ import sys
 
 
 def add_arguments(p):
-    from ..sweep import FORMATS
+    from ..running.sweep import FORMATS, MAX_RUNS
     p.add_argument("spec", metavar="SPEC", help="sweep SPEC: scenario tables + [sweep] (see examples/fill-time.toml)")
     p.add_argument("--out", metavar="DIR", help="results directory (default: sweep-NAME; an existing one of "
                                                 "the same SPEC is resumed)")
@@ -27,18 +27,21 @@ def add_arguments(p):
     p.add_argument("--faults", metavar="FILE", help="a [faults] table injected in every run (the SPEC may "
                                                     "hold its own instead; see examples/faults-drop5.toml)")
     p.add_argument("--batch", type=int, metavar="RUNS", help="runs per Dask task (default: automatic)")
+    p.add_argument("--max-runs", type=int, metavar="N", default=MAX_RUNS,
+                   help="refuse a design of more runs (default: %(default)s; every run's set-up is built and "
+                        "checked before the first starts)")
 
 
 def run(args):
     from tqdm import tqdm
 
     from ...errors import UsageError
-    from ..sweep import load_spec, run_sweep
-    if args.workers is not None and args.workers < 0 or args.batch is not None and args.batch < 1:
-        raise UsageError("--workers must be >= 0 and --batch >= 1")
+    from ..running.sweep import load_spec, run_sweep
+    if args.workers is not None and args.workers < 0 or args.batch is not None and args.batch < 1 or args.max_runs < 1:
+        raise UsageError("--workers must be >= 0, --batch and --max-runs >= 1")
     if args.scheduler and args.workers is not None:
         raise UsageError("--workers is for the local cluster; an existing scheduler (--scheduler) has its own")
-    spec = load_spec(args.spec, faults_file=args.faults)
+    spec = load_spec(args.spec, faults_file=args.faults, max_runs=args.max_runs)
     out = args.out or f"sweep-{spec.name}"
     failed = 0
     with tqdm(unit="run", disable=None, file=sys.stderr, dynamic_ncols=True) as bar:

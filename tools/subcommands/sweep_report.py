@@ -14,6 +14,6 @@ def add_arguments(p):
 
 
 def run(args):
-    from ..sweep_report import make_report
+    from ..running.sweep_report import make_report
     print(make_report(args.dir))
     return 0

@@ -3,7 +3,8 @@
 Answers every complete plant cycle with the pressure commands and its status
 frames (describing itself on TcuProvenance before the first), executes shift
 requests (BenchShiftRequest: shiftbench request, or a bench) and test-cell
-resets (BenchReset), learns its fill time from shift to shift with --adapt
+resets (BenchReset), serves UDS diagnostics (0x7E1/0x7DF -> 0x7E9; shiftbench diag),
+learns its fill time from shift to shift with --adapt
 (--adaptation FILE: its memory, read at start and written back on a clean stop),
 and stops on SIGINT/SIGTERM, or --idle-exit seconds after the last plant cycle,
 with a summary line.
@@ -12,48 +13,53 @@ from __future__ import annotations
 
 import time
 
-from ..canbus import add_bus_arguments, bus_config, close_bus, open_bus, open_log
-from ..noderun import add_node_arguments, add_priority_argument, add_reconnect_argument, node_process, settle
-from ..runargs import (add_adaptation_argument, adaptation_from_args, add_setup_arguments, check_log_format,
-                       node_layers, secoc_key, setup_from_args)
+from ..running.canbus import add_bus_arguments, close_bus, node_bus_config, open_bus, open_log
+from ..running.noderun import StopFlag, add_node_arguments, add_priority_argument, add_reconnect_argument, go_realtime, settle
+from ..running.runargs import (NODE_OPTIONS, add_adaptation_argument, adaptation_from_args, add_setup_arguments,
+                               node_layers, prepare_run, setup_from_args)
 
-FIELDS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "loop_time", "adapt")
 
 
 def add_arguments(p):
     add_bus_arguments(p)
     add_node_arguments(p)
-    add_priority_argument(p)
-    add_setup_arguments(p, FIELDS)
+    add_priority_argument(p, "tcu")
+    add_setup_arguments(p, NODE_OPTIONS)
     add_adaptation_argument(p)
     p.add_argument("--idle-exit", type=float, metavar="SECONDS",
                    help="exit this long after the last plant cycle, not counting time with the transport "
                         "down (default: run until stopped)")
     add_reconnect_argument(p)
+    p.add_argument("--diag-identifiers", metavar="FILE",
+                   help="UDS identifier file: IDs, DIDs, the SecurityAccess secret (default: the installed "
+                        "diagnostics.toml; docs/diagnostics.md)")
 
 
 def run(args):
     import can
 
     from ...dbc import contract
+    from ...dbc.diagnostics import identifiers, load
     from ...errors import PeerLost, UsageError
     from ...port import Port
     from ...tcu.node import consumed_frames
+    from ...tcu.uds import attach
     for name in ("idle_exit", "reconnect"):
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
-    stop = node_process(args, "tcu")
+    stop = StopFlag()
     setup = setup_from_args(args)
-    key = secoc_key(args, setup.secoc.enabled)
-    check_log_format(args.log, setup.secoc.enabled)
+    key, files = prepare_run(args, setup, args.log)
     sc = setup.scenario
     adaptation = adaptation_from_args(args, setup, sc.timing(contract())[0], lambda text: print(text, flush=True))
-    config = bus_config(args)
     log = open_log(args.log) if args.log else None
     bus = truth_bus = notifier = node = None
     realtime = args.mode == "realtime"
     wrap, secoc = node_layers(setup, "TCU", key, log)
+    diagnostic = load(args.diag_identifiers) if args.diag_identifiers else identifiers()
+    config = node_bus_config(args, consumed_frames(sc.estimator) + (secoc.consumes if secoc is not None else ()),
+                             (diagnostic.request, diagnostic.functional))
     try:
         bus = wrap(open_bus(config, "TCU bus"))
         reader = None
@@ -69,12 +75,17 @@ def run(args):
         # values (the run would no longer be simulate's), so it waits LOCKSTEP_PARTIAL_WAIT s, within
         # the plant's wait for a command when faults drop frames
         dt = sc.loop_time or port.contract.loop_time
-        node = setup.tcu_node(port, log=lambda text: print(text, flush=True), truth_source=reader,
-                              adaptation=adaptation, partial_wait=0.25 * dt if realtime else LOCKSTEP_PARTIAL_WAIT)
+        node = setup.tcu_node(port, log=lambda text: print(text, flush=True), files=files, truth_source=reader,
+                              adaptation=adaptation, partial_wait=0.25 * dt if realtime else LOCKSTEP_PARTIAL_WAIT,
+                              gap_after=3 * dt if realtime else None)
+        if args.diag_identifiers:
+            attach(node, diagnostic)
         settle()
+        if realtime:
+            go_realtime(args.rt_priority, "tcu")
         print(f"tcu: ready on {bus.channel_info}, {sc.strategy}/{sc.quality}/{sc.estimator}, {args.mode}", flush=True)
         try:
-            serve(node, args, stop, realtime)
+            serve(node, args, stop)
         except PeerLost:   # the transport failed: the summary, then the one line
             print(node.finish().line(), flush=True)
             raise
@@ -86,6 +97,8 @@ def run(args):
         if log is not None:
             log.stop()
     print(node.finish().line(), flush=True)
+    if node.diagnostics.server.requests:
+        print(node.diagnostics.server.line(), flush=True)
     saved = adaptation.save()   # a clean stop: the adaptation memory goes back to its file
     if saved:
         print(f"tcu: {saved}", flush=True)
@@ -96,30 +109,16 @@ def run(args):
 LOCKSTEP_PARTIAL_WAIT = 0.1
 
 
-def serve(node, args, stop, realtime):
-    """Answer plant cycles until stopped (or --idle-exit after the last one); count gaps in real time."""
-    dt = node.loop_time
-    last_cycle_at = None      # monotonic time of the last plant cycle answered
-    idle_since = None         # ... or of the transport coming back: no plant is heard while it is down
-    silent = False            # realtime: the plant has been silent for more than 3 cycles
+def serve(node, args, stop):
+    """Answer plant cycles until stopped, or --idle-exit after the last one (the time with the transport down
+    not counted)."""
+    idle_since = None         # monotonic time of the last cycle answered, or of the transport coming back
     while not stop():
         node.port.maintain()
-        done = node.service(dt)
+        node.service(node.loop_time)
+        if node.answered_at is None:
+            continue
         now = time.monotonic()
-        if done:
-            if silent:
-                # the plant came back: the gap was a deadline miss
-                node.summary.deadline_misses += 1
-                print(f"tcu: no plant cycle for {1e3 * (now - last_cycle_at):.0f} ms before cycle "
-                      f"{node.summary.cycles}", flush=True)
-            last_cycle_at = idle_since = now
-            silent = False
-            continue
-        if last_cycle_at is None:
-            continue
-        if node.port.lost is not None:
-            idle_since = now
-        if realtime and now - last_cycle_at > 3 * dt:
-            silent = True
+        idle_since = now if node.port.lost is not None else max(idle_since or 0.0, node.answered_at)
         if args.idle_exit is not None and now - idle_since > args.idle_exit:
             break

@@ -1,0 +1,243 @@
+"""The figures and ``report.md`` of a sweep's results (matplotlib, Agg backend).
+
+From the results table of a sweep directory (:func:`.sweep.read_results`):
+
+* the distribution of the torque-phase dip ratio, the speed-phase overshoot
+  ratio, the shift time and the clutch energy per strategy (violins with the
+  quartiles and median marked);
+* each metric against each varied axis: every run a point, coloured by
+  strategy, with a trend per strategy (the median of equal-width bins of the
+  axis; for a listed axis, the median at each value);
+* the share of bad shifts per strategy (dip ratio < 0.5, no lasting lock of
+  the on-coming clutch, supervisor abort) with its Wilson 95 % interval.
+
+Runs that failed (an error or the time limit, not a shift) are counted and
+listed, never plotted.  Every numeric axis says its unit (a varied parameter's from its
+parameter set, docs/parameters.md); each figure has one legend, below its axes.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
+import numpy as np  # noqa: E402
+
+from ...errors import UsageError  # noqa: E402
+from ..logs.figures import figure_legend  # noqa: E402
+from .sweep import DIP_LIMIT, axis_unit, bad_shifts, read_results, strategy_groups  # noqa: E402
+
+__all__ = ["make_report", "report_figures", "METRICS"]
+
+#: (column or "clutch_energy_j", axis label with its unit) of the distribution panels
+METRICS = (
+    ("torque_phase_dip_ratio", "torque-phase dip ratio  min a / a_post (-)"),
+    ("overshoot_ratio", "speed-phase overshoot ratio  max a / a_post (-)"),
+    ("shift_time_s", "shift time  t_lock − t_cmd (s)"),
+    ("clutch_energy_j", "clutch energy, both clutches (kJ)"),
+)
+
+
+def _metric(table, name):
+    if name == "clutch_energy_j":
+        return (np.asarray(table["clutch_energy_1_j"], float) + np.asarray(table["clutch_energy_2_j"], float)) / 1e3
+    return np.asarray(table[name], float)
+
+
+def _distributions(table, strategy, names):
+    fig, axes = plt.subplots(2, 2, figsize=(10, 8), layout="constrained")
+    for ax, (name, label) in zip(axes.flat, METRICS):
+        values = _metric(table, name)
+        data = [values[(strategy == s) & np.isfinite(values)] for s in names]
+        shown = [i for i, d in enumerate(data) if d.size]
+        if shown:
+            parts = ax.violinplot([data[i] for i in shown], positions=shown, showmedians=True, showextrema=True)
+            for body in parts["bodies"]:
+                body.set_alpha(0.35)
+            ax.boxplot([data[i] for i in shown], positions=shown, widths=0.12, showfliers=False)
+        ax.set_xticks(range(len(names)), [f"{s}\n(n = {d.size})" for s, d in zip(names, data)])
+        ax.set(xlabel="strategy", ylabel=label)
+        if name == "torque_phase_dip_ratio":
+            ax.axhline(DIP_LIMIT, color="tab:red", lw=1, ls="--", label=f"bad shift: dip ratio below {DIP_LIMIT}")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Shift quality per strategy (complete shifts)")
+    figure_legend(fig)
+    return fig
+
+
+def _trend(x, y, listed):
+    """(x, median of y) per value of a listed axis, or per equal-width bin of a drawn one (>= 3 points a bin)."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if listed:
+        xs = np.unique(x)
+        return xs, np.array([np.median(y[x == v]) for v in xs])
+    if x.size < 6:
+        return np.array([]), np.array([])
+    edges = np.linspace(x.min(), x.max(), min(10, x.size // 3) + 1)
+    which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, edges.size - 2)
+    centres, medians = [], []
+    for b in range(edges.size - 1):
+        if np.count_nonzero(which == b) >= 3:
+            centres.append(0.5 * (edges[b] + edges[b + 1]))
+            medians.append(np.median(y[which == b]))
+    return np.array(centres), np.array(medians)
+
+
+def _against(table, strategy, names, axis):
+    raw = table[axis]
+    listed = not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)
+    if listed:   # text or true/false: the values in order of appearance, at 0, 1, 2, ...
+        labels = list(dict.fromkeys(raw))
+        x = np.array([labels.index(v) for v in raw], float)
+    else:
+        labels, x = None, np.asarray(raw, float)
+        listed = np.unique(x).size <= 12   # a listed number axis: the median at each value
+    fig, axes = plt.subplots(2, 2, figsize=(10, 8), layout="constrained")
+    jitter = (np.random.default_rng(0).random(x.size) - 0.5) * 0.2 if labels is not None else 0.0
+    for ax, (name, label) in zip(axes.flat, METRICS):
+        y = _metric(table, name)
+        for k, s in enumerate(names):
+            sel = strategy == s
+            colour = f"C{k}"
+            ax.scatter((x + jitter)[sel], y[sel], s=8, alpha=0.45, color=colour, label=s)
+            tx, ty = _trend(x[sel], y[sel], listed)
+            if tx.size:
+                ax.plot(tx, ty, color=colour, lw=2)
+        if labels is not None:   # its values name the ticks: no unit
+            ax.set_xticks(range(len(labels)), [str(v) for v in labels])
+            ax.set_xlabel(axis)
+        else:
+            ax.set_xlabel(f"{axis} ({axis_unit(axis) or '-'})")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Shift quality against {axis}")
+    figure_legend(fig, title="strategy (lines: medians)")
+    return fig
+
+
+def _shares(groups):
+    names = list(groups)
+    share = np.array([_nan(groups[s]["bad_share"]) for s in names])
+    low = np.array([_nan(groups[s]["bad_ci95"][0]) for s in names])
+    high = np.array([_nan(groups[s]["bad_ci95"][1]) for s in names])
+    fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    x = np.arange(len(names))
+    ax.bar(x, share, color=[f"C{k}" for k in range(len(names))], alpha=0.7)
+    ax.errorbar(x, share, yerr=[share - low, high - share], fmt="none", color="black", capsize=6)
+    for k, s in enumerate(names):
+        g = groups[s]
+        ax.annotate(f"{g['bad']} / {g['shifts']}\n(dip {g['bad_dip']}, no lock {g['bad_no_lock']}, "
+                    f"abort {g['bad_abort']})", (k, _nan(high[k]) if math.isfinite(high[k]) else 0), ha="center",
+                    va="bottom", fontsize=8, xytext=(0, 4), textcoords="offset points")
+    ax.set_xticks(x, names)
+    ax.set_xlabel("strategy")
+    ax.set_ylim(0, 1.15)
+    ax.set_ylabel("share of bad shifts, Wilson 95 % interval (-)")
+    ax.set_title(f"Bad shifts: dip ratio < {DIP_LIMIT}, no lock or supervisor abort")
+    ax.grid(axis="y", alpha=0.3)
+    return fig
+
+
+def _nan(value):
+    return math.nan if value is None else value
+
+
+def _fmt(value, spec=".3f"):
+    return "–" if value is None or not math.isfinite(value) else format(value, spec)
+
+
+def _strategies(table, meta):
+    """Each run's strategy (the base run's where the sweep does not vary it) and the strategies in order."""
+    runs = len(table["run"])
+    strategy = np.array(table["scenario.strategy"] if "scenario.strategy" in table
+                        else [meta["base_strategy"]] * runs, dtype=object)
+    return strategy, list(dict.fromkeys(strategy.tolist()))
+
+
+def _varied(meta):
+    """(axis, PNG name) of each varied axis but the strategy (the figures compare strategies)."""
+    return [(axis, f"vs-{axis.replace('.', '-')}.png") for axis in meta["axes"] if axis != "scenario.strategy"]
+
+
+def report_figures(table, meta) -> dict:
+    """{PNG name: Figure} of a results table with runs (``meta``: its ``sweep.json``); the caller closes them."""
+    strategy, names = _strategies(table, meta)
+    figures = {"distributions.png": _distributions(table, strategy, names),
+               "bad-shares.png": _shares(strategy_groups(table, meta["base_strategy"]))}
+    for axis, png in _varied(meta):
+        figures[png] = _against(table, strategy, names, axis)
+    return figures
+
+
+def make_report(out) -> Path:
+    """Write ``out/report.md`` and its PNGs (``out/report/``); returns the report's path."""
+    out = Path(out)
+    if not (out / "sweep.json").is_file():
+        raise UsageError(f"{out}: not a sweep directory (no sweep.json; run shiftbench sweep SPEC --out {out})")
+    meta = json.loads((out / "sweep.json").read_text())
+    table = read_results(out)
+    runs = len(table["run"])
+    figures = out / "report"
+    figures.mkdir(exist_ok=True)
+    strategy, names = _strategies(table, meta)
+    groups = strategy_groups(table, meta["base_strategy"])
+    bad = bad_shifts(table)
+    lines = [f"# Sweep `{meta['name']}`", "",
+             f"SPEC `{meta['spec']}` (sha256 {meta['digest'][:12]}…): {runs} of {meta['runs']} runs done — "
+             f"{table['status'].count('complete')} complete shifts, {table['status'].count('incomplete')} "
+             f"without a complete shift, {table['status'].count('failed')} failed.", ""]
+    if not runs:
+        lines.append("No run has finished yet.")
+    else:
+        for png, fig in report_figures(table, meta).items():
+            fig.savefig(figures / png, dpi=110)
+            plt.close(fig)
+        lines += ["A shift is **bad** when its torque-phase dip ratio is below "
+                  f"{DIP_LIMIT}, its on-coming clutch never locks for good within the run, or the TCU's "
+                  "shift supervisor aborts it (`ShiftPhase` FAULT, `ShiftTimeout`). Shares are over the runs "
+                  "that produced a shift (failed runs excluded), with the Wilson 95 % interval.", "",
+                  "| strategy | shifts | bad (dip / no lock / abort) | bad share [95 % CI] | dip ratio p5 / p50 / p95 "
+                  "| overshoot p50 | shift time p50 (s) | clutch energy p50 (kJ) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        energy = _metric(table, "clutch_energy_j")
+        for s in names:
+            g, m = groups[s], groups[s]["metrics"]
+            e = energy[(strategy == s) & np.isfinite(energy)]
+            dip = m["torque_phase_dip_ratio"]
+            lines.append(f"| {s} | {g['shifts']} | {g['bad']} ({g['bad_dip']} / {g['bad_no_lock']} / "
+                         f"{g['bad_abort']}) | {_fmt(g['bad_share'])} [{_fmt(g['bad_ci95'][0])}, "
+                         f"{_fmt(g['bad_ci95'][1])}] | {_fmt(dip.get('p5'))} / {_fmt(dip.get('p50'))} / "
+                         f"{_fmt(dip.get('p95'))} | {_fmt(m['overshoot_ratio'].get('p50'))} | "
+                         f"{_fmt(m['shift_time_s'].get('p50'))} | {_fmt(float(np.median(e)) if e.size else None, '.2f')} |")
+        lines += ["", "## Distributions per strategy", "", "![distributions](report/distributions.png)", "",
+                  "## Share of bad shifts", "", "![bad shifts](report/bad-shares.png)", ""]
+        for axis, png in _varied(meta):
+            lines += [f"## Against `{axis}`", "", f"![against {axis}](report/{png})", ""]
+        failed = [i for i in range(runs) if table["status"][i] == "failed"]
+        if failed:
+            lines += ["## Failed runs", "", "| run | error |", "|---|---|"]
+            lines += [f"| {table['run'][i]} | {table['reason'][i]} |" for i in failed[:20]]
+            if len(failed) > 20:
+                lines.append(f"| … | {len(failed) - 20} more in the results table |")
+            lines.append("")
+        worst = sorted((i for i in range(runs) if bad[i]), key=lambda i: _nan(table["torque_phase_dip_ratio"][i]))
+        if worst:
+            lines += ["## Worst shifts", "", "| run | " + " | ".join(meta["axes"]) + " | why | dip ratio |",
+                      "|---|" + "---|" * (len(meta["axes"]) + 2)]
+            for i in worst[:10]:
+                values = " | ".join(_cell(table[a][i]) for a in meta["axes"])
+                lines.append(f"| {table['run'][i]} | {values} | {bad[i]} | "
+                             f"{_fmt(table['torque_phase_dip_ratio'][i])} |")
+            lines.append("")
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report
+
+
+def _cell(value):
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
