@@ -1,8 +1,9 @@
 """Acceleration estimators of chapter 5 on plant data (Examples 5.1, 5.2, 5.3), and the scores of docs/estimation.md.
 
 The thesis's claims about the examples are one test per claim, example and preset (the printed one, and the
-retuned one where the printed one does not give the claim); a claim the bench misses is a strict xfail whose
-reason gives the measured numbers (``python -m shiftbench.tools.estimation`` prints them all).
+retuned one where the printed one does not give the claim) and scoring (the fair one, the default verdict, and
+the earlier one); a claim the bench misses is a strict xfail whose reason gives the measured numbers
+(``python -m shiftbench.tools.thesis.estimation`` prints them all).
 """
 import math
 
@@ -14,9 +15,10 @@ from shiftbench.params import ParameterError
 from shiftbench.tcu.acceleration import (
     ESTIMATOR_NAMES, PRESETS, AccelerationEstimator, EstimatorParams, make_estimator, memberships,
 )
-from shiftbench.tools.estimation import (
-    CLAIMS, LITTLE_DISTORTION, MUCH_LESS_DISTORTION, RETUNED, SMOOTH, SPLIT_HZ, band_split, error_stats,
-    evaluate_example, example_data, lag_of, pulse_count_speeds, run_estimator, score_estimate, scored_window,
+from shiftbench.tools.thesis.estimation import (
+    CLAIMS, EARLIER, FAIR, LITTLE_DISTORTION, MUCH_LESS_DISTORTION, RETUNED, SMOOTH, SPLIT_HZ, ExampleData,
+    band_split, error_stats, evaluate_example, example_data, judge, judge_claims, lag_of, pulse_count_speeds,
+    run_estimator, score_estimate, scored_window,
 )
 
 DT = contract().loop_time    # the TCU loop time the estimators run at
@@ -273,25 +275,102 @@ def test_claims_are_the_thesis_sentences_two_per_example_and_scheme():
     assert all(c.versus == "baseline" for c in CLAIMS if c.prop != SMOOTH)
 
 
+def _judged(scheme, versus, example="5.3", name="B", delay=0.0):
+    """A result of evaluate_example's shape with the given scores for the scheme and for both compared estimates."""
+    return {"example": example, "scheme_name": name, "dt": 0.016, "truth": {"delay_lowpass_rms": delay},
+            "scheme": {"preset": "x", **scheme}, "baseline": versus, "direct": versus}
+
+
 def test_judge_applies_each_bound_to_the_numbers_it_is_given():
-    def result(scheme, versus, example="5.3", name="B"):
-        return {"example": example, "scheme_name": name, "dt": 0.016,
-                "scheme": {"preset": "x", **scheme}, "baseline": versus, "direct": versus}
-    from shiftbench.tools.estimation import judge
+    result = _judged
     little = next(c for c in CLAIMS if c.name == "5.3-B little distortion")
     base = {"noise": 100.0, "lowpass_rms": 10.0, "lag_ms": -20.0}
-    v = judge(little, result({"noise": 1.0, "lowpass_rms": 20.0, "lag_ms": 52.0}, base))
+    v = judge(little, result({"noise": 1.0, "lowpass_rms": 20.0, "lag_ms": 52.0}, base), EARLIER)
     assert v["met"] and [c["bound"] for c in v["checks"]] == [20.0, 52.0]   # 2 x 10; |-20| + 2 cycles of 16 ms
-    v = judge(little, result({"noise": 1.0, "lowpass_rms": 20.0, "lag_ms": -52.5}, base))
+    v = judge(little, result({"noise": 1.0, "lowpass_rms": 20.0, "lag_ms": -52.5}, base), EARLIER)
     assert not v["met"] and "lag 52.5 ms > 52.0 ms" in v["measured"]         # a lead counts as a lag
     much = next(c for c in CLAIMS if c.name == "5.3-A much less distortion")
-    v = judge(much, result({"noise": 1.0, "lowpass_rms": 5.0, "lag_ms": 10.0}, base, name="A"))
+    v = judge(much, result({"noise": 1.0, "lowpass_rms": 5.0, "lag_ms": 10.0}, base, name="A"), EARLIER)
     assert v["met"] and [c["bound"] for c in v["checks"]] == [5.0, 10.0]
     smooth = next(c for c in CLAIMS if c.name == "5.3-A smooth")
-    assert not judge(smooth, result({"noise": 50.1, "lowpass_rms": 0.0, "lag_ms": 0.0}, base, name="A"))["met"]
+    assert not judge(smooth, result({"noise": 50.1, "lowpass_rms": 0.0, "lag_ms": 0.0}, base, name="A"),
+                     EARLIER)["met"]
 
 
-#: (claim, preset) -> why the claim is missed, with the numbers measured (seed 0, split at 5 Hz)
+def test_fair_judge_bounds_little_distortion_by_the_base_line_plus_two_cycles_of_the_truth():
+    """The fair scoring judges the excesses; an undistorted base-line (lowpass_excess 0) still leaves Scheme B the
+    truth's own error two cycles late, where the earlier scoring's 2 x 0 would leave nothing."""
+    little = next(c for c in CLAIMS if c.name == "5.2-B little distortion")
+    base = {"noise": 1137.0, "noise_excess": 1136.8, "lowpass_rms": 17.0, "lowpass_excess": 0.0, "lag_ms": -10.0}
+    scheme = {"noise": 104.2, "noise_excess": 101.9, "lowpass_rms": 23.8, "lowpass_excess": 16.7, "lag_ms": 34.0}
+    v = judge(little, _judged(scheme, base, example="5.2", delay=16.9))
+    assert v["scoring"] == FAIR and v["met"]
+    assert [(c["measure"], c["bound"]) for c in v["checks"]] == [("lowpass_excess", 16.9), ("lag_ms", 42.0)]
+    assert "low-pass excess 16.7 <= 16.9 (baseline's 0.0 + the truth's 16.9 when 2 cycles late)" in v["measured"]
+    assert not judge(little, _judged(scheme, base, example="5.2", delay=16.6))["met"]
+    # smooth and much less distortion: the earlier factors on the excesses
+    smooth = next(c for c in CLAIMS if c.name == "5.2-B smooth")
+    v = judge(smooth, _judged(scheme, {**base, "noise_excess": 203.7}, example="5.2"))
+    assert not v["met"] and v["checks"][0]["bound"] == pytest.approx(101.85)
+    much = next(c for c in CLAIMS if c.name == "5.2-A much less distortion")
+    v = judge(much, _judged({**scheme, "lag_ms": 5.0}, {**base, "lowpass_excess": 33.4}, example="5.2", name="A"))
+    assert v["met"] and [c["bound"] for c in v["checks"]] == [16.7, 5.0]
+    with pytest.raises(ParameterError, match="unknown scoring 'raw'"):
+        judge(smooth, _judged(scheme, base), "raw")
+
+
+def _exact_example(A, speed_noise=None):
+    """ExampleData whose speeds difference to exactly A (the direct difference is the truth), plus ``speed_noise``."""
+    k = np.arange(len(A))
+    speed = 20.0 + DT * np.cumsum(A) + (0.0 if speed_noise is None else speed_noise)
+    nan = np.full(len(A), np.nan)
+    return ExampleData(t=k * DT, speed=speed, A_true=np.asarray(A, float), A_o=nan, T_s=nan, w_2=nan,
+                       scored=k * DT >= 1.0, dt=DT, kind="noisy-speed")
+
+
+def test_fair_scores_take_out_the_truth_s_high_part_and_the_direct_difference_s_low_pass_error():
+    """A truth of 1 Hz and 10 Hz that the direct difference recovers exactly: the earlier noise of the direct
+    difference is the truth's 10 Hz part, its noise_excess 0; every low-pass error is all excess (the direct's is 0);
+    the truth two cycles late is off by 2 sin(pi f 2 dt) x its 1 Hz RMS (within the split's start-up at the ends of
+    the 7 s window: 1.4 % measured)."""
+    t = np.arange(int(round(8.0 / DT))) * DT
+    A = 30.0 * np.sin(2 * np.pi * 1.0 * t) + 10.0 * np.sin(2 * np.pi * 10.0 * t)
+    r = evaluate_example("5.1", "A", data=_exact_example(A))
+    assert r["direct"]["noise"] == pytest.approx(10.0 / math.sqrt(2), rel=0.03)      # 10 Hz passes the split
+    assert r["direct"]["noise"] == pytest.approx(r["truth"]["noise"], rel=1e-9)
+    assert r["direct"]["noise_excess"] < 1e-5 and r["direct"]["lowpass_excess"] == 0.0
+    for role in ("baseline", "scheme"):
+        assert r[role]["lowpass_excess"] == pytest.approx(r[role]["lowpass_rms"], rel=1e-6)
+        assert r[role]["noise_excess"] == pytest.approx(math.sqrt(max(0.0, r[role]["noise"] ** 2
+                                                                     - r["truth"]["noise"] ** 2)))
+    assert r["baseline"]["noise_excess"] == 0.0          # the 5 rad/s base-line is smoother than the truth: clamped
+    assert r["truth"]["delay_lowpass_rms"] == pytest.approx(2 * math.sin(np.pi * 2 * DT) * 30.0 / math.sqrt(2),
+                                                            rel=0.02)
+    assert r["claims"] == judge_claims(r, FAIR) and r["claims_earlier"] == judge_claims(r, EARLIER)
+    assert [c["scoring"] for c in r["claims"] + r["claims_earlier"]] == [FAIR, FAIR, EARLIER, EARLIER]
+
+
+def test_noise_on_the_speed_is_all_low_pass_excess_of_nothing_but_the_direct_difference_keeps():
+    """White noise of std 0.05 rad/s on the speeds of a smooth truth: the direct difference's noise_excess is the
+    differenced noise above 5 Hz (a share 1 - f_c/f_N + sin(2 pi f_c dt)/(2 pi dt f_N) = 0.993 of its variance
+    2 sigma^2/dt^2), and its low-pass error, all sensor, is taken out of every role's."""
+    t = np.arange(int(round(4.0 / DT))) * DT
+    A = 30.0 * np.sin(2 * np.pi * 1.0 * t)
+    sigma = 0.05
+    noise = np.random.default_rng(7).normal(0.0, sigma, len(t))
+    r = evaluate_example("5.1", "A", data=_exact_example(A, noise))
+    f_n = 0.5 / DT
+    share = 1 - SPLIT_HZ / f_n + math.sin(2 * np.pi * SPLIT_HZ * DT) / (2 * np.pi * DT * f_n)
+    assert r["direct"]["noise_excess"] == pytest.approx(math.sqrt(2 * share) * sigma / DT, rel=0.1)
+    # the rest lies below 5 Hz, some 30 degrees of freedom in the 3 s window
+    assert r["direct"]["lowpass_rms"] == pytest.approx(math.sqrt(2 * (1 - share)) * sigma / DT, rel=0.25)
+    assert r["direct"]["lowpass_excess"] == 0.0
+    b = r["baseline"]
+    assert b["lowpass_excess"] == pytest.approx(math.sqrt(b["lowpass_rms"] ** 2 - r["direct"]["lowpass_rms"] ** 2))
+
+
+#: (claim, preset) -> why the claim is missed under the earlier scoring, with the numbers measured (seed 0, split at
+#: 5 Hz)
 MISSED = {
     ("5.1-A much less distortion", "5.1-A"):
         "low-pass error 10.9 > 8.4 (0.5 x the 5 rad/s base-line's 16.8), lag 29 ms > 28.5 ms: K_p = 5 makes the "
@@ -322,21 +401,63 @@ MISSED = {
 }
 
 
-def _claim_cases():
+#: (claim, preset) -> why the claim is missed under the fair scoring (the default verdict), with the numbers
+#: measured (seed 0, split at 5 Hz; docs/estimation.md, "Results")
+MISSED_FAIR = {
+    ("5.1-A much less distortion", "5.1-A"):
+        "low-pass excess 10.5 > 8.2 (0.5 x the 5 rad/s base-line's 16.5), lag 29 ms > 28.5 ms: the noisy speed "
+        "puts only 3.1 into the direct difference's low-pass error, so the fair scoring changes little; missed at "
+        "each of seeds 0-11",
+    ("5.1-B smooth", "5.1-B"):
+        "noise excess 17.6 > 10.8 (0.5 x the 80 rad/s base-line's 21.5): the noise drives the adapter to its "
+        "200 rad/s big band as under the earlier scoring; missed at each of seeds 0-11",
+    ("5.2-A much less distortion", "5.2-A"):
+        "low-pass excess 9.5 > 6.0 (0.5 x the 5 rad/s base-line's 12.1), lag 34 ms > 20.5 ms: taking the sensor's "
+        "17.0 out halves the scheme's excess and the base-line's alike (the narrow base-line's is understated, "
+        "docs/estimation.md), and the lag bound alone misses",
+    ("5.2-B little distortion", "5.2-B"):
+        "low-pass excess 109.5 > 16.2 (the direct difference's 0.0 + the truth's 16.2 when 2 cycles late): the "
+        "printed max_e/max_fuz sit inside the quantisation noise and the adapter switches bands on it",
+    ("5.2-B little distortion", "pulse-B"):
+        "low-pass excess 16.7 > 16.2 (the direct difference's 0.0 + the truth's 16.2 when 2 cycles late), lag "
+        "34 ms <= 42 ms: the retune rests in its 10 rad/s small band (97 % of the scored cycles), a fixed filter "
+        "34 ms late, and its excess is about what that lag alone costs (the truth 32 ms late is 16.2 off, 34 ms "
+        "late about 17); the earlier scoring's 2 x 17.0 of sensor noise gave it the room",
+    ("5.3-A much less distortion", "5.3-A"):
+        "low-pass excess 13.7 > 7.7 (0.5 x the 5 rad/s base-line's 15.5), lag 50 ms > 34 ms: both bounds missed "
+        "with the 69-tooth noise taken out",
+    ("5.3-B little distortion", "5.3-B"):
+        "low-pass excess 47.6 > 13.8 (the 80 rad/s base-line's 2.0 + the truth's 11.8 when 2 cycles late): the "
+        "printed max_e/max_fuz sit inside the quantisation noise and the adapter biases the estimate",
+}
+
+
+def _claim_cases(missed):
     for claim in CLAIMS:
         retuned = RETUNED.get((claim.example, claim.scheme))
         for preset in (None,) + ((retuned,) if retuned else ()):
             name = preset or f"{claim.example}-{claim.scheme}"
-            why = MISSED.get((claim.name, name))
+            why = missed.get((claim.name, name))
             yield pytest.param(claim, preset, id=f"{claim.name.replace(' ', '-')}-{name}",
                                marks=pytest.mark.xfail(strict=True, reason=why) if why else ())
 
 
-@pytest.mark.parametrize("claim, preset", list(_claim_cases()))
-def test_thesis_claim(examples, claim, preset):
-    """One claim of §5.3 about one example, with the printed preset or the retuned one (docs/estimation.md)."""
+@pytest.mark.parametrize("claim, preset", list(_claim_cases(MISSED_FAIR)))
+def test_thesis_claim_fair(examples, claim, preset):
+    """One claim of §5.3 about one example, with the printed preset or the retuned one, under the fair scoring: the
+    default verdict (docs/estimation.md, "The fair scores")."""
     r = evaluate_example(claim.example, claim.scheme, data=examples[claim.example], preset=preset)
     verdict = next(v for v in r["claims"] if v["claim"] == claim.prop)
+    assert verdict["scoring"] == FAIR
+    assert verdict["met"], verdict["measured"]
+
+
+@pytest.mark.parametrize("claim, preset", list(_claim_cases(MISSED)))
+def test_thesis_claim(examples, claim, preset):
+    """One claim of §5.3 about one example, with the printed preset or the retuned one, under the earlier scoring
+    (docs/estimation.md)."""
+    r = evaluate_example(claim.example, claim.scheme, data=examples[claim.example], preset=preset)
+    verdict = next(v for v in r["claims_earlier"] if v["claim"] == claim.prop)
     assert verdict["met"], verdict["measured"]
 
 

@@ -17,11 +17,12 @@ from hypothesis import strategies as st
 
 from shiftbench.dbc import contract
 from shiftbench.dbc.codec import Sender
+from shiftbench.dbc.enums import RejectReason
 from shiftbench.errors import LogError
 from shiftbench.tools.cli import main
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.running.scenario import Scenario
+from shiftbench.tools.running.simulation import simulate
 
 C = contract()
 BLF_HEADER = 144            # python-can's FILE_HEADER_SIZE
@@ -159,7 +160,7 @@ import json, resource, sys
 limit = int(sys.argv[2])
 if limit:
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-from shiftbench.tools.logs import read_log
+from shiftbench.tools.logs.reading import read_log
 d = read_log(sys.argv[1])
 peak = next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmPeak"))
 print(json.dumps({"rows": len(d.truth), "frames": d.frames, "peak": peak}))
@@ -306,3 +307,26 @@ def test_fuzzed_candump_lines_are_skipped_and_counted(frames, tmp_path, junk):
     d = read_log(p, progress=False)
     assert d.frames + d.bad_lines + d.skipped >= 90   # every frame line is read; junk is a frame, skipped or bad
     assert d.frames <= 90 + len(junk)
+
+
+def test_a_frame_of_any_length_on_any_contract_id_is_decoded_or_rejected(frames, tmp_path, capsys):
+    """Issue 20: a TcuPressureCmdSecured (0x101) frame of 8 bytes or fewer crashed analyze, plot and export.
+
+    Per length a classic or FD frame can have, a log of a run's frames and one frame of that length on every
+    ID of the contract: the wrong lengths are counted as rejects, the commands answer as for the run alone.
+    """
+    clean = write(tmp_path / "clean.log", frames)
+    expected = code(["analyze", str(clean)], capsys)[0]
+    secured = C.spec("TcuPressureCmdSecured")
+    for n in (0, 1, 5, 7, 8, 12, 64):
+        extra = [can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=bytes(range(n)), is_fd=n > 8,
+                             timestamp=1.0)
+                 for spec in C.messages]
+        p = write(tmp_path / f"length-{n}.log", frames + extra)
+        for argv, rc in ((["analyze", str(p)], expected),
+                         (["plot", str(p), "--signals", "a_v", "--out", str(tmp_path / "x.png")], 0),
+                         (["export", str(p), "--to", "csv", "--out", str(tmp_path / "x.csv")], 0)):
+            assert code(argv, capsys)[0] == rc, (n, argv)
+        rejected = read_log(p).rejected
+        if n != secured.length:   # its authentic message's column: the secured frame of a wrong length
+            assert rejected[secured.secoc.authentic][RejectReason.DLC.value] == 1, (n, rejected)

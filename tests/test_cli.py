@@ -3,6 +3,7 @@ and a bench started by hand that ends in a log analyze reads."""
 import gzip
 import io
 import os
+import pathlib
 import re
 import signal
 import subprocess
@@ -14,10 +15,11 @@ import pytest
 
 from conftest import cli_in_a_fresh_interpreter
 from shiftbench.dbc import contract
-from shiftbench.tools.children import Child
+from shiftbench.files import partial_name
+from shiftbench.tools.running.children import Child
 from shiftbench.tools.cli import main
-from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.running.scenario import Scenario
+from shiftbench.tools.running.simulation import simulate
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 
@@ -47,17 +49,46 @@ def test_a_mistake_is_one_line_and_exit_2(capsys, tmp_path, argv, says):
     assert says in line and "PlantParams.dt_c2" not in line
 
 
+def _af_can():
+    import socket
+    try:
+        socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(os.path.exists("/sys/class/net/vcan0"), reason="vcan0 exists: nothing is missing")
+def test_socketcan_without_vcan_names_what_is_missing_and_the_two_ip_link_lines(tmp_path):
+    """Not python-can's "[Errno 97] Address family not supported by protocol" alone."""
+    argvs = [["bench", "--interface", "socketcan", "--channel", "vcan0", "--log", str(tmp_path / "b.blf")],
+             ["plant", "--interface", "socketcan", "--channel", "vcan0"]]
+    steps = "sudo ip link add dev vcan0 type vcan; sudo ip link set up vcan0"
+    missing = ("no CAN interface vcan0 (sudo modprobe vcan): " if _af_can() else
+               "this kernel has no SocketCAN (address family AF_CAN not supported): it needs the modules can-raw "
+               "and vcan (sudo modprobe -a can-raw vcan; a kernel built without them cannot), then ")
+    for argv, (code, out, err) in zip(argvs, cli_in_a_fresh_interpreter(argvs)):
+        what = "bench bus" if argv[0] == "bench" else "plant bus"
+        assert code == 2 and err.splitlines() == [
+            f"shiftbench {argv[0]}: error: cannot open {what} (interface=socketcan, channel=vcan0): {missing}{steps}"], err
+
+
 def test_busload_over_the_limit_exits_1(capsys):
     from shiftbench.dbc import group_loads
+    from shiftbench.dbc.enums import SENSOR_KINDS
     assert main(["busload"]) == 0
     capsys.readouterr()
-    # at 250 kbit/s the edge-time control set (the largest) is just over 20 %, the others within it
-    load = group_loads("edge-time", 250_000)["Control"]
+    # at 250 kbit/s every control set (with the engine controller's and the driver's frames) is over 20 %
+    over = {kind: group_loads(kind, 250_000)["Control"] for kind in SENSOR_KINDS}
+    assert all(load > 0.2 for load in over.values())
     assert main(["busload", "--bitrate", "250000"]) == 1
     out = capsys.readouterr().out
-    assert f"busload: over the limit: the edge-time control set is {load * 100:.2f} % > 20 %" in out
-    assert out.count("over the limit") == 1
-    assert main(["busload", "--bitrate", "250000", "--sensors", "pulse-count"]) == 0
+    for kind, load in over.items():
+        assert f"busload: over the limit: the {kind} control set is {load * 100:.2f} % > 20 %" in out
+    assert out.count("over the limit") == len(over)
+    assert main(["busload", "--bitrate", "250000", "--sensors", "pulse-count"]) == 1
+    assert capsys.readouterr().out.count("over the limit") == 1
+    assert main(["busload", "--sensors", "pulse-count"]) == 0
 
 
 @pytest.mark.parametrize("what", ["gzip", "asc", "blf"])
@@ -96,7 +127,7 @@ def test_an_empty_or_plain_text_log_is_not_a_log_for_every_command(tmp_path, cap
 def test_mf4_without_asammdf_names_the_extra(tmp_path):
     """A plain `pip install .` has no asammdf: every command that meets an MF4 says which extra to install."""
     (tmp_path / "run.mf4").write_bytes(b"MDF     4.10    ")
-    argvs = [["simulate", "--duration", "0.6", "--log", f"{tmp_path}/x.mf4"],
+    argvs = [["simulate", "--duration", "1.2", "--log", f"{tmp_path}/x.mf4"],
              ["estimate", "--example", "5.2", "--log", f"{tmp_path}/x.mf4"],
              ["analyze", f"{tmp_path}/run.mf4"],
              ["bench", "--log", f"{tmp_path}/x.mf4"]]
@@ -111,7 +142,8 @@ def test_ctrl_c_during_bench_stops_everything_without_a_traceback(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 90
-        while (not log.exists() or log.stat().st_size < 2000) and time.monotonic() < deadline:
+        partial = pathlib.Path(partial_name(log))   # the log's name while it is written
+        while (not partial.exists() or partial.stat().st_size < 2000) and time.monotonic() < deadline:
             time.sleep(0.2)
         time.sleep(1.0)           # mid-run: the plant is cycling
         os.killpg(proc.pid, signal.SIGINT)   # what Ctrl-C in a terminal does: the whole process group
@@ -122,6 +154,7 @@ def test_ctrl_c_during_bench_stops_everything_without_a_traceback(tmp_path):
             proc.wait()
     assert proc.returncode == 130, out + err
     assert "Traceback" not in out + err and err.strip().splitlines()[-1] == "shiftbench bench: interrupted", err
+    assert log.exists() and not partial.exists()   # a clean stop: the log of what ran is moved to its name
 
 
 def test_plant_without_a_tcu_gives_up_after_its_timeout(hub):

@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 
 from shiftbench.dbc import FaultFlag, QualityKind, Receiver, RejectReason, Sender, contract, frame_bits, group_loads
 from shiftbench.dbc.busload import LOAD_LIMIT, fd_frame_bits, message_loads, once_per_run, spec_bits
-from shiftbench.dbc.enums import SENSOR_KINDS
+from shiftbench.dbc.enums import SENSOR_KINDS, InterventionState, Lever, TorqueRequestType
 from shiftbench.dbc.spec import Contract
 from shiftbench.errors import ContractError
 from shiftbench.dbc.e2e import crc_ok
@@ -43,8 +43,8 @@ def test_cantools_strict_and_canmatrix_agree():
 
 
 def test_every_message_and_signal_is_documented():
-    nodes = {"TCU", "PLANT", "BENCH"}
-    assert {n.name for n in C.db.nodes} == nodes
+    nodes = {"TCU", "PLANT", "BENCH", "ECM"}
+    assert {n.name for n in C.db.nodes} == nodes and all(n.comment for n in C.db.nodes)
     # (classic frames, cycle times and unique data IDs are the contract's own checks: see the test below)
     # only the provenance is sent once per run; everything else repeats at its cycle or delay time
     assert set(once_per_run()) == {"BenchProvenance", "PlantProvenance", "TcuProvenance"}
@@ -57,7 +57,7 @@ def test_every_message_and_signal_is_documented():
             assert sig.comment, f"{spec.name}.{sig.name} has no comment"
             assert sig.minimum is not None and sig.maximum is not None
             physical = sig.unit or sig.choices or sig.name in protocol or sig.name in spec.wrap_bits \
-                or sig.length == 1 or sig.name.startswith("Membership")
+                or sig.length == 1 or sig.name.startswith("Membership") or spec.announcement is not None
             assert physical, f"{spec.name}.{sig.name} has neither unit nor value table"
 
 
@@ -88,6 +88,9 @@ def test_value_tables_match_the_code():
     assert C.choices("TcuStatus", "ShiftPhase") == {p.value: p.name for p in ShiftPhase}
     assert C.choices("TcuStatus", "FaultFlags") == {f.value: f.name for f in FaultFlag}
     assert C.choices("TcuControl", "QualityKind") == {q.value: q.name for q in QualityKind}
+    assert C.choices("BenchDriver", "Lever") == {v.value: v.name for v in Lever}
+    assert C.choices("TcuTorqueRequest", "RequestType") == {v.value: v.name.rstrip("_") for v in TorqueRequestType}
+    assert C.choices("EcmTorqueStatus", "InterventionState") == {v.value: v.name.rstrip("_") for v in InterventionState}
 
 
 def test_truth_carries_every_model_field():
@@ -98,20 +101,80 @@ def test_truth_carries_every_model_field():
     for spec in C.messages:
         if spec.group == "Truth":
             assert "SampleIndex" in spec.signals, spec.name
-        if spec.sender == "PLANT" and spec.group == "Control" and spec.cycle_time is not None:
+        if spec.host == "PLANT" and spec.group == "Control" and spec.cycle_time is not None:
             assert "PlantCycle" in spec.signals
         if spec.name in ("TcuPressureCmd", "TcuStatus"):
             assert "CycleEcho" in spec.signals
+
+
+def test_the_engine_controller_is_a_node_of_its_own_whose_frames_the_plant_sends():
+    """EcmEngineStatus: the ECM's engine speed and actual engine torque (the one definition of either), a protected
+    cyclic frame of every sensor kind's plant cycle, sent by the plant (SimulatedBy) until the ECM is a process."""
+    ecm = C.spec("EcmEngineStatus")
+    assert (ecm.sender, ecm.host, ecm.group, ecm.cycle_time) == ("ECM", "PLANT", "Control", C.loop_time)
+    assert ecm.protected and set(ecm.receivers) == {"TCU", "BENCH"} and "PlantCycle" in ecm.wrap_bits
+    assert all("EcmEngineStatus" in C.sensor_frames(kind) for kind in SENSOR_KINDS)
+    # its torque status too: the TCU takes both with the plant frames of the cycle they describe
+    status = C.spec("EcmTorqueStatus")
+    assert (status.sender, status.host, status.group, status.cycle_time) == ("ECM", "PLANT", "Control", C.loop_time)
+    assert status.protected and "PlantCycle" in status.wrap_bits and "AckCounter" in status.wrap_bits
+    assert all("EcmTorqueStatus" in C.sensor_frames(kind) for kind in SENSOR_KINDS)
+    # what the ECM takes: the TCU's torque request (answering a plant cycle) and the driver's inputs
+    assert [s.name for s in C.messages if "ECM" in s.receivers and s.secoc is None] == ["TcuTorqueRequest", "BenchDriver"]
+    assert "CycleEcho" in C.spec("TcuTorqueRequest").wrap_bits and "AtCycle" in C.spec("BenchDriver").wrap_bits
+    assert [s.name for s in C.messages if {"EngineTorque", "EngineSpeed"} & set(s.signals)] == ["EcmEngineStatus"]
+    assert {s.host for s in C.messages} == {"PLANT", "TCU", "BENCH"}   # the processes of a bench
+    db = copy.deepcopy(C.db)
+    db.get_node_by_name("ECM").dbc.attributes["SimulatedBy"].value = "ENGINE"
+    with pytest.raises(ContractError, match="SimulatedBy 'ENGINE' is no node"):
+        Contract(db)
 
 
 def test_control_frames_are_protected_with_unique_data_ids():
     protected = {s.name for s in C.messages if s.protected}
     # a secured PDU carries its authentic PDU's E2E header (and the SecOC trailer after it)
     secured = {s.name for s in C.messages if s.secoc is not None}
-    assert secured == {"TcuPressureCmdSecured", "BenchShiftRequestSecured"}
+    assert secured == {"TcuPressureCmdSecured", "TcuTorqueRequestSecured", "BenchShiftRequestSecured",
+                       "BenchResetSecuredPlant", "BenchResetSecuredTcu", "BenchDriverSecuredTcu", "BenchDriverSecuredEcm"}
     assert all(C.spec(C.spec(n).secoc.authentic).protected for n in secured)
-    assert protected | secured == {s.name for s in C.messages if s.group == "Control"}
+    # the session announcements carry a MAC instead (docs/contract.md, SecOC): one per node
+    announced = {s.name for s in C.messages if s.announcement is not None}
+    assert {C.spec(n).sender for n in announced} == {"TCU", "PLANT", "BENCH"} == set(C.announcements)
+    assert protected | secured | announced == {s.name for s in C.messages if s.group == "Control"}
+    # every frame that changes a node's state travels secured with SecOC on (requests, resets, commands)
+    assert {n for n, specs in C.secured.items() for s in specs} == {"TcuPressureCmd", "TcuTorqueRequest",
+                                                                    "BenchShiftRequest", "BenchReset", "BenchDriver"}
+    assert {C.spec(s.secoc.session).sender for s in C.secured["BenchReset"]} == {"PLANT", "TCU"}
+    # one secured PDU per receiver; the engine controller verifies with the session of the process it runs in
+    for name in ("TcuPressureCmd", "TcuTorqueRequest", "BenchShiftRequest", "BenchReset", "BenchDriver"):
+        receivers = {r for s in C.secured[name] for r in s.receivers} - {"BENCH"}
+        assert receivers == set(C.spec(name).receivers) - {"BENCH"}, name
+    assert [C.spec(s.secoc.session).sender for s in C.secured["BenchDriver"]] == ["TCU", "PLANT"]
+    assert C.spec(C.secured["TcuTorqueRequest"][0].secoc.session).sender == C.spec("EcmTorqueStatus").host == "PLANT"
     # (unique data IDs: the contract refuses a DBC without them, see test_the_contract_refuses_...)
+
+
+def test_the_identifier_plan_leaves_obd_and_uds_alone():
+    """docs/contract.md, Identifiers: no message in 0x7DF-0x7EF (OBD-II/UDS: a foreign log's 0x7E0 request must
+    not decode as ours), every message in the range of its kind, the sporadic fault and watchdog frames below
+    every cyclic frame of their range."""
+    assert [s.name for s in C.messages if 0x7DF <= s.frame_id <= 0x7EF] == []
+    ranges = {"Control": (0x100, 0x1FF), "Status": (0x200, 0x2FF), "Truth": (0x400, 0x4FF)}
+    for spec in C.messages:
+        if spec.group in ranges:
+            lo, hi = ranges[spec.group]
+            assert lo <= spec.frame_id <= hi and (spec.group != "Status" or spec.sender == "TCU"), spec.name
+        elif spec.send_type == "OnStart":
+            assert 0x7F0 <= spec.frame_id <= 0x7FF, spec.name
+    sporadic = {s.name: s.frame_id for s in C.messages if s.send_type == "Sporadic"}
+    assert sporadic == {"PlantCommandState": 0x1F0, "TcuFaultMemory": 0x2F0, "FaultInjection": 0x7F3,
+                        "BenchRecordingGap": 0x7F4}
+    for name, (group, lo) in {"PlantCommandState": ("Control", 0x100), "TcuFaultMemory": ("Status", 0x200),
+                              "FaultInjection": ("Diagnostic", 0x7F0),
+                              "BenchRecordingGap": ("Diagnostic", 0x7F0)}.items():
+        same_range = [s.frame_id for s in C.messages if s.group == group and lo <= s.frame_id < lo + 0x100
+                      and s.send_type != "Sporadic"]
+        assert same_range and max(same_range) < sporadic[name], name
 
 
 def _values(spec, draw_float):
@@ -149,18 +212,22 @@ def test_every_message_round_trips(rnd):
 
 def test_out_of_range_values_saturate_and_counters_wrap():
     sender, receiver = Sender(), Receiver()
-    frame = receiver.receive(sender.encode("PlantEngineHydraulics", {
-        "EngineTorque": 1e6, "PressureC1": -50.0, "PressureC2": float("inf"), "PlantCycle": 65536 + 7}))
-    lo_t, hi_t = C.spec("PlantEngineHydraulics").ranges["EngineTorque"]
+    frame = receiver.receive(sender.encode("EcmEngineStatus", {
+        "EngineTorque": 1e6, "EngineSpeed": -500.0, "PlantCycle": 65536 + 7}))
+    lo_t, hi_t = C.spec("EcmEngineStatus").ranges["EngineTorque"]
     assert frame.signals["EngineTorque"] == pytest.approx(hi_t)
-    assert frame.signals["PressureC1"] == 0.0
-    assert frame.signals["PressureC2"] == pytest.approx(C.spec("PlantEngineHydraulics").ranges["PressureC2"][1])
+    assert frame.signals["EngineSpeed"] == pytest.approx(C.spec("EcmEngineStatus").ranges["EngineSpeed"][0])
     assert frame.signals["PlantCycle"] == 7
-    assert sender.clamped["PlantEngineHydraulics"] == 3
+    frame = receiver.receive(sender.encode("PlantPressures", {
+        "PressureC1": -50.0, "PressureC2": float("inf"), "PlantCycle": 65536 + 8}))
+    assert frame.signals["PressureC1"] == 0.0
+    assert frame.signals["PressureC2"] == pytest.approx(C.spec("PlantPressures").ranges["PressureC2"][1])
+    assert frame.signals["PlantCycle"] == 8
+    assert sender.clamped["EcmEngineStatus"] == 2 and sender.clamped["PlantPressures"] == 2
     with pytest.raises(ContractError, match="not a number"):
-        sender.encode("PlantEngineHydraulics", {"EngineTorque": math.nan, "PressureC1": 0, "PressureC2": 0, "PlantCycle": 0})
+        sender.encode("PlantPressures", {"PressureC1": math.nan, "PressureC2": 0, "PlantCycle": 0})
     with pytest.raises(ContractError, match="no signal"):
-        sender.encode("TcuPressureCmd", {"P_d1": 0, "P_d2": 0, "CycleEcho": 0, "P_d3": 1})
+        sender.encode("TcuPressureCmd", {"P_d1": 0, "P_d2": 0, "ActivePair": 1, "CycleEcho": 0, "P_d3": 1})
     with pytest.raises(ContractError, match="cannot encode"):
         sender.encode("TcuPressureCmd", {"P_d1": 0})
     with pytest.raises(ContractError, match="no message"):
@@ -180,6 +247,8 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
         can.Message(arbitration_id=unknown, data=b"\x00" * 8, is_extended_id=False),
         can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data[:5]), is_extended_id=False),    # short
         can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data) + b"\x00", is_extended_id=False, is_fd=True),
+        # the right bytes as a CAN FD frame: not the frame format the DBC gives the message
+        can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data), is_extended_id=False, is_fd=True),
         can.Message(arbitration_id=pulses.frame_id, is_remote_frame=True, dlc=8, is_extended_id=False),
         can.Message(arbitration_id=pulses.frame_id, data=bytes(good.data), is_extended_id=True),
         can.Message(arbitration_id=pulses.frame_id, is_error_frame=True),
@@ -204,10 +273,10 @@ def test_bad_frames_are_rejected_and_counted_never_raise():
     assert rx.rejects["PlantPulses"][RejectReason.WRONGCRC] == len(garbage) - len(valid_crc) > 0
     assert rx.reject_count() == len(bad) - len(accepted)
     assert rx.rejects[f"0x{unknown:X}"][RejectReason.UNKNOWN_ID] == 1
-    assert rx.rejects["PlantPulses"][RejectReason.DLC] == 2
+    assert rx.rejects["PlantPulses"][RejectReason.DLC] == 2 and rx.rejects["PlantPulses"][RejectReason.FORMAT] == 1
     assert rx.rejects["TcuStatus"][RejectReason.RANGE] == 1
     # frames of known messages this node does not consume are ignored, not rejected
-    assert rx.receive(sender.encode("TcuPressureCmd", {"P_d1": 1, "P_d2": 2, "CycleEcho": 3})) is None
+    assert rx.receive(sender.encode("TcuPressureCmd", {"P_d1": 1, "P_d2": 2, "ActivePair": 1, "CycleEcho": 3})) is None
     assert rx.ignored == 1 and rx.reject_count() == len(bad) - len(accepted)
 
 
@@ -217,7 +286,7 @@ def test_bus_load_budget(kind):
     assert frame_bits(8) == 135 and frame_bits(0) == 47 + 8  # Davis et al. 2007: 55 + 10 s worst case
     for secoc in (False, True):
         control = C.control_set(kind, secoc)
-        assert {"TcuPressureCmdSecured" if secoc else "TcuPressureCmd", "PlantEngineHydraulics"} <= set(control)
+        assert {"TcuPressureCmdSecured" if secoc else "TcuPressureCmd", "PlantPressures", "EcmEngineStatus"} <= set(control)
         assert all(C.spec(n).group == "Control" for n in control)
         expected = sum(spec_bits(C.spec(n)) / C.spec(n).period for n in control) / 500_000
         loads = group_loads(kind, secoc=secoc)
@@ -293,7 +362,7 @@ def test_dbc_loads_as_package_data(tmp_path):
 @pytest.mark.parametrize("name", ["contract.md", "parameters.md"])
 def test_generated_doc_tables_are_the_code(name):
     """docs/contract.md's signal tables are the DBC, docs/parameters.md's the parameter sets
-    (regenerate: python -m shiftbench.tools.docgen)."""
+    (regenerate: python -m shiftbench.tools.docgen --docs docs)."""
     import pathlib
     from shiftbench.tools.docgen import SECTIONS
     heading, generate = SECTIONS[name]

@@ -79,7 +79,7 @@ def test_missing_cycles_widen_the_accepted_jump():
 def test_sender_counts_and_receiver_deadline():
     sender = Sender()
     rx = Receiver(names=["TcuPressureCmd"], deadline_cycles=3)
-    cmd = {"P_d1": 250.0, "P_d2": 0.0, "CycleEcho": 0}
+    cmd = {"P_d1": 250.0, "P_d2": 0.0, "ActivePair": 1, "CycleEcho": 0}
     counters = []
     for k in range(20):
         msg = sender.encode("TcuPressureCmd", dict(cmd, CycleEcho=k))

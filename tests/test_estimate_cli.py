@@ -8,8 +8,8 @@ from shiftbench.dbc import contract, unwrap
 from shiftbench.tcu.acceleration import make_estimator
 from shiftbench.tcu.speed import PulseSpeed
 from shiftbench.tools.cli import main
-from shiftbench.tools.estimation import score_estimate
-from shiftbench.tools.logs import read_log
+from shiftbench.tools.thesis.estimation import band_split, score_estimate
+from shiftbench.tools.logs.reading import read_log
 
 DT, TRUTH_DT = contract().loop_time, contract().truth_sample_time
 TEETH_5_2 = 16          # Example 5.2's output-shaft wheel
@@ -17,7 +17,8 @@ TEETH_5_2 = 16          # Example 5.2's output-shaft wheel
 
 def _rescore(path, example, scheme, preset=None):
     """The scores recomputed here from the log: the measured output speed (Example 5.2: PulseSpeed on the
-    counter; 5.1: the noisy speed itself) against the truth w_2 at the cycle ends, from 1 s on."""
+    counter; 5.1: the noisy speed itself) against the truth w_2 at the cycle ends, from 1 s on; the fair scores
+    from them: the noise beyond the truth's high part, the low-pass error beyond the direct difference's."""
     d = read_log(path)
     if example == "5.2":
         frame = d.messages["PlantPulses"]
@@ -38,6 +39,10 @@ def _rescore(path, example, scheme, preset=None):
                        ("scheme", preset or f"{example}-{scheme}")):
         est = make_estimator(name, DT)
         out[role] = score_estimate(np.array([est.update(w) for w in speeds])[mask], A_true[mask], DT)
+    truth_noise = np.sqrt(np.mean(band_split(A_true[mask], DT)[1] ** 2))
+    for r in out.values():
+        r["noise_excess"] = np.sqrt(max(0.0, r["noise"] ** 2 - truth_noise ** 2))
+        r["lowpass_excess"] = np.sqrt(max(0.0, r["lowpass_rms"] ** 2 - out["direct"]["lowpass_rms"] ** 2))
     return d, out
 
 
@@ -51,7 +56,7 @@ def test_example_5_2_runs_over_can_and_scores_from_its_log(tmp_path, capsys):
     log = tmp_path / "ex52.blf"
     assert main(["estimate", "--example", "5.2", "--scheme", "A", "--log", str(log), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert log.exists() and result["log"] == str(log)
+    assert log.exists() and result["log"] == str(log) and result["scoring"] == "fair"
     decoded, expected = _rescore(log, "5.2", "A")
     assert decoded.missed_cycles == 0 and not decoded.rejected
     # the commander answered every cycle over the contract
@@ -62,7 +67,10 @@ def test_example_5_2_runs_over_can_and_scores_from_its_log(tmp_path, capsys):
     # the thesis's two claims about it, judged on these numbers: smooth against the direct difference
     assert [c["claim"] for c in result["claims"]] == ["smooth", "much less distortion"]
     smooth = result["claims"][0]
-    assert smooth["met"] and result["scheme"]["noise"] <= 0.5 * result["direct"]["noise"]
+    assert smooth["met"] and result["scheme"]["noise_excess"] <= 0.5 * result["direct"]["noise_excess"]
+    earlier = result["claims_earlier"][0]
+    assert earlier["met"] and result["scheme"]["noise"] <= 0.5 * result["direct"]["noise"]
+    assert [c["scoring"] for c in result["claims"] + result["claims_earlier"]] == ["fair"] * 2 + ["earlier"] * 2
     assert result["split_hz"] == 5.0 and result["scored_s"][0] >= 1.0
 
 
@@ -72,13 +80,19 @@ def test_a_retuned_preset_is_scored_against_the_thesis_base_line(tmp_path, capsy
     assert main(["estimate", "--example", "5.2", "--scheme", "B", "--preset", "pulse-B", "--log", str(log)]) == 0
     text = capsys.readouterr().out
     assert "pulse-B" in text and "5.2-baseline-b" in text
-    assert "claim smooth (against the base-line): met" in text
-    assert "claim little distortion (against the base-line): met" in text
+    assert "claims judged on the fair scoring" in text
     assert main(["estimate", "--example", "5.2", "--scheme", "B", "--preset", "pulse-B", "--log", str(log),
                  "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     _assert_scores(result, _rescore(log, "5.2", "B", preset="pulse-B")[1])
-    assert all(c["met"] for c in result["claims"]) and result["scheme"]["preset"] == "pulse-B"
+    # the text gives the fair scoring's verdicts; the retune meets both claims under the earlier one
+    for c in result["claims"]:
+        assert f"claim {c['claim']} (against the base-line): {'met' if c['met'] else 'NOT met'} -- " \
+               f"{c['measured']}" in text
+    assert all(c["met"] for c in result["claims_earlier"]) and result["scheme"]["preset"] == "pulse-B"
+    # under the fair scoring its distortion is just over what two cycles of lag cost (docs/estimation.md, "Results")
+    assert [c["met"] for c in result["claims"]] == [True, False]
+    assert "low-pass excess 16.7 > 16.2" in result["claims"][1]["measured"]
 
 
 @pytest.mark.parametrize("argv, word", [(["--preset", "kalman"], "kalman"), (["--split-hz", "40"], "40"),

@@ -1,7 +1,7 @@
-"""The fault matrix of issue 15 (tools/faultmatrix.py): each fault kind at graded levels x the three strategies.
+"""The fault matrix of issue 15 (tools/faults/matrix.py): each fault kind at graded levels x the three strategies.
 
 The matrix runs once (module fixture, lockstep over the virtual bus, ideal fill,
-short runs); each case is judged by :func:`shiftbench.tools.faultmatrix.judge`
+short runs); each case is judged by :func:`shiftbench.tools.faults.matrix.judge`
 and asserted here: injected = detected where the contract can detect it, the
 shift completes within the dip tolerance or ends in a documented safe state,
 no flare with both clutches open, no lock in a gear the TCU does not report,
@@ -10,18 +10,21 @@ no NaN, the log reads back and analyze lists what was injected.
 from __future__ import annotations
 
 import pathlib
+import subprocess
+import sys
 
 import can
 import numpy as np
 import pytest
+from conftest import installed_copy
 
 from shiftbench.dbc.enums import SafeState, ShiftPhase
-from shiftbench.tools import faultmatrix as fm
-from shiftbench.tools.faults import KINDS, FaultPlan
-from shiftbench.tools.scenario import Scenario, make_setup
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.faults import matrix as fm
+from shiftbench.tools.faults.layer import KINDS, FaultPlan
+from shiftbench.tools.running.scenario import Scenario, make_setup
+from shiftbench.tools.running.simulation import simulate
 
-README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+PAGE = pathlib.Path(__file__).resolve().parents[1] / "docs" / "faults.md"
 CASES = [(i, s) for i in range(len(fm.CASES)) for s in fm.STRATEGIES]
 
 
@@ -76,11 +79,11 @@ def test_every_kind_and_every_graded_level_is_in_the_matrix():
     assert babble.table["stop"] - babble.table["start"] == pytest.approx(0.2)
 
 
-def test_the_readme_shows_this_matrix(matrix):
-    """The README's matrix section is what ``python -m shiftbench.tools.faultmatrix`` writes."""
-    text = README.read_text(encoding="utf-8")
+def test_the_faults_page_shows_this_matrix(matrix):
+    """docs/faults.md's matrix section is what ``python -m shiftbench.tools.faults.matrix --doc docs/faults.md`` writes."""
+    text = PAGE.read_text(encoding="utf-8")
     section = fm.markdown([matrix[k] for k in CASES])
-    assert section in text, "README's fault matrix is stale: run python -m shiftbench.tools.faultmatrix"
+    assert section in text, "docs/faults.md's matrix is stale: run python -m shiftbench.tools.faults.matrix --doc docs/faults.md"
 
 
 def _frames(path):
@@ -109,3 +112,40 @@ def test_a_fault_after_the_shift_holds_the_gear():
     assert SafeState(r.safe_state) == SafeState.HoldGear and r.tcu_gear == 2
     assert r.truth["lock_2"][-1] > 0.5 and r.truth["lock_1"][-1] < 0.5
     assert np.all(r.commands[-5:, 1] == r.commands[-1, 1]) and r.commands[-1, 0] == 0.0
+
+
+def test_the_matrix_tool_prints_its_section_and_writes_only_with_doc(tmp_path):
+    """``python -m shiftbench.tools.faults.matrix`` rewrote the README of the package it ran from: a traceback
+    once installed, a changed README in a checkout (issue 20).  It prints the section; ``--doc FILE`` (the
+    whole matrix only) writes it into FILE, checked before any run."""
+    site = installed_copy(tmp_path / "site")
+    readme = PAGE.read_bytes()
+
+    def tool(*argv):
+        return subprocess.run([sys.executable, "-m", "shiftbench.tools.faults.matrix", *argv], cwd=tmp_path,
+                              env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}, capture_output=True, text=True,
+                              timeout=300)
+
+    def files():   # but the caches of Python and numba
+        return sorted(f for f in tmp_path.rglob("*") if "__pycache__" not in f.parts)
+    before = files()
+    out = tool("--fault", "babbling", "--strategy", "hybrid")
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
+    assert out.stdout.startswith(fm.MATRIX_HEADING + "\n") and out.stdout.count("\n| babbling node on ID 0x000 |") == 1
+    assert files() == before and PAGE.read_bytes() == readme   # nothing written
+    doc = tmp_path / "doc.md"
+    doc.write_text("# doc\n\nno matrix here\n")
+    for argv, says in ((["--doc", str(doc)], f"{doc}: no '{fm.MATRIX_HEADING}' section to write into"),
+                       (["--doc", str(tmp_path / "none.md")], "No such file or directory"),
+                       (["--doc", str(doc), "--fault", "babbling"], "--doc writes the whole matrix"),
+                       (["--fault", "no such fault"], "no case names 'no such fault'")):
+        out = tool(*argv)
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 2 and len(lines) == 1 and says in lines[0] and out.stdout == "", (argv, out.stderr)
+    assert doc.read_text() == "# doc\n\nno matrix here\n"
+
+
+def test_the_doc_section_is_replaced_and_nothing_else():
+    text = f"# x\n\nbefore\n\n{fm.MATRIX_HEADING}\n\nold table\n\n## After\n\nkept\n"
+    section = f"{fm.MATRIX_HEADING}\n\nnew table\n"
+    assert fm.replace_section(text, section) == f"# x\n\nbefore\n\n{section}\n## After\n\nkept\n"

@@ -1,6 +1,7 @@
 """Nodes and processes under faults (issue 13): a killed bench, a dead TCU, a hub that goes away, frames
 the TCU must not take for plant faults, a TCU whose frames are all rejected, udp_multicast in a namespace."""
 import os
+import pathlib
 import re
 import shutil
 import signal
@@ -11,35 +12,23 @@ import time
 
 import can
 import pytest
+from conftest import children_of, wait_until
 
 from shiftbench.dbc import contract
 from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND, FaultFlag
 from shiftbench.errors import PeerLost
+from shiftbench.files import partial_name
 from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
 from shiftbench.plant.node import PlantNode
 from shiftbench.port import Port
 from shiftbench.tcu.node import TcuNode, consumed_frames
-from shiftbench.tools.children import Child
-from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
-from shiftbench.tools.logs import read_log
+from shiftbench.tools.running.children import Child
+from shiftbench.tools.running.lockstep import VirtualBuses, run_lockstep
+from shiftbench.tools.logs.reading import read_log
 
 C = contract()
 PLANT_FRAME = C.sensor_frames(DEFAULT_SENSOR_KIND)[0]   # a frame of every plant cycle under the default sensors
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
-
-
-def children_of(pid):
-    """Pids of the live processes whose parent is ``pid`` (from /proc)."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                fields = open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid and fields[0] != "Z":
-                out.append(int(entry))
-    return out
 
 
 def alive(pid):
@@ -49,22 +38,16 @@ def alive(pid):
         return False
 
 
-def wait_until(what, timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while not what():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.1)
-    return True
-
-
 def test_a_killed_bench_leaves_no_child_and_its_blf_up_to_the_last_second(tmp_path):
     log = tmp_path / "bench.blf"
+    log.write_bytes(b"an earlier run's log")
+    partial = pathlib.Path(partial_name(log))   # where the frames go until the bench stops
     bench = subprocess.Popen(CLI + ["bench", "--duration", "600", "--log", str(log)],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         # running: both nodes started, and the writer's flushes (once a second) have put ~1,000 frames on disk
-        assert wait_until(lambda: len(children_of(bench.pid)) == 2 and log.exists() and log.stat().st_size > 20_000)
+        assert wait_until(lambda: len(children_of(bench.pid)) == 2 and partial.exists()
+                          and partial.stat().st_size > 20_000)
         nodes = children_of(bench.pid)
         bench.send_signal(signal.SIGKILL)
         bench.wait(10)
@@ -72,7 +55,8 @@ def test_a_killed_bench_leaves_no_child_and_its_blf_up_to_the_last_second(tmp_pa
         if bench.poll() is None:
             bench.kill()
     assert wait_until(lambda: not any(alive(p) for p in nodes), 30), [p for p in nodes if alive(p)]
-    decoded = read_log(log)
+    assert log.read_bytes() == b"an earlier run's log"     # never replaced by an unfinished one
+    decoded = read_log(partial)
     assert decoded.frames > 0 and decoded.damage.startswith("truncated")   # exit 3, what was written decoded
     # the loss window: what the last flush (every second) had not yet written
     assert PLANT_FRAME in decoded.messages                     # the run itself, not only the bench's first frames
@@ -83,7 +67,9 @@ def test_a_dead_tcu_is_reported_and_the_plants_exit_code_passed_on(tmp_path):
     bench = subprocess.Popen(CLI + ["bench", "--duration", "600", "--log", str(log)], stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True)
     try:
-        assert wait_until(lambda: len(children_of(bench.pid)) == 2 and log.exists() and log.stat().st_size > 20_000)
+        partial = pathlib.Path(partial_name(log))
+        assert wait_until(lambda: len(children_of(bench.pid)) == 2 and partial.exists()
+                          and partial.stat().st_size > 20_000)
         tcu = next(p for p in children_of(bench.pid) if " tcu " in open(f"/proc/{p}/cmdline").read().replace("\0", " "))
         os.kill(tcu, signal.SIGKILL)
         out, _ = bench.communicate(timeout=60)
@@ -144,6 +130,57 @@ def test_a_hub_that_goes_away_is_one_line_and_the_summary(tmp_path, mode):
         assert f"plant: {cycles} cycles," in "\n".join(plant.lines)   # ran to the end across the gap
 
 
+def test_the_bench_recorder_reconnects_after_a_hub_restart_and_the_log_counts_the_gap(tmp_path):
+    """Real time over a hub of its own process: the nodes reconnect and so does the bench's recorder; its log
+    goes on to the plant's last cycle, and its health has the gap (the BenchRecordingGap frame) and the plant
+    cycles it could not record (it kept 6,050 of ~16,600 frames, and said nothing, before)."""
+    from shiftbench.tools.logs.report import health_line
+    port = free_port()
+    hub = Child("hub", ["hub", "--port", str(port)])
+    url = hub.wait_for(r"listening on (ws://\S+)", 30).group(1)
+    log = tmp_path / "bench.blf"
+    duration = 20.0   # the plant's clock runs on while the hub restarts (an interpreter start-up, seconds if loaded)
+    bench = subprocess.Popen(CLI + ["bench", "--interface", "remote", "--channel", url, "--mode", "realtime",
+                                    "--reconnect", "60", "--duration", str(duration), "--log", str(log)],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    partial = pathlib.Path(partial_name(log))   # where the frames go until the bench stops
+    try:
+        assert wait_until(lambda: partial.exists() and partial.stat().st_size > 20_000, 120)   # cycles are recorded
+        hub.proc.send_signal(signal.SIGKILL)
+        hub.proc.wait(10)
+        time.sleep(0.5)
+        hub = Child("hub", ["hub", "--port", str(port)])
+        hub.wait_for("listening on", 30)
+        out, _ = bench.communicate(timeout=180)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.wait()
+        hub.stop()
+    assert "Traceback" not in out, out
+    assert re.search(r"^bench: the bench bus is back after \d+ ms; recording again$", out, re.M), out
+    assert re.search(r"^plant: \d+ cycles, .*transport lost and back 1x", out, re.M), out
+    decoded = read_log(log)
+    [gap] = decoded.health()["recording_gaps"]
+    assert gap["ms"] > 0 and gap["cycles_not_recorded"] > 0, gap
+    # recorded to the end: the plant's last cycle is in the log (sensor frames of the cycle after the last)
+    cycles = round(duration / C.loop_time)
+    recorded = decoded.messages["PlantPressures"]["PlantCycle"]
+    assert recorded.max() == cycles, (recorded.max(), out)
+    # the cycles the log lacks are those of the gap (the plant kept its clock without a bus meanwhile), and
+    # at most those the plant itself did not send: its deadline misses, and what it held back while its own
+    # transport was still down after the recorder was back (each unsent cycle is at least one unsent frame)
+    plant_line = next(line for line in out.splitlines() if re.match(r"plant: \d+ cycles", line))
+    own = int(re.search(r"(\d+) deadline misses", plant_line).group(1))
+    unsent = re.search(r"(\d+) frames unsent", plant_line)
+    own += int(unsent.group(1)) if unsent else 0
+    assert gap["cycles_not_recorded"] <= decoded.missed_cycles <= gap["cycles_not_recorded"] + own, \
+        (decoded.missed_cycles, gap, plant_line)
+    said = (f"recorder off the bus and back 1x ({gap['ms']} ms), {gap['cycles_not_recorded']} plant cycles not "
+            f"recorded")
+    assert f"bench: {said}" in out and said in health_line("bench.blf", decoded.health()), out
+
+
 def tcu_bench(extra_frames):
     """Run a plant and TCU in lockstep for 20 cycles; ``extra_frames(k)`` frames are sent to the TCU after
     cycle k.  Returns the FaultFlags of each TCU cycle."""
@@ -186,7 +223,7 @@ def test_a_tcu_whose_commands_are_all_rejected_is_not_called_silent():
         tcu = Port(buses.bus(), ())
         for echo in (0, 1, 1, 1):
             tcu.sender.counters["TcuPressureCmd"] = 3       # never advances
-            tcu.send("TcuPressureCmd", {"P_d1": 250.0, "P_d2": 0.0, "CycleEcho": echo})
+            tcu.send("TcuPressureCmd", {"P_d1": 250.0, "P_d2": 0.0, "ActivePair": 1, "CycleEcho": echo})
         with pytest.raises(PeerLost) as err:
             plant.run_lockstep(5, timeout=0.3)
     assert ("no TcuPressureCmd echoing cycle 1 within 0.3 s (the TCU is sending, but its TcuPressureCmd frames "
@@ -200,12 +237,65 @@ def netns_available():
     return subprocess.run(["unshare", "--net", "true"], capture_output=True).returncode == 0
 
 
-#: a network namespace with nothing but loopback, the multicast group routed to it: no datagram leaves
-NETNS = "ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo && exec \"$@\""
+#: a network namespace with nothing but loopback (as the host's: no multicast flag, no route): no datagram leaves
+NETNS = "ip link set lo up && exec \"$@\""
+#: ... and a veth pair standing for the LAN, the default route through it (where python-can joins a group)
+WITH_LAN = ("ip link set lo up && ip link add lan0 type veth peer name lan1 && ip link set lan0 up && "
+            "ip link set lan1 up && ip addr add 10.99.0.1/24 dev lan0 && ip route add default via 10.99.0.2 && "
+            "exec \"$@\"")
 
 
-def in_loopback_namespace(argv, **kwargs):
-    return subprocess.run(["unshare", "--net", "sh", "-c", NETNS, "sh", *argv], **kwargs)
+def in_loopback_namespace(argv, setup=NETNS, **kwargs):
+    return subprocess.run(["unshare", "--net", "sh", "-c", setup, "sh", *argv], **kwargs)
+
+
+_MEMBERSHIPS = r"""
+import can, json, socket
+from shiftbench.tools.running.canbus import open_bus
+
+def joined():
+    # /proc/net/igmp: per interface, the groups joined (little-endian hex); 239.74.163.2 is 02A34AEF
+    out, device = {}, None
+    for line in open("/proc/net/igmp").read().splitlines()[1:]:
+        if not line.startswith((" ", "\t")):
+            device = line.split()[1]
+        elif "02A34AEF" in line:
+            out[device] = True
+    return sorted(out)
+
+a, b = (open_bus({"interface": "udp_multicast"}) for _ in range(2))
+a.send(can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False))
+doc = {"heard": b.recv(5.0) is not None, "joined": joined(), "info": a.channel_info,
+       "bound": a._multicast._socket.getsockopt(socket.SOL_SOCKET, socket.SO_BINDTODEVICE, 16).rstrip(b"\0").decode()}
+a.shutdown(); b.shutdown()
+lan = open_bus({"interface": "udp_multicast", "multicast_interface": "lan0"})
+doc["lan"] = joined()
+lan.shutdown()
+print(json.dumps(doc))
+"""
+
+
+@pytest.mark.skipif(not netns_available(), reason="needs root and unshare --net (a network namespace of its own keeps "
+                                                  "multicast on this machine)")
+def test_udp_multicast_is_bound_and_joined_on_loopback_not_where_the_default_route_goes():
+    """python-can binds on every interface and joins its group on the default route's (the LAN: frames leave
+    with TTL 1); shiftbench's udp_multicast bus is bound to loopback and joins there, unless
+    ``multicast_interface`` names another."""
+    import json
+    proc = in_loopback_namespace([sys.executable, "-c", _MEMBERSHIPS], WITH_LAN, capture_output=True, text=True,
+                                 timeout=60)
+    if "lan0" not in proc.stdout and "veth" in proc.stderr.lower():
+        pytest.skip(f"no veth pair in a network namespace here: {proc.stderr.strip()}")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc == {"heard": True, "joined": ["lo"], "bound": "lo", "info": "udp_multicast 239.74.163.2 on lo",
+                   "lan": ["lan0"]}
+
+
+def test_a_bench_hands_the_multicast_interface_to_its_nodes():
+    from shiftbench.tools.running.canbus import bus_argv
+    assert bus_argv({"interface": "udp_multicast", "multicast_interface": "lan0"}) == [
+        "--interface", "udp_multicast", "--bus-kwargs", "multicast_interface=lan0"]
 
 
 @pytest.mark.skipif(not netns_available(), reason="needs root and unshare --net (a loopback-only network namespace "
@@ -234,7 +324,7 @@ def test_stopping_a_hub_shuts_down_the_bus_of_every_session_still_open():
     buses must be shut down then, not left to the garbage collector ("VirtualBus was not properly
     shut down" on the bench's last line)."""
     import can
-    from shiftbench.tools.hub import start_hub, stop_hub
+    from shiftbench.tools.running.hub import start_hub, stop_hub
     server = start_hub(port=0, channel="test-stop-hub")
     client = can.Bus(interface="remote", channel=server.url)
     try:
@@ -256,9 +346,13 @@ def test_a_client_killed_while_frames_reach_it_leaves_no_bus_on_the_hub():
     shut down" at exit.  Killed three times under a flood: every session's bus is shut down as soon as
     the session ends, with the hub still running."""
     import threading
-    from shiftbench.tools.hub import start_hub, stop_hub
+    from shiftbench.tools.running.hub import start_hub, stop_hub
     server = start_hub(port=0, channel="test-killed-client")
     sender = can.Bus(interface="remote", channel=server.url)
+    deadline = time.monotonic() + 30   # the hub lists a session a moment after answering its bus request:
+    while not server.clients and time.monotonic() < deadline:   # the sender's first, or a client's looks like two
+        time.sleep(0.01)
+    assert len(server.clients) == 1
     flooding = threading.Event()
     flooding.set()
 

@@ -3,18 +3,23 @@ import functools
 import os
 import re
 
+import matplotlib.text
 import numpy as np
 import pytest
 
+from conftest import assert_every_axis_has_its_unit, assert_one_legend_clear_of_the_axes
 from shiftbench.dbc import FaultFlag, ShiftPhase, contract
+from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND
 from shiftbench.plant.truth import TRUTH_DTYPE
 from shiftbench.tools.cli import main
-from shiftbench.tools.decode import Decoded
-from shiftbench.tools.figures import (CLIPPED, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw, draw_figures,
-                                      figure_spec, make_figures, run_slug, signal_figure)
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.scenario import load_setup
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.logs.analysis import shift_rows
+from shiftbench.tools.logs.decode import Decoded
+from shiftbench.tools.logs.figures import (CLIPPED, REQUEST, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw,
+                                           draw_figures, figure_spec, make_figures, run_slug, signal_figure)
+from shiftbench.tools.logs.metrics import tcu_shifts
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.running.scenario import load_setup
+from shiftbench.tools.running.simulation import simulate
 
 
 @pytest.fixture(scope="module")
@@ -30,20 +35,20 @@ def decoded_log(figures):
     return functools.lru_cache(maxsize=None)(lambda slug: read_log(out / f"{slug}.blf"))
 
 
-@pytest.fixture(autouse=True)
-def close_figures():
-    """Tests draw many figures: close them (matplotlib keeps every open one)."""
-    import matplotlib.pyplot as plt   # after shiftbench.tools.figures chose the Agg backend
-    yield
-    plt.close("all")
-
-
 def spec_runs(spec, decoded_log):
     return [(label, decoded_log(run_slug(kw))) for label, kw in spec.runs]
 
 
 def legend_texts(fig):
-    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend()] + fig.legends
+    return [t.get_text() for legend in legends for t in legend.get_texts()]
+
+
+MARKS = ("request", "trigger")   # gid prefixes of the lines that mark instants, not data
+
+
+def data_lines(ax):
+    return [line for line in ax.get_lines() if line.get_gid() and line.get_gid().split("|")[0] not in MARKS]
 
 
 def synthetic(t, tcu=None, messages=None, **truth):
@@ -71,7 +76,7 @@ def expected_arrays(decoded, gid):
 
 
 def assert_plots_the_log(fig, decoded_by_label):
-    lines = [line for ax in fig.axes for line in ax.get_lines() if line.get_gid()]
+    lines = [line for ax in fig.axes for line in data_lines(ax)]
     assert lines
     for line in lines:
         label = line.get_gid().split("|", 1)[0]
@@ -106,7 +111,7 @@ def test_figure_data_equals_the_decoded_log(figures, number):
     decoded = {label: read_log(out / log) for (label, _), log in zip(spec.runs, entry["logs"])}
     fig = draw(spec.kind, list(decoded.items()))
     assert_plots_the_log(fig, decoded)
-    assert len({line.get_gid() for ax in fig.axes for line in ax.get_lines() if line.get_gid()}) >= len(decoded)
+    assert len({line.get_gid() for ax in fig.axes for line in data_lines(ax)}) >= len(decoded)
 
 
 def test_fill_time_errors_degrade_scheme1_more_than_the_hybrid_in_the_figures(figures):
@@ -128,10 +133,10 @@ def test_plot_command_signals_and_figure(figures, tmp_path, capsys):
     lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}
     assert np.array_equal(lines["|TcuPressureCmd.P_d2"].get_xdata(), decoded.messages["TcuPressureCmd"]["_t"])
     assert np.array_equal(lines["|TruthSpeeds1.w_1"].get_ydata(), decoded.truth["w_1"])
-    assert legend_texts(fig) == [SIGNAL_LABELS["P_d2"], SIGNAL_LABELS["w_1"]]
+    assert legend_texts(fig) == [SIGNAL_LABELS["P_d2"], SIGNAL_LABELS["w_1"], REQUEST]
     # one signal in two messages: the legend tells them apart
     assert sorted(legend_texts(signal_figure(decoded, ["P_d1"]))) == [f"{SIGNAL_LABELS['P_d1']}, from TCU",
-                                                                     f"{SIGNAL_LABELS['P_d1']}, truth"]
+                                                                     f"{SIGNAL_LABELS['P_d1']}, truth", REQUEST]
     fig_png = tmp_path / "fig.png"
     assert main(["plot", str(log), "--figure", "6.9", "--out", str(fig_png)]) == 0
     assert fig_png.stat().st_size > 10_000
@@ -159,8 +164,8 @@ def test_example_figures_plot_the_estimators_rerun_on_the_logged_speeds_with_the
     """Figs. 5.4/5.5 (Example 5.1, noisy speed) and the Figs. 5.8-5.24 analogues (pulse counts): every line is the
     log's data or an estimator rerun on the log's speed sensor; the box and index.md give the scores that
     ``shiftbench estimate`` gives (docs/estimation.md)."""
-    from shiftbench.tools.estimation import evaluate_example
-    from shiftbench.tools.figures import example_estimates, scores_text
+    from shiftbench.tools.thesis.estimation import evaluate_example
+    from shiftbench.tools.logs.figures import example_estimates, scores_text
     out, entries = figures
     spec = next(s for s in THESIS_FIGURES if s.number == number)
     entry = next(e for e in entries if e["number"] == number)
@@ -184,8 +189,14 @@ def test_example_figures_plot_the_estimators_rerun_on_the_logged_speeds_with_the
     assert np.std(np.diff(est["scheme"][k])) < np.std(np.diff(direct))
     # its scores: those of estimate on the same data, in the figure's box and in the index row
     assert result == evaluate_example(options["example"], options["scheme"], data=data)
-    box, = [t for ax in fig.axes for t in ax.texts if t.get_gid() == f"{label}|scores"]
+    box, = [t for t in fig.findobj(matplotlib.text.Text) if t.get_gid() == f"{label}|scores"]
     assert box.get_text() == scores_text(result, ("scheme", options["versus"]))
+    # the box covers no data, and the whole reference is on the axes
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    assert not box.get_window_extent().overlaps(ax.get_window_extent())
+    lo, hi = ax.get_ylim()
+    assert lo < np.nanmin(data.A_true[k]) and np.nanmax(data.A_true[k]) < hi
     assert f"{result['scheme']['noise']:6.1f} {result['scheme']['lowpass_rms']:8.1f}" in box.get_text()
     assert entry["scores"][0] == result
     row = next(line for line in (out / "index.md").read_text().splitlines() if line.startswith(f"| {number} |"))
@@ -211,7 +222,7 @@ def test_plot_draws_a_thesis_example_figure_with_its_example_and_scheme(figures,
     ("4.8", 3)])
 def test_nn_training_figures_come_from_the_test_shift_log(figures, number, stage):
     """Figs. 4.6-4.8: E of a training on the logged test shift (it decreases), errors against the log's truth."""
-    from shiftbench.tools.figures import nn_training
+    from shiftbench.tools.logs.figures import nn_training
     out, entries = figures
     spec = next(s for s in THESIS_FIGURES if s.number == number)
     entry = next(e for e in entries if e["number"] == number)
@@ -334,17 +345,18 @@ def test_a_run_the_tcu_did_not_lock_says_so_on_its_curve():
             "good",
             f"forced — no lock by the controller: shift supervisor forced it at {t_abort:.1f} s",
             f"back — no lock by the controller: shift supervisor aborted it (back in gear 1) at {t_abort:.1f} s",
-            f"unfinished — no lock by the controller: still in the speed phase when the log ends at {t[-1]:.1f} s"]
+            f"unfinished — no lock by the controller: still in the speed phase when the log ends at {t[-1]:.1f} s",
+            REQUEST]
         notes = fig.axes[0].texts
         assert [n.get_text().replace("\n", " ") for n in notes] == [text.split(" — ")[1]
-                                                                    for text in legend_texts(fig)[1:]]
+                                                                    for text in legend_texts(fig)[1:-1]]
         assert [n.xy for n in notes] == [(t_abort, pytest.approx(np.cos(t_abort))),
                                          (t_abort, pytest.approx(np.cos(t_abort))),
                                          (t[-1], pytest.approx(np.cos(t[-1])))]
 
 
 def test_fig_4_9_says_whether_each_run_locked_by_itself(figures, decoded_log):
-    from shiftbench.tools.metrics import tcu_shifts
+    from shiftbench.tools.logs.metrics import tcu_shifts
     spec = figure_spec("4.9")
     runs = spec_runs(spec, decoded_log)
     for (label, d), text in zip(runs, legend_texts(draw(spec.kind, runs))):
@@ -367,4 +379,109 @@ def test_figures_of_one_family_share_one_y_range(figures, decoded_log):
         assert len(limits) == 1, family
         (lo, hi), = limits
         assert all(lo < np.nanmin(line.get_ydata()) and np.nanmax(line.get_ydata()) < hi
-                   for ax in axes for line in ax.get_lines())
+                   for ax in axes for line in data_lines(ax))
+
+
+@pytest.fixture(scope="module")
+def every_figure(figures, decoded_log):
+    """(spec, Figure) of every producible thesis figure, drawn from the module's logs (closed to pyplot at once;
+    :func:`conftest.render` lays one out)."""
+    import matplotlib.pyplot as plt
+    specs = [s for s in THESIS_FIGURES if s.kind]
+    drawn = []
+    for spec, fig in draw_figures(specs, {run_slug(kw): decoded_log(run_slug(kw)) for s in specs for _, kw in s.runs}):
+        plt.close(fig)
+        drawn.append((spec, fig))
+    return drawn
+
+
+def test_every_figure_has_one_legend_clear_of_its_axes_and_a_unit_on_every_axis(every_figure, figures):
+    """No legend repeated per panel or over the data (Figs. 3.1, 6.9, 6.10's lock-up), no axis without its unit
+    (Fig. 4.6's E); ``plot --signals`` too."""
+    for spec, fig in every_figure:
+        assert_one_legend_clear_of_the_axes(fig)
+        assert_every_axis_has_its_unit(fig)
+    out, entries = figures
+    log = out / next(e for e in entries if e["number"] == "3.1")["logs"][0]
+    fig = signal_figure(read_log(log), ["a_v", "P_d1", "ShiftPhase"])
+    assert_one_legend_clear_of_the_axes(fig)
+    assert_every_axis_has_its_unit(fig)
+
+
+def time_panels(fig):
+    """The axes of ``fig`` against simulated time, one per panel (a twin shares its panel's)."""
+    seen, panels = set(), []
+    for ax in fig.axes:
+        where = tuple(ax.get_position().bounds)
+        if where not in seen:
+            seen.add(where)
+            if any("time (s)" in a.get_xlabel() for a in ax.get_shared_x_axes().get_siblings(ax)):
+                panels.append(ax)
+    return panels
+
+
+def test_every_time_series_panel_marks_the_shift_request(every_figure, decoded_log):
+    """A line at the TCU's t_cmd (an open-loop example: the metrics' t_cmd, its on-coming command's rise) in every
+    panel against time, once per instant however many runs share it."""
+    for spec, fig in every_figure:
+        expected = set()
+        for _, kw in spec.runs:
+            d = decoded_log(run_slug(kw))
+            expected |= {s["t_cmd"] for s in tcu_shifts(d.tcu)} if d.tcu is not None else {
+                r["t_cmd"] for r in shift_rows(d, "")}
+        panels = time_panels(fig)
+        assert len(panels) == {"phases": 2, "pressures": len(spec.runs)}.get(spec.kind, 1), spec.number
+        for ax in panels:
+            marks = [line for line in ax.get_lines() if (line.get_gid() or "").startswith("request|")]
+            assert sorted(line.get_xdata()[0] for line in marks) == sorted(expected), spec.number
+            assert {line.get_label() for line in marks} == {REQUEST}
+
+
+def test_the_triggers_of_fig_3_1_are_told_apart(every_figure, decoded_log):
+    """Triggers #1 and #2 fire 16 ms apart: each its own colour, line style, marker and label, at the TCU's instant."""
+    spec, fig = next((s, f) for s, f in every_figure if s.number == "3.1")
+    (label, kw), = spec.runs
+    shift, = tcu_shifts(decoded_log(run_slug(kw)).tcu)
+    names = [SIGNAL_LABELS[f"Trigger{k}"] for k in (1, 2, 3)]
+    marks = {line.get_label(): line for line in fig.axes[0].get_lines() if line.get_label() in names}
+    assert list(marks) == names
+    for k, line in enumerate(marks.values(), 1):
+        assert line.get_xdata()[0] == shift[f"t_trigger_{k}"]
+    assert shift["t_trigger_2"] - shift["t_trigger_1"] < 0.05   # measured 0.016 s: they need telling apart
+    looks = [(line.get_color(), line.get_linestyle(), line.get_marker(), line.get_label()) for line in marks.values()]
+    for i in range(4):
+        assert len({look[i] for look in looks}) == 3, looks
+    assert all(look[2] not in ("None", "", None) for look in looks)
+    assert [line.get_gid() for line in marks.values()] == [f"trigger|{label}|TcuStatus.Trigger{k}" for k in (1, 2, 3)]
+
+
+def test_fig_4_9_draws_every_run_visibly_to_the_same_end(every_figure):
+    """The ideal run under the NN's (and, in reproduce, the sensor's): each line its own dash pattern, the earlier
+    ones wider (a later line cannot cover one it coincides with), and every trace lasts as long."""
+    spec, fig = next((s, f) for s, f in every_figure if s.number == "4.9")
+    lines = data_lines(fig.axes[0])
+    assert len(lines) == len(spec.runs) == 2
+    assert len({line.get_linestyle() for line in lines}) == len(lines)
+    widths = [line.get_linewidth() for line in lines]
+    assert widths == sorted(widths, reverse=True) and widths[0] > widths[-1]
+    assert len({line.get_xdata()[-1] for line in lines}) == 1
+
+
+def test_figs_4_6_to_4_9_use_the_test_shifts_and_networks_of_reproduce(figures, claims_matrix):
+    """One NN test shift: Figs. 4.6-4.8 are drawn from reproduce's first test-shift log (the tip-in one), and
+    Fig. 4.9's NN runs with the networks reproduce trains, in the run reproduce draws."""
+    from shiftbench.tools.thesis.reproduce import claim
+    out, entries = figures
+    test_shift = claims_matrix.test_shift(DEFAULT_SENSOR_KIND)
+    for number in ("4.6", "4.7", "4.8"):
+        assert next(e for e in entries if e["number"] == number)["logs"] == [os.path.basename(test_shift)]
+    ours, theirs = read_log(out / os.path.basename(test_shift)).truth, read_log(test_shift).truth
+    assert len(ours) == len(theirs) and all(np.array_equal(ours[f], theirs[f], equal_nan=True)
+                                            for f in ours.dtype.names)
+    assert np.ptp(ours["T_e"][ours["t"] < 0.5]) > 0.1 * np.max(ours["T_e"])   # the first-gear tip-in is in it
+    ours, theirs = np.load(out / "nn-weights.npz"), np.load(claims_matrix.nn_weights(DEFAULT_SENSOR_KIND))
+    assert sorted(ours.files) == sorted(theirs.files)
+    assert all(np.array_equal(ours[k], theirs[k]) for k in ours.files)
+    reproduced = {label: run.slug for label, run in claim(f"4.9/{DEFAULT_SENSOR_KIND}").figure_runs}
+    assert {label: run_slug(kw) for label, kw in figure_spec("4.9").runs} == {
+        label: slug for label, slug in reproduced.items() if label != "output-shaft torque sensor"}

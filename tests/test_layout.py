@@ -11,11 +11,15 @@ from shiftbench.tools.cli import COMMANDS
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 #: package folder -> import name (pyproject.toml's package-dir)
 PACKAGES = {"core": "shiftbench", "dbc": "shiftbench.dbc", "plant": "shiftbench.plant", "tcu": "shiftbench.tcu",
-            "tools": "shiftbench.tools", "tools/subcommands": "shiftbench.tools.subcommands"}
+            "tools": "shiftbench.tools", "tools/subcommands": "shiftbench.tools.subcommands",
+            **{f"tools/{group}": f"shiftbench.tools.{group}" for group in ("running", "logs", "thesis", "faults")},
+            "examples": "shiftbench.examples"}
+#: the library of tools/, grouped by what a newcomer looks for; tools/ itself holds only the command line
+TOOL_GROUPS = ("tools/running", "tools/logs", "tools/thesis", "tools/faults")
 HEAVY = ("can", "cantools", "numba", "matplotlib")
 # the plant kernel and what steps it may compile numba; the nodes are the CAN adapters
 KERNEL_OR_NODE = {"plant/model.py", "plant/powertrain.py", "plant/reference.py", "plant/openloop.py",
-                  "plant/node.py", "tcu/node.py"}
+                  "plant/node.py", "plant/ecm_node.py", "tcu/node.py", "tcu/uds.py"}
 
 
 def _modules(folder):
@@ -70,8 +74,9 @@ def test_plant_and_tcu_never_import_each_other(folder):
 
 def test_no_library_module_imports_a_subcommand_or_exits():
     """Only tools/cli.py turns errors into exit codes; library code raises (shiftbench.errors)."""
-    library = [p for folder in ("core", "dbc", "plant", "tcu", "tools") for p in _modules(folder)
+    library = [p for folder in ("core", "dbc", "plant", "tcu", "tools", *TOOL_GROUPS) for p in _modules(folder)
                if p != ROOT / "tools" / "cli.py"]
+    assert len(library) >= 58
     for path in library:
         for module, level, names in _imports(path):
             assert "subcommands" not in module and "subcommands" not in names, path
@@ -88,3 +93,14 @@ def test_every_subcommand_module_is_listed_and_thin():
         assert {"add_arguments", "run"} <= functions, name
         assert ast.get_docstring(tree).startswith(f"shiftbench {name}: "), name
         assert help_text
+
+
+def test_tools_library_lives_in_its_groups():
+    """tools/ holds the command line and the docs generator; the library is in its sub-packages, each installed."""
+    assert {p.name for p in _modules("tools")} == {"cli.py", "docgen.py"}
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    for folder, name in PACKAGES.items():
+        assert (ROOT / folder / "__init__.py").exists(), folder
+        assert f'"{name}"' in pyproject, name
+    for group in TOOL_GROUPS:
+        assert len(_modules(group)) >= 2, group

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import ShiftPhase, contract
-from shiftbench.tools.lockstep import SharedBus
-from shiftbench.tools.metrics import POST_WINDOW
-from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.running.lockstep import SharedBus
+from shiftbench.tools.logs.metrics import POST_WINDOW
+from shiftbench.tools.running.scenario import Scenario
+from shiftbench.tools.running.simulation import simulate
 
 C = contract()
 ACTIVE = [int(p) for p in ShiftPhase if p.active]
@@ -95,6 +95,18 @@ def test_the_shared_bus_filters_at_send_time_shares_frames_and_wakes_a_waiting_r
         for bus in (sender, reader, everything):
             bus.shutdown()
     assert channel not in SharedBus._registry
+
+
+def test_an_attachment_with_an_empty_filter_list_hears_nothing():
+    """python-can takes ``can_filters=[]`` for no filter at all: a send-only attachment (the bench's driver)
+    queued every frame of the run.  On the shared bus an empty list hears nothing."""
+    sender, deaf = SharedBus("test-deaf"), SharedBus("test-deaf", can_filters=[])
+    try:
+        sender.send(can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False))
+        assert deaf.recv(0.0) is None and not sender.heard(0x100)
+    finally:
+        sender.shutdown()
+        deaf.shutdown()
 
 
 @pytest.mark.parametrize("fields", [{}, {"strategy": "scheme1", "fill_time_error": 0.1},

@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 
-from shiftbench.tools.metrics import METRIC_NAMES, find_shifts, shift_metrics
+from shiftbench.tools.logs.metrics import METRIC_NAMES, find_shifts, shift_metrics
 
 R1, R2 = 0.3609, 0.6481
 
@@ -16,7 +16,7 @@ def synthetic(dt=0.004, t_cmd=0.5, t_slip=0.8, t_lock=1.4, t_end=2.2):
     a[t > t_lock] = 1.0
     w2 = 100.0 + 0.0 * t
     w1 = np.where(t < t_slip, w2 / R1, np.where(t < t_lock, w2 / R1 + (w2 / R2 - w2 / R1) * (t - t_slip) / (t_lock - t_slip), w2 / R2))
-    w1 = np.where((t > t_cmd) & (t < t_slip), w1 + 2.0, w1)    # a 2 rad/s flare before the release
+    w1 = np.where((t >= t_slip) & (t < t_slip + 0.1), w1 + 2.0, w1)    # a 2 rad/s flare as the off-going lets go
     return {
         "t": t, "a_v": a, "w_1": w1, "w_2": w2,
         "lock_1": (t < t_slip).astype(float), "lock_2": (t >= t_lock).astype(float),
@@ -62,10 +62,29 @@ def test_clutch_energy_matches_a_direct_integral():
     p = np.abs(tr["T_c2"][sel] * (tr["w_1"][sel] - tr["w_2"][sel] / R2))
     direct = float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t[sel])))
     assert math.isclose(m["clutch_energy_2_j"], direct, rel_tol=1e-12)
-    # analytic: 120 N m x (slip + 2 rad/s flare) over the torque phase, x the linearly closing slip after
+    # analytic: 120 N m x the slip over the torque phase, x the linearly closing slip after (+ the flare's 2 rad/s)
     slip0 = 100 / R1 - 100 / R2
-    analytic = 120.0 * (slip0 + 2.0) * 0.3 + 120.0 * slip0 * 0.6 / 2
+    analytic = 120.0 * slip0 * 0.3 + 120.0 * (slip0 * 0.6 / 2 + 2.0 * 0.1)
     assert math.isclose(direct, analytic, rel_tol=0.01)      # measured 0.0034 (the 4 ms trapezoid)
+
+
+def test_a_locked_clutch_slips_not_whatever_its_speeds_say():
+    """Energy and flare count only the samples in which the clutch slips: the truth frames round the speeds to
+    0.02 rad/s, so a locked clutch's w_1 - w_2/R reads up to 0.038 rad/s off zero (issue 20: E_c1 1.31 J
+    in-process, 1.77 J from the log)."""
+    tr = synthetic()
+    t = tr["t"]
+    tr["w_1"] = np.where((t >= 0.8) & (t < 0.9), tr["w_1"] - 2.0, tr["w_1"])   # no flare this time
+    m = shift_metrics(tr, 0.5, R1, R2)
+    rounding = np.where(np.arange(t.size) % 2, 0.01, -0.01)   # what the rounding could leave
+    tr = dict(tr, w_1=tr["w_1"] + rounding * (tr["lock_1"] > 0.5), T_c1=np.full_like(t, 80.0))
+    rounded = shift_metrics(tr, 0.5, R1, R2)
+    assert rounded["engine_flare_rpm"] == m["engine_flare_rpm"] == 0.0
+    slips = (t >= m["t_slip"] - 1e-9) & (t <= m["t_lock"] + 1e-9)   # the off-going slips from t_slip to the lock
+    p = np.abs(80.0 * (tr["w_1"] - tr["w_2"] / R1))[slips]
+    within = float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t[slips])))
+    # and the interval into t_slip: half its end sample (the locked sample before it counts nothing)
+    assert math.isclose(rounded["clutch_energy_1_j"], within + 0.5 * p[0] * 0.004, rel_tol=1e-12)
 
 
 def test_incomplete_shifts_are_reported_not_measured():

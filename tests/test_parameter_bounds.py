@@ -23,8 +23,8 @@ from shiftbench.tcu.acceleration import AccelerationEstimator, EstimatorParams
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.nn import NNConfig, NNTorqueEstimator, ShiftRecord, TorqueNetworks, train
 from shiftbench.tools.cli import main
-from shiftbench.tools.scenario import MAX_CYCLES, MAX_TRUTH_SAMPLES, Scenario, make_setup
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.running.scenario import MAX_CYCLES, MAX_TRUTH_SAMPLES, Scenario, make_setup
+from shiftbench.tools.running.simulation import simulate
 from shiftbench.dbc import contract
 
 SETS = (PlantParams, SensorParams, Calibration, EstimatorParams, NNConfig, OpenLoopSchedule, Scenario)

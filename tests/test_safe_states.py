@@ -8,9 +8,9 @@ from shiftbench.dbc.enums import CommandState
 from shiftbench.plant.failsafe import CommandWatch
 from shiftbench.plant.params import PlantParams
 from shiftbench.tcu.safety import FaultMemory
-from shiftbench.tools.faults import FaultPlan
-from shiftbench.tools.scenario import Scenario, make_setup
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.faults.layer import FaultPlan
+from shiftbench.tools.running.scenario import Scenario, make_setup
+from shiftbench.tools.running.simulation import simulate
 
 P = PlantParams()
 DT = 0.016
@@ -55,9 +55,40 @@ def test_a_silent_tcu_mid_shift_leaves_the_plant_in_the_fail_safe_state():
     assert np.all(r.applied[j:j + hold] == r.applied[j - 1])
     assert np.all(np.abs(np.diff(r.applied[j + hold - 1:], axis=0)) <= P.failsafe_rate * r.loop_time + 1e-9)
     assert np.all(np.isfinite(r.truth["w_1"])) and tuple(r.applied[-1]) == (0.0, P.P_failsafe)
-    assert r.plant_summary.failsafe_cycles > 0 and r.plant_summary.outages == 1
+    assert r.plant_summary.watchdog.failsafe_cycles > 0 and r.plant_summary.watchdog.outages == 1
     # the on-coming carried the torque: second gear stays locked, no flare
     assert r.truth["lock_2"][-1] > 0.5 and r.truth["lock_1"][-1] < 0.5
+
+
+def test_the_plant_and_analyze_count_its_outages_alike(tmp_path):
+    """Issue 20: a bench's plant said "2 command outages (28 cycles towards or in the fail-safe state)" and
+    analyze of its log "0x to the fail-safe state": in first gear the commands are the fail-safe state
+    already (P_d1 = P_hold = P_failsafe, P_d2 = 0), so the plant goes from Held to FailSafe without a Ramp
+    frame, which was all analyze counted.  Three outages: one within the hold, one in first gear past it,
+    one in the speed phase past it (a ramp)."""
+    from shiftbench.tools.logs.analysis import fault_summary
+    from shiftbench.tools.logs.reading import read_log
+    from shiftbench.tools.logs.report import fault_lines
+    windows = {"short": (0.05, 0.1), "first_gear": (0.15, 0.4), "speed_phase": (1.2, 1.5)}
+    plan = FaultPlan.from_mapping({name: {"kind": "drop", "message": "TcuPressureCmd", "p": 1.0, "start": a,
+                                          "stop": b} for name, (a, b) in windows.items()})
+    log = tmp_path / "outages.blf"
+    r = simulate(make_setup(Scenario(duration=2.4), faults=plan), log=log)
+    states = [CommandState(int(s)) for s in read_log(log).messages["PlantCommandState"]["State"]]
+    assert CommandState.FailSafe in states and states.count(CommandState.Ramp) == 1   # the first-gear one: none
+    # the outages as the cycles the plant ran without a valid command show them
+    edges = np.flatnonzero(np.diff(np.concatenate(([1], r.fresh.astype(int), [1]))))
+    lengths = edges[1::2] - edges[::2]
+    hold = round(P.command_hold / r.loop_time)
+    mine = r.plant_summary.watchdog
+    assert (mine.outages, mine.to_failsafe) == (3, 2) == (len(lengths), int(np.sum(lengths > hold)))
+    assert mine.longest == lengths.max() and mine.failsafe_cycles == np.sum(np.maximum(lengths - hold, 0)) > 0
+    summary = fault_summary(read_log(log))
+    assert summary["plant_commands"] == {"outages": 3, "longest": mine.longest, "to_failsafe": 2,
+                                         "failsafe_cycles": mine.failsafe_cycles}
+    # and in the same words
+    said = f"{mine.outages} command outages (longest {mine.longest} cycles), 2 to the fail-safe state"
+    assert said in r.plant_summary.line() and said in fault_lines("x", summary)[-1]
 
 
 def test_fault_memory_entries_count_set_heal_and_set_again():

@@ -6,17 +6,18 @@ import sys
 import can
 import numpy as np
 import pytest
+from conftest import cli_in_a_fresh_interpreter
 
 from shiftbench.dbc import contract
 from shiftbench.errors import ParameterError
 from shiftbench.plant import PlantParams
 from shiftbench.tcu.calibration import Calibration
-from shiftbench.tools.analysis import plant_ratios, run_description, shift_rows
+from shiftbench.tools.logs.analysis import plant_ratios, run_description, shift_rows
 from shiftbench.tools.cli import main
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.metrics import shift_metrics
-from shiftbench.tools.scenario import Scenario, load_setup, make_setup, true_fill_time
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.logs.metrics import shift_metrics
+from shiftbench.tools.running.scenario import Scenario, load_setup, make_setup, true_fill_time
+from shiftbench.tools.running.simulation import simulate
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 CAL = Calibration()
@@ -88,6 +89,30 @@ def test_a_lockstep_bench_runs_with_the_fill_time_it_was_given(tmp_path, case):
     assert alone.dtype == decoded.truth.dtype and len(alone) == len(decoded.truth)
     for name in alone.dtype.names:
         assert np.array_equal(alone[name], decoded.truth[name], equal_nan=True), name
+
+
+def test_a_run_that_cannot_shift_within_its_duration_is_refused_before_it_starts(tmp_path):
+    """--fill-time-error 5 ran, found no shift and overwrote simulate.blf (issue 20).  The limit comes from the
+    run: the fill (request 0.5 s + true fill time 0.3 + 5 s) must end 0.4 s (the metrics' t_lock + 0.4 s)
+    before the duration (2.6 s) does; every command that runs a plant refuses it, before any log is opened."""
+    log = tmp_path / "old.blf"
+    log.write_bytes(b"a log from before")
+    series = write(tmp_path / "series.toml", "[plant]\ndt_c2_shifts = [0.3, 2.0, 0.3]\n")
+    argvs = [[command, "--fill-time-error", "5", "--log", str(log)] for command in ("simulate", "bench", "plant")]
+    argvs += [["series", "--shifts", "3", "--scenario", str(series), "--log", str(log), "--figure", ""],
+              ["simulate", "--duration", "1.1", "--log", str(log)],
+              ["simulate", "--t-shift", "2.0", "--fill-time-error", "0.1", "--log", str(log)]]
+    says = ["filled at 5.8 s", "filled at 5.8 s", "filled at 5.8 s", "shift 2 of the series: the on-coming clutch is "
+            "filled at 2.5 s", "filled at 0.8 s", "filled at 2.4 s"]
+    limits = ["at least 6.2 s or a fill-time error of at most +1.4 s"] * 3 + [
+        "at least 2.9 s", "at least 1.2 s", "at least 2.8 s or a fill-time error of at most -0.1 s"]
+    for argv, said, limit, (code, out, err) in zip(argvs, says, limits, cli_in_a_fresh_interpreter(argvs)):
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and said in lines[0] and lines[0].endswith(limit), (argv, err)
+        assert "within duration" in lines[0] and not out.strip(), (argv, out)
+    assert log.read_bytes() == b"a log from before"
+    # at the limit the run starts (and ends without a complete shift: the lock needs time after the fill)
+    assert main(["simulate", "--fill-time-error", "1.4", "--log", str(log)]) == 1
 
 
 def test_setting_the_fill_time_twice_is_refused_with_one_line(tmp_path, capsys):

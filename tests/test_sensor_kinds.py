@@ -8,8 +8,9 @@ import sys
 import can
 import numpy as np
 import pytest
+from scipy import integrate
 
-from shiftbench.dbc import contract
+from shiftbench.dbc import contract, unwrap
 from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND, SENSOR_KINDS
 from shiftbench.errors import ParameterError
 from shiftbench.plant.node import CONSUMES, PlantNode
@@ -17,13 +18,13 @@ from shiftbench.plant.sensors import SensorParams
 from shiftbench.port import Port
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.node import TcuNode, consumed_frames
-from shiftbench.tools.analysis import run_description, shift_rows
-from shiftbench.tools.children import Child
+from shiftbench.tools.logs.analysis import run_description, shift_rows
+from shiftbench.tools.running.children import Child
 from shiftbench.tools.cli import main
-from shiftbench.tools.lockstep import run_lockstep
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.scenario import load_setup
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.running.lockstep import run_lockstep
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.running.scenario import load_setup
+from shiftbench.tools.running.simulation import simulate
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 C = contract()
@@ -32,7 +33,7 @@ OTHER_KINDS = [k for k in SENSOR_KINDS if k != DEFAULT_SENSOR_KIND]   # the defa
 
 def _kind_frames(decoded):
     """The plant control frames in a log (every kind's sensor frames are candidates)."""
-    return {n for n in decoded.messages if C.spec(n).group == "Control" and C.spec(n).sender == "PLANT"}
+    return {n for n in decoded.messages if C.spec(n).group == "Control" and C.spec(n).host == "PLANT"}
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +64,43 @@ def test_simulate_runs_every_kind_and_its_log_says_which(simulated, kind):
     assert abs(result.measured[-1, 1] - true) < {"edge-time": 0.05, "pulse-count": 6.0, "noisy-speed": 2.5}[kind]
 
 
+@pytest.mark.parametrize("kind", SENSOR_KINDS)
+def test_the_engine_controller_reports_each_cycles_mean_engine_speed_in_every_kind(simulated, kind):
+    """EcmEngineStatus of cycle k: EngineSpeed is the plant's engine speed averaged over the cycle before k (the
+    crank angle's step), not its value at the instant; EngineTorque the torque the plant applied in that cycle."""
+    result, decoded = simulated[kind]
+    per = result.setup.scenario.timing(C)[1]
+    ecm = decoded.messages["EcmEngineStatus"]
+    k = unwrap(ecm["PlantCycle"].astype(np.int64))[1:]
+    w_e, T_e = result.truth["w_e"], result.truth["T_e"]
+    mean = np.array([integrate.simpson(w_e[(j - 1) * per:j * per + 1], dx=1.0) / per for j in k])
+    assert np.abs(ecm["EngineSpeed"][1:] - mean).max() < 0.002       # measured 0.0005: the 0.001 rad/s rounding
+    assert np.abs(ecm["EngineSpeed"][1:] - w_e[k * per]).max() > 0.5  # nor the instant's (1.66 rad/s off, measured)
+    assert np.abs(ecm["EngineTorque"][1:] - T_e[k * per]).max() <= 0.0625
+
+
+@pytest.mark.parametrize("kind", SENSOR_KINDS)
+def test_the_tcu_reads_the_engine_speed_from_the_engine_controller_in_every_kind(kind):
+    """The TCU's engine speed is the engine controller's CAN value (not a measurement of its own), whatever its
+    speed sensors: each cycle's ``Measurements.w_e`` is the plant's mean engine speed of that cycle, to 0.001 rad/s."""
+    buses = [can.Bus(interface="virtual", channel=f"engine-speed-{kind}", receive_own_messages=False) for _ in range(2)]
+    try:
+        plant = PlantNode(Port(buses[0], CONSUMES), sensors=SensorParams(kind=kind))
+        tcu = TcuNode(Port(buses[1], consumed_frames("sensor")), quality="torque", estimator="sensor",
+                      calibration=Calibration.for_kind(kind))
+        sent, read = [plant.engine_speed], []   # what the plant sends for cycle k, what the TCU took from it
+
+        def after_cycle():
+            read.append(tcu.last[0].w_e)
+            sent.append(plant.engine_speed)
+        run_lockstep(plant, [tcu], 40, after_cycle=after_cycle)
+    finally:
+        for bus in buses:
+            bus.shutdown()
+    sent = np.array(sent[:len(read)])
+    assert np.abs(np.array(read) - sent).max() <= 0.0005 + 1e-9 and np.ptp(sent) > 5.0, (sent, read)
+
+
 def _bench(tmp_path, *args, timeout=180):
     log = tmp_path / "bench.blf"
     proc = subprocess.run(CLI + ["bench", "--log", str(log), *args], capture_output=True, text=True, timeout=timeout)
@@ -89,7 +127,7 @@ def test_a_realtime_bench_runs_and_shifts_with_every_kind(hub, tmp_path, kind):
     assert proc.returncode in (0, 3), out      # 3: the plant flagged the TCU lost for three cycles under load
     assert decoded.sensor_kind == kind and re.search(r"^plant: \d+ cycles, .* 0 rejected", proc.stdout, re.M), out
     # the shift completes unless a stall of the machine sent the plant towards its fail-safe state
-    failsafe = re.search(r"\((\d+) cycles towards or in the fail-safe state\)", proc.stdout)
+    failsafe = re.search(r"to the fail-safe state \((\d+) cycles ramping to or in it\)", proc.stdout)
     assert shift_rows(decoded, "bench")[0]["complete"] or failsafe and int(failsafe.group(1)) > 0, out
 
 
@@ -115,7 +153,7 @@ def test_a_mismatched_set_up_is_refused_before_it_runs(tmp_path, capsys):
         assert len(err) == 1 and "pulse-count ([sensors] kind)" in err[0] and "expects edge-time" in err[0], err
         assert "--sensors" in err[0] and not log.exists()
     # --sensors sets both: the same file runs
-    assert main(["simulate", "--scenario", str(scenario), "--sensors", "pulse-count", "--duration", "0.8",
+    assert main(["simulate", "--scenario", str(scenario), "--sensors", "pulse-count", "--duration", "1.2",
                  "--log", str(tmp_path / "ok.blf")]) == 1          # 1: too short for a complete shift
     assert read_log(tmp_path / "ok.blf").sensor_kind == "pulse-count"
 

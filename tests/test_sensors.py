@@ -11,7 +11,7 @@ from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.sensors import (EdgeCapture, EdgeTimeSensors, SensorParams, ToothedWheel, hermite_time,
                                       make_sensors)
 from shiftbench.tcu.speed import EdgeSpeed, PulseSpeed
-from shiftbench.tools.sensing import CASES, TABLE_ROWS, accuracy, sensor_run
+from shiftbench.tools.thesis.sensing import CASES, TABLE_ROWS, accuracy, sensor_run
 
 C = contract()
 DT = C.loop_time
@@ -249,6 +249,26 @@ def test_hermite_inversion_of_a_cubic():
         assert hermite_time(theta(t), t0, t1, theta(t0), theta(t1), omega(t0), omega(t1)) == pytest.approx(t, abs=1e-15)
 
 
+def test_the_compiled_edge_search_finds_the_same_times_bit_for_bit():
+    """The plant node's edge search is hermite_time compiled: on 5,000 edges of random 4 ms intervals (speeds
+    1-700 rad/s, angles up to 1e4 rad, the chord 10 % off either way) every time is the Python one exactly,
+    and the node's edge-time pick-ups use it."""
+    from shiftbench.plant.model import hermite_time_compiled
+    from shiftbench.plant.node import PlantNode
+    from shiftbench.port import Port
+    from shiftbench.tools.running.lockstep import VirtualBuses
+    rng = np.random.default_rng(23)
+    for _ in range(5000):
+        t0, (w0, w1) = rng.uniform(0, 100), rng.uniform(1, 700, 2)
+        theta0 = rng.uniform(0, 1e4)
+        theta1 = theta0 + 0.004 * (w0 + w1) / 2 * rng.uniform(0.9, 1.1)
+        args = (theta0 + (theta1 - theta0) * rng.uniform(1e-6, 1), t0, t0 + 0.004, theta0, theta1, w0, w1)
+        assert hermite_time_compiled(*args) == hermite_time(*args), args
+    with VirtualBuses("edge-search") as buses:
+        node = PlantNode(Port(buses.bus(consumes=()), ()))
+        assert [p.edge_search for p in node.sensors.pickups] == [hermite_time_compiled] * 3
+
+
 def test_edge_jitter_is_seeded_and_moves_the_capture_times():
     def captures(seed):
         wheel = ToothedWheel(69, 0.0, jitter=20e-6, seed=seed)
@@ -325,7 +345,7 @@ def _bound(kind, teeth, pitch, case, what, run):
 
 @pytest.fixture(scope="module")
 def table():
-    """The accuracy of every row of the README's table (tools/sensing.py), both cases."""
+    """The accuracy of every row of the README's table (tools/thesis/sensing.py), both cases."""
     out = {}
     for kind, teeth, pitch in TABLE_ROWS:
         sensors = SensorParams(kind=kind) if teeth is None else SensorParams(

@@ -8,25 +8,32 @@ compare what it detects with the plant's true fill time and the on-coming
 pressure sensor.  Each series is run once per module and shared by its tests.
 """
 import json
-import re
+import math
+import os
+from importlib import resources
 
 import numpy as np
 import pytest
 
+from conftest import assert_every_axis_has_its_unit, assert_one_legend_clear_of_the_axes
 from shiftbench.dbc import contract
 from shiftbench.dbc.enums import DEFAULT_SENSOR_KIND
+from shiftbench.errors import UsageError
 from shiftbench.params import ParameterError
 from shiftbench.plant import PlantParams
 from shiftbench.plant.sensors import SensorParams
-from shiftbench.tcu.adaptation import Adaptation, Learned, load_memory, save_memory
+from shiftbench.gearbox import load_gearbox
+from shiftbench.tcu.adaptation import FILE_FORMAT, Adaptation, Learned, _checksum, load_memory, save_memory
 from shiftbench.tcu.calibration import Calibration
-from shiftbench.tools.analysis import shift_rows
+from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.cli import main
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.scenario import Scenario, make_setup
-from shiftbench.tools.series import run_series, schedule
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.running.scenario import Scenario, make_setup
+from shiftbench.tools.logs.figures import plt
+from shiftbench.tools.running.series import run_series, schedule, series_plot
 
 CAL = Calibration()
+SIX = load_gearbox("six-speed")
 C = contract()
 DT = C.loop_time
 SHIFTS = 20
@@ -114,12 +121,24 @@ def test_fill_end_from_speeds_matches_the_truth_and_the_pressure_sensor(series):
 
 
 # ------------------------------------------------------------------------------- drifting fill time
-DRIFT = PlantParams(dt_c2=0.30, dt_c2_drift=0.15 / 59)
-
-
 @pytest.fixture(scope="module")
-def drifting(series):
-    return series("drift", plant=DRIFT, strategy="hybrid", shifts=60, adapt=True)
+def drifting(tmp_path_factory):
+    """The README's drift recipe, ``series --scenario examples/drift.toml``: the shipped example itself."""
+    from shiftbench.tools.running.scenario import load_setup
+    setup = load_setup(resources.files("shiftbench.examples") / "drift.toml")
+    return run_series(setup, None, log=tmp_path_factory.mktemp("drift") / "drift.blf")
+
+
+def test_the_drift_recipe_runs_the_series_it_describes():
+    """``series --scenario drift.toml`` with the README's drift ran one shift (the default --shifts 1, issue 20):
+    the recipe's file is shipped (shiftbench examples copies it) and holds the 60 shifts and the adaptation."""
+    from shiftbench.tools.cli import build_parser
+    from shiftbench.tools.running.runargs import setup_from_args
+    path = resources.files("shiftbench.examples") / "drift.toml"
+    setup = setup_from_args(build_parser("series").parse_args(["series", "--scenario", str(path)]))
+    sc = setup.scenario
+    assert (sc.shifts, sc.adapt, sc.strategy) == (60, True, "hybrid")
+    assert setup.plant.for_shift(0).dt_c2 == 0.30 and setup.plant.for_shift(59).dt_c2 == pytest.approx(0.45)
 
 
 def test_drifting_fill_time_is_tracked_within_30_ms_after_5_shifts(drifting):
@@ -194,6 +213,48 @@ def test_an_aborted_shift_leaves_the_memory_unchanged(aborted):
     assert rows[4]["fill_time_learned"] > rows[2]["fill_time_learned"]
 
 
+def test_a_series_injects_its_faults_as_simulate_does(tmp_path):
+    """``series --faults FILE`` ran without them in one process (only a bench of processes injected them)."""
+    from shiftbench.tools.faults.layer import FaultPlan, annotations
+    k = schedule(Scenario(), C)[0].at_cycle
+    plan = FaultPlan.from_mapping({"seed": 1, "lost": {"kind": "drop", "message": "TcuPressureCmd",
+                                                      "start": k * DT, "stop": (k + 3) * DT}})
+    result = run_series(make_setup(Scenario(shifts=1), faults=plan), log=tmp_path / "s.blf")
+    assert result.plant_summary.missed_cycles == [k, k + 1, k + 2]
+    assert [(row[2], row[3]) for row in annotations(read_log(tmp_path / "s.blf"))] == [
+        (C.spec("TcuPressureCmd").frame_id, cycle) for cycle in (k, k + 1, k + 2)]
+
+
+#: shift 2's request cycle of a default 3-shift series (K = 162 cycles per shift, the request 31 after the reset)
+SHIFT_2 = schedule(Scenario(shifts=3), C)[2].at_cycle
+
+
+@pytest.mark.parametrize("lost, message", [
+    ("commands", "TcuPressureCmd"),              # the plant runs them on its last command (Held)
+    ("sensors", C.sensor_frames(DEFAULT_SENSOR_KIND)[1]),   # the TCU answers with stand-ins for a pick-up
+])
+def test_a_shift_with_missed_cycles_is_not_learned_from(lost, message):
+    """The first 3 cycles of shift 2 missed: the commands lost on the bus (so the plant runs them on the
+    pre-shift command: the same condition as late commands in real time, said the same way by its
+    PlantCommandState), or a speed-sensor frame lost (the TCU's angles stand in).  Before, shift 2 was
+    learned from (the commands lost: detected 0.430 s against a true 0.400 s, 0.401 s without the loss;
+    learned 0.3855 s instead of 0.3710 s).  Now: outcome MISSED, the memory as shift 1 left it, shift 3
+    learned again."""
+    from shiftbench.tools.faults.layer import FaultPlan
+    plan = FaultPlan.from_mapping({"seed": 1, "missed": {"kind": "drop", "message": message,
+                                                         "start": SHIFT_2 * DT, "stop": (SHIFT_2 + 3) * DT}})
+    result = run_series(make_setup(Scenario(strategy="scheme2", fill_time_error=0.1, shifts=3, adapt=True),
+                                   faults=plan))
+    rows = result.rows
+    assert [r["outcome"] for r in rows] == ["learned", "missed", "learned"], rows
+    assert rows[1]["fill_time_learned"] == rows[0]["fill_time_learned"] == rows[2]["fill_time_used"]
+    assert rows[1]["fill_time_detected"] is None
+    assert result.adaptation.learned.shifts == 2
+    assert rows[2]["fill_time_learned"] > rows[1]["fill_time_learned"]
+    if lost == "commands":   # the faults acted: three cycles without a command
+        assert result.plant_summary.missed_cycles == [SHIFT_2, SHIFT_2 + 1, SHIFT_2 + 2]
+
+
 def test_analyze_finds_every_shift_of_a_series_log_also_after_an_abort(aborted):
     decoded = read_log(aborted.log)
     found = shift_rows(decoded, "abort")
@@ -205,11 +266,11 @@ def test_analyze_finds_every_shift_of_a_series_log_also_after_an_abort(aborted):
     # the adaptation is on a status frame every cycle and in the TCU's provenance
     assert decoded.messages["TcuAdaptation"]["_t"].size == decoded.messages["TcuStatus"]["_t"].size
     described = decoded.provenance["tcu"][-1]["adaptation"]
-    assert described["enabled"] is True and described["memory"]["1-2"]["fill_time"] == CAL.fill_time
+    assert described["enabled"] is True and described["memory"]["C2"]["fill_time"] == CAL.fill_time
 
 
 def test_rows_from_the_log_are_the_rows_of_the_run(aborted):
-    from shiftbench.tools.series import rows_from_log
+    from shiftbench.tools.running.series import rows_from_log
     again = rows_from_log(read_log(aborted.log))
     assert [r["outcome"] for r in again] == [r["outcome"] for r in aborted.rows]
     for key in ("fill_time_used", "fill_time_detected", "fill_time_learned", "fill_time_true"):
@@ -243,13 +304,13 @@ def test_plant_drift_per_shift_and_lists():
 # ------------------------------------------------------------------------------- the adaptation file
 def test_the_adaptation_file_round_trips(tmp_path):
     path = tmp_path / "adapt.json"
-    memory = {"1-2": Learned(0.3712345678901, 1.0321, 7)}
+    memory = {"C2": Learned(0.3712345678901, 1.0321, 7)}
     save_memory(path, memory, CAL)
     loaded, why, writable = load_memory(path, CAL)
     assert (loaded, why, writable) == (memory, None, True)
     adaptation = Adaptation.from_file(CAL, DT, True, path)
     assert adaptation.note is None and adaptation.calibration().fill_time == 0.3712345678901
-    assert adaptation.describe()["memory"]["1-2"] == {"fill_time": 0.3712345678901, "friction": 1.0321, "shifts": 7}
+    assert adaptation.describe()["memory"]["C2"] == {"fill_time": 0.3712345678901, "friction": 1.0321, "shifts": 7}
 
 
 def _refusal(path):
@@ -259,14 +320,14 @@ def _refusal(path):
 
 
 @pytest.mark.parametrize("change, says, writable", [
-    (lambda doc: doc["shifts"]["1-2"].update(fill_time=0.35), "corrupt: its checksum", True),
+    (lambda doc: doc["elements"]["C2"].update(fill_time=0.35), "corrupt: its checksum", True),
     (lambda doc: doc.update(version=99), "foreign: format version 99", True),
     (lambda doc: doc.update(format="other"), "not a shiftbench adaptation file", False),
 ])
 def test_a_corrupt_or_foreign_file_is_refused_and_the_tcu_starts_from_its_calibration(tmp_path, change, says,
                                                                                        writable):
     path = tmp_path / "adapt.json"
-    save_memory(path, {"1-2": Learned(0.37, 1.0, 3)}, CAL)
+    save_memory(path, {"C2": Learned(0.37, 1.0, 3)}, CAL)
     doc = json.loads(path.read_text())
     change(doc)
     path.write_text(json.dumps(doc))
@@ -277,10 +338,31 @@ def test_a_corrupt_or_foreign_file_is_refused_and_the_tcu_starts_from_its_calibr
 
 def test_a_file_learned_with_another_calibration_or_not_json_is_refused(tmp_path):
     path = tmp_path / "adapt.json"
-    save_memory(path, {"1-2": Learned(0.37, 1.0, 3)}, CAL.replace(fill_time=0.31))
+    save_memory(path, {"C2": Learned(0.37, 1.0, 3)}, CAL.replace(fill_time=0.31))
     assert "another calibration" in _refusal(path).note
     path.write_bytes(b"\x00\xff not json")
     assert "not a shiftbench adaptation file" in _refusal(path).note
+
+
+def test_a_version_1_file_is_read_as_the_two_speeds_c2_and_is_foreign_to_another_gearbox(tmp_path):
+    """Format version 1 held one cell, the 1-2 shift; the memory is per element now (version 2)."""
+    path = tmp_path / "adapt.json"
+    body = {"format": FILE_FORMAT, "version": 1, "calibration_sha256": CAL.summary()["sha256"],
+            "shifts": {"1-2": {"fill_time": 0.37, "friction": 1.02, "shifts": 3}}}
+    path.write_text(json.dumps({**body, "checksum": _checksum(body)}))
+    two = Adaptation.from_file(CAL, DT, True, path)
+    assert two.note is None and two.memory == {"C2": Learned(0.37, 1.02, 3)}
+    assert two.calibration() == CAL.replace(fill_time=0.37, mu_2=CAL.mu_2 * 1.02)
+    six = Adaptation.from_file(CAL, DT, True, path, gearbox=SIX)
+    assert "foreign: format version 1 holds the two-speed's 1-2 shift" in six.note and "\n" not in six.note
+    assert six.memory == {"C": Learned(0.25)} and six.writable   # the six-speed's 1-2 on-coming, as calibrated
+    assert six.save().endswith("C fill time 0.2500 s, friction x1.000, 0 shifts learned")
+    doc = json.loads(path.read_text())
+    assert (doc["version"], doc["gearbox"], list(doc["elements"])) == (2, "six-speed", ["C"])
+    # a version-2 file of one gearbox is foreign to another; an element the gearbox lacks is refused
+    assert "learned on gearbox 'six-speed', this TCU runs 'two-speed'" in _refusal(path).note
+    save_memory(path, {"C2": Learned(0.3), "X": Learned(0.3)}, CAL)
+    assert "foreign: gearbox 'two-speed' has no element 'X'" in _refusal(path).note
 
 
 def test_series_cli_reads_and_writes_the_memory_and_refuses_a_bad_file_in_one_line(tmp_path, capsys):
@@ -288,12 +370,12 @@ def test_series_cli_reads_and_writes_the_memory_and_refuses_a_bad_file_in_one_li
     base = ["series", "--shifts", "1", "--strategy", "scheme2", "--fill-time-error", "0.1", "--adapt",
             "--adaptation", str(memory), "--log", str(tmp_path / "s.blf"), "--figure", str(tmp_path / "s.png")]
     assert main(base) == 0
-    first = json.loads(memory.read_text())["shifts"]["1-2"]
+    first = json.loads(memory.read_text())["elements"]["C2"]
     capsys.readouterr()
     assert first["shifts"] == 1 and CAL.fill_time < first["fill_time"] < 0.4
     assert main(base + ["--json"]) == 0
     assert json.loads(capsys.readouterr().out)["rows"][0]["fill_time_used"] == pytest.approx(first["fill_time"])
-    second = json.loads(memory.read_text())["shifts"]["1-2"]
+    second = json.loads(memory.read_text())["elements"]["C2"]
     assert second["shifts"] == 2 and first["fill_time"] < second["fill_time"] < 0.4
     memory.write_text(memory.read_text().replace('"shifts": 2', '"shifts": 3'))
     capsys.readouterr()
@@ -301,8 +383,21 @@ def test_series_cli_reads_and_writes_the_memory_and_refuses_a_bad_file_in_one_li
     out = capsys.readouterr().out
     refused = [line for line in out.splitlines() if "refused" in line]
     assert len(refused) == 1 and "corrupt" in refused[0] and "Traceback" not in out
-    assert json.loads(memory.read_text())["shifts"]["1-2"]["shifts"] == 1   # started afresh from the calibration
+    assert json.loads(memory.read_text())["elements"]["C2"]["shifts"] == 1   # started afresh from the calibration
     assert (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_the_series_figure_has_one_legend_clear_of_its_panels_and_units_on_its_axes():
+    """The dip legend sat on the 0.8 line and the dip ratio had no unit (docs/figures/series-*.png)."""
+    rows = [{"shift": k, "torque_phase_dip_ratio": dip, "fill_time_true": 0.4, "fill_time_used": used,
+             "fill_time_detected": 0.39, "fill_time_pressure": None}
+            for k, (dip, used) in enumerate(((0.45, 0.3), (1.06, 0.34), (0.81, 0.37)), 1)]
+    fig = series_plot(rows, "scheme2, fill-time error +0.1 s, adaptation on")
+    legend = assert_one_legend_clear_of_the_axes(fig)
+    assert [t.get_text() for t in legend.get_texts()][:2] == ["torque-phase dip ratio", "dip ratio 0.8"]
+    assert_every_axis_has_its_unit(fig)
+    assert [ax.get_ylabel() for ax in fig.axes] == ["dip ratio min a / a_post (-)", "fill time (ms)"]
+    plt.close(fig)
 
 
 def test_adaptation_file_without_adapt_is_a_usage_error(tmp_path, capsys):
@@ -310,6 +405,59 @@ def test_adaptation_file_without_adapt_is_a_usage_error(tmp_path, capsys):
                  "--log", str(tmp_path / "s.blf")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "needs --adapt" in err[0]
+
+
+def _series_cli(tmp_path, memory):
+    return ["series", "--shifts", "1", "--strategy", "scheme2", "--fill-time-error", "0.1", "--adapt",
+            "--adaptation", str(memory), "--log", str(tmp_path / "s.blf"), "--figure", ""]
+
+
+def test_a_file_with_an_infinite_number_is_refused_as_corrupt(tmp_path, capsys):
+    """"shifts": Infinity (a correct checksum over it) gave an OverflowError traceback."""
+    memory = tmp_path / "adapt.json"
+    save_memory(memory, {"C2": Learned(0.37, 1.0, 3)}, CAL)
+    doc = json.loads(memory.read_text())
+    doc["elements"]["C2"]["shifts"] = math.inf
+    doc["checksum"] = _checksum({k: v for k, v in doc.items() if k != "checksum"})
+    memory.write_text(json.dumps(doc))
+    assert "Infinity" in memory.read_text()
+    assert main(_series_cli(tmp_path, memory)) == 0
+    out, err = capsys.readouterr()
+    refused = [line for line in out.splitlines() if "refused" in line]
+    assert len(refused) == 1 and "corrupt: no valid element values" in refused[0] and not err
+    assert json.loads(memory.read_text())["elements"]["C2"]["shifts"] == 1   # learned afresh, written back
+
+
+def test_an_adaptation_file_that_cannot_be_written_back_is_refused_before_the_run(tmp_path, capsys):
+    """A missing folder was found only after the whole run, and the learned memory was lost."""
+    log = tmp_path / "s.blf"
+    for memory, says in ((tmp_path / "nowhere" / "adapt.json", "no such directory"),
+                         (tmp_path, "is a directory")):
+        assert main(_series_cli(tmp_path, memory)) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("shiftbench series: error: --adaptation") and says in err[0], err
+        assert not log.exists()   # refused before the run
+
+
+def test_a_folder_gone_by_the_end_is_one_line_with_the_learned_values(tmp_path):
+    folder = tmp_path / "memory"
+    folder.mkdir()
+    adaptation = Adaptation.from_file(CAL, DT, True, folder / "adapt.json")
+    adaptation.memory["C2"] = Learned(0.3456, 1.01, 4)
+    folder.rmdir()
+    with pytest.raises(UsageError, match=r"adaptation not written to .*: C2 fill time 0\.3456 s, friction x1\.010, "
+                                         r"4 shifts learned"):
+        adaptation.save()
+
+
+def test_an_adaptation_file_named_by_a_link_is_written_through_it(tmp_path, capsys):
+    """The symbolic link was replaced by a plain file."""
+    target, link = tmp_path / "store" / "adapt.json", tmp_path / "adapt.json"
+    target.parent.mkdir()
+    link.symlink_to(target)
+    assert main(_series_cli(tmp_path, link)) == 0
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert json.loads(target.read_text())["elements"]["C2"]["shifts"] == 1
 
 
 # ------------------------------------------------------------------------------- over a bench of processes
@@ -321,20 +469,17 @@ def test_a_real_time_bench_series_runs_and_adapts(tmp_path, capsys):
           "--figure", "", "--json"])
     captured = capsys.readouterr()
     doc = json.loads(captured.out)
-    rows, saved = doc["rows"], json.loads(memory.read_text())["shifts"]["1-2"]
+    rows, saved = doc["rows"], json.loads(memory.read_text())["elements"]["C2"]
     assert [r["shift"] for r in rows] == [1, 2]
     assert saved["fill_time"] == pytest.approx(rows[-1]["fill_time_learned"], abs=1e-4)
     assert saved["shifts"] == sum(r["outcome"] == "learned" for r in rows)
     assert rows[0]["fill_time_used"] == CAL.fill_time
-    # towards the truth, when every command came in its cycle: a stall of a loaded machine around a fill
-    # end (the plant runs on the previous command) moves the speeds the TCU learns from
-    misses = re.search(r"^plant: \d+ cycles, .*? (\d+) deadline misses", captured.err, re.M)
-    assert misses, captured.err
+    # towards the truth: a shift is learned from only when no cycle of it was missed (a stall of a loaded
+    # machine around a fill end, the plant running on the previous command, is outcome "missed")
+    assert all(r["outcome"] in ("learned", "missed") for r in rows), rows
     for r in rows:
         if r["outcome"] == "learned":
-            assert r["fill_time_learned"] <= 0.4 + EPS
-            if misses.group(1) == "0":
-                assert r["fill_time_used"] < r["fill_time_learned"], captured.err
+            assert r["fill_time_used"] < r["fill_time_learned"] <= 0.4 + EPS, captured.err
 
 
 @pytest.mark.parametrize("kind", ["edge-time", "pulse-count"])

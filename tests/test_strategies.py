@@ -9,7 +9,7 @@ TCU calibrated for 0.3 s, one calibration for every case.  Metrics come from the
 plant's truth frames; controller-side signals are decoded from the CAN log.
 
 The thesis's claims of Figs. 6.4-6.8 are checked as ``shiftbench reproduce`` states
-them (``shiftbench.tools.reproduce``): on the default edge-time sensors with Estimation
+them (``shiftbench.tools.thesis.reproduce``): on the default edge-time sensors with Estimation
 Scheme A as the quality source, the realistic closed loop (the ideal true-acceleration
 runs are the matrix below).
 """
@@ -30,12 +30,12 @@ from shiftbench.tcu.mssc import design
 from shiftbench.tcu.node import TcuNode, consumed_frames
 from shiftbench.tcu.signals import ShiftPhase
 from shiftbench.tcu.strategies import make_strategy
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.metrics import shift_metrics
-from shiftbench.tools.reproduce import claim
-from shiftbench.tools.lockstep import VirtualBuses, run_lockstep
-from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import send_shift_request, simulate
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.logs.metrics import shift_metrics
+from shiftbench.tools.thesis.reproduce import claim
+from shiftbench.tools.running.lockstep import VirtualBuses, run_lockstep
+from shiftbench.tools.running.scenario import Scenario
+from shiftbench.tools.running.simulation import send_shift_request, simulate
 
 CAL = Calibration()
 C = contract()
@@ -127,15 +127,37 @@ def test_torque_based_hybrid_with_torque_sensor_meets_the_ideal_bounds(table):
     assert abs(m["overshoot_ratio"] - table[("hybrid", 0.0)]["overshoot_ratio"]) <= 0.15
 
 
-#: Figs. 6.4-6.8 on edge times with Scheme A (the schemes' road load from it): every case met, measured
-#: (shiftbench reproduce) hybrid dip 0.912 / 0.908 / 0.964 at fill -0.1 / 0 / +0.1 s; Scheme I's 0.856 /
-#: 0.894 / -0.008, Scheme II's 1.001 / 1.023 / 0.452
+#: Figs. 6.4-6.8 on edge times with Scheme A (the schemes' road load from it): under the shipped profile every
+#: case met, measured (shiftbench reproduce) hybrid dip 0.912 / 0.908 / 0.964 at fill -0.1 / 0 / +0.1 s; Scheme
+#: I's 0.856 / 0.894 / -0.008, Scheme II's 1.001 / 1.023 / 0.452
 FIGS_6_4_6_8 = ("6.4/edge-time", "6.5/edge-time", "6.6/edge-time", "6.7/edge-time", "6.8/edge-time")
+_THESIS_HYBRID = (
+    "the thesis profile's hybrid (docs/thesis-profile.md): at the ideal fill eq. (27) at the 16 ms loop tracks "
+    "A_od from below and the supervisor forces the lock at the 2.5 s time-out; at -0.1 s the raw indicator's dip at "
+    "the torque onset fires trigger #2, the off-going released to zero flares the engine; at +0.1 s the shift "
+    "locks by itself, 0.7 s before the ideal fill's forced lock")
+#: the cases the bench misses: (claim, case, reading) -> the measured numbers and why
+MISSED = {
+    ("6.4/edge-time", "no fill-time error", "thesis"): (
+        "measured: Scheme I / Scheme II / hybrid dip -0.090 / -0.090 / 0.968 (spread 1.058), overshoot 2.142 / "
+        "2.007 / 2.585: §6.2's schemes from shift start (scheme_start) drop the off-going while the on-coming "
+        "fills, a 0.3 s neutral with an engine flare of 1,064 / 872 rpm, and the hybrid's shift is forced to lock "
+        "by the supervisor (eq. (27)); the claim holds under the shipped profile"),
+    **{(key, f"fill {fe}", "thesis"): f"measured: {measured}: {_THESIS_HYBRID}" for key, fe, measured in (
+        ("6.7/edge-time", "-0.1 s", "dip 0.503, overshoot 3.285 (+0.700 against the ideal fill's), shift 0.744 s "
+                                    "(-1.824 s; the ideal fill's forced)"),
+        ("6.7/edge-time", "+0.0 s", "the supervisor forced the lock: dip 0.968, overshoot 2.585, shift 2.568 s"),
+        ("6.7/edge-time", "+0.1 s", "dip 0.968, overshoot 1.333 (-1.252), shift 1.840 s (-0.728 s)"),
+        ("6.8/edge-time", "-0.1 s", "dip 0.505, overshoot 3.239 (+1.319 against the ideal fill's), shift 0.752 s "
+                                    "(-1.792 s; the ideal fill's forced)"),
+        ("6.8/edge-time", "+0.0 s", "the supervisor forced the lock: dip 0.979, overshoot 1.921, shift 2.544 s"),
+        ("6.8/edge-time", "+0.1 s", "dip 0.967, overshoot 1.353 (-0.568), shift 1.796 s (-0.748 s)"))},
+}
 
 
-@pytest.mark.parametrize("key, label", list(claim_cases(FIGS_6_4_6_8, {})))
-def test_figs_6_4_6_8_with_scheme_a_on_edge_times(claims_matrix, key, label):
-    outcome = claim(key).evaluate(claims_matrix, label)
+@pytest.mark.parametrize("key, label, reading", list(claim_cases(FIGS_6_4_6_8, MISSED)))
+def test_figs_6_4_6_8_with_scheme_a_on_edge_times(claims_matrix, key, label, reading):
+    outcome = claim(key).evaluate(claims_matrix, label, reading)
     assert outcome.met, outcome.measured
 
 

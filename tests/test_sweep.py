@@ -12,15 +12,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import assert_every_axis_has_its_unit, assert_one_legend_clear_of_the_axes
 from shiftbench.dbc import contract
 from shiftbench.errors import ParameterError
 from shiftbench.tools.cli import main
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.metrics import METRIC_NAMES
-from shiftbench.tools.analysis import run_description, shift_rows
-from shiftbench.tools.scenario import load_setup
-from shiftbench.tools.simulation import simulate
-from shiftbench.tools.sweep import design, load_spec, read_results, run_sweep
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.logs.metrics import METRIC_NAMES
+from shiftbench.tools.logs.analysis import run_description, shift_rows
+from shiftbench.tools.running.scenario import load_setup
+from shiftbench.tools.running.simulation import simulate
+from shiftbench.tools.running.sweep import design, load_spec, read_results, run_sweep
+from shiftbench.tools.running.sweep_report import plt, report_figures
 
 CLI = [sys.executable, "-m", "shiftbench.tools.cli"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,7 +65,9 @@ def _same(a, b):
 
 @pytest.mark.parametrize("axes, says", [
     ('"plant.mu_2_statc" = [0.17]', "PlantParams has no parameter 'mu_2_statc'"),
-    ('"engine.T_e" = [150]', "axis 'engine.T_e' must be table.key"),
+    ('"road.grade" = [4]', "axis 'road.grade' must be table.key"),
+    # the engine is a table of its own now: its axes are EngineParams' keys
+    ('"engine.T_e" = [150]', "axis 'engine.T_e': EngineParams has no parameter 'T_e'"),
     ('"scenario.strategy" = []', "axis scenario.strategy is empty"),
     ('"plant.T_e" = { range = [200, 100, 10] }', "axis plant.T_e is empty"),
     ('"plant.M_h" = { normal = [1600, 0] }', "axis plant.M_h: normal std 0 must be > 0"),
@@ -97,6 +101,51 @@ def test_a_bad_sweep_table_is_one_line(tmp_path, capsys, sweep, says):
     assert main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
     err = capsys.readouterr().err
     assert says in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("sweep, says", [
+    ('samples = 10000000\n[sweep.axes]\n"plant.M_h" = { uniform = [1500, 1700] }',
+     "samples = 10000000 makes 10000000 runs, more than 100000"),
+    ('samples = 1000000000\n[sweep.axes]\n"plant.M_h" = { uniform = [1500, 1700] }',
+     "samples = 1000000000 makes 1000000000 runs"),
+    ('sampling = "grid"\n[sweep.axes]\n"plant.T_e" = { range = [56, 300, 1] }\n'
+     '"plant.M_h" = { range = [1000, 60999, 1] }', "245 x 60000 listed values makes 14700000 runs"),
+    ('samples = 100\n[sweep.axes]\n"scenario.strategy" = ["hybrid", "scheme1", "scheme2"]\n'
+     '"plant.M_h" = { range = [1400, 1800, 1] }', "3 x 401 listed values x 100 samples makes 120300 runs"),
+    ('[sweep.axes]\n"plant.M_h" = { range = [1000, 2000, 1e-6] }', "makes 1000000001 runs"),
+])
+def test_a_design_of_too_many_runs_is_refused_before_it_is_built(tmp_path, capsys, sweep, says):
+    """10^7-10^9 samples or a 14.7-million-run grid hung or died with MemoryError: refused in one line,
+    before a sample is drawn or a value listed, with the option that allows it."""
+    spec = write(tmp_path / "big.toml", "[sweep]\n" + sweep + "\n")
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0] and "give --max-runs" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_max_runs_sets_the_cap(spec_file, tmp_path, capsys):
+    assert len(design(load_spec(spec_file))) == 6
+    assert main(["sweep", str(spec_file), "--out", str(tmp_path / "out"), "--workers", "0", "--max-runs", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "makes 6 runs, more than 5" in err[0] and "--max-runs 6" in err[0], err
+    assert len(design(load_spec(spec_file, max_runs=6))) == 6
+    big = write(tmp_path / "big.toml", '[sweep]\nsamples = 150000\n[sweep.axes]\n"plant.M_h" = { uniform = [1500, 1700] }\n')
+    assert load_spec(big, max_runs=150_000).samples == 150_000
+
+
+@pytest.mark.parametrize("name", ["../../x", "a/b", "..", "a\\\\b"])
+def test_a_sweep_name_with_a_path_is_refused(tmp_path, monkeypatch, capsys, name):
+    """name = "../../x" wrote the results outside the folder the sweep was started in."""
+    here = tmp_path / "a" / "b" / "c"
+    here.mkdir(parents=True)
+    monkeypatch.chdir(here)
+    spec = write(here / "named.toml", f'[scenario]\nduration = 0.6\nt_shift = 0.3\n[sweep]\nname = "{name}"\n'
+                                      f'[sweep.axes]\n"scenario.strategy" = ["hybrid"]\n')
+    assert main(["sweep", str(spec), "--workers", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "without a path separator or '..'" in err[0], err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b", "c", "named.toml"]
 
 
 def test_the_design_crosses_lists_with_seeded_draws_shared_by_every_combination(tmp_path, spec_file):
@@ -171,6 +220,16 @@ def test_a_sweep_runs_the_closed_loop_keeps_logs_and_resumes(tmp_path, spec_file
     report = (out / "report.md").read_text()
     for png in ("distributions.png", "bad-shares.png", "vs-scenario-fill_time_error.png"):
         assert f"report/{png}" in report and (out / "report" / png).stat().st_size > 10_000
+    # each figure: a unit on every axis (the fill-time error's in s), a legend only below the axes
+    figures = report_figures(read_results(out), json.loads((out / "sweep.json").read_text()))
+    assert sorted(figures) == ["bad-shares.png", "distributions.png", "vs-scenario-fill_time_error.png"]
+    for png, fig in figures.items():
+        assert_every_axis_has_its_unit(fig)
+        if png != "bad-shares.png":   # its bars are named on their axis: no legend
+            assert_one_legend_clear_of_the_axes(fig)
+    assert {ax.get_xlabel() for ax in figures["vs-scenario-fill_time_error.png"].axes} == {
+        "scenario.fill_time_error (s)"}
+    plt.close("all")
     for name, g in summary["groups"].items():
         assert f"| {name} | {g['shifts']} | {g['bad']} ({g['bad_dip']} / {g['bad_no_lock']} / {g['bad_abort']}) |" \
             in report
@@ -189,7 +248,7 @@ def test_runs_that_raise_time_out_or_abort_are_rows(tmp_path):
     assert table["plant.T_e"] == [120.0, 120.0, 400.0, 400.0]
     assert table["status"] == ["complete", "incomplete", "failed", "failed"]
     assert table["reason"][1] == "the on-coming clutch never locked for good after t_slip"
-    assert all("ParameterError: off-going pressure" in r for r in table["reason"][2:])
+    assert all("ParameterError: pressure P_c1 = 250.0 kPa cannot hold first gear" in r for r in table["reason"][2:])
     assert table["tcu_outcome"][:2] == ["done", "fault"]
     g = summary["groups"]["hybrid"]
     assert (g["shifts"], g["failed"], g["bad"], g["bad_abort"]) == (2, 2, 1, 1)

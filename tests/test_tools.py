@@ -12,12 +12,12 @@ import pytest
 
 from shiftbench.dbc import DBC_PATH, contract, frame_bits
 from shiftbench.tcu.calibration import Calibration
-from shiftbench.tools.analysis import shift_rows
+from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.cli import main
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.metrics import shift_metrics
-from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.logs.metrics import shift_metrics
+from shiftbench.tools.running.scenario import Scenario
+from shiftbench.tools.running.simulation import simulate
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4", ".log.gz", ".asc.gz")
 C = contract()
@@ -66,10 +66,17 @@ def test_every_format_gives_identical_metrics(run):
         assert r == reference, suffix
 
 
-def test_metrics_from_the_log_equal_the_in_process_ones_to_the_signal_resolution(run):
-    result, copies = run
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    """The default hybrid shift (issue 20: simulate said E_c1 1.31 J, flare 0 rpm; analyze of its log 1.77 J, 0.3)."""
+    log = tmp_path_factory.mktemp("default") / "run.log"
+    return simulate(Scenario(), log=log), log
+
+
+def assert_log_metrics_within_the_resolution(result, log):
+    """The metrics of ``log`` against the in-process ones of ``result``: docs/metrics.md's bounds."""
     live = result.metrics
-    logged = shift_rows(read_log(copies[".log"]), "x")[0]
+    logged = shift_rows(read_log(log), "x")[0]
     truth = result.truth
     for name in ("t_cmd", "t_slip", "t_lock", "shift_time_s", "speed_phase_s"):
         assert logged[name] == pytest.approx(live[name], abs=1e-9), name   # sample instants are exact
@@ -91,16 +98,57 @@ def test_metrics_from_the_log_equal_the_in_process_ones_to_the_signal_resolution
     cal = Calibration()
     flare_bound = (RES_W / 2) * (1 + 1 / cal.R_1) * 60 / (2 * math.pi)
     assert abs(logged["engine_flare_rpm"] - live["engine_flare_rpm"]) <= flare_bound + 1e-9
-    assert live["engine_flare_rpm"] > 10 * flare_bound    # the case has a flare worth measuring
     shift = (truth["t"] >= live["t_cmd"] - 1e-9) & (truth["t"] <= live["t_lock"] + 1e-9)
     t = truth["t"][shift]
     for k, R in ((1, cal.R_1), (2, cal.R_2)):
+        slips = truth[f"lock_{k}"][shift] < 0.5        # a locked clutch counts nothing, in the log too
         slip = np.abs(truth["w_1"][shift] - truth["w_2"][shift] / R)
         T = np.abs(truth[f"T_c{k}"][shift])
-        # |d(T slip)| <= dT |slip| + |T| dslip (+ the product of the steps), integrated over the shift
-        bound = np.trapezoid(RES_T / 2 * (slip + RES_W / 2 * (1 + 1 / R)) + T * RES_W / 2 * (1 + 1 / R), t)
+        # |d(T slip)| <= dT |slip| + |T| dslip (+ the product of the steps), integrated while the clutch slips
+        bound = np.trapezoid(slips * (RES_T / 2 * (slip + RES_W / 2 * (1 + 1 / R)) + T * RES_W / 2 * (1 + 1 / R)), t)
         name = f"clutch_energy_{k}_j"
         assert abs(logged[name] - live[name]) <= bound + 1e-9, name
+    return live, logged, flare_bound
+
+
+def test_metrics_from_the_log_equal_the_in_process_ones_to_the_signal_resolution(run):
+    result, copies = run
+    live, _, flare_bound = assert_log_metrics_within_the_resolution(result, copies[".log"])
+    assert live["engine_flare_rpm"] > 10 * flare_bound    # the case has a flare worth measuring
+
+
+def test_a_locked_clutch_adds_no_rounding_to_the_logs_energy_and_flare(default_run):
+    """Issue 20: simulate E_c1 1.31 J, flare 0 rpm; analyze 1.77 J, 0.31 rpm -- the speeds' rounding counted
+    as slip while the clutch was locked.  The lock flags are exact on the bus: now 1.3104 against 1.2965 J
+    (1.1 %), and no flare either way (the off-going slips at -0.73 rad/s at its first slipping sample, 19x
+    the rounding of the slip)."""
+    live, logged, _ = assert_log_metrics_within_the_resolution(*default_run)
+    assert live["engine_flare_rpm"] == logged["engine_flare_rpm"] == 0.0
+    assert logged["clutch_energy_1_j"] == pytest.approx(live["clutch_energy_1_j"], rel=0.02)
+    assert logged["clutch_energy_2_j"] == pytest.approx(live["clutch_energy_2_j"], rel=1e-4)
+
+
+def test_a_clean_lockstep_log_has_no_late_frames_and_each_late_one_is_counted(default_run, tmp_path):
+    """analyze called every TCU frame of a clean lockstep log late (TcuPressureCmd 162 of 162: issue 20)."""
+    _, log = default_run
+    assert read_log(log).late == {}
+    msgs = list(can.LogReader(str(log)))
+
+    def at(name, counter, value):
+        spec = C.spec(name)
+        return next(i for i, m in enumerate(msgs) if m.arbitration_id == spec.frame_id
+                    and spec.message.decode(bytes(m.data), decode_choices=False)[counter] == value)
+    # the TCU's command for cycle 40 arrives after the plant showed cycle 41; the plant's frame of cycle 60
+    # after the TCU answered 60 (each still in order among its own message's frames)
+    moved = msgs.pop(at("TcuPressureCmd", "CycleEcho", 40))
+    msgs.insert(at("PlantPressures", "PlantCycle", 41) + 1, moved)
+    moved = msgs.pop(at("PlantPressures", "PlantCycle", 60))
+    msgs.insert(at("TcuPressureCmd", "CycleEcho", 60) + 1, moved)
+    late = tmp_path / "late.log"
+    with can.Logger(str(late)) as writer:
+        for m in msgs:
+            writer.on_message_received(m)
+    assert read_log(late).late == {"TcuPressureCmd": 1, "PlantPressures": 1}
 
 
 def test_cantools_decodes_every_frame_of_our_candump_log(run):
@@ -119,7 +167,7 @@ def test_cantools_decodes_every_frame_of_our_candump_log(run):
 def test_health_counts_frames_unknown_ids_e2e_errors_and_bus_load(run, tmp_path):
     _, copies = run
     msgs = list(can.LogReader(str(copies[".blf"])))
-    pulses = C.spec("PlantEngineHydraulics")   # a protected plant frame of every sensor kind
+    pulses = C.spec("PlantPressures")   # a protected plant frame of every sensor kind
     crc_byte = pulses.message.get_signal_by_name("CRC").start // 8
     cycles = [m for m in msgs if m.arbitration_id == pulses.frame_id]
     for m in cycles[10::20]:
@@ -277,7 +325,7 @@ def test_gzip_copies_are_read(run):
 
 
 def test_vectorised_blf_reader_equals_python_cans_reader(run):
-    from shiftbench.tools.decode import FrameTable, decode_frames
+    from shiftbench.tools.logs.decode import FrameTable, decode_frames
     _, copies = run
     fast = read_log(copies[".blf"])
     table = FrameTable()

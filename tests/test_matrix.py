@@ -1,0 +1,51 @@
+"""shiftbench matrix: the runs it makes, the table and figure pages it writes, the torque intervention's table."""
+import csv
+
+import pytest
+
+from shiftbench.errors import ParameterError
+from shiftbench.gearbox import load_gearbox
+from shiftbench.tools.cli import main
+from shiftbench.tools.running.shift_matrix import matrix_runs
+
+SIX = load_gearbox("six-speed")
+
+
+def test_the_matrix_runs_every_strategy_where_it_applies():
+    runs = matrix_runs(SIX)
+    # 5 upshifts: 2 power-on pedals x 3 fills x 3 strategies + coast x 3 fills; 5 downshifts: 3 pedals x 3 fills
+    assert len(runs) == 5 * (2 * 3 * 3 + 3) + 5 * 3 * 3 == 150
+    assert {r.strategy for r in runs if r.up and r.pedal > 0} == {"hybrid", "scheme1", "scheme2"}
+    assert {r.strategy for r in runs if not r.up or r.pedal == 0} == {""}
+    # the torque intervention runs each power-on upshift a second time
+    assert len(matrix_runs(SIX, torque_cut=0.3)) == 150 + 5 * 2 * 3 * 3
+    with pytest.raises(ParameterError, match="shift 2-4 is not a single-step shift"):
+        matrix_runs(SIX, shifts=["2-4"])
+
+
+def test_a_small_matrix_writes_its_table_pages_and_intervention(tmp_path, capsys):
+    out = tmp_path / "m"
+    code = main(["matrix", "--out", str(out), "--shifts", "3-4,4-3", "--pedals", "0,0.3", "--fill-errors", "0",
+                 "--torque-cut", "0.3"])
+    printed = capsys.readouterr().out
+    assert "6 of 9 runs within every bound" in printed and code == 1
+    with open(out / "matrix.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["shift"], r["type"], r["strategy"], r["torque_cut"]) for r in rows[:3]] == [
+        ("3-4", "coast-up", "", "0.0"), ("3-4", "power-on-up", "hybrid", "0.0"), ("3-4", "power-on-up", "hybrid", "0.3")]
+    base, cut = rows[1], rows[2]
+    # measured: the cut takes 12 % off the on-coming's energy (1534 -> 1351 J) at the same shift time, but the
+    # output's torque falls with the engine's in the speed phase: dip 0.94 -> 0.26, out of the bound
+    assert float(cut["energy_on_j"]) < 0.9 * float(base["energy_on_j"])
+    assert base["verdict"] == "ok" and cut["verdict"].startswith("dip 0.2")
+    assert {r["verdict"] for r in rows if r["type"] != "power-on-up"} == {"ok"}
+    text = (out / "matrix.md").read_text()
+    assert "## Torque intervention on the power-on upshifts (cut 0.3)" in text
+    for kind in ("power-on-up", "power-on-down", "coast-up", "coast-down"):
+        assert f"![{kind}]({kind}.png)" in text and (out / f"{kind}.png").stat().st_size > 10_000
+        assert (out / "logs" / f"{kind}.blf").exists()
+
+
+def test_a_bad_matrix_option_is_one_line(capsys, tmp_path):
+    assert main(["matrix", "--out", str(tmp_path), "--pedals", "0,x"]) == 2
+    assert "give numbers separated by commas" in capsys.readouterr().err
