@@ -12,7 +12,7 @@ the plant model alone over the same scenario, interleaved with them in the
 same run.  The default sensors are edge-time.  Each figure is the median over
 ``--repeats`` rounds (each plant-alone measurement runs the scenario 30 times,
 about as long as a closed-loop measurement).  The ratios to the plant alone say
-what the bus and the nodes cost.  Targets (ratios in one run, README "Speed and
+what the bus and the nodes cost.  Targets (ratios in one run, docs/benchmarks.md "Speed and
 known limits"): without truth frames >= 1/15 of the plant alone, with truth
 logged >= 1/30.
 """
@@ -27,8 +27,8 @@ from shiftbench.dbc import contract
 from shiftbench.dbc.enums import SENSOR_KINDS
 from shiftbench.plant import PlantParams, initial_state, step
 from shiftbench.plant.openloop import OpenLoopSchedule
-from shiftbench.tools.scenario import load_setup
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.running.scenario import load_setup
+from shiftbench.tools.running.simulation import simulate
 
 _PLAIN = {"truth": False, "estimator": "scheme-a"}
 #: case -> (Scenario fields, written to a BLF log, in-process bus, sensor kind: None for the default)

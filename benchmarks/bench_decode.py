@@ -18,9 +18,9 @@ import time
 import can
 
 from shiftbench.dbc import contract
-from shiftbench.tools.logs import read_log
-from shiftbench.tools.scenario import Scenario
-from shiftbench.tools.simulation import simulate
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.running.scenario import Scenario
+from shiftbench.tools.running.simulation import simulate
 
 
 def naive(path):

@@ -4,7 +4,7 @@
 
 The runs are those of the example SPEC (the fill-time comparison, three
 strategies) with fewer samples, each a 1-2 shift run to lock + 0.4 s; every
-path is :func:`shiftbench.tools.sweep.run_sweep` writing its Parquet results.
+path is :func:`shiftbench.tools.running.sweep.run_sweep` writing its Parquet results.
 Each round runs the executors one right after the other, so that the ratios
 of one round meet the same load: this process without Dask (``--workers 0``,
 no Dask thread alive in it), then a new LocalCluster of 1 and of 2 workers per
@@ -13,7 +13,7 @@ cluster and the workers' warm-up, reported apart), rates and ratios are
 medians over the rounds (ratios taken within each round).  Also reported: the memory of every worker, the
 wall time one Dask task adds (the same runs at one run per task against the
 default batches) and the sweep size below which Dask's start-up costs more
-than the second worker gains.  Target (README "Speed and known limits"): 2
+than the second worker gains.  Target (docs/benchmarks.md "Speed and known limits"): 2
 workers >= 1.6x the serial rate (efficiency 0.8).
 """
 import argparse
@@ -24,7 +24,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from shiftbench.tools.sweep import load_spec, read_results, run_sweep
+from shiftbench.tools.running.sweep import load_spec, read_results, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
