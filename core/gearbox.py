@@ -126,6 +126,9 @@ class Gearbox(ParameterSet):
                        "elements)", lo=0.001, hi=10)
     I_2: float = param(0.03668, "kg m^2", "positive", "inertia reflected to the output (downstream)",
                        lo=0.001, hi=10)
+    refill: bool = param(True, check=None, doc="an element exhausted in a slot (no command, pressure gone) fills "
+                         "again before it carries torque; false: its fill time counts once, from its first "
+                         "command (eq. 21 as the thesis states it)")
     line_pressure: float = param(250.0, "kPa", "positive", "pressure of an element engaged in both gears of "
                                  "the active pair (held, not modelled)", lo=1, hi=5000)
 

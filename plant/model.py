@@ -98,9 +98,9 @@ h_f, h_r, k_1, k_2, k_3, k_4 = _p.P_h_f, _p.P_h_r, _p.P_k_1, _p.P_k_2, _p.P_k_3,
 V_REG, H_MAX = _p.P_v_reg, _p.P_max_substep
 # The kernel block after the PlantParams values (powertrain.kernel_parameters): the gearbox's inertias
 # and final drive, the road load, then per slot its element and actuator (SLOT_FIELDS from S1 / S2).
-(I_1, I_2, R_d, F_GRADE, T_BRAKE_F, T_BRAKE_R) = range(_p.N_PARAMS, _p.N_PARAMS + 6)
+(I_1, I_2, R_d, F_GRADE, T_BRAKE_F, T_BRAKE_R, REFILL) = range(_p.N_PARAMS, _p.N_PARAMS + 7)
 SLOT_FIELDS = ("R", "A", "mu_static", "mu_slope", "order", "tau", "omega_n", "zeta", "fill_time")
-S1 = _p.N_PARAMS + 6
+S1 = _p.N_PARAMS + 7
 S2 = S1 + len(SLOT_FIELDS)
 _R, _A, _MUS, _MUK, _ORDER, _TAU, _WN, _ZETA, _FILL = range(len(SLOT_FIELDS))
 R_1, R_2 = S1 + _R, S2 + _R
@@ -324,7 +324,10 @@ def _locate(y, k1, z, p, P_d1, P_d2, T_e, event, g_lo, g_hi, h_guess, h_hi, y1, 
 @njit(cache=True)
 def exhaust(y, z, p, P_d1, P_d2):
     """A filled slot element with a fill time, no command and its pressure gone is exhausted (in place): its
-    next command starts a new fill."""
+    next command starts a new fill.  Not in a gearbox without ``refill`` (the thesis's two-speed: eq. (21)'s
+    fill time counts once, from the first command)."""
+    if p[REFILL] == 0.0:
+        return
     for slot, P_d, iy, idy, fill, left in ((S1, P_d1, Y_PC1, Y_DPC1, Z_FILL1, Z_FILL1_LEFT),
                                            (S2, P_d2, Y_PC2, Y_DPC2, Z_FILL2, Z_FILL2_LEFT)):
         if (P_d <= 0.0 and z[fill] == FILL_DONE and p[slot + _FILL] > 0.0

@@ -40,7 +40,7 @@ def kernel_parameters(params: PlantParams, gearbox: Gearbox, pair: int, grade: f
     :data:`BRAKE_FRONT_SHARE` to the front axle.
     """
     block = [gearbox.I_1, gearbox.I_2, gearbox.final_drive, grade_force(params.M_h, grade),
-             T_brake * BRAKE_FRONT_SHARE, T_brake * (1.0 - BRAKE_FRONT_SHARE)]
+             T_brake * BRAKE_FRONT_SHARE, T_brake * (1.0 - BRAKE_FRONT_SHARE), float(gearbox.refill)]
     for ratio, name in zip((gearbox.ratio(pair), gearbox.ratio(pair + 1)), gearbox.pair(pair)):
         e = gearbox.element(name)
         block += [ratio, e.A, e.mu_static, e.mu_slope, float(e.order), e.tau or 0.0, e.omega_n or 0.0,

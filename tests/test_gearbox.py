@@ -245,10 +245,14 @@ def test_an_actuator_too_fast_for_the_substep_is_refused(six):
     initial_state(PlantParams(max_substep=5e-4), V=8.0, gearbox=box, gear=2)
 
 
-def test_an_exhausted_clutch_fills_again_before_it_carries():
-    """The two-speed C2: filled, exhausted (command 0, pressure gone), commanded again: a new fill time."""
+@pytest.mark.parametrize("refill", [True, False])
+def test_an_exhausted_clutch_fills_again_before_it_carries_unless_its_fill_counts_once(refill):
+    """The two-speed C2: filled, exhausted (command 0, pressure gone), commanded again: a new fill time, in a
+    gearbox with ``refill``; the thesis's two-speed (``refill = false``, eq. (21)'s fill counted from the first
+    command) follows the new command at once, as the thesis's Scheme II restart does."""
     params = PlantParams()
-    state = initial_state(params, V=8.0)
+    assert params.gearbox().refill is False
+    state = initial_state(params, V=8.0, gearbox=params.gearbox().replace(refill=refill))
     run = lambda P_d2, seconds: np.concatenate([step(state, 250.0, P_d2, DT, SAMPLES)
                                                 for _ in range(int(round(seconds / DT)))])
     first = run(30.0, 0.5)
@@ -258,7 +262,10 @@ def test_an_exhausted_clutch_fills_again_before_it_carries():
     t0 = state.t
     again = run(30.0, 0.5)
     filling = again["t"] - t0 < params.dt_c2 - 1e-9
-    assert np.all(again["P_c2"][filling] == 0.0) and np.all(again["T_c2"][filling] == 0.0)
+    if refill:
+        assert np.all(again["P_c2"][filling] == 0.0) and np.all(again["T_c2"][filling] == 0.0)
+    else:
+        assert again["P_c2"][filling][-1] > 20.0
     assert again["P_c2"][-1] > 20.0
 
 

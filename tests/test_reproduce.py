@@ -1,5 +1,6 @@
 """``shiftbench reproduce``: the claims' report, its figures and logs, and the table of thesis results in docs/results.md."""
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -14,10 +15,46 @@ from shiftbench.tools.logs.reading import read_log
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results.md"
 
 
+#: the claims whose runs use a trained network: its weights come from OpenBLAS, whose kernels (chosen per CPU)
+#: round differently -- measured for the Fig. 4.9 thesis-profile row: shift 1.252 s (the page's machine),
+#: 1.256 s (OPENBLAS_CORETYPE SkylakeX), 1.280 s (Haswell), the verdicts alike
+_PER_CPU = ("4.9",)
+_NUMBER = re.compile(r"[-+]?\d+\.\d+")
+
+
+def _same_row(page: str, suite: str) -> bool:
+    """A row of the page against the suite's: equal, or (a trained network's claim) equal but for its measured
+    numbers, each within 3 % or 0.005."""
+    if page == suite:
+        return True
+    if page.split(" | ")[0].lstrip("| ") not in _PER_CPU:
+        return False
+    cells_page, cells_suite = page.split(" | "), suite.split(" | ")
+    if len(cells_page) != len(cells_suite) or cells_page[-1] != cells_suite[-1]:
+        return False   # the verdict is exact
+    if _NUMBER.sub("#", page) != _NUMBER.sub("#", suite):
+        return False
+    return all(abs(float(a) - float(b)) <= max(0.03 * abs(float(b)), 0.005)
+               for a, b in zip(_NUMBER.findall(page), _NUMBER.findall(suite)))
+
+
 def test_the_results_page_table_is_the_report_summary_of_the_suites_numbers(claims_matrix):
     outcomes = [o for c in rp.CLAIMS for o in c.outcomes(claims_matrix)]
-    assert rp.doc_summary(RESULTS) == rp.summary_table(outcomes), (
-        "docs/results.md's table of thesis results is stale: shiftbench reproduce --doc docs/results.md")
+    page, suite = rp.doc_summary(RESULTS).splitlines(), rp.summary_table(outcomes).splitlines()
+    stale = [f"page: {a}\nsuite: {b}" for a, b in zip(page, suite) if not _same_row(a, b)]
+    assert len(page) == len(suite) and not stale, (
+        "docs/results.md's table of thesis results is stale (shiftbench reproduce --doc docs/results.md):\n"
+        + "\n".join(stale))
+
+
+def test_a_trained_networks_row_may_differ_in_its_numbers_only():
+    row = "| 4.9 | edge-time | trained | thesis | - | locked: shift 1.252 s, dip 0.827 (torque sensor 0.833, -0.006) | yes |"
+    assert _same_row(row, row.replace("1.252", "1.280").replace("-0.006", "-0.005"))
+    assert not _same_row(row, row.replace("1.252", "1.352"))
+    assert not _same_row(row, row.replace("| yes |", "| **no** |"))
+    assert not _same_row(row, row.replace("locked:", "forced:"))
+    other = row.replace("| 4.9 |", "| 6.8 |")
+    assert not _same_row(other, other.replace("1.252", "1.256"))
 
 
 def test_every_claim_is_defined_once_about_a_thesis_figure():
