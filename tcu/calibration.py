@@ -108,6 +108,8 @@ class Calibration(ParameterSet):
     hold_margin: float = param(1.15, "-", "positive", "off-going floor = margin x pressure that keeps its slip at zero", lo=0.5, hi=10)
     on_rate: float = param(500.0, "kPa/s", "positive", "on-coming ramp-up rate from t1", lo=1, hi=100000.0)
     P_lock_bound: float = param(110.0, "kPa", "positive", "on-coming upper bound: estimated lock-up pressure", lo=1, hi=2000)
+    lock_margin: float = param(1.05, "-", "positive", "the on-coming upper bound is at least this times the reported "
+                               "engine torque over its A mu (it must take the whole input torque over)", lo=0.5, hi=10)
     q0_window: float = param(0.2, "s", "positive", "pre-shift window averaged for the initial quality level and the road load", lo=0.001, hi=5)
     quality_tau: float = param(0.02, "s", "nonnegative", "low-pass time constant of the quality indicator seen by the triggers", lo=0, hi=5)
     trigger_1: float = param(0.2, "fraction", "fraction", "trigger #1 on A_o: drop of the quality indicator, fraction of initial - target")

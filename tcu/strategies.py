@@ -418,7 +418,8 @@ class Hybrid(ShiftStrategy):
     """The hybrid controller (§3.2): the rule-based fill and torque phase of §3.2.1, then sliding control.
 
     (a) t0: the off-going ramps down at ``off_rate``; (b) the on-coming fills at ``P_fill``
-    until t1, then ramps at ``on_rate`` up to ``P_lock_bound``; the quality indicator's drop
+    until t1, then ramps at ``on_rate`` up to the estimated lock-up pressure (:meth:`_lock_bound`:
+    ``P_lock_bound``, or more for a larger engine torque); the quality indicator's drop
     from its initial level towards the target, as a fraction of initial - target, fires
     (c) trigger #1: the on-coming carries torque (an early fill starts its ramp now, unless
     ``ramp_from_trigger_1`` is off), the off-going ramps at ``off_rate_fast``, and (d)
@@ -458,7 +459,7 @@ class Hybrid(ShiftStrategy):
         if st.phase == ShiftPhase.FILL:
             self._P_d2 = cal.P_fill
         else:
-            self._P_d2 = min(cal.P_fill + cal.on_rate * (t - self._t1), cal.P_lock_bound)
+            self._P_d2 = min(cal.P_fill + cal.on_rate * (t - self._t1), self._lock_bound(meas))
         # (c), (d): the indicator's drop as a fraction of initial - target.
         q = self._trigger_quality(quality)
         span = self.q0 - self.q_target
@@ -489,6 +490,17 @@ class Hybrid(ShiftStrategy):
             st.trigger_3 = True
             self._P_d1 = 0.0
             self._start_speed_phase(meas)
+
+    def _lock_bound(self, meas):
+        """The on-coming's upper bound in the fill and torque phase (kPa): the estimated pressure that locks it up
+        (§3.2.1), i.e. that lets it carry the input torque alone.
+
+        ``P_lock_bound`` is that estimate at the calibration's torque; for a larger engine torque it is
+        ``lock_margin`` T_e/(A_2 mu_2) (T_e as the engine controller reports it): held below the input
+        torque, the on-coming would leave the off-going carrying the rest, and its hold floor keeps it
+        locked, so trigger #3 never came.
+        """
+        return max(self.cal.P_lock_bound, self.cal.lock_margin * meas.T_e / self._gain(1))
 
     def _trigger_quality(self, quality):
         """The indicator the triggers compare (None when there is none this cycle)."""

@@ -24,9 +24,6 @@ OUT_OF_REACH = {
     (0.3, "6-5"): "the plant finds no quasi-steady start in sixth at pedal 0.3 (35 N m, 2000 rpm, V = 27.16 m/s: "
                   "plant.powertrain.initial_state's fsolve makes no progress; at 1600-3000 rpm all but 2200 and "
                   "2400 fail likewise, near zero acceleration)",
-    **{(0.8, s): "at pedal 0.8 (137 N m) the hybrid's torque phase stops with the on-coming at 194 kPa carrying "
-                 "114 N m and the off-going at 40 kPa still locked: the shift never reaches its speed phase "
-                 "(3-4: so until the end of the 3.5 s run; the same in 2-3, 4-5, 5-6)" for s in ("2-3", "3-4", "4-5", "5-6")},
 }
 
 

@@ -24,7 +24,7 @@ from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.node import TcuNode, consumed_frames
 from shiftbench.params import read_toml
 from shiftbench.tcu.schedule import SCHEDULE_DIR, load_schedule, schedule_from_mapping
-from shiftbench.tcu.signals import ShiftPhase
+from shiftbench.tcu.signals import Measurements, ShiftPhase
 from shiftbench.tcu.strategies import SHIFT_TYPES, make_shift, shift_type
 from shiftbench.tcu.transmission import Transmission
 from shiftbench.tools.logs.metrics import shift_metrics
@@ -152,6 +152,29 @@ def test_the_tcu_believes_the_gearbox_file_pair_by_pair():
     assert c.tau_c1 == pytest.approx(2 * 0.7 / (2 * math.pi * 8))  # B's second-order actuator as a lag
     assert c.P_lock_bound == pytest.approx(110 * 6.045 * 0.17 / (4.48 * 0.13))
     assert c.speed_time == CAL.speed_time and c.M_h == CAL.M_h
+
+
+@pytest.mark.parametrize("pair, T_e, bound", [
+    (1, 102.75, CAL.P_lock_bound),        # the thesis's pair at Table 4.1's 102.7 N m (as EngineTorque, 0.125 N m)
+    (3, 35.0, 110 * 6.045 * 0.17 / (4.48 * 0.13)),   # 3-4 at pedal 0.3: the pair's P_lock_bound, 113 N m on E
+    (3, 137.0, 1.05 * 137.0 / (4.48 * 0.13)),        # 3-4 at pedal 0.8: E takes 1.05 x the engine's torque
+])
+def test_the_power_on_upshifts_on_coming_ramps_to_the_pressure_that_carries_the_engine_torque(pair, T_e, bound):
+    """The hybrid's torque-phase ramp stops at the larger of P_lock_bound and lock_margin T_e/(A_2 mu_2): a
+    bound below the input torque would leave the off-going locked carrying the rest (issue 22's 2-3 ... 5-6)."""
+    cal = CAL if pair == 1 else CAL.for_pair(SIX, pair)
+    s = make_shift("power-on-up", "hybrid", "accel", cal, DT, pair)
+    w_1 = 280.0   # rad/s, locked in the low gear: no slip, so no trigger #3; a constant A_o fires no trigger
+    for k in range(80):
+        t = k * DT
+        meas = Measurements(cycle=k, t=t, w_1=w_1, w_2=cal.R_1 * w_1, w_wf=cal.R_1 * w_1 / cal.R_d, T_e=T_e,
+                            w_e=w_1, P_c1=CAL.P_hold, P_c2=0.0, theta_1=w_1 * t, theta_2=cal.R_1 * w_1 * t)
+        if k == 5:
+            assert s.request_shift(pair + 1, meas)[0]
+        commands, status = s.update(meas, 1.0)
+    assert status.phase == ShiftPhase.TORQUE and commands.P_d2 == pytest.approx(bound, rel=1e-12)
+    if pair == 1:
+        assert commands.P_d2 == CAL.P_lock_bound   # the thesis's runs: its bound itself, bit for bit
 
 
 def test_without_shift_types_the_tcu_runs_only_its_upshift():
