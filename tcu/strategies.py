@@ -492,13 +492,14 @@ class Hybrid(ShiftStrategy):
             self._start_speed_phase(meas)
 
     def _lock_bound(self, meas):
-        """The on-coming's upper bound in the fill and torque phase (kPa): the estimated pressure that locks it up
-        (§3.2.1), i.e. that lets it carry the input torque alone.
+        """The on-coming's upper bound in the torque phase (kPa): the estimated pressure that locks it up (§3.2.1),
+        i.e. that lets it carry the input torque alone.
 
-        ``P_lock_bound`` is that estimate at the calibration's torque; for a larger engine torque it is
-        ``lock_margin`` T_e/(A_2 mu_2) (T_e as the engine controller reports it): held below the input
-        torque, the on-coming would leave the off-going carrying the rest, and its hold floor keeps it
-        locked, so trigger #3 never came.
+        ``P_lock_bound`` is that estimate at the calibration's torque; for a larger engine torque T_e (N m, as
+        the engine controller reports it) it is ``lock_margin`` T_e/(A_2 mu_2): held below the input torque,
+        the on-coming would leave the off-going carrying the rest, whose hold floor keeps it locked, and
+        trigger #3 would never come.  At Table 4.1's 102.7 N m the bound is ``P_lock_bound`` itself
+        (1.05 T_e/(A_2 mu_2) = 105 kPa).
         """
         return max(self.cal.P_lock_bound, self.cal.lock_margin * meas.T_e / self._gain(1))
 
