@@ -35,12 +35,16 @@ import pathlib
 from .errors import ParameterError
 from .params import ParameterSet, check_tables, param, read_toml
 
-__all__ = ["Element", "Gearbox", "load_gearbox", "shipped_gearboxes", "ACTUATORS", "KINDS"]
+__all__ = ["Element", "Gearbox", "load_gearbox", "shipped_gearboxes", "ACTUATORS", "KINDS", "EXHAUSTED_PRESSURE",
+           "EXHAUSTED_RATE"]
 
 #: kinds of shift element: a clutch couples two rotating members, a brake holds one to the case
 KINDS = ("clutch", "brake")
 #: actuator models (thesis eqs. 20, 21): first order with tau, second order with omega_n and zeta
 ACTUATORS = ("first-order", "second-order")
+#: an element without command below this pressure (kPa) and rate (kPa/s) is exhausted: in a gearbox with
+#: ``refill`` it must fill again (the plant's kernel and the TCU's pressure model alike)
+EXHAUSTED_PRESSURE, EXHAUSTED_RATE = 0.5, 5.0
 #: N m per (kPa m^3): pressure in kPa times area (m^2) times radius (m) is 1000 N m
 _KPA = 1000.0
 

@@ -36,7 +36,8 @@ class EcmNode:
         self.port = port
         self.ecm = Ecm(engine, loop_time, T_e0)
         self.pedal = pedal
-        self._drivers = []        # (AtCycle raw, pedal) of BenchDriver frames not yet in effect
+        self.brake = 0.0          # the brake pedal (0 .. 1) of the driver's inputs in effect: the plant's brakes
+        self._drivers = []        # (AtCycle raw, pedal, brake) of BenchDriver frames not yet in effect
         self._request = None      # (CycleEcho raw, TorqueRequest) of the newest request frame not yet taken
         self.status = EcmStatus(T_e0, T_e0, pedal, self.ecm.state, 0, T_e0, T_e0)
         self.fuel = 0.0           # kg, the fuel burnt so far (Willans line, EngineParams.fuel_mass)
@@ -45,7 +46,7 @@ class EcmNode:
         """Take one accepted frame of :data:`CONSUMES`."""
         s = frame.signals
         if frame.name == "BenchDriver":
-            self._drivers.append((int(s["AtCycle"]), float(s["Pedal"])))
+            self._drivers.append((int(s["AtCycle"]), float(s["Pedal"]), float(s["Brake"])))
         else:
             self._request = (int(s["CycleEcho"]), TorqueRequest(TorqueRequestType(int(s["RequestType"])),
                                                                 float(s["RequestedTorque"]), int(s["RequestCounter"])))
@@ -66,7 +67,7 @@ class EcmNode:
         raw = cycle % 65536
         due = [d for d in self._drivers if counter_delta(raw, d[0]) >= 0]
         if due:
-            self.pedal = due[-1][1]
+            self.pedal, self.brake = due[-1][1:]
             self._drivers = [d for d in self._drivers if counter_delta(raw, d[0]) < 0]
         request = None
         if self._request is not None and counter_delta(raw, self._request[0]) >= 0:

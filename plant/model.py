@@ -73,6 +73,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..gearbox import EXHAUSTED_PRESSURE, EXHAUSTED_RATE
 from . import params as _p
 from .sensors import hermite_time
 
@@ -82,8 +83,6 @@ N_Z = 10
  Y_WENG, Y_EDAMP, Y_ECL1, Y_ECL2, Y_ETIRE, Y_EAERO, Y_TH1, Y_TH2, Y_THWF, Y_THE, Y_DPC1) = range(N_Y)
 Z_LOCK1, Z_LOCK2, Z_DIR1, Z_DIR2, Z_FILL2, Z_FILL2_LEFT, Z_SWITCHES, Z_T, Z_FILL1, Z_FILL1_LEFT = range(N_Z)
 FILL_NONE, FILL_FILLING, FILL_DONE = 0, 1, 2
-#: an element without command below this pressure (kPa) and rate (kPa/s) is exhausted: it must fill again
-EXHAUSTED_PRESSURE, EXHAUSTED_RATE = 0.5, 5.0
 
 # Derived quantities written by _evaluate into q.
 N_Q = 10

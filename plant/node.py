@@ -63,7 +63,7 @@ from .engine import EngineParams
 from .truth import N_TRUTH, TRUTH_FIELDS
 from .params import PlantParams
 from . import model as m
-from .powertrain import initial_state, set_pair, step
+from .powertrain import initial_state, set_brake, set_pair, step
 from .sensors import SensorParams, make_sensors
 
 __all__ = ["PlantNode", "PlantSummary", "CONSUMES", "HEARS"]
@@ -123,14 +123,15 @@ class PlantNode:
     run by the engine controller with the accelerator at ``pedal`` (0 .. 1) until ``BenchDriver`` says.
     ``gearbox`` (a :class:`~shiftbench.gearbox.Gearbox`; None: the two-speed of ``params``) starts
     quasi-steady in ``gear``, its engaged slot element at ``P_hold``; the road load ``grade`` (per cent)
-    and ``brake`` (wheel brake torque, N m).
+    and ``brake`` (wheel brake torque, N m).  ``brake_max``: the wheel brake torque (N m) at full brake pedal,
+    added to ``brake`` with ``BenchDriver.Brake`` as the driver's inputs stand (0: no brake pedal, the test cell's).
     """
 
     def __init__(self, port: Port, params: PlantParams | None = None, sensors: SensorParams | None = None,
                  loop_time: float | None = None, truth_per_cycle: int | None = None, speed: float = 8.0,
                  P_hold: float = 250.0, torque_sensor: bool = True, truth: bool = True, tip_in: float = 0.0,
                  tip_in_time: float = 0.1, gearbox=None, gear: int = 1, grade: float = 0.0, brake: float = 0.0,
-                 engine: EngineParams | None = None, pedal: float = 1.0):
+                 engine: EngineParams | None = None, pedal: float = 1.0, brake_max: float = 0.0):
         self.port = port
         self.params = params or PlantParams()
         self.sensor_params = sensors or SensorParams()
@@ -143,6 +144,7 @@ class PlantNode:
         self.truth = truth
         self.tip_in, self.tip_in_time = tip_in, tip_in_time
         self.gearbox, self.gear, self.grade, self.brake = gearbox, gear, grade, brake
+        self.brake_max = brake_max
         self.cycle = 0
         self.engine = engine or EngineParams()
         self.ecm = EcmNode(Port(port.bus, ECM_CONSUMES), self.engine, self.loop_time,
@@ -229,7 +231,7 @@ class PlantNode:
         names = sorted(e.name for e in st.gearbox.elements)
         off, on = st.slots
         pair = st.pair if self.active_pair else 0
-        return pair, st.gear if pair else 0, names.index(off) + 1, names.index(on) + 1, self.brake, self.grade
+        return pair, st.gear if pair else 0, names.index(off) + 1, names.index(on) + 1, st.T_brake, self.grade
 
     def provenance(self) -> dict:
         """What this plant runs with, for ``PlantProvenance``."""
@@ -240,8 +242,9 @@ class PlantNode:
                         "P_hold": self.P_hold, "torque_sensor": self.torque_sensor, "truth": self.truth,
                         "tip_in": self.tip_in, "tip_in_time": self.tip_in_time},
                 **({} if self.gearbox is None else {"Gearbox": self.gearbox.summary()}),
-                **({"road": {"gear": self.gear, "grade": self.grade, "brake": self.brake}}
-                   if (self.gear, self.grade, self.brake) != (1, 0.0, 0.0) else {}),
+                **({"road": {"gear": self.gear, "grade": self.grade, "brake": self.brake,
+                             **({"brake_max": self.brake_max} if self.brake_max else {})}}
+                   if (self.gear, self.grade, self.brake, self.brake_max) != (1, 0.0, 0.0, 0.0) else {}),
                 # the thesis's constant engine is not named (its provenance as before)
                 **({"EngineParams": self.engine.summary(), "pedal": self.ecm.pedal}
                    if self.engine != EngineParams() else {})}
@@ -292,6 +295,10 @@ class PlantNode:
         angles[0], speeds[0] = self.state.shaft_angles, self.state.y[1:4]
         crank = self.state.engine_angle
         T_e = self.ecm.torque(self.cycle, self.engine_speed, self.engine_torque())
+        if self.brake_max:
+            T_brake = self.brake + self.brake_max * self.ecm.brake
+            if T_brake != self.state.T_brake:
+                set_brake(self.state, T_brake)
         rows = step(self.state, P_d1, P_d2, self.loop_time, n, T_e=T_e, angles=angles[1:])
         self.ecm.burn(self.engine_speed, self.state.engine_angle - crank)
         # an engine controller's speed from its crank wheel: the mean over the cycle

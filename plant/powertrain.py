@@ -17,7 +17,7 @@ from ..gearbox import Gearbox
 from .params import RK4_LIMIT, ParameterError, PlantParams
 from .truth import N_TRUTH, TRUTH_DTYPE
 
-__all__ = ["PlantState", "initial_state", "step", "set_pair", "kernel_parameters", "energy_residual", "gear_ratio",
+__all__ = ["PlantState", "initial_state", "step", "set_pair", "set_brake", "kernel_parameters", "energy_residual", "gear_ratio",
            "grade_force", "BRAKE_FRONT_SHARE"]
 
 #: standard gravity, m/s^2
@@ -231,6 +231,14 @@ def set_pair(state: PlantState, pair: int):
         z[lock] = 1.0 if gear == pair + i else 0.0
         if not z[lock]:
             z[direction] = 1.0 if y[m.Y_W1] - y[m.Y_W2] / state.p[(m.R_1, m.R_2)[i]] >= 0 else -1.0
+
+
+def set_brake(state: PlantState, T_brake: float):
+    """Apply the wheel brake torque ``T_brake`` (N m, both axles, split :data:`BRAKE_FRONT_SHARE` to the front) from
+    the next step on."""
+    state.T_brake = float(T_brake)
+    state.p[m.T_BRAKE_F] = T_brake * BRAKE_FRONT_SHARE
+    state.p[m.T_BRAKE_R] = T_brake * (1.0 - BRAKE_FRONT_SHARE)
 
 
 def step(state: PlantState, P_d1: float, P_d2: float, dt: float, samples: int = 1, T_e=None, angles=None):

@@ -150,6 +150,7 @@ class TcuNode:
         self.strategy = Transmission(strategy, quality, self.cal, loop_time, **self._transmission)
         # the contract's command names the pair its pressures are for (N-speed gearboxes)
         self._names_pair = "ActivePair" in c.spec("TcuPressureCmd").payload
+        self._sent_pair = self.strategy.active_pair   # the pair of the last command sent
         # torque intervention: the request goes out every cycle once the contract has the frame
         self._requests_torque = "TcuTorqueRequest" in c.by_name
         self._torque_counter = 0
@@ -185,7 +186,8 @@ class TcuNode:
         # corrupt frames count against the TCU's inputs, the plant's frames; a refused request or reset changes
         # nothing here, and must not make a forger's three frames abort a shift
         self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in self.plant_frames},
-                             {n: spec(n).frame_id for n in self.plant_frames})
+                             {n: spec(n).frame_id for n in self.plant_frames},
+                             refill=gearbox is not None and gearbox.refill)
         self.refused = 0           # shift requests refused
         self.diagnostics = None    # a UDS endpoint (tcu/uds.py): told the end of each cycle
         port.announce()            # the SecOC session shift requests must carry (SecOC on)
@@ -361,6 +363,7 @@ class TcuNode:
             self.adaptation.interrupt()
             self.strategy = Transmission(self.strategy.name, self.quality, self.cal, self.loop_time,
                                          **self._transmission)
+            self._sent_pair = self.strategy.active_pair
             self.safety.restart()
         faults = self._monitor(meas, skipped, reset)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
@@ -378,7 +381,8 @@ class TcuNode:
                 self.refused += 1
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
-        elif self.selector is not None and not self.strategy.status.phase.active and not faults:
+        elif self.selector is not None and not self.strategy.status.phase.active and not faults and self.speeds.ready:
+            # (before the speeds are measured the output would read 0: the engine-speed floor's downshift)
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
         commands, status = self.strategy.update(meas, quality, faults)
@@ -485,8 +489,23 @@ class TcuNode:
     def _send_command(self, commands, raw_cycle):
         signals = {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle}
         if self._names_pair:
-            signals["ActivePair"] = self.strategy.active_pair
+            pair = signals["ActivePair"] = self.strategy.active_pair
+            if pair != self._sent_pair and self.gearbox is not None:
+                self.safety.pressure.reseat(*self._slot_pressures(self._sent_pair, pair))
+            self._sent_pair = pair
         self.port.send("TcuPressureCmd", signals)
+
+    def _slot_pressures(self, old: int, new: int) -> tuple:
+        """The pressures (kPa) the elements of pair ``new``'s slots hold as the command that loads it goes out: a
+        slot element of pair ``old`` keeps its modelled pressure, an element held in ``old`` enters at line
+        pressure, any other one exhausted (as the plant moves them, docs/gearbox.md "Pair switching"); neutral
+        (0) exhausts both."""
+        if not old or not new:
+            return 0.0, 0.0
+        box, model = self.gearbox, self.safety.pressure
+        slots = dict(zip(box.pair(old), (model.P_c1, model.P_c2)))
+        held = box.held(old)
+        return tuple(slots[e] if e in slots else box.line_pressure if e in held else 0.0 for e in box.pair(new))
 
     def _send_torque_request(self, st, raw_cycle):
         """``TcuTorqueRequest`` of this cycle; ``RequestCounter`` counts the requests (a new one: a new type)."""

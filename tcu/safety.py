@@ -41,6 +41,8 @@ import dataclasses
 import enum
 import math
 
+from ..gearbox import EXHAUSTED_PRESSURE, EXHAUSTED_RATE
+
 __all__ = ["Monitor", "dtc", "Entry", "FaultMemory", "PressureModel", "Safety", "IMPLAUSIBLE", "SHIFT_TIMEOUT",
            "describe_code"]
 
@@ -139,8 +141,9 @@ class PressureModel:
 
     SUBSTEPS = 16
 
-    def __init__(self, tau_c1, omega_n, zeta, dt, P_c1=0.0):
+    def __init__(self, tau_c1, omega_n, zeta, dt, P_c1=0.0, refill=False):
         self.tau, self.wn, self.zeta, self.dt = tau_c1, omega_n, zeta, dt
+        self.refill = refill       # an exhausted on-coming fills again (the gearbox's refill)
         self.P_c1, self.P_c2, self.dP_c2 = P_c1, 0.0, 0.0
         self.filling = False       # a fill command came; the sensor shows no pressure yet
         self.filled = False
@@ -157,7 +160,19 @@ class PressureModel:
             # semi-implicit Euler: stable, and accurate to a fraction of a kPa at 1 ms for w_n = 50 rad/s
             self.dP_c2 += h * (wn * wn * (P_d2 - self.P_c2) - 2.0 * z * wn * self.dP_c2)
             self.P_c2 += h * self.dP_c2
+        if (self.refill and P_d2 <= 0.0 and abs(self.P_c2) < EXHAUSTED_PRESSURE
+                and abs(self.dP_c2) < EXHAUSTED_RATE):   # drained: its next command fills it again
+            self.P_c2 = self.dP_c2 = 0.0
+            self.filled = self.filling = False
         return max(self.P_c1, 0.0), max(self.P_c2, 0.0)
+
+    def reseat(self, P_c1: float, P_c2: float):
+        """The slots were loaded with other elements (a pair switch) at pressures ``P_c1``, ``P_c2`` (kPa), at
+        rest: a slot element with pressure is filled, an exhausted one (the off-going's lag leaves it a
+        vanishing pressure, below :data:`EXHAUSTED_PRESSURE`) fills again at its next command."""
+        drained = self.refill and P_c2 < EXHAUSTED_PRESSURE
+        self.P_c1, self.P_c2, self.dP_c2 = P_c1, 0.0 if drained else P_c2, 0.0
+        self.filled, self.filling = not drained and P_c2 > 0.0, False
 
     def sensed(self, P_c2: float):
         """The on-coming sensor's reading this cycle: the first one above zero after a fill command ends the fill.
@@ -176,11 +191,12 @@ class Safety:
 
     ``cal``: the calibration; ``dt``: the loop time, s; ``frames``: plant frame name ->
     (frame ID, cycle time s) of the frames whose loss is watched; ``watched``: message
-    name -> frame ID of the messages whose corrupt frames are counted (the TCU's inputs).
+    name -> frame ID of the messages whose corrupt frames are counted (the TCU's inputs); ``refill``: the
+    gearbox's (an exhausted on-coming must fill again, :class:`PressureModel`).
     """
 
-    def __init__(self, cal, dt: float, frames: dict, watched: dict):
-        self.cal, self.dt = cal, dt
+    def __init__(self, cal, dt: float, frames: dict, watched: dict, refill: bool = False):
+        self.cal, self.dt, self.refill = cal, dt, refill
         self.frames = frames
         self.watched = watched
         self.limit = {name: max(1, round(cal.frame_timeout / (period or dt))) for name, (_, period) in frames.items()}
@@ -196,7 +212,7 @@ class Safety:
         the powertrain in first gear at once: a speed step and pressures no command explains); the fault
         memory stays."""
         cal = self.cal
-        self.pressure = PressureModel(cal.tau_c1, cal.omega_n, cal.zeta, self.dt, cal.P_hold)
+        self.pressure = PressureModel(cal.tau_c1, cal.omega_n, cal.zeta, self.dt, cal.P_hold, self.refill)
         self._speeds = None        # (cycle, w_1, w_2, w_wf) of the last fresh pulse reading
         # the first reading after a step spans it (a period over edges, or counts, from both sides): no reference
         self._straddled = step

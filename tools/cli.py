@@ -20,6 +20,7 @@ COMMANDS = {
     "bench": ("bench", "hub + plant + TCU as processes, logged, with a shift request"),
     "series": ("series", "N upshifts in one CAN session with test-cell resets; the TCU adapts its fill time"),
     "matrix": ("matrix", "every single-step shift x pedal x fill-time error x strategy: table and figures"),
+    "drive": ("drive", "a drive cycle in lockstep: driver, schedule, every shift type; trace, shifts, fuel report"),
     "plant": ("plant", "run the plant node on a CAN bus"),
     "tcu": ("tcu", "run the TCU node on a CAN bus"),
     "request": ("request", "send a shift request to a running TCU"),

@@ -91,6 +91,17 @@ class Cycle:
         """The trace's speed (m/s) at time(s) ``t`` (s), linear between samples, 0 after the end."""
         return np.interp(t, self.time, self.speed, right=0.0)
 
+    def window(self, start: float = 0.0, end: float | None = None) -> "Cycle":
+        """The part from ``start`` to ``end`` s (default: the end), as a cycle of its own from time 0."""
+        end = self.time[-1] if end is None else end
+        if not (0.0 <= start < end <= self.time[-1] + 1e-9):
+            raise ParameterError(f"cycle {self.name}: a window {start:g} .. {end:g} s must lie within 0 .. "
+                                 f"{self.duration:g} s and be longer than 0 s")
+        inner = (self.time > start) & (self.time < end)
+        t = np.concatenate([[start], self.time[inner], [end]])
+        name = self.name if (start, end) == (0.0, self.time[-1]) else f"{self.name}[{start:g}-{end:g}s]"
+        return Cycle(name, t - start, self.speed_at(t), self.grade_at(t), self.description)
+
     def grade_at(self, t):
         """The grade (per cent) at time(s) ``t`` (s), linear between samples, the last one after the end."""
         return np.interp(t, self.time, self.grade)

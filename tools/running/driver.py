@@ -51,7 +51,9 @@ class PreviewDriver:
 
     def step(self, t: float, v: float, dt: float) -> tuple[float, float]:
         """Pedal and brake (0..1) at time ``t`` (s) for vehicle speed ``v`` (m/s); ``dt`` (s) since the last step."""
-        now, ahead = float(self.cycle.speed_at(t)), float(self.cycle.speed_at(t + self.look_ahead))
+        # the look-ahead stops at the trace's end (a window of a cycle goes on at its last speed)
+        now, ahead = float(self.cycle.speed_at(t)), float(self.cycle.speed_at(min(t + self.look_ahead,
+                                                                                   self.cycle.time[-1])))
         if now == 0.0 and ahead == 0.0 and v < 0.5:
             self.integral = 0.0
             return 0.0, self.brake_hold

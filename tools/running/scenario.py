@@ -228,14 +228,15 @@ class Setup:
             out["faults"] = self.faults.describe()
         return out
 
-    def plant_node(self, port):
-        """The plant of this setup on ``port`` (the one place a Setup's sets become a :class:`PlantNode`)."""
+    def plant_node(self, port, **options):
+        """The plant of this setup on ``port`` (the one place a Setup's sets become a :class:`PlantNode`);
+        ``options``: the :class:`PlantNode` keywords a run adds (``brake_max``)."""
         from ...plant.node import PlantNode
         sc = self.scenario
         return PlantNode(port, self.plant, self.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
                          self.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
                          tip_in_time=sc.tip_in_time, gearbox=self.gearbox, gear=sc.gears[0], grade=sc.grade,
-                         engine=self.engine, pedal=sc.pedal)
+                         engine=self.engine, pedal=sc.pedal, **options)
 
     def tcu_node(self, port, log=lambda *_: None, files: RunFiles | None = None, **options):
         """The TCU of this setup on ``port``; ``files``: what :meth:`read_files` read (else the TCU reads its

@@ -1,0 +1,148 @@
+"""``shiftbench drive``: a car over a drive cycle in lockstep (docs/drive.md) -- the driver model on pedal and
+brake, the TCU's shift schedule choosing every shift, the six-speed plant with its engine controller.
+
+The drives here are windows of HWFET (the highway cycle: the car rolls all along), so that they run without the
+launch from standstill; each asserts what the report says against what the run did."""
+import argparse
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from shiftbench.gearbox import load_gearbox
+from shiftbench.tcu.safety import PressureModel
+from shiftbench.tcu.schedule import load_schedule
+from shiftbench.tools.cli import main
+from shiftbench.tools.logs.analysis import shift_rows
+from shiftbench.tools.logs.reading import read_log
+from shiftbench.tools.running.cycles import load_cycle, read_cycle_csv
+from shiftbench.tools.running.drive import BRAKE_FORCE, FUEL_DENSITY, drive, drive_report, drive_shifts
+from shiftbench.tools.subcommands import drive as drive_command
+
+SCHEDULE = load_schedule("six-speed")
+
+
+def setup_of(cycle, *argv):
+    parser = argparse.ArgumentParser()
+    drive_command.add_arguments(parser)
+    return drive_command.drive_setup(parser.parse_args(["--cycle", "x", *argv]), cycle, SCHEDULE)
+
+
+@pytest.fixture(scope="module")
+def highway(tmp_path_factory):
+    """50 s of HWFET from 10 s on (three upshifts), logged."""
+    cycle = load_cycle("hwfet").window(10, 60)
+    log = tmp_path_factory.mktemp("drive") / "hwfet.blf"
+    said = []
+    result = drive(cycle, setup_of(cycle), SCHEDULE, log=log, say=said.append)
+    return result, drive_shifts(result), log, said
+
+
+def test_the_car_keeps_to_the_cycle_and_every_shift_is_the_schedules(highway):
+    result, shifts, _, said = highway
+    report = drive_report(result, shifts)
+    assert report["trace"]["outside_s"] == 0 and report["trace"]["rms_kmh"] < 1.0, report["trace"]
+    assert report["aborted"] == report["unfinished"] == report["safe_state_cycles"] == 0, report
+    assert report["fault_memory"] == {} and said == []
+    # the gears the TCU reported step by the shifts, one gear at a time, up on a highway's acceleration
+    changes = [(int(a), int(b)) for a, b in zip(result.gear[:-1], result.gear[1:]) if a != b]
+    assert changes == [(s["from"], s["to"]) for s in shifts[:-1]] and len(changes) >= 2
+    assert all(s["type"] == "power-on-up" and s["to"] == s["from"] + 1 for s in shifts)
+    # the 4-5 starts 0.45 s before the window's end: cut by it, every other one done
+    assert [s["outcome"] for s in shifts] == ["done"] * (len(shifts) - 1) + ["cut"] and report["cut_by_the_end"] == 1
+    # the car drove the cycle's distance: 797 m in 50 s
+    assert report["distance_km"] == pytest.approx(result.cycle.distance / 1e3, rel=5e-3)
+
+
+def test_the_report_books_each_shifts_clutch_energy_on_its_elements_and_the_fuel_burnt(highway):
+    result, shifts, _, _ = highway
+    report = drive_report(result, shifts)
+    box = load_gearbox("six-speed")
+    done = [s for s in shifts if s["outcome"] == "done"]
+    for s in done:   # each upshift's energy on the elements of its pair: off-going, on-coming
+        assert set(s["energy_j"]) == set(box.pair(s["from"])), s
+        assert s["energy_j"][box.pair(s["from"])[1]] > 100.0   # the on-coming slips through the speed phase
+    totals = {}
+    for s in shifts:
+        for name, e in s["energy_j"].items():
+            totals[name] = totals.get(name, 0.0) + e
+    assert report["clutch_energy_j"] == {k: round(v, 1) for k, v in sorted(totals.items())}
+    # fuel: the plant's Willans line over the drive; a 1644 kg car at 57 km/h on average, accelerating
+    assert report["fuel_l_per_100km"] == pytest.approx(result.fuel_kg / FUEL_DENSITY / report["distance_km"] * 100,
+                                                       rel=1e-3)
+    assert 3.0 < report["fuel_l_per_100km"] < 12.0, report["fuel_l_per_100km"]
+
+
+def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):
+    result, shifts, log, _ = highway
+    rows = [r for r in shift_rows(read_log(log), "hwfet") if r["complete"]]
+    shifts = [s for s in shifts if s["outcome"] == "done"]
+    assert [(r["shift_type"], r["gears"]) for r in rows] == [(s["type"], f"{s['from']}-{s['to']}") for s in shifts]
+    for r, s in zip(rows, shifts):
+        assert r["t_cmd"] == pytest.approx(s["t_cmd"], abs=1e-9)
+        assert r["clutch_energy_2_j"] == pytest.approx(s["clutch_energy_2_j"], rel=1e-2)
+
+
+def test_the_brake_pedal_brakes_the_car_through_the_plant():
+    """A cycle that slows from 80 to 40 km/h in 8 s (1.4 m/s^2, beyond what drag and engine braking give): the
+    driver brakes, the plant's brakes take the car down with the trace, and the TCU downshifts on the way."""
+    text = "time_s,speed_kmh\n0,80\n4,80\n12,40\n20,40\n"
+    cycle = read_cycle_csv(text, "brake")
+    result = drive(cycle, setup_of(cycle), SCHEDULE)
+    report = drive_report(result)
+    assert report["trace"]["outside_s"] == 0, report["trace"]
+    assert result.brake.max() > 0.1   # the driver's brake pedal was used
+    braking = result.brake > 0.1
+    decel = -np.gradient(result.v, result.t)
+    # with the brake on, the car slows by more than the brake force alone would make it (drag adds), and less
+    # than brake force plus drag at 80 km/h can (so the brake is the plant's, not a stand-in)
+    M = result.setup.plant.M_h
+    assert np.all(decel[braking][5:-5] > 0)
+    assert np.max(decel[braking]) < (BRAKE_FORCE * result.brake.max() + 800.0) / M * 1.2
+    assert any(s["type"].endswith("down") for s in drive_shifts(result)), drive_shifts(result)
+
+
+def test_the_drive_command_writes_its_log_its_rows_and_a_json_report(tmp_path, capsys):
+    log, rows = tmp_path / "d.blf", tmp_path / "d.parquet"
+    assert main(["drive", "--cycle", "hwfet", "--from", "10", "--to", "25", "--log", str(log),
+                 "--shifts-out", str(rows), "--json"]) == 0
+    import json
+    report = json.loads(capsys.readouterr().out)
+    table = pq.read_table(rows).to_pylist()
+    assert len(table) == report["shifts"] >= 1
+    assert table[0]["type"] == "power-on-up" and table[0]["outcome"] == "done"
+    assert read_log(log).truth is not None
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--cycle", "hwfet"], "stands still at its start"),
+    (["--cycle", "nope"], "unknown drive cycle 'nope'"),
+    (["--cycle", "hwfet", "--from", "10", "--to", "5"], "a window 10 .. 5 s"),
+    (["--cycle", "hwfet", "--from", "10", "--shifts-out", "x.txt"], "give a .csv or .parquet file"),
+    (["--cycle", "hwfet", "--from", "10", "--schedule", "nope"], "nope"),
+])
+def test_a_bad_drive_is_one_line_and_exit_2(argv, says, capsys, tmp_path):
+    assert main(["drive", *argv, "--log", str(tmp_path / "x.blf")]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_a_window_is_a_cycle_of_its_own_from_time_0():
+    whole = load_cycle("hwfet")
+    part = whole.window(10.5, 60)
+    assert part.time[0] == 0 and part.duration == pytest.approx(49.5)
+    assert part.speed_at(0.0) == pytest.approx(whole.speed_at(10.5))
+    assert part.distance == pytest.approx(
+        np.trapezoid(whole.speed_at(np.linspace(10.5, 60, 100001)), dx=49.5 / 100000), rel=1e-6)
+
+
+def test_the_tcus_pressure_model_refills_an_exhausted_element_only_in_a_gearbox_that_refills():
+    for refill in (True, False):
+        model = PressureModel(0.025, 50.0, 0.7, 0.016, refill=refill)
+        model.reseat(250.0, 100.0)
+        for _ in range(60):   # released: the pressure decays to nothing
+            model.step(250.0, 0.0)
+        assert model.filled is (not refill)
+        # a pair switch hands slot 2 an element whose first-order lag left it a vanishing pressure
+        model.reseat(250.0, 1e-6)
+        assert model.filled is (not refill)

@@ -1,0 +1,244 @@
+"""``drive``: a car follows a drive cycle, plant, engine controller and TCU in lockstep (docs/drive.md).
+
+The nodes are :func:`.simulation.simulate`'s, on the same in-process buses: the plant with its engine controller
+(the map engine) on a gearbox file, the TCU with its shift schedule (every shift type on), and the bench's driver,
+:class:`~.driver.CycleDriver` with the :class:`~.driver.PreviewDriver` on the cycle, sending ``BenchDriver`` each
+cycle.  The driver's brake pedal works the plant's wheel brakes (``PlantNode.brake_max``: :data:`BRAKE_FORCE` at
+the tyres at full pedal).  No shift is requested by the bench: each one is the schedule's.
+
+:class:`DriveResult` holds the run per cycle (time, speed, gear, pedal, brake) and the plant's truth rows;
+:func:`drive_report` turns it into the per-drive report (docs/drive.md, "The drive report"): the trace error
+against the cycle's tolerance band, the shifts by type with their metrics (docs/metrics.md), shifts per km and
+hunting, the clutch energy per element, fuel, the worst shift of each type, supervisor aborts and safe states.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import numpy as np
+
+from ...errors import ParameterError, UsageError
+from ...plant import model as m
+from ...plant.node import CONSUMES as PLANT_CONSUMES
+from ...plant.node import HEARS as PLANT_HEARS
+from ...plant.truth import TRUTH_DTYPE
+from ...port import Port
+from ...tcu.node import consumed_frames
+from ...tcu.safety import describe_code
+from ...tcu.schedule import GearSelector, ShiftSchedule
+from ...tcu.signals import ShiftPhase
+from ..logs.metrics import shift_metrics
+from .canbus import open_log
+from .cycles import Cycle, trace_error
+from .driver import CycleDriver, PreviewDriver
+from .lockstep import VirtualBuses, exchange_sessions, run_lockstep
+from .scenario import Setup
+
+__all__ = ["DriveResult", "drive", "drive_report", "rolling_start", "BRAKE_FORCE", "FUEL_DENSITY", "HUNTING_S"]
+
+#: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
+BRAKE_FORCE = 15e3
+#: kg/L, petrol (EN 228) at 15 degC, for litres per 100 km
+FUEL_DENSITY = 0.745
+#: s: a shift that undoes the one before it within this time is hunting
+HUNTING_S = 3.0
+
+
+@dataclasses.dataclass
+class DriveResult:
+    cycle: Cycle                 # the cycle driven (its window, from 0)
+    setup: Setup
+    t: np.ndarray                # s, each plant cycle's end
+    v: np.ndarray                # m/s, the car's speed then
+    gear: np.ndarray             # the TCU's gear each cycle
+    target: np.ndarray           # the gear it is shifting to (= gear when no shift is under way)
+    phase: np.ndarray            # the TCU's shift phase each cycle
+    pedal: np.ndarray            # the driver's pedal and brake each cycle (0 .. 1)
+    brake: np.ndarray
+    truth: np.ndarray            # the plant's truth rows, every sample
+    fuel_kg: float               # the fuel the engine burnt
+    plant_summary: object
+    tcu_summary: object
+    log: str | None
+    loop_time: float
+    safe_states: int = 0         # cycles the TCU reported a safe state
+
+
+def rolling_start(cycle: Cycle, schedule: ShiftSchedule, gearbox, wheel_radius: float,
+                  driver: PreviewDriver | None = None) -> tuple:
+    """(speed m/s, gear, pedal) a drive of ``cycle`` starts with: the cycle's speed at its time 0, the pedal the
+    driver model asks for there (a copy of ``driver``, default :class:`PreviewDriver`), and the gear the schedule
+    holds at that speed and pedal -- so that the start is quasi-steady where the drive goes on."""
+    model = dataclasses.replace(driver) if driver is not None else PreviewDriver(cycle)
+    speed = float(cycle.speed_at(0.0))
+    pedal, _ = model.step(0.0, speed, 0.0)
+    w_2 = speed / (wheel_radius * gearbox.final_drive)
+    return speed, GearSelector(schedule, gearbox.ratios).scheduled_gear(w_2, pedal), pedal
+
+
+def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.PathLike | None = None,
+          progress=None, secoc_key: bytes | None = None, driver: PreviewDriver | None = None,
+          say=lambda *_: None) -> DriveResult:
+    """Drive ``cycle`` (from its time 0 to its end) with ``setup`` (a gearbox file and the map engine; its
+    scenario's speed and shift give the start speed and gear, see :func:`start_gear`) and the TCU's ``schedule``.
+
+    Writes the CAN log to ``log`` when given (any python-can format; stopped and readable whatever ends the run,
+    Ctrl-C included).  ``driver``: the driver model (default: :class:`PreviewDriver` on ``cycle``); ``say``: gets
+    each line the TCU logs (a refused or aborted shift, a safe state).
+    """
+    from ...dbc.secoc import SecOC
+    from ...dbc.spec import contract
+    sc = setup.scenario
+    if setup.gearbox is None or not setup.engine.is_map:
+        raise ParameterError("a drive needs a gearbox file and the map engine (--gearbox six-speed): the thesis's "
+                             "two-speed test cell has no shift schedule and no pedal")
+    if setup.secoc.enabled and secoc_key is None:
+        raise UsageError("SecOC is on: give the key (--secoc-key FILE or --secoc-key-env NAME)")
+    c = contract()
+    dt = sc.loop_time or c.loop_time
+    cycles = int(math.floor(cycle.duration / dt + 1e-9))
+    model = driver or PreviewDriver(cycle)
+    files = setup.read_files()
+    logger = open_log(log) if log is not None else None
+    h = setup.plant.h_f
+
+    def secoc(node):
+        return SecOC(secoc_key, c, node, setup.secoc) if setup.secoc.enabled else None
+
+    try:
+        with VirtualBuses("drive") as buses:
+            consumed = consumed_frames(sc.estimator)
+            plain = not setup.secoc.enabled
+            ids = (lambda names: [c.spec(n).frame_id for n in names]) if plain else (lambda names: None)
+            truth_out = buses.bus("truth", consumes=ids(()))
+            truth_in = buses.bus("truth", consumes=ids(consumed)) if sc.estimator == "true" else None
+            plant_bus, tcu_bus, bench_bus = (buses.bus(consumes=ids(PLANT_HEARS)), buses.bus(consumes=ids(consumed)),
+                                             buses.bus(consumes=ids(())))
+            plant = setup.plant_node(Port(plant_bus, PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
+                                          secoc=secoc("PLANT")), brake_max=BRAKE_FORCE * h)
+            tcu = setup.tcu_node(Port(tcu_bus, consumed, tap=logger, secoc=secoc("TCU")), say, files=files,
+                                 truth_source=truth_in, schedule=schedule)
+            bench = Port(bench_bus, (), tap=logger, secoc=secoc("BENCH"))
+            if setup.secoc.enabled:
+                exchange_sessions([plant.port, tcu.port, bench])
+            bench.describe("BenchProvenance", {**setup.provenance(), "cycle": cycle.name,
+                                               "cycle_duration": cycle.duration})
+            car = CycleDriver(bench, lambda: plant.cycle, model, lambda: float(plant.state.y[m.Y_V]), dt)
+            rows = [plant.last_truth.tobytes()]
+            record_v, gears, targets, phases, pedals, brakes = [], [], [], [], [], []
+            safe = [0]
+
+            def record():
+                record_v.append(float(plant.state.y[m.Y_V]))
+                status = tcu.last[2] if tcu.last is not None else None
+                gears.append(status.gear if status else sc.gears[0])
+                targets.append(status.target_gear if status else sc.gears[0])
+                phases.append(int(status.phase) if status else 0)
+                safe[0] += bool(status and status.safe_state)
+                pedals.append(car.pedal_brake[0])
+                brakes.append(car.pedal_brake[1])
+                rows.append(plant.last_truth.tobytes())
+
+            plant_summary = run_lockstep(plant, [car, tcu], cycles, record, progress)
+            truth = np.frombuffer(bytearray(b"".join(rows)), dtype=TRUTH_DTYPE)
+            fuel = plant.ecm.fuel
+    finally:
+        if logger is not None:
+            logger.stop()
+    n = len(record_v)
+    return DriveResult(cycle, setup, (np.arange(n) + 1) * dt, np.array(record_v), np.array(gears), np.array(targets),
+                       np.array(phases),
+                       np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu.finish(),
+                       None if log is None else os.fspath(log), dt, safe[0])
+
+
+def _shift_type(up: bool, pedal: float) -> str:
+    return f"{'power-on' if pedal > 0 else 'coast'}-{'up' if up else 'down'}"
+
+
+def drive_shifts(result: DriveResult) -> list:
+    """Each shift of a drive: the TCU's phase leaving rest, its gears (from, to), type, outcome and metrics
+    (docs/metrics.md, on the truth of the pair it ran on), the slot energies booked on the elements by name."""
+    box = result.setup.plant_gearbox()
+    ph = result.phase
+    rest = np.isin(ph, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE), int(ShiftPhase.FAULT)])
+    rest = np.concatenate([[True], rest])   # the start is at rest: a shift from the first cycle on counts
+    starts = list(np.flatnonzero(rest[:-1] & ~rest[1:]))
+    out = []
+    for j, i in enumerate(starts):
+        end = starts[j + 1] if j + 1 < len(starts) else len(ph)
+        before = int(result.gear[i - 1]) if i else int(result.setup.scenario.gears[0])
+        seg_gears = result.gear[i:end]
+        after = int(seg_gears[-1])
+        faulted = bool(np.any(ph[i:end] == int(ShiftPhase.FAULT)))
+        target = int(result.target[i])
+        if target == before:   # a phase without a gear to go to (none is known): not a shift
+            continue
+        t_cmd = float(result.t[i - 1]) if i else 0.0
+        t_end = float(result.t[end - 1]) if j + 1 < len(starts) else None
+        up = target > before
+        low = min(before, target)
+        off, on = box.pair(low)
+        metrics = shift_metrics(result.truth, t_cmd, box.ratio(low), box.ratio(low + 1), t_end)
+        energies = {off: metrics.get("clutch_energy_1_j"), on: metrics.get("clutch_energy_2_j")}
+        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, float(result.pedal[i])),
+                    "outcome": "fault" if faulted else "done" if after == target else
+                    "cut" if end == len(ph) and not rest[-1] else "unfinished",   # cut: by the drive's end
+                    "energy_j": {k: v for k, v in energies.items() if v is not None}, **metrics})
+    return out
+
+
+def _hunting(shifts) -> int:
+    """Shifts that undo the one before within :data:`HUNTING_S`."""
+    return sum(1 for a, b in zip(shifts, shifts[1:])
+               if (b["from"], b["to"]) == (a["to"], a["from"]) and b["t_cmd"] - a["t_cmd"] <= HUNTING_S)
+
+
+#: per shift type: (metric, worse when 'max' or 'min') of its worst shift
+WORST = {"power-on-up": ("torque_phase_dip_ratio", "min"), "power-on-down": ("sync_error_rpm", "max"),
+         "coast-up": ("peak_jerk", "max"), "coast-down": ("sync_error_rpm", "max")}
+
+
+def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
+    """The per-drive report (docs/drive.md): trace error, shifts by type, busyness, energy, fuel, worst shifts."""
+    shifts = drive_shifts(result) if shifts is None else shifts
+    trace = trace_error(result.cycle, result.t, result.v)
+    distance = float(np.sum(result.v) * result.loop_time)   # m, as the car drove it
+    by_type, energy, worst = {}, {}, {}
+    for s in shifts:
+        by_type[s["type"]] = by_type.get(s["type"], 0) + 1
+        for name, e in s["energy_j"].items():
+            energy[name] = energy.get(name, 0.0) + e
+        metric, sense = WORST[s["type"]]
+        value = s.get(metric)
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            continue
+        best = worst.get(s["type"])
+        if best is None or (value < best[metric] if sense == "min" else value > best[metric]):
+            worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value}
+    dips = [s["torque_phase_dip_ratio"] for s in shifts if s["type"] == "power-on-up"
+            and s.get("torque_phase_dip_ratio") is not None]
+    syncs = [s["sync_error_rpm"] for s in shifts if s["type"].endswith("down") and s.get("sync_error_rpm") is not None]
+    km = distance / 1e3
+    return {
+        "cycle": result.cycle.name, "duration_s": round(float(result.t[-1]), 3) if len(result.t) else 0.0,
+        "distance_km": round(km, 4), "cycle_distance_km": round(result.cycle.distance / 1e3, 4),
+        "trace": {"rms_kmh": round(trace.rms * 3.6, 3), "outside_s": round(trace.outside, 3),
+                  "worst_kmh": round(trace.worst * 3.6, 3)},
+        "shifts": len(shifts), "shifts_by_type": by_type,
+        "shifts_per_km": round(len(shifts) / km, 3) if km > 0 else None, "hunting": _hunting(shifts),
+        "aborted": sum(s["outcome"] == "fault" for s in shifts),
+        "unfinished": sum(s["outcome"] == "unfinished" for s in shifts),
+        "cut_by_the_end": sum(s["outcome"] == "cut" for s in shifts),
+        "safe_state_cycles": result.safe_states,
+        "fault_memory": {f"0x{code:04X}": {"what": describe_code(code), "count": entry[0]}
+                         for code, entry in sorted(result.tcu_summary.faults.items())},
+        "clutch_energy_j": {k: round(v, 1) for k, v in sorted(energy.items())},
+        "fuel_kg": round(result.fuel_kg, 5),
+        "fuel_l_per_100km": round(result.fuel_kg / FUEL_DENSITY / km * 100, 3) if km > 0 else None,
+        "worst_dip": round(min(dips), 3) if dips else None,
+        "worst_sync_error_rpm": round(max(syncs), 1) if syncs else None,
+        "worst_shift": worst,
+    }

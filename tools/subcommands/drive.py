@@ -1,0 +1,130 @@
+"""shiftbench drive: a car follows a drive cycle in lockstep -- plant, engine controller and TCU with its shift
+schedule over the in-process bus, the driver model on the pedal and the brake (docs/drive.md).
+
+Prints the drive report (trace error against the legal band, shifts by type, shifts per km and hunting, clutch
+energy per element, fuel, the worst shift of each type, aborts and safe states); ``--json`` prints it as JSON,
+``--shifts-out`` writes one row per shift (CSV or Parquet by extension), ``--log`` the CAN log (readable
+whatever ends the run, Ctrl-C included). Exit code 0 when the drive stayed within the trace tolerance with no
+aborted shift and no safe state, 1 otherwise.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+from ..running.runargs import add_setup_arguments, prepare_run
+
+#: the Scenario options a drive takes (the rest -- speed, shift, pedal, duration -- come from the cycle)
+DRIVE_OPTIONS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "loop_time", "truth", "torque_sensor",
+                 "gearbox", "mass")
+
+
+def add_arguments(p):
+    from ..running.cycles import CYCLES
+    p.add_argument("--cycle", required=True, metavar="NAME|CSV",
+                   help=f"the drive cycle: {', '.join(CYCLES)}, or a CSV file (docs/drive.md)")
+    p.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS",
+                   help="drive the cycle from this time (default 0)")
+    p.add_argument("--to", dest="end", type=float, metavar="SECONDS", help="... to this time (default: its end)")
+    p.add_argument("--schedule", default="six-speed", metavar="NAME|TOML",
+                   help="the TCU's shift schedule: a shipped name or a TOML file with [schedule] (default: %(default)s)")
+    add_setup_arguments(p, DRIVE_OPTIONS)
+    p.add_argument("--log", default="drive.blf", help="CAN log file, any python-can format (default: %(default)s)")
+    p.add_argument("--shifts-out", metavar="FILE", help="one row per shift: .csv or .parquet")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def drive_setup(args, cycle, schedule):
+    """The :class:`~..running.scenario.Setup` of a drive: the options' and files', started rolling where the cycle
+    starts (:func:`~..running.drive.rolling_start`)."""
+    from ...errors import UsageError
+    from ..running.drive import rolling_start
+    from ..running.runargs import OPTIONS
+    from ..running.scenario import load_setup
+    overrides = {field: getattr(args, field) for field in OPTIONS if getattr(args, field, None) is not None}
+    kind = overrides.pop("sensors", None)
+    overrides.setdefault("gearbox", "six-speed")
+    secoc = {"on": True, "off": False}.get(getattr(args, "secoc", None))
+
+    def setup_of(**start):
+        return load_setup(args.scenario, calibration_file=args.calibration, sensor_kind=kind, secoc=secoc,
+                          faults_file=None, **overrides, **start)
+
+    probe = setup_of()   # the files' plant and gearbox, for the start
+    box = probe.plant_gearbox()
+    if schedule.gears != box.top:
+        raise UsageError(f"--schedule {args.schedule}: a schedule for {schedule.gears} gears, gearbox "
+                         f"{box.name} has {box.top}")
+    speed, gear, pedal = rolling_start(cycle, schedule, box, probe.plant.h_f)
+    if speed < 0.5:
+        raise UsageError(f"cycle {cycle.name} stands still at its start ({speed * 3.6:.2f} km/h at "
+                         f"{args.start:g} s): the launch from standstill is not built yet; give --from a time "
+                         f"the car moves at (docs/drive.md)")
+    shift = f"{gear}-{gear + 1}" if gear < box.top else f"{gear}-{gear - 1}"
+    return setup_of(speed=speed, shift=shift, pedal=round(pedal, 6), duration=cycle.duration, t_shift=0.0)
+
+
+def _write_rows(path, shifts):
+    """One row per shift: its fields, the energy of each element as ``energy_<name>_j``."""
+    rows = []
+    for s in shifts:
+        row = {k: v for k, v in s.items() if k != "energy_j"}
+        row.update({f"energy_{name}_j": e for name, e in s["energy_j"].items()})
+        rows.append(row)
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    if str(path).endswith(".parquet"):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        pq.write_table(pa.Table.from_pylist([{c: row.get(c) for c in columns} for row in rows]), path)
+        return
+    import csv
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, columns)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def run(args):
+    from tqdm import tqdm
+
+    from ...errors import UsageError
+    from ...tcu.schedule import load_schedule
+    from ..running.cycles import load_cycle
+    from ..running.drive import drive, drive_report, drive_shifts
+    if args.shifts_out and not args.shifts_out.endswith((".csv", ".parquet")):
+        raise UsageError(f"--shifts-out {args.shifts_out}: give a .csv or .parquet file")
+    cycle = load_cycle(args.cycle).window(args.start, args.end)
+    schedule = load_schedule(args.schedule)
+    setup = drive_setup(args, cycle, schedule)
+    key, _ = prepare_run(args, setup, args.log)
+    said = []
+    cycles = int(cycle.duration / (setup.scenario.loop_time or 0.016))
+    with tqdm(total=cycles, unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
+        result = drive(cycle, setup, schedule, log=args.log, progress=bar.update, secoc_key=key, say=said.append)
+    shifts = drive_shifts(result)
+    report = drive_report(result, shifts)
+    if args.shifts_out:
+        _write_rows(args.shifts_out, shifts)
+    ok = report["trace"]["outside_s"] == 0 and not report["aborted"] and not report["safe_state_cycles"]
+    if args.json:
+        json.dump({**report, "log": result.log, "plant": result.plant_summary.line(),
+                   "tcu": result.tcu_summary.line(), "tcu_said": said}, sys.stdout, indent=2)
+        print()
+        return 0 if ok else 1
+    t = report["trace"]
+    print(f"drive: {report['cycle']}, {report['duration_s']:g} s, {report['distance_km']:.3f} km "
+          f"(cycle {report['cycle_distance_km']:.3f} km) on {setup.plant_gearbox().name} -> {result.log}")
+    print(f"  trace: RMS {t['rms_kmh']:.2f} km/h, {t['outside_s']:.2f} s outside the band "
+          f"(worst {t['worst_kmh']:.2f} km/h beyond it)")
+    kinds = ", ".join(f"{n} {k}" for k, n in sorted(report["shifts_by_type"].items())) or "none"
+    print(f"  shifts: {report['shifts']} ({kinds}), {report['shifts_per_km'] or 0:.2f} per km, "
+          f"{report['hunting']} hunting, {report['aborted']} aborted, {report['unfinished']} unfinished; "
+          f"{report['safe_state_cycles']} cycles in a safe state")
+    print(f"  fuel: {report['fuel_kg'] * 1e3:.1f} g, {report['fuel_l_per_100km'] or 0:.2f} L/100 km")
+    print("  clutch energy: " + (", ".join(f"{k} {v:.0f} J" for k, v in report["clutch_energy_j"].items()) or "none"))
+    for kind, w in sorted(report["worst_shift"].items()):
+        metric = next(k for k in w if k not in ("t_cmd", "from", "to"))
+        print(f"  worst {kind}: {w['from']}-{w['to']} at {w['t_cmd']:.2f} s, {metric} {w[metric]:.3f}")
+    for line in said[:10]:
+        print("  " + line)
+    return 0 if ok else 1
