@@ -59,11 +59,11 @@ from ..port import NodeSummary, Port, percentiles_ms
 from .failsafe import CommandWatch, Outages
 from .ecm_node import CONSUMES as ECM_CONSUMES
 from .ecm_node import EcmNode
-from .engine import EngineParams
+from .engine import RPM, EngineParams
 from .truth import N_TRUTH, TRUTH_FIELDS
 from .params import PlantParams
 from . import model as m
-from .powertrain import initial_state, set_pair, step
+from .powertrain import initial_state, set_brake, set_pair, step
 from .sensors import SensorParams, make_sensors
 
 __all__ = ["PlantNode", "PlantSummary", "CONSUMES", "HEARS"]
@@ -123,7 +123,8 @@ class PlantNode:
     run by the engine controller with the accelerator at ``pedal`` (0 .. 1) until ``BenchDriver`` says.
     ``gearbox`` (a :class:`~shiftbench.gearbox.Gearbox`; None: the two-speed of ``params``) starts
     quasi-steady in ``gear``, its engaged slot element at ``P_hold``; the road load ``grade`` (per cent)
-    and ``brake`` (wheel brake torque, N m).
+    and ``brake`` (wheel brake torque, N m; :meth:`set_brake` changes it).  ``speed`` 0 is a standstill start
+    (:func:`.powertrain.standstill_state`: first gear's element open, the engine idling; the map engine only).
     """
 
     def __init__(self, port: Port, params: PlantParams | None = None, sensors: SensorParams | None = None,
@@ -145,6 +146,9 @@ class PlantNode:
         self.gearbox, self.gear, self.grade, self.brake = gearbox, gear, grade, brake
         self.cycle = 0
         self.engine = engine or EngineParams()
+        if self.standstill and not self.engine.is_map:
+            raise ParameterError("a standstill start (speed 0) needs the map engine: Table 4.1's constant engine has no "
+                                 "idle-speed controller to idle on (--engine map)")
         self.ecm = EcmNode(Port(port.bus, ECM_CONSUMES), self.engine, self.loop_time,
                            self.engine_torque(), pedal)
         port.host(self.ecm.port)
@@ -158,8 +162,8 @@ class PlantNode:
                                     m.hermite_time_compiled)
         self.sensor_frames = [(name, c.spec(name).payload) for name in c.sensor_frames(self.sensor_params.kind)
                               if c.spec(name).sender == "PLANT"]
-        # the command the current cycle is integrated with: the engaged slot at P_hold
-        self.command = (P_hold, 0.0) if self.state.lock_1 else (0.0, P_hold)
+        # the command the current cycle is integrated with: the engaged slot at P_hold (at standstill none: open)
+        self.command = (0.0, 0.0) if self.standstill else (P_hold, 0.0) if self.state.lock_1 else (0.0, P_hold)
         self._received = None          # the valid command echoing the current cycle, once it came
         self.active_pair = self.state.pair   # of the last valid command (0: neutral)
         p = self.params
@@ -178,7 +182,18 @@ class PlantNode:
     def start_state(self, truth: PlantParams):
         """The quasi-steady start in the initial gear at the initial speed, with ``truth``."""
         return initial_state(truth, V=self.speed, P_c1=self.P_hold, T_e=self.start_torque(), gearbox=self.gearbox,
-                             gear=self.gear, grade=self.grade, T_brake=self.brake)
+                             gear=self.gear, grade=self.grade, T_brake=self.brake,
+                             w_idle=self.engine.idle_speed * RPM if self.standstill else None)
+
+    @property
+    def standstill(self) -> bool:
+        """A standstill start (initial speed 0): the car at rest, the engine idling, the launch element open."""
+        return self.speed == 0
+
+    def set_brake(self, brake: float):
+        """The wheel brake torque (N m) from the next cycle on: the driver's brake pedal."""
+        self.brake = float(brake)
+        set_brake(self.state, self.brake)
 
     def engine_torque(self) -> float:
         """T_e (N m) over the current cycle: lower by the tip-in until ``tip_in_time``."""
@@ -190,6 +205,9 @@ class PlantNode:
         pedal and the initial gear's engine speed at the initial vehicle speed."""
         if not self.engine.is_map:
             return self.engine_torque()
+        if self.standstill:   # idling with nothing to drive: the idle-speed controller holds it at zero brake torque
+            self.ecm.ecm.T_air = self.ecm.ecm.T_e = 0.0
+            return 0.0
         p, gearbox = self.params, self.gearbox or self.params.gearbox()
         w_e = self.speed / (p.h_f * gearbox.final_drive * gearbox.ratio(self.gear))
         T_e = min(max(self.engine.torque(self.ecm.pedal, w_e), -self.engine.friction(w_e)), self.engine.full_load(w_e))

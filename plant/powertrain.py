@@ -17,8 +17,8 @@ from ..gearbox import Gearbox
 from .params import RK4_LIMIT, ParameterError, PlantParams
 from .truth import N_TRUTH, TRUTH_DTYPE
 
-__all__ = ["PlantState", "initial_state", "step", "set_pair", "kernel_parameters", "energy_residual", "gear_ratio",
-           "grade_force", "BRAKE_FRONT_SHARE"]
+__all__ = ["PlantState", "initial_state", "standstill_state", "step", "set_pair", "set_brake", "kernel_parameters",
+           "energy_residual", "gear_ratio", "grade_force", "BRAKE_FRONT_SHARE"]
 
 #: standard gravity, m/s^2
 G = 9.80665
@@ -112,7 +112,7 @@ def _tire_force(k, v_wheel, V, v_reg):
 
 
 def initial_state(params: PlantParams, V=8.0, P_c1=250.0, T_e=None, gearbox: Gearbox | None = None, gear: int = 1,
-                  grade: float = 0.0, T_brake: float = 0.0) -> PlantState:
+                  grade: float = 0.0, T_brake: float = 0.0, w_idle: float | None = None) -> PlantState:
     """Quasi-steady state in ``gear`` (default first) at vehicle speed ``V`` (m/s), eq. (4) mode.
 
     The gear's slot element is locked with pressure ``P_c1`` (kPa; C1 in the two-speed's first gear), the
@@ -121,21 +121,19 @@ def initial_state(params: PlantParams, V=8.0, P_c1=250.0, T_e=None, gearbox: Gea
     ``T_brake`` N m at the wheels): every inertia accelerates as the kinematics demand (dw_e = dw_1,
     dw_2 = R_g dw_1, dw_wf = R_d dw_2, constant tire slip ratios) and the shaft torques do not
     change (w_e = w_1, w_wf = R_d w_2).
+
+    ``V = 0`` with the engine's idle speed ``w_idle`` (rad/s) is a standstill start
+    (:func:`standstill_state`; ``P_c1`` and ``T_e`` do not apply).
     """
+    if V == 0 and w_idle is not None:
+        return standstill_state(params, w_idle, gearbox, gear, grade, T_brake)
     if not V > 0:
-        raise ParameterError(f"initial vehicle speed V = {V!r} m/s must be > 0")
+        raise ParameterError(f"initial vehicle speed V = {V!r} m/s must be > 0 (0: a standstill start, which needs "
+                             f"the engine's idle speed)")
     p = params
-    gearbox = gearbox or params.gearbox()
-    if not (isinstance(gear, int) and 1 <= gear <= gearbox.top):
-        raise ParameterError(f"initial gear {gear!r} is not one of 1..{gearbox.top} of gearbox {gearbox.name!r}")
+    gearbox = _checked_gearbox(params, gearbox, gear)
     pair = min(gear, gearbox.top - 1)
     locked = 1 if gear == pair else 2
-    for e in gearbox.elements:   # as PlantParams.check does for the two-speed's actuators
-        rate = 1 / e.tau if e.order == 1 else e.omega_n * (1 + 2 * e.zeta)
-        if p.max_substep * rate > RK4_LIMIT:
-            raise ParameterError(f"gearbox {gearbox.name!r} element {e.name}: its actuator (rate {rate:.3g} 1/s) needs "
-                                 f"PlantParams.max_substep <= {RK4_LIMIT / rate:.3g} s (RK4 stability), not "
-                                 f"{p.max_substep:g} s")
     kp = kernel_parameters(params, gearbox, pair, grade, T_brake)
     T_e = p.T_e if T_e is None else T_e
     R_g, R_d = gearbox.ratio(gear), gearbox.final_drive
@@ -187,6 +185,52 @@ def initial_state(params: PlantParams, V=8.0, P_c1=250.0, T_e=None, gearbox: Gea
         need = abs(torque) / (e.A * e.mu_static)
         raise ParameterError(f"pressure P_c1 = {P_c1} kPa cannot hold {'first gear' if gear == 1 else f'gear {gear}'} ({e.name}): need >= {need:.1f} kPa")
     return state
+
+
+def _checked_gearbox(params: PlantParams, gearbox: Gearbox | None, gear: int) -> Gearbox:
+    """The gearbox of a start (default: the two-speed of ``params``), refused if ``gear`` is not one of its gears or an
+    element's actuator is too fast for the kernel's substep."""
+    gearbox = gearbox or params.gearbox()
+    if not (isinstance(gear, int) and 1 <= gear <= gearbox.top):
+        raise ParameterError(f"initial gear {gear!r} is not one of 1..{gearbox.top} of gearbox {gearbox.name!r}")
+    for e in gearbox.elements:   # as PlantParams.check does for the two-speed's actuators
+        rate = 1 / e.tau if e.order == 1 else e.omega_n * (1 + 2 * e.zeta)
+        if params.max_substep * rate > RK4_LIMIT:
+            raise ParameterError(f"gearbox {gearbox.name!r} element {e.name}: its actuator (rate {rate:.3g} 1/s) needs "
+                                 f"PlantParams.max_substep <= {RK4_LIMIT / rate:.3g} s (RK4 stability), not "
+                                 f"{params.max_substep:g} s")
+    return gearbox
+
+
+def standstill_state(params: PlantParams, w_idle: float, gearbox: Gearbox | None = None, gear: int = 1,
+                     grade: float = 0.0, T_brake: float = 0.0) -> PlantState:
+    """The car at rest in first gear with the engine idling at ``w_idle`` (rad/s): a standstill start.
+
+    Slot 1 (the first-gear element the 1-2 upshift releases, the launch clutch: docs/drive.md) is filled at zero
+    pressure and open (unlocked, slipping at w_1 - w_2/R_1 = w_idle), slot 2 empty; engine and input shaft turn at
+    ``w_idle`` with no torque between them (nothing loads the input), the output shaft, the wheels and the car are at
+    rest and both shafts untwisted.  Steady under zero engine brake torque on a level road without brakes; a
+    grade (per cent) is held by the brakes (``T_brake``, N m at the wheels) through the kernel's regularised brake
+    and tire laws (:mod:`.model`), as a car held on the brake creeps at a speed of order ``v_reg``.
+    """
+    if not (math.isfinite(w_idle) and w_idle > 0):
+        raise ParameterError(f"idle speed {w_idle!r} rad/s of a standstill start must be > 0")
+    gearbox = _checked_gearbox(params, gearbox, gear)
+    if gear != 1:
+        raise ParameterError(f"a standstill start is in first gear (its element the launch clutch), not gear {gear}")
+    y = np.zeros(m.N_Y)
+    y[m.Y_WE] = y[m.Y_W1] = w_idle
+    z = np.zeros(m.N_Z)
+    z[m.Z_FILL1] = m.FILL_DONE
+    z[m.Z_DIR1] = z[m.Z_DIR2] = 1.0   # both slip forward: w_1 > w_2 / R_i = 0
+    return PlantState(params, y, z, gearbox, 1, grade, T_brake, _parked(gearbox, 1))
+
+
+def set_brake(state: PlantState, T_brake: float):
+    """Set the wheel brake torque (N m at the wheels, split :data:`BRAKE_FRONT_SHARE` to the front) of ``state``
+    from now on (in place): the driver's brake pedal."""
+    state.T_brake = float(T_brake)
+    state.p = kernel_parameters(state.params, state.gearbox, state.pair, state.grade, state.T_brake)
 
 
 def _parked(gearbox: Gearbox, pair: int) -> dict:

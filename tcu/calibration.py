@@ -196,6 +196,27 @@ class Calibration(ParameterSet):
     coast_torque: float = param(0.0, "N m", "finite", "engine torque at or below which a requested shift is a coast "
                                 "shift", lo=-1000, hi=1000)
 
+    # --- launch from standstill (tcu/launch.py, docs/drive.md): the first-gear element the 1-2 upshift releases
+    # slips as the launch clutch (no torque converter); speeds of the input shaft, rad/s
+    P_kiss: float = param(1.0, "kPa", "positive", "launch element's kiss pressure: keeps it filled (an element without "
+                          "command exhausts), its torque P A mu too small to move the car (1.3 N m on the six-speed's "
+                          "D: 60 N at the wheels, below the rolling resistance)", lo=0.05, hi=50)
+    launch_speed_min: float = param(125.66, "rad/s", "positive", "launch speed the element holds the input (engine) at "
+                                    "with the pedal just pressed (1200 rpm)", lo=10, hi=1000)
+    launch_speed_max: float = param(251.33, "rad/s", "positive", "launch speed at full pedal (2400 rpm); linear in the "
+                                    "pedal between", lo=10, hi=1000)
+    launch_kp: float = param(1.0, "N m/(rad/s)", "nonnegative", "launch element torque per rad/s of input speed above "
+                             "the launch speed (on the engine torque the engine controller reports)", lo=0, hi=100)
+    launch_ki: float = param(2.0, "N m/rad", "nonnegative", "integral gain of that speed error", lo=0, hi=1000)
+    launch_lock_slip: float = param(10.0, "rad/s", "positive", "the launch element closes to P_hold once its slip "
+                                    "w_1 - w_2/R_1 is below this for launch_lock_cycles", lo=0.1, hi=200)
+    launch_lock_cycles: int = param(3, "cycles", "count", "cycles the slip must stay below launch_lock_slip", lo=1,
+                                    hi=1000)
+    launch_open_speed: float = param(104.72, "rad/s", "positive", "in first gear an input speed below this opens the "
+                                     "launch element (kiss pressure, or slip control on the pedal): the engine keeps "
+                                     "idling (1000 rpm; above the engine's idle speed); it locks only with w_2/R_1 "
+                                     "above this + launch_lock_slip", lo=10, hi=1000)
+
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command", lo=1, hi=2000)
     shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request", lo=0.05, hi=60)
 
@@ -245,6 +266,13 @@ class Calibration(ParameterSet):
             raise ParameterError("Calibration.trigger_1 must be < trigger_2 (and trigger_1_torque < trigger_2_torque)")
         if self.speed_edge > 0.5:
             raise ParameterError("Calibration.speed_edge must be <= 0.5")
+        if not self.launch_open_speed + self.launch_lock_slip < self.launch_speed_min <= self.launch_speed_max:
+            raise ParameterError(f"Calibration: launch_open_speed + launch_lock_slip ({self.launch_open_speed:g} + "
+                                 f"{self.launch_lock_slip:g} rad/s) < launch_speed_min ({self.launch_speed_min:g}) <= "
+                                 f"launch_speed_max ({self.launch_speed_max:g}) does not hold: a launch would lock "
+                                 f"where first gear opens again")
+        if not self.P_kiss < self.P_hold:
+            raise ParameterError(f"Calibration.P_kiss = {self.P_kiss:g} kPa must be below P_hold = {self.P_hold:g} kPa")
 
     @classmethod
     def from_toml(cls, path=DEFAULT_TOML, table=None):

@@ -119,14 +119,16 @@ class TcuNode:
     shift under way its :class:`~.schedule.GearSelector` picks the gear from :attr:`driver` (``BenchDriver``:
     pedal, brake, lever, tiptronic counters) and the output speed, and requests the single step towards it
     (neutral and reverse are the selector's answer only: the transmission runs forward gears); with a
-    schedule a requested gear that the output speed forbids is refused.
+    schedule a requested gear that the output speed forbids is refused.  ``launch``: first gear's element is the
+    launch clutch (:mod:`.launch`: the car starts from standstill and stops again on it, the pedal from
+    ``BenchDriver``; no shift while it launches); off by default (the thesis's runs hold first gear).
     """
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float | None = None,
                  truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None,
                  adaptation: Adaptation | None = None, partial_wait: float = 0.0, gap_after: float | None = None,
-                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None):
+                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None, launch: bool = False):
         self.port = port
         self.cal = calibration or Calibration()
         c = port.contract
@@ -134,7 +136,8 @@ class TcuNode:
         self.truth_per_cycle = truth_per_cycle or max(1, round(loop_time / c.truth_sample_time))
         self.quality = quality
         self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
-        self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None)
+        self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None,
+                                  launch=launch)
         self.gearbox, self.schedule = gearbox, schedule
         self.selector = None
         if schedule is not None:
@@ -378,10 +381,11 @@ class TcuNode:
                 self.refused += 1
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
-        elif self.selector is not None and not self.strategy.status.phase.active and not faults:
+        elif self.selector is not None and not self.strategy.status.phase.active and not faults and \
+                not self.strategy.launching:
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
-        commands, status = self.strategy.update(meas, quality, faults)
+        commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"])
         status = self._torque_intervention(meas, status)
         self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
                                 shift=self.strategy.current)

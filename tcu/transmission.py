@@ -7,12 +7,17 @@ pair or direction, a coast shift), builds the one that does
 (:func:`~.strategies.make_shift`, its type from :func:`~.strategies.shift_type`) on the pair's
 calibration, handing over the shaft-angle history, the pre-shift quality samples and the fault
 bits.  With one requested 1-2 power-on upshift from first gear the strategy built first runs it
-(the thesis's runs are unchanged).  Bus-free.
+(the thesis's runs are unchanged).  With ``launch`` on, first gear's element is also the launch
+clutch (:class:`~.launch.LaunchControl`): in first gear without a shift under way the launch
+controller sets its pressure while it is open or slipping, and no shift starts until it has
+locked.  Bus-free.
 """
 from __future__ import annotations
 
 from ..errors import ParameterError
 from .calibration import Calibration
+from .launch import LaunchControl
+from .signals import Commands, ShiftPhase
 from .strategies import POWER_ON_UPSHIFT, ShiftStrategy, make_shift, make_strategy, shift_type
 
 __all__ = ["Transmission"]
@@ -30,13 +35,15 @@ class Transmission:
     ``shift_types``: run every shift type (off: only the upshift strategy's 1-2, as the thesis);
     ``calibrate``: g -> the calibration a shift of the pair (g, g+1) starts with (the adaptation's,
     :meth:`.adaptation.Adaptation.calibration`: each element's learned values in its slot; default the
-    pair's as calibrated).
+    pair's as calibrated); ``launch``: first gear's element launches the car from standstill and opens as it
+    stops (:attr:`launch`, a :class:`~.launch.LaunchControl` on the pair (1, 2)'s calibration; off: held in
+    first gear whatever the speed, as the thesis).
     :attr:`active_pair` is the lower gear of the pair whose elements P_d1/P_d2 command
     (``TcuPressureCmd.ActivePair``).
     """
 
     def __init__(self, strategy: str, quality: str, cal: Calibration, loop_time: float, gearbox=None,
-                 gear: int = 1, shift_types: bool = False, calibrate=None):
+                 gear: int = 1, shift_types: bool = False, calibrate=None, launch: bool = False):
         gears = 2 if gearbox is None else gearbox.top
         if not 1 <= gear <= gears:
             raise ParameterError(f"initial gear {gear!r}: choose from 1..{gears}")
@@ -49,6 +56,12 @@ class Transmission:
         self.current: ShiftStrategy = make_strategy(strategy, quality, self._pair_calibration(low), loop_time, low)
         if gear != self.current.status.gear:   # in the high gear of the first pair: hold it
             self.current.status.gear = self.current.status.target_gear = gear
+        self.launch = LaunchControl(self._pair_calibration(1), loop_time) if launch else None
+
+    @property
+    def launching(self) -> bool:
+        """The launch element is open or slipping (first gear not engaged yet)."""
+        return self.launch is not None and not self.launch.engaged
 
     def _pair_calibration(self, g):
         if self._calibrate is not None:
@@ -78,6 +91,8 @@ class Transmission:
         Without ``shift_types`` the current strategy decides alone (the upshift strategy of the
         pair (1, 2): the thesis's one shift)."""
         st = self.current.status
+        if self.launching:
+            return False, f"launching: first gear's element is {self.launch.state.name.lower()}, not engaged yet"
         if not self.shift_types or st.phase.active or faults:
             # the calibration (the adaptation's) for the shift it may start
             self.current.cal = self._pair_calibration(self.current.low)
@@ -101,5 +116,13 @@ class Transmission:
         new.take_over(self.current)
         self.current = new
 
-    def update(self, meas, quality, faults=()):
-        return self.current.update(meas, quality, faults)
+    def update(self, meas, quality, faults=(), pedal: float = 0.0):
+        """One cycle: the strategy's commands and status, the launch element's pressure instead of first gear's
+        holding one while it launches (``pedal``: the driver's, 0 .. 1)."""
+        commands, status = self.current.update(meas, quality, faults)
+        if self.launch is not None and self.current.low == 1 and status.gear == 1 and \
+                status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE):
+            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal)
+            if P_d1 is not None:
+                commands = Commands(P_d1, commands.P_d2)
+        return commands, status
