@@ -53,6 +53,8 @@ SCENARIO_TABLES = ("scenario", "plant", "engine", "sensors", "tcu", "faults", "s
 #: the largest run: cycles (3.6 h at 16 ms) and truth samples (kept in memory by simulate: ~0.5 GB)
 MAX_CYCLES = 800_000
 MAX_TRUTH_SAMPLES = 2_000_000
+#: m/s, the lowest initial speed of a quasi-steady start on the move (0 is the standstill start)
+MIN_MOVING_SPEED = 0.5
 #: pulses a wheel may count in one cycle at the initial speed: a quarter of what the 16-bit counter's
 #: unwrapping follows (2^15), so the shaft may speed up 4x during the run
 MAX_PULSES_PER_CYCLE = 1 << 13
@@ -72,7 +74,8 @@ class Scenario(ParameterSet):
     loop_time: float = param(None, "s", "positive", "TCU loop time and plant cycle (unset: the DBC's, 16 ms)",
                              kind=float, lo=0.001, hi=0.1)
     truth_per_cycle: int = param(None, "", "count", "truth samples per plant cycle (unset: the DBC's, 4)", kind=int, lo=1, hi=64)
-    speed: float = param(8.0, "m/s", "positive", "initial vehicle speed", lo=0.5, hi=60)
+    speed: float = param(8.0, "m/s", "nonnegative", "initial vehicle speed (0: a standstill start in first gear, the "
+                         "map engine idling and the TCU's launch control on; else at least 0.5)", lo=0, hi=60)
     truth: bool = param(True, check=None, doc="send the truth/instrumentation frames")
     torque_sensor: bool = param(True, check=None, doc="output-shaft torque sensor fitted")
     nn_weights: str = param("", check=None, doc="NN weights file (.npz from nn-train) for estimator 'nn'")
@@ -112,6 +115,12 @@ class Scenario(ParameterSet):
         if not (sep and low.isdigit() and high.isdigit() and abs(int(low) - int(high)) == 1 and min(int(low), int(high)) >= 1):
             raise ParameterError(f"Scenario.shift = {self.shift!r}: give a single-step shift FROM-TO of gear "
                                  f"positions, e.g. 1-2 or 3-2")
+        if 0 < self.speed < MIN_MOVING_SPEED:
+            raise ParameterError(f"Scenario.speed = {self.speed:g} m/s: give 0 (a standstill start) or at least "
+                                 f"{MIN_MOVING_SPEED:g} m/s")
+        if self.speed == 0 and self.gears[0] != 1:
+            raise ParameterError(f"Scenario.speed = 0 is a standstill start in first gear, not in gear {self.gears[0]} "
+                                 f"(shift {self.shift})")
         if self.strategy not in STRATEGIES:
             raise ParameterError(f"Scenario.strategy = {self.strategy!r}: choose from {', '.join(STRATEGIES)}")
         try:
@@ -240,14 +249,15 @@ class Setup:
     def tcu_node(self, port, log=lambda *_: None, files: RunFiles | None = None, **options):
         """The TCU of this setup on ``port``; ``files``: what :meth:`read_files` read (else the TCU reads its
         NN weights itself); ``options``: the :class:`TcuNode` keywords a run adds (``truth_source``,
-        ``adaptation``, ``partial_wait``, ``gap_after``)."""
+        ``adaptation``, ``partial_wait``, ``gap_after``).  A standstill start (speed 0) turns its launch control
+        on (:mod:`shiftbench.tcu.launch`)."""
         from ...tcu.node import TcuNode
         sc = self.scenario
         weights = files.networks if files is not None and files.networks is not None else sc.nn_weights or None
         from ...tcu.uds import attach
         node = TcuNode(port, sc.strategy, sc.quality, sc.estimator, self.calibration, sc.loop_time,
                        sc.truth_per_cycle, log=log, nn_weights=weights, gearbox=self.belief, gear=sc.gears[0],
-                       shift_types=not self.thesis_shift, **options)
+                       shift_types=not self.thesis_shift, launch=sc.speed == 0, **options)
         attach(node)   # every TCU serves UDS (docs/diagnostics.md)
         return node
 
@@ -376,6 +386,9 @@ def make_setup(scenario: Scenario | None = None, plant: PlantParams | None = Non
     engine = engine or EngineParams()
     if not scenario.thesis_gearbox and "mode" not in engine.explicit:
         engine = engine.replace(mode="map")
+    if scenario.speed == 0 and not engine.is_map:
+        raise ParameterError("Scenario.speed = 0 (a standstill start) needs the map engine: Table 4.1's constant "
+                             "engine has no idle-speed controller to idle on ([engine] mode = \"map\", --engine map)")
     if scenario.pedal != 1.0 and not engine.is_map:
         raise ParameterError(f"Scenario.pedal = {scenario.pedal:g}: Table 4.1's constant engine has no pedal "
                              f"(its torque is T_e); give the map engine ([engine] mode = \"map\", --engine map)")

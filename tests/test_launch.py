@@ -1,0 +1,197 @@
+"""Launch from standstill and stop again (issue 23, docs/drive.md): first gear's element as the launch clutch.
+
+Lockstep over the in-process bus: the plant (standstill start, the map engine idling on the engine
+controller's idle-speed controller), the TCU with its launch control on, and a driver sending
+``BenchDriver`` (pedal) each cycle; the wheel brake is the plant's (:meth:`PlantNode.set_brake`).
+Bounds of the issue: the car reaches 5 m/s with the element locked, the engine never below 0.8 x
+idle, standing on the brake with the pedal released the car does not creep and the engine idles,
+and the clutch energy of a launch is what physics says: with the engine held at the launch speed and
+the output side accelerating from rest to it, the element turns half of what the engine delivers
+through it into heat.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from shiftbench.dbc import contract
+from shiftbench.errors import ParameterError
+from shiftbench.gearbox import load_gearbox
+from shiftbench.plant import PlantParams
+from shiftbench.plant import model as m
+from shiftbench.plant.engine import RPM, EngineParams
+from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
+from shiftbench.plant.node import PlantNode
+from shiftbench.plant.powertrain import initial_state, step
+from shiftbench.port import Port
+from shiftbench.tcu.calibration import Calibration
+from shiftbench.tcu.launch import LaunchControl, LaunchState
+from shiftbench.tcu.node import TcuNode, consumed_frames
+from shiftbench.tcu.transmission import Transmission
+from shiftbench.tools.running.driver import ConstantDriver
+from shiftbench.tools.running.lockstep import VirtualBuses, run_lockstep
+from shiftbench.tools.running.scenario import make_setup, Scenario
+from shiftbench.tcu.signals import Measurements
+
+C = contract()
+DT = C.loop_time
+SIX = load_gearbox("six-speed")
+MAP = EngineParams(mode="map")
+IDLE = MAP.idle_speed * RPM   # rad/s
+CAL = Calibration()
+BRAKE = 1500.0   # N m at the wheels: a driver holding the car (2.9 m/s^2 from speed)
+T_PRESS = 1.0    # s, the driver releases the brake and presses the pedal
+
+
+def drive(profile, seconds, gearbox=SIX):
+    """Plant and TCU (launch on) from standstill; ``profile(t)`` -> (pedal, wheel brake N m).  Returns the truth
+    and, per cycle, the launch controller's state."""
+    box = dict(gearbox=gearbox) if gearbox is not None else {}
+    pedal0, brake0 = profile(0.0)
+    with VirtualBuses("launch") as buses:
+        plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=buses.bus("truth")), PlantParams(), None, DT,
+                          None, 0.0, CAL.P_hold, engine=MAP, pedal=pedal0, brake=brake0, **box)
+        tcu = TcuNode(Port(buses.bus(), consumed_frames("sensor")), "hybrid", "torque", "sensor", CAL, DT,
+                      shift_types=True, launch=True, **box)
+        driver = ConstantDriver(Port(buses.bus(), ()), lambda: plant.cycle, pedal=pedal0)
+
+        class Bench:
+            def service(self, timeout):
+                pedal, brake = profile(plant.cycle * DT)
+                driver.values["Pedal"] = pedal
+                if brake != plant.brake:
+                    plant.set_brake(brake)
+                driver.service(timeout)
+
+        truth, states = [plant.last_truth], []
+
+        def record():
+            truth.append(plant.last_truth)
+            states.append(tcu.strategy.launch.state)
+
+        run_lockstep(plant, [Bench(), tcu], round(seconds / DT), record)
+        assert plant.state.slots[0] == (gearbox or PlantParams().gearbox()).pair(1)[0]   # the launch element: slot 1
+    return np.concatenate(truth), np.array(states)
+
+
+def launch(pedal):
+    return lambda t: (0.0, BRAKE) if t < T_PRESS else (pedal, 0.0)
+
+
+@pytest.fixture(scope="module", params=[0.3, 0.8])
+def launched(request):
+    pedal = request.param
+    return pedal, *drive(launch(pedal), {0.3: 10.0, 0.8: 4.0}[pedal])
+
+
+def test_standing_on_the_brake_the_car_does_not_creep_and_the_engine_idles(launched):
+    _, truth, states = launched
+    held = truth[truth["t"] < T_PRESS]
+    assert np.max(np.abs(held["V"])) < 0.01                           # m/s: held, not creeping
+    assert np.all(held["lock_1"] == 0) and np.max(held["P_c1"]) < 1.05 * CAL.P_kiss   # open at kiss pressure
+    idling = held[held["t"] > 0.3]
+    assert np.max(np.abs(idling["w_e"] - IDLE)) < 30 * RPM            # within 30 rpm of idle
+    assert np.all(states[:round(T_PRESS / DT) - 1] == LaunchState.KISS)
+
+
+def test_the_car_launches_to_5_m_s_with_the_element_locked_and_no_stall(launched):
+    pedal, truth, states = launched
+    k5 = np.argmax(truth["V"] >= 5.0)
+    assert truth["V"][k5] >= 5.0 and truth["lock_1"][k5] == 1
+    assert states[-1] == LaunchState.LOCKED
+    assert np.min(truth["w_e"]) > 0.8 * IDLE
+    # one lock, kept: the element does not chatter after closing
+    lock = truth["lock_1"]
+    assert np.count_nonzero(np.diff(lock) != 0) == 1
+    # while it slips the engine holds the launch speed the pedal asks for (after the engine has come up to it)
+    t_lock = truth["t"][np.argmax(lock == 1)]
+    target = LaunchControl(CAL, DT).target(pedal)
+    slipping = truth[(truth["t"] > T_PRESS + 1.0) & (truth["t"] < t_lock - 0.1)]
+    assert np.max(np.abs(slipping["w_e"] - target)) < 0.1 * target
+
+
+def test_the_launch_clutch_energy_is_half_what_the_engine_delivers_through_it(launched):
+    """Engine held at w_L, output side from rest to w_L under the element's torque T_c over t_slip: the element
+    passes T_c w_L t_slip and turns half of it into heat.  What the engine delivers through it is its work less
+    what the engine side (I_e + I_1) stored speeding up to w_L and the damper lost."""
+    _, truth, _ = launched
+    i0 = np.argmax(truth["t"] >= T_PRESS)
+    i1 = np.argmax(truth["lock_1"] == 1)
+    a, b = truth[i0], truth[i1]
+    E_clutch = b["E_clutch_1"] - a["E_clutch_1"]
+    J = PlantParams().I_e + SIX.I_1
+    through = (b["W_engine"] - a["W_engine"]) - 0.5 * J * (b["w_e"] ** 2 - a["w_e"] ** 2) - (b["E_damper"] - a["E_damper"])
+    assert E_clutch > 1e3                              # J: a launch's heat, not the kiss drag's
+    assert 0.45 < E_clutch / through < 0.55
+
+
+def test_slowing_to_a_stop_the_element_opens_and_the_engine_keeps_idling():
+    t_brake = 3.2   # s: launched at pedal 0.8, locked above 5 m/s by then
+    truth, states = drive(lambda t: (0.0, BRAKE) if t < T_PRESS else (0.8, 0.0) if t < t_brake else (0.0, BRAKE),
+                          9.0)
+    at_brake = truth[np.argmax(truth["t"] >= t_brake)]
+    assert at_brake["V"] > 5.0 and at_brake["lock_1"] == 1
+    after = truth[truth["t"] >= t_brake]
+    stopped = after[after["t"] > 7.0]
+    assert np.max(np.abs(stopped["V"])) < 0.01 and np.all(stopped["lock_1"] == 0)
+    assert np.min(after["w_e"]) > 0.8 * IDLE
+    assert np.max(np.abs(stopped["w_e"] - IDLE)) < 100 * RPM
+    k_open = np.argmax((after["lock_1"] == 0))
+    assert after["w_1"][k_open] > IDLE                 # opened before the input fell to idle
+    assert states[-1] == LaunchState.KISS
+
+
+def test_the_two_speed_launches_on_c1():
+    truth, states = drive(launch(0.5), 7.0, gearbox=None)
+    k5 = np.argmax(truth["V"] >= 5.0)
+    assert truth["V"][k5] >= 5.0 and states[-1] == LaunchState.LOCKED and truth["lock_1"][-1] == 1
+    assert np.min(truth["w_e"]) > 0.8 * IDLE
+
+
+# --- bus-free pieces -------------------------------------------------------------------------------------------
+def test_standstill_state():
+    s = initial_state(PlantParams(), V=0.0, gearbox=SIX, w_idle=IDLE)
+    assert s.y[m.Y_WE] == s.y[m.Y_W1] == IDLE and not s.y[m.Y_W2] and not s.y[m.Y_V] and not s.y[m.Y_PC1]
+    assert s.gear == 0 and s.pair == 1 and s.z[m.Z_FILL1] == m.FILL_DONE and s.z[m.Z_FILL2] == m.FILL_NONE
+    truth = step(s, 0.0 + CAL.P_kiss, 0.0, 1.0, 4, T_e=0.0)   # no torque but the kiss drag: it stays
+    assert abs(truth["V"][-1]) < 1e-3 and abs(truth["w_e"][-1] - IDLE) < 0.02 * IDLE
+    with pytest.raises(ParameterError, match="standstill start, which needs the engine's idle speed"):
+        initial_state(PlantParams(), V=0.0)
+    with pytest.raises(ParameterError, match="first gear"):
+        initial_state(PlantParams(), V=0.0, gearbox=SIX, gear=2, w_idle=IDLE)
+
+
+def test_a_standstill_start_needs_the_map_engine():
+    with VirtualBuses("launch-refused") as buses:
+        with pytest.raises(ParameterError, match="needs the map engine"):
+            PlantNode(Port(buses.bus(), PLANT_CONSUMES), PlantParams(), None, DT, speed=0.0)
+    with pytest.raises(ParameterError, match="needs the map engine"):
+        make_setup(Scenario(speed=0.0))
+    with pytest.raises(ParameterError, match=r"give 0 \(a standstill start\) or at least 0.5"):
+        Scenario(speed=0.2)
+    setup = make_setup(Scenario(speed=0.0, gearbox="six-speed"))
+    assert setup.engine.is_map
+
+
+def meas(w_1, w_2, T_e=0.0):
+    return Measurements(cycle=0, t=0.0, w_1=w_1, w_2=w_2, w_wf=0.0, T_e=T_e, w_e=w_1, P_c1=0.0, P_c2=0.0)
+
+
+def test_launch_control_states():
+    cal = CAL.for_pair(SIX, 1)
+    lc = LaunchControl(cal, DT)
+    assert lc.update(2 * cal.launch_open_speed, 2 * cal.launch_open_speed * cal.R_1, 50.0, 0.5) is None   # locked
+    assert lc.update(IDLE, 0.0, 0.0, 0.0) == cal.P_kiss and lc.state == LaunchState.KISS
+    P = lc.update(IDLE, 0.0, 30.0, 0.5)   # engine below the launch speed: less than the engine torque
+    assert lc.state == LaunchState.SLIP and cal.P_kiss <= P < 30.0 / (cal.A_1 * cal.mu_1)
+    w = lc.target(0.5)
+    assert lc.update(w + 20.0, 0.0, 30.0, 0.5) > 30.0 / (cal.A_1 * cal.mu_1)   # above it: more
+    for _ in range(cal.launch_lock_cycles - 1):
+        assert lc.update(w, (w - 1.0) * cal.R_1, 30.0, 0.5) is not None
+    assert lc.update(w, (w - 1.0) * cal.R_1, 30.0, 0.5) is None and lc.engaged
+    transmission = Transmission("hybrid", "accel", CAL, DT, gearbox=SIX, shift_types=True, launch=True)
+    transmission.launch.update(IDLE, 0.0, 0.0, 0.0)
+    accepted, reason = transmission.request_shift(2, meas(IDLE, 0.0))
+    assert not accepted and reason.startswith("launching")
+    with pytest.raises(ParameterError, match="launch_speed_min"):
+        Calibration(launch_open_speed=130.0)
