@@ -61,7 +61,7 @@ ABSURD = [
     ("sensors", "teeth_input", "10000\n[scenario]\nspeed = 60", "SensorParams.teeth_input = 10000 counts 47"),
     ("scenario", "loop_time", "1e-9", "Scenario.loop_time = 1e-09 s is outside its range [0.001, 0.1]"),
     ("scenario", "duration", "1e300", "Scenario.duration = 1e+300 s is outside its range (0, 3600]"),
-    ("scenario", "speed", "1e300", "Scenario.speed = 1e+300 m/s is outside its range [0.5, 60]"),
+    ("scenario", "speed", "1e300", "Scenario.speed = 1e+300 m/s is outside its range [0, 60]"),
     ("scenario", "truth_per_cycle", "1e9", "Scenario.truth_per_cycle = 1000000000.0 is outside its range [1, 64]"),
     ("scenario", "truth_per_cycle", "2.5", "Scenario.truth_per_cycle = 2.5 must be a whole number"),
     ("scenario", "truth", '"no"', "Scenario.truth = 'no' must be true or false"),
