@@ -198,9 +198,9 @@ class Calibration(ParameterSet):
 
     # --- launch from standstill (tcu/launch.py, docs/drive.md): the first-gear element the 1-2 upshift releases
     # slips as the launch clutch (no torque converter); speeds of the input shaft, rad/s
-    P_kiss: float = param(1.0, "kPa", "positive", "launch element's kiss pressure: keeps it filled (an element without "
-                          "command exhausts), its torque P A mu too small to move the car (1.3 N m on the six-speed's "
-                          "D: 60 N at the wheels, below the rolling resistance)", lo=0.05, hi=50)
+    P_kiss: float = param(0.2, "kPa", "positive", "launch element's kiss pressure: keeps it filled (an element without "
+                          "command exhausts), its torque P A mu too small to move the car on its brake (0.26 N m on "
+                          "the six-speed's D: 12 N at the wheels)", lo=0.05, hi=50)
     launch_speed_min: float = param(125.66, "rad/s", "positive", "launch speed the element holds the input (engine) at "
                                     "with the pedal just pressed (1200 rpm)", lo=10, hi=1000)
     launch_speed_max: float = param(251.33, "rad/s", "positive", "launch speed at full pedal (2400 rpm); linear in the "

@@ -5,8 +5,8 @@ upshift releases (slot 1 of the pair (1, 2): the six-speed's brake D, the two-sp
 :class:`LaunchControl` commands its pressure P_d1 (kPa) while first gear is the TCU's gear and no
 shift is under way, in three states (:class:`LaunchState`):
 
-* ``KISS``: the element at its kiss pressure ``P_kiss`` (filled, no torque worth the name: no
-  creep); the engine idles on the engine controller's idle-speed controller.
+* ``KISS``: the element at its kiss pressure ``P_kiss`` (filled, its torque too small to move the
+  car held on its brake); the engine idles on the engine controller's idle-speed controller.
 * ``SLIP`` (the pedal pressed): the element's torque holds the input (= engine) speed w_1 at the
   launch speed ``w_L = launch_speed_min + pedal (launch_speed_max - launch_speed_min)``::
 

@@ -9,8 +9,6 @@ and the clutch energy of a launch is what physics says: with the engine held at 
 the output side accelerating from rest to it, the element turns half of what the engine delivers
 through it into heat.
 """
-import math
-
 import numpy as np
 import pytest
 
@@ -30,8 +28,8 @@ from shiftbench.tcu.node import TcuNode, consumed_frames
 from shiftbench.tcu.transmission import Transmission
 from shiftbench.tools.running.driver import ConstantDriver
 from shiftbench.tools.running.lockstep import VirtualBuses, run_lockstep
-from shiftbench.tools.running.scenario import make_setup, Scenario
 from shiftbench.tcu.signals import Measurements
+from shiftbench.tools.running.scenario import Scenario, make_setup
 
 C = contract()
 DT = C.loop_time
@@ -70,6 +68,7 @@ def drive(profile, seconds, gearbox=SIX):
             states.append(tcu.strategy.launch.state)
 
         run_lockstep(plant, [Bench(), tcu], round(seconds / DT), record)
+        assert not tcu.summary.faults and not tcu.refused   # the launch is no fault and asks for no shift
         assert plant.state.slots[0] == (gearbox or PlantParams().gearbox()).pair(1)[0]   # the launch element: slot 1
     return np.concatenate(truth), np.array(states)
 
@@ -150,11 +149,11 @@ def test_the_two_speed_launches_on_c1():
 
 # --- bus-free pieces -------------------------------------------------------------------------------------------
 def test_standstill_state():
-    s = initial_state(PlantParams(), V=0.0, gearbox=SIX, w_idle=IDLE)
+    s = initial_state(PlantParams(), V=0.0, gearbox=SIX, w_idle=IDLE, T_brake=BRAKE)
     assert s.y[m.Y_WE] == s.y[m.Y_W1] == IDLE and not s.y[m.Y_W2] and not s.y[m.Y_V] and not s.y[m.Y_PC1]
     assert s.gear == 0 and s.pair == 1 and s.z[m.Z_FILL1] == m.FILL_DONE and s.z[m.Z_FILL2] == m.FILL_NONE
-    truth = step(s, 0.0 + CAL.P_kiss, 0.0, 1.0, 4, T_e=0.0)   # no torque but the kiss drag: it stays
-    assert abs(truth["V"][-1]) < 1e-3 and abs(truth["w_e"][-1] - IDLE) < 0.02 * IDLE
+    truth = step(s, CAL.P_kiss, 0.0, 1.0, 4, T_e=0.0)   # no engine torque, the kiss drag only: it stays
+    assert np.max(np.abs(truth["V"])) < 1e-3 and abs(truth["w_e"][-1] - IDLE) < 0.02 * IDLE
     with pytest.raises(ParameterError, match="standstill start, which needs the engine's idle speed"):
         initial_state(PlantParams(), V=0.0)
     with pytest.raises(ParameterError, match="first gear"):
