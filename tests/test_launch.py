@@ -29,7 +29,8 @@ from shiftbench.tcu.transmission import Transmission
 from shiftbench.tools.running.driver import ConstantDriver
 from shiftbench.tools.running.lockstep import VirtualBuses, run_lockstep
 from shiftbench.tcu.signals import Measurements
-from shiftbench.tools.running.scenario import Scenario, make_setup
+from shiftbench.tools.cli import main
+from shiftbench.tools.running.scenario import Scenario, make_setup, setup_from_tables
 
 C = contract()
 DT = C.loop_time
@@ -160,7 +161,7 @@ def test_standstill_state():
         initial_state(PlantParams(), V=0.0, gearbox=SIX, gear=2, w_idle=IDLE)
 
 
-def test_a_standstill_start_needs_the_map_engine():
+def test_a_standstill_start_needs_the_map_engine(tmp_path, capsys):
     with VirtualBuses("launch-refused") as buses:
         with pytest.raises(ParameterError, match="needs the map engine"):
             PlantNode(Port(buses.bus(), PLANT_CONSUMES), PlantParams(), None, DT, speed=0.0)
@@ -168,8 +169,11 @@ def test_a_standstill_start_needs_the_map_engine():
         make_setup(Scenario(speed=0.0))
     with pytest.raises(ParameterError, match=r"give 0 \(a standstill start\) or at least 0.5"):
         Scenario(speed=0.2)
-    setup = make_setup(Scenario(speed=0.0, gearbox="six-speed"))
-    assert setup.engine.is_map
+    assert make_setup(Scenario(speed=0.0, gearbox="six-speed")).engine.is_map   # a gearbox file: the map engine
+    assert setup_from_tables({"scenario": {"speed": 0.0}, "engine": {"mode": "map"}}).engine.is_map
+    assert main(["simulate", "--speed", "0", "--log", str(tmp_path / "never.blf")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs the map engine" in err[0]
 
 
 def meas(w_1, w_2, T_e=0.0):
