@@ -16,7 +16,8 @@ from shiftbench.tools.cli import main
 from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.logs.reading import read_log
 from shiftbench.tools.running.cycles import load_cycle, read_cycle_csv
-from shiftbench.tools.running.drive import BRAKE_FORCE, FUEL_DENSITY, drive, drive_report, drive_shifts
+from shiftbench.tools.running.drive import (BRAKE_FORCE, FUEL_DENSITY, drive, drive_launches, drive_report,
+                                            drive_shifts)
 from shiftbench.tools.subcommands import drive as drive_command
 
 SCHEDULE = load_schedule("six-speed")
@@ -83,6 +84,23 @@ def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):
         assert r["clutch_energy_2_j"] == pytest.approx(s["clutch_energy_2_j"], rel=1e-2)
 
 
+def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_energy():
+    """HWFET's first 30 s: standing, then away on the launch control (tcu/launch.py), up through the gears."""
+    cycle = load_cycle("hwfet").window(0, 30)
+    setup = setup_of(cycle)
+    assert setup.scenario.speed == 0 and setup.scenario.gears[0] == 1
+    result = drive(cycle, setup, SCHEDULE)
+    report = drive_report(result)
+    assert report["trace"]["outside_s"] == 0, report["trace"]
+    assert report["aborted"] == report["safe_state_cycles"] == 0 and report["fault_memory"] == {}, report
+    (launch,) = drive_launches(result)
+    D = load_gearbox("six-speed").pair(1)[0]
+    assert launch["element"] == D and launch["t_end"] < 5.0 and launch["speed_end"] > 1.0, launch
+    # the slip of the launch heats its element: kJ, as a first-gear shift's on-coming (measured 14.9 kJ)
+    assert 1e3 < launch["energy_j"] < 3e4 and report["clutch_energy_j"][D] >= round(launch["energy_j"], 1)
+    assert report["launches"] == 1 and report["shifts_by_type"].get("power-on-up", 0) >= 2
+
+
 def test_the_brake_pedal_brakes_the_car_through_the_plant():
     """A cycle that slows from 80 to 40 km/h in 8 s (1.4 m/s^2, beyond what drag and engine braking give): the
     driver brakes, the plant's brakes take the car down with the trace, and the TCU downshifts on the way."""
@@ -115,7 +133,6 @@ def test_the_drive_command_writes_its_log_its_rows_and_a_json_report(tmp_path, c
 
 
 @pytest.mark.parametrize("argv, says", [
-    (["--cycle", "hwfet"], "stands still at its start"),
     (["--cycle", "nope"], "unknown drive cycle 'nope'"),
     (["--cycle", "hwfet", "--from", "10", "--to", "5"], "a window 10 .. 5 s"),
     (["--cycle", "hwfet", "--from", "10", "--shifts-out", "x.txt"], "give a .csv or .parquet file"),

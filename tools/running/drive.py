@@ -36,12 +36,15 @@ from .driver import CycleDriver, PreviewDriver
 from .lockstep import VirtualBuses, exchange_sessions, run_lockstep
 from .scenario import Setup
 
-__all__ = ["DriveResult", "drive", "drive_report", "rolling_start", "BRAKE_FORCE", "FUEL_DENSITY", "HUNTING_S"]
+__all__ = ["DriveResult", "drive", "drive_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
+           "FUEL_DENSITY", "HUNTING_S", "STANDSTILL"]
 
 #: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
 BRAKE_FORCE = 15e3
 #: kg/L, petrol (EN 228) at 15 degC, for litres per 100 km
 FUEL_DENSITY = 0.745
+#: m/s: a cycle starting slower starts from standstill (the plant's slowest rolling start)
+STANDSTILL = 0.5
 #: s: a shift that undoes the one before it within this time is hunting
 HUNTING_S = 3.0
 
@@ -55,6 +58,7 @@ class DriveResult:
     gear: np.ndarray             # the TCU's gear each cycle
     target: np.ndarray           # the gear it is shifting to (= gear when no shift is under way)
     phase: np.ndarray            # the TCU's shift phase each cycle
+    launching: np.ndarray        # the TCU's launch control slips first gear's element (tcu/launch.py) each cycle
     pedal: np.ndarray            # the driver's pedal and brake each cycle (0 .. 1)
     brake: np.ndarray
     truth: np.ndarray            # the plant's truth rows, every sample
@@ -70,9 +74,12 @@ def rolling_start(cycle: Cycle, schedule: ShiftSchedule, gearbox, wheel_radius: 
                   driver: PreviewDriver | None = None) -> tuple:
     """(speed m/s, gear, pedal) a drive of ``cycle`` starts with: the cycle's speed at its time 0, the pedal the
     driver model asks for there (a copy of ``driver``, default :class:`PreviewDriver`), and the gear the schedule
-    holds at that speed and pedal -- so that the start is quasi-steady where the drive goes on."""
+    holds at that speed and pedal -- so that the start is quasi-steady where the drive goes on; below
+    :data:`STANDSTILL`, at rest in first with the pedal released (the launch control's start)."""
     model = dataclasses.replace(driver) if driver is not None else PreviewDriver(cycle)
     speed = float(cycle.speed_at(0.0))
+    if speed < STANDSTILL:   # within the trace's tolerance of rest: a start from standstill in first
+        return 0.0, 1, 0.0
     pedal, _ = model.step(0.0, speed, 0.0)
     w_2 = speed / (wheel_radius * gearbox.final_drive)
     return speed, GearSelector(schedule, gearbox.ratios).scheduled_gear(w_2, pedal), pedal
@@ -119,7 +126,7 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
             plant = setup.plant_node(Port(plant_bus, PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
                                           secoc=secoc("PLANT")), brake_max=BRAKE_FORCE * h)
             tcu = setup.tcu_node(Port(tcu_bus, consumed, tap=logger, secoc=secoc("TCU")), say, files=files,
-                                 truth_source=truth_in, schedule=schedule)
+                                 truth_source=truth_in, schedule=schedule, launch=True)
             bench = Port(bench_bus, (), tap=logger, secoc=secoc("BENCH"))
             if setup.secoc.enabled:
                 exchange_sessions([plant.port, tcu.port, bench])
@@ -127,7 +134,7 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
                                                "cycle_duration": cycle.duration})
             car = CycleDriver(bench, lambda: plant.cycle, model, lambda: float(plant.state.y[m.Y_V]), dt)
             rows = [plant.last_truth.tobytes()]
-            record_v, gears, targets, phases, pedals, brakes = [], [], [], [], [], []
+            record_v, gears, targets, phases, launching, pedals, brakes = [], [], [], [], [], [], []
             safe = [0]
 
             def record():
@@ -136,6 +143,7 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
                 gears.append(status.gear if status else sc.gears[0])
                 targets.append(status.target_gear if status else sc.gears[0])
                 phases.append(int(status.phase) if status else 0)
+                launching.append(tcu.strategy.launching)
                 safe[0] += bool(status and status.safe_state)
                 pedals.append(car.pedal_brake[0])
                 brakes.append(car.pedal_brake[1])
@@ -149,7 +157,7 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
             logger.stop()
     n = len(record_v)
     return DriveResult(cycle, setup, (np.arange(n) + 1) * dt, np.array(record_v), np.array(gears), np.array(targets),
-                       np.array(phases),
+                       np.array(phases), np.array(launching, dtype=bool),
                        np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu.finish(),
                        None if log is None else os.fspath(log), dt, safe[0])
 
@@ -190,6 +198,21 @@ def drive_shifts(result: DriveResult) -> list:
     return out
 
 
+def drive_launches(result: DriveResult) -> list:
+    """Each launch of a drive (the TCU's launch control slipping first gear's element, tcu/launch.py): its start
+    and end (s), the speed reached (m/s) and the clutch energy (J) booked on that element (slot 1 of pair 1)."""
+    box = result.setup.plant_gearbox()
+    on = np.concatenate([[False], result.launching, [False]]).astype(int)
+    edges = np.diff(on)
+    t, E = result.truth["t"], result.truth["E_clutch_1"]
+    out = []
+    for i, j in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        t0, t1 = (float(result.t[i - 1]) if i else 0.0), float(result.t[j - 1])
+        out.append({"t_start": t0, "t_end": t1, "speed_end": float(result.v[j - 1]), "element": box.pair(1)[0],
+                    "energy_j": float(np.interp(t1, t, E) - np.interp(t0, t, E))})
+    return out
+
+
 def _hunting(shifts) -> int:
     """Shifts that undo the one before within :data:`HUNTING_S`."""
     return sum(1 for a, b in zip(shifts, shifts[1:])
@@ -202,11 +225,15 @@ WORST = {"power-on-up": ("torque_phase_dip_ratio", "min"), "power-on-down": ("sy
 
 
 def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
-    """The per-drive report (docs/drive.md): trace error, shifts by type, busyness, energy, fuel, worst shifts."""
+    """The per-drive report (docs/drive.md): trace error, shifts by type, busyness, launches, energy, fuel, worst
+    shifts."""
     shifts = drive_shifts(result) if shifts is None else shifts
+    launches = drive_launches(result)
     trace = trace_error(result.cycle, result.t, result.v)
     distance = float(np.sum(result.v) * result.loop_time)   # m, as the car drove it
     by_type, energy, worst = {}, {}, {}
+    for launch in launches:
+        energy[launch["element"]] = energy.get(launch["element"], 0.0) + launch["energy_j"]
     for s in shifts:
         by_type[s["type"]] = by_type.get(s["type"], 0) + 1
         for name, e in s["energy_j"].items():
@@ -229,6 +256,7 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
                   "worst_kmh": round(trace.worst * 3.6, 3)},
         "shifts": len(shifts), "shifts_by_type": by_type,
         "shifts_per_km": round(len(shifts) / km, 3) if km > 0 else None, "hunting": _hunting(shifts),
+        "launches": len(launches), "launch_energy_j": round(sum(x["energy_j"] for x in launches), 1),
         "aborted": sum(s["outcome"] == "fault" for s in shifts),
         "unfinished": sum(s["outcome"] == "unfinished" for s in shifts),
         "cut_by_the_end": sum(s["outcome"] == "cut" for s in shifts),

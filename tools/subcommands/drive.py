@@ -56,10 +56,6 @@ def drive_setup(args, cycle, schedule):
         raise UsageError(f"--schedule {args.schedule}: a schedule for {schedule.gears} gears, gearbox "
                          f"{box.name} has {box.top}")
     speed, gear, pedal = rolling_start(cycle, schedule, box, probe.plant.h_f)
-    if speed < 0.5:
-        raise UsageError(f"cycle {cycle.name} stands still at its start ({speed * 3.6:.2f} km/h at "
-                         f"{args.start:g} s): the launch from standstill is not built yet; give --from a time "
-                         f"the car moves at (docs/drive.md)")
     shift = f"{gear}-{gear + 1}" if gear < box.top else f"{gear}-{gear - 1}"
     return setup_of(speed=speed, shift=shift, pedal=round(pedal, 6), duration=cycle.duration, t_shift=0.0)
 
@@ -120,6 +116,7 @@ def run(args):
     print(f"  shifts: {report['shifts']} ({kinds}), {report['shifts_per_km'] or 0:.2f} per km, "
           f"{report['hunting']} hunting, {report['aborted']} aborted, {report['unfinished']} unfinished; "
           f"{report['safe_state_cycles']} cycles in a safe state")
+    print(f"  launches: {report['launches']} ({report['launch_energy_j'] / 1e3:.1f} kJ on the launch element)")
     print(f"  fuel: {report['fuel_kg'] * 1e3:.1f} g, {report['fuel_l_per_100km'] or 0:.2f} L/100 km")
     print("  clutch energy: " + (", ".join(f"{k} {v:.0f} J" for k, v in report["clutch_energy_j"].items()) or "none"))
     for kind, w in sorted(report["worst_shift"].items()):
