@@ -119,14 +119,16 @@ class TcuNode:
     shift under way its :class:`~.schedule.GearSelector` picks the gear from :attr:`driver` (``BenchDriver``:
     pedal, brake, lever, tiptronic counters) and the output speed, and requests the single step towards it
     (neutral and reverse are the selector's answer only: the transmission runs forward gears); with a
-    schedule a requested gear that the output speed forbids is refused.
+    schedule a requested gear that the output speed forbids is refused.  ``launch``: first gear's element is the
+    launch clutch (:mod:`.launch`: the car starts from standstill and stops again on it, the pedal from
+    ``BenchDriver``; no shift while it launches); off by default (the thesis's runs hold first gear).
     """
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float | None = None,
                  truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None,
                  adaptation: Adaptation | None = None, partial_wait: float = 0.0, gap_after: float | None = None,
-                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None):
+                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None, launch: bool = False):
         self.port = port
         self.cal = calibration or Calibration()
         c = port.contract
@@ -134,7 +136,8 @@ class TcuNode:
         self.truth_per_cycle = truth_per_cycle or max(1, round(loop_time / c.truth_sample_time))
         self.quality = quality
         self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
-        self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None)
+        self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None,
+                                  launch=launch)
         self.gearbox, self.schedule = gearbox, schedule
         self.selector = None
         if schedule is not None:
@@ -150,6 +153,7 @@ class TcuNode:
         self.strategy = Transmission(strategy, quality, self.cal, loop_time, **self._transmission)
         # the contract's command names the pair its pressures are for (N-speed gearboxes)
         self._names_pair = "ActivePair" in c.spec("TcuPressureCmd").payload
+        self._sent_pair = self.strategy.active_pair   # the pair of the last command sent
         # torque intervention: the request goes out every cycle once the contract has the frame
         self._requests_torque = "TcuTorqueRequest" in c.by_name
         self._torque_counter = 0
@@ -185,7 +189,8 @@ class TcuNode:
         # corrupt frames count against the TCU's inputs, the plant's frames; a refused request or reset changes
         # nothing here, and must not make a forger's three frames abort a shift
         self.safety = Safety(self.cal, loop_time, {n: (spec(n).frame_id, spec(n).cycle_time) for n in self.plant_frames},
-                             {n: spec(n).frame_id for n in self.plant_frames})
+                             {n: spec(n).frame_id for n in self.plant_frames},
+                             refill=gearbox is not None and gearbox.refill)
         self.refused = 0           # shift requests refused
         self.diagnostics = None    # a UDS endpoint (tcu/uds.py): told the end of each cycle
         port.announce()            # the SecOC session shift requests must carry (SecOC on)
@@ -361,6 +366,7 @@ class TcuNode:
             self.adaptation.interrupt()
             self.strategy = Transmission(self.strategy.name, self.quality, self.cal, self.loop_time,
                                          **self._transmission)
+            self._sent_pair = self.strategy.active_pair
             self.safety.restart()
         faults = self._monitor(meas, skipped, reset)
         if self._request is not None and counter_delta(raw_cycle, self._request[2]) >= 0:
@@ -378,10 +384,12 @@ class TcuNode:
                 self.refused += 1
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
-        elif self.selector is not None and not self.strategy.status.phase.active and not faults:
+        elif self.selector is not None and not self.strategy.status.phase.active and not faults and \
+                self.speeds.ready and not self.strategy.launching:
+            # (before the speeds are measured the output would read 0: the engine-speed floor's downshift)
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
-        commands, status = self.strategy.update(meas, quality, faults)
+        commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"])
         status = self._torque_intervention(meas, status)
         self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
                                 shift=self.strategy.current)
@@ -485,8 +493,23 @@ class TcuNode:
     def _send_command(self, commands, raw_cycle):
         signals = {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle}
         if self._names_pair:
-            signals["ActivePair"] = self.strategy.active_pair
+            pair = signals["ActivePair"] = self.strategy.active_pair
+            if pair != self._sent_pair and self.gearbox is not None:
+                self.safety.pressure.reseat(*self._slot_pressures(self._sent_pair, pair))
+            self._sent_pair = pair
         self.port.send("TcuPressureCmd", signals)
+
+    def _slot_pressures(self, old: int, new: int) -> tuple:
+        """The pressures (kPa) the elements of pair ``new``'s slots hold as the command that loads it goes out: a
+        slot element of pair ``old`` keeps its modelled pressure, an element held in ``old`` enters at line
+        pressure, any other one exhausted (as the plant moves them, docs/gearbox.md "Pair switching"); neutral
+        (0) exhausts both."""
+        if not old or not new:
+            return 0.0, 0.0
+        box, model = self.gearbox, self.safety.pressure
+        slots = dict(zip(box.pair(old), (model.P_c1, model.P_c2)))
+        held = box.held(old)
+        return tuple(slots[e] if e in slots else box.line_pressure if e in held else 0.0 for e in box.pair(new))
 
     def _send_torque_request(self, st, raw_cycle):
         """``TcuTorqueRequest`` of this cycle; ``RequestCounter`` counts the requests (a new one: a new type)."""
