@@ -163,3 +163,20 @@ def test_the_tcus_pressure_model_refills_an_exhausted_element_only_in_a_gearbox_
         # a pair switch hands slot 2 an element whose first-order lag left it a vanishing pressure
         model.reseat(250.0, 1e-6)
         assert model.filled is (not refill)
+
+
+def test_a_drive_stopped_by_ctrl_c_leaves_a_readable_log(tmp_path):
+    """KeyboardInterrupt in the middle of a drive (as Ctrl-C raises it): the log is stopped and reads back to the
+    cycle the drive reached."""
+    cycle = load_cycle("hwfet").window(10, 60)
+    log, seen = tmp_path / "cut.blf", [0]
+
+    def progress(n):
+        seen[0] += n
+        if seen[0] == 300:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        drive(cycle, setup_of(cycle), SCHEDULE, log=log, progress=progress)
+    decoded = read_log(log)
+    assert decoded.truth is not None and decoded.truth["t"][-1] == pytest.approx(300 * 0.016, abs=0.02)
