@@ -842,6 +842,7 @@ class SynchronisingShift(ShiftStrategy):
         super()._start(meas, q0)
         cal = self.cal
         self._t1 = meas.t + (cal.fill_time if self._on == 1 else cal.fill_time_1)   # s, the on-coming's fill end
+        self._off_start, self._off_t = self._command(self._off), meas.t   # the off-going's ramp (_off_ramp)
         self._engaging = False
 
     # --- element helpers: slot 0 is the low gear's element (P_d1), slot 1 the high gear's (P_d2)
@@ -861,6 +862,17 @@ class SynchronisingShift(ShiftStrategy):
     def _check_lock(self, meas):
         if self._engaging:
             super()._check_lock(meas)
+
+    # --- the fill phase
+    def _fill(self, meas) -> bool:
+        """One cycle of the fill: the on-coming (slot ``_on``) at ``P_fill``, the off-going (slot ``_off``) down from
+        its holding pressure at ``off_rate_fast`` to the pressure that keeps it locked (``hold_margin`` x the input
+        torque's magnitude over its A mu), kPa.  True once the off-going is down there."""
+        cal = self.cal
+        self._set(self._on, cal.P_fill)
+        floor = self._hold(meas, self._off)
+        self._set(self._off, max(self._off_ramp(meas.t, cal.off_rate_fast), floor))
+        return self._command(self._off) <= floor
 
     # --- the speed phase
     def _start_sync(self, meas):
@@ -945,17 +957,10 @@ class PowerOnDownshift(SynchronisingShift):
             return TorqueRequestType.None_, 0.0
         return TorqueRequestType.Limit, (1.0 - self.cal.torque_cut) * self._T_e0
 
-    def _start(self, meas, q0):
-        super()._start(meas, q0)
-        self._off_start, self._off_t = self._P_d2, meas.t
-
     def _control(self, meas, quality):
         cal, st = self.cal, self.status
         if st.phase == ShiftPhase.FILL:
-            self._P_d1 = cal.P_fill
-            floor = self._hold(meas, 1)
-            self._P_d2 = max(self._off_ramp(meas.t, cal.off_rate_fast), floor)
-            if meas.t >= self._t1 and self._P_d2 <= floor:
+            if self._fill(meas) and meas.t >= self._t1:
                 self._start_sync(meas)
         if st.phase == ShiftPhase.SPEED:
             self._synchronise(meas)
@@ -982,15 +987,10 @@ class CoastDownshift(SynchronisingShift):
     _engine_driven = False
     _intervene_in = (None, TorqueRequestType.None_)   # the engine drags: nothing to take off
 
-    def _start(self, meas, q0):
-        super()._start(meas, q0)
-        self._off_start, self._off_t = self._P_d2, meas.t
-
     def _control(self, meas, quality):
         cal, st = self.cal, self.status
         if st.phase == ShiftPhase.FILL:
-            self._P_d1 = cal.P_fill
-            self._P_d2 = max(self._off_ramp(meas.t, cal.off_rate_fast), self._hold(meas, 1))
+            self._fill(meas)   # the torque phase starts at the fill's end, the off-going at its floor or not
             if meas.t >= self._t1:
                 st.phase, self._t_torque = ShiftPhase.TORQUE, meas.t
         if st.phase == ShiftPhase.TORQUE:
@@ -1024,17 +1024,10 @@ class CoastUpshift(SynchronisingShift):
     _engine_driven = False   # no plan: the drag takes the input down as fast as it does
     _intervene_in = (None, TorqueRequestType.None_)
 
-    def _start(self, meas, q0):
-        super()._start(meas, q0)
-        self._off_start, self._off_t = self._P_d1, meas.t
-
     def _control(self, meas, quality):
         cal, st = self.cal, self.status
         if st.phase == ShiftPhase.FILL:
-            self._P_d2 = cal.P_fill
-            floor = self._hold(meas, 0)
-            self._P_d1 = max(self._off_ramp(meas.t, cal.off_rate_fast), floor)
-            if meas.t >= self._t1 and self._P_d1 <= floor:
+            if self._fill(meas) and meas.t >= self._t1:
                 self._start_sync(meas)
         if st.phase == ShiftPhase.SPEED:
             self._P_d1 = max(self._P_d1 - cal.release_rate * self.dt, 0.0)
