@@ -65,6 +65,37 @@ def test_a_shift_names_its_type_gears_and_elements_in_its_log(tmp_path):
     assert main(["analyze", str(log)]) == 0
 
 
+def plant_frames_only(log, out):
+    """A copy of ``log`` (python-can) with the plant's frames only: its truth, sensors and provenance, no TCU status
+    (whose phase gives t_cmd), no bench request."""
+    import can
+    from shiftbench.dbc import contract
+    by_id = contract().by_id
+    with can.BLFReader(str(log)) as reader, can.BLFWriter(str(out)) as writer:
+        for msg in reader:
+            spec = by_id.get(msg.arbitration_id)
+            if spec is not None and spec.host == "PLANT":
+                writer.on_message_received(msg)
+    return out
+
+
+@pytest.mark.parametrize("shift, pedal", [("6-5", 0.8), ("6-5", 0.0), ("3-2", 0.8)])
+def test_a_downshift_is_found_in_a_log_of_truth_frames_only(tmp_path, shift, pedal):
+    """Without the TCU's status the shift starts come from the truth (docs/metrics.md): 6-5 runs on the pair (5, 6)
+    the plant holds sixth on, so its on-coming's fill command is slot 1's rising from zero (the upshifts' rule, slot
+    2's, found none); 3-2 loads the pair (2, 3), the old gear's element moving from slot 1 to slot 2.  The shift,
+    its t_cmd and every metric as with the TCU's status."""
+    log = tmp_path / "full.blf"
+    measure("six-speed", MatrixRun(shift, pedal, 0.0, ""), log=log)
+    full = read_log(log)
+    truth_only = read_log(plant_frames_only(log, tmp_path / "truth-only.blf"))
+    assert truth_only.tcu is None and "BenchShiftRequest" not in truth_only.messages and not truth_only.damage
+    (want,) = shift_rows(full, "x")
+    (got,) = shift_rows(truth_only, "x")
+    assert want["complete"] and want["gears"] == shift
+    assert {k: v for k, v in got.items() if k != "tcu"} == {k: v for k, v in want.items() if k != "tcu"}
+
+
 def test_the_six_speed_scenario_gives_plant_and_tcu_each_their_own_gearbox():
     setup = make_setup(Scenario(gearbox="six-speed", shift="3-2", fill_time_error=0.1, pedal=0.3, mass=2000.0))
     # 3-2 engages C: the plant's C fills 0.1 s slower than the TCU believes, every other element as the file says

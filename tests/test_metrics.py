@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from shiftbench.tools.logs.metrics import METRIC_NAMES, find_shifts, shift_metrics
 
@@ -113,3 +114,28 @@ def test_find_shifts_from_status_and_from_truth():
     assert find_shifts(tr) == [float(tr["t"][tr["t"] <= 0.5 + 1e-12][-1])]
     no_cmd = {k: v for k, v in tr.items() if k != "P_d2"}
     assert math.isclose(find_shifts(no_cmd)[0], 0.8, abs_tol=1e-9)      # the first slipping sample
+
+
+def test_find_shifts_from_truth_finds_downshifts():
+    """The truth fallback finds a downshift too (docs/metrics.md): its on-coming's fill command is slot 1's
+    rising from zero, or the lower pair loaded moves the old gear's lock from slot 1 to slot 2; a test-cell reset
+    to first gear (the lock back to slot 1, slot 1's command rising while it is locked) is no shift."""
+    t = np.arange(0.004, 2.0, 0.004)
+    before, after = t <= 0.5 + 1e-12, t > 0.5 + 1e-12
+    t_cmd = float(t[before][-1])
+    # 6-5 on the pair (5, 6): slot 2 holds sixth, slot 1 fills from zero at t_cmd, slot 2 lets go at 0.8 s
+    down = {"t": t, "lock_1": (t >= 1.2).astype(float), "lock_2": (t < 0.8).astype(float),
+            "P_d1": np.where(after, 40.0, 0.0), "P_d2": np.full_like(t, 250.0)}
+    assert find_shifts(down) == [t_cmd]
+    # 3-2 from the pair (3, 4): the pair (2, 3) loaded at t_cmd moves third's lock from slot 1 to slot 2 and
+    # slot 1's command from B's hold to C's fill (never zero); slot 2's rises from zero while it is locked
+    switch = dict(down, lock_1=((t <= 0.5) | (t >= 1.2)).astype(float), lock_2=(after & (t < 0.8)).astype(float),
+                  P_d1=np.where(after, 40.0, 250.0), P_d2=np.where(after, 250.0, 0.0))
+    assert find_shifts(switch) == [t_cmd]
+    # a reset to first gear at 1.6 s after a 1-2: the lock back to slot 1, its command rising while it is locked
+    reset = {"t": t, "lock_1": (t >= 1.6).astype(float), "lock_2": (t < 1.6).astype(float),
+             "P_d1": np.where(t >= 1.6, 250.0, 0.0), "P_d2": np.where(t < 1.6, 250.0, 0.0)}
+    assert find_shifts(reset) == []
+    # without commands: each release of the gear, up or down (t_slip)
+    bare = {k: v for k, v in down.items() if not k.startswith("P_d")}
+    assert find_shifts(bare) == [pytest.approx(0.8, abs=1e-9)]

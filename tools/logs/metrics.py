@@ -219,28 +219,49 @@ class ShiftEnd:
 
 
 def find_shifts(truth=None, phase=None, t_phase=None):
-    """Candidate t_cmd (s) of every shift in a log.
+    """Candidate t_cmd (s) of every shift in a log, up or down.
 
     From the TCU status when there is one (``phase`` values with times ``t_phase``:
     each cycle where the phase leaves IDLE (0) or DONE (4) for FILL (1) or later
-    active phases); otherwise from the truth channel: each instant the on-coming
-    command ``P_d2`` rises from zero (the fill command), or, without ``P_d2``,
-    each release of a locked off-going clutch (``lock_1`` 1 -> 0, which is t_slip,
-    a late estimate of t_cmd).
+    active phases); otherwise from the truth channel (:func:`truth_shift_starts`).
     """
     if phase is not None:
         starts = _starts(phase)
         return [float(np.asarray(t_phase, dtype=float)[i]) for i in starts]
     if truth is None:
         return []
+    return truth_shift_starts(truth)
+
+
+def truth_shift_starts(truth):
+    """t_cmd (s) of every shift, up or down, from the truth channel alone (a log without TCU status frames).
+
+    With the commands ``P_d1``, ``P_d2`` (either): each sample in which the TCU's first command of a shift
+    reaches the plant, that is one of
+
+    * a slot's command rising from zero while that slot is not locked: the on-coming element's fill
+      command (slot 2 in an upshift, slot 1 in a downshift on the pair already loaded);
+    * the locked slot moving from slot 1 to slot 2 with no sample between in which neither is
+      locked: a downshift that loads the lower pair, whose slot 2 then holds the old gear and whose
+      slot 1 starts its fill from the old slot-1 element's command, not from zero.  (A test-cell
+      reset to first gear moves it the other way, to slot 1.)
+
+    Without the commands: each release of the gear, a sample with neither slot locked after one
+    with one locked, which is t_slip, a late estimate of t_cmd.
+    """
     t = _array(truth, "t")
     names = truth.dtype.names if hasattr(truth, "dtype") and truth.dtype.names else tuple(truth)
-    if "P_d2" in names:
-        p = _array(truth, "P_d2") > 0.0
-        # a row's P_d2 was applied over the sample interval ending at that row
-        return [float(t[i]) for i in np.flatnonzero(~p[:-1] & p[1:])]
-    lock1 = _array(truth, "lock_1") > 0.5
-    return [float(t[i]) for i in np.flatnonzero(lock1[:-1] & ~lock1[1:]) + 1]
+    locks = np.stack([_array(truth, "lock_1") > 0.5, _array(truth, "lock_2") > 0.5])
+    commands = [(slot, name) for slot, name in enumerate(("P_d1", "P_d2")) if name in names]
+    if not commands:
+        held = locks.any(axis=0)
+        return [float(t[i]) for i in np.flatnonzero(held[:-1] & ~held[1:]) + 1]
+    # row i + 1's commands (and the pair they command) were applied over the interval from row i: t_cmd = t[i]
+    start = locks[0, :-1] & ~locks[1, :-1] & ~locks[0, 1:] & locks[1, 1:]
+    for slot, name in commands:
+        p = _array(truth, name) > 0.0
+        start |= ~p[:-1] & p[1:] & ~locks[slot, 1:]
+    return [float(t[i]) for i in np.flatnonzero(start)]
 
 
 _ACTIVE = [int(p) for p in ShiftPhase if p.active]
