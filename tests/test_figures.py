@@ -15,7 +15,8 @@ from shiftbench.tools.cli import main
 from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.logs.decode import Decoded
 from shiftbench.tools.logs.figures import (CLIPPED, REQUEST, SIGNAL_LABELS, THESIS_FIGURES, at_range_limit, draw,
-                                           draw_figures, figure_spec, make_figures, run_slug, signal_figure)
+                                           draw_figures, figure_spec, make_figures, run_slug, signal_figure,
+                                           slot_label)
 from shiftbench.tools.logs.metrics import tcu_shifts
 from shiftbench.tools.logs.reading import read_log
 from shiftbench.tools.running.scenario import load_setup
@@ -120,6 +121,30 @@ def test_fill_time_errors_degrade_scheme1_more_than_the_hybrid_in_the_figures(fi
     rows = {e["number"]: e["rows"] for e in entries if e["png"]}
     worst = {n: min(r["torque_phase_dip_ratio"] for r in rows[n]) for n in ("6.5", "6.7")}
     assert worst["6.5"] < worst["6.7"]
+
+
+@pytest.mark.parametrize("kw, labels", [
+    # the thesis's 1-2 upshift: C1 in slot 1 lets go, C2 comes on, as SIGNAL_LABELS say
+    ({}, [SIGNAL_LABELS[s] for s in ("lock_1", "lock_2", "P_c1", "P_c2")]),
+    # its 2-1 downshift: slot 1's C1 comes on
+    ({"engine_mode": "map", "shift": "2-1", "pedal": 0.8},
+     ["C1 locked (on-coming)", "C2 locked (off-going)", "pressure P_c1 (C1, on-coming)", "pressure P_c2 (C2, off-going)"]),
+])
+def test_a_signal_figure_names_each_slots_element_and_role_in_the_logs_shift(tmp_path, kw, labels):
+    log = tmp_path / "run.blf"
+    simulate(load_setup(**kw, duration=2.5), log=log)
+    assert legend_texts(signal_figure(read_log(log), ["lock_1", "lock_2", "P_c1", "P_c2"])) == labels + [REQUEST]
+
+
+def test_a_slot_label_without_the_element_or_with_mixed_shifts():
+    """No complete shift: the thesis's label; no TruthGearbox (an older log): the role alone; shifts that differ
+    (a drive's): the slot, the lower or upper gear's."""
+    assert slot_label("P_c1", None) == SIGNAL_LABELS["P_c1"]
+    unnamed = ((None, "on-coming"), (None, "off-going"))
+    assert (slot_label("T_c2", unnamed), slot_label("lock_1", unnamed)) == (
+        "clutch torque T_c2 (off-going)", "slot-1 element locked (on-coming)")
+    assert (slot_label("P_c1", "mixed"), slot_label("lock_2", "mixed")) == (
+        "pressure P_c1 (slot 1, the lower gear's element)", "slot 2 locked (the upper gear's element)")
 
 
 def test_plot_command_signals_and_figure(figures, tmp_path, capsys):

@@ -6,7 +6,8 @@ import pytest
 from shiftbench.errors import ParameterError
 from shiftbench.gearbox import load_gearbox
 from shiftbench.tools.cli import main
-from shiftbench.tools.running.shift_matrix import matrix_runs
+from shiftbench.tools.logs.figures import SIGNAL_LABELS
+from shiftbench.tools.running.shift_matrix import MatrixRun, matrix_runs, measure, shift_page
 
 SIX = load_gearbox("six-speed")
 
@@ -44,6 +45,30 @@ def test_a_small_matrix_writes_its_table_pages_and_intervention(tmp_path, capsys
     for kind in ("power-on-up", "power-on-down", "coast-up", "coast-down"):
         assert f"![{kind}]({kind}.png)" in text and (out / f"{kind}.png").stat().st_size > 10_000
         assert (out / "logs" / f"{kind}.blf").exists()
+
+
+def page_legend(fig):
+    return [t.get_text() for legend in fig.legends for t in legend.get_texts()]
+
+
+@pytest.mark.parametrize("shift, pedal, slot_1, slot_2", [
+    # 3 = A+B, 2 = A+C: the pair (2, 3) has C in slot 1, B in slot 2; a downshift's slot 1 comes on
+    ("3-2", 0.8, "C, on-coming", "B, off-going"),
+    ("2-3", 0.0, "C, off-going", "B, on-coming"),
+    # 6 = C+E, 5 = B+E: the pair (5, 6), B in slot 1
+    ("6-5", 0.0, "B, on-coming", "C, off-going"),
+])
+def test_a_shift_type_page_names_each_element_and_its_role(tmp_path, shift, pedal, slot_1, slot_2):
+    """The page's pressures and clutch torques are labelled with the element in each slot and its role in the
+    shift, not the thesis's 1-2 upshift's (P_c1 off-going), which is wrong for a downshift."""
+    run = MatrixRun(shift, pedal, 0.0, "")
+    log = tmp_path / "page.blf"
+    row = measure("six-speed", run, log=log)
+    labels = page_legend(shift_page(log, row["type"], run))
+    for want in (f"pressure P_c1 ({slot_1})", f"pressure P_c2 ({slot_2})",
+                 f"clutch torque T_c1 ({slot_1})", f"clutch torque T_c2 ({slot_2})"):
+        assert want in labels, labels
+    assert not {SIGNAL_LABELS[s] for s in ("P_c1", "P_c2", "T_c1", "T_c2")} & set(labels)
 
 
 def test_a_bad_matrix_option_is_one_line(capsys, tmp_path):

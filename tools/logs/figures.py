@@ -46,7 +46,7 @@ from ..thesis.nn_shifts import NN_DURATION, NN_TEST_FILLS, nn_test_shift_name  #
 __all__ = ["KINDS", "THESIS_FIGURES", "demo_figures", "FILL_CASES", "SIGNAL_LABELS", "FigureSpec", "draw", "draw_figures",
            "signal_figure", "signal_label", "at_range_limit", "shift_outcome", "fill_case_label", "make_figures",
            "run_slug", "run_setup", "noise_tag", "RUN_KEYS", "figure_spec", "figure_legend", "request_times", "REQUEST",
-           "TRIGGER_STYLES", "RUN_STYLES"]
+           "TRIGGER_STYLES", "RUN_STYLES", "SLOT_SIGNALS", "THESIS_SLOTS", "slot_roles", "slot_label"]
 
 SHIFT_PHASES = tuple(p.name.lower() for p in ShiftPhase)   # the axis labels of the phase panel (Fig. 3.1)
 
@@ -151,6 +151,47 @@ TRIGGER_STYLES = {1: {"color": "C2", "linestyle": "--", "marker": "v", "markever
 #: The runs on one axes, in turn: a later (narrower, dashed) line never hides an earlier one it coincides with.
 RUN_STYLES = ({"linestyle": "-", "linewidth": 2.6}, {"linestyle": "--", "linewidth": 1.8},
               {"linestyle": "-.", "linewidth": 1.4}, {"linestyle": ":", "linewidth": 1.4})
+
+
+#: The signals of one slot of the gear pair (0: slot 1, the lower gear's element; 1: slot 2, the upper's), whose
+#: labels in SIGNAL_LABELS name the thesis's 1-2 upshift's elements and roles (THESIS_SLOTS).
+SLOT_SIGNALS = {"P_d1": 0, "P_d2": 1, "PressureC1": 0, "PressureC2": 1, "P_c1": 0, "P_c2": 1, "dP_c2": 1,
+                "T_c1": 0, "T_c2": 1, "T_c1_est": 0, "T_c2_est": 1, "lock_1": 0, "lock_2": 1,
+                "E_clutch_1": 0, "E_clutch_2": 1}
+THESIS_SLOTS = (("C1", "off-going"), ("C2", "on-coming"))
+
+
+def slot_roles(decoded):
+    """What slots 1 and 2 are in the log's shifts: ((element, role), (element, role)), the role 'off-going' or
+    'on-coming' by the shift's direction (from the truth, docs/metrics.md), the element from ``TruthGearbox``
+    (None without it); 'mixed' when the shifts of the log differ in them; None without a complete shift."""
+    from .analysis import shift_rows
+    if decoded.truth is None:
+        return None
+    seen = set()
+    for row in shift_rows(decoded, None):
+        if row["complete"]:
+            down = row["shift_type"].endswith("down")
+            off, on = (row.get("off_element"), "off-going"), (row.get("on_element"), "on-coming")
+            seen.add((on, off) if down else (off, on))
+    return None if not seen else seen.pop() if len(seen) == 1 else "mixed"
+
+
+def slot_label(signal, roles):
+    """Legend text of slot signal ``signal`` (:data:`SLOT_SIGNALS`) for the log's :func:`slot_roles` ``roles``:
+    its element's name and its role in the log's shift (the thesis's label where they are the thesis's)."""
+    label, slot = SIGNAL_LABELS[signal], SLOT_SIGNALS[signal]
+    if roles is None or roles != "mixed" and roles[slot] == THESIS_SLOTS[slot]:
+        return label
+    base = label.rsplit(" (", 1)[0]   # without the thesis's role
+    if roles == "mixed":
+        element, role = f"slot {slot + 1}", f"the {('lower', 'upper')[slot]} gear's element"
+    else:
+        element, role = roles[slot]
+    thesis = re.compile(rf"\b{THESIS_SLOTS[slot][0]}\b")
+    if thesis.search(base):   # the label names the thesis's element (C1 locked): the log's instead
+        return f"{thesis.sub(element or f'slot-{slot + 1} element', base)} ({role})"
+    return f"{base} ({element}, {role})" if element else f"{base} ({role})"
 
 
 def signal_label(signal, decoded=None):
@@ -501,7 +542,10 @@ def draw(kind, runs, title=None, **options):
 
 
 def signal_figure(decoded, signals, title=None):
-    """A Figure of chosen signals (``Signal`` or ``Message.Signal``), one panel per unit, against simulated time."""
+    """A Figure of chosen signals (``Signal`` or ``Message.Signal``), one panel per unit, against simulated time.
+
+    A signal of one slot of the gear pair (P_c1, T_c2, ...) is labelled with the element in that slot and its role
+    (off-going, on-coming) in the log's shift (:func:`slot_label`): a downshift's slot 1 is its on-coming."""
     chosen = []
     for name in signals:
         message, _, signal = name.rpartition(".")
@@ -513,7 +557,9 @@ def signal_figure(decoded, signals, title=None):
     c = contract()
     units = {(m.name, s.name): s.unit or "" for m in c.db.messages for s in m.signals}
     panels = sorted({units.get(k, "") for k in chosen})
-    labels = [signal_label(signal, decoded) for _, signal in chosen]
+    roles = slot_roles(decoded) if any(signal in SLOT_SIGNALS for _, signal in chosen) else None
+    labels = [slot_label(signal, roles) if signal in SLOT_SIGNALS else signal_label(signal, decoded)
+              for _, signal in chosen]
     fig = plt.figure(figsize=(8, 2.4 * len(panels) + 1), layout="constrained")
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     for n, ((message, signal), legend) in enumerate(zip(chosen, labels)):

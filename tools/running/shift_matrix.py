@@ -28,8 +28,8 @@ from ..logs.metrics import tie_up_s
 from .scenario import load_setup
 from .simulation import simulate
 
-__all__ = ["MatrixRun", "matrix_runs", "start_speed", "run_matrix", "check_row", "PEDALS", "FILL_ERRORS", "BOUNDS",
-           "COLUMNS"]
+__all__ = ["MatrixRun", "matrix_runs", "start_speed", "run_matrix", "check_row", "shift_page", "PEDALS", "FILL_ERRORS",
+           "BOUNDS", "COLUMNS"]
 
 PEDALS = (0.0, 0.3, 0.8)
 FILL_ERRORS = (-0.1, 0.0, 0.1)
@@ -220,10 +220,18 @@ def run_matrix(out, gearbox_name: str = "six-speed", pedals=PEDALS, fill_errors=
     return rows
 
 
-def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
-    """Draw each shift type's page (:data:`PAGE_SIGNALS` of its representative run's log); the types drawn."""
-    from ..logs.figures import plt, signal_figure
+def shift_page(log, kind: str, run: MatrixRun):
+    """The Figure of a shift type's page: :data:`PAGE_SIGNALS` of the run's ``log``, each element's pressure and
+    torque labelled with its name and role in the shift (slot 1 is a downshift's on-coming)."""
+    from ..logs.figures import signal_figure
     from ..logs.reading import read_log
+    return signal_figure(read_log(log), PAGE_SIGNALS,
+                         title=f"{kind} {run.shift}, pedal {run.pedal:g}, fill-time error {run.fill_time_error:+g} s")
+
+
+def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
+    """Draw each shift type's page (:func:`shift_page` of its representative run's log); the types drawn."""
+    from ..logs.figures import plt
     (out / "logs").mkdir(exist_ok=True)
     drawn = []
     for kind in ("power-on-up", "power-on-down", "coast-up", "coast-down"):
@@ -235,8 +243,7 @@ def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
         run, _ = min(mine, key=lambda rr: (abs(rr[0].fill_time_error), -rr[0].pedal, -rr[0].torque_cut))
         log = out / "logs" / f"{kind}.blf"
         measure(gearbox_name, run, log=log)
-        fig = signal_figure(read_log(log), PAGE_SIGNALS,
-                            title=f"{kind} {run.shift}, pedal {run.pedal:g}, fill-time error {run.fill_time_error:+g} s")
+        fig = shift_page(log, kind, run)
         fig.savefig(out / f"{kind}.png", dpi=90)
         plt.close(fig)
         drawn.append(kind)
