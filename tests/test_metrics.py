@@ -118,8 +118,8 @@ def test_find_shifts_from_status_and_from_truth():
 
 def test_find_shifts_from_truth_finds_downshifts():
     """The truth fallback finds a downshift too (docs/metrics.md): its on-coming's fill command is slot 1's
-    rising from zero, or the lower pair loaded moves the old gear's lock from slot 1 to slot 2; a test-cell reset
-    to first gear (the lock back to slot 1, slot 1's command rising while it is locked) is no shift."""
+    rising from zero, or the lower pair loaded moves the old gear's lock from slot 1 to slot 2 (an upshift's
+    higher pair, from slot 2 to slot 1); a test-cell reset to first gear is no shift."""
     t = np.arange(0.004, 2.0, 0.004)
     before, after = t <= 0.5 + 1e-12, t > 0.5 + 1e-12
     t_cmd = float(t[before][-1])
@@ -132,7 +132,13 @@ def test_find_shifts_from_truth_finds_downshifts():
     switch = dict(down, lock_1=((t <= 0.5) | (t >= 1.2)).astype(float), lock_2=(after & (t < 0.8)).astype(float),
                   P_d1=np.where(after, 40.0, 250.0), P_d2=np.where(after, 250.0, 0.0))
     assert find_shifts(switch) == [t_cmd]
-    # a reset to first gear at 1.6 s after a 1-2: the lock back to slot 1, its command rising while it is locked
+    # 3-4 from the pair (2, 3) (after a 2-3): the pair (3, 4) loaded moves third's lock from slot 2 to slot 1,
+    # slot 2's command from B's hold to E's fill
+    up = {"t": t, "lock_1": (after & (t < 0.8)).astype(float), "lock_2": ((t <= 0.5) | (t >= 1.2)).astype(float),
+          "P_d1": np.where(after, 250.0, 0.0), "P_d2": np.where(after, 40.0, 250.0)}
+    assert find_shifts(up) == [t_cmd]
+    # a reset to first gear at 1.6 s after a 1-2: the lock back to slot 1 with slot 2 exhausted, slot 1's command
+    # rising while it is locked
     reset = {"t": t, "lock_1": (t >= 1.6).astype(float), "lock_2": (t < 1.6).astype(float),
              "P_d1": np.where(t >= 1.6, 250.0, 0.0), "P_d2": np.where(t < 1.6, 250.0, 0.0)}
     assert find_shifts(reset) == []

@@ -237,14 +237,15 @@ def truth_shift_starts(truth):
     """t_cmd (s) of every shift, up or down, from the truth channel alone (a log without TCU status frames).
 
     With the commands ``P_d1``, ``P_d2`` (either): each sample in which the TCU's first command of a shift
-    reaches the plant, that is one of
+    reaches the plant, the on-coming element's fill command, which is one of
 
-    * a slot's command rising from zero while that slot is not locked: the on-coming element's fill
-      command (slot 2 in an upshift, slot 1 in a downshift on the pair already loaded);
-    * the locked slot moving from slot 1 to slot 2 with no sample between in which neither is
-      locked: a downshift that loads the lower pair, whose slot 2 then holds the old gear and whose
-      slot 1 starts its fill from the old slot-1 element's command, not from zero.  (A test-cell
-      reset to first gear moves it the other way, to slot 1.)
+    * a slot's command rising from zero while that slot is not locked: slot 2 in an upshift, slot 1 in a
+      downshift, on the pair already loaded;
+    * the lock moving from one slot to the other (no sample between with neither locked) while the slot it
+      leaves is commanded above zero: the shift loaded a new pair, the gear it starts in now held in the other
+      slot and the on-coming filling in the slot it left (a downshift's slot 1, an upshift's slot 2), from the
+      old element's command, not from zero.  A test-cell reset to first gear moves the lock to slot 1 with
+      slot 2 exhausted, and is no shift.
 
     Without the commands: each release of the gear, a sample with neither slot locked after one
     with one locked, which is t_slip, a late estimate of t_cmd.
@@ -257,10 +258,12 @@ def truth_shift_starts(truth):
         held = locks.any(axis=0)
         return [float(t[i]) for i in np.flatnonzero(held[:-1] & ~held[1:]) + 1]
     # row i + 1's commands (and the pair they command) were applied over the interval from row i: t_cmd = t[i]
-    start = locks[0, :-1] & ~locks[1, :-1] & ~locks[0, 1:] & locks[1, 1:]
+    start = np.zeros(t.size - 1, dtype=bool)
     for slot, name in commands:
         p = _array(truth, name) > 0.0
-        start |= ~p[:-1] & p[1:] & ~locks[slot, 1:]
+        other = 1 - slot
+        left = locks[slot, :-1] & ~locks[other, :-1] & ~locks[slot, 1:] & locks[other, 1:]
+        start |= (~p[:-1] & ~locks[slot, 1:] | left) & p[1:]
     return [float(t[i]) for i in np.flatnonzero(start)]
 
 
