@@ -258,7 +258,7 @@ def truth_shift_starts(truth):
         held = locks.any(axis=0)
         return [float(t[i]) for i in np.flatnonzero(held[:-1] & ~held[1:]) + 1]
     # row i + 1's commands (and the pair they command) were applied over the interval from row i: t_cmd = t[i]
-    start = np.zeros(t.size - 1, dtype=bool)
+    start = np.zeros(max(t.size - 1, 0), dtype=bool)
     for slot, name in commands:
         p = _array(truth, name) > 0.0
         other = 1 - slot
