@@ -971,7 +971,7 @@ class PowerOnDownshift(SynchronisingShift):
         return TorqueRequestType.Limit, (1.0 - self.cal.torque_cut) * self._T_e0
 
     def _control(self, meas, quality):
-        cal, st = self.cal, self.status
+        st = self.status
         if st.phase == ShiftPhase.FILL:
             if self._fill(meas) and meas.t >= self._t1:
                 self._start_sync(meas)
