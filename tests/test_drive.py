@@ -95,7 +95,7 @@ def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_e
     assert report["aborted"] == report["safe_state_cycles"] == 0 and report["fault_memory"] == {}, report
     (launch,) = drive_launches(result)
     D = load_gearbox("six-speed").pair(1)[0]
-    assert launch["element"] == D and launch["t_end"] < 5.0 and launch["speed_end"] > 1.0, launch
+    assert launch["element"] == D and launch["locked"] and launch["t_end"] < 5.0 and launch["speed_end"] > 1.0, launch
     # the slip of the launch heats its element: kJ, as a first-gear shift's on-coming (measured 14.9 kJ)
     assert 1e3 < launch["energy_j"] < 3e4 and report["clutch_energy_j"][D] >= round(launch["energy_j"], 1)
     assert report["launches"] == 1 and report["shifts_by_type"].get("power-on-up", 0) >= 2

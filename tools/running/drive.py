@@ -199,8 +199,9 @@ def drive_shifts(result: DriveResult) -> list:
 
 
 def drive_launches(result: DriveResult) -> list:
-    """Each launch of a drive (the TCU's launch control slipping first gear's element, tcu/launch.py): its start
-    and end (s), the speed reached (m/s) and the clutch energy (J) booked on that element (slot 1 of pair 1)."""
+    """Each launch of a drive (the TCU's launch control holding first gear's element open or slipping,
+    tcu/launch.py, until it locks): its start and end (s), the speed reached (m/s), the clutch energy (J) booked
+    on that element (slot 1 of pair 1) and whether it ``locked`` (not: the drive ended standing, or slipping)."""
     box = result.setup.plant_gearbox()
     on = np.concatenate([[False], result.launching, [False]]).astype(int)
     edges = np.diff(on)
@@ -209,7 +210,8 @@ def drive_launches(result: DriveResult) -> list:
     for i, j in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
         t0, t1 = (float(result.t[i - 1]) if i else 0.0), float(result.t[j - 1])
         out.append({"t_start": t0, "t_end": t1, "speed_end": float(result.v[j - 1]), "element": box.pair(1)[0],
-                    "energy_j": float(np.interp(t1, t, E) - np.interp(t0, t, E))})
+                    "energy_j": float(np.interp(t1, t, E) - np.interp(t0, t, E)),
+                    "locked": bool(j < len(result.launching))})
     return out
 
 
@@ -256,7 +258,8 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
                   "worst_kmh": round(trace.worst * 3.6, 3)},
         "shifts": len(shifts), "shifts_by_type": by_type,
         "shifts_per_km": round(len(shifts) / km, 3) if km > 0 else None, "hunting": _hunting(shifts),
-        "launches": len(launches), "launch_energy_j": round(sum(x["energy_j"] for x in launches), 1),
+        "launches": sum(x["locked"] for x in launches),
+        "launch_energy_j": round(sum(x["energy_j"] for x in launches), 1),
         "aborted": sum(s["outcome"] == "fault" for s in shifts),
         "unfinished": sum(s["outcome"] == "unfinished" for s in shifts),
         "cut_by_the_end": sum(s["outcome"] == "cut" for s in shifts),
