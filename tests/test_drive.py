@@ -18,6 +18,8 @@ from shiftbench.tools.logs.reading import read_log
 from shiftbench.tools.running.cycles import load_cycle, read_cycle_csv
 from shiftbench.tools.running.drive import (BRAKE_FORCE, FUEL_DENSITY, drive, drive_launches, drive_report,
                                             drive_shifts)
+from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_figure, shift_quality_figure,
+                                                    trace_figure, write_drive_figures)
 from shiftbench.tools.subcommands import drive as drive_command
 
 SCHEDULE = load_schedule("six-speed")
@@ -72,6 +74,28 @@ def test_the_report_books_each_shifts_clutch_energy_on_its_elements_and_the_fuel
     assert report["fuel_l_per_100km"] == pytest.approx(result.fuel_kg / FUEL_DENSITY / report["distance_km"] * 100,
                                                        rel=1e-3)
     assert 3.0 < report["fuel_l_per_100km"] < 12.0, report["fuel_l_per_100km"]
+
+
+def test_the_drive_figures_show_the_run(highway, tmp_path):
+    result, shifts, _, _ = highway
+    trace = trace_figure(result)
+    car = trace.axes[0].lines[-1]
+    np.testing.assert_array_equal(car.get_ydata(), result.v * 3.6)
+    np.testing.assert_array_equal(trace.axes[1].lines[0].get_ydata(), result.gear)
+    quality = shift_quality_figure(shifts)
+    (ax,) = quality.axes
+    assert sum(p.get_height() for p in ax.patches) == sum(
+        s["type"] == "power-on-up" and s.get("torque_phase_dip_ratio") is not None for s in shifts)
+    engine = result.setup.engine
+    points = operating_points_figure(result, engine).axes[0].collections[-1].get_offsets()
+    fired = result.truth["T_e"] > 0
+    assert len(points) == fired.sum()
+    # the map's contours are the Willans line's BSFC: 2000 rpm, 100 N m
+    w = 2000 / 60 * 2 * np.pi
+    assert engine.fuel_rate(100.0, w) / (100.0 * w) * 3.6e9 == pytest.approx(260, abs=15)
+    paths = write_drive_figures(result, shifts, tmp_path / "fig")
+    assert [p.rsplit("/", 1)[1] for p in paths] == list(FIGURES) and all((tmp_path / "fig" / n).stat().st_size > 10_000
+                                                                         for n in FIGURES)
 
 
 def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):

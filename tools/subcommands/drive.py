@@ -3,8 +3,8 @@ schedule over the in-process bus, the driver model on the pedal and the brake (d
 
 Prints the drive report (trace error against the legal band, shifts by type, shifts per km and hunting, clutch
 energy per element, fuel, the worst shift of each type, aborts and safe states); ``--json`` prints it as JSON,
-``--shifts-out`` writes one row per shift (CSV or Parquet by extension), ``--log`` the CAN log (readable
-whatever ends the run, Ctrl-C included). Exit code 0 when the drive stayed within the trace tolerance with no
+``--shifts-out`` writes one row per shift (CSV or Parquet by extension), ``--figures`` the drive's figures,
+``--log`` the CAN log (readable whatever ends the run, Ctrl-C included). Exit code 0 when the drive stayed within the trace tolerance with no
 aborted shift and no safe state, 1 otherwise.
 """
 from __future__ import annotations
@@ -31,6 +31,8 @@ def add_arguments(p):
     add_setup_arguments(p, DRIVE_OPTIONS)
     p.add_argument("--log", default="drive.blf", help="CAN log file, any python-can format (default: %(default)s)")
     p.add_argument("--shifts-out", metavar="FILE", help="one row per shift: .csv or .parquet")
+    p.add_argument("--figures", metavar="DIR", help="write the drive's figures into DIR: the trace and gear, the "
+                                                  "engine's operating points on its BSFC map, the shift quality")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
@@ -101,6 +103,9 @@ def run(args):
     report = drive_report(result, shifts)
     if args.shifts_out:
         _write_rows(args.shifts_out, shifts)
+    if args.figures:
+        from ..running.drive_figures import write_drive_figures
+        write_drive_figures(result, shifts, args.figures)
     ok = report["trace"]["outside_s"] == 0 and not report["aborted"] and not report["safe_state_cycles"]
     if args.json:
         json.dump({**report, "log": result.log, "plant": result.plant_summary.line(),
