@@ -45,9 +45,9 @@ BRAKE_FORCE = 15e3
 FUEL_DENSITY = 0.745
 #: m/s: a cycle starting slower starts from standstill (the plant's slowest rolling start)
 STANDSTILL = 0.5
-#: m/s^2: the dip ratio a_min / a_pre of a power-on upshift is judged from this acceleration before it on (an
-#: upshift at cruise, a_pre near 0, has a ratio without meaning: docs/drive.md)
-DIP_MIN_ACCEL = 0.3
+#: m/s^2: the dip ratio min a / a_post of a power-on upshift (docs/metrics.md) is judged from this acceleration
+#: after it on (an upshift into cruise, a_post near 0, has a ratio without meaning: docs/drive.md)
+DIP_MIN_ACCEL = 0.2
 #: s: a shift that undoes the one before it within this time is hunting
 HUNTING_S = 3.0
 
@@ -245,7 +245,7 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
             energy[name] = energy.get(name, 0.0) + e
         metric, sense = WORST[s["type"]]
         value = s.get(metric)
-        if metric == "torque_phase_dip_ratio" and (s.get("a_pre") or 0.0) < DIP_MIN_ACCEL:
+        if metric == "torque_phase_dip_ratio" and (s.get("a_post") or 0.0) < DIP_MIN_ACCEL:
             continue
         if value is None or (isinstance(value, float) and math.isnan(value)):
             continue
@@ -253,7 +253,7 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
         if best is None or (value < best[metric] if sense == "min" else value > best[metric]):
             worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value}
     dips = [s["torque_phase_dip_ratio"] for s in shifts if s["type"] == "power-on-up"
-            and s.get("torque_phase_dip_ratio") is not None and (s.get("a_pre") or 0.0) >= DIP_MIN_ACCEL]
+            and s.get("torque_phase_dip_ratio") is not None and (s.get("a_post") or 0.0) >= DIP_MIN_ACCEL]
     syncs = [s["sync_error_rpm"] for s in shifts if s["type"].endswith("down") and s.get("sync_error_rpm") is not None]
     km = distance / 1e3
     return {
