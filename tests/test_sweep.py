@@ -240,9 +240,12 @@ def test_a_sweep_runs_the_closed_loop_keeps_logs_and_resumes(tmp_path, spec_file
 def test_runs_that_raise_time_out_or_abort_are_rows(tmp_path):
     """A plant that cannot hold first gear raises at its start; a run past its wall-time limit stops there;
     a shift the supervisor aborts (here before trigger #3: the TCU went back to first gear, so the
-    on-coming clutch never locks) is a bad shift, counted as an abort — none of them ends the sweep."""
+    on-coming clutch never locks) is a bad shift, counted as an abort — none of them ends the sweep.
+
+    (At 120 N m the hybrid ramps its on-coming to the pressure that carries the engine torque, ``lock_margin``,
+    and locks 0.85 s after the request: a 0.6 s supervisor time-out no longer aborts it, 0.55 s does.)"""
     spec = write(tmp_path / "faults.toml", "[scenario]\nduration = 3.5\n[sweep]\nsampling = \"grid\"\n"
-                 "[sweep.axes]\n\"plant.T_e\" = [120.0, 400.0]\n\"tcu.shift_timeout\" = [2.5, 0.6]\n")
+                 "[sweep.axes]\n\"plant.T_e\" = [120.0, 400.0]\n\"tcu.shift_timeout\" = [2.5, 0.55]\n")
     summary = run_sweep(load_spec(spec), tmp_path / "sw", workers=0)
     table = read_results(tmp_path / "sw")
     assert table["plant.T_e"] == [120.0, 120.0, 400.0, 400.0]
