@@ -204,3 +204,17 @@ def test_a_drive_stopped_by_ctrl_c_leaves_a_readable_log(tmp_path):
         drive(cycle, setup_of(cycle), SCHEDULE, log=log, progress=progress)
     decoded = read_log(log)
     assert decoded.truth is not None and decoded.truth["t"][-1] == pytest.approx(300 * 0.016, abs=0.02)
+
+
+def test_a_shift_is_measured_up_to_the_launch_controls_opening_at_a_stop():
+    """WLTC 3b's approach to its stop at 446 s: the schedule's 2-1 coast downshift locks first gear's element at
+    3.2 m/s, and 0.7 s later the launch control opens it (the engine near idle).  The 2-1 is done; its metrics
+    end at the opening, so the opening is not read as the downshift's synchronisation error (1842 rpm before)."""
+    cycle = load_cycle("wltc3b").window(425, 450)
+    result = drive(cycle, setup_of(cycle), SCHEDULE)
+    *_, last = drive_shifts(result)
+    assert (last["from"], last["to"], last["type"], last["outcome"]) == (2, 1, "coast-down", "done")
+    after = result.t > last["t_cmd"] + 0.016
+    opened = result.t[after][np.flatnonzero(result.launching[after])[0]]
+    assert last["t_cmd"] < opened < last["t_cmd"] + 1.0
+    assert not last["complete"] and "before t_lock + 0.4 s" in last["reason"] and last.get("sync_error_rpm") is None

@@ -171,7 +171,8 @@ def _shift_type(up: bool, pedal: float) -> str:
 
 def drive_shifts(result: DriveResult) -> list:
     """Each shift of a drive: the TCU's phase leaving rest, its gears (from, to), type, outcome and metrics
-    (docs/metrics.md, on the truth of the pair it ran on), the slot energies booked on the elements by name."""
+    (docs/metrics.md, on the truth of the pair it ran on, up to the next shift or the launch control's opening of
+    first gear's element at a stop, whichever comes first), the slot energies booked on the elements by name."""
     box = result.setup.plant_gearbox()
     ph = result.phase
     rest = np.isin(ph, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE), int(ShiftPhase.FAULT)])
@@ -189,6 +190,9 @@ def drive_shifts(result: DriveResult) -> list:
             continue
         t_cmd = float(result.t[i - 1]) if i else 0.0
         t_end = float(result.t[end - 1]) if j + 1 < len(starts) else None
+        opens = np.flatnonzero(result.launching[i:end])   # the launch control opening first gear's element ends it
+        if opens.size:
+            t_end = float(result.t[i + opens[0] - 1])
         up = target > before
         low = min(before, target)
         off, on = box.pair(low)
