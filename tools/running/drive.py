@@ -21,11 +21,7 @@ import numpy as np
 
 from ...errors import ParameterError, UsageError
 from ...plant import model as m
-from ...plant.node import CONSUMES as PLANT_CONSUMES
-from ...plant.node import HEARS as PLANT_HEARS
 from ...plant.truth import TRUTH_DTYPE
-from ...port import Port
-from ...tcu.node import consumed_frames
 from ...tcu.safety import describe_code
 from ...tcu.schedule import GearSelector, ShiftSchedule
 from ...tcu.signals import ShiftPhase
@@ -33,7 +29,9 @@ from ..logs.metrics import shift_metrics
 from .canbus import open_log
 from .cycles import Cycle, trace_error
 from .driver import CycleDriver, PreviewDriver
-from .lockstep import VirtualBuses, exchange_sessions, run_lockstep
+from ..faults.layer import InProcessFaults
+from .lockstep import VirtualBuses, run_lockstep
+from .simulation import wire_nodes
 from .scenario import Setup
 
 __all__ = ["DriveResult", "drive", "drive_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
@@ -92,13 +90,12 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
           progress=None, secoc_key: bytes | None = None, driver: PreviewDriver | None = None,
           say=lambda *_: None) -> DriveResult:
     """Drive ``cycle`` (from its time 0 to its end) with ``setup`` (a gearbox file and the map engine; its
-    scenario's speed and shift give the start speed and gear, see :func:`start_gear`) and the TCU's ``schedule``.
+    scenario's speed and shift give the start speed and gear, see :func:`rolling_start`) and the TCU's ``schedule``.
 
     Writes the CAN log to ``log`` when given (any python-can format; stopped and readable whatever ends the run,
     Ctrl-C included).  ``driver``: the driver model (default: :class:`PreviewDriver` on ``cycle``); ``say``: gets
     each line the TCU logs (a refused or aborted shift, a safe state).
     """
-    from ...dbc.secoc import SecOC
     from ...dbc.spec import contract
     sc = setup.scenario
     if setup.gearbox is None or not setup.engine.is_map:
@@ -112,27 +109,11 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
     model = driver or PreviewDriver(cycle)
     files = setup.read_files()
     logger = open_log(log) if log is not None else None
-    h = setup.plant.h_f
-
-    def secoc(node):
-        return SecOC(secoc_key, c, node, setup.secoc) if setup.secoc.enabled else None
-
     try:
         with VirtualBuses("drive") as buses:
-            consumed = consumed_frames(sc.estimator)
-            plain = not setup.secoc.enabled
-            ids = (lambda names: [c.spec(n).frame_id for n in names]) if plain else (lambda names: None)
-            truth_out = buses.bus("truth", consumes=ids(()))
-            truth_in = buses.bus("truth", consumes=ids(consumed)) if sc.estimator == "true" else None
-            plant_bus, tcu_bus, bench_bus = (buses.bus(consumes=ids(PLANT_HEARS)), buses.bus(consumes=ids(consumed)),
-                                             buses.bus(consumes=ids(())))
-            plant = setup.plant_node(Port(plant_bus, PLANT_CONSUMES, truth_bus=truth_out, tap=logger,
-                                          secoc=secoc("PLANT")), brake_max=BRAKE_FORCE * h)
-            tcu = setup.tcu_node(Port(tcu_bus, consumed, tap=logger, secoc=secoc("TCU")), say, files=files,
-                                 truth_source=truth_in, schedule=schedule, launch=True)
-            bench = Port(bench_bus, (), tap=logger, secoc=secoc("BENCH"))
-            if setup.secoc.enabled:
-                exchange_sessions([plant.port, tcu.port, bench])
+            plant, tcu, bench = wire_nodes(setup, buses, logger, secoc_key, InProcessFaults(None, c, dt), files,
+                                           plant_options={"brake_max": BRAKE_FORCE * setup.plant.h_f},
+                                           tcu_options={"log": say, "schedule": schedule, "launch": True})
             bench.describe("BenchProvenance", {**setup.provenance(), "cycle": cycle.name,
                                                "cycle_duration": cycle.duration})
             car = CycleDriver(bench, lambda: plant.cycle, model, lambda: float(plant.state.y[m.Y_V]), dt)
@@ -182,8 +163,7 @@ def drive_shifts(result: DriveResult) -> list:
     for j, i in enumerate(starts):
         end = starts[j + 1] if j + 1 < len(starts) else len(ph)
         before = int(result.gear[i - 1]) if i else int(result.setup.scenario.gears[0])
-        seg_gears = result.gear[i:end]
-        after = int(seg_gears[-1])
+        after = int(result.gear[end - 1])
         faulted = bool(np.any(ph[i:end] == int(ShiftPhase.FAULT)))
         target = int(result.target[i])
         if target == before:   # a phase without a gear to go to (none is known): not a shift
@@ -233,6 +213,17 @@ WORST = {"power-on-up": ("torque_phase_dip_ratio", "min"), "power-on-down": ("sy
          "coast-up": ("peak_jerk", "max"), "coast-down": ("sync_error_rpm", "max")}
 
 
+def _judged(shift: dict, metric: str):
+    """The shift's ``metric`` where it means something (None: not measured, NaN, or a dip ratio whose a_post is
+    below :data:`DIP_MIN_ACCEL`)."""
+    value = shift.get(metric)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    if metric == "torque_phase_dip_ratio" and (shift.get("a_post") or 0.0) < DIP_MIN_ACCEL:
+        return None
+    return value
+
+
 def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
     """The per-drive report (docs/drive.md): trace error, shifts by type, busyness, launches, energy, fuel, worst
     shifts."""
@@ -248,17 +239,14 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
         for name, e in s["energy_j"].items():
             energy[name] = energy.get(name, 0.0) + e
         metric, sense = WORST[s["type"]]
-        value = s.get(metric)
-        if metric == "torque_phase_dip_ratio" and (s.get("a_post") or 0.0) < DIP_MIN_ACCEL:
-            continue
-        if value is None or (isinstance(value, float) and math.isnan(value)):
+        value = _judged(s, metric)
+        if value is None:
             continue
         best = worst.get(s["type"])
         if best is None or (value < best[metric] if sense == "min" else value > best[metric]):
             worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value}
-    dips = [s["torque_phase_dip_ratio"] for s in shifts if s["type"] == "power-on-up"
-            and s.get("torque_phase_dip_ratio") is not None and (s.get("a_post") or 0.0) >= DIP_MIN_ACCEL]
-    syncs = [s["sync_error_rpm"] for s in shifts if s["type"].endswith("down") and s.get("sync_error_rpm") is not None]
+    dips = [v for s in shifts if s["type"] == "power-on-up" and (v := _judged(s, "torque_phase_dip_ratio")) is not None]
+    syncs = [v for s in shifts if s["type"].endswith("down") and (v := _judged(s, "sync_error_rpm")) is not None]
     km = distance / 1e3
     return {
         "cycle": result.cycle.name, "duration_s": round(float(result.t[-1]), 3) if len(result.t) else 0.0,

@@ -36,7 +36,7 @@ from .lockstep import VirtualBuses, exchange_sessions, run_lockstep
 from ..logs.metrics import ShiftEnd, shift_metrics
 from .scenario import RunFiles, Scenario, Setup, make_setup
 
-__all__ = ["SimulationResult", "simulate", "send_shift_request"]
+__all__ = ["SimulationResult", "simulate", "send_shift_request", "wire_nodes"]
 
 
 @dataclasses.dataclass
@@ -77,6 +77,39 @@ def send_shift_request(port: Port, at_cycle: int, request_counter: int = 1, gear
     port.send("BenchShiftRequest", {"TargetGear": gear, "RequestCounter": request_counter, "AtCycle": at_cycle})
 
 
+def wire_nodes(setup: Setup, buses: VirtualBuses, logger, secoc_key: bytes | None, faults: InProcessFaults,
+               files: RunFiles, plant_options=None, tcu_options=None) -> tuple:
+    """(plant node, TCU node, the bench's port) of ``setup`` on ``buses``, every one attached before anyone sends;
+    each node's frames handed to ``logger`` (None: no log), through the fault layer of ``faults`` and with its
+    SecOC layer when the setup has SecOC on (``secoc_key``).  ``plant_options``, ``tcu_options``: the keywords a
+    run adds to :meth:`~.scenario.Setup.plant_node` and :meth:`~.scenario.Setup.tcu_node`."""
+    from ...dbc.secoc import SecOC
+    from ...dbc.spec import contract
+    c, sc = contract(), setup.scenario
+
+    def secoc(node):
+        return SecOC(secoc_key, c, node, setup.secoc) if setup.secoc.enabled else None
+
+    consumed = consumed_frames(sc.estimator)
+    # receive filters on the plain path: a frame a node does not consume is never queued for it.  With
+    # faults or SecOC every attachment hears everything (their layers read frames beside the node's own).
+    plain = faults.plan is None and not setup.secoc.enabled
+    ids = (lambda names: [c.spec(n).frame_id for n in names]) if plain else (lambda names: None)
+    truth_out = buses.bus("truth", consumes=ids(()))
+    truth_in = buses.bus("truth", consumes=ids(consumed)) if sc.estimator == "true" else None
+    plant_bus, tcu_bus, bench_bus = (buses.bus(consumes=ids(PLANT_HEARS)), buses.bus(consumes=ids(consumed)),
+                                     buses.bus(consumes=ids(())))
+    faults.add_intruder(buses.bus, files.replay, setup.secoc.enabled)
+    plant = setup.plant_node(Port(faults.attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out,
+                                  tap=logger, secoc=secoc("PLANT")), **(plant_options or {}))
+    tcu = setup.tcu_node(Port(faults.attach(tcu_bus, "TCU"), consumed, tap=logger, secoc=secoc("TCU")),
+                         files=files, truth_source=truth_in, **(tcu_options or {}))
+    bench = Port(faults.attach(bench_bus, "BENCH"), (), tap=logger, secoc=secoc("BENCH"))
+    if setup.secoc.enabled:
+        exchange_sessions([plant.port, tcu.port, bench])   # the request (and cycle 0) carry the sessions
+    return plant, tcu, bench
+
+
 def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibration=None, sensors=None,
              log: str | os.PathLike | None = None, progress=None, secoc_key: bytes | None = None,
              interface: str = "shared", stop_after_shift: bool = False, files: RunFiles | None = None) -> SimulationResult:
@@ -93,7 +126,6 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     (DONE or FAULT), so a supervisor abort is never cut off.  ``files``: what the setup's
     :meth:`~.scenario.Setup.read_files` read (default: read here, before the log is opened).
     """
-    from ...dbc.secoc import SecOC
     from ...dbc.spec import contract
     setup = scenario if isinstance(scenario, Setup) else make_setup(scenario, plant_params, sensors, calibration)
     sc, plan = setup.scenario, setup.faults
@@ -107,28 +139,9 @@ def simulate(scenario: Scenario | Setup = Scenario(), plant_params=None, calibra
     logger = open_log(log) if log is not None else None
     faults = InProcessFaults(plan, c, dt, tap=logger)
 
-    def secoc(node):
-        return SecOC(secoc_key, c, node, setup.secoc) if setup.secoc.enabled else None
     try:
         with VirtualBuses("sim", interface) as buses:
-            consumed = consumed_frames(sc.estimator)
-            # receive filters on the plain path: a frame a node does not consume is never queued for it.  With
-            # faults or SecOC every attachment hears everything (their layers read frames beside the node's own).
-            plain = plan is None and not setup.secoc.enabled
-            ids = (lambda names: [c.spec(n).frame_id for n in names]) if plain else (lambda names: None)
-            truth_out = buses.bus("truth", consumes=ids(()))
-            truth_in = buses.bus("truth", consumes=ids(consumed)) if sc.estimator == "true" else None
-            # all attached before anyone sends
-            plant_bus, tcu_bus, bench_bus = (buses.bus(consumes=ids(PLANT_HEARS)), buses.bus(consumes=ids(consumed)),
-                                             buses.bus(consumes=ids(())))
-            faults.add_intruder(buses.bus, files.replay, setup.secoc.enabled)
-            plant = setup.plant_node(Port(faults.attach(plant_bus, "PLANT"), PLANT_CONSUMES, truth_bus=truth_out,
-                                          tap=logger, secoc=secoc("PLANT")))
-            tcu = setup.tcu_node(Port(faults.attach(tcu_bus, "TCU"), consumed, tap=logger, secoc=secoc("TCU")),
-                                 files=files, truth_source=truth_in)
-            bench = Port(faults.attach(bench_bus, "BENCH"), (), tap=logger, secoc=secoc("BENCH"))
-            if setup.secoc.enabled:
-                exchange_sessions([plant.port, tcu.port, bench])   # the request (and cycle 0) carry the sessions
+            plant, tcu, bench = wire_nodes(setup, buses, logger, secoc_key, faults, files)
             bench.describe("BenchProvenance", setup.provenance())
             send_shift_request(bench, k_shift, gear=sc.gears[1])
             driver = ConstantDriver(bench, lambda: plant.cycle, pedal=sc.pedal)
