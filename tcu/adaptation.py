@@ -109,7 +109,7 @@ from ..files import check_output, open_input, read_input, write_target
 from .calibration import Calibration
 
 __all__ = ["Learned", "FillEstimate", "Adaptation", "torque_observer", "detect_fill_end", "learn",
-           "load_memory", "save_memory", "check_memory_file", "TWO_SPEED_PAIR", "LEGACY_SHIFT", "FILE_FORMAT",
+           "OnComing", "load_memory", "save_memory", "check_memory_file", "TWO_SPEED_PAIR", "LEGACY_SHIFT", "FILE_FORMAT",
            "FILE_VERSION"]
 
 #: the elements of the thesis's two-speed (its gearbox file): C1 in first gear, C2 in second
@@ -145,13 +145,15 @@ class FillEstimate:
     problem: str | None = None       # why the shift is implausible (None: plausible)
 
 
-def torque_observer(cal: Calibration, dt: float, n: int, theta_1, theta_2, theta_wf, T_e):
-    """On-coming torque T_c2 (N m) at each cycle, from shaft angles (rad) and engine torque (N m); NaN at both ends.
+def torque_observer(cal: Calibration, dt: float, n: int, theta_1, theta_2, theta_wf, T_e, ratios=None):
+    """On-coming torque (N m) at each cycle, from shaft angles (rad) and engine torque (N m); NaN at both ends.
 
-    ``T_c2 = [T_e - J_eng dw_1 - R_1 I_2 dw_2 - R_1 R_d (K_s2 phi + C_t dphi/dt)] / (1 - R_1/R_2)``,
-    ``phi = R_d theta_2 - theta_wf`` (module docstring), derivatives centred over ``n`` cycles of ``dt`` s.
-    The twist's offset is not removed here.
+    ``T_on = [T_e - J_eng dw_1 - R_off I_2 dw_2 - R_off R_d (K_s2 phi + C_t dphi/dt)] / (1 - R_off/R_on)``,
+    ``phi = R_d theta_2 - theta_wf`` (module docstring), derivatives centred over ``n`` cycles of ``dt`` s;
+    ``ratios`` (R_off, R_on): the off-going's and the on-coming's gear ratios (default (R_1, R_2), an upshift:
+    T_on is T_c2; a downshift's are (R_2, R_1), T_on is T_c1).  The twist's offset is not removed here.
     """
+    R_off, R_on = ratios or (cal.R_1, cal.R_2)
     th1, th2, thwf, T_e = (np.asarray(x, dtype=float) for x in (theta_1, theta_2, theta_wf, T_e))
     out = np.full(th1.size, np.nan)
     if th1.size <= 2 * n:
@@ -164,25 +166,47 @@ def torque_observer(cal: Calibration, dt: float, n: int, theta_1, theta_2, theta
 
     phi = cal.R_d * th2 - thwf
     shaft = cal.K_s2 * phi[mid] + cal.C_t * (phi[2 * n:] - phi[:-2 * n]) / (2.0 * h)
-    out[mid] = ((T_e[mid] - cal.J_engine * accel(th1) - cal.R_1 * cal.I_2 * accel(th2) - cal.R_1 * cal.R_d * shaft)
-                / (1.0 - cal.R_1 / cal.R_2))
+    out[mid] = ((T_e[mid] - cal.J_engine * accel(th1) - R_off * cal.I_2 * accel(th2) - R_off * cal.R_d * shaft)
+                / (1.0 - R_off / R_on))
     return out
 
 
-class _Actuator:
-    """The calibration's on-coming actuator (eq. 21): responses at the cycle instants to commands over substeps."""
+@dataclasses.dataclass(frozen=True)
+class OnComing:
+    """A shift's on-coming element as the fill-end observer and fit see it (:meth:`Adaptation.oncoming`)."""
 
-    def __init__(self, cal: Calibration, dt: float):
+    name: str
+    ratios: tuple        # (R_off, R_on): the off-going's and the on-coming's gear ratios (torque_observer)
+    gain: float          # N m/kPa, its calibrated A mu
+    fill_time: float     # s, its calibrated fill time: the centre of the learned value's +- adapt_range
+    sign: int            # +1: its slip, and so its torque, is positive until it locks (an upshift); -1 a downshift
+    actuator: tuple      # its pressure model: ("second-order", omega_n rad/s, zeta) or ("first-order", tau s)
+
+    @classmethod
+    def slot_2(cls, cal: Calibration, name: str = TWO_SPEED_PAIR[1]) -> "OnComing":
+        """The on-coming of the pair calibration ``cal``'s upshift: slot 2 (R_2, A_2 mu_2, eq. 21 with the
+        calibration's omega_n, zeta)."""
+        return cls(name, (cal.R_1, cal.R_2), cal.A_2 * cal.mu_2, cal.fill_time, +1,
+                   ("second-order", cal.omega_n, cal.zeta))
+
+
+class _Actuator:
+    """An on-coming's actuator model (eq. 20 or 21): responses at the cycle instants to commands over substeps."""
+
+    def __init__(self, model: tuple, dt: float):
         from scipy.linalg import expm
-        w, z = cal.omega_n, cal.zeta
         h = dt / SUBSTEPS
-        # zero-order hold of ddP = w^2 (P_d - P) - 2 z w dP over one substep: state (P, dP), input P_d
-        held = expm(np.array([[0.0, h, 0.0], [-w * w * h, -2.0 * z * w * h, w * w * h], [0.0, 0.0, 0.0]]))
-        self._step, self._input = held[:2, :2], held[:2, 2]
+        if model[0] == "second-order":   # eq. (21): ddP = w^2 (P_d - P) - 2 z w dP, state (P, dP)
+            w, z = model[1:]
+            held = expm(np.array([[0.0, h, 0.0], [-w * w * h, -2.0 * z * w * h, w * w * h], [0.0, 0.0, 0.0]]))
+        else:                            # eq. (20): dP = (P_d - P) / tau, state P
+            held = expm(np.array([[-h / model[1], h / model[1]], [0.0, 0.0]]))
+        # zero-order hold over one substep: the state's step and the input's column
+        self._step, self._input = held[:-1, :-1], held[:-1, -1]
         self._pulse = np.zeros(1)
 
     def pulse(self, count):
-        """G[d], d < count: P_c2 d substeps after a unit command held over one substep, from rest (G[0] = 0)."""
+        """G[d], d < count: the pressure d substeps after a unit command held over one substep, from rest (G[0] = 0)."""
         if self._pulse.size < count:
             x, out = self._input.copy(), np.zeros(count)
             for d in range(1, count):
@@ -191,27 +215,31 @@ class _Actuator:
             self._pulse = out
         return self._pulse[:count]
 
-    def pressures(self, P_d2, i0, cycles):
-        """P_c2 (kPa) at the cycle instants ``cycles`` for each fill end on the substep grid from cycle ``i0``.
+    def pressures(self, P_on, i0, cycles):
+        """The on-coming's pressure (kPa) at the cycle instants ``cycles`` for each fill end on the substep grid from
+        cycle ``i0``.
 
-        ``P_d2[i]`` is the command sent at cycle i, applied over [t_i, t_i+1]; column j of the result is
+        ``P_on[i]`` is its command sent at cycle i, applied over [t_i, t_i+1]; column j of the result is
         the fill end j substeps after t_i0.  Superposition of the pulse responses, summed from each fill end.
         """
         L0, L1 = i0 * SUBSTEPS, int(cycles.max()) * SUBSTEPS
         sub = np.arange(L0, L1)
         ahead = cycles[:, None] * SUBSTEPS - sub[None, :]     # substeps from each input substep to each instant
         G = self.pulse(L1 - L0 + 1)
-        contrib = np.where(ahead > 0, G[np.clip(ahead, 0, G.size - 1)], 0.0) * np.asarray(P_d2)[sub // SUBSTEPS]
+        contrib = np.where(ahead > 0, G[np.clip(ahead, 0, G.size - 1)], 0.0) * np.asarray(P_on)[sub // SUBSTEPS]
         return np.maximum(np.cumsum(contrib[:, ::-1], axis=1)[:, ::-1], 0.0)   # a clutch cannot pull
 
 
-def detect_fill_end(cal: Calibration, dt: float, record: dict, i0: int, actuator: _Actuator | None = None
-                    ) -> FillEstimate:
+def detect_fill_end(cal: Calibration, dt: float, record: dict, i0: int, actuator: _Actuator | None = None,
+                    on: OnComing | None = None) -> FillEstimate:
     """The fill end of the shift that started at cycle index ``i0`` of ``record`` (module docstring: observer, fit).
 
     ``record``: per-cycle arrays ``cycle`` (unwrapped plant cycle), ``theta_1``, ``theta_2``, ``theta_wf`` (rad),
-    ``T_e`` (N m) and ``P_d2`` (kPa, the command sent), from before the shift to its end.
+    ``T_e`` (N m) and ``P_on`` (kPa, the command sent to the on-coming), from before the shift to its end.
+    ``on``: the on-coming (default: slot 2 of ``cal``, an upshift); its torque is observed with its sign, so
+    that a downshift's (negative: it pulls the input up) is compared with the same onset and model.
     """
+    on = on or OnComing.slot_2(cal)
     n = cal.adapt_window
     pre = max(1, round(cal.q0_window / dt))
     k = np.asarray(record["cycle"])
@@ -219,8 +247,10 @@ def detect_fill_end(cal: Calibration, dt: float, record: dict, i0: int, actuator
         return FillEstimate(problem="plant cycles missing during the shift")
     if i0 < pre + n:
         return FillEstimate(problem=f"{i0} cycles in gear before the shift: the observer needs {pre + n}")
-    T = torque_observer(cal, dt, n, record["theta_1"], record["theta_2"], record["theta_wf"], record["T_e"])
+    T = torque_observer(cal, dt, n, record["theta_1"], record["theta_2"], record["theta_wf"], record["T_e"], on.ratios)
     T = T - np.mean(T[i0 - pre:i0])
+    if on.sign < 0:
+        T = -T
     noise = float(np.sqrt(np.mean(T[i0 - pre:i0] ** 2)))
     if not noise <= cal.adapt_onset / 3:
         return FillEstimate(noise=noise, problem=f"observer noise {noise:.1f} N m before the shift is above a third "
@@ -231,8 +261,8 @@ def detect_fill_end(cal: Calibration, dt: float, record: dict, i0: int, actuator
         return FillEstimate(noise=noise, problem="no on-coming torque onset found")
     i_on = i0 + int(above[0])
     cycles = np.arange(i0, min(i_on + cal.adapt_fit_cycles, valid - 1) + 1)
-    act = actuator or _Actuator(cal, dt)
-    model = cal.A_2 * cal.mu_2 * act.pressures(record["P_d2"], i0, cycles)[:, :(i_on - i0) * SUBSTEPS + 1]
+    act = actuator or _Actuator(on.actuator, dt)
+    model = on.gain * act.pressures(record["P_on"], i0, cycles)[:, :(i_on - i0) * SUBSTEPS + 1]
     seen = T[cycles][:, None]
     power = np.sum(model ** 2, axis=0)
     g = np.clip(np.sum(model * seen, axis=0) / np.where(power > 0, power, np.inf), *GAIN_LIMITS)
@@ -253,11 +283,13 @@ def _clip(x, lo, hi):
     return min(max(x, lo), hi)
 
 
-def learn(cal: Calibration, memory: Learned, estimate: FillEstimate) -> Learned:
-    """The learning law (module docstring): a bounded step of ``adapt_gain`` times the error, inside the limits."""
+def learn(cal: Calibration, memory: Learned, estimate: FillEstimate, nominal: float | None = None) -> Learned:
+    """The learning law (module docstring): a bounded step of ``adapt_gain`` times the error, inside the limits
+    around the element's calibrated fill time ``nominal`` (s; default ``cal.fill_time``, slot 2's)."""
+    nominal = cal.fill_time if nominal is None else nominal
     g = cal.adapt_gain
     step = _clip(g * (estimate.fill_time - memory.fill_time), -cal.adapt_step, cal.adapt_step)
-    fill = _clip(memory.fill_time + step, max(0.0, cal.fill_time - cal.adapt_range), cal.fill_time + cal.adapt_range)
+    fill = _clip(memory.fill_time + step, max(0.0, nominal - cal.adapt_range), nominal + cal.adapt_range)
     step = _clip(g * (estimate.friction - memory.friction), -cal.adapt_friction_step, cal.adapt_friction_step)
     friction = _clip(memory.friction + step, 1.0 - cal.adapt_friction_range, 1.0 + cal.adapt_friction_range)
     return Learned(fill, friction, memory.shifts + 1)
@@ -390,10 +422,14 @@ class Adaptation:
         self._cycles = collections.deque(maxlen=pre + math.ceil(cal.shift_timeout / self.dt) + 4)
         self._start = None          # plant cycle of the shift in progress
         self._shift = (1, +1)       # (low gear of its pair, direction) of the shift in progress
-        self._actuators = {}        # low gear g -> the on-coming actuator of the pair (g, g+1)'s upshift
+        self._actuators = {}        # an on-coming's actuator model -> its responses (shared by the elements)
         for g in range(1, (2 if gearbox is None else gearbox.top)):
-            act = self._actuators[g] = _Actuator(self.pair_calibration(g), self.dt)
-            act.pulse((math.ceil(cal.shift_timeout / self.dt) + cal.adapt_fit_cycles + 2) * SUBSTEPS)
+            for direction in (+1, -1):
+                model = self.oncoming(g, direction).actuator
+                if model not in self._actuators:
+                    act = self._actuators[model] = _Actuator(model, self.dt)
+                    act.pulse((math.ceil(cal.shift_timeout / self.dt) + cal.adapt_fit_cycles + 2) * SUBSTEPS)
+        self.tally = collections.Counter()   # (element, AdaptOutcome) -> shifts that ended so
         self.outcome = AdaptOutcome.NONE
         self.estimate = FillEstimate()   # of the last evaluated shift
         self._missed = False        # a cycle of the shift in progress was missed (module docstring)
@@ -425,6 +461,21 @@ class Adaptation:
         """The calibration of the pair (g, g+1) as calibrated (the two-speed's: the calibration itself)."""
         return self.cal if self.gearbox is None else self.cal.for_pair(self.gearbox, g)
 
+    def oncoming(self, g: int, direction: int) -> OnComing:
+        """The on-coming element of the shift of the pair (g, g+1) upwards (``direction`` +1: slot 2, the high
+        gear's element) or downwards (-1: slot 1, the low gear's), as calibrated: the fit's ratios, A mu, sign and
+        fill time from the pair's calibration, its pressure model the element's own in the belief gearbox (the
+        two-speed's: eq. 20 for C1, eq. 21 for C2) -- not the first-order lag the TCU's slot 1 is run with."""
+        cal = self.pair_calibration(g)
+        name = pair_elements(self.gearbox, g)[1 if direction > 0 else 0]
+        on = OnComing.slot_2(cal, name) if direction > 0 else \
+            OnComing(name, (cal.R_2, cal.R_1), cal.A_1 * cal.mu_1, cal.fill_time_1, -1, ("first-order", cal.tau_c1))
+        if self.gearbox is None:
+            return on
+        el = self.gearbox.element(name)
+        return dataclasses.replace(on, actuator=("second-order", el.omega_n, el.zeta) if el.order == 2 else
+                                   ("first-order", el.tau))
+
     def calibration(self, g: int = 1) -> Calibration:
         """The calibration the next shift of the pair (g, g+1) runs with: when enabled, each slot's element's
         learned fill time and friction (slot 1: ``fill_time_1``, ``mu_1``; slot 2: ``fill_time``, ``mu_2``)."""
@@ -450,7 +501,8 @@ class Adaptation:
         """
         if self._start is not None and (not complete or self._cycles and meas.cycle != self._cycles[-1][0] + 1):
             self._missed = True   # stand-ins for lost plant frames, or plant cycles the TCU never saw
-        self._cycles.append((meas.cycle, meas.theta_1, meas.theta_2, meas.theta_wf, meas.T_e, commands.P_d2))
+        self._cycles.append((meas.cycle, meas.theta_1, meas.theta_2, meas.theta_wf, meas.T_e, commands.P_d1,
+                             commands.P_d2))
         phase = ShiftPhase(status.phase)
         if phase.active and self._start is None:
             self._start, self._missed = meas.cycle, not complete
@@ -478,23 +530,23 @@ class Adaptation:
 
     def _end(self, outcome, estimate=FillEstimate()):
         self.outcome, self.estimate, self._start = outcome, estimate, None
+        self.tally[self.element, outcome] += 1
 
     def _evaluate(self):
         if self._missed or self._outage:
             return self._end(AdaptOutcome.MISSED)
         low, up = self._shift
-        if up < 0:
-            return self._end(AdaptOutcome.IMPLAUSIBLE, FillEstimate(problem="a downshift: its on-coming's fill "
-                                                                            "end is not observed"))
-        cal = self.pair_calibration(low)
-        record = dict(zip(("cycle", "theta_1", "theta_2", "theta_wf", "T_e", "P_d2"),
+        on = self.oncoming(low, up)
+        record = dict(zip(("cycle", "theta_1", "theta_2", "theta_wf", "T_e", "P_d1", "P_d2"),
                           (np.array(c) for c in zip(*self._cycles))))
+        record["P_on"] = record["P_d2" if up > 0 else "P_d1"]
         i0 = int(np.searchsorted(record["cycle"], self._start))
-        est = detect_fill_end(cal, self.dt, record, i0, self._actuators[low])
+        cal = self.pair_calibration(low)
+        est = detect_fill_end(cal, self.dt, record, i0, self._actuators[on.actuator], on)
         if est.problem is not None:
             return self._end(AdaptOutcome.IMPLAUSIBLE, est)
         if self.enabled:
-            self.memory[self.element] = learn(cal, self.learned, est)
+            self.memory[self.element] = learn(cal, self.learned, est, on.fill_time)
         self._end(AdaptOutcome.LEARNED if self.enabled else AdaptOutcome.FROZEN, est)
 
     # ------------------------------------------------------------------ what it says

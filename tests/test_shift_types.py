@@ -381,7 +381,8 @@ def test_the_adaptation_learns_each_element_apart_on_the_six_speed():
     """The memory was one cell, the two-speed's 1-2 shift: on the six-speed the pair's fill time from the gearbox
     file replaced what was learned, and the observer ran on the two-speed's ratios.  Here the plant's brake C (the
     1-2's on-coming) fills 80 ms later than the gearbox file says, clutch B (the 2-3's) as it says: C's cell
-    learns the error, B's stays; the 3-2 downshift, onto C, fills for C's learned time and learns nothing."""
+    learns the error, B's stays; the 3-2 downshift, onto C, fills for C's learned time and learns C again (before,
+    downshifts were not evaluated)."""
     late = SIX.replace(elements=tuple(e.replace(fill_time=e.fill_time + 0.08) if e.name == "C" else e
                                       for e in SIX.elements))
     adaptation = Adaptation(CAL, DT, True, gearbox=SIX)
@@ -399,16 +400,17 @@ def test_the_adaptation_learns_each_element_apart_on_the_six_speed():
                       adaptation=adaptation, on_cycle=record)
     assert not said, said
     assert [(e, o) for e, o, _ in evaluated] == [("C", AdaptOutcome.LEARNED), ("B", AdaptOutcome.LEARNED),
-                                                  ("C", AdaptOutcome.IMPLAUSIBLE)], evaluated
+                                                  ("C", AdaptOutcome.LEARNED)], evaluated
     (_, _, on_c), (_, _, on_b), (_, _, down) = evaluated
-    # detected against the truth: C fills 0.33 s, B 0.20 s (measured 0.326 and 0.198)
+    # detected against the truth: C fills 0.33 s, B 0.20 s (measured 0.326, 0.198; the 3-2 onto C 0.343: within the detection band of 20 ms)
     assert on_c.fill_time == pytest.approx(0.33, abs=0.01) and on_b.fill_time == pytest.approx(0.20, abs=0.01)
-    assert "downshift" in down.problem
+    assert down.fill_time == pytest.approx(0.33, abs=0.02)
     c, b = adaptation.memory["C"], adaptation.memory["B"]
-    assert c.shifts == b.shifts == 1   # the downshift changed nothing
-    assert c.fill_time == pytest.approx(0.25 + CAL.adapt_gain * (on_c.fill_time - 0.25), abs=1e-12)
-    assert c.fill_time > 0.28 and abs(b.fill_time - 0.20) < 0.005
+    assert (c.shifts, b.shifts) == (2, 1)
+    after_1_2 = 0.25 + CAL.adapt_gain * (on_c.fill_time - 0.25)
     # each element's values in whichever slot it takes: C is slot 2 of the pair (1, 2), slot 1 of (2, 3)
-    assert downshift_fill == {c.fill_time}
+    assert list(downshift_fill) == [pytest.approx(after_1_2, abs=1e-12)]
+    assert c.fill_time == pytest.approx(after_1_2 + CAL.adapt_gain * (down.fill_time - after_1_2), abs=1e-12)
+    assert c.fill_time > 0.30 and abs(b.fill_time - 0.20) < 0.005
     assert adaptation.calibration(1).fill_time == c.fill_time and adaptation.calibration(2).fill_time == b.fill_time
     assert adaptation.calibration(2).mu_1 == SIX.element("C").mu_static * c.friction
