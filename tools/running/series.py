@@ -1,4 +1,5 @@
-"""A series of shifts in one CAN session (``shiftbench series``): N 1-2 upshifts, the TCU keeping its memory.
+"""A series of shifts in one CAN session (``shiftbench series``): N shifts (the thesis's 1-2 upshift, or any
+single-step shift of a gearbox file, ``--shift``), the TCU keeping its memory.
 
 Schedule (:func:`schedule`; Scenario ``shifts`` N, ``duration`` D, ``t_shift``):
 shift n (0 is the first) has the plant cycles [n K, (n + 1) K), K = round(D / dt).
@@ -15,8 +16,8 @@ Rows (:func:`series_rows`, one per shift, whether it ran in-process or came from
 a log): the metrics of docs/metrics.md (``shift_metrics`` up to the next reset),
 what the TCU reported on ``TcuAdaptation`` (the fill time the shift ran with, the
 fill time it detected, the learned values after it, the outcome), the plant's true
-fill time and friction of that shift, and the fill end the on-coming pressure
-sensor shows (the first cycle it reads above zero: the TCU's learning law does not
+fill time and friction of that shift (a gearbox file's: its on-coming element's), and the fill end the on-coming's
+pressure sensor shows (the first cycle it reads above zero after reading zero: the TCU's learning law does not
 use it; it is the comparison).
 """
 from __future__ import annotations
@@ -39,7 +40,7 @@ from .canbus import open_log
 from .driver import ConstantDriver
 from .lockstep import VirtualBuses, run_lockstep
 from ..logs.metrics import METRIC_NAMES, find_shifts, shift_metrics
-from .scenario import RunFiles, Setup
+from .scenario import RunFiles, Setup, oncoming_element
 from .simulation import send_shift_request
 
 __all__ = ["Event", "schedule", "Scheduler", "PlantCycles", "send_event", "SeriesResult", "run_series", "series_rows",
@@ -182,11 +183,12 @@ def run_series(setup: Setup, adaptation: Adaptation | None = None, log=None, pro
 
             send(scheduler.due(0), provenance=True)
             truth, tcu_rows = [plant.last_truth], []
+            down = sc.gears[1] < sc.gears[0]   # the on-coming is the low gear's element: its pressure is P_c1
 
             def record():
                 if tcu.last is not None:   # the TCU has run a cycle (faults may have dropped its first frames)
                     meas, _, status = tcu.last
-                    tcu_rows.append((meas.t, int(status.phase), meas.P_c2,
+                    tcu_rows.append((meas.t, int(status.phase), meas.P_c1 if down else meas.P_c2,
                                      *(tcu.adaptation.signals()[name] for name in ADAPT_SIGNALS)))
                 truth.append(plant.last_truth)
                 due = scheduler.due(plant.cycle)
@@ -203,22 +205,29 @@ def run_series(setup: Setup, adaptation: Adaptation | None = None, log=None, pro
         if logger is not None:
             logger.stop()
     columns = np.array(tcu_rows, dtype=float).T
-    tcu_cols = {"t": columns[0], "ShiftPhase": columns[1], "PressureC2": columns[2],
+    tcu_cols = {"t": columns[0], "ShiftPhase": columns[1], "PressureOn": columns[2],
                 **dict(zip(ADAPT_SIGNALS, columns[3:]))}
     resets = [(e.at_cycle * dt, e.shift) for e in events if e.kind == "reset"]
+    oncoming = None
+    if setup.gearbox is not None:   # the file's on-coming element: its true fill time and mu over the belief's
+        name = oncoming_element(setup.gearbox, *sc.gears)
+        true, believed = setup.gearbox.element(name), setup.belief.element(name)
+        oncoming = (true.fill_time, true.mu_static / believed.mu_static)
     rows = series_rows(np.concatenate(truth), tcu_cols, resets, setup.plant, cal, dt * sc.timing(c)[2] * sc.shifts,
-                       setup.shift_ratios() if setup.gearbox is not None else None)
+                       setup.shift_ratios() if setup.gearbox is not None else None, oncoming)
     return SeriesResult(setup, rows, adaptation, plant_summary, tcu.finish(), None if log is None else os.fspath(log))
 
 
-def series_rows(truth, tcu, resets, plant, calibration, t_end, ratios=None) -> list[dict]:
+def series_rows(truth, tcu, resets, plant, calibration, t_end, ratios=None, oncoming=None) -> list[dict]:
     """One row per shift of a series (``ROW_KEYS``).
 
-    ``truth``: the plant's truth rows; ``tcu``: per TCU cycle ``t``, ``ShiftPhase``, ``PressureC2`` (the
-    pressure sensor it received) and the ``TcuAdaptation`` signals; ``resets``: (time s, shift index) of each
+    ``truth``: the plant's truth rows; ``tcu``: per TCU cycle ``t``, ``ShiftPhase``, ``PressureOn`` (the
+    on-coming's pressure sensor it received) and the ``TcuAdaptation`` signals; ``resets``: (time s, shift index) of each
     test-cell reset; ``plant``: the plant's PlantParams (the truth of shift n is ``plant.for_shift(n)``);
     ``t_end``: the end of the run (s); ``ratios``: (R_low, R_high) of a gearbox file's shift (None: the
-    two-speed's of each shift's truth).  A segment whose request did not start a shift has a row saying so.
+    two-speed's of each shift's truth); ``oncoming``: (true fill time s, true friction factor) of a gearbox
+    file's on-coming element (None: the two-speed's C2 of each shift's truth).  A segment whose request did not
+    start a shift has a row saying so.
     """
     starts = np.array(find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"]))
     t_tcu = np.asarray(tcu["t"], dtype=float)
@@ -227,8 +236,8 @@ def series_rows(truth, tcu, resets, plant, calibration, t_end, ratios=None) -> l
     for s, (t0, index) in enumerate(segments):
         t1 = segments[s + 1][0] if s + 1 < len(segments) else t_end
         truth_n = plant.for_shift(index)
-        row = {"shift": index + 1, "fill_time_true": truth_n.dt_c2, "friction_true": truth_n.mu_2_static /
-               calibration.mu_2}
+        fill_true, friction_true = oncoming or (truth_n.dt_c2, truth_n.mu_2_static / calibration.mu_2)
+        row = {"shift": index + 1, "fill_time_true": fill_true, "friction_true": friction_true}
         inside = starts[(starts >= t0 - 1e-9) & (starts < t1 - 1e-9)]
         if not inside.size:
             rows.append({**row, "complete": False, "reason": "no shift started in this segment"})
@@ -243,7 +252,10 @@ def series_rows(truth, tcu, resets, plant, calibration, t_end, ratios=None) -> l
         ended = np.flatnonzero(np.isin(phase, (int(ShiftPhase.DONE), int(ShiftPhase.FAULT))))
         # the outcome of this shift is on the frame of the cycle it ended in (the TCU evaluates it there)
         outcome = AdaptOutcome(int(tcu["AdaptOutcome"][k_cmd + ended[0]])) if ended.size else None
-        filled = np.flatnonzero(np.asarray(tcu["PressureC2"])[k_cmd:k_end + 1] > 0.0)
+        # from its first reading of zero on: a downshift's slot 1 reads the last pair's element until the switch
+        pressure = np.asarray(tcu["PressureOn"])[k_cmd:k_end + 1]
+        empty = np.flatnonzero(pressure <= 0.0)
+        filled = np.flatnonzero(pressure[empty[0]:] > 0.0) + empty[0] if empty.size else empty
         row.update({
             "fill_time_used": float(tcu["LearnedFillTime"][k_cmd]),
             "fill_time_detected": float(tcu["DetectedFillTime"][k_cmd + ended[0]])
@@ -276,7 +288,7 @@ def rows_from_log(decoded) -> list[dict]:
     # the pressure sensor the TCU received in each of its cycles: the plant frame of the same cycle
     at = np.searchsorted(sensors["_t"], status["_t"][:n] - 1e-9)
     pressure = np.where(at < sensors["_t"].size, sensors["PressureC2"][np.minimum(at, sensors["_t"].size - 1)], 0.0)
-    tcu = {"t": status["_t"][:n], "ShiftPhase": status["ShiftPhase"][:n], "PressureC2": pressure,
+    tcu = {"t": status["_t"][:n], "ShiftPhase": status["ShiftPhase"][:n], "PressureOn": pressure,
            **{name: adapt[name][:n] for name in ADAPT_SIGNALS}}
     times, indices = resets(decoded)
     t_end = float(max(decoded.truth["t"][-1], status["_t"][-1]))
