@@ -4,12 +4,14 @@ brake, the TCU's shift schedule choosing every shift, the six-speed plant with i
 The drives here are windows of HWFET (the highway cycle: the car rolls all along), so that they run without the
 launch from standstill; each asserts what the report says against what the run did."""
 import argparse
+import math
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
 from shiftbench.gearbox import load_gearbox
+from shiftbench.tcu.adaptation import Adaptation, load_memory
 from shiftbench.tcu.safety import PressureModel
 from shiftbench.tcu.schedule import load_schedule
 from shiftbench.tools.cli import main
@@ -161,6 +163,8 @@ def test_the_drive_command_writes_its_log_its_rows_and_a_json_report(tmp_path, c
     (["--cycle", "hwfet", "--from", "10", "--to", "5"], "a window 10 .. 5 s"),
     (["--cycle", "hwfet", "--from", "10", "--shifts-out", "x.txt"], "give a .csv or .parquet file"),
     (["--cycle", "hwfet", "--from", "10", "--schedule", "nope"], "nope"),
+    (["--cycle", "hwfet", "--from", "10", "--adaptation", "m.json"], "needs --adapt"),
+    (["--cycle", "hwfet", "--fill-time-error=-0.22"], "makes the true fill time of element A negative"),
 ])
 def test_a_bad_drive_is_one_line_and_exit_2(argv, says, capsys, tmp_path):
     assert main(["drive", *argv, "--log", str(tmp_path / "x.blf")]) == 2
@@ -218,3 +222,69 @@ def test_a_shift_is_measured_up_to_the_launch_controls_opening_at_a_stop():
     opened = result.t[after][np.flatnonzero(result.launching[after])[0]]
     assert last["t_cmd"] < opened < last["t_cmd"] + 1.0
     assert not last["complete"] and "before t_lock + 0.4 s" in last["reason"] and last.get("sync_error_rpm") is None
+
+
+# ------------------------------------------------------------------------------- adaptation over a drive
+#: elements' detection band (s): the series' (tests/test_series.py EPS)
+EPS = 0.020
+
+
+@pytest.fixture(scope="module")
+def adapting():
+    """140 s of WLTC class 3b from 60 s on (two launches, 14 shifts: 7 power-on up, 3 power-on down, 4 coast
+    down), every element of the plant filling 80 ms late, and early, the TCU learning across the drive."""
+    cycle = load_cycle("wltc3b").window(60, 200)
+    out = {}
+    for error in (0.08, -0.08):
+        setup = setup_of(cycle, "--adapt", f"--fill-time-error={error}")
+        result = drive(cycle, setup, SCHEDULE, adaptation=Adaptation(setup.calibration, 0.016, True,
+                                                                     gearbox=setup.belief))
+        out[error] = result, drive_shifts(result)
+    return out
+
+
+@pytest.mark.parametrize("error", [0.08, -0.08])
+def test_a_drive_learns_each_elements_fill_time_from_its_real_shifts(adapting, error):
+    """No test-cell reset: the schedule's shifts one after the other, up and down, power-on and coast, each
+    learned on its on-coming element.  Measured: every one of the 14 learned; offsets +64.8 / +83.7 / +72.2 ms
+    (B, C, D) at +80 ms, -76.7 / -73.7 / -65.8 ms at -80 ms; detections -15 .. +8 ms off the truth."""
+    result, shifts = adapting[error]
+    report = drive_report(result, shifts)
+    assert report["trace"]["outside_s"] == 0 and report["aborted"] == report["safe_state_cycles"] == 0, report
+    assert [s["adapt_outcome"] for s in shifts] == ["learned"] * len(shifts) and len(shifts) >= 10
+    assert {s["type"] for s in shifts} == {"power-on-up", "power-on-down", "coast-down"}
+    box = result.setup.belief
+    for s in shifts:   # each detection against its element's true fill time
+        assert abs(s["fill_time_detected"] - (box.element(s["adapt_element"]).fill_time + error)) <= EPS, s
+    memory = report["adaptation"]["elements"]
+    assert set(memory) == {s["adapt_element"] for s in shifts} == {"B", "C", "D"}
+    for name, cell in memory.items():
+        assert cell["learned"] == cell["shifts"] == sum(s["adapt_element"] == name for s in shifts) >= 3
+        assert cell["calibrated_s"] == box.element(name).fill_time and cell["outcomes"] == {}
+        # towards the truth by at least 50 ms, and no further than the detection band past it
+        assert math.copysign(1.0, error) * cell["offset_s"] >= 0.05 and abs(cell["offset_s"] - error) <= EPS, cell
+
+
+def test_the_drive_command_keeps_the_memory_in_its_file_and_reports_it(tmp_path, capsys):
+    """--adapt --adaptation FILE as series and tcu have it: read at start, written at the end; the report
+    (--json and text) ends with the memory per element."""
+    import json
+    memory, log = tmp_path / "memory.json", tmp_path / "d.blf"
+    argv = ["drive", "--cycle", "wltc3b", "--from", "60", "--to", "100", "--adapt", "--adaptation", str(memory),
+            "--fill-time-error", "0.08", "--log", str(log)]
+    assert main([*argv, "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    cells = first["adaptation"]["elements"]
+    assert {k: v["learned"] for k, v in cells.items()} == {"C": 2, "B": 1, "D": 1}
+    assert first["adaptation_file"].startswith(f"adaptation written to {memory}")
+    setup = setup_of(load_cycle("wltc3b").window(60, 100))
+    saved, why, _ = load_memory(memory, setup.calibration, setup.belief)
+    assert why is None and {k: round(v.fill_time, 6) for k, v in saved.items()} == \
+        {k: v["fill_time_s"] for k, v in cells.items()}
+    assert main(argv) == 0   # the second drive starts from what the first learned
+    out = capsys.readouterr().out
+    assert f"adaptation on, memory from {memory}:" in out
+    second = load_memory(memory, setup.calibration, setup.belief)[0]
+    assert {k: v.shifts for k, v in second.items()} == {"C": 4, "B": 2, "D": 2}
+    c = cells["C"]
+    assert f"C: fill time {second['C'].fill_time:.4f} s" in out and second["C"].fill_time > c["fill_time_s"] - EPS

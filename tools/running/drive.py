@@ -9,7 +9,8 @@ the tyres at full pedal).  No shift is requested by the bench: each one is the s
 :class:`DriveResult` holds the run per cycle (time, speed, gear, pedal, brake) and the plant's truth rows;
 :func:`drive_report` turns it into the per-drive report (docs/drive.md, "The drive report"): the trace error
 against the cycle's tolerance band, the shifts by type with their metrics (docs/metrics.md), shifts per km and
-hunting, the clutch energy per element, fuel, the worst shift of each type, supervisor aborts and safe states.
+hunting, the clutch energy per element, fuel, the worst shift of each type, supervisor aborts and safe states, and
+the TCU's adaptation memory per element at the end (docs/drive.md, "Adaptation over a drive").
 """
 from __future__ import annotations
 
@@ -19,9 +20,11 @@ import os
 
 import numpy as np
 
+from ...dbc.enums import AdaptOutcome
 from ...errors import ParameterError, UsageError
 from ...plant import model as m
 from ...plant.truth import TRUTH_DTYPE
+from ...tcu.adaptation import nominal_fill_time
 from ...tcu.safety import describe_code
 from ...tcu.schedule import GearSelector, ShiftSchedule
 from ...tcu.signals import ShiftPhase
@@ -34,7 +37,7 @@ from .lockstep import VirtualBuses, run_lockstep
 from .simulation import wire_nodes
 from .scenario import Setup
 
-__all__ = ["DriveResult", "drive", "drive_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
+__all__ = ["DriveResult", "drive", "drive_report", "adaptation_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
            "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL"]
 
 #: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
@@ -69,6 +72,8 @@ class DriveResult:
     log: str | None
     loop_time: float
     safe_states: int = 0         # cycles the TCU reported a safe state
+    adaptation: object = None    # the TCU's Adaptation as the drive left it (tcu/adaptation.py)
+    adapt_events: list = dataclasses.field(default_factory=list)   # each shift it evaluated: t, element, outcome, fill
 
 
 def rolling_start(cycle: Cycle, schedule: ShiftSchedule, gearbox, wheel_radius: float,
@@ -88,13 +93,15 @@ def rolling_start(cycle: Cycle, schedule: ShiftSchedule, gearbox, wheel_radius: 
 
 def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.PathLike | None = None,
           progress=None, secoc_key: bytes | None = None, driver: PreviewDriver | None = None,
-          say=lambda *_: None) -> DriveResult:
+          say=lambda *_: None, adaptation=None) -> DriveResult:
     """Drive ``cycle`` (from its time 0 to its end) with ``setup`` (a gearbox file and the map engine; its
     scenario's speed and shift give the start speed and gear, see :func:`rolling_start`) and the TCU's ``schedule``.
 
     Writes the CAN log to ``log`` when given (any python-can format; stopped and readable whatever ends the run,
     Ctrl-C included).  ``driver``: the driver model (default: :class:`PreviewDriver` on ``cycle``); ``say``: gets
-    each line the TCU logs (a refused or aborted shift, a safe state).
+    each line the TCU logs (a refused or aborted shift, a safe state).  ``adaptation``: the TCU's
+    :class:`~shiftbench.tcu.adaptation.Adaptation` (default: off, from the calibration), which every shift of the
+    drive is evaluated by -- the drive's real shifts, one after the other, no test-cell reset between them.
     """
     from ...dbc.spec import contract
     sc = setup.scenario
@@ -113,15 +120,20 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
         with VirtualBuses("drive") as buses:
             plant, tcu, bench = wire_nodes(setup, buses, logger, secoc_key, InProcessFaults(None, c, dt), files,
                                            plant_options={"brake_max": BRAKE_FORCE * setup.plant.h_f},
-                                           tcu_options={"log": say, "schedule": schedule, "launch": True})
+                                           tcu_options={"log": say, "schedule": schedule, "launch": True,
+                                                        **({"adaptation": adaptation} if adaptation else {})})
             bench.describe("BenchProvenance", {**setup.provenance(), "cycle": cycle.name,
                                                "cycle_duration": cycle.duration})
             car = CycleDriver(bench, lambda: plant.cycle, model, lambda: float(plant.state.y[m.Y_V]), dt)
             rows = [plant.last_truth.tobytes()]
             record_v, gears, targets, phases, launching, pedals, brakes = [], [], [], [], [], [], []
-            safe = [0]
+            safe, events = [0], []
 
             def record():
+                adapt = tcu.adaptation
+                if sum(adapt.tally.values()) > len(events):   # a shift ended this cycle: the adaptation's verdict
+                    events.append({"t": (len(record_v) + 1) * dt, "element": adapt.element,
+                                   "outcome": adapt.outcome.name.lower(), "fill_time_detected": adapt.estimate.fill_time})
                 record_v.append(float(plant.state.y[m.Y_V]))
                 status = tcu.last[2] if tcu.last is not None else None
                 gears.append(status.gear if status else sc.gears[0])
@@ -143,7 +155,7 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
     return DriveResult(cycle, setup, (np.arange(n) + 1) * dt, np.array(record_v), np.array(gears), np.array(targets),
                        np.array(phases), np.array(launching, dtype=bool),
                        np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu.finish(),
-                       None if log is None else os.fspath(log), dt, safe[0])
+                       None if log is None else os.fspath(log), dt, safe[0], tcu.adaptation, events)
 
 
 def _shift_type(up: bool, pedal: float) -> str:
@@ -153,7 +165,8 @@ def _shift_type(up: bool, pedal: float) -> str:
 def drive_shifts(result: DriveResult) -> list:
     """Each shift of a drive: the TCU's phase leaving rest, its gears (from, to), type, outcome and metrics
     (docs/metrics.md, on the truth of the pair it ran on, up to the next shift or the launch control's opening of
-    first gear's element at a stop, whichever comes first), the slot energies booked on the elements by name."""
+    first gear's element at a stop, whichever comes first), the slot energies booked on the elements by name, and
+    the adaptation's verdict on it (its on-coming element, the outcome, the fill time it detected)."""
     box = result.setup.plant_gearbox()
     ph = result.phase
     rest = np.isin(ph, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE), int(ShiftPhase.FAULT)])
@@ -178,10 +191,14 @@ def drive_shifts(result: DriveResult) -> list:
         off, on = box.pair(low)
         metrics = shift_metrics(result.truth, t_cmd, box.ratio(low), box.ratio(low + 1), t_end)
         energies = {off: metrics.get("clutch_energy_1_j"), on: metrics.get("clutch_energy_2_j")}
+        t_next = float(result.t[end - 1]) if j + 1 < len(starts) else math.inf
+        verdict = next((e for e in result.adapt_events if t_cmd < e["t"] <= t_next), {})
         out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, float(result.pedal[i])),
                     "outcome": "fault" if faulted else "done" if after == target else
                     "cut" if end == len(ph) and not rest[-1] else "unfinished",   # cut: by the drive's end
-                    "energy_j": {k: v for k, v in energies.items() if v is not None}, **metrics})
+                    "energy_j": {k: v for k, v in energies.items() if v is not None},
+                    "adapt_element": verdict.get("element"), "adapt_outcome": verdict.get("outcome"),
+                    "fill_time_detected": verdict.get("fill_time_detected"), **metrics})
     return out
 
 
@@ -222,6 +239,24 @@ def _judged(shift: dict, metric: str):
     if metric == "torque_phase_dip_ratio" and (shift.get("a_post") or 0.0) < DIP_MIN_ACCEL:
         return None
     return value
+
+
+def adaptation_report(adaptation) -> dict:
+    """The TCU's adaptation memory at the end of a drive, per element (docs/drive.md): the fill time it fills for
+    next (s), its calibrated one and the offset between them, the friction factor, the learning events of this
+    drive (``learned``) and of the memory in all (``shifts``, a file's included), and the other verdicts on the
+    shifts onto it (``outcomes``: implausible, missed, frozen, aborted)."""
+    names = sorted({*adaptation.memory, *(name for name, _ in adaptation.tally)})
+    elements = {}
+    for name in names:
+        cell, nominal = adaptation.cell(name), nominal_fill_time(adaptation.cal, adaptation.gearbox, name)
+        outcomes = {o.name.lower(): n for (el, o), n in sorted(adaptation.tally.items(), key=lambda x: x[0][1])
+                    if el == name and o != AdaptOutcome.LEARNED}
+        elements[name] = {"fill_time_s": round(cell.fill_time, 6), "calibrated_s": round(nominal, 6),
+                          "offset_s": round(cell.fill_time - nominal, 6), "friction": round(cell.friction, 4),
+                          "learned": adaptation.tally[name, AdaptOutcome.LEARNED], "shifts": cell.shifts,
+                          "outcomes": outcomes}
+    return {"enabled": adaptation.enabled, "file": adaptation.path, "refused": adaptation.note, "elements": elements}
 
 
 def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
@@ -269,4 +304,5 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
         "worst_dip": round(min(dips), 3) if dips else None,
         "worst_sync_error_rpm": round(max(syncs), 1) if syncs else None,
         "worst_shift": worst,
+        "adaptation": adaptation_report(result.adaptation) if result.adaptation is not None else None,
     }

@@ -46,7 +46,7 @@ from ...tcu.strategies import STRATEGIES
 from ..faults.layer import FaultPlan, load_faults, replay_sources
 
 __all__ = ["Scenario", "Setup", "RunFiles", "load_setup", "setup_from_tables", "make_setup", "true_fill_time",
-           "check_shift_fits", "oncoming_element", "setup_gearboxes",
+           "check_shift_fits", "oncoming_element", "setup_gearboxes", "late_elements", "every_element_late",
            "SCENARIO_TABLES", "TABLE_SETS", "table_set"]
 
 SCENARIO_TABLES = ("scenario", "plant", "engine", "sensors", "tcu", "faults", "secoc")
@@ -421,14 +421,28 @@ def setup_gearboxes(scenario: Scenario, plant: PlantParams, calibration: Calibra
     belief = load_gearbox(scenario.gearbox)
     if max(start, target) > belief.top:
         raise ParameterError(f"Scenario.shift = {scenario.shift!r}: gearbox {belief.name!r} has gears 1..{belief.top}")
-    name = oncoming_element(belief, start, target)
-    e = scenario.fill_time_error or 0.0
-    true = belief.element(name).fill_time + e
-    if not true >= 0:
-        raise ParameterError(f"fill-time error {e:+g} s makes the true fill time of element {name} negative "
-                             f"(its fill time {belief.element(name).fill_time:g} s)")
-    elements = tuple(el.replace(fill_time=true) if el.name == name else el for el in belief.elements)
-    return belief.replace(elements=elements), belief
+    return late_elements(belief, (oncoming_element(belief, start, target),), scenario.fill_time_error or 0.0), belief
+
+
+def late_elements(belief: Gearbox, names, e: float) -> Gearbox:
+    """The plant's gearbox: ``belief`` with the elements ``names`` filling ``e`` s later (a ParameterError for a
+    negative fill time)."""
+    for name in names:
+        if not belief.element(name).fill_time + e >= 0:
+            raise ParameterError(f"fill-time error {e:+g} s makes the true fill time of element {name} negative "
+                                 f"(its fill time {belief.element(name).fill_time:g} s)")
+    return belief.replace(elements=tuple(el.replace(fill_time=el.fill_time + e) if el.name in names else el
+                                         for el in belief.elements))
+
+
+def every_element_late(setup: Setup) -> Setup:
+    """``setup`` with every element of the plant's gearbox filling the scenario's ``fill_time_error`` later than
+    the TCU's belief says -- a drive's error: it has no one requested shift, it shifts onto each element
+    (``setup_gearboxes`` gives it to the requested shift's on-coming only).  The two-speed's is unchanged."""
+    if setup.belief is None:
+        return setup
+    e = setup.scenario.fill_time_error or 0.0
+    return dataclasses.replace(setup, gearbox=late_elements(setup.belief, [el.name for el in setup.belief.elements], e))
 
 
 def profile_sensors(sensors: SensorParams, profile: str) -> SensorParams:

@@ -4,19 +4,23 @@ schedule over the in-process bus, the driver model on the pedal and the brake (d
 Prints the drive report (trace error against the legal band, shifts by type, shifts per km and hunting, clutch
 energy per element, fuel, the worst shift of each type, aborts and safe states); ``--json`` prints it as JSON,
 ``--shifts-out`` writes one row per shift (CSV or Parquet by extension), ``--figures`` the drive's figures,
-``--log`` the CAN log (readable whatever ends the run, Ctrl-C included). Exit code 0 when the drive stayed within the trace tolerance with no
-aborted shift and no safe state, 1 otherwise.
+``--log`` the CAN log (readable whatever ends the run, Ctrl-C included). ``--adapt`` lets the TCU learn each
+element's fill time and friction from the drive's shifts (``--adaptation FILE``: its memory, read at start and
+written back at the end, as ``series`` and ``tcu`` do); the report ends with the memory per element either way.
+``--fill-time-error E``: every element of the plant's gearbox fills E s later than the TCU believes. Exit code 0
+when the drive stayed within the trace tolerance with no aborted shift and no safe state, 1 otherwise.
 """
 from __future__ import annotations
 
 import json
 import sys
 
-from ..running.runargs import add_setup_arguments, prepare_run
+from ..running.runargs import add_adaptation_argument, adaptation_from_args, add_setup_arguments, prepare_run
 
-#: the Scenario options a drive takes (the rest -- speed, shift, pedal, duration -- come from the cycle)
+#: the Scenario options a drive takes (the rest -- speed, shift, pedal, duration -- come from the cycle); its
+#: fill-time error is every element's (:func:`~..running.scenario.every_element_late`)
 DRIVE_OPTIONS = ("sensors", "strategy", "quality", "estimator", "nn_weights", "loop_time", "truth", "torque_sensor",
-                 "gearbox", "mass")
+                 "gearbox", "mass", "adapt", "fill_time_error")
 
 
 def add_arguments(p):
@@ -29,6 +33,7 @@ def add_arguments(p):
     p.add_argument("--schedule", default="six-speed", metavar="NAME|TOML",
                    help="the TCU's shift schedule: a shipped name or a TOML file with [schedule] (default: %(default)s)")
     add_setup_arguments(p, DRIVE_OPTIONS)
+    add_adaptation_argument(p)
     p.add_argument("--log", default="drive.blf", help="CAN log file, any python-can format (default: %(default)s)")
     p.add_argument("--shifts-out", metavar="FILE", help="one row per shift: .csv or .parquet")
     p.add_argument("--figures", metavar="DIR", help="write the drive's figures into DIR: the trace and gear, the "
@@ -42,7 +47,7 @@ def drive_setup(args, cycle, schedule):
     from ...errors import UsageError
     from ..running.drive import rolling_start
     from ..running.runargs import OPTIONS
-    from ..running.scenario import load_setup
+    from ..running.scenario import every_element_late, load_setup
     overrides = {field: getattr(args, field) for field in OPTIONS if getattr(args, field, None) is not None}
     kind = overrides.pop("sensors", None)
     overrides.setdefault("gearbox", "six-speed")
@@ -59,7 +64,8 @@ def drive_setup(args, cycle, schedule):
                          f"{box.name} has {box.top}")
     speed, gear, pedal = rolling_start(cycle, schedule, box, probe.plant.h_f)
     shift = f"{gear}-{gear + 1}" if gear < box.top else f"{gear}-{gear - 1}"
-    return setup_of(speed=speed, shift=shift, pedal=round(pedal, 6), duration=cycle.duration, t_shift=0.0)
+    return every_element_late(setup_of(speed=speed, shift=shift, pedal=round(pedal, 6), duration=cycle.duration,
+                                       t_shift=0.0))
 
 
 def _write_rows(path, shifts):
@@ -96,9 +102,12 @@ def run(args):
     setup = drive_setup(args, cycle, schedule)
     key, _ = prepare_run(args, setup, args.log)
     said = []
-    cycles = int(cycle.duration / (setup.scenario.loop_time or 0.016))
-    with tqdm(total=cycles, unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
-        result = drive(cycle, setup, schedule, log=args.log, progress=bar.update, secoc_key=key, say=said.append)
+    dt = setup.scenario.loop_time or 0.016
+    adaptation = adaptation_from_args(args, setup, dt, said.append)
+    with tqdm(total=int(cycle.duration / dt), unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
+        result = drive(cycle, setup, schedule, log=args.log, progress=bar.update, secoc_key=key, say=said.append,
+                       adaptation=adaptation)
+    saved = adaptation.save()   # the end of the drive is a clean stop: the memory goes back to its file
     shifts = drive_shifts(result)
     report = drive_report(result, shifts)
     if args.shifts_out:
@@ -109,7 +118,7 @@ def run(args):
     ok = report["trace"]["outside_s"] == 0 and not report["aborted"] and not report["safe_state_cycles"]
     if args.json:
         json.dump({**report, "log": result.log, "plant": result.plant_summary.line(),
-                   "tcu": result.tcu_summary.line(), "tcu_said": said}, sys.stdout, indent=2)
+                   "tcu": result.tcu_summary.line(), "tcu_said": said, "adaptation_file": saved}, sys.stdout, indent=2)
         print()
         return 0 if ok else 1
     t = report["trace"]
@@ -129,4 +138,18 @@ def run(args):
         print(f"  worst {kind}: {w['from']}-{w['to']} at {w['t_cmd']:.2f} s, {metric} {w[metric]:.3f}")
     for line in said[:10]:
         print("  " + line)
+    print(adaptation_lines(report["adaptation"]) + (f"\n  {saved}" if saved else ""))
     return 0 if ok else 1
+
+
+def adaptation_lines(adapt) -> str:
+    """The report's adaptation memory per element, one line each."""
+    head = f"  adaptation {'on' if adapt['enabled'] else 'off (detecting only)'}" + \
+        (f", memory from {adapt['file']}" if adapt["file"] and not adapt["refused"] else "")
+    lines = [head + (":" if adapt["elements"] else ": no shift evaluated")]
+    for name, e in adapt["elements"].items():
+        others = ", ".join(f"{n} {o}" for o, n in e["outcomes"].items())
+        lines.append(f"    {name}: fill time {e['fill_time_s']:.4f} s ({e['offset_s'] * 1e3:+.1f} ms on "
+                     f"{e['calibrated_s']:.3f} s), friction x{e['friction']:.3f}, {e['learned']} learned"
+                     + (f", {others}" if others else ""))
+    return "\n".join(lines)
