@@ -1,4 +1,4 @@
-"""Shift-to-shift adaptation: the TCU learns its fill time (and the on-coming friction) from each shift.
+"""Shift-to-shift adaptation: the TCU learns each element's fill time (and friction) from each shift onto it.
 
 Fill times drift with oil temperature and clutch wear, so production TCUs (and
 Glitzenstein and Hedrick's scheme, whose Control Scheme II the thesis takes
@@ -8,7 +8,7 @@ frames (as shaft angles, :class:`~.signals.Measurements`), the engine torque the
 engine controller reports and the pressure commands it sent itself -- not the
 clutch pressure sensors and not truth (the tests compare against both).
 
-**On-coming torque observer** (from the chapter-2 model, eqs. 2, 4, 11, 15, 16).
+**On-coming torque observer** (from the chapter-2 model, eqs. 2, 4, 11, 15, 16; an upshift's, downshifts below).
 With the engine side lumped (w_e = w_1: the input-shaft mode, 28 Hz, is above
 what a 16 ms loop resolves) the engine-side and transmission-output balances are
 ``J_eng dw_1 = T_e - T_c1 - T_c2`` and ``I_2 dw_2 = T_c1/R_1 + T_c2/R_2 - R_d (T_s + T_fd)``.
@@ -73,15 +73,39 @@ measurement moves the memory by at most ``adapt_step``.
 
 **Per element.**  Fill time and friction belong to a shift element, not to a shift: the
 memory holds one cell (:class:`Learned`) per element, keyed by its name in the gearbox
-(``C2`` for the thesis's two-speed, ``A`` .. ``E`` for the six-speed).  An upshift of the
-pair (g, g+1) is evaluated on the pair's calibration (:meth:`.Calibration.for_pair`: its
-ratios, the on-coming's A, mu, actuator and nominal fill time) and updates the cell of its
-on-coming element; that cell's values go into whichever slot the element takes in any
-pair's calibration (slot 2: ``fill_time``, ``mu_2``; slot 1: ``fill_time_1``, ``mu_1``),
-so a downshift onto an element fills for its learned time.  Downshifts are not evaluated
-(outcome IMPLAUSIBLE, the memory unchanged): their on-coming is slot 1's first-order
-actuator, and the power-on downshift's engages at synchronism, where no fill-end onset
-shows in the observed torque.  The two-speed's only element that learns is C2.
+(``C1``, ``C2`` for the thesis's two-speed, ``A`` .. ``E`` for the six-speed).  Every shift
+that ends is evaluated for its on-coming element (:meth:`Adaptation.oncoming`) on the pair's
+calibration (:meth:`.Calibration.for_pair`: its ratios, the on-coming's A, mu and calibrated
+fill time) and updates that element's cell; the cell's values go into whichever slot the
+element takes in any pair's calibration (slot 2: ``fill_time``, ``mu_2``; slot 1:
+``fill_time_1``, ``mu_1``), so each shift onto an element fills for the time learned on it,
+whichever shift learned it.
+
+**Downshifts.**  A downshift's on-coming is slot 1, the low gear's element.  The observer
+above holds with the slots swapped (eliminate the off-going T_c2 instead):
+
+    T_c1 = [T_e - J_eng dw_1 - R_2 I_2 dw_2 - R_2 R_d (T_s + T_fd)] / (1 - R_2/R_1)
+
+and T_c1 is negative until it locks: its slip ``w_1 - w_2/R_1`` is, the input being below the
+low gear's synchronous speed, so the element pulls the input up.  The fit compares
+``-T_c1`` with the same onset and model; the model's pressure is the element's own actuator
+from the belief gearbox (eq. 21 for the six-speed's elements; the two-speed's C1 eq. 20), not
+the first-order lag the TCU's slot-1 laws use, driven by the P_d1 commands.  What each shift
+type offers the fit, the fill end in the on-coming's torque:
+
+* power-on upshift: the torque phase -- the on-coming at ``P_fill`` then ramping, the
+  off-going locked (the thesis's case);
+* coast upshift: the on-coming at ``P_fill`` while the off-going is held, then released;
+* power-on downshift: the on-coming at ``P_fill`` from its fill end, against the locked
+  off-going (a fill shorter than the TCU's) or during the speed phase while the off-going
+  slips (a longer one); either way its torque is ``A mu P_fill`` (23-52 N m on the six-speed,
+  above the 20 N m onset) with the slip's sign.  Measured: 0-18 ms late on the 3-2 at pedal 0.8
+  (the engine's torque over the rising input speed is the observer's largest model error);
+* coast downshift: the torque phase first, the on-coming ramping from ``P_fill`` against the
+  off-going's drag hold: the upshift's observable with the sign turned (within 7 ms).
+
+A fill end after the on-coming has locked shows nothing (no slip, no capacity torque): such a
+shift has no onset or fails the fit's checks and is IMPLAUSIBLE, the memory unchanged.
 
 The memory is the TCU's non-volatile adaptation block: read from ``--adaptation
 FILE`` at start (a corrupt or foreign file is refused with one line and the TCU
@@ -405,7 +429,7 @@ def load_memory(path, cal: Calibration, gearbox=None) -> tuple[dict | None, str 
 class Adaptation:
     """The TCU's adaptation: observes every cycle, evaluates each shift that ends, keeps the memory per element.
 
-    ``enabled`` False (the TCU without --adapt): each upshift's fill end is still detected and reported
+    ``enabled`` False (the TCU without --adapt): each shift's fill end is still detected and reported
     (outcome FROZEN), the memory never changes and the shifts run on the calibration.  ``gearbox``: the TCU's
     belief (None: the two-speed of ``cal``), whose pairs' calibrations (:meth:`.Calibration.for_pair`) the
     observer and the shifts use.
