@@ -121,7 +121,7 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
             plant, tcu, bench = wire_nodes(setup, buses, logger, secoc_key, InProcessFaults(None, c, dt), files,
                                            plant_options={"brake_max": BRAKE_FORCE * setup.plant.h_f},
                                            tcu_options={"log": say, "schedule": schedule, "launch": True,
-                                                        **({"adaptation": adaptation} if adaptation else {})})
+                                                        **({"adaptation": adaptation} if adaptation is not None else {})})
             bench.describe("BenchProvenance", {**setup.provenance(), "cycle": cycle.name,
                                                "cycle_duration": cycle.duration})
             car = CycleDriver(bench, lambda: plant.cycle, model, lambda: float(plant.state.y[m.Y_V]), dt)
