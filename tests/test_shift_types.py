@@ -414,3 +414,23 @@ def test_the_adaptation_learns_each_element_apart_on_the_six_speed():
     assert c.fill_time > 0.30 and abs(b.fill_time - 0.20) < 0.005
     assert adaptation.calibration(1).fill_time == c.fill_time and adaptation.calibration(2).fill_time == b.fill_time
     assert adaptation.calibration(2).mu_1 == SIX.element("C").mu_static * c.friction
+
+
+def test_the_two_speeds_2_1_learns_c1_on_its_first_order_actuator():
+    """The two-speed's C1 is Table 4.1's first-order element with no fill time: the 2-1 power-on downshift's fit
+    runs on eq. (20) and finds the fill end at the shift's start (measured 0.003 s, friction factor 0.994)."""
+    adaptation = Adaptation(CAL, DT, True)
+    evaluated = []
+
+    def record(tcu):
+        a = tcu.adaptation
+        if a.outcome != AdaptOutcome.NONE and (not evaluated or evaluated[-1][2] is not a.estimate):
+            evaluated.append((a.element, a.outcome, a.estimate))
+
+    *_, said, _ = run({0.5: 2, 3.0: 1}, seconds=5.0, adaptation=adaptation, on_cycle=record)
+    assert not said, said
+    assert [(e, o) for e, o, _ in evaluated] == [("C2", AdaptOutcome.LEARNED), ("C1", AdaptOutcome.LEARNED)]
+    down = evaluated[1][2]
+    assert adaptation.oncoming(1, -1).actuator == ("first-order", CAL.tau_c1)
+    assert 0.0 <= down.fill_time <= 0.01 and abs(down.friction - 1.0) < 0.05, down
+    assert adaptation.memory["C1"].fill_time == pytest.approx(0.5 * down.fill_time, abs=1e-12)
