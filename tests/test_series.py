@@ -496,25 +496,47 @@ def test_a_test_cell_reset_is_not_a_fault(series, kind):
     assert result.tcu_summary.faults == {}
 
 
-# ------------------------------------------------------------------------------- downshifts on the six-speed
-@pytest.mark.parametrize("pedal, error", [(0.8, 0.08), (0.8, -0.08), (0.0, 0.08), (0.0, -0.08)])
-def test_a_downshift_series_learns_its_on_coming_elements_fill_time(series, pedal, error):
-    """The six-speed's 3-2, power-on (pedal 0.8) and coast (pedal 0), onto brake C (0.25 s as calibrated) filling
-    80 ms late or early in the plant.  Downshifts were refused as implausible; now every one is learned from,
-    each detection within EPS of the truth, and after 5 shifts C's cell has moved by at least 60 ms towards the
-    truth and lies within EPS of it (measured: learned 0.3412 / 0.1835 s power-on, 0.3284 / 0.1723 s coast;
-    the power-on detections lie 0-18 ms late, the coast ones within 6 ms)."""
-    result = series(f"six-3-2-{pedal}{error:+}", gearbox="six-speed", shift="3-2", pedal=pedal, speed=12.0,
-                    fill_time_error=error, shifts=5, adapt=True)
-    rows, true = result.rows, 0.25 + error
+# ------------------------------------------------------------------------------- the six-speed's other shift types
+def learns_its_on_coming(result, element, nominal, error):
+    """Every shift of ``result`` learned from, each detection within EPS of the truth (``nominal + error``), the
+    on-coming's pressure sensor above zero in the first cycle after it, and after 5 shifts ``element``'s cell at
+    least 60 ms towards the truth and within EPS of it."""
+    rows, true = result.rows, nominal + error
     assert [r["outcome"] for r in rows] == ["learned"] * 5, rows
     assert column(rows, "fill_time_true") == pytest.approx([true] * 5)
     detected = column(rows, "fill_time_detected")
     assert np.all(np.abs(detected - true) <= EPS), detected
-    # C's pressure sensor reads above zero in the first cycle after its true fill end (the comparison)
-    assert np.all((column(rows, "fill_time_pressure") > true) & (column(rows, "fill_time_pressure") <= true + DT))
-    # each shift fills for what the one before it learned (C in slot 1 of the pair (2, 3))
+    pressure = column(rows, "fill_time_pressure")
+    assert np.all((pressure > true) & (pressure <= true + DT)), pressure
+    # each shift fills for what the one before it learned
     assert column(rows, "fill_time_used")[1:] == pytest.approx(column(rows, "fill_time_learned")[:-1], abs=1e-6)
-    c = result.adaptation.memory["C"]
-    assert set(result.adaptation.memory) == {"C"} and c.shifts == 5
-    assert math.copysign(1.0, error) * (c.fill_time - 0.25) >= 0.06 and abs(c.fill_time - true) <= EPS, c
+    cell = result.adaptation.memory[element]
+    assert cell.shifts == 5
+    assert math.copysign(1.0, error) * (cell.fill_time - nominal) >= 0.06 and abs(cell.fill_time - true) <= EPS, cell
+
+
+@pytest.mark.parametrize("pedal, error", [(0.8, 0.08), (0.8, -0.08), (0.0, 0.08), (0.0, -0.08)])
+def test_a_downshift_series_learns_its_on_coming_elements_fill_time(series, pedal, error):
+    """The six-speed's 3-2, power-on (pedal 0.8) and coast (pedal 0), onto brake C (0.25 s as calibrated) filling
+    80 ms late or early in the plant.  Downshifts were refused as implausible; now every one is learned from
+    (measured after 5 shifts: learned 0.3412 / 0.1835 s power-on, 0.3284 / 0.1723 s coast; the power-on
+    detections lie 0-18 ms late, the coast ones within 6 ms)."""
+    result = series(f"six-3-2-{pedal}{error:+}", gearbox="six-speed", shift="3-2", pedal=pedal, speed=12.0,
+                    fill_time_error=error, shifts=5, adapt=True)
+    assert set(result.adaptation.memory) == {"C"}
+    learns_its_on_coming(result, "C", 0.25, error)
+
+
+@pytest.mark.parametrize("error", [
+    pytest.param(0.08, marks=pytest.mark.xfail(strict=True, reason=(
+        "measured: the coast 2-3 onto B filling 80 ms late is detected 3-22 ms early (0.277, 0.263, 0.259, 0.258, "
+        "0.261 s for 0.28 s) with a friction factor falling to 0.89, the fill end falling in the off-going's release "
+        "(before it, at -80 ms, within 4 ms); B learns 0.2587 s after 5 shifts, 21 ms short")), id="late"),
+    pytest.param(-0.08, id="early"),
+])
+def test_a_coast_upshift_series_learns_its_on_coming_elements_fill_time(series, error):
+    """The six-speed's coast 2-3 onto clutch B (0.20 s as calibrated) filling 80 ms late or early in the plant
+    (early: detected 2-4 ms early, learned 0.1187 s for 0.12 s)."""
+    result = series(f"six-2-3-coast{error:+}", gearbox="six-speed", shift="2-3", pedal=0.0, speed=10.0,
+                    fill_time_error=error, shifts=5, adapt=True)
+    learns_its_on_coming(result, "B", 0.20, error)
