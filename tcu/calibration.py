@@ -97,8 +97,10 @@ class Calibration(ParameterSet):
     teeth_wheel: int = param(69, "1/rev", "count", "teeth of the driven-wheel tone ring", lo=1, hi=10000)
 
     # --- gear hold and fill (§3.2.1 a, b)
-    P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear", lo=1, hi=2000)
-    P_full: float = param(250.0, "kPa", "positive", "on-coming pressure after lock-up (holds second gear)", lo=1, hi=2000)
+    P_hold: float = param(250.0, "kPa", "positive", "off-going pressure holding first gear (of Table 4.1's clutch; a "
+                          "gearbox element gets the pressure of the same capacity, for_pair)", lo=1, hi=2000)
+    P_full: float = param(250.0, "kPa", "positive", "on-coming pressure after lock-up (holds second gear; per element "
+                          "as P_hold)", lo=1, hi=2000)
     fill_time: float = param(0.3, "s", "nonnegative", "estimated on-coming fill time (t1 - t0)", lo=0, hi=10)
     P_fill: float = param(40.0, "kPa", "nonnegative", "on-coming fill pressure command", lo=0, hi=2000)
 
@@ -195,13 +197,13 @@ class Calibration(ParameterSet):
                               "the engine controller to take off: a fast reduction in the speed phase of power-on "
                               "upshifts, a limit over the closing half of a power-on downshift's (0: no "
                               "intervention, the thesis)", hi=0.9)
-    coast_torque: float = param(0.0, "N m", "finite", "engine torque at or below which a requested shift is a coast "
-                                "shift", lo=-1000, hi=1000)
+    coast_torque: float = param(10.0, "N m", "finite", "engine torque at or below which a requested shift is a coast "
+                                "shift (above the idle-speed controller's own torque at a stop)", lo=-1000, hi=1000)
 
     # --- launch from standstill (tcu/launch.py, docs/drive.md): the first-gear element the 1-2 upshift releases
     # slips as the launch clutch (no torque converter); speeds of the input shaft, rad/s
-    P_kiss: float = param(0.2, "kPa", "positive", "launch element's kiss pressure: keeps it filled (an element without "
-                          "command exhausts), its torque P A mu too small to move the car on its brake (0.26 N m on "
+    P_kiss: float = param(0.2, "kPa", "positive", "kiss pressure: keeps an element filled (one without command "
+                          "exhausts): the launch element's at a stop, a synchronising shift's on-coming; its torque P A mu too small to move the car on its brake (0.26 N m on "
                           "the six-speed's D: 12 N at the wheels)", lo=0.05, hi=50)
     launch_speed_min: float = param(125.66, "rad/s", "positive", "launch speed the element holds the input (engine) at "
                                     "with the pedal just pressed (1200 rpm)", lo=10, hi=1000)
@@ -341,8 +343,12 @@ class Calibration(ParameterSet):
         and the reflected inertias are the gearbox's.  The TCU models slot 1 first-order and slot 2
         second-order (eqs. 20, 21): a second-order slot-1 element is taken as the lag 2 zeta/omega_n, a
         first-order slot-2 element as zeta = 1, omega_n = 2/tau (the same lag).  Everything else (the
-        shift constants, the vehicle) stays this calibration's, but for the estimated lock-up pressure
-        ``P_lock_bound``, a torque: scaled by the ratio of the on-coming's A mu to this calibration's.
+        shift constants, the vehicle) stays this calibration's, but for the pressures that stand for a torque:
+        the estimated lock-up pressure ``P_lock_bound`` and the holding pressures ``P_hold`` (slot 1) and
+        ``P_full`` (slot 2), each scaled by the ratio of its element's A mu to this calibration's, so that every
+        element holds its gear with the torque capacity Table 4.1's clutch has at them (257 N m at 250 kPa:
+        2.5 times Table 4.1's 102.7 N m, 1.3 times the 2-litre map engine's full-load peak of 196 N m; the
+        six-speed's elements at 250 kPa itself hold 146-325 N m and the smaller ones slip at full load).
         """
         low, high = (gearbox.element(name) for name in gearbox.pair(g))
         tau = low.tau if low.order == 1 else 2.0 * low.zeta / low.omega_n
@@ -351,6 +357,8 @@ class Calibration(ParameterSet):
                             I_1=gearbox.I_1, I_2=gearbox.I_2, A_1=low.A, A_2=high.A, mu_1=low.mu_static,
                             mu_2=high.mu_static, tau_c1=tau, omega_n=omega_n, zeta=zeta, fill_time_1=low.fill_time,
                             fill_time=high.fill_time,
+                            P_hold=self.P_hold * ((self.A_1 * self.mu_1) / (low.A * low.mu_static)),
+                            P_full=self.P_full * ((self.A_2 * self.mu_2) / (high.A * high.mu_static)),
                             P_lock_bound=self.P_lock_bound * ((self.A_2 * self.mu_2) / (high.A * high.mu_static)))
 
 

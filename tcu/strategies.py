@@ -839,7 +839,8 @@ class SynchronisingShift(ShiftStrategy):
     the power-on downshift) the plan takes at least as long as that torque needs,
     ``sync_torque_share`` of it spent on the inertia at the plan's peak rate.  Once the on-coming slip is within ``sync_band``, the on-coming
     ramps up at ``on_rate`` to its holding pressure and an off-going element carries only what
-    the on-coming's capacity (its pressure sensor) cannot, falling at ``release_rate`` at most.
+    the on-coming's capacity (its pressure sensor) cannot, falling at ``release_rate`` at most.  A controlled
+    on-coming never goes below ``P_kiss``: it stays filled for its engagement.
     """
 
     _lock_phases = (ShiftPhase.SPEED, ShiftPhase.TORQUE)
@@ -928,7 +929,10 @@ class SynchronisingShift(ShiftStrategy):
             self._engage_from = self._command(self._on), meas.t
             self.status.trigger_3 = True
             return
-        self._set(c, max(self._control_sign * T_c, 0.0) / self._gain(c))
+        # an on-coming the plan needs nothing from stays at the kiss pressure: at zero it would exhaust and have to
+        # fill again just when synchronism comes (a coast downshift whose input the idle controller lifts by itself)
+        floor = self.cal.P_kiss if c == self._on else 0.0
+        self._set(c, max(max(self._control_sign * T_c, 0.0) / self._gain(c), floor))
 
     def _engage(self, meas):
         """At synchronism: the on-coming ramps to its holding pressure; an off-going one carries what it cannot."""
@@ -1029,13 +1033,17 @@ class CoastUpshift(SynchronisingShift):
     pressure that keeps it locked against the drag torque; SPEED: the off-going is released at
     ``release_rate``, the input falls under the drag torque (and what the on-coming carries at its
     fill pressure) with no plan to follow -- holding it back would only take longer; TORQUE, from
-    synchronism: the on-coming ramps up and takes the drag torque; DONE at its lock.
+    synchronism: the on-coming ramps up and takes the drag torque; DONE at its lock.  The driver back on
+    the pedal in the speed phase (engine torque above ``coast_torque``: the input would flare away from
+    synchronism) turns it into a controlled one: from then on the on-coming carries what the plan from the
+    slip then needs (``_synchronise``), as in a power-on upshift's inertia phase.
     """
 
     name = "coast-up"
     _control_slot, _control_sign = 1, +1
     _engine_driven = False   # no plan: the drag takes the input down as fast as it does
     _intervene_in = (None, TorqueRequestType.None_)
+    _powered = False         # the driver came back on the pedal in the speed phase: the on-coming follows a plan
 
     def _control(self, meas, quality):
         cal, st = self.cal, self.status
@@ -1044,11 +1052,16 @@ class CoastUpshift(SynchronisingShift):
                 self._start_sync(meas)
         if st.phase == ShiftPhase.SPEED:
             self._P_d1 = max(self._P_d1 - cal.release_rate * self.dt, 0.0)
-            s2 = self._slips()[1]
-            if abs(s2) <= cal.sync_band or s2 * self._s0 < 0.0:
+            if not self._powered and meas.T_e > cal.coast_torque:   # power on again: plan from here
+                self._powered = True
+                self._start_sync(meas)
+            if self._powered:
+                self._synchronise(meas)
+            elif abs(s2 := self._slips()[1]) <= cal.sync_band or s2 * self._s0 < 0.0:
                 self._engaging = True
                 self._engage_from = self._P_d2, meas.t
                 st.trigger_3 = True
+            if self._engaging:
                 st.phase = ShiftPhase.TORQUE
         if st.phase == ShiftPhase.TORQUE:
             self._P_d1 = 0.0

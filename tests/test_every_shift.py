@@ -146,4 +146,4 @@ def test_a_series_repeats_a_six_speed_shift_after_each_reset():
     result = run_series(make_setup(Scenario(gearbox="six-speed", shift="3-4", pedal=0.3, speed=13.1, shifts=2)))
     first, second = result.rows
     assert first["complete"] and second["complete"], result.rows
-    assert second["shift_time_s"] == pytest.approx(first["shift_time_s"], abs=1e-9) == pytest.approx(1.024)
+    assert second["shift_time_s"] == pytest.approx(first["shift_time_s"], abs=1e-9) == pytest.approx(1.020)

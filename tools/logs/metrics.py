@@ -34,6 +34,9 @@ METRIC_NAMES = (
 #: the four shift types (direction by the slot that lets go, power-on or coast by the engine torque)
 SHIFT_TYPES = ("power-on-up", "power-on-down", "coast-up", "coast-down")
 PRE_WINDOW = 0.2          # s before t_cmd for a_pre
+#: N m: a shift is power-on when the engine torque before it is above this (the TCU calibration's
+#: ``coast_torque``: the idle-speed controller's own torque at a stop is no driver's power)
+COAST_TORQUE = 10.0
 POST_WINDOW = (0.2, 0.4)  # s after t_lock for a_post
 OVERSHOOT_AFTER = 0.2     # s after t_lock still counted for the overshoot
 TIE_UP_SHARE = 0.2        # of an element's capacity at holding pressure: above it in both slots is a tie-up
@@ -60,7 +63,7 @@ def shift_metrics(truth, t_cmd, R_1, R_2, t_end=None):
     Any single-step shift of the pair (g, g+1) (slot 1 = the element of g, R_1 = R_g; slot 2 = that of
     g+1): an upshift when slot 1 is locked at ``t_cmd`` (slot 1 off-going, slot 2 on-coming, the thesis's
     C1/C2), a downshift when slot 2 is (the reverse).  ``shift_type`` says which, and whether power-on or
-    coast: the mean engine torque ``T_e`` over [t_cmd - 0.2 s, t_cmd] above 0 N m or not.
+    coast: the mean engine torque ``T_e`` over [t_cmd - 0.2 s, t_cmd] above :data:`COAST_TORQUE` or not.
 
     ``t_end`` (s): the truth after it belongs to something else (the next shift's
     request, a test-cell reset of a series) and is not looked at.
@@ -92,8 +95,8 @@ def shift_metrics(truth, t_cmd, R_1, R_2, t_end=None):
     T_c1, T_c2 = _array(truth, "T_c1"), _array(truth, "T_c2")
     after = t >= t_cmd - 1e-9
     # without the engine torque (a truth table of an older log) the thesis's: power-on
-    T_e = _window_mean(t, _array(truth, "T_e"), t_cmd - PRE_WINDOW, t_cmd) if "T_e" in fields else 1.0
-    power = "power-on" if T_e > 0 else "coast"
+    T_e = _window_mean(t, _array(truth, "T_e"), t_cmd - PRE_WINDOW, t_cmd) if "T_e" in fields else math.inf
+    power = "power-on" if T_e > COAST_TORQUE else "coast"
     # the off-going slot is the one that held the gear until the speed phase: the last locked before the first
     # sample with neither locked (the plant may load the shift's pair in its slots after t_cmd)
     slipping = np.flatnonzero(after & ~lock1 & ~lock2)

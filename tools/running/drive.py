@@ -146,8 +146,8 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
                        None if log is None else os.fspath(log), dt, safe[0])
 
 
-def _shift_type(up: bool, pedal: float) -> str:
-    return f"{'power-on' if pedal > 0 else 'coast'}-{'up' if up else 'down'}"
+def _shift_type(up: bool, powered: bool) -> str:
+    return f"{'power-on' if powered else 'coast'}-{'up' if up else 'down'}"
 
 
 def drive_shifts(result: DriveResult) -> list:
@@ -178,7 +178,9 @@ def drive_shifts(result: DriveResult) -> list:
         off, on = box.pair(low)
         metrics = shift_metrics(result.truth, t_cmd, box.ratio(low), box.ratio(low + 1), t_end)
         energies = {off: metrics.get("clutch_energy_1_j"), on: metrics.get("clutch_energy_2_j")}
-        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, float(result.pedal[i])),
+        kind = metrics.get("shift_type")   # power-on or coast as docs/metrics.md says; without one the pedal's
+        powered = kind.startswith("power-on") if kind else float(result.pedal[i]) > 0
+        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, powered),
                     "outcome": "fault" if faulted else "done" if after == target else
                     "cut" if end == len(ph) and not rest[-1] else "unfinished",   # cut: by the drive's end
                     "energy_j": {k: v for k, v in energies.items() if v is not None}, **metrics})

@@ -237,13 +237,23 @@ class Setup:
             out["faults"] = self.faults.describe()
         return out
 
+    def hold_pressure(self) -> float:
+        """The pressure (kPa) the TCU holds the start gear's slot element at (its pair's ``P_hold`` or ``P_full``,
+        :meth:`~shiftbench.tcu.calibration.Calibration.for_pair`): the plant's start pressure."""
+        if self.belief is None:
+            return self.calibration.P_hold
+        gear = self.scenario.gears[0]
+        pair = min(gear, self.belief.top - 1)
+        cal = self.calibration.for_pair(self.belief, pair)
+        return cal.P_hold if gear == pair else cal.P_full
+
     def plant_node(self, port, **options):
         """The plant of this setup on ``port`` (the one place a Setup's sets become a :class:`PlantNode`);
         ``options``: the :class:`PlantNode` keywords a run adds (``brake_max``)."""
         from ...plant.node import PlantNode
         sc = self.scenario
         return PlantNode(port, self.plant, self.sensors, sc.loop_time, sc.truth_per_cycle, sc.speed,
-                         self.calibration.P_hold, torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
+                         self.hold_pressure(), torque_sensor=sc.torque_sensor, truth=sc.truth, tip_in=sc.tip_in,
                          tip_in_time=sc.tip_in_time, gearbox=self.gearbox, gear=sc.gears[0], grade=sc.grade,
                          engine=self.engine, pedal=sc.pedal, **options)
 

@@ -39,7 +39,7 @@ BOUNDS = {"flare_rpm": 200.0, "tie_up_s": 0.05, "dip": 0.7, "sync_rpm": 50.0}
 DURATION = 3.5
 #: input speed (rpm) at the start: before an upshift, a power-on downshift, a coast downshift
 START_RPM = {"up": 2500.0, "power-on-down": 2000.0, "coast-down": 1500.0}
-P_HOLD = Calibration().P_hold   # kPa: an element's capacity there is its 100 %
+P_HOLD = Calibration().P_hold   # kPa, Table 4.1's holding pressure: an element's capacity there is its 100 %
 #: the table's columns after the run's own (shift, type, pedal, fill-time error, strategy, torque cut)
 COLUMNS = ("complete", "shift_time_s", "engine_flare_rpm", "tie_up_s", "torque_phase_dip_ratio", "sync_error_rpm",
            "torque_hole_ratio", "engagement_shock_ratio", "peak_jerk", "energy_off_j", "energy_on_j", "verdict")
