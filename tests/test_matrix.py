@@ -47,6 +47,28 @@ def test_a_small_matrix_writes_its_table_pages_and_intervention(tmp_path, capsys
         assert (out / "logs" / f"{kind}.blf").exists()
 
 
+def test_a_matrix_row_runs_in_real_time_as_a_bench_of_processes(tmp_path, capsys):
+    """--mode realtime: the run is a real-time bench of processes over a hub on 127.0.0.1; its row is measured
+    from the bench's log and says the cycles plant and TCU missed.  What holds at any load: the row is there with
+    its type and gears; it completes within the bounds unless a stall of the machine made a node miss a cycle."""
+    out = tmp_path / "rt"
+    code = main(["matrix", "--mode", "realtime", "--out", str(out), "--shifts", "5-6", "--pedals", "0",
+                 "--fill-errors", "0", "--no-figures"])
+    assert code in (0, 1)
+    with open(out / "matrix.csv") as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["shift"] == "5-6" and row["missed_cycles"].isdigit()
+    assert (row["complete"] == "True" and row["type"] == "coast-up" and row["verdict"] == "ok") \
+        or int(row["missed_cycles"]) > 0, row
+    assert "runs in real time, each a bench of processes" in (out / "matrix.md").read_text()
+
+
+def test_the_torque_intervention_table_is_a_lockstep_one(tmp_path, capsys):
+    assert main(["matrix", "--mode", "realtime", "--torque-cut", "0.3", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--torque-cut runs in lockstep only" in err[0]
+
+
 def page_legend(fig):
     return [t.get_text() for legend in fig.legends for t in legend.get_texts()]
 

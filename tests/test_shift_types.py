@@ -412,3 +412,55 @@ def test_the_adaptation_learns_each_element_apart_on_the_six_speed():
     assert downshift_fill == {c.fill_time}
     assert adaptation.calibration(1).fill_time == c.fill_time and adaptation.calibration(2).fill_time == b.fill_time
     assert adaptation.calibration(2).mu_1 == SIX.element("C").mu_static * c.friction
+
+
+@pytest.mark.parametrize("pair", range(1, 6))
+def test_every_element_holds_its_gear_with_table_4_1s_capacity(pair):
+    """P_hold and P_full are a torque capacity, Table 4.1's clutch's 257 N m at 250 kPa: each of the six-speed's
+    elements gets the pressure of that capacity (at 250 kPa itself B and E hold 146-156 N m, below the 2-litre
+    engine's full-load torque: fifth slipped at full load in the US06)."""
+    c = CAL.for_pair(SIX, pair)
+    assert c.P_hold * c.A_1 * c.mu_1 == pytest.approx(CAL.P_hold * CAL.A_1 * CAL.mu_1, rel=1e-12)
+    assert c.P_full * c.A_2 * c.mu_2 == pytest.approx(CAL.P_full * CAL.A_2 * CAL.mu_2, rel=1e-12)
+    assert CAL.P_hold * CAL.A_1 * CAL.mu_1 > 1.3 * 196.0   # the map engine's full-load peak, with a margin
+
+
+def test_fifth_gear_holds_the_full_load_torque_until_its_upshift():
+    """The six-speed in fifth at full pedal: its elements stay locked until the 5-6 request at 0.5 s."""
+    from shiftbench.tools.running.scenario import Scenario, make_setup
+    from shiftbench.tools.running.shift_matrix import start_speed
+    from shiftbench.tools.running.simulation import simulate
+    setup = make_setup(Scenario(gearbox="six-speed", shift="5-6", pedal=1.0, speed=start_speed(SIX, "5-6", 1.0),
+                                duration=0.6))
+    truth = simulate(setup).truth
+    before = truth["t"] < 0.5
+    assert truth["T_e"][before].max() > 170.0               # full load: more than B holds at 250 kPa (156 N m)
+    assert truth["lock_1"][before].min() == 1.0
+
+
+def test_the_idle_controllers_torque_at_a_stop_is_no_power():
+    """A shift under the few N m the idle-speed controller gives at a stop (7 N m in the US06) is a coast shift."""
+    assert shift_type(2, 1, 7.0, CAL) == "coast-down" and shift_type(2, 3, 7.0, CAL) == "coast-up"
+    assert shift_type(2, 1, 10.5, CAL) == "power-on-down"
+
+
+def test_a_coast_upshift_with_the_driver_back_on_the_pedal_takes_the_input_down_with_its_on_coming():
+    """Change of mind: in a coast upshift's speed phase the engine torque comes back (the driver on the pedal);
+    the on-coming then carries what the plan needs instead of waiting at its fill pressure for a synchronism the
+    engine drives away from (the US06's 2-3 at 55.6 s flared to the rev limiter and timed out)."""
+    s = make_shift("coast-up", "hybrid", "accel", CAL, DT, 1)
+    w_1, T_e, pressures, phases = 200.0, DRAG, [], []
+    for k in range(60):
+        t = k * DT
+        if phases and phases[-1] == ShiftPhase.SPEED and T_e == DRAG:
+            T_e, tip = 100.0, k   # back on the pedal
+        meas = Measurements(cycle=k, t=t, w_1=w_1, w_2=CAL.R_1 * 200.0, w_wf=CAL.R_1 * 200.0 / CAL.R_d, T_e=T_e,
+                            w_e=w_1, P_c1=CAL.P_hold, P_c2=0.0, theta_1=w_1 * t, theta_2=CAL.R_1 * 200.0 * t)
+        if k == 2:
+            assert s.request_shift(2, meas)[0]
+        commands, status = s.update(meas, 1.0)
+        pressures.append(commands.P_d2)
+        phases.append(status.phase)
+    assert T_e == 100.0, "the speed phase never came"
+    # the input still at the low gear's speed, the engine pushing: the on-coming takes more than the engine's torque
+    assert min(pressures[tip + 2:]) > 100.0 / (CAL.A_2 * CAL.mu_2) > CAL.P_fill

@@ -1,9 +1,10 @@
 """The shift matrix: every single-step shift of a gearbox, up and down, x pedal x fill-time error x every
-strategy that applies, in lockstep, against the shift bounds; a table (Markdown and CSV) and one figure page
-per shift type.
+strategy that applies, in lockstep or in real time, against the shift bounds; a table (Markdown and CSV) and one
+figure page per shift type.
 
-A run is :func:`.simulation.simulate` of a scenario (``gearbox``, ``shift``, ``pedal``, ``fill_time_error``,
-``strategy``; the start speed by :func:`start_speed`), stopped once its shift is measured.  The strategy applies
+A run is :func:`.simulation.simulate` of a scenario (in real time: the same scenario on ``shiftbench bench
+--mode realtime``, :func:`_realtime`) (``gearbox``, ``shift``, ``pedal``, ``fill_time_error``,
+``strategy``; the start speed by :func:`start_speed`), stopped once its shift is measured (in lockstep).  The strategy applies
 to the power-on upshift only (``--strategy``: hybrid, scheme1, scheme2); every other type runs the TCU's one
 strategy of the type ([shift types](shift-types.md)), so it is run once per pedal and fill case.  With a
 ``torque_cut`` the power-on upshifts are run again with the TCU's torque intervention on
@@ -17,6 +18,10 @@ import csv
 import dataclasses
 import math
 import os
+import re
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 from ...errors import ParameterError
@@ -118,11 +123,38 @@ def check_row(row) -> str:
     return "; ".join(missed) or "ok"
 
 
-def measure(gearbox_name: str, run: MatrixRun, log=None, duration: float = DURATION) -> dict:
+#: modes a run can take: simulate's lockstep in this process, or a real-time bench of processes over the hub
+MODES = ("lockstep", "realtime")
+_MISSES = re.compile(r"^(?:plant|tcu): \d+ cycles, .*? (\d+) deadline misses", re.M)
+
+
+def _realtime(gearbox_name: str, run: MatrixRun, setup, log, duration: float):
+    """The run as ``shiftbench bench --mode realtime`` (plant, TCU and engine controller as processes over a hub on
+    127.0.0.1, each on its own clock): (truth, the metrics of its shift, the cycles plant and TCU missed)."""
+    from ..logs.analysis import shift_rows
+    from ..logs.reading import read_log
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(log) if log is not None else Path(tmp) / "run.blf"
+        argv = ["bench", "--mode", "realtime", "--log", str(path), "--duration", f"{duration:g}",
+                "--gearbox", gearbox_name, "--shift", run.shift, "--pedal", f"{run.pedal:g}",
+                "--speed", f"{setup.scenario.speed:g}", "--fill-time-error", f"{run.fill_time_error:g}"]
+        argv += ["--strategy", run.strategy] if run.strategy else []
+        proc = subprocess.run([sys.executable, "-m", "shiftbench.tools.cli", *argv], capture_output=True, text=True,
+                              timeout=120 + 10 * duration)
+        said = [line for line in proc.stderr.splitlines() if line.startswith("shiftbench bench: error: ")]
+        if said or not path.exists():
+            raise ParameterError(said[-1] if said else f"the real-time bench wrote no log (exit {proc.returncode})")
+        decoded = read_log(path)
+        row = shift_rows(decoded, str(path))[0]
+        return decoded.truth, row, sum(int(n) for n in _MISSES.findall(proc.stdout))
+
+
+def measure(gearbox_name: str, run: MatrixRun, log=None, duration: float = DURATION, mode: str = "lockstep") -> dict:
     """One run's row: its parameters, the metrics of docs/metrics.md, the tie-up, the verdict.
 
-    A run the plant cannot start (no quasi-steady state at its start speed) is a row with the reason: the
-    matrix goes on."""
+    ``mode`` 'realtime': the run on a real-time bench of processes (:func:`_realtime`; the row's
+    ``missed_cycles`` says how many cycles plant and TCU missed on this machine).  A run the plant cannot
+    start (no quasi-steady state at its start speed) is a row with the reason: the matrix goes on."""
     # the type the request asks for (the TCU picks it by the engine torque: pedal 0 is coast), until the
     # metrics say which it was
     asked = ("power-on" if run.pedal > 0 else "coast") + ("-up" if run.up else "-down")
@@ -130,12 +162,15 @@ def measure(gearbox_name: str, run: MatrixRun, log=None, duration: float = DURAT
            "strategy": run.strategy, "torque_cut": run.torque_cut}
     try:
         setup = run_setup(gearbox_name, run, duration)
-        result = simulate(setup, log=log, stop_after_shift=True)
+        if mode == "realtime":
+            truth, m, row["missed_cycles"] = _realtime(gearbox_name, run, setup, log, duration)
+        else:
+            result = simulate(setup, log=log, stop_after_shift=True)
+            truth, m = result.truth, result.metrics
     except ParameterError as exc:
         row.update(complete=False, reason=str(exc))
         row["verdict"] = check_row(row)
         return row
-    m = result.metrics
     row.update(type=m.get("shift_type", asked), complete=m["complete"], reason=m.get("reason", ""))
     if m["complete"]:
         gearbox = setup.plant_gearbox()
@@ -143,7 +178,7 @@ def measure(gearbox_name: str, run: MatrixRun, log=None, duration: float = DURAT
         capacity = [P_HOLD * gearbox.element(n).A * gearbox.element(n).mu_static for n in gearbox.pair(low)]
         down = m["shift_type"].endswith("down")
         row.update({k: m[k] for k in COLUMNS if k in m})
-        row.update(tie_up_s=tie_up_s(result.truth, m, capacity),
+        row.update(tie_up_s=tie_up_s(truth, m, capacity),
                    energy_off_j=m["clutch_energy_2_j" if down else "clutch_energy_1_j"],
                    energy_on_j=m["clutch_energy_1_j" if down else "clutch_energy_2_j"])
     row["verdict"] = check_row(row)
@@ -171,7 +206,7 @@ PAGE_SIGNALS = ("TruthSpeeds1.w_e", "TruthSpeeds1.w_1", "TruthPressures.P_c1", "
 
 
 def run_matrix(out, gearbox_name: str = "six-speed", pedals=PEDALS, fill_errors=FILL_ERRORS, shifts=None,
-               torque_cut: float = 0.0, say=print, figures: bool = True) -> list[dict]:
+               torque_cut: float = 0.0, say=print, figures: bool = True, mode: str = "lockstep") -> list[dict]:
     """Run the matrix; write ``out``/matrix.csv, matrix.md and (``figures``) one page per shift type,
     ``out``/<type>.png from the log of its representative run (fill-time error 0 or the smallest, the hybrid, the
     largest pedal of the type, the torque intervention where it ran; the log in ``out``/logs/).  Returns the rows."""
@@ -181,11 +216,12 @@ def run_matrix(out, gearbox_name: str = "six-speed", pedals=PEDALS, fill_errors=
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for n, run in enumerate(runs, 1):
-        rows.append(measure(gearbox_name, run))
+        rows.append(measure(gearbox_name, run, mode=mode))
         say(f"matrix: {n}/{len(runs)} {run.shift} pedal {run.pedal:g} e {run.fill_time_error:+g}"
             f"{' ' + run.strategy if run.strategy else ''}{f' cut {run.torque_cut:g}' if run.torque_cut else ''}: "
             f"{rows[-1]['verdict']}")
-    keys = ("shift", "type", "pedal", "fill_time_error", "strategy", "torque_cut") + COLUMNS
+    keys = ("shift", "type", "pedal", "fill_time_error", "strategy", "torque_cut") + COLUMNS + (
+        ("missed_cycles",) if mode == "realtime" else ())
     partial = out / "matrix.partial.csv"
     with open(partial, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore", lineterminator="\n")
@@ -194,7 +230,8 @@ def run_matrix(out, gearbox_name: str = "six-speed", pedals=PEDALS, fill_errors=
     os.replace(partial, out / "matrix.csv")
     ok = sum(r["verdict"] == "ok" for r in rows)
     text = [f"# Shift matrix: {gearbox.name}", "",
-            f"{len(rows)} runs in lockstep, {ok} within every bound (flare <= {BOUNDS['flare_rpm']:g} rpm, tie-up <= "
+            f"{len(rows)} runs {'in lockstep' if mode == 'lockstep' else 'in real time, each a bench of processes'}, "
+            f"{ok} within every bound (flare <= {BOUNDS['flare_rpm']:g} rpm, tie-up <= "
             f"{BOUNDS['tie_up_s'] * 1e3:g} ms, dip >= {BOUNDS['dip']:g} in power-on upshifts, sync error <= "
             f"{BOUNDS['sync_rpm']:g} rpm in downshifts). Energies of the off-going and on-coming elements in J.", ""]
     text += _markdown_table(keys, rows)
@@ -213,7 +250,7 @@ def run_matrix(out, gearbox_name: str = "six-speed", pedals=PEDALS, fill_errors=
                                  "shift_time_s", "shift_time_cut_s"), pairs)
     if figures:
         text += ["", "## One page per shift type", ""]
-        text += [f"![{kind}]({kind}.png)" for kind in figure_pages(gearbox_name, runs, rows, out)]
+        text += [f"![{kind}]({kind}.png)" for kind in figure_pages(gearbox_name, runs, rows, out, mode)]
     partial = out / "matrix.partial.md"
     partial.write_text("\n".join(text) + "\n", encoding="utf-8")
     os.replace(partial, out / "matrix.md")
@@ -229,7 +266,7 @@ def shift_page(log, kind: str, run: MatrixRun):
                          title=f"{kind} {run.shift}, pedal {run.pedal:g}, fill-time error {run.fill_time_error:+g} s")
 
 
-def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
+def figure_pages(gearbox_name, runs, rows, out, mode: str = "lockstep") -> list[str]:
     """Draw each shift type's page (:func:`shift_page` of its representative run's log); the types drawn."""
     from ..logs.figures import plt
     (out / "logs").mkdir(exist_ok=True)
@@ -242,7 +279,7 @@ def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
         # a run with the torque intervention, where there is one: its request and acknowledgement on the page
         run, _ = min(mine, key=lambda rr: (abs(rr[0].fill_time_error), -rr[0].pedal, -rr[0].torque_cut))
         log = out / "logs" / f"{kind}.blf"
-        measure(gearbox_name, run, log=log)
+        measure(gearbox_name, run, log=log, mode=mode)
         fig = shift_page(log, kind, run)
         fig.savefig(out / f"{kind}.png", dpi=90)
         plt.close(fig)

@@ -1,8 +1,10 @@
-"""shiftbench matrix: every single-step shift of a gearbox x pedal x fill-time error x strategy, in lockstep.
+"""shiftbench matrix: every single-step shift of a gearbox x pedal x fill-time error x strategy, in lockstep or
+in real time.
 
 Every single-step shift of the gearbox (default the six-speed), up and down, at each pedal (0: coast) and
 fill-time error, on every strategy that applies (the power-on upshift's three), each simulated in lockstep
-and measured against the shift bounds; writes DIR/matrix.csv, DIR/matrix.md and one figure page per shift
+and measured against the shift bounds (``--mode realtime``: each run a real-time bench of processes); writes
+DIR/matrix.csv, DIR/matrix.md and one figure page per shift
 type (speeds, pressures, torques, the torque request and its acknowledgement). --torque-cut runs the
 power-on upshifts again with the TCU's torque intervention and tabulates clutch energy and shift time with
 and without. Exit code 0 when every run is within every bound, 1 otherwise.
@@ -30,6 +32,10 @@ def add_arguments(p):
     p.add_argument("--torque-cut", type=float, default=0.0, metavar="FRACTION",
                    help="run the power-on upshifts again with this torque intervention (Calibration.torque_cut)")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="the table only")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: each run simulated in this process; realtime: each run a real-time bench of "
+                        "processes over a hub on 127.0.0.1 (shiftbench bench --mode realtime; a column says the "
+                        "cycles the nodes missed); default %(default)s")
 
 
 def run(args):
@@ -40,8 +46,12 @@ def run(args):
         raise UsageError(f"--pedals {args.pedals}: each pedal within [0, 1]")
     if not 0 <= args.torque_cut < 1:
         raise UsageError(f"--torque-cut {args.torque_cut:g}: a fraction in [0, 1)")
+    if args.torque_cut and args.mode == "realtime":
+        raise UsageError("--torque-cut runs in lockstep only (a real-time bench takes its calibration from a file: "
+                         "bench --calibration)")
     shifts = args.shifts.split(",") if args.shifts else None
-    rows = run_matrix(args.out, args.gearbox, pedals, errors, shifts, args.torque_cut, figures=args.figures)
+    rows = run_matrix(args.out, args.gearbox, pedals, errors, shifts, args.torque_cut, figures=args.figures,
+                      mode=args.mode)
     ok = sum(r["verdict"] == "ok" for r in rows)
     print(f"matrix: {ok} of {len(rows)} runs within every bound -> {args.out}/matrix.md, {args.out}/matrix.csv")
     return 0 if ok == len(rows) else 1
