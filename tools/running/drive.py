@@ -158,8 +158,8 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
                        None if log is None else os.fspath(log), dt, safe[0], tcu.adaptation, events)
 
 
-def _shift_type(up: bool, pedal: float) -> str:
-    return f"{'power-on' if pedal > 0 else 'coast'}-{'up' if up else 'down'}"
+def _shift_type(up: bool, powered: bool) -> str:
+    return f"{'power-on' if powered else 'coast'}-{'up' if up else 'down'}"
 
 
 def drive_shifts(result: DriveResult) -> list:
@@ -193,7 +193,9 @@ def drive_shifts(result: DriveResult) -> list:
         energies = {off: metrics.get("clutch_energy_1_j"), on: metrics.get("clutch_energy_2_j")}
         t_next = float(result.t[end - 1]) if j + 1 < len(starts) else math.inf
         verdict = next((e for e in result.adapt_events if t_cmd < e["t"] <= t_next), {})
-        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, float(result.pedal[i])),
+        kind = metrics.get("shift_type")   # power-on or coast as docs/metrics.md says; without one the pedal's
+        powered = kind.startswith("power-on") if kind else float(result.pedal[i]) > 0
+        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, powered),
                     "outcome": "fault" if faulted else "done" if after == target else
                     "cut" if end == len(ph) and not rest[-1] else "unfinished",   # cut: by the drive's end
                     "energy_j": {k: v for k, v in energies.items() if v is not None},
