@@ -231,8 +231,9 @@ EPS = 0.020
 
 @pytest.fixture(scope="module")
 def adapting():
-    """140 s of WLTC class 3b from 60 s on (two launches, 14 shifts: 7 power-on up, 3 power-on down, 4 coast
-    down), every element of the plant filling 80 ms late, and early, the TCU learning across the drive."""
+    """140 s of WLTC class 3b from 60 s on (two launches, 14 shifts: 4 power-on up, 3 coast up -- under
+    10 N m of engine torque, docs/metrics.md --, 1 power-on down, 6 coast down), every element of the plant
+    filling 80 ms late, and early, the TCU learning across the drive."""
     cycle = load_cycle("wltc3b").window(60, 200)
     out = {}
     for error in (0.08, -0.08):
@@ -246,13 +247,13 @@ def adapting():
 @pytest.mark.parametrize("error", [0.08, -0.08])
 def test_a_drive_learns_each_elements_fill_time_from_its_real_shifts(adapting, error):
     """No test-cell reset: the schedule's shifts one after the other, up and down, power-on and coast, each
-    learned on its on-coming element.  Measured: every one of the 14 learned; offsets +64.8 / +83.7 / +72.2 ms
-    (B, C, D) at +80 ms, -76.7 / -73.7 / -65.8 ms at -80 ms; detections -15 .. +8 ms off the truth."""
+    learned on its on-coming element.  Measured: every one of the 14 learned; offsets +65.6 / +83.6 / +71.5 ms
+    (B, C, D) at +80 ms."""
     result, shifts = adapting[error]
     report = drive_report(result, shifts)
     assert report["trace"]["outside_s"] == 0 and report["aborted"] == report["safe_state_cycles"] == 0, report
     assert [s["adapt_outcome"] for s in shifts] == ["learned"] * len(shifts) and len(shifts) >= 10
-    assert {s["type"] for s in shifts} == {"power-on-up", "power-on-down", "coast-down"}
+    assert {s["type"] for s in shifts} == {"power-on-up", "power-on-down", "coast-up", "coast-down"}
     box = result.setup.belief
     for s in shifts:   # each detection against its element's true fill time
         assert abs(s["fill_time_detected"] - (box.element(s["adapt_element"]).fill_time + error)) <= EPS, s
