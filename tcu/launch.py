@@ -26,8 +26,10 @@ shift is under way, in three states (:class:`LaunchState`):
   again -- to kiss with the pedal released, to ``SLIP`` with it pressed -- before the engine falls
   to its idle speed: no stall.
 
-It starts ``LOCKED`` (a start on the move is first gear engaged, as before); a standstill start's
-input turns at idle, below ``launch_open_speed``, so its first cycle opens the element.  Inputs are
+It starts ``KISS`` on a standstill start (the plant's standstill state has the element open) and
+``LOCKED`` on the move (first gear engaged, as before); an input speed not measured yet (the first
+cycle, before the sensor's first edges) never opens it: read as 0 it would open a car rolling in
+first, which then slips and locks again -- a launch that did not happen.  Inputs are
 what the TCU measures on the bus: the speed sensors' w_1 and w_2, the engine controller's torque
 (``EcmEngineStatus``) and the driver's pedal (``BenchDriver``).
 """
@@ -48,11 +50,12 @@ class LaunchState(enum.IntEnum):
 
 class LaunchControl:
     """The launch element's controller on ``cal`` (the calibration of the pair (1, 2): its R_1, A_1, mu_1) at loop
-    time ``loop_time`` s."""
+    time ``loop_time`` s; ``standing``: the car starts from standstill (the element open at kiss), else on the move
+    (first gear engaged)."""
 
-    def __init__(self, cal: Calibration, loop_time: float):
+    def __init__(self, cal: Calibration, loop_time: float, standing: bool = False):
         self.cal, self.dt = cal, loop_time
-        self.state = LaunchState.LOCKED
+        self.state = LaunchState.KISS if standing else LaunchState.LOCKED
         self.integral = 0.0   # N m, k_i times the integrated speed error
         self._closing = 0     # cycles the slip has been below launch_lock_slip
         self.P_d1 = cal.P_hold
@@ -67,12 +70,13 @@ class LaunchControl:
         c = self.cal
         return c.launch_speed_min + min(max(pedal, 0.0), 1.0) * (c.launch_speed_max - c.launch_speed_min)
 
-    def update(self, w_1: float, w_2: float, T_e: float, pedal: float) -> float | None:
-        """One cycle: input and output speed (rad/s), the engine torque (N m), the pedal (0 .. 1); returns P_d1 (kPa),
-        or None when first gear is engaged (the strategy's commands hold)."""
+    def update(self, w_1: float, w_2: float, T_e: float, pedal: float, measured: bool = True) -> float | None:
+        """One cycle: input and output speed (rad/s), the engine torque (N m), the pedal (0 .. 1), whether the input
+        speed has been measured yet; returns P_d1 (kPa), or None when first gear is engaged (the strategy's commands
+        hold)."""
         c = self.cal
         if self.state == LaunchState.LOCKED:
-            if w_1 >= c.launch_open_speed:
+            if w_1 >= c.launch_open_speed or not measured:
                 return None
             self._open(pedal)
         elif self.state == LaunchState.KISS and pedal > 0.0:

@@ -121,14 +121,16 @@ class TcuNode:
     (neutral and reverse are the selector's answer only: the transmission runs forward gears); with a
     schedule a requested gear that the output speed forbids is refused.  ``launch``: first gear's element is the
     launch clutch (:mod:`.launch`: the car starts from standstill and stops again on it, the pedal from
-    ``BenchDriver``; no shift while it launches); off by default (the thesis's runs hold first gear).
+    ``BenchDriver``; no shift while it launches); off by default (the thesis's runs hold first gear);
+    ``standing``: its start is from standstill (the element open), not on the move.
     """
 
     def __init__(self, port: Port, strategy: str = "hybrid", quality: str = "accel", estimator: str = "true",
                  calibration: Calibration | None = None, loop_time: float | None = None,
                  truth_per_cycle: int | None = None, log=print, nn_weights=None, truth_source=None,
                  adaptation: Adaptation | None = None, partial_wait: float = 0.0, gap_after: float | None = None,
-                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None, launch: bool = False):
+                 gearbox=None, gear: int = 1, shift_types: bool = False, schedule=None, launch: bool = False,
+                 standing: bool = False):
         self.port = port
         self.cal = calibration or Calibration()
         c = port.contract
@@ -137,7 +139,7 @@ class TcuNode:
         self.quality = quality
         self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
         self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None,
-                                  launch=launch)
+                                  launch=launch, standing=standing)
         self.gearbox, self.schedule = gearbox, schedule
         self.selector = None
         if schedule is not None:
@@ -389,7 +391,8 @@ class TcuNode:
             # (before the speeds are measured the output would read 0: the engine-speed floor's downshift)
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
-        commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"])
+        commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"],
+                                                 self.speeds.sensors[0].speed is not None)
         status = self._torque_intervention(meas, status)
         self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
                                 shift=self.strategy.current)

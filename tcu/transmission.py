@@ -37,13 +37,15 @@ class Transmission:
     :meth:`.adaptation.Adaptation.calibration`: each element's learned values in its slot; default the
     pair's as calibrated); ``launch``: first gear's element launches the car from standstill and opens as it
     stops (:attr:`launch`, a :class:`~.launch.LaunchControl` on the pair (1, 2)'s calibration; off: held in
-    first gear whatever the speed, as the thesis).
+    first gear whatever the speed, as the thesis); ``standing``: the launch control's start is at standstill (its
+    element open), not on the move.
     :attr:`active_pair` is the lower gear of the pair whose elements P_d1/P_d2 command
     (``TcuPressureCmd.ActivePair``).
     """
 
     def __init__(self, strategy: str, quality: str, cal: Calibration, loop_time: float, gearbox=None,
-                 gear: int = 1, shift_types: bool = False, calibrate=None, launch: bool = False):
+                 gear: int = 1, shift_types: bool = False, calibrate=None, launch: bool = False,
+                 standing: bool = False):
         gears = 2 if gearbox is None else gearbox.top
         if not 1 <= gear <= gears:
             raise ParameterError(f"initial gear {gear!r}: choose from 1..{gears}")
@@ -56,7 +58,7 @@ class Transmission:
         self.current: ShiftStrategy = make_strategy(strategy, quality, self._pair_calibration(low), loop_time, low)
         if gear != self.current.status.gear:   # in the high gear of the first pair: hold it
             self.current.status.gear = self.current.status.target_gear = gear
-        self.launch = LaunchControl(self._pair_calibration(1), loop_time) if launch else None
+        self.launch = LaunchControl(self._pair_calibration(1), loop_time, standing) if launch else None
 
     @property
     def launching(self) -> bool:
@@ -116,13 +118,14 @@ class Transmission:
         new.take_over(self.current)
         self.current = new
 
-    def update(self, meas, quality, faults=(), pedal: float = 0.0):
+    def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True):
         """One cycle: the strategy's commands and status, the launch element's pressure instead of first gear's
-        holding one while it launches (``pedal``: the driver's, 0 .. 1)."""
+        holding one while it launches (``pedal``: the driver's, 0 .. 1; ``input_measured``: ``meas.w_1`` is a
+        measured speed, not the 0 before the sensor's first edges)."""
         commands, status = self.current.update(meas, quality, faults)
         if self.launch is not None and self.current.low == 1 and status.gear == 1 and \
                 status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE):
-            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal)
+            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured)
             if P_d1 is not None:
                 commands = Commands(P_d1, commands.P_d2)
         return commands, status

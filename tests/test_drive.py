@@ -218,3 +218,37 @@ def test_a_shift_is_measured_up_to_the_launch_controls_opening_at_a_stop():
     opened = result.t[after][np.flatnonzero(result.launching[after])[0]]
     assert last["t_cmd"] < opened < last["t_cmd"] + 1.0
     assert not last["complete"] and "before t_lock + 0.4 s" in last["reason"] and last.get("sync_error_rpm") is None
+
+
+def test_a_rolling_start_counts_no_launch_until_the_car_stops_and_starts_again():
+    """Windows of WLTC 3b that start on the move in first gear.  15 s on (2.75 m/s, the input above the element's
+    opening speed): the TCU's first cycle, before the input sensor's first edges, read the input as 0 and opened
+    first gear's element (the old report: one launch, 0 .. 0.048 s); now the element stays locked.  535 s on
+    (0.89 m/s, the input at 400 rpm, below the opening speed): the element opens and slips the car away without
+    a stop -- no launch.  525 s on: the car stops at 530 s and starts again -- one launch."""
+    def launches(start, end):
+        cycle = load_cycle("wltc3b").window(start, end)
+        result = drive(cycle, setup_of(cycle), SCHEDULE)
+        assert result.setup.scenario.speed > 0.5 and result.setup.scenario.gears[0] == 1
+        report = drive_report(result)
+        assert report["trace"]["outside_s"] == 0, report["trace"]
+        return result, drive_launches(result), report["launches"]
+
+    result, openings, counted = launches(15, 25)
+    assert openings == [] and counted == 0 and not result.launching.any()
+    result, (opening,), counted = launches(535, 545)
+    assert opening["locked"] and not opening["from_rest"] and counted == 0
+    assert opening["t_start"] < 0.05 and result.v.min() > 0.8   # opened at once, the car rolling all along
+    result, (opening,), counted = launches(525, 545)
+    assert opening["locked"] and opening["from_rest"] and counted == 1
+    assert result.v.min() < 0.05 and opening["t_start"] < 5.0 < opening["t_end"]   # the stop at 530 s inside it
+
+
+def test_the_launch_control_starts_open_at_standstill_and_never_opens_on_an_unmeasured_input():
+    from shiftbench.tcu.calibration import Calibration
+    from shiftbench.tcu.launch import LaunchControl, LaunchState
+    cal = Calibration()
+    assert LaunchControl(cal, 0.016, standing=True).state == LaunchState.KISS
+    rolling = LaunchControl(cal, 0.016)
+    assert rolling.update(0.0, 0.0, 50.0, 0.3, measured=False) is None and rolling.engaged
+    assert rolling.update(0.0, 0.0, 50.0, 0.3) is not None and rolling.state == LaunchState.SLIP

@@ -51,7 +51,7 @@ def drive(profile, seconds, gearbox=SIX):
         plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=buses.bus("truth")), PlantParams(), None, DT,
                           None, 0.0, CAL.P_hold, engine=MAP, pedal=pedal0, brake=brake0, **box)
         tcu = TcuNode(Port(buses.bus(), consumed_frames("sensor")), "hybrid", "torque", "sensor", CAL, DT,
-                      shift_types=True, launch=True, **box)
+                      shift_types=True, launch=True, standing=True, **box)
         driver = ConstantDriver(Port(buses.bus(), ()), lambda: plant.cycle, pedal=pedal0)
 
         class Bench:

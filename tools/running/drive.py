@@ -186,9 +186,12 @@ def drive_shifts(result: DriveResult) -> list:
 
 
 def drive_launches(result: DriveResult) -> list:
-    """Each launch of a drive (the TCU's launch control holding first gear's element open or slipping,
-    tcu/launch.py, until it locks): its start and end (s), the speed reached (m/s), the clutch energy (J) booked
-    on that element (slot 1 of pair 1) and whether it ``locked`` (not: the drive ended standing, or slipping)."""
+    """Each opening of first gear's element by the TCU's launch control (held open or slipping, tcu/launch.py,
+    until it locks): its start and end (s), the speed reached (m/s), the clutch energy (J) booked on that element
+    (slot 1 of pair 1), whether it ``locked`` (not: the drive ended standing, or slipping) and whether the car
+    stood during it (``from_rest``: below :data:`STANDSTILL`).  A launch is one from rest that locked: an opening
+    on the move (a rolling start in first below the element's opening speed) slips and locks again without the
+    car having stopped."""
     box = result.setup.plant_gearbox()
     on = np.concatenate([[False], result.launching, [False]]).astype(int)
     edges = np.diff(on)
@@ -198,7 +201,8 @@ def drive_launches(result: DriveResult) -> list:
         t0, t1 = (float(result.t[i - 1]) if i else 0.0), float(result.t[j - 1])
         out.append({"t_start": t0, "t_end": t1, "speed_end": float(result.v[j - 1]), "element": box.pair(1)[0],
                     "energy_j": float(np.interp(t1, t, E) - np.interp(t0, t, E)),
-                    "locked": bool(j < len(result.launching))})
+                    "locked": bool(j < len(result.launching)),
+                    "from_rest": bool(result.v[i:j].min() < STANDSTILL)})
     return out
 
 
@@ -255,7 +259,7 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
                   "worst_kmh": round(trace.worst * 3.6, 3)},
         "shifts": len(shifts), "shifts_by_type": by_type,
         "shifts_per_km": round(len(shifts) / km, 3) if km > 0 else None, "hunting": _hunting(shifts),
-        "launches": sum(x["locked"] for x in launches),
+        "launches": sum(x["locked"] and x["from_rest"] for x in launches),
         "launch_energy_j": round(sum(x["energy_j"] for x in launches), 1),
         "aborted": sum(s["outcome"] == "fault" for s in shifts),
         "unfinished": sum(s["outcome"] == "unfinished" for s in shifts),

@@ -251,7 +251,7 @@ class Setup:
         """The TCU of this setup on ``port``; ``files``: what :meth:`read_files` read (else the TCU reads its
         NN weights itself); ``options``: the :class:`TcuNode` keywords a run adds (``truth_source``,
         ``adaptation``, ``partial_wait``, ``gap_after``, ``schedule``, ``launch``).  A standstill start (speed 0)
-        turns its launch control on (:mod:`shiftbench.tcu.launch`) unless ``launch`` says."""
+        turns its launch control on (:mod:`shiftbench.tcu.launch`) unless ``launch`` says, and starts it open."""
         from ...tcu.node import TcuNode
         sc = self.scenario
         weights = files.networks if files is not None and files.networks is not None else sc.nn_weights or None
@@ -259,7 +259,7 @@ class Setup:
         node = TcuNode(port, sc.strategy, sc.quality, sc.estimator, self.calibration, sc.loop_time,
                        sc.truth_per_cycle, log=log, nn_weights=weights, gearbox=self.belief, gear=sc.gears[0],
                        shift_types=not self.thesis_shift, launch=options.pop("launch", sc.speed == 0),
-                       **options)
+                       standing=sc.speed == 0, **options)
         attach(node)   # every TCU serves UDS (docs/diagnostics.md)
         return node
 
