@@ -4,6 +4,7 @@ brake, the TCU's shift schedule choosing every shift, the six-speed plant with i
 The drives here are windows of HWFET (the highway cycle: the car rolls all along), so that they run without the
 launch from standstill; each asserts what the report says against what the run did."""
 import argparse
+import os
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -16,10 +17,11 @@ from shiftbench.tools.cli import main
 from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.logs.reading import read_log
 from shiftbench.tools.running.cycles import load_cycle, read_cycle_csv
-from shiftbench.tools.running.drive import (BRAKE_FORCE, FUEL_DENSITY, drive, drive_launches, drive_report,
-                                            drive_shifts)
-from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_figure, shift_quality_figure,
-                                                    trace_figure, write_drive_figures)
+from shiftbench.tools.running.drive import (BRAKE_FORCE, DIP_MIN_ACCEL, FUEL_DENSITY, drive, drive_launches,
+                                            drive_report, drive_shifts)
+from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_figure, page_name,
+                                                    shift_quality_figure, trace_figure, worst_shift_page,
+                                                    write_drive_figures)
 from shiftbench.tools.subcommands import drive as drive_command
 
 SCHEDULE = load_schedule("six-speed")
@@ -96,6 +98,42 @@ def test_the_drive_figures_show_the_run(highway, tmp_path):
     paths = write_drive_figures(result, shifts, tmp_path / "fig")
     assert [p.rsplit("/", 1)[1] for p in paths] == list(FIGURES) and all((tmp_path / "fig" / n).stat().st_size > 10_000
                                                                          for n in FIGURES)
+
+
+def test_the_worst_shift_of_each_type_has_its_detail_page_on_its_window_of_the_drive_log(highway, tmp_path):
+    """The report's worst power-on upshift (the lowest judged dip ratio) and its page window: 0.5 s before its
+    t_cmd to 0.6 s after its t_lock; the page -- the shift matrix's, on that window of the drive's log -- draws
+    speeds, pressures, torques, the torque request and its acknowledgement over exactly that window."""
+    result, shifts, log, _ = highway
+    report = drive_report(result, shifts)
+    worst = report["worst_shift"]
+    assert list(worst) == ["power-on-up"]   # a highway's acceleration: upshifts only
+    (w,) = worst.values()
+    judged = [s for s in shifts if s["type"] == "power-on-up" and s.get("a_post", 0) >= DIP_MIN_ACCEL]
+    row = min(judged, key=lambda s: s["torque_phase_dip_ratio"])
+    assert (w["t_cmd"], w["from"], w["to"], w["torque_phase_dip_ratio"]) == (
+        row["t_cmd"], row["from"], row["to"], row["torque_phase_dip_ratio"])
+    assert w["window"] == [round(row["t_cmd"] - 0.5, 3), round(row["t_lock"] + 0.6, 3)]
+    assert row["t_end"] is None or row["t_end"] >= row["t_lock"] + 0.6   # the next shift starts after it
+    paths = write_drive_figures(result, shifts, tmp_path, worst)
+    assert [os.path.basename(p) for p in paths] == [*FIGURES, page_name("power-on-up")]
+    assert (tmp_path / page_name("power-on-up")).stat().st_size > 10_000
+    page = worst_shift_page(read_log(log), "power-on-up", w, "hwfet")
+    t0, t1 = w["window"]
+    drawn = {line.get_gid().split("|", 1)[1]: line for ax in page.axes for line in ax.lines
+             if line.get_gid() and not line.get_gid().startswith(("request", "trigger"))}
+    assert {"TruthSpeeds1.w_e", "TruthPressures.P_c2", "TruthClutchTorques.T_c2", "TcuTorqueRequest.RequestedTorque",
+            "EcmTorqueStatus.AckCounter"} <= set(drawn), sorted(drawn)
+    for name, line in drawn.items():   # each signal over the window, sampled to its ends (4 ms truth, 16 ms cycle)
+        x = np.asarray(line.get_xdata(), dtype=float)
+        assert t0 - 1e-9 <= x.min() <= t0 + 0.016 and t1 - 0.016 <= x.max() <= t1 + 1e-9, (name, x.min(), x.max())
+    truth = result.truth[(result.truth["t"] >= t0 - 1e-9) & (result.truth["t"] <= t1 + 1e-9)]
+    np.testing.assert_allclose(drawn["TruthSpeeds1.w_e"].get_ydata(), truth["w_e"], atol=0.05)   # the log's rounding
+    requests = [float(line.get_gid().split("|")[1]) for line in page.axes[0].lines
+                if (line.get_gid() or "").startswith("request")]
+    assert requests == [pytest.approx(w["t_cmd"], abs=1e-9)]   # the one shift request inside: its own
+    from matplotlib import pyplot
+    pyplot.close(page)
 
 
 def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):

@@ -7,7 +7,7 @@ from shiftbench.errors import ParameterError
 from shiftbench.gearbox import load_gearbox
 from shiftbench.tools.cli import main
 from shiftbench.tools.logs.figures import SIGNAL_LABELS
-from shiftbench.tools.running.shift_matrix import MatrixRun, matrix_runs, measure, shift_page
+from shiftbench.tools.running.shift_matrix import MatrixRun, matrix_runs, measure, page_title, shift_page
 
 SIX = load_gearbox("six-speed")
 
@@ -64,7 +64,7 @@ def test_a_shift_type_page_names_each_element_and_its_role(tmp_path, shift, peda
     run = MatrixRun(shift, pedal, 0.0, "")
     log = tmp_path / "page.blf"
     row = measure("six-speed", run, log=log)
-    labels = page_legend(shift_page(log, row["type"], run))
+    labels = page_legend(shift_page(log, page_title(row["type"], run)))
     for want in (f"pressure P_c1 ({slot_1})", f"pressure P_c2 ({slot_2})",
                  f"clutch torque T_c1 ({slot_1})", f"clutch torque T_c2 ({slot_2})"):
         assert want in labels, labels

@@ -87,6 +87,24 @@ class Decoded:
             parts.append(f"{self.bad_lines} unreadable line{'s' if self.bad_lines > 1 else ''} skipped")
         return "; ".join(parts) or None
 
+    def window(self, t0: float, t1: float) -> "Decoded":
+        """The log between simulated times ``t0`` and ``t1`` (s, both included): each message's frames whose ``_t``
+        lies there, the truth rows and the TCU columns likewise; a message without simulated time (provenance,
+        ``BenchDriver``) whole.  The counts of the whole log (frames, rejects, health) stay as they were."""
+        def inside(t):
+            t = np.asarray(t, dtype=float)
+            return (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+
+        def cut(cols, t):
+            keep = inside(t)
+            return {k: v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v
+                    for k, v in cols.items()}
+
+        messages = {name: cut(cols, cols["_t"]) if "_t" in cols else cols for name, cols in self.messages.items()}
+        truth = self.truth[inside(self.truth["t"])] if self.truth is not None else None
+        tcu = cut(self.tcu, self.tcu["t"]) if self.tcu is not None else None
+        return dataclasses.replace(self, messages=messages, truth=truth, tcu=tcu)
+
     def e2e_errors(self):
         """Frames that failed the E2E Profile 1 check, per message (wrong lengths not included)."""
         out = {}

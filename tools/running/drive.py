@@ -35,7 +35,7 @@ from .simulation import wire_nodes
 from .scenario import Setup
 
 __all__ = ["DriveResult", "drive", "drive_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
-           "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL"]
+           "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL", "PAGE_MARGIN", "page_window", "WORST"]
 
 #: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
 BRAKE_FORCE = 15e3
@@ -48,6 +48,9 @@ STANDSTILL = 0.5
 DIP_MIN_ACCEL = 0.2
 #: s: a shift that undoes the one before it within this time is hunting
 HUNTING_S = 3.0
+#: s: a worst shift's detail page shows its shift from this long before t_cmd to this long after t_lock
+#: (the metrics' windows: a_pre 0.2 s before t_cmd, a_post and the lock-up shock up to 0.4 s after t_lock)
+PAGE_MARGIN = (0.5, 0.6)
 
 
 @dataclasses.dataclass
@@ -151,9 +154,10 @@ def _shift_type(up: bool, pedal: float) -> str:
 
 
 def drive_shifts(result: DriveResult) -> list:
-    """Each shift of a drive: the TCU's phase leaving rest, its gears (from, to), type, outcome and metrics
-    (docs/metrics.md, on the truth of the pair it ran on, up to the next shift or the launch control's opening of
-    first gear's element at a stop, whichever comes first), the slot energies booked on the elements by name."""
+    """Each shift of a drive: the TCU's phase leaving rest (``t_cmd``), its gears (from, to), type, outcome and
+    metrics (docs/metrics.md, on the truth of the pair it ran on, up to ``t_end``: the next shift or the launch
+    control's opening of first gear's element at a stop, whichever comes first; None: the drive's end), the slot
+    energies booked on the elements by name."""
     box = result.setup.plant_gearbox()
     ph = result.phase
     rest = np.isin(ph, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE), int(ShiftPhase.FAULT)])
@@ -178,7 +182,8 @@ def drive_shifts(result: DriveResult) -> list:
         off, on = box.pair(low)
         metrics = shift_metrics(result.truth, t_cmd, box.ratio(low), box.ratio(low + 1), t_end)
         energies = {off: metrics.get("clutch_energy_1_j"), on: metrics.get("clutch_energy_2_j")}
-        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, float(result.pedal[i])),
+        out.append({"t_cmd": t_cmd, "t_end": t_end, "from": before, "to": target,
+                    "type": _shift_type(up, float(result.pedal[i])),
                     "outcome": "fault" if faulted else "done" if after == target else
                     "cut" if end == len(ph) and not rest[-1] else "unfinished",   # cut: by the drive's end
                     "energy_j": {k: v for k, v in energies.items() if v is not None}, **metrics})
@@ -228,6 +233,13 @@ def _judged(shift: dict, metric: str):
     return value
 
 
+def page_window(shift: dict, t_last: float) -> list:
+    """[t0, t1] (s) of a measured shift's detail page: :data:`PAGE_MARGIN` around t_cmd .. t_lock, within the
+    drive (0 .. ``t_last``) and up to the shift's ``t_end`` (what follows is another shift's or a launch's)."""
+    end = min(t_last, shift["t_lock"] + PAGE_MARGIN[1], shift["t_end"] if shift["t_end"] is not None else t_last)
+    return [round(max(0.0, shift["t_cmd"] - PAGE_MARGIN[0]), 3), round(end, 3)]
+
+
 def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
     """The per-drive report (docs/drive.md): trace error, shifts by type, busyness, launches, energy, fuel, worst
     shifts."""
@@ -248,7 +260,8 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
             continue
         best = worst.get(s["type"])
         if best is None or (value < best[metric] if sense == "min" else value > best[metric]):
-            worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value}
+            worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value,
+                                "window": page_window(s, float(result.t[-1]))}
     dips = [v for s in shifts if s["type"] == "power-on-up" and (v := _judged(s, "torque_phase_dip_ratio")) is not None]
     syncs = [v for s in shifts if s["type"].endswith("down") and (v := _judged(s, "sync_error_rpm")) is not None]
     km = distance / 1e3

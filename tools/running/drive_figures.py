@@ -1,8 +1,11 @@
 """The figures of a drive (docs/drive.md): the trace against the cycle with the gear below it, the engine's
-operating points on its brake-specific fuel consumption map, and the shift quality of each shift type.
+operating points on its brake-specific fuel consumption map, the shift quality of each shift type, and a detail
+page of each type's worst shift.
 
 Plain functions of a :class:`~.drive.DriveResult` (and its shifts) onto matplotlib Figures (no pyplot state:
-nothing stays open); :func:`write_drive_figures` saves them as PNG.
+nothing stays open); :func:`write_drive_figures` saves them as PNG.  A worst shift's page is the shift matrix's
+page (:func:`~.shift_matrix.shift_page`: speeds, pressures, torques, the torque request and its acknowledgement)
+on its window of the drive's CAN log.
 """
 from __future__ import annotations
 
@@ -14,7 +17,8 @@ from matplotlib.figure import Figure
 from .cycles import tolerance_band
 from .drive import WORST
 
-__all__ = ["trace_figure", "operating_points_figure", "shift_quality_figure", "write_drive_figures", "FIGURES"]
+__all__ = ["trace_figure", "operating_points_figure", "shift_quality_figure", "worst_shift_page", "page_name",
+           "write_drive_figures", "FIGURES"]
 
 RPM = 30.0 / np.pi   # rpm per rad/s
 #: the BSFC contours drawn, g/kWh
@@ -78,14 +82,32 @@ def shift_quality_figure(shifts) -> Figure:
     return fig
 
 
-#: file name -> what it shows, in the order written
+def worst_shift_page(decoded, kind: str, worst: dict, cycle: str = ""):
+    """The detail page of the worst shift of type ``kind`` (an entry of the report's ``worst_shift``): the shift
+    matrix's page on the entry's ``window`` of the drive's decoded log ``decoded``."""
+    from .shift_matrix import shift_page
+    metric = WORST[kind][0]
+    title = (f"{cycle + ': ' if cycle else ''}worst {kind} {worst['from']}-{worst['to']} at {worst['t_cmd']:.2f} s, "
+             f"{metric} {worst[metric]:.3f}")
+    return shift_page(decoded, title, tuple(worst["window"]))
+
+
+def page_name(kind: str) -> str:
+    """The file name of the worst ``kind`` shift's page."""
+    return f"worst-{kind}.png"
+
+
+#: file name -> what it shows, in the order written (then a worst shift's page per shift type: :func:`page_name`)
 FIGURES = {"trace.png": "speed against the cycle and its band, the gear",
            "operating-points.png": "engine operating points on the BSFC map",
            "shift-quality.png": "shift quality per shift type"}
 
 
-def write_drive_figures(result, shifts, folder) -> list:
-    """Write :data:`FIGURES` of a drive into ``folder`` (made if missing); returns their paths."""
+def write_drive_figures(result, shifts, folder, worst=None) -> list:
+    """Write :data:`FIGURES` of a drive into ``folder`` (made if missing) and, given the report's ``worst_shift``
+    (``worst``) and a drive with a log, each type's worst shift's page (:func:`page_name`, in :data:`.drive.WORST`'s
+    order); returns their paths."""
+    from matplotlib import pyplot
     os.makedirs(folder, exist_ok=True)
     figures = (trace_figure(result), operating_points_figure(result, result.setup.engine),
                shift_quality_figure(shifts))
@@ -94,4 +116,13 @@ def write_drive_figures(result, shifts, folder) -> list:
         path = os.path.join(folder, name)
         fig.savefig(path, dpi=110)
         paths.append(path)
+    if worst and result.log is not None:
+        from ..logs.reading import read_log
+        decoded = read_log(result.log)   # once: each page is a window of it
+        for kind in (k for k in WORST if k in worst):
+            fig = worst_shift_page(decoded, kind, worst[kind], result.cycle.name)
+            path = os.path.join(folder, page_name(kind))
+            fig.savefig(path, dpi=90)
+            pyplot.close(fig)   # signal_figure's figure is pyplot's
+            paths.append(path)
     return paths

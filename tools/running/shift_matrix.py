@@ -28,8 +28,8 @@ from ..logs.metrics import tie_up_s
 from .scenario import load_setup
 from .simulation import simulate
 
-__all__ = ["MatrixRun", "matrix_runs", "start_speed", "run_matrix", "check_row", "shift_page", "PEDALS", "FILL_ERRORS",
-           "BOUNDS", "COLUMNS"]
+__all__ = ["MatrixRun", "matrix_runs", "start_speed", "run_matrix", "check_row", "shift_page", "page_title", "PEDALS",
+           "FILL_ERRORS", "BOUNDS", "COLUMNS", "PAGE_SIGNALS"]
 
 PEDALS = (0.0, 0.3, 0.8)
 FILL_ERRORS = (-0.1, 0.0, 0.1)
@@ -220,13 +220,23 @@ def run_matrix(out, gearbox_name: str = "six-speed", pedals=PEDALS, fill_errors=
     return rows
 
 
-def shift_page(log, kind: str, run: MatrixRun):
-    """The Figure of a shift type's page: :data:`PAGE_SIGNALS` of the run's ``log``, each element's pressure and
-    torque labelled with its name and role in the shift (slot 1 is a downshift's on-coming)."""
+def shift_page(log, title: str, window: tuple | None = None):
+    """The Figure of a shift's page: :data:`PAGE_SIGNALS` of ``log`` (a path, or a decoded log), over ``window``
+    (t0, t1) s of simulated time (None: the whole log; a drive's worst shifts are windows of the drive's log), each
+    element's pressure and torque labelled with its name and role in the shift (slot 1 is a downshift's
+    on-coming)."""
+    from ..logs.decode import Decoded
     from ..logs.figures import signal_figure
     from ..logs.reading import read_log
-    return signal_figure(read_log(log), PAGE_SIGNALS,
-                         title=f"{kind} {run.shift}, pedal {run.pedal:g}, fill-time error {run.fill_time_error:+g} s")
+    decoded = log if isinstance(log, Decoded) else read_log(log)
+    if window is not None:
+        decoded = decoded.window(*window)
+    return signal_figure(decoded, PAGE_SIGNALS, title=title)
+
+
+def page_title(kind: str, run: MatrixRun) -> str:
+    """The title of a matrix run's page."""
+    return f"{kind} {run.shift}, pedal {run.pedal:g}, fill-time error {run.fill_time_error:+g} s"
 
 
 def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
@@ -243,7 +253,7 @@ def figure_pages(gearbox_name, runs, rows, out) -> list[str]:
         run, _ = min(mine, key=lambda rr: (abs(rr[0].fill_time_error), -rr[0].pedal, -rr[0].torque_cut))
         log = out / "logs" / f"{kind}.blf"
         measure(gearbox_name, run, log=log)
-        fig = shift_page(log, kind, run)
+        fig = shift_page(log, page_title(kind, run))
         fig.savefig(out / f"{kind}.png", dpi=90)
         plt.close(fig)
         drawn.append(kind)

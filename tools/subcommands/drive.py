@@ -32,7 +32,7 @@ def add_arguments(p):
     p.add_argument("--log", default="drive.blf", help="CAN log file, any python-can format (default: %(default)s)")
     p.add_argument("--shifts-out", metavar="FILE", help="one row per shift: .csv or .parquet")
     p.add_argument("--figures", metavar="DIR", help="write the drive's figures into DIR: the trace and gear, the "
-                                                  "engine's operating points on its BSFC map, the shift quality")
+                   "engine's operating points on its BSFC map, the shift quality, each type's worst shift's page")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
@@ -88,7 +88,7 @@ def run(args):
     from ...errors import UsageError
     from ...tcu.schedule import load_schedule
     from ..running.cycles import load_cycle
-    from ..running.drive import drive, drive_report, drive_shifts
+    from ..running.drive import WORST, drive, drive_report, drive_shifts
     if args.shifts_out and not args.shifts_out.endswith((".csv", ".parquet")):
         raise UsageError(f"--shifts-out {args.shifts_out}: give a .csv or .parquet file")
     cycle = load_cycle(args.cycle).window(args.start, args.end)
@@ -105,7 +105,7 @@ def run(args):
         _write_rows(args.shifts_out, shifts)
     if args.figures:
         from ..running.drive_figures import write_drive_figures
-        write_drive_figures(result, shifts, args.figures)
+        write_drive_figures(result, shifts, args.figures, report["worst_shift"])
     ok = report["trace"]["outside_s"] == 0 and not report["aborted"] and not report["safe_state_cycles"]
     if args.json:
         json.dump({**report, "log": result.log, "plant": result.plant_summary.line(),
@@ -125,7 +125,7 @@ def run(args):
     print(f"  fuel: {report['fuel_kg'] * 1e3:.1f} g, {report['fuel_l_per_100km'] or 0:.2f} L/100 km")
     print("  clutch energy: " + (", ".join(f"{k} {v:.0f} J" for k, v in report["clutch_energy_j"].items()) or "none"))
     for kind, w in sorted(report["worst_shift"].items()):
-        metric = next(k for k in w if k not in ("t_cmd", "from", "to"))
+        metric = WORST[kind][0]
         print(f"  worst {kind}: {w['from']}-{w['to']} at {w['t_cmd']:.2f} s, {metric} {w[metric]:.3f}")
     for line in said[:10]:
         print("  " + line)
