@@ -17,8 +17,8 @@ from shiftbench.tools.cli import main
 from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.logs.reading import read_log
 from shiftbench.tools.running.cycles import load_cycle, read_cycle_csv
-from shiftbench.tools.running.drive import (BRAKE_FORCE, DIP_MIN_ACCEL, FUEL_DENSITY, drive, drive_launches,
-                                            drive_report, drive_shifts)
+from shiftbench.tools.running.drive import (BRAKE_FORCE, DIP_MIN_ACCEL, FUEL_DENSITY, drive, drive_from_log,
+                                            drive_launches, drive_report, drive_shifts)
 from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_figure, page_name,
                                                     shift_quality_figure, trace_figure, worst_shift_page,
                                                     write_drive_figures)
@@ -146,13 +146,21 @@ def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):
         assert r["clutch_energy_2_j"] == pytest.approx(s["clutch_energy_2_j"], rel=1e-2)
 
 
-def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_energy():
-    """HWFET's first 30 s: standing, then away on the launch control (tcu/launch.py), up through the gears."""
+def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_energy(tmp_path):
+    """HWFET's first 30 s: standing, then away on the launch control (tcu/launch.py), up through the gears; the
+    report read back from the drive's log (drive_from_log, as a bench's drive is reported) is the same report."""
     cycle = load_cycle("hwfet").window(0, 30)
     setup = setup_of(cycle)
     assert setup.scenario.speed == 0 and setup.scenario.gears[0] == 1
-    result = drive(cycle, setup, SCHEDULE)
+    result = drive(cycle, setup, SCHEDULE, log=tmp_path / "standstill.blf")
     report = drive_report(result)
+    logged = drive_from_log(read_log(tmp_path / "standstill.blf"), cycle, setup)
+    np.testing.assert_array_equal(logged.launching, result.launching)   # the launch control's, from its commands
+    for name in ("gear", "target", "phase"):
+        np.testing.assert_array_equal(getattr(logged, name), getattr(result, name))
+    np.testing.assert_allclose(logged.v, result.v, atol=1e-3)           # TruthSpeeds2.V: 2 mm/s steps
+    np.testing.assert_allclose(logged.pedal, result.pedal, atol=5e-4)   # BenchDriver.Pedal: 0.001 steps
+    assert_same_report(drive_report(logged), report)
     assert report["trace"]["outside_s"] == 0, report["trace"]
     assert report["aborted"] == report["safe_state_cycles"] == 0 and report["fault_memory"] == {}, report
     (launch,) = drive_launches(result)
@@ -161,6 +169,68 @@ def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_e
     # the slip of the launch heats its element: kJ, as a first-gear shift's on-coming (measured 14.9 kJ)
     assert 1e3 < launch["energy_j"] < 3e4 and report["clutch_energy_j"][D] >= round(launch["energy_j"], 1)
     assert report["launches"] == 1 and report["shifts_by_type"].get("power-on-up", 0) >= 2
+
+
+def assert_same_report(got, want, rel=2e-3):
+    """Two reports of one drive, one read from its log (its signals rounded to their DBC steps): equal but for
+    the measured values, each within ``rel``."""
+    assert got.keys() == want.keys()
+    for key in want:
+        if key in ("clutch_energy_j", "trace", "worst_shift", "worst_dip", "fuel_kg", "fuel_l_per_100km",
+                   "launch_energy_j", "distance_km", "shifts_per_km", "worst_sync_error_rpm"):
+            assert _close(got[key], want[key], rel), (key, got[key], want[key])
+        else:
+            assert got[key] == want[key], (key, got[key], want[key])
+
+
+def _close(a, b, rel):
+    if isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], rel) for k in b)
+    if isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_close(x, y, rel) for x, y in zip(a, b))
+    if isinstance(b, float):
+        return a == pytest.approx(b, rel=rel, abs=0.02)
+    return a == b
+
+
+def test_a_drive_on_a_bench_of_processes_in_lockstep(tmp_path, capsys):
+    """HWFET's first 20 s on a bench of processes (the hub, the TCU and the plant as processes, the driver in the
+    bench's): the launch and the upshifts of the same drive in one process, within the band; the bench's driver
+    applies its pedal a cycle or so later than in one process, so the figures are close, not equal."""
+    log = tmp_path / "bench.blf"
+    assert main(["drive", "--cycle", "hwfet", "--from", "0", "--to", "20", "--bench", "--log", str(log),
+                 "--json"]) == 0
+    import json
+    report = json.loads(capsys.readouterr().out)
+    cycle = load_cycle("hwfet").window(0, 20)
+    here = drive_report(drive(cycle, setup_of(cycle), SCHEDULE))
+    assert report["trace"]["outside_s"] == 0 and report["aborted"] == report["safe_state_cycles"] == 0, report
+    assert report["fault_memory"] == {} and report["launches"] == here["launches"] == 1
+    assert report["shifts_by_type"] == here["shifts_by_type"] and report["shifts"] >= 2, (report, here)
+    assert [w["from"] for w in report["worst_shift"].values()] == [w["from"] for w in here["worst_shift"].values()]
+    assert report["distance_km"] == pytest.approx(here["distance_km"], rel=0.05)
+    assert report["duration_s"] == here["duration_s"] == 20.0
+    decoded = read_log(log)
+    assert decoded.damage is None and decoded.truth is not None and "BenchDriver" in decoded.messages
+
+
+def test_a_drive_on_a_bench_in_real_time_completes_with_its_log(tmp_path, capsys):
+    """HWFET's first 10 s in real time (10 s of wall time): what holds whatever the machine's load -- the run
+    completes over the whole window and its log reads back to the drive report.  (At load 7 on two cores the
+    plant lost the TCU for up to 188 cycles, ran to its fail-safe state and exited 3, six of seven shifts
+    aborted; so neither the band nor the shifts are asserted.)"""
+    log = tmp_path / "realtime.blf"
+    code = main(["drive", "--cycle", "hwfet", "--from", "0", "--to", "10", "--bench", "--mode", "realtime",
+                 "--rt-priority", "0", "--log", str(log), "--json"])
+    import json
+    report = json.loads(capsys.readouterr().out)
+    assert code in (0, 1, 3), code   # 1: outside the band or a safe state; 3: the plant lost the TCU for a while
+    assert report["duration_s"] == 10.0 and report["distance_km"] > 0, report
+    decoded = read_log(log)
+    assert decoded.damage is None and decoded.truth["t"][-1] == pytest.approx(10.0, abs=0.02)
+    cycle = load_cycle("hwfet").window(0, 10)
+    again = drive_report(drive_from_log(decoded, cycle, setup_of(cycle)))
+    assert again["shifts"] == report["shifts"] and again["trace"] == report["trace"]
 
 
 def test_the_brake_pedal_brakes_the_car_through_the_plant():

@@ -34,8 +34,9 @@ from .lockstep import VirtualBuses, run_lockstep
 from .simulation import wire_nodes
 from .scenario import Setup
 
-__all__ = ["DriveResult", "drive", "drive_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
-           "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL", "PAGE_MARGIN", "page_window", "WORST"]
+__all__ = ["DriveResult", "drive", "drive_from_log", "CarSpeed", "drive_report", "drive_shifts", "drive_launches",
+           "rolling_start", "page_window", "BRAKE_FORCE", "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL",
+           "PAGE_MARGIN", "WORST"]
 
 #: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
 BRAKE_FORCE = 15e3
@@ -67,11 +68,12 @@ class DriveResult:
     brake: np.ndarray
     truth: np.ndarray            # the plant's truth rows, every sample
     fuel_kg: float               # the fuel the engine burnt
-    plant_summary: object
+    plant_summary: object        # the nodes' summaries (None: a drive read from its log)
     tcu_summary: object
     log: str | None
     loop_time: float
     safe_states: int = 0         # cycles the TCU reported a safe state
+    faults: dict = dataclasses.field(default_factory=dict)   # the TCU's fault memory: code -> occurrences
 
 
 def rolling_start(cycle: Cycle, schedule: ShiftSchedule, gearbox, wheel_radius: float,
@@ -143,10 +145,86 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
         if logger is not None:
             logger.stop()
     n = len(record_v)
+    tcu_summary = tcu.finish()
     return DriveResult(cycle, setup, (np.arange(n) + 1) * dt, np.array(record_v), np.array(gears), np.array(targets),
                        np.array(phases), np.array(launching, dtype=bool),
-                       np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu.finish(),
-                       None if log is None else os.fspath(log), dt, safe[0])
+                       np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu_summary,
+                       None if log is None else os.fspath(log), dt, safe[0],
+                       {code: entry[0] for code, entry in tcu_summary.faults.items()})
+
+
+def drive_from_log(decoded, cycle: Cycle, setup: Setup, log: str | os.PathLike | None = None) -> DriveResult:
+    """The :class:`DriveResult` of a drive of ``cycle`` with ``setup`` from its decoded CAN log (a bench of
+    processes' recording, or :func:`drive`'s log), so that :func:`drive_report` judges it as it judges a drive run
+    here.  Per plant cycle k of the drive (t = (k + 1) loop time, the cycle's end): the car's speed of the truth
+    then, the gear, target and phase of the TCU's status answering cycle k, the driver's pedal and brake of the
+    ``BenchDriver`` frame holding at k, each the last before where a cycle is missing (real time).  Whether the launch control
+    held first gear's element is what its command shows: in first gear on the pair (1, 2) with no shift under way,
+    ``P_d1`` below ``P_hold`` (the strategy holds a locked element at ``P_hold``; a launch saturated at ``P_hold``
+    would read as locked for those cycles).  Fuel: the last ``TruthFuel``; the fault memory: ``TcuFaultMemory``;
+    safe states: the status's ``SafeState``."""
+    from ...errors import LogError
+    from ...dbc.counters import unwrap
+    need = [name for name in ("TcuStatus", "TcuPressureCmd", "BenchDriver", "TruthFuel")
+            if name not in decoded.messages]
+    if decoded.truth is None or need:
+        raise LogError(f"a drive's report needs the truth and the TCU's, the driver's and the fuel frames: the log has "
+                       f"no {', '.join(need) or 'truth frames'}")
+    dt = decoded.loop_time
+    status, command = decoded.messages["TcuStatus"], decoded.messages["TcuPressureCmd"]
+    # the plant's cycles of the drive (a bench's TCU also answers the frames the plant sends after its last)
+    k = np.arange(min(int(round(float(status["_t"].max()) / dt)) + 1, int(math.floor(cycle.duration / dt + 1e-9))))
+
+    def held(cols, at, name, before):
+        """``cols[name]`` of the frame holding at each cycle k (its cycle ``at``, s or cycles), ``before`` before
+        the first."""
+        order = np.argsort(at, kind="stable")
+        i = np.searchsorted(np.asarray(at)[order], k + 1e-6, side="right") - 1
+        values = np.asarray(cols[name], dtype=float)[order]
+        return np.where(i >= 0, values[np.maximum(i, 0)], before)
+
+    on_cycle = status["_t"] / dt
+    gear0 = setup.scenario.gears[0]
+    gear = held(status, on_cycle, "Gear", gear0).astype(int)
+    target = held(status, on_cycle, "TargetGear", gear0).astype(int)
+    phase = held(status, on_cycle, "ShiftPhase", 0).astype(int)
+    safe = held(status, on_cycle, "SafeState", 0)
+    P_d1 = held(command, command["_t"] / dt, "P_d1", setup.calibration.P_hold)
+    pair = held(command, command["_t"] / dt, "ActivePair", 0)
+    launching = (pair == 1) & (gear == 1) & np.isin(phase, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE)]) & \
+        (P_d1 < setup.calibration.P_hold - 1e-6)
+    driver = decoded.messages["BenchDriver"]
+    at = unwrap(np.asarray(driver["AtCycle"]).astype(np.int64))
+    pedal, brake = held(driver, at, "Pedal", setup.scenario.pedal), held(driver, at, "Brake", 0.0)
+    t = (k + 1) * dt
+    truth = decoded.truth
+    v = np.interp(t, truth["t"], truth["V"])
+    faults = {}
+    memory = decoded.messages.get("TcuFaultMemory")
+    if memory is not None:
+        for code, count in zip(memory["Code"].astype(int), memory["Count"].astype(int)):
+            faults[int(code)] = max(faults.get(int(code), 0), int(count))
+    fuel = float(decoded.messages["TruthFuel"]["m_fuel"][-1]) / 1e3   # g -> kg
+    return DriveResult(cycle, setup, t, v, gear, target, phase, launching, pedal, brake, truth, fuel, None, None,
+                       None if log is None else os.fspath(log), dt, int(np.count_nonzero(safe)), faults)
+
+
+class CarSpeed:
+    """The vehicle speed a bench's driver sees on a bench of processes: ``TruthSpeeds2.V`` (m/s) of the newest
+    truth frame the bench has recorded (the car's own speed, as a driver sees the road; not a signal the TCU or
+    the engine controller uses).  :meth:`see` takes each recorded frame; calling it gives the speed."""
+
+    def __init__(self, contract, speed: float = 0.0):
+        spec = contract.spec("TruthSpeeds2")
+        self._id, self._message, self._length = spec.frame_id, spec.message, spec.length
+        self.speed = speed
+
+    def see(self, msg):
+        if msg.arbitration_id == self._id and not msg.is_extended_id and len(msg.data) == self._length:
+            self.speed = float(self._message.decode(bytes(msg.data), decode_choices=False)["V"])
+
+    def __call__(self) -> float:
+        return self.speed
 
 
 def _shift_type(up: bool, pedal: float) -> str:
@@ -278,8 +356,8 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
         "unfinished": sum(s["outcome"] == "unfinished" for s in shifts),
         "cut_by_the_end": sum(s["outcome"] == "cut" for s in shifts),
         "safe_state_cycles": result.safe_states,
-        "fault_memory": {f"0x{code:04X}": {"what": describe_code(code), "count": entry[0]}
-                         for code, entry in sorted(result.tcu_summary.faults.items())},
+        "fault_memory": {f"0x{code:04X}": {"what": describe_code(code), "count": count}
+                         for code, count in sorted(result.faults.items())},
         "clutch_energy_j": {k: round(v, 1) for k, v in sorted(energy.items())},
         "fuel_kg": round(result.fuel_kg, 5),
         "fuel_l_per_100km": round(result.fuel_kg / FUEL_DENSITY / km * 100, 3) if km > 0 else None,

@@ -10,6 +10,7 @@ metrics decoded from what it recorded.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from ...errors import TransportLost, UsageError
@@ -38,8 +39,28 @@ def run(args):
     return report(args, table, children)
 
 
-def run_bench(args, setup):
-    """Run ``setup`` on a bench of processes; (the recorded :class:`FrameTable`, the children)."""
+@dataclasses.dataclass
+class BenchPlan:
+    """What a run puts on a bench of processes beyond its setup; the defaults are a shift's or a series'.
+
+    ``options``: the nodes' setup options (default: those of ``args``, ``runargs.NODE_OPTIONS``); ``plant``,
+    ``tcu``: options for the one node only; ``events``: the bench's requests and resets (default: the setup's
+    shift or series, :func:`~..running.series.schedule`); ``driver(port, cycles)``: the ``BenchDriver`` sender,
+    whose ``send(k)`` the bench calls with the newest plant cycle (default: ``ConstantDriver`` at the setup's
+    pedal); ``watch``: what else sees each frame the bench records (``see(msg)``); ``provenance``: the
+    ``BenchProvenance`` document (default: the setup's)."""
+
+    options: list | None = None
+    plant: tuple = ()
+    tcu: tuple = ()
+    events: list | None = None
+    driver: object = None
+    watch: tuple = ()
+    provenance: dict | None = None
+
+
+def run_bench(args, setup, plan: BenchPlan | None = None):
+    """Run ``setup`` (and ``plan``) on a bench of processes; (the recorded :class:`FrameTable`, the children)."""
     from ..running.children import Child
     from ..running.driver import ConstantDriver
     from ..logs.decode import FrameTable
@@ -54,6 +75,7 @@ def run_bench(args, setup):
                          "shiftbench simulate for one process")
     key, _ = prepare_run(args, setup, args.log)   # what the children will read, too: checked before the log opens
     sc = setup.scenario
+    plan = plan or BenchPlan()
     children = []
     table = FrameTable()
     logger = port = hub = None
@@ -74,7 +96,7 @@ def run_bench(args, setup):
         port = Port(wrap(open_bus(own, "bench bus")), (), tap=recording, secoc=secoc, reconnect_s=args.reconnect,
                     reopen=(lambda which: wrap(open_bus(own, "bench bus"))) if realtime and hub is None else None)
         cycles = PlantCycles(port.contract)
-        recorder = Recorder(port, recording, cycles)
+        recorder = Recorder(port, recording, cycles, plan.watch)
         # real time: each node takes its own default priority (noderun.RT_PRIORITY: the plant, the clock, above
         # the TCU, so a burst of frames being forwarded never delays the cycle itself), or none with the bench's
         # 0; and reopens its bus for as long as the bench does
@@ -85,8 +107,9 @@ def run_bench(args, setup):
         # scheduled, its cycle 0 is everyone's (a lockstep plant started beside the TCU ran ahead of a late
         # intruder and of the request: faults and the shift then came cycles later than in simulate)
         memory = ["--adaptation", args.adaptation] if getattr(args, "adaptation", None) else []
-        options = setup_argv(args, NODE_OPTIONS)   # every option to both: each child loads the whole setup
-        tcu = Child("tcu", ["tcu", *node_args, *options, *memory])
+        # every option to both: each child loads the whole setup
+        options = setup_argv(args, NODE_OPTIONS) if plan.options is None else plan.options
+        tcu = Child("tcu", ["tcu", *node_args, *options, *memory, *plan.tcu])
         children.append(tcu)
         intruder = None
         if setup.faults is not None and setup.faults.third_sender():
@@ -101,14 +124,15 @@ def run_bench(args, setup):
         while secoc is not None and not secoc.knows("BenchShiftRequest") and time.monotonic() < deadline:
             recorder()   # the TCU's SecOC session: the request must carry it
         # the TCU is on the bus now: it hears the request (a hub forwards to connected clients only)
-        port.describe("BenchProvenance", setup.provenance())
-        scheduler = Scheduler(schedule(sc, port.contract))
-        driver = ConstantDriver(port, lambda: cycles.newest, pedal=sc.pedal)
+        port.describe("BenchProvenance", setup.provenance() if plan.provenance is None else plan.provenance)
+        scheduler = Scheduler(schedule(sc, port.contract) if plan.events is None else plan.events)
+        driver = ConstantDriver(port, lambda: cycles.newest, pedal=sc.pedal) if plan.driver is None else \
+            plan.driver(port, cycles)
         for event in scheduler.due(-1):
             send_event(port, event)
         # the lockstep plant waits up to FIRST_COMMAND_WAIT s for its first answer; the real-time one starts its clock
         lockstep = ["--first-timeout", str(FIRST_COMMAND_WAIT)] if args.mode == "lockstep" else []
-        plant = Child("plant", ["plant", *node_args, *options, *lockstep])
+        plant = Child("plant", ["plant", *node_args, *options, *lockstep, *plan.plant])
         children.append(plant)
         if realtime:   # the hub's threads and the recorder: after the last child started, which must not inherit it
             go_realtime(args.rt_priority, "bench")
@@ -149,7 +173,8 @@ def run_bench(args, setup):
 class Recorder:
     """The bench's recording: each frame that arrives on the bench's port (not its own, looped back: the port
     recorded those) into ``recording`` (the log and the frame table), following the plant's cycle (``cycles``);
-    the port's SecOC layer hears them too (the nodes' sessions, which the requests and resets must carry).
+    the port's SecOC layer hears them too (the nodes' sessions, which the requests and resets must carry), and
+    each of ``watch`` (``see(msg)``: a drive's driver its car's speed).
 
     A transport that fails (a hub stopped) is reopened as the port does it (real time: every 0.2 s for up to its
     ``reconnect_s``); the gap goes into the log as a ``BenchRecordingGap`` frame just before the first plant
@@ -157,8 +182,8 @@ class Recorder:
     stops with one line (the nodes report their own fate).
     """
 
-    def __init__(self, port, recording, cycles):
-        self.port, self.listener, self.cycles = port, recording, cycles
+    def __init__(self, port, recording, cycles, watch=()):
+        self.port, self.listener, self.cycles, self.watch = port, recording, cycles, tuple(watch)
         self.recording = True
         self._gaps = 0     # outages of the port noted so far
         self._gap = None   # (newest plant cycle before the gap, its length in s) until a plant frame after it
@@ -191,6 +216,8 @@ class Recorder:
         if msg is None:
             return
         cycle = self.cycles.see(msg)
+        for watcher in self.watch:
+            watcher.see(msg)
         if cycle is not None and self._gap is not None:
             (last, seconds), self._gap = self._gap, None
             self._write(port.sender.encode("BenchRecordingGap", {

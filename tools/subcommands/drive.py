@@ -1,5 +1,7 @@
 """shiftbench drive: a car follows a drive cycle in lockstep -- plant, engine controller and TCU with its shift
-schedule over the in-process bus, the driver model on the pedal and the brake (docs/drive.md).
+schedule over the in-process bus, the driver model on the pedal and the brake (docs/drive.md) -- or, with
+--bench, on a bench of processes (shiftbench bench's: the hub, the TCU and the plant with its engine controller as
+processes, the driver model in the bench's process; --mode realtime on the clock), reported from its log.
 
 Prints the drive report (trace error against the legal band, shifts by type, shifts per km and hunting, clutch
 energy per element, fuel, the worst shift of each type, aborts and safe states); ``--json`` prints it as JSON,
@@ -9,9 +11,13 @@ aborted shift and no safe state, 1 otherwise.
 """
 from __future__ import annotations
 
+import contextlib
+import copy
 import json
 import sys
 
+from ..running.canbus import add_bus_arguments
+from ..running.noderun import add_priority_argument, add_reconnect_argument
 from ..running.runargs import add_setup_arguments, prepare_run
 
 #: the Scenario options a drive takes (the rest -- speed, shift, pedal, duration -- come from the cycle)
@@ -34,6 +40,16 @@ def add_arguments(p):
     p.add_argument("--figures", metavar="DIR", help="write the drive's figures into DIR: the trace and gear, the "
                    "engine's operating points on its BSFC map, the shift quality, each type's worst shift's page")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    g = p.add_argument_group("on a bench of processes")
+    g.add_argument("--bench", action="store_true",
+                   help="run the hub, the TCU and the plant as processes, the driver in this one "
+                        "(see shiftbench bench)")
+    g.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="the bench's mode")
+    add_priority_argument(g, "bench")
+    add_reconnect_argument(g)
+    g.add_argument("--timeout", type=float, help="wall seconds before the bench is abandoned "
+                                                 "(default: 60 + twice the simulated time)")
+    add_bus_arguments(p)
 
 
 def drive_setup(args, cycle, schedule):
@@ -82,6 +98,43 @@ def _write_rows(path, shifts):
         writer.writerows(rows)
 
 
+def on_bench(args, cycle, setup):
+    """Drive ``cycle`` with ``setup`` on a bench of processes (:func:`.bench.run_bench`): the nodes started where
+    the drive starts (``drive_setup``'s speed, gear and pedal), the plant with the drive's brakes, the TCU with
+    ``--schedule`` and its launch control, no request or reset from the bench, and the bench's driver
+    (:class:`~..running.driver.CycleDriver` with the :class:`~..running.driver.PreviewDriver` on the cycle) seeing
+    the car's speed on the truth frames it records.  Returns the :class:`~..running.drive.DriveResult` read back
+    from the log and the exit code the children give (None: every one ended cleanly)."""
+    from ...dbc import contract
+    from ...errors import UsageError
+    from ..logs.reading import read_log
+    from ..running.drive import BRAKE_FORCE, CarSpeed, drive_from_log
+    from ..running.driver import CycleDriver, PreviewDriver
+    from ..running.runargs import NODE_OPTIONS, setup_argv
+    from . import bench
+    sc = setup.scenario
+    if not sc.truth:
+        raise UsageError("drive --bench: the bench's driver sees the car's speed on the truth frames, which "
+                         "--no-truth turns off")
+    start = copy.copy(args)   # the children load the drive's setup: its start and window as options
+    for field in ("speed", "shift", "pedal", "duration", "t_shift", "gearbox"):
+        setattr(start, field, getattr(sc, field))
+    start.faults = None   # a drive runs without faults (drive_setup's)
+    c = contract()
+    dt = sc.loop_time or c.loop_time
+    speed, model = CarSpeed(c, sc.speed), PreviewDriver(cycle)
+    plan = bench.BenchPlan(
+        options=setup_argv(start, NODE_OPTIONS), plant=("--brake-max", repr(BRAKE_FORCE * setup.plant.h_f)),
+        tcu=("--schedule", args.schedule, "--launch"), events=[],
+        driver=lambda port, cycles: CycleDriver(port, lambda: cycles.newest, model, speed, dt), watch=(speed,),
+        provenance={**setup.provenance(), "cycle": cycle.name, "cycle_duration": cycle.duration})
+    if args.timeout is None:
+        args.timeout = 60.0 + 2.0 * cycle.duration
+    _, children = bench.run_bench(args, setup, plan)
+    code = bench.report_children(children)
+    return drive_from_log(read_log(args.log), cycle, setup, args.log), code
+
+
 def run(args):
     from tqdm import tqdm
 
@@ -94,11 +147,16 @@ def run(args):
     cycle = load_cycle(args.cycle).window(args.start, args.end)
     schedule = load_schedule(args.schedule)
     setup = drive_setup(args, cycle, schedule)
-    key, _ = prepare_run(args, setup, args.log)
-    said = []
-    cycles = int(cycle.duration / (setup.scenario.loop_time or 0.016))
-    with tqdm(total=cycles, unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
-        result = drive(cycle, setup, schedule, log=args.log, progress=bar.update, secoc_key=key, say=said.append)
+    said, code = [], None
+    if args.bench:
+        # the bench's and its nodes' lines go to stderr with --json: stdout is the JSON document alone
+        with contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
+            result, code = on_bench(args, cycle, setup)
+    else:
+        key, _ = prepare_run(args, setup, args.log)
+        cycles = int(cycle.duration / (setup.scenario.loop_time or 0.016))
+        with tqdm(total=cycles, unit="cycle", disable=None, leave=False, file=sys.stderr) as bar:
+            result = drive(cycle, setup, schedule, log=args.log, progress=bar.update, secoc_key=key, say=said.append)
     shifts = drive_shifts(result)
     report = drive_report(result, shifts)
     if args.shifts_out:
@@ -107,11 +165,12 @@ def run(args):
         from ..running.drive_figures import write_drive_figures
         write_drive_figures(result, shifts, args.figures, report["worst_shift"])
     ok = report["trace"]["outside_s"] == 0 and not report["aborted"] and not report["safe_state_cycles"]
+    exit_code = code or (0 if ok else 1)
     if args.json:
-        json.dump({**report, "log": result.log, "plant": result.plant_summary.line(),
-                   "tcu": result.tcu_summary.line(), "tcu_said": said}, sys.stdout, indent=2)
+        summaries = {} if args.bench else {"plant": result.plant_summary.line(), "tcu": result.tcu_summary.line()}
+        json.dump({**report, "log": result.log, **summaries, "tcu_said": said}, sys.stdout, indent=2)
         print()
-        return 0 if ok else 1
+        return exit_code
     t = report["trace"]
     print(f"drive: {report['cycle']}, {report['duration_s']:g} s, {report['distance_km']:.3f} km "
           f"(cycle {report['cycle_distance_km']:.3f} km) on {setup.plant_gearbox().name} -> {result.log}")
@@ -129,4 +188,4 @@ def run(args):
         print(f"  worst {kind}: {w['from']}-{w['to']} at {w['t_cmd']:.2f} s, {metric} {w[metric]:.3f}")
     for line in said[:10]:
         print("  " + line)
-    return 0 if ok else 1
+    return exit_code

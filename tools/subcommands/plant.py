@@ -8,7 +8,8 @@ cycle, at most --timeout s, the first one too: start the TCU first) or in real
 time (on the clock, latest valid command).  Stops after the scenario's duration
 or on SIGINT/SIGTERM with a summary line; exit code 3 when the TCU was lost.
 A series (--shifts N) runs N segments of --duration; BenchReset frames put the
-plant back in first gear with the truth of the shift they name.
+plant back in first gear with the truth of the shift they name.  --brake-max gives
+the driver's brake pedal (BenchDriver.Brake) its wheel brakes (shiftbench drive --bench).
 """
 from __future__ import annotations
 
@@ -32,6 +33,9 @@ def add_arguments(p):
     p.add_argument("--miss-after", type=float, metavar="SECONDS",
                    help="lockstep: a command not come within this long is lost, the cycle runs without it "
                         "(default with --faults: 0.25; without: a lost command ends the run after --timeout)")
+    p.add_argument("--brake-max", type=float, metavar="N_M",
+                   help="the wheel brake torque (N m) at full brake pedal (BenchDriver.Brake; a drive's: "
+                        "15 kN at the tyres; default: no brake pedal)")
     add_reconnect_argument(p)
 
 
@@ -43,6 +47,8 @@ def run(args):
         value = getattr(args, name)
         if value is not None and not value > 0:
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
+    if args.brake_max is not None and not args.brake_max >= 0:
+        raise UsageError(f"--brake-max {args.brake_max:g}: a brake torque is >= 0 N m")
     stop = StopFlag()
     setup = setup_from_args(args)
     key, _ = prepare_run(args, setup, args.log)
@@ -64,7 +70,7 @@ def run(args):
             truth_bus = open_bus(truth_config, "truth bus")
         port = Port(bus, CONSUMES, truth_bus=truth_bus, tap=log, tap_received=True,
                     reopen=reopen if args.mode == "realtime" else None, reconnect_s=args.reconnect, secoc=secoc)
-        node = setup.plant_node(port)
+        node = setup.plant_node(port, **({"brake_max": args.brake_max} if args.brake_max else {}))
         cycles = sc.timing(node.port.contract)[2] * sc.shifts
         settle()
         if args.mode == "realtime":

@@ -6,7 +6,8 @@ requests (BenchShiftRequest: shiftbench request, or a bench) and test-cell
 resets (BenchReset), serves UDS diagnostics (0x7E1/0x7DF -> 0x7E9; shiftbench diag),
 learns its fill time from shift to shift with --adapt
 (--adaptation FILE: its memory, read at start and written back on a clean stop),
-and stops on SIGINT/SIGTERM, or --idle-exit seconds after the last plant cycle,
+chooses every gear itself with --schedule (and launches on first gear's element with --launch:
+shiftbench drive --bench), and stops on SIGINT/SIGTERM, or --idle-exit seconds after the last plant cycle,
 with a summary line.
 """
 from __future__ import annotations
@@ -30,6 +31,11 @@ def add_arguments(p):
                    help="exit this long after the last plant cycle, not counting time with the transport "
                         "down (default: run until stopped)")
     add_reconnect_argument(p)
+    p.add_argument("--schedule", metavar="NAME|TOML",
+                   help="run this shift schedule (a shipped name or a TOML file with [schedule]): the TCU picks every "
+                        "gear from the driver's BenchDriver and the output speed (shiftbench drive --bench)")
+    p.add_argument("--launch", action="store_true",
+                   help="first gear's element is the launch clutch (docs/drive.md; on by itself at --speed 0)")
     p.add_argument("--diag-identifiers", metavar="FILE",
                    help="UDS identifier file: IDs, DIDs, the SecurityAccess secret (default: the installed "
                         "diagnostics.toml; docs/diagnostics.md)")
@@ -50,6 +56,10 @@ def run(args):
             raise UsageError(f"--{name.replace('_', '-')} {value:g}: must be > 0 s")
     stop = StopFlag()
     setup = setup_from_args(args)
+    schedule = None
+    if args.schedule:
+        from ...tcu.schedule import load_schedule
+        schedule = load_schedule(args.schedule)
     key, files = prepare_run(args, setup, args.log)
     sc = setup.scenario
     adaptation = adaptation_from_args(args, setup, sc.timing(contract())[0], lambda text: print(text, flush=True))
@@ -77,7 +87,8 @@ def run(args):
         dt = sc.loop_time or port.contract.loop_time
         node = setup.tcu_node(port, log=lambda text: print(text, flush=True), files=files, truth_source=reader,
                               adaptation=adaptation, partial_wait=0.25 * dt if realtime else LOCKSTEP_PARTIAL_WAIT,
-                              gap_after=3 * dt if realtime else None)
+                              gap_after=3 * dt if realtime else None, schedule=schedule,
+                              **({"launch": True} if args.launch else {}))
         if args.diag_identifiers:
             attach(node, diagnostic)
         settle()
