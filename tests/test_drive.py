@@ -269,6 +269,10 @@ def test_the_drive_command_writes_its_log_its_rows_and_a_json_report(tmp_path, c
     (["--cycle", "hwfet", "--from", "10", "--to", "5"], "a window 10 .. 5 s"),
     (["--cycle", "hwfet", "--from", "10", "--shifts-out", "x.txt"], "give a .csv or .parquet file"),
     (["--cycle", "hwfet", "--from", "10", "--schedule", "nope"], "nope"),
+    (["--cycle", "hwfet", "--from", "10", "--mode", "realtime"], "give --bench too"),
+    (["--cycle", "hwfet", "--from", "10", "--bench", "--no-truth", "--estimator", "direct"],
+     "which --no-truth turns off"),
+    (["--cycle", "hwfet", "--from", "10", "--bench", "--interface", "virtual"], "cannot carry a bench of processes"),
 ])
 def test_a_bad_drive_is_one_line_and_exit_2(argv, says, capsys, tmp_path):
     assert main(["drive", *argv, "--log", str(tmp_path / "x.blf")]) == 2

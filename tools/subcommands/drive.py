@@ -144,6 +144,8 @@ def run(args):
     from ..running.drive import WORST, drive, drive_report, drive_shifts
     if args.shifts_out and not args.shifts_out.endswith((".csv", ".parquet")):
         raise UsageError(f"--shifts-out {args.shifts_out}: give a .csv or .parquet file")
+    if args.mode == "realtime" and not args.bench:
+        raise UsageError("--mode realtime is a bench's: give --bench too (one process runs in lockstep)")
     cycle = load_cycle(args.cycle).window(args.start, args.end)
     schedule = load_schedule(args.schedule)
     setup = drive_setup(args, cycle, schedule)
