@@ -5,6 +5,7 @@ The drives here are windows of HWFET (the highway cycle: the car rolls all along
 launch from standstill; each asserts what the report says against what the run did."""
 import argparse
 import math
+import os
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -18,10 +19,11 @@ from shiftbench.tools.cli import main
 from shiftbench.tools.logs.analysis import shift_rows
 from shiftbench.tools.logs.reading import read_log
 from shiftbench.tools.running.cycles import load_cycle, read_cycle_csv
-from shiftbench.tools.running.drive import (BRAKE_FORCE, FUEL_DENSITY, drive, drive_launches, drive_report,
-                                            drive_shifts)
-from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_figure, shift_quality_figure,
-                                                    trace_figure, write_drive_figures)
+from shiftbench.tools.running.drive import (BRAKE_FORCE, DIP_MIN_ACCEL, FUEL_DENSITY, drive, drive_from_log,
+                                            drive_launches, drive_report, drive_shifts)
+from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_figure, page_name,
+                                                    shift_quality_figure, trace_figure, worst_shift_page,
+                                                    write_drive_figures)
 from shiftbench.tools.subcommands import drive as drive_command
 
 SCHEDULE = load_schedule("six-speed")
@@ -100,6 +102,42 @@ def test_the_drive_figures_show_the_run(highway, tmp_path):
                                                                          for n in FIGURES)
 
 
+def test_the_worst_shift_of_each_type_has_its_detail_page_on_its_window_of_the_drive_log(highway, tmp_path):
+    """The report's worst power-on upshift (the lowest judged dip ratio) and its page window: 0.5 s before its
+    t_cmd to 0.6 s after its t_lock; the page -- the shift matrix's, on that window of the drive's log -- draws
+    speeds, pressures, torques, the torque request and its acknowledgement over exactly that window."""
+    result, shifts, log, _ = highway
+    report = drive_report(result, shifts)
+    worst = report["worst_shift"]
+    assert list(worst) == ["power-on-up"]   # a highway's acceleration: upshifts only
+    (w,) = worst.values()
+    judged = [s for s in shifts if s["type"] == "power-on-up" and s.get("a_post", 0) >= DIP_MIN_ACCEL]
+    row = min(judged, key=lambda s: s["torque_phase_dip_ratio"])
+    assert (w["t_cmd"], w["from"], w["to"], w["torque_phase_dip_ratio"]) == (
+        row["t_cmd"], row["from"], row["to"], row["torque_phase_dip_ratio"])
+    assert w["window"] == [round(row["t_cmd"] - 0.5, 3), round(row["t_lock"] + 0.6, 3)]
+    assert row["t_end"] is None or row["t_end"] >= row["t_lock"] + 0.6   # the next shift starts after it
+    paths = write_drive_figures(result, shifts, tmp_path, worst)
+    assert [os.path.basename(p) for p in paths] == [*FIGURES, page_name("power-on-up")]
+    assert (tmp_path / page_name("power-on-up")).stat().st_size > 10_000
+    page = worst_shift_page(read_log(log), "power-on-up", w, "hwfet")
+    t0, t1 = w["window"]
+    drawn = {line.get_gid().split("|", 1)[1]: line for ax in page.axes for line in ax.lines
+             if line.get_gid() and not line.get_gid().startswith(("request", "trigger"))}
+    assert {"TruthSpeeds1.w_e", "TruthPressures.P_c2", "TruthClutchTorques.T_c2", "TcuTorqueRequest.RequestedTorque",
+            "EcmTorqueStatus.AckCounter"} <= set(drawn), sorted(drawn)
+    for name, line in drawn.items():   # each signal over the window, sampled to its ends (4 ms truth, 16 ms cycle)
+        x = np.asarray(line.get_xdata(), dtype=float)
+        assert t0 - 1e-9 <= x.min() <= t0 + 0.016 and t1 - 0.016 <= x.max() <= t1 + 1e-9, (name, x.min(), x.max())
+    truth = result.truth[(result.truth["t"] >= t0 - 1e-9) & (result.truth["t"] <= t1 + 1e-9)]
+    np.testing.assert_allclose(drawn["TruthSpeeds1.w_e"].get_ydata(), truth["w_e"], atol=0.05)   # the log's rounding
+    requests = [float(line.get_gid().split("|")[1]) for line in page.axes[0].lines
+                if (line.get_gid() or "").startswith("request")]
+    assert requests == [pytest.approx(w["t_cmd"], abs=1e-9)]   # the one shift request inside: its own
+    from matplotlib import pyplot
+    pyplot.close(page)
+
+
 def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):
     result, shifts, log, _ = highway
     rows = [r for r in shift_rows(read_log(log), "hwfet") if r["complete"]]
@@ -110,13 +148,21 @@ def test_analyze_of_the_drive_log_finds_the_same_shifts(highway):
         assert r["clutch_energy_2_j"] == pytest.approx(s["clutch_energy_2_j"], rel=1e-2)
 
 
-def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_energy():
-    """HWFET's first 30 s: standing, then away on the launch control (tcu/launch.py), up through the gears."""
+def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_energy(tmp_path):
+    """HWFET's first 30 s: standing, then away on the launch control (tcu/launch.py), up through the gears; the
+    report read back from the drive's log (drive_from_log, as a bench's drive is reported) is the same report."""
     cycle = load_cycle("hwfet").window(0, 30)
     setup = setup_of(cycle)
     assert setup.scenario.speed == 0 and setup.scenario.gears[0] == 1
-    result = drive(cycle, setup, SCHEDULE)
+    result = drive(cycle, setup, SCHEDULE, log=tmp_path / "standstill.blf")
     report = drive_report(result)
+    logged = drive_from_log(read_log(tmp_path / "standstill.blf"), cycle, setup)
+    np.testing.assert_array_equal(logged.launching, result.launching)   # the launch control's, from its commands
+    for name in ("gear", "target", "phase"):
+        np.testing.assert_array_equal(getattr(logged, name), getattr(result, name))
+    np.testing.assert_allclose(logged.v, result.v, atol=1e-3)           # TruthSpeeds2.V: 2 mm/s steps
+    np.testing.assert_allclose(logged.pedal, result.pedal, atol=5e-4)   # BenchDriver.Pedal: 0.001 steps
+    assert_same_report(drive_report(logged), report)
     assert report["trace"]["outside_s"] == 0, report["trace"]
     assert report["aborted"] == report["safe_state_cycles"] == 0 and report["fault_memory"] == {}, report
     (launch,) = drive_launches(result)
@@ -125,6 +171,68 @@ def test_a_drive_from_standstill_launches_on_first_gears_element_and_books_its_e
     # the slip of the launch heats its element: kJ, as a first-gear shift's on-coming (measured 14.9 kJ)
     assert 1e3 < launch["energy_j"] < 3e4 and report["clutch_energy_j"][D] >= round(launch["energy_j"], 1)
     assert report["launches"] == 1 and report["shifts_by_type"].get("power-on-up", 0) >= 2
+
+
+def assert_same_report(got, want, rel=2e-3):
+    """Two reports of one drive, one read from its log (its signals rounded to their DBC steps): equal but for
+    the measured values, each within ``rel``."""
+    assert got.keys() == want.keys()
+    for key in want:
+        if key in ("clutch_energy_j", "trace", "worst_shift", "worst_dip", "fuel_kg", "fuel_l_per_100km",
+                   "launch_energy_j", "distance_km", "shifts_per_km", "worst_sync_error_rpm"):
+            assert _close(got[key], want[key], rel), (key, got[key], want[key])
+        else:
+            assert got[key] == want[key], (key, got[key], want[key])
+
+
+def _close(a, b, rel):
+    if isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], rel) for k in b)
+    if isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_close(x, y, rel) for x, y in zip(a, b))
+    if isinstance(b, float):
+        return a == pytest.approx(b, rel=rel, abs=0.02)
+    return a == b
+
+
+def test_a_drive_on_a_bench_of_processes_in_lockstep(tmp_path, capsys):
+    """HWFET's first 20 s on a bench of processes (the hub, the TCU and the plant as processes, the driver in the
+    bench's): the launch and the upshifts of the same drive in one process, within the band; the bench's driver
+    applies its pedal a cycle or so later than in one process, so the figures are close, not equal."""
+    log = tmp_path / "bench.blf"
+    assert main(["drive", "--cycle", "hwfet", "--from", "0", "--to", "20", "--bench", "--log", str(log),
+                 "--json"]) == 0
+    import json
+    report = json.loads(capsys.readouterr().out)
+    cycle = load_cycle("hwfet").window(0, 20)
+    here = drive_report(drive(cycle, setup_of(cycle), SCHEDULE))
+    assert report["trace"]["outside_s"] == 0 and report["aborted"] == report["safe_state_cycles"] == 0, report
+    assert report["fault_memory"] == {} and report["launches"] == here["launches"] == 1
+    assert report["shifts_by_type"] == here["shifts_by_type"] and report["shifts"] >= 2, (report, here)
+    assert [w["from"] for w in report["worst_shift"].values()] == [w["from"] for w in here["worst_shift"].values()]
+    assert report["distance_km"] == pytest.approx(here["distance_km"], rel=0.05)
+    assert report["duration_s"] == here["duration_s"] == 20.0
+    decoded = read_log(log)
+    assert decoded.damage is None and decoded.truth is not None and "BenchDriver" in decoded.messages
+
+
+def test_a_drive_on_a_bench_in_real_time_completes_with_its_log(tmp_path, capsys):
+    """HWFET's first 10 s in real time (10 s of wall time): what holds whatever the machine's load -- the run
+    completes over the whole window and its log reads back to the drive report.  (At load 7 on two cores the
+    plant lost the TCU for up to 188 cycles, ran to its fail-safe state and exited 3, six of seven shifts
+    aborted; so neither the band nor the shifts are asserted.)"""
+    log = tmp_path / "realtime.blf"
+    code = main(["drive", "--cycle", "hwfet", "--from", "0", "--to", "10", "--bench", "--mode", "realtime",
+                 "--rt-priority", "0", "--log", str(log), "--json"])
+    import json
+    report = json.loads(capsys.readouterr().out)
+    assert code in (0, 1, 3), code   # 1: outside the band or a safe state; 3: the plant lost the TCU for a while
+    assert report["duration_s"] == 10.0 and report["distance_km"] > 0, report
+    decoded = read_log(log)
+    assert decoded.damage is None and decoded.truth["t"][-1] == pytest.approx(10.0, abs=0.02)
+    cycle = load_cycle("hwfet").window(0, 10)
+    again = drive_report(drive_from_log(decoded, cycle, setup_of(cycle)))
+    assert again["shifts"] == report["shifts"] and again["trace"] == report["trace"]
 
 
 def test_the_brake_pedal_brakes_the_car_through_the_plant():
@@ -165,6 +273,10 @@ def test_the_drive_command_writes_its_log_its_rows_and_a_json_report(tmp_path, c
     (["--cycle", "hwfet", "--from", "10", "--schedule", "nope"], "nope"),
     (["--cycle", "hwfet", "--from", "10", "--adaptation", "m.json"], "needs --adapt"),
     (["--cycle", "hwfet", "--fill-time-error=-0.22"], "makes the true fill time of element A negative"),
+    (["--cycle", "hwfet", "--from", "10", "--mode", "realtime"], "give --bench too"),
+    (["--cycle", "hwfet", "--from", "10", "--bench", "--no-truth", "--estimator", "direct"],
+     "which --no-truth turns off"),
+    (["--cycle", "hwfet", "--from", "10", "--bench", "--interface", "virtual"], "cannot carry a bench of processes"),
 ])
 def test_a_bad_drive_is_one_line_and_exit_2(argv, says, capsys, tmp_path):
     assert main(["drive", *argv, "--log", str(tmp_path / "x.blf")]) == 2
@@ -289,3 +401,37 @@ def test_the_drive_command_keeps_the_memory_in_its_file_and_reports_it(tmp_path,
     assert {k: v.shifts for k, v in second.items()} == {"C": 4, "B": 2, "D": 2}
     c = cells["C"]
     assert f"C: fill time {second['C'].fill_time:.4f} s" in out and second["C"].fill_time > c["fill_time_s"] - EPS
+
+
+def test_a_rolling_start_counts_no_launch_until_the_car_stops_and_starts_again():
+    """Windows of WLTC 3b that start on the move in first gear.  15 s on (2.75 m/s, the input above the element's
+    opening speed): the TCU's first cycle, before the input sensor's first edges, read the input as 0 and opened
+    first gear's element (the old report: one launch, 0 .. 0.048 s); now the element stays locked.  535 s on
+    (0.89 m/s, the input at 400 rpm, below the opening speed): the element opens and slips the car away without
+    a stop -- no launch.  525 s on: the car stops at 530 s and starts again -- one launch."""
+    def launches(start, end):
+        cycle = load_cycle("wltc3b").window(start, end)
+        result = drive(cycle, setup_of(cycle), SCHEDULE)
+        assert result.setup.scenario.speed > 0.5 and result.setup.scenario.gears[0] == 1
+        report = drive_report(result)
+        assert report["trace"]["outside_s"] == 0, report["trace"]
+        return result, drive_launches(result), report["launches"]
+
+    result, openings, counted = launches(15, 25)
+    assert openings == [] and counted == 0 and not result.launching.any()
+    result, (opening,), counted = launches(535, 545)
+    assert opening["locked"] and not opening["from_rest"] and counted == 0
+    assert opening["t_start"] < 0.05 and result.v.min() > 0.8   # opened at once, the car rolling all along
+    result, (opening,), counted = launches(525, 545)
+    assert opening["locked"] and opening["from_rest"] and counted == 1
+    assert result.v.min() < 0.05 and opening["t_start"] < 5.0 < opening["t_end"]   # the stop at 530 s inside it
+
+
+def test_the_launch_control_starts_open_at_standstill_and_never_opens_on_an_unmeasured_input():
+    from shiftbench.tcu.calibration import Calibration
+    from shiftbench.tcu.launch import LaunchControl, LaunchState
+    cal = Calibration()
+    assert LaunchControl(cal, 0.016, standing=True).state == LaunchState.KISS
+    rolling = LaunchControl(cal, 0.016)
+    assert rolling.update(0.0, 0.0, 50.0, 0.3, measured=False) is None and rolling.engaged
+    assert rolling.update(0.0, 0.0, 50.0, 0.3) is not None and rolling.state == LaunchState.SLIP

@@ -37,8 +37,9 @@ from .lockstep import VirtualBuses, run_lockstep
 from .simulation import wire_nodes
 from .scenario import Setup
 
-__all__ = ["DriveResult", "drive", "drive_report", "adaptation_report", "drive_shifts", "drive_launches", "rolling_start", "BRAKE_FORCE",
-           "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL"]
+__all__ = ["DriveResult", "drive", "drive_from_log", "CarSpeed", "drive_report", "adaptation_report",
+           "drive_shifts", "drive_launches", "rolling_start", "page_window", "BRAKE_FORCE", "FUEL_DENSITY",
+           "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL", "PAGE_MARGIN", "WORST"]
 
 #: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
 BRAKE_FORCE = 15e3
@@ -51,6 +52,9 @@ STANDSTILL = 0.5
 DIP_MIN_ACCEL = 0.2
 #: s: a shift that undoes the one before it within this time is hunting
 HUNTING_S = 3.0
+#: s: a worst shift's detail page shows its shift from this long before t_cmd to this long after t_lock
+#: (the metrics' windows: a_pre 0.2 s before t_cmd, a_post and the lock-up shock up to 0.4 s after t_lock)
+PAGE_MARGIN = (0.5, 0.6)
 
 
 @dataclasses.dataclass
@@ -67,11 +71,12 @@ class DriveResult:
     brake: np.ndarray
     truth: np.ndarray            # the plant's truth rows, every sample
     fuel_kg: float               # the fuel the engine burnt
-    plant_summary: object
+    plant_summary: object        # the nodes' summaries (None: a drive read from its log)
     tcu_summary: object
     log: str | None
     loop_time: float
     safe_states: int = 0         # cycles the TCU reported a safe state
+    faults: dict = dataclasses.field(default_factory=dict)   # the TCU's fault memory: code -> occurrences
     adaptation: object = None    # the TCU's Adaptation as the drive left it (tcu/adaptation.py)
     adapt_events: list = dataclasses.field(default_factory=list)   # each shift it evaluated: t, element, outcome, fill
 
@@ -152,10 +157,86 @@ def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.Pat
         if logger is not None:
             logger.stop()
     n = len(record_v)
+    tcu_summary = tcu.finish()
     return DriveResult(cycle, setup, (np.arange(n) + 1) * dt, np.array(record_v), np.array(gears), np.array(targets),
                        np.array(phases), np.array(launching, dtype=bool),
-                       np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu.finish(),
-                       None if log is None else os.fspath(log), dt, safe[0], tcu.adaptation, events)
+                       np.array(pedals), np.array(brakes), truth, fuel, plant_summary, tcu_summary,
+                       None if log is None else os.fspath(log), dt, safe[0],
+                       {code: entry[0] for code, entry in tcu_summary.faults.items()}, tcu.adaptation, events)
+
+
+def drive_from_log(decoded, cycle: Cycle, setup: Setup, log: str | os.PathLike | None = None) -> DriveResult:
+    """The :class:`DriveResult` of a drive of ``cycle`` with ``setup`` from its decoded CAN log (a bench of
+    processes' recording, or :func:`drive`'s log), so that :func:`drive_report` judges it as it judges a drive run
+    here.  Per plant cycle k of the drive (t = (k + 1) loop time, the cycle's end): the car's speed of the truth
+    then, the gear, target and phase of the TCU's status answering cycle k, the driver's pedal and brake of the
+    ``BenchDriver`` frame holding at k, each the last before where a cycle is missing (real time).  Whether the launch control
+    held first gear's element is what its command shows: in first gear on the pair (1, 2) with no shift under way,
+    ``P_d1`` below ``P_hold`` (the strategy holds a locked element at ``P_hold``; a launch saturated at ``P_hold``
+    would read as locked for those cycles).  Fuel: the last ``TruthFuel``; the fault memory: ``TcuFaultMemory``;
+    safe states: the status's ``SafeState``."""
+    from ...errors import LogError
+    from ...dbc.counters import unwrap
+    need = [name for name in ("TcuStatus", "TcuPressureCmd", "BenchDriver", "TruthFuel")
+            if name not in decoded.messages]
+    if decoded.truth is None or need:
+        raise LogError(f"a drive's report needs the truth and the TCU's, the driver's and the fuel frames: the log has "
+                       f"no {', '.join(need) or 'truth frames'}")
+    dt = decoded.loop_time
+    status, command = decoded.messages["TcuStatus"], decoded.messages["TcuPressureCmd"]
+    # the plant's cycles of the drive (a bench's TCU also answers the frames the plant sends after its last)
+    k = np.arange(min(int(round(float(status["_t"].max()) / dt)) + 1, int(math.floor(cycle.duration / dt + 1e-9))))
+
+    def held(cols, at, name, before):
+        """``cols[name]`` of the frame holding at each cycle k (its cycle ``at``, s or cycles), ``before`` before
+        the first."""
+        order = np.argsort(at, kind="stable")
+        i = np.searchsorted(np.asarray(at)[order], k + 1e-6, side="right") - 1
+        values = np.asarray(cols[name], dtype=float)[order]
+        return np.where(i >= 0, values[np.maximum(i, 0)], before)
+
+    on_cycle = status["_t"] / dt
+    gear0 = setup.scenario.gears[0]
+    gear = held(status, on_cycle, "Gear", gear0).astype(int)
+    target = held(status, on_cycle, "TargetGear", gear0).astype(int)
+    phase = held(status, on_cycle, "ShiftPhase", 0).astype(int)
+    safe = held(status, on_cycle, "SafeState", 0)
+    P_d1 = held(command, command["_t"] / dt, "P_d1", setup.calibration.P_hold)
+    pair = held(command, command["_t"] / dt, "ActivePair", 0)
+    launching = (pair == 1) & (gear == 1) & np.isin(phase, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE)]) & \
+        (P_d1 < setup.calibration.P_hold - 1e-6)
+    driver = decoded.messages["BenchDriver"]
+    at = unwrap(np.asarray(driver["AtCycle"]).astype(np.int64))
+    pedal, brake = held(driver, at, "Pedal", setup.scenario.pedal), held(driver, at, "Brake", 0.0)
+    t = (k + 1) * dt
+    truth = decoded.truth
+    v = np.interp(t, truth["t"], truth["V"])
+    faults = {}
+    memory = decoded.messages.get("TcuFaultMemory")
+    if memory is not None:
+        for code, count in zip(memory["Code"].astype(int), memory["Count"].astype(int)):
+            faults[int(code)] = max(faults.get(int(code), 0), int(count))
+    fuel = float(decoded.messages["TruthFuel"]["m_fuel"][-1]) / 1e3   # g -> kg
+    return DriveResult(cycle, setup, t, v, gear, target, phase, launching, pedal, brake, truth, fuel, None, None,
+                       None if log is None else os.fspath(log), dt, int(np.count_nonzero(safe)), faults)
+
+
+class CarSpeed:
+    """The vehicle speed a bench's driver sees on a bench of processes: ``TruthSpeeds2.V`` (m/s) of the newest
+    truth frame the bench has recorded (the car's own speed, as a driver sees the road; not a signal the TCU or
+    the engine controller uses).  :meth:`see` takes each recorded frame; calling it gives the speed."""
+
+    def __init__(self, contract, speed: float = 0.0):
+        spec = contract.spec("TruthSpeeds2")
+        self._id, self._message, self._length = spec.frame_id, spec.message, spec.length
+        self.speed = speed
+
+    def see(self, msg):
+        if msg.arbitration_id == self._id and not msg.is_extended_id and len(msg.data) == self._length:
+            self.speed = float(self._message.decode(bytes(msg.data), decode_choices=False)["V"])
+
+    def __call__(self) -> float:
+        return self.speed
 
 
 def _shift_type(up: bool, powered: bool) -> str:
@@ -163,10 +244,11 @@ def _shift_type(up: bool, powered: bool) -> str:
 
 
 def drive_shifts(result: DriveResult) -> list:
-    """Each shift of a drive: the TCU's phase leaving rest, its gears (from, to), type, outcome and metrics
-    (docs/metrics.md, on the truth of the pair it ran on, up to the next shift or the launch control's opening of
-    first gear's element at a stop, whichever comes first), the slot energies booked on the elements by name, and
-    the adaptation's verdict on it (its on-coming element, the outcome, the fill time it detected)."""
+    """Each shift of a drive: the TCU's phase leaving rest (``t_cmd``), its gears (from, to), type, outcome and
+    metrics (docs/metrics.md, on the truth of the pair it ran on, up to ``t_end``: the next shift or the launch
+    control's opening of first gear's element at a stop, whichever comes first; None: the drive's end), the slot
+    energies booked on the elements by name, and the adaptation's verdict on it (its on-coming element, the
+    outcome, the fill time it detected)."""
     box = result.setup.plant_gearbox()
     ph = result.phase
     rest = np.isin(ph, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE), int(ShiftPhase.FAULT)])
@@ -195,7 +277,7 @@ def drive_shifts(result: DriveResult) -> list:
         verdict = next((e for e in result.adapt_events if t_cmd < e["t"] <= t_next), {})
         kind = metrics.get("shift_type")   # power-on or coast as docs/metrics.md says; without one the pedal's
         powered = kind.startswith("power-on") if kind else float(result.pedal[i]) > 0
-        out.append({"t_cmd": t_cmd, "from": before, "to": target, "type": _shift_type(up, powered),
+        out.append({"t_cmd": t_cmd, "t_end": t_end, "from": before, "to": target, "type": _shift_type(up, powered),
                     "outcome": "fault" if faulted else "done" if after == target else
                     "cut" if end == len(ph) and not rest[-1] else "unfinished",   # cut: by the drive's end
                     "energy_j": {k: v for k, v in energies.items() if v is not None},
@@ -205,9 +287,12 @@ def drive_shifts(result: DriveResult) -> list:
 
 
 def drive_launches(result: DriveResult) -> list:
-    """Each launch of a drive (the TCU's launch control holding first gear's element open or slipping,
-    tcu/launch.py, until it locks): its start and end (s), the speed reached (m/s), the clutch energy (J) booked
-    on that element (slot 1 of pair 1) and whether it ``locked`` (not: the drive ended standing, or slipping)."""
+    """Each opening of first gear's element by the TCU's launch control (held open or slipping, tcu/launch.py,
+    until it locks): its start and end (s), the speed reached (m/s), the clutch energy (J) booked on that element
+    (slot 1 of pair 1), whether it ``locked`` (not: the drive ended standing, or slipping) and whether the car
+    stood during it (``from_rest``: below :data:`STANDSTILL`).  A launch is one from rest that locked: an opening
+    on the move (a rolling start in first below the element's opening speed) slips and locks again without the
+    car having stopped."""
     box = result.setup.plant_gearbox()
     on = np.concatenate([[False], result.launching, [False]]).astype(int)
     edges = np.diff(on)
@@ -217,7 +302,8 @@ def drive_launches(result: DriveResult) -> list:
         t0, t1 = (float(result.t[i - 1]) if i else 0.0), float(result.t[j - 1])
         out.append({"t_start": t0, "t_end": t1, "speed_end": float(result.v[j - 1]), "element": box.pair(1)[0],
                     "energy_j": float(np.interp(t1, t, E) - np.interp(t0, t, E)),
-                    "locked": bool(j < len(result.launching))})
+                    "locked": bool(j < len(result.launching)),
+                    "from_rest": bool(result.v[i:j].min() < STANDSTILL)})
     return out
 
 
@@ -261,6 +347,13 @@ def adaptation_report(adaptation) -> dict:
     return {"enabled": adaptation.enabled, "file": adaptation.path, "refused": adaptation.note, "elements": elements}
 
 
+def page_window(shift: dict, t_last: float) -> list:
+    """[t0, t1] (s) of a measured shift's detail page: :data:`PAGE_MARGIN` around t_cmd .. t_lock, within the
+    drive (0 .. ``t_last``) and up to the shift's ``t_end`` (what follows is another shift's or a launch's)."""
+    end = min(t_last, shift["t_lock"] + PAGE_MARGIN[1], shift["t_end"] if shift["t_end"] is not None else t_last)
+    return [round(max(0.0, shift["t_cmd"] - PAGE_MARGIN[0]), 3), round(end, 3)]
+
+
 def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
     """The per-drive report (docs/drive.md): trace error, shifts by type, busyness, launches, energy, fuel, worst
     shifts."""
@@ -281,7 +374,8 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
             continue
         best = worst.get(s["type"])
         if best is None or (value < best[metric] if sense == "min" else value > best[metric]):
-            worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value}
+            worst[s["type"]] = {"t_cmd": s["t_cmd"], "from": s["from"], "to": s["to"], metric: value,
+                                "window": page_window(s, float(result.t[-1]))}
     dips = [v for s in shifts if s["type"] == "power-on-up" and (v := _judged(s, "torque_phase_dip_ratio")) is not None]
     syncs = [v for s in shifts if s["type"].endswith("down") and (v := _judged(s, "sync_error_rpm")) is not None]
     km = distance / 1e3
@@ -292,14 +386,14 @@ def drive_report(result: DriveResult, shifts: list | None = None) -> dict:
                   "worst_kmh": round(trace.worst * 3.6, 3)},
         "shifts": len(shifts), "shifts_by_type": by_type,
         "shifts_per_km": round(len(shifts) / km, 3) if km > 0 else None, "hunting": _hunting(shifts),
-        "launches": sum(x["locked"] for x in launches),
+        "launches": sum(x["locked"] and x["from_rest"] for x in launches),
         "launch_energy_j": round(sum(x["energy_j"] for x in launches), 1),
         "aborted": sum(s["outcome"] == "fault" for s in shifts),
         "unfinished": sum(s["outcome"] == "unfinished" for s in shifts),
         "cut_by_the_end": sum(s["outcome"] == "cut" for s in shifts),
         "safe_state_cycles": result.safe_states,
-        "fault_memory": {f"0x{code:04X}": {"what": describe_code(code), "count": entry[0]}
-                         for code, entry in sorted(result.tcu_summary.faults.items())},
+        "fault_memory": {f"0x{code:04X}": {"what": describe_code(code), "count": count}
+                         for code, count in sorted(result.faults.items())},
         "clutch_energy_j": {k: round(v, 1) for k, v in sorted(energy.items())},
         "fuel_kg": round(result.fuel_kg, 5),
         "fuel_l_per_100km": round(result.fuel_kg / FUEL_DENSITY / km * 100, 3) if km > 0 else None,
