@@ -178,6 +178,9 @@ def assert_same_report(got, want, rel=2e-3):
     the measured values, each within ``rel``."""
     assert got.keys() == want.keys()
     for key in want:
+        if key == "adaptation":   # the TCU's memory, in its process (TcuAdaptation frames do not name the element)
+            assert got[key] is None
+            continue
         if key in ("clutch_energy_j", "trace", "worst_shift", "worst_dip", "fuel_kg", "fuel_l_per_100km",
                    "launch_energy_j", "distance_km", "shifts_per_km", "worst_sync_error_rpm"):
             assert _close(got[key], want[key], rel), (key, got[key], want[key])

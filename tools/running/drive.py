@@ -201,10 +201,12 @@ def drive_from_log(decoded, cycle: Cycle, setup: Setup, log: str | os.PathLike |
     target = held(status, on_cycle, "TargetGear", gear0).astype(int)
     phase = held(status, on_cycle, "ShiftPhase", 0).astype(int)
     safe = held(status, on_cycle, "SafeState", 0)
-    P_d1 = held(command, command["_t"] / dt, "P_d1", setup.calibration.P_hold)
+    # first gear's element holds at pair 1's P_hold (its element's, Calibration.for_pair)
+    P_hold = (setup.calibration if setup.belief is None else setup.calibration.for_pair(setup.belief, 1)).P_hold
+    P_d1 = held(command, command["_t"] / dt, "P_d1", P_hold)
     pair = held(command, command["_t"] / dt, "ActivePair", 0)
     launching = (pair == 1) & (gear == 1) & np.isin(phase, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE)]) & \
-        (P_d1 < setup.calibration.P_hold - 1e-6)
+        (P_d1 < P_hold - 0.05)   # P_d1's step on the bus: 197.625 kPa logs as 197.6
     driver = decoded.messages["BenchDriver"]
     at = unwrap(np.asarray(driver["AtCycle"]).astype(np.int64))
     pedal, brake = held(driver, at, "Pedal", setup.scenario.pedal), held(driver, at, "Brake", 0.0)
