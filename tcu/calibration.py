@@ -348,7 +348,8 @@ class Calibration(ParameterSet):
         ``P_full`` (slot 2), each scaled by the ratio of its element's A mu to this calibration's, so that every
         element holds its gear with the torque capacity Table 4.1's clutch has at them (257 N m at 250 kPa:
         2.5 times Table 4.1's 102.7 N m, 1.3 times the 2-litre map engine's full-load peak of 196 N m; the
-        six-speed's elements at 250 kPa itself hold 146-325 N m and the smaller ones slip at full load).
+        six-speed's elements at 250 kPa itself hold 146-325 N m and the smaller ones slip at full load), at most
+        the largest command ``P_max`` (the six-speed's B and E: 400 kPa, 250 and 233 N m).
         """
         low, high = (gearbox.element(name) for name in gearbox.pair(g))
         tau = low.tau if low.order == 1 else 2.0 * low.zeta / low.omega_n
@@ -357,8 +358,8 @@ class Calibration(ParameterSet):
                             I_1=gearbox.I_1, I_2=gearbox.I_2, A_1=low.A, A_2=high.A, mu_1=low.mu_static,
                             mu_2=high.mu_static, tau_c1=tau, omega_n=omega_n, zeta=zeta, fill_time_1=low.fill_time,
                             fill_time=high.fill_time,
-                            P_hold=self.P_hold * ((self.A_1 * self.mu_1) / (low.A * low.mu_static)),
-                            P_full=self.P_full * ((self.A_2 * self.mu_2) / (high.A * high.mu_static)),
+                            P_hold=min(self.P_hold * ((self.A_1 * self.mu_1) / (low.A * low.mu_static)), self.P_max),
+                            P_full=min(self.P_full * ((self.A_2 * self.mu_2) / (high.A * high.mu_static)), self.P_max),
                             P_lock_bound=self.P_lock_bound * ((self.A_2 * self.mu_2) / (high.A * high.mu_static)))
 
 

@@ -510,3 +510,29 @@ def test_figs_4_6_to_4_9_use_the_test_shifts_and_networks_of_reproduce(figures, 
     reproduced = {label: run.slug for label, run in claim(f"4.9/{DEFAULT_SENSOR_KIND}").figure_runs}
     assert {label: run_slug(kw) for label, kw in figure_spec("4.9").runs} == {
         label: slug for label, slug in reproduced.items() if label != "output-shaft torque sensor"}
+
+
+def test_the_thesis_shift_figures_redraw_on_another_gear_pair(tmp_path, capsys):
+    """figures --gearbox six-speed --shift 3-4: Fig. 3.1's run on the six-speed's 3-4 (B off, E on) at pedal
+    0.8, its log named by the pair, the caption by the shift; the shift in the log is that pair's."""
+    out = tmp_path / "pair"
+    assert main(["figures", "--gearbox", "six-speed", "--shift", "3-4", "--only", "3.1", "--out", str(out)]) == 0
+    (log,) = [p for p in os.listdir(out) if p.endswith(".blf")]
+    assert log == "six-speed-3-4-pedal0.8-hybrid-accel-true-fill+0.00.blf" and (out / "fig-3_1.png").exists()
+    (row,) = shift_rows(read_log(out / log), log)
+    assert row["complete"] and row["gears"] == "3-4" and (row["off_element"], row["on_element"]) == ("B", "E")
+    assert row["torque_phase_dip_ratio"] >= 0.7
+    index = (out / "index.md").read_text()
+    assert "Rule-Based control of 3-4 upshift" in index and "the six-speed's 3-4 upshift at pedal 0.8" in index
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--shift", "3-4"], "--gearbox and --shift go together"),
+    (["--gearbox", "six-speed", "--shift", "4-3"], "not a single-step upshift of six-speed"),
+    (["--gearbox", "six-speed", "--shift", "3-4", "--pedal", "0"], "a power-on upshift's pedal"),
+    (["--gearbox", "six-speed", "--shift", "3-4", "--only", "5.4"], "none of these figures is a shift's"),
+])
+def test_a_pair_the_figures_cannot_take_is_one_line_and_exit_2(argv, says, tmp_path, capsys):
+    assert main(["figures", *argv, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err

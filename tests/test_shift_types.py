@@ -442,9 +442,11 @@ def test_every_element_holds_its_gear_with_table_4_1s_capacity(pair):
     elements gets the pressure of that capacity (at 250 kPa itself B and E hold 146-156 N m, below the 2-litre
     engine's full-load torque: fifth slipped at full load in the US06)."""
     c = CAL.for_pair(SIX, pair)
-    assert c.P_hold * c.A_1 * c.mu_1 == pytest.approx(CAL.P_hold * CAL.A_1 * CAL.mu_1, rel=1e-12)
-    assert c.P_full * c.A_2 * c.mu_2 == pytest.approx(CAL.P_full * CAL.A_2 * CAL.mu_2, rel=1e-12)
-    assert CAL.P_hold * CAL.A_1 * CAL.mu_1 > 1.3 * 196.0   # the map engine's full-load peak, with a margin
+    table = CAL.P_hold * CAL.A_1 * CAL.mu_1
+    for P, gain in ((c.P_hold, c.A_1 * c.mu_1), (c.P_full, c.A_2 * c.mu_2)):
+        # Table 4.1's capacity, or as near as the largest command gives (B, E: 400 kPa)
+        assert P == pytest.approx(min(table / gain, CAL.P_max), rel=1e-12)
+        assert P * gain > 1.15 * 196.0   # the map engine's full-load peak, with a margin
 
 
 def test_fifth_gear_holds_the_full_load_torque_until_its_upshift():

@@ -757,6 +757,27 @@ def demo_figures():
                        family=PRESSURE_FAMILY)]
 
 
+#: the kinds of the thesis's shift figures: each redraws on any single-step power-on upshift of a gearbox file
+PAIR_KINDS = ("accel", "torque", "pressures", "phases", "trajectory")
+
+
+def pair_figures(specs, gearbox: str, shift: str, pedal: float, speed: float) -> list:
+    """The shift figures among ``specs`` (:data:`PAIR_KINDS`; not the NN's, whose networks learned the thesis's
+    1-2) redrawn on ``gearbox``'s upshift ``shift`` at accelerator ``pedal`` from ``speed`` (m/s): each run the
+    same scenario on that pair (its strategy, estimator, sensors, fill-time error), under the gearbox's engine
+    controller and map engine instead of Table 4.1's constant torque."""
+    out = []
+    for spec in specs:
+        if spec.kind not in PAIR_KINDS or any(kw.get("estimator") == "nn" for _, kw in spec.runs):
+            continue
+        runs = tuple((label, {**kw, "gearbox": gearbox, "shift": shift, "pedal": pedal, "speed": speed})
+                     for label, kw in spec.runs)
+        where = f"the {gearbox}'s {shift} upshift at pedal {pedal:g}"
+        out.append(dataclasses.replace(spec, runs=runs, caption=spec.caption.replace("1-2 upshift", f"{shift} upshift"),
+                                       note="; ".join(x for x in (where, spec.note) if x)))
+    return out
+
+
 def figure_spec(number):
     for spec in THESIS_FIGURES:
         if spec.number == number:
@@ -785,7 +806,8 @@ def run_slug(kwargs):
     kind, profile, noise, seed = (kwargs.pop(k, None) for k in RUN_KEYS)
     sc = Scenario(**kwargs)
     duration = f"-{sc.duration:g}s" if sc.duration != Scenario().duration else ""
-    return "-".join([f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}"]
+    pair = [f"{sc.gearbox}-{sc.shift}-pedal{sc.pedal:g}"] if sc.gearbox != Scenario().gearbox else []
+    return "-".join(pair + [f"{sc.strategy}-{sc.quality}-{sc.estimator}-fill{sc.fill_time_error or 0.0:+.2f}"]
                     + [x for x in (kind, profile if profile != "shipped" else None, noise and noise_tag(noise),
                                    seed and f"seed{seed}") if x]
                     ) + duration
