@@ -24,6 +24,9 @@ __all__ = ["PlantState", "initial_state", "standstill_state", "step", "set_pair"
 G = 9.80665
 #: share of the wheel brake torque on the front axle (a typical passenger car's brake balance)
 BRAKE_FRONT_SHARE = 0.7
+#: rad/s^2 and m/s^2: the largest residual of the quasi-steady balance (:func:`initial_state`) that is accepted as
+#: solved when fsolve's step tolerance is not met (round-off of accelerations of order 100 rad/s^2 is ~1e-12)
+STEADY_RESIDUAL = 1e-9
 
 
 def grade_force(M_h: float, grade: float) -> float:
@@ -159,7 +162,9 @@ def initial_state(params: PlantParams, V=8.0, P_c1=250.0, T_e=None, gearbox: Gea
 
     T_s0 = T_e / (R_g * R_d)
     u, info, ok, msg = fsolve(residual, [T_e, T_s0, V * 1.001, V], full_output=True, xtol=1e-13)
-    if ok != 1:
+    # xtol = 1e-13 asks more than round-off allows where the slips are small (engine torque near the road load):
+    # fsolve then stops short of it at a point that solves the balance all the same
+    if ok != 1 and not np.max(np.abs(residual(u))) <= STEADY_RESIDUAL:
         raise ParameterError(f"no quasi-steady state in gear {gear} at V = {V} m/s: {' '.join(msg.split())}")
     T_i, T_s, vf, vr = u
     w_wf = vf / p.h_f

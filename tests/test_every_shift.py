@@ -20,11 +20,7 @@ SIX = load_gearbox("six-speed")
 
 SHIFTS = [f"{g}-{g + 1}" for g in range(1, 6)] + [f"{g + 1}-{g}" for g in range(1, 6)]
 #: measured out of reach: (pedal, shift) -> why
-OUT_OF_REACH = {
-    (0.3, "6-5"): "the plant finds no quasi-steady start in sixth at pedal 0.3 (35 N m, 2000 rpm, V = 27.16 m/s: "
-                  "plant.powertrain.initial_state's fsolve makes no progress; at 1600-3000 rpm all but 2200 and "
-                  "2400 fail likewise, near zero acceleration)",
-}
+OUT_OF_REACH = {}
 
 
 def expected(pedal, shift):

@@ -284,6 +284,21 @@ def test_grade_slows_the_quasi_steady_start_by_its_force_over_the_equivalent_mas
     assert a(flat) - a(hill) < F_g / p.M_h
 
 
+def test_a_quasi_steady_start_near_zero_acceleration_is_found_and_steady(six):
+    """Sixth at 35 N m (the 2-litre map at pedal 0.3) is near the road load: the tire slips are ~0.15 %, fsolve stops
+    short of its step tolerance (round-off) at a point that solves the balance; it is taken, and it is steady."""
+    params = PlantParams()
+    for rpm in range(1600, 3001, 200):
+        V = rpm / (60 / (2 * math.pi)) * six.ratio(6) * six.final_drive * params.h_f
+        state = initial_state(params, V=V, P_c1=600.0, T_e=35.0, gearbox=six, gear=6)
+        d, _ = m.derivatives(state.y, state.z, state.p, 0.0, 600.0, 35.0)
+        # engine and input turn together, the output at R_6 times the input, the shafts' torques constant
+        assert d[m.Y_WE] == pytest.approx(d[m.Y_W1], abs=1e-9)
+        assert d[m.Y_W2] == pytest.approx(six.ratio(6) * d[m.Y_W1], abs=1e-9)
+        assert abs(d[m.Y_TI]) < 1e-6 and abs(d[m.Y_TS]) < 1e-6, rpm
+        assert -0.3 < d[m.Y_V] < 0, rpm   # measured -0.012 (1600 rpm) to -0.28 m/s^2 (3000 rpm): the road load wins
+
+
 def test_road_load_energy_closes_and_the_brakes_hold_the_car_at_standstill():
     params = PlantParams()
     state = initial_state(params, V=2.0, T_e=0.0, grade=-3.0, T_brake=1500.0)
