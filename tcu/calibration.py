@@ -220,6 +220,11 @@ class Calibration(ParameterSet):
                                      "launch element (kiss pressure, or slip control on the pedal): the engine keeps "
                                      "idling (1000 rpm; above the engine's idle speed); it locks only with w_2/R_1 "
                                      "above this + launch_lock_slip", lo=10, hi=1000)
+    launch_ready_speed: float = param(157.08, "rad/s", "nonnegative", "a 2-1 requested with first gear's input "
+                                      "speed w_2/R_1 below this (1500 rpm) is no shift: second's element lets go and "
+                                      "first's goes to its kiss point (launch-ready), as the launch control would "
+                                      "open first gear again within about a shift's time (0: every 2-1 locks first)",
+                                      lo=0, hi=1000)
 
     P_max: float = param(400.0, "kPa", "positive", "largest pressure command", lo=1, hi=2000)
     shift_timeout: float = param(2.5, "s", "positive", "shift aborted (ShiftTimeout) if not locked this long after the request", lo=0.05, hi=60)

@@ -26,6 +26,10 @@ shift is under way, in three states (:class:`LaunchState`):
   again -- to kiss with the pedal released, to ``SLIP`` with it pressed -- before the engine falls
   to its idle speed: no stall.
 
+A 2-1 asked for near a stop (first gear's input speed w_2/R_1 below ``launch_ready_speed``) is no shift:
+the transmission lets second gear's element go and calls :meth:`LaunchControl.ready`, which opens first
+gear's element to ``KISS`` without locking it (a lock there would open again within about a shift's time).
+
 It starts ``KISS`` on a standstill start (the plant's standstill state has the element open) and
 ``LOCKED`` on the move (first gear engaged, as before); an input speed not measured yet (the first
 cycle, before the sensor's first edges) never opens it: read as 0 it would open a car rolling in
@@ -100,6 +104,11 @@ class LaunchControl:
             self.integral += c.launch_ki * e * self.dt
         self.P_d1 = min(max(P, P_lo), P_hi)
         return self.P_d1
+
+    def ready(self):
+        """Open the element to its kiss point (launch-ready) from wherever it is: the car nearly at rest in second,
+        first gear to be launched rather than locked (:class:`~.transmission.Transmission`)."""
+        self._open(0.0)
 
     def _open(self, pedal: float):
         """Open the element: to slip control on the pedal, else to kiss."""

@@ -10,7 +10,8 @@ bits.  With one requested 1-2 power-on upshift from first gear the strategy buil
 (the thesis's runs are unchanged).  With ``launch`` on, first gear's element is also the launch
 clutch (:class:`~.launch.LaunchControl`): in first gear without a shift under way the launch
 controller sets its pressure while it is open or slipping, and no shift starts until it has
-locked.  Bus-free.
+locked; a 2-1 asked for near a stop (first gear's input below ``launch_ready_speed``) goes to first
+gear's kiss point instead (launch-ready).  Bus-free.
 """
 from __future__ import annotations
 
@@ -102,6 +103,10 @@ class Transmission:
         if abs(target_gear - st.gear) != 1 or not 1 <= target_gear <= self.gears:
             return False, (f"only single-step shifts within gears 1..{self.gears} (in gear {st.gear}, "
                            f"requested {target_gear})")
+        if self.launch is not None and (st.gear, target_gear) == (2, 1) and \
+                meas.w_2 / self.launch.cal.R_1 < self.launch.cal.launch_ready_speed:
+            self._ready_to_launch()
+            return True, "launch-ready: first gear's element at its kiss point, no 2-1 at a stop"
         kind = shift_type(st.gear, target_gear, meas.T_e, self.cal)
         low = min(st.gear, target_gear)
         cal = self._pair_calibration(low)
@@ -112,6 +117,12 @@ class Transmission:
         else:
             self._hand_over(make_shift(kind, self.strategy_name, self.quality, cal, self.loop_time, low))
         return self.current.request_shift(target_gear, meas, faults)
+
+    def _ready_to_launch(self):
+        """Near a stop in second: first gear held on the pair (1, 2) -- second's element commanded off -- with its
+        element open at the kiss point (launch-ready, :meth:`.launch.LaunchControl.ready`) instead of a 2-1."""
+        self._hand_over(make_strategy(self.strategy_name, self.quality, self._pair_calibration(1), self.loop_time, 1))
+        self.launch.ready()
 
     def _hand_over(self, new: ShiftStrategy):
         """Make ``new`` the current strategy, continuing from the old one."""

@@ -12,7 +12,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from shiftbench.gearbox import load_gearbox
+from shiftbench.plant.engine import RPM, EngineParams
 from shiftbench.tcu.adaptation import Adaptation, load_memory
+from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.safety import PressureModel
 from shiftbench.tcu.schedule import load_schedule
 from shiftbench.tools.cli import main
@@ -27,6 +29,7 @@ from shiftbench.tools.running.drive_figures import (FIGURES, operating_points_fi
 from shiftbench.tools.subcommands import drive as drive_command
 
 SCHEDULE = load_schedule("six-speed")
+SIX = load_gearbox("six-speed")
 
 
 def setup_of(cycle, *argv):
@@ -322,18 +325,28 @@ def test_a_drive_stopped_by_ctrl_c_leaves_a_readable_log(tmp_path):
     assert decoded.truth is not None and decoded.truth["t"][-1] == pytest.approx(300 * 0.016, abs=0.02)
 
 
-def test_a_shift_is_measured_up_to_the_launch_controls_opening_at_a_stop():
-    """WLTC 3b's approach to its stop at 446 s: the schedule's 2-1 coast downshift locks first gear's element at
-    3.2 m/s, and 0.7 s later the launch control opens it (the engine near idle).  The 2-1 is done; its metrics
-    end at the opening, so the opening is not read as the downshift's synchronisation error (1842 rpm before)."""
+def test_near_a_stop_the_schedules_2_1_ends_at_first_gears_kiss_point_without_a_shift():
+    """WLTC 3b's approach to its stop at 446 s: the schedule asks 2-1 at 3.2 m/s (the engine-speed floor in second,
+    first gear's input at 1430 rpm, below launch_ready_speed's 1500).  No 2-1 runs: second's element lets go and the
+    launch control holds first's at its kiss point (launch-ready) down to the stop -- before, the 2-1 locked first
+    and the launch control opened it again 0.7 s later.  The 3-2 before it is done, its metrics up to that moment."""
     cycle = load_cycle("wltc3b").window(425, 450)
     result = drive(cycle, setup_of(cycle), SCHEDULE)
     *_, last = drive_shifts(result)
-    assert (last["from"], last["to"], last["type"], last["outcome"]) == (2, 1, "coast-down", "done")
-    after = result.t > last["t_cmd"] + 0.016
-    opened = result.t[after][np.flatnonzero(result.launching[after])[0]]
-    assert last["t_cmd"] < opened < last["t_cmd"] + 1.0
-    assert not last["complete"] and "before t_lock + 0.4 s" in last["reason"] and last.get("sync_error_rpm") is None
+    assert (last["from"], last["to"], last["type"], last["outcome"]) == (3, 2, "coast-down", "done")
+    assert last["complete"] and last["sync_error_rpm"] <= 50
+    (launch,) = [x for x in drive_launches(result) if x["t_start"] > last["t_cmd"]]
+    assert not launch["locked"]                                  # the drive ends at rest, open at kiss
+    ready = np.argmax(result.launching & (result.t > last["t_cmd"]))   # the first cycle launch-ready
+    assert 2.5 < result.v[ready] < 3.5 and result.gear[ready] == 1   # measured 3.21 m/s
+    truth = result.truth[result.truth["t"] > launch["t_start"] + 0.1]
+    # first's element at its kiss point carries at most its kiss torque (it sticks for 8 ms as its slip crosses zero,
+    # the output side slowing through the idling engine's speed), second's none: the car coasts to the stop
+    kiss = Calibration().P_kiss * SIX.element("D").A * SIX.element("D").mu_static
+    assert np.max(truth["P_c1"]) < 1.05 * Calibration().P_kiss and np.max(np.abs(truth["T_c1"])) <= 1.05 * kiss
+    assert np.all(truth["lock_2"] == 0) and np.count_nonzero(truth["lock_1"]) <= 3
+    assert np.min(truth["w_e"]) > 0.8 * EngineParams(mode="map").idle_speed * RPM   # measured 772 rpm
+    assert np.max(np.abs(result.v[-30:])) < 0.01                 # stopped
 
 
 # ------------------------------------------------------------------------------- adaptation over a drive

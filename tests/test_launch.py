@@ -28,7 +28,7 @@ from shiftbench.tcu.node import TcuNode, consumed_frames
 from shiftbench.tcu.transmission import Transmission
 from shiftbench.tools.running.driver import ConstantDriver
 from shiftbench.tools.running.lockstep import VirtualBuses, run_lockstep
-from shiftbench.tcu.signals import Measurements
+from shiftbench.tcu.signals import Measurements, ShiftPhase
 from shiftbench.tools.cli import main
 from shiftbench.tools.running.scenario import Scenario, make_setup, setup_from_tables
 
@@ -198,3 +198,26 @@ def test_launch_control_states():
     assert not accepted and reason.startswith("launching")
     with pytest.raises(ParameterError, match="launch_speed_min"):
         Calibration(launch_open_speed=130.0)
+
+
+@pytest.mark.parametrize("first_rpm, ready", [(1400.0, True), (1600.0, False)])
+def test_a_2_1_near_a_stop_goes_to_first_gears_kiss_point_instead(first_rpm, ready):
+    """Below launch_ready_speed (1500 rpm of first gear's input) the 2-1 is no shift: second's element is commanded
+    off and first's to its kiss point, the launch control in KISS (a press of the pedal launches from there); above
+    it the 2-1 is the coast downshift it was."""
+    cal = CAL.for_pair(SIX, 1)
+    transmission = Transmission("hybrid", "accel", CAL, DT, gearbox=SIX, gear=2, shift_types=True, launch=True)
+    w_2 = first_rpm * RPM * cal.R_1
+    here = meas(w_2 / cal.R_2, w_2, T_e=-10.0)
+    transmission.update(here, None)
+    accepted, _ = transmission.request_shift(1, here)
+    commands, status = transmission.update(here, None)
+    assert accepted and transmission.active_pair == 1
+    if ready:
+        assert (status.gear, status.phase) == (1, ShiftPhase.IDLE) and transmission.launch.state == LaunchState.KISS
+        assert (commands.P_d1, commands.P_d2) == (cal.P_kiss, 0.0)
+        transmission.update(here, None, pedal=0.3)   # the pedal: a launch from the rolling car
+        assert transmission.launch.state == LaunchState.SLIP
+    else:
+        assert (status.gear, status.target_gear, status.phase) == (2, 1, ShiftPhase.FILL)
+        assert transmission.current.name == "coast-down" and transmission.launch.engaged

@@ -258,7 +258,9 @@ def drive_shifts(result: DriveResult) -> list:
     for j, i in enumerate(starts):
         end = starts[j + 1] if j + 1 < len(starts) else len(ph)
         before = int(result.gear[i - 1]) if i else int(result.setup.scenario.gears[0])
-        after = int(result.gear[end - 1])
+        # the gear it came to rest in (a stop's launch-ready takes second to first after it with no shift)
+        settled = np.flatnonzero(rest[i + 1:end + 1])
+        after = int(result.gear[i + settled[0] if settled.size else end - 1])
         faulted = bool(np.any(ph[i:end] == int(ShiftPhase.FAULT)))
         target = int(result.target[i])
         if target == before:   # a phase without a gear to go to (none is known): not a shift
