@@ -3,7 +3,7 @@
 The plant has no torque converter, so the car starts on the first-gear element that the 1-2
 upshift releases (slot 1 of the pair (1, 2): the six-speed's brake D, the two-speed's C1).
 :class:`LaunchControl` commands its pressure P_d1 (kPa) while first gear is the TCU's gear and no
-shift is under way, in three states (:class:`LaunchState`):
+shift is under way, in four states (:class:`LaunchState`):
 
 * ``KISS``: the element at its kiss pressure ``P_kiss`` (filled, its torque too small to move the
   car held on its brake); the engine idles on the engine controller's idle-speed controller.
@@ -25,6 +25,14 @@ shift is under way, in three states (:class:`LaunchState`):
   below ``launch_open_speed`` (the car slowing to a stop, or lugging uphill) opens the element
   again -- to kiss with the pedal released, to ``SLIP`` with it pressed -- before the engine falls
   to its idle speed: no stall.
+
+* ``NEUTRAL`` (the lever at P or N; at R too, as the plant runs forward gears only): the element is
+  commanded 0 and exhausts.  The garage shift N -> D takes it to ``KISS`` (to ``SLIP`` with the pedal
+  pressed): the exhausted element refills at the kiss command over its fill time, carrying nothing, and
+  then rises to the kiss pressure (the actuator's second order, no overshoot to speak of) -- a
+  controlled engagement with no fill pulse, since the plant's fill time does not depend on the command
+  (eq. (21)) and a pulse held past the true fill would carry its pressure into the filled element (the
+  engagement shock; docs/shift-types.md measures both).
 
 A 2-1 asked for near a stop (first gear's input speed w_2/R_1 below ``launch_ready_speed``) is no shift:
 the transmission lets second gear's element go and calls :meth:`LaunchControl.ready`, which opens first
@@ -50,6 +58,7 @@ class LaunchState(enum.IntEnum):
     LOCKED = 0   # first gear engaged: the strategy's commands
     KISS = 1     # element open at its kiss pressure
     SLIP = 2     # element slipping under launch control
+    NEUTRAL = 3  # lever P or N (or R: the plant has no reverse): the element exhausted
 
 
 class LaunchControl:
@@ -74,11 +83,18 @@ class LaunchControl:
         c = self.cal
         return c.launch_speed_min + min(max(pedal, 0.0), 1.0) * (c.launch_speed_max - c.launch_speed_min)
 
-    def update(self, w_1: float, w_2: float, T_e: float, pedal: float, measured: bool = True) -> float | None:
+    def update(self, w_1: float, w_2: float, T_e: float, pedal: float, measured: bool = True,
+               neutral: bool = False) -> float | None:
         """One cycle: input and output speed (rad/s), the engine torque (N m), the pedal (0 .. 1), whether the input
-        speed has been measured yet; returns P_d1 (kPa), or None when first gear is engaged (the strategy's commands
-        hold)."""
+        speed has been measured yet, the lever in a neutral position (``neutral``: P, N, or R, which the plant cannot
+        engage); returns P_d1 (kPa), or None when first gear is engaged (the strategy's commands hold)."""
         c = self.cal
+        if neutral:
+            self.state, self.integral, self._closing = LaunchState.NEUTRAL, 0.0, 0
+            self.P_d1 = 0.0
+            return self.P_d1
+        if self.state == LaunchState.NEUTRAL:   # the garage shift N -> D: the element refills to kiss
+            self._open(pedal)
         if self.state == LaunchState.LOCKED:
             if w_1 >= c.launch_open_speed or not measured:
                 return None

@@ -60,6 +60,9 @@ TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
 PLANT_COMMAND_STATE = "PlantCommandState"
 #: the engine controller's answer to the TCU's torque requests (TcuTorqueRequest)
 ECM_TORQUE_STATUS = "EcmTorqueStatus"
+#: lever positions in which first gear's element is opened (the launch control's NEUTRAL): P and N, and R, which
+#: the plant cannot engage (it runs forward gears only, docs/gearbox.md)
+NEUTRAL_LEVERS = (Lever.P, Lever.N, Lever.R)
 #: reject reasons of a frame that arrived corrupt (not merely repeated or out of sequence)
 CORRUPT = frozenset({RejectReason.WRONGCRC, RejectReason.DLC, RejectReason.FORMAT, RejectReason.RANGE,
                      RejectReason.DECODE, RejectReason.SECOC_MAC, RejectReason.SECOC_FRESHNESS,
@@ -392,7 +395,8 @@ class TcuNode:
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
         commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"],
-                                                 self.speeds.sensors[0].speed is not None)
+                                                 self.speeds.sensors[0].speed is not None,
+                                                 int(self.driver["Lever"]) in NEUTRAL_LEVERS)
         status = self._torque_intervention(meas, status)
         self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
                                 shift=self.strategy.current)

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from ..errors import ParameterError
 from .calibration import Calibration
-from .launch import LaunchControl
+from .launch import LaunchControl, LaunchState
+from .schedule import NEUTRAL
 from .signals import Commands, ShiftPhase
 from .strategies import POWER_ON_UPSHIFT, ShiftStrategy, make_shift, make_strategy, shift_type
 
@@ -129,14 +130,19 @@ class Transmission:
         new.take_over(self.current)
         self.current = new
 
-    def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True):
+    def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True,
+               neutral: bool = False):
         """One cycle: the strategy's commands and status, the launch element's pressure instead of first gear's
         holding one while it launches (``pedal``: the driver's, 0 .. 1; ``input_measured``: ``meas.w_1`` is a
-        measured speed, not the 0 before the sensor's first edges)."""
+        measured speed, not the 0 before the sensor's first edges); ``neutral`` (the lever at P, N or R) in first gear
+        opens it (:attr:`.launch.LaunchState.NEUTRAL`, the status's gear then neutral, 0) until the lever is back at D
+        or M (the garage shift N -> D)."""
         commands, status = self.current.update(meas, quality, faults)
         if self.launch is not None and self.current.low == 1 and status.gear == 1 and \
                 status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE):
-            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured)
+            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured, neutral)
             if P_d1 is not None:
                 commands = Commands(P_d1, commands.P_d2)
+            if self.launch.state == LaunchState.NEUTRAL:
+                status.gear = status.target_gear = NEUTRAL
         return commands, status

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from shiftbench.dbc import contract
+from shiftbench.dbc.enums import Lever
 from shiftbench.errors import ParameterError
 from shiftbench.gearbox import load_gearbox
 from shiftbench.plant import PlantParams
@@ -20,7 +21,7 @@ from shiftbench.plant import model as m
 from shiftbench.plant.engine import RPM, EngineParams
 from shiftbench.plant.node import CONSUMES as PLANT_CONSUMES
 from shiftbench.plant.node import PlantNode
-from shiftbench.plant.powertrain import initial_state, step
+from shiftbench.plant.powertrain import initial_state, standstill_state, step
 from shiftbench.port import Port
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.launch import LaunchControl, LaunchState
@@ -43,10 +44,10 @@ T_PRESS = 1.0    # s, the driver releases the brake and presses the pedal
 
 
 def drive(profile, seconds, gearbox=SIX):
-    """Plant and TCU (launch on) from standstill; ``profile(t)`` -> (pedal, wheel brake N m).  Returns the truth
-    and, per cycle, the launch controller's state."""
+    """Plant and TCU (launch on) from standstill; ``profile(t)`` -> (pedal, wheel brake N m[, lever]) (lever D
+    unless given).  Returns the truth and, per cycle, the launch controller's state."""
     box = dict(gearbox=gearbox) if gearbox is not None else {}
-    pedal0, brake0 = profile(0.0)
+    pedal0, brake0, *_ = profile(0.0)
     with VirtualBuses("launch") as buses:
         plant = PlantNode(Port(buses.bus(), PLANT_CONSUMES, truth_bus=buses.bus("truth")), PlantParams(), None, DT,
                           None, 0.0, CAL.P_hold, engine=MAP, pedal=pedal0, brake=brake0, **box)
@@ -56,8 +57,9 @@ def drive(profile, seconds, gearbox=SIX):
 
         class Bench:
             def service(self, timeout):
-                pedal, brake = profile(plant.cycle * DT)
+                pedal, brake, *lever = profile(plant.cycle * DT)
                 driver.values["Pedal"] = pedal
+                driver.values["Lever"] = int(lever[0] if lever else Lever.D)
                 if brake != plant.brake:
                     plant.set_brake(brake)
                 driver.service(timeout)
@@ -221,3 +223,84 @@ def test_a_2_1_near_a_stop_goes_to_first_gears_kiss_point_instead(first_rpm, rea
     else:
         assert (status.gear, status.target_gear, status.phase) == (2, 1, ShiftPhase.FILL)
         assert transmission.current.name == "coast-down" and transmission.launch.engaged
+
+
+def garage(t):
+    """N until 1 s, D (the garage shift N -> D), N at 2.5 s, R at 3.5 s (not engaged: no reverse in the plant), D at
+    4.5 s, braked at idle until the pedal (0.8) at 6 s."""
+    lever = Lever.N if t < 1.0 else Lever.D if t < 2.5 else Lever.N if t < 3.5 else Lever.R if t < 4.5 else Lever.D
+    return (0.0, BRAKE, lever) if t < 6.0 else (0.8, 0.0, lever)
+
+
+@pytest.fixture(scope="module")
+def garaged():
+    return drive(garage, 9.0)
+
+
+@pytest.mark.parametrize("t_lever", [1.0, 4.5])
+def test_the_garage_shift_n_to_d_engages_first_gears_element_without_a_shock(garaged, t_lever):
+    """Braked at idle, pedal 0: the exhausted launch element refills over its fill time (D: 0.25 s) at the kiss
+    command and rises to the kiss pressure.  Bounds (docs/metrics.md, "Garage engagement"): engaged within the fill
+    time + 4 / (zeta omega_n) of the actuator + two cycles for the lever's frame and the command (0.40 s); the output
+    torque never above its steady level by more than the actuator's overshoot at zeta 0.7 (4.6 %: ratio <= 1.1); the
+    car does not move (< 1 cm/s); the engine idles (within 30 rpm)."""
+    from shiftbench.tools.logs.metrics import garage_metrics
+    truth, states = garaged
+    g = garage_metrics(truth, t_lever, t_lever + 1.0)
+    D = SIX.element("D")
+    kiss = CAL.P_kiss * D.A * D.mu_static / (SIX.ratio(1) * SIX.final_drive)   # N m on the output shaft
+    assert g["steady_output_torque"] == pytest.approx(kiss, rel=0.01)            # measured 3.77 N m
+    assert D.fill_time < g["garage_time_s"] <= D.fill_time + 4 / (D.zeta * D.omega_n) + 2 * DT   # measured 0.37 s
+    assert g["garage_shock_ratio"] <= 1.1 and g["creep_speed"] < 0.01          # measured 1.00, 0.0002 m/s
+    window = truth[(truth["t"] >= t_lever) & (truth["t"] <= t_lever + 1.0)]
+    assert np.max(np.abs(window["w_e"] - IDLE)) < 30 * RPM
+    k = round(t_lever / DT)
+    assert states[k - 2] == LaunchState.NEUTRAL and np.all(states[k + 2:k + 60] == LaunchState.KISS)
+
+
+def test_in_neutral_and_reverse_the_element_is_open_and_the_car_stands(garaged):
+    """P, N and R open first gear's element (R: the plant runs forward gears only, so the TCU does not engage it);
+    D -> N at 2.5 s exhausts it within a tenth of a second; after the garage shifts a press of the pedal launches."""
+    truth, states = garaged
+    for lo, hi in ((0.0, 1.0), (2.6, 4.5)):
+        part = truth[(truth["t"] > lo) & (truth["t"] <= hi)]
+        assert np.max(part["P_c1"]) < 0.5 and np.max(np.abs(part["T_c1"])) < 0.01 * CAL.P_kiss * SIX.element("D").A
+        assert np.max(np.abs(part["V"])) < 0.01
+    assert np.all(states[round(2.6 / DT):round(4.5 / DT) - 1] == LaunchState.NEUTRAL)
+    assert states[-1] == LaunchState.LOCKED and truth["V"][-1] > 2.0
+
+
+def test_the_transmission_reports_neutral_while_the_lever_is_at_p_n_or_r():
+    transmission = Transmission("hybrid", "accel", CAL, DT, gearbox=SIX, shift_types=True, launch=True)
+    commands, status = transmission.update(meas(IDLE, 0.0), None, neutral=True)
+    assert (status.gear, status.target_gear, commands.P_d1, commands.P_d2) == (0, 0, 0.0, 0.0)
+    accepted, reason = transmission.request_shift(2, meas(IDLE, 0.0))
+    assert not accepted and reason.startswith("launching: first gear's element is neutral")
+    commands, status = transmission.update(meas(IDLE, 0.0), None)
+    assert (status.gear, commands.P_d1, transmission.launch.state) == (1, CAL.P_kiss, LaunchState.KISS)
+
+
+@pytest.mark.parametrize("true_fill", [0.15, 0.25, 0.35])
+def test_a_fill_pulse_past_the_true_fill_is_the_engagement_shock_the_kiss_command_avoids(true_fill):
+    """Open loop on the plant (braked at rest, engine at idle speed with no torque): D exhausted, then either the
+    kiss command alone (the garage shift) or a fill pulse at P_fill for the believed 0.25 s first.  The plant's fill
+    time does not depend on the command (eq. (21)), so the pulse gains nothing; where the true fill is shorter (the
+    fill-time error -0.1 s) or equal (the pulse ends on a cycle after it) its pressure reaches the filled element."""
+    from shiftbench.tools.logs.metrics import garage_metrics
+    box = SIX.replace(elements=tuple(e.replace(fill_time=true_fill) if e.name == "D" else e for e in SIX.elements))
+
+    def engage(pulse):
+        state = standstill_state(PlantParams(), IDLE, box, 1, 0.0, BRAKE)
+        step(state, 0.0, 0.0, DT, 4, T_e=0.0)   # the element exhausts
+        t0, rows = state.t, []
+        for _ in range(60):
+            P = CAL.P_fill if pulse and state.t - t0 < 0.25 else CAL.P_kiss
+            rows.append(step(state, P, 0.0, DT, 4, T_e=0.0))
+        rows = np.concatenate(rows)
+        return garage_metrics(rows, t0, rows["t"][-1])
+
+    kiss, pulse = engage(False), engage(True)
+    assert kiss["garage_shock_ratio"] <= 1.1 and kiss["creep_speed"] < 1e-3          # measured 1.00, 0.0002 m/s
+    assert kiss["garage_time_s"] == pytest.approx(true_fill + 0.1, abs=0.02)           # measured fill + 0.098 s
+    # measured ratio 193 (0.15 s), 18 (0.25 s), 1.0 (0.35 s: the pulse ends before the fill does)
+    assert pulse["garage_shock_ratio"] > 10 if true_fill <= 0.25 else pulse["garage_shock_ratio"] <= 1.1

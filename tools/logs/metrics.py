@@ -185,6 +185,33 @@ def tie_up_s(truth, metrics, capacity) -> float:
     return longest * float(np.median(np.diff(t))) if t.size > 1 else 0.0
 
 
+#: s at the end of a garage engagement's window whose mean output torque is its steady level
+GARAGE_STEADY_WINDOW = 0.2
+#: of the steady level: the output torque within it from the engagement on
+GARAGE_BAND = 0.1
+
+
+def garage_metrics(truth, t_cmd: float, t_end: float) -> dict:
+    """A garage engagement's metrics (docs/metrics.md, "Garage engagement"): the lever moved out of neutral at
+    ``t_cmd`` (s), the element engaging by ``t_end`` (s; the window ends there, the output torque steady).
+
+    ``garage_time_s``: from ``t_cmd`` to the first sample from which the output shaft torque T_s stays within
+    :data:`GARAGE_BAND` of its steady level (its mean over the last :data:`GARAGE_STEADY_WINDOW` s of the window);
+    ``garage_shock_ratio``: max |T_s| over the window / |steady level| (1: the torque rises without overshoot);
+    ``peak_torque_rate``: max |dT_s/dt| (N m/s, differences of consecutive samples); ``creep_speed``: max |V| (m/s).
+    """
+    t, T_s, V = _array(truth, "t"), _array(truth, "T_s"), _array(truth, "V")
+    w = (t >= t_cmd - 1e-9) & (t <= t_end + 1e-9)
+    t, T_s, V = t[w], T_s[w], V[w]
+    steady = _window_mean(t, T_s, t_end - GARAGE_STEADY_WINDOW, t_end)
+    outside = np.flatnonzero(np.abs(T_s - steady) > GARAGE_BAND * abs(steady))
+    settled = outside[-1] + 1 if outside.size else 0
+    return {"garage_time_s": float(t[settled] - t_cmd) if settled < t.size else math.nan,
+            "garage_shock_ratio": float(np.max(np.abs(T_s)) / abs(steady)),
+            "peak_torque_rate": float(np.max(np.abs(np.diff(T_s) / np.diff(t)))) if t.size > 1 else 0.0,
+            "creep_speed": float(np.max(np.abs(V))), "steady_output_torque": steady}
+
+
 class ShiftEnd:
     """Watches truth rows as a run produces them: has the run covered every window of :func:`shift_metrics`?
 
