@@ -10,7 +10,7 @@ shift is under way, in four states (:class:`LaunchState`):
 * ``SLIP`` (the pedal pressed): the element's torque holds the input (= engine) speed w_1 at the
   launch speed ``w_L = launch_speed_min + pedal (launch_speed_max - launch_speed_min)``::
 
-      e    = w_1 - w_L                                   (rad/s)
+      e    = w_1 - max(w_L, w_2/R_1)                     (rad/s)
       T_c  = T_e + k_p e + k_i ∫ e dt                    (N m, T_e: the engine controller's torque)
       P_d1 = T_c / (A_1 mu_1)                            (kPa, within P_kiss .. P_hold)
 
@@ -18,9 +18,11 @@ shift is under way, in four states (:class:`LaunchState`):
   closed loop's time constant (I_e + I_1) / k_p) and removes the model error (the engine torque
   reported a cycle late, the damper, the friction's slope).  The integral stops while P_d1 is at a
   bound in the error's direction (no wind-up).  The car accelerates on T_c until the element's
-  output side w_2/R_1 reaches the engine: its slip ``w_1 - w_2/R_1`` below ``launch_lock_slip``
+  output side w_2/R_1 reaches the engine: its slip ``|w_1 - w_2/R_1|`` below ``launch_lock_slip``
   for ``launch_lock_cycles`` cycles (and w_2/R_1 above ``launch_open_speed + launch_lock_slip``)
-  closes it to ``P_hold``.  The pedal released while slipping opens it to kiss.
+  closes it to ``P_hold``.  The pedal released while slipping opens it to kiss.  Pressed while the car
+  still rolls faster than w_L in first (launch-ready on a stop's approach, below), the engine comes up
+  to the output side on its own torque, the element at kiss, and the element closes at synchronism.
 * ``LOCKED``: first gear engaged, the commands are the shift strategy's (P_hold).  An input speed
   below ``launch_open_speed`` (the car slowing to a stop, or lugging uphill) opens the element
   again -- to kiss with the pedal released, to ``SLIP`` with it pressed -- before the engine falls
@@ -107,12 +109,14 @@ class LaunchControl:
             self.P_d1 = c.P_kiss
             return self.P_d1
         slip, w_out = w_1 - w_2 / c.R_1, w_2 / c.R_1
-        self._closing = self._closing + 1 if slip < c.launch_lock_slip and \
+        self._closing = self._closing + 1 if abs(slip) < c.launch_lock_slip and \
             w_out > c.launch_open_speed + c.launch_lock_slip else 0
         if self._closing >= c.launch_lock_cycles:
             self.state = LaunchState.LOCKED
             return None
-        e = w_1 - self.target(pedal)
+        # rolling (launch-ready on a stop's approach) with the output side above w_L: the engine comes up to it
+        # on its own torque, the element at kiss, and closes at synchronism -- not dragged up by a closing element
+        e = w_1 - max(self.target(pedal), w_out)
         gain = c.A_1 * c.mu_1   # N m/kPa
         P = (T_e + c.launch_kp * e + self.integral) / gain
         P_lo, P_hi = c.P_kiss, c.P_hold

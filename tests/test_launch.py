@@ -218,8 +218,11 @@ def test_a_2_1_near_a_stop_goes_to_first_gears_kiss_point_instead(first_rpm, rea
     if ready:
         assert (status.gear, status.phase) == (1, ShiftPhase.IDLE) and transmission.launch.state == LaunchState.KISS
         assert (commands.P_d1, commands.P_d2) == (cal.P_kiss, 0.0)
-        transmission.update(here, None, pedal=0.3)   # the pedal: a launch from the rolling car
-        assert transmission.launch.state == LaunchState.SLIP
+        # the pedal: a launch from the rolling car, the engine (785 rpm) below first gear's output side (1400 rpm):
+        # it comes up on its own torque, the element stays at kiss and does not close across the slip
+        for _ in range(2 * cal.launch_lock_cycles):
+            P = transmission.update(here, None, pedal=0.3)[0].P_d1
+        assert transmission.launch.state == LaunchState.SLIP and P == cal.P_kiss
     else:
         assert (status.gear, status.target_gear, status.phase) == (2, 1, ShiftPhase.FILL)
         assert transmission.current.name == "coast-down" and transmission.launch.engaged
