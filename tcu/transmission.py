@@ -10,13 +10,15 @@ bits.  With one requested 1-2 power-on upshift from first gear the strategy buil
 (the thesis's runs are unchanged).  With ``launch`` on, first gear's element is also the launch
 clutch (:class:`~.launch.LaunchControl`): in first gear without a shift under way the launch
 controller sets its pressure while it is open or slipping, and no shift starts until it has
-locked.  Bus-free.
+locked; a 2-1 asked for near a stop (first gear's input below ``launch_ready_speed``) goes to first
+gear's kiss point instead (launch-ready).  Bus-free.
 """
 from __future__ import annotations
 
 from ..errors import ParameterError
 from .calibration import Calibration
-from .launch import LaunchControl
+from .launch import LaunchControl, LaunchState
+from .schedule import NEUTRAL
 from .signals import Commands, ShiftPhase
 from .strategies import POWER_ON_UPSHIFT, ShiftStrategy, make_shift, make_strategy, shift_type
 
@@ -102,6 +104,10 @@ class Transmission:
         if abs(target_gear - st.gear) != 1 or not 1 <= target_gear <= self.gears:
             return False, (f"only single-step shifts within gears 1..{self.gears} (in gear {st.gear}, "
                            f"requested {target_gear})")
+        if self.launch is not None and (st.gear, target_gear) == (2, 1) and \
+                meas.w_2 / self.launch.cal.R_1 < self.launch.cal.launch_ready_speed:
+            self._ready_to_launch()
+            return True, "launch-ready: first gear's element at its kiss point, no 2-1 at a stop"
         kind = shift_type(st.gear, target_gear, meas.T_e, self.cal)
         low = min(st.gear, target_gear)
         cal = self._pair_calibration(low)
@@ -113,19 +119,30 @@ class Transmission:
             self._hand_over(make_shift(kind, self.strategy_name, self.quality, cal, self.loop_time, low))
         return self.current.request_shift(target_gear, meas, faults)
 
+    def _ready_to_launch(self):
+        """Near a stop in second: first gear held on the pair (1, 2) -- second's element commanded off -- with its
+        element open at the kiss point (launch-ready, :meth:`.launch.LaunchControl.ready`) instead of a 2-1."""
+        self._hand_over(make_strategy(self.strategy_name, self.quality, self._pair_calibration(1), self.loop_time, 1))
+        self.launch.ready()
+
     def _hand_over(self, new: ShiftStrategy):
         """Make ``new`` the current strategy, continuing from the old one."""
         new.take_over(self.current)
         self.current = new
 
-    def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True):
+    def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True,
+               neutral: bool = False):
         """One cycle: the strategy's commands and status, the launch element's pressure instead of first gear's
         holding one while it launches (``pedal``: the driver's, 0 .. 1; ``input_measured``: ``meas.w_1`` is a
-        measured speed, not the 0 before the sensor's first edges)."""
+        measured speed, not the 0 before the sensor's first edges); ``neutral`` (the lever at P, N or R) in first gear
+        opens it (:attr:`.launch.LaunchState.NEUTRAL`, the status's gear then neutral, 0) until the lever is back at D
+        or M (the garage shift N -> D)."""
         commands, status = self.current.update(meas, quality, faults)
         if self.launch is not None and self.current.low == 1 and status.gear == 1 and \
                 status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE):
-            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured)
+            P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured, neutral)
             if P_d1 is not None:
                 commands = Commands(P_d1, commands.P_d2)
+            if self.launch.state == LaunchState.NEUTRAL:
+                status.gear = status.target_gear = NEUTRAL
         return commands, status
