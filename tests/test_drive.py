@@ -359,9 +359,9 @@ EPS = 0.020
 
 @pytest.fixture(scope="module")
 def adapting():
-    """140 s of WLTC class 3b from 60 s on (two launches, 14 shifts: 4 power-on up, 3 coast up -- under
-    10 N m of engine torque, docs/metrics.md --, 1 power-on down, 6 coast down), every element of the plant
-    filling 80 ms late, and early, the TCU learning across the drive."""
+    """140 s of WLTC class 3b from 60 s on (12 shifts: 4 power-on up, 3 coast up -- under 10 N m of engine
+    torque, docs/metrics.md --, 1 power-on down, 4 coast down; the 2-1s coasting to a stop are launch-ready,
+    not shifts), every element of the plant filling 80 ms late, and early, the TCU learning across the drive."""
     cycle = load_cycle("wltc3b").window(60, 200)
     out = {}
     for error in (0.08, -0.08):
@@ -375,8 +375,8 @@ def adapting():
 @pytest.mark.parametrize("error", [0.08, -0.08])
 def test_a_drive_learns_each_elements_fill_time_from_its_real_shifts(adapting, error):
     """No test-cell reset: the schedule's shifts one after the other, up and down, power-on and coast, each
-    learned on its on-coming element.  Measured: every one of the 14 learned; offsets +65.6 / +83.6 / +71.5 ms
-    (B, C, D) at +80 ms."""
+    learned on its on-coming element.  Measured: every one of the 12 learned; offsets +65.6 / +83.3 / +40.0 ms
+    (B 4 events, C 7, D 1) at +80 ms."""
     result, shifts = adapting[error]
     report = drive_report(result, shifts)
     assert report["trace"]["outside_s"] == 0 and report["aborted"] == report["safe_state_cycles"] == 0, report
@@ -387,11 +387,16 @@ def test_a_drive_learns_each_elements_fill_time_from_its_real_shifts(adapting, e
         assert abs(s["fill_time_detected"] - (box.element(s["adapt_element"]).fill_time + error)) <= EPS, s
     memory = report["adaptation"]["elements"]
     assert set(memory) == {s["adapt_element"] for s in shifts} == {"B", "C", "D"}
+    gain = result.setup.calibration.adapt_gain
     for name, cell in memory.items():
-        assert cell["learned"] == cell["shifts"] == sum(s["adapt_element"] == name for s in shifts) >= 3
+        n = cell["learned"]
+        assert n == cell["shifts"] == sum(s["adapt_element"] == name for s in shifts) >= (1 if name == "D" else 3)
         assert cell["calibrated_s"] == box.element(name).fill_time and cell["outcomes"] == {}
-        # towards the truth by at least 50 ms, and no further than the detection band past it
-        assert math.copysign(1.0, error) * cell["offset_s"] >= 0.05 and abs(cell["offset_s"] - error) <= EPS, cell
+        # each event takes adapt_gain of the detected error: after n of them (1 - (1 - gain)^n) of the way to the
+        # truth, within the detection band (D: one 2-1 in the window -- the coast 2-1s at a stop are launch-ready)
+        left = (1.0 - gain) ** n * abs(error)
+        assert math.copysign(1.0, error) * cell["offset_s"] >= abs(error) - left - EPS, cell
+        assert abs(cell["offset_s"] - error) <= left + EPS, cell
 
 
 def test_the_drive_command_keeps_the_memory_in_its_file_and_reports_it(tmp_path, capsys):
@@ -404,7 +409,7 @@ def test_the_drive_command_keeps_the_memory_in_its_file_and_reports_it(tmp_path,
     assert main([*argv, "--json"]) == 0
     first = json.loads(capsys.readouterr().out)
     cells = first["adaptation"]["elements"]
-    assert {k: v["learned"] for k, v in cells.items()} == {"C": 2, "B": 1, "D": 1}
+    assert {k: v["learned"] for k, v in cells.items()} == {"C": 2, "B": 1}   # no 2-1 in 60-100 s: D not learned
     assert first["adaptation_file"].startswith(f"adaptation written to {memory}")
     setup = setup_of(load_cycle("wltc3b").window(60, 100))
     saved, why, _ = load_memory(memory, setup.calibration, setup.belief)
@@ -414,7 +419,7 @@ def test_the_drive_command_keeps_the_memory_in_its_file_and_reports_it(tmp_path,
     out = capsys.readouterr().out
     assert f"adaptation on, memory from {memory}:" in out
     second = load_memory(memory, setup.calibration, setup.belief)[0]
-    assert {k: v.shifts for k, v in second.items()} == {"C": 4, "B": 2, "D": 2}
+    assert {k: v.shifts for k, v in second.items()} == {"C": 4, "B": 2}
     c = cells["C"]
     assert f"C: fill time {second['C'].fill_time:.4f} s" in out and second["C"].fill_time > c["fill_time_s"] - EPS
 
