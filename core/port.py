@@ -157,18 +157,21 @@ class Port:
         counted as unsent."""
         if self.transport is not self:
             return self.transport._transmit(self.transport.bus, messages)
+        if self.lost is not None:
+            self.unsent += len(messages)
+            return
         send = bus.send
-        tap = None if getattr(bus, "records_sent", False) else self.tap
         sent, failure = 0, None
-        if self.lost is None:
-            for msg in messages:
-                try:
-                    send(msg)
-                except Exception as exc:  # any interface's failure (OSError, CanError, a closed websocket)
-                    failure = exc
-                    break
-                sent += 1
-            if tap is not None and sent:
+        for msg in messages:
+            try:
+                send(msg)
+            except Exception as exc:  # any interface's failure (OSError, CanError, a closed websocket)
+                failure = exc
+                break
+            sent += 1
+        if sent:
+            tap = self.tap
+            if tap is not None and not getattr(bus, "records_sent", False):
                 done = messages if sent == len(messages) else messages[:sent]
                 for msg in done:
                     if not msg.timestamp:
@@ -180,17 +183,19 @@ class Port:
                 else:
                     for msg in done:
                         tap.on_message_received(msg)
-        self.sent += sent
-        self.unsent += len(messages) - sent
-        if sent:
+            self.sent += sent
             self._own.add(messages[0].arbitration_id)
         if failure is not None:
+            self.unsent += len(messages) - sent
             self.fail(failure)
 
     def send(self, name: str, signals: dict):
         """Encode and send one frame of the contract (as its secured PDUs where SecOC secures it)."""
         msg = self.sender.encode(name, signals)
-        for frame in (self.secoc.protect(msg) if self.secoc is not None else (msg,)):
+        if self.secoc is None:
+            self._transmit(self.bus, (msg,))
+            return
+        for frame in self.secoc.protect(msg):
             self._transmit(self.bus, (frame,))
         self._secoc_out()
 
@@ -266,12 +271,15 @@ class Port:
         # a python-can Bus, or a BufferedReader fed by a Notifier (several buses into one queue)
         get = bus.recv if hasattr(bus, "recv") else bus.get_message
         deadline = None if not timeout else time.monotonic() + timeout
+        left = timeout   # 0 (what is queued) or None (for ever) without a deadline
         tried = False
+        hosted, side, secoc = self.hosted, self.side, self.secoc
         while True:
-            left = timeout if deadline is None else max(0.0, deadline - time.monotonic())
-            if tried and left == 0.0 and deadline is not None:
-                return None
-            tried = True
+            if deadline is not None:
+                left = max(0.0, deadline - time.monotonic())
+                if tried and left == 0.0:
+                    return None
+                tried = True
             if self.lost is not None:   # nothing arrives while the transport is down
                 time.sleep(left if left is not None else 0.05)
                 return None
@@ -288,16 +296,16 @@ class Port:
             self.received += 1
             if self.tap_received:
                 self.tap.on_message_received(msg)
-            side = self.side.get(msg.arbitration_id) if not msg.is_extended_id else None
-            if side is not None:
-                side(msg)
+            if side and not msg.is_extended_id and msg.arbitration_id in side:
+                side[msg.arbitration_id](msg)
                 continue
-            if self.secoc is not None:
-                msg = self.secoc.accept(msg, self.receiver.rejects)
+            if secoc is not None:
+                msg = secoc.accept(msg, self.receiver.rejects)
                 self._secoc_out()
                 if msg is None:
                     continue
-            frame = self.hosted.get(msg.arbitration_id, self).receiver.receive(msg)
+            port = hosted.get(msg.arbitration_id) if hosted else None
+            frame = (self if port is None else port).receiver.receive(msg)
             if frame is not None:
                 return frame
 

@@ -205,9 +205,10 @@ class Sender:
         Raises :class:`ContractError` for an unknown message, unknown or missing
         signals, or a value that is not a finite number.
         """
-        entry = self._encoders.get((name, tuple(signals)))
+        key = (name, tuple(signals))
+        entry = self._encoders.get(key)
         if entry is None:
-            entry = self._encoders[(name, tuple(signals))] = self._encoder(name, tuple(signals))
+            entry = self._encoders[key] = self._encoder(name, key[1])
         spec, encoder = entry
         counter = self.counters[name]
         if encoder is None:

@@ -81,7 +81,8 @@ _CARRIED = slice(m.Y_WENG, m.Y_THE + 1)
 # columns of the matrix the truth frames are cut from: the truth row, then the sample index
 _TRUTH_SOURCES = TRUTH_FIELDS + ("SampleIndex",)
 #: truth columns of the shaft speeds the sensors read (w_1, w_2, w_wf)
-_SPEED_COLUMNS = [TRUTH_FIELDS.index(name) for name in ("w_1", "w_2", "w_wf")]
+_SPEED_COLUMNS = slice(TRUTH_FIELDS.index("w_1"), TRUTH_FIELDS.index("w_wf") + 1)
+assert TRUTH_FIELDS[_SPEED_COLUMNS] == ("w_1", "w_2", "w_wf")   # adjacent: a slice, not a fancy index, per cycle
 
 
 @dataclasses.dataclass

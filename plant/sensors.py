@@ -89,7 +89,8 @@ class ToothedWheel:
         """Edges passed between the start angle and ``theta`` (rad, scalar or array): the unwrapped pulse count."""
         phi = np.asarray(theta, dtype=float) - self.theta0
         revs = np.floor(phi / _TWO_PI)
-        count = revs.astype(np.int64) * self.teeth + np.searchsorted(self._edges, phi - revs * _TWO_PI, side="right")
+        # the array's own searchsorted: np.searchsorted's dispatch costs as much as the search, 3 calls a cycle
+        count = revs.astype(np.int64) * self.teeth + self._edges.searchsorted(phi - revs * _TWO_PI, side="right")
         return int(count) if count.ndim == 0 else count
 
     def edge_angle(self, n: int) -> float:
@@ -169,7 +170,7 @@ class EdgeCapture:
 
     def _edge_time(self, n, t, theta, omega, counts):
         """True time (s) of edge ``n``, which the samples passed: Hermite inversion in its sample interval."""
-        j = int(np.searchsorted(counts, n, side="left"))
+        j = int(counts.searchsorted(n, side="left"))
         if j == 0:   # passed before this cycle: timed then
             return None
         return self.edge_search(self.wheel.edge_angle(n), t[j - 1], t[j], theta[j - 1], theta[j], omega[j - 1],

@@ -115,7 +115,7 @@ class FaultMemory:
                 self.changed.append(code)
             else:
                 e.last, e.passes = cycle, 0
-        for code in passed:
+        for code in passed if self.entries else ():   # no entry yet (a fault-free run): nothing to heal
             e = self.entries.get(code)
             if e is not None and e.active and code not in failed:
                 e.passes += 1
@@ -206,6 +206,10 @@ class Safety:
         self.memory = FaultMemory(cal.heal_cycles)
         self.restart(step=False)
         self._quanta = [2.0 * math.pi / (teeth * dt) for teeth in (cal.teeth_input, cal.teeth_output, cal.teeth_wheel)]
+        # the codes of each monitor, made once (update runs every cycle)
+        self._lost_codes = {name: dtc(Monitor.FrameLost, frame_id) for name, (frame_id, _) in frames.items()}
+        self._error_codes = {name: dtc(Monitor.FrameErrors, frame_id) for name, frame_id in watched.items()}
+        self._implausible = {name: dtc(Monitor.Implausible, which) for name, which in IMPLAUSIBLE.items()}
 
     def restart(self, step: bool = True):
         """Start the monitors that compare with earlier cycles afresh (a test-cell reset, ``BenchReset``, puts
@@ -230,21 +234,24 @@ class Safety:
         that brought no frame at all (the TCU did not run them).
         """
         failed, passed = set(), set()
-        for name, (frame_id, _) in self.frames.items():
+        loss_limit, error_limit = self.cal.loss_limit, self.cal.error_limit
+        for name, code in self._lost_codes.items():
+            lost = not fresh.get(name)
             # cycles the TCU did not run lost every frame: an outage that ended with this cycle still happened
-            outage = self.missing[name] + skipped + (not fresh.get(name))
-            self.missing[name] = 0 if fresh.get(name) else outage
+            outage = self.missing[name] + skipped + lost
+            self.missing[name] = outage if lost else 0
             window = self.losses[name]
-            window.extend([1] * min(skipped, window.maxlen) + [int(not fresh.get(name))])
-            code = dtc(Monitor.FrameLost, frame_id)
-            if outage >= self.limit[name] or sum(window) >= self.cal.loss_limit:
+            if skipped:
+                window.extend([1] * min(skipped, window.maxlen))
+            window.append(int(lost))
+            if outage >= self.limit[name] or sum(window) >= loss_limit:
                 failed.add(code)
             elif not any(window):
                 passed.add(code)
-        for name, frame_id in self.watched.items():
+        for name, code in self._error_codes.items():
             window = self.errors[name]
             window.append(corrupt.get(name, 0))
-            (failed if sum(window) >= self.cal.error_limit else passed).add(dtc(Monitor.FrameErrors, frame_id))
+            (failed if sum(window) >= error_limit else passed).add(code)
         self._speed_checks(cycle, meas, pulses_fresh, failed, passed)
         if applied is not None:
             for _ in range(skipped):
@@ -255,7 +262,7 @@ class Safety:
                 for i, name in enumerate(("P_c1", "P_c2")):
                     off = abs(getattr(meas, name) - expected[i]) > self.cal.pressure_tolerance
                     self._off[name] = self._off[name] + 1 if off else 0
-                    code = dtc(Monitor.Implausible, IMPLAUSIBLE[name])
+                    code = self._implausible[name]
                     (failed if self._off[name] >= self.cal.pressure_cycles else passed).add(code)
         passed.add(SHIFT_TIMEOUT)
         self.memory.update(cycle, failed, passed)
@@ -267,8 +274,8 @@ class Safety:
         return self.memory.changed
 
     def _any(self, names):
-        codes = {dtc(Monitor.Implausible, IMPLAUSIBLE[n]) for n in names}
-        return any(code in codes for code in self.memory.active)
+        entries = self.memory.entries
+        return any(self._implausible[n] in entries and entries[self._implausible[n]].active for n in names)
 
     def pressure_off(self) -> bool:
         """A pressure sensor disagrees with the model of the commands (its entry is active)."""
@@ -290,7 +297,7 @@ class Safety:
             return          # a speed over a longer interval is not comparable with the last one
         for i, name in enumerate(("w_1", "w_2", "w_wf")):
             bound = self.cal.max_shaft_accel * self.dt + 2.0 * self._quanta[i]
-            code = dtc(Monitor.Implausible, IMPLAUSIBLE[name])
+            code = self._implausible[name]
             (failed if abs(now[i + 1] - last[i + 1]) > bound else passed).add(code)
 
     @property

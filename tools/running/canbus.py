@@ -319,6 +319,8 @@ class FlushingLogger(can.Listener):
             self.output.discard()
             raise UsageError(f"cannot write {self.output.partial}: {exc.strerror}") from None
         self.path = path
+        # the writer's call for the frames of one send at once (BlockBLFWriter), else one call per frame
+        self._write = getattr(self.writer, "on_messages_received", None) or self._write_each
         self.frames = 0
         self.flush_interval = flush_interval
         self._lock = threading.Lock()   # a Notifier thread and the node's own sends may share a log
@@ -333,12 +335,7 @@ class FlushingLogger(can.Listener):
         with self._lock:
             if self._stopped:
                 return
-            many = getattr(self.writer, "on_messages_received", None)
-            if many is not None:
-                many(messages)
-            else:
-                for msg in messages:
-                    self.writer.on_message_received(msg)
+            self._write(messages)
             self.frames += len(messages)
             now = time.monotonic()
             if now >= self._next_flush:
@@ -350,6 +347,10 @@ class FlushingLogger(can.Listener):
                 fh = getattr(self.writer, "file", None)
                 if fh is not None and hasattr(fh, "flush"):
                     fh.flush()
+
+    def _write_each(self, messages):
+        for msg in messages:
+            self.writer.on_message_received(msg)
 
     def stop(self):
         """Close the log: it replaces the file of its name, or (no frame written) is removed."""
