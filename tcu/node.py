@@ -176,6 +176,7 @@ class TcuNode:
         self._repeat = set()       # frames of the answered cycle heard again (a plant re-publishing it)
         self._valid = {}           # plant frame name -> its newest valid signals (they stand in for a missing one)
         self._truth = {}           # truth frame name -> (unwrapped sample index, signals)
+        self._standing = False     # every frame has a stand-in (_stand_ins)
         self._request = None       # (target gear, request counter, at cycle)
         self._request_echo = 0
         self._answered = None      # raw cycle last answered
@@ -259,9 +260,14 @@ class TcuNode:
         return self._complete()
 
     def _stand_ins(self) -> bool:
-        """Whether every frame of a cycle has a value to stand in for it if it does not come (its last valid one)."""
-        return all(n in self._valid for n in self.plant_frames) and (
-            not self.source.reads_truth or all(n in self._truth for n in TRUTH_FRAMES))
+        """Whether every frame of a cycle has a value to stand in for it if it does not come (its last valid one).
+
+        Once true it stays true (values are replaced, never removed): asked for every frame, it is checked only
+        until then."""
+        if not self._standing:
+            self._standing = all(n in self._valid for n in self.plant_frames) and (
+                not self.source.reads_truth or all(n in self._truth for n in TRUTH_FRAMES))
+        return self._standing
 
     def _complete(self):
         """Run the control cycle of the cycle being collected (frames missing: their last valid values)."""
