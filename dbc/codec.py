@@ -18,6 +18,7 @@ signals of another vehicle's DBC, multiplexed decoding) go through cantools.
 from __future__ import annotations
 
 import collections
+import functools
 from typing import NamedTuple
 
 import can
@@ -66,6 +67,10 @@ class Frame(NamedTuple):
     name: str
     signals: dict
     status: E2EStatus | None
+
+
+#: ``Frame(name, signals, status)`` from a tuple without the named tuple's Python-level ``__new__`` (every frame)
+_frame = functools.partial(tuple.__new__, Frame)
 
 
 # --- the compiled per-message codec ---------------------------------------------------------------
@@ -323,7 +328,7 @@ class Receiver:
                 return self._reject(spec.name, RejectReason.RANGE)
             self.accepted[spec.name] += 1
             self._valid.add(spec.name)
-            return Frame(spec.name, values, status)
+            return _frame((spec.name, values, status))
         except Exception:  # defensive: a receiver must survive any frame
             return self._reject(id_name(getattr(msg, "arbitration_id", 0)), RejectReason.DECODE)
 

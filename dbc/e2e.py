@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 
-from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
+from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 __all__ = ["E2EStatus", "COUNTER_MODULO", "protect", "crc_ok", "P01Checker"]
 
@@ -38,7 +38,7 @@ ACCEPTED = frozenset({E2EStatus.OK, E2EStatus.OKSOMELOST, E2EStatus.INITIAL})
 def protect(data: bytearray, data_id: int, counter: int) -> None:
     """Write ``counter`` (0..14) into the low nibble of byte 1 and the CRC into byte 0, in place."""
     data[1] = (data[1] & 0xF0) | (counter % COUNTER_MODULO)
-    e2e_p01_protect(data, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+    e2e_p01_protect(data, data_id, increment_counter=False)   # data-ID mode BOTH: the package's default
 
 
 def crc_ok(data, data_id: int) -> bool:

@@ -261,7 +261,8 @@ class BlockBLFWriter(can.BLFWriter):
     bytes with one precompiled struct, takes a node's frames of one send at once
     (:meth:`on_messages_received`) and hands everything else (error and FD frames, extended and remote IDs,
     containers, compression, the header) to python-can, so the file is byte for byte the one
-    python-can writes for the same frames (a test compares them).
+    python-can writes for the same frames (a test compares them). :class:`FlushingLogger` hands it
+    the frames of many sends at once.
     """
 
     #: object header (LOBJ, header size, version 1, object size, CAN_MESSAGE), v1 time header, CAN_MSG
@@ -278,9 +279,12 @@ class BlockBLFWriter(can.BLFWriter):
     def on_messages_received(self, messages) -> None:
         """Write ``messages`` in their order (the objects python-can would write one by one)."""
         pack, append, channels, size = self._OBJECT.pack, self._buffer.append, self._channels, self._OBJECT.size
+        header, limit = self._HEADER_SIZE, self.max_container_size
+        start = self.start_timestamp
         for msg in messages:
             if msg.is_error_frame or msg.is_fd or msg.is_extended_id or msg.is_remote_frame:
                 super().on_message_received(msg)
+                start = self.start_timestamp   # python-can may have set it
                 append = self._buffer.append   # python-can may have flushed: a new buffer
                 continue
             channel = channels.get(msg.channel)
@@ -288,15 +292,14 @@ class BlockBLFWriter(can.BLFWriter):
                 number = can.util.channel2int(msg.channel)
                 channel = channels[msg.channel] = self.channel if number is None else number + 1
             timestamp = msg.timestamp
-            if self.start_timestamp is None:
-                self.start_timestamp = int(timestamp * 1000) / 1000   # python-can's millisecond truncation
-            append(pack(b"LOBJ", self._HEADER_SIZE, 1, size, 1, 2, 0, 0,
-                        max(int((timestamp - self.start_timestamp) * 1e9), 0),
+            if start is None:
+                start = self.start_timestamp = int(timestamp * 1000) / 1000   # python-can's millisecond truncation
+            append(pack(b"LOBJ", header, 1, size, 1, 2, 0, 0, max(int((timestamp - start) * 1e9), 0),
                         channel, 0 if msg.is_rx else 1, msg.dlc, msg.arbitration_id, bytes(msg.data)))
             self.stop_timestamp = timestamp
             self._buffer_size += size   # 16 data bytes: no padding
             self.object_count += 1
-            if self._buffer_size >= self.max_container_size:
+            if self._buffer_size >= limit:
                 self._flush()
                 append = self._buffer.append   # _flush starts a new buffer
 
@@ -307,6 +310,9 @@ class FlushingLogger(can.Listener):
     It writes the log's partial name and moves the file to ``path`` when it stops (:class:`OutputFile`),
     or removes it if no frame came.
     """
+
+    #: frames handed to the writer at once at most (the sends of about a hundred lockstep cycles)
+    BATCH = 2048
 
     def __init__(self, path, flush_interval=1.0):
         path = os.fspath(path)
@@ -321,6 +327,9 @@ class FlushingLogger(can.Listener):
         self.path = path
         # the writer's call for the frames of one send at once (BlockBLFWriter), else one call per frame
         self._write = getattr(self.writer, "on_messages_received", None) or self._write_each
+        # frames taken but not yet handed to the writer: written in batches (one writer call for up to
+        # BATCH frames, not one per send) and always before the log is flushed or closed
+        self._pending = []
         self.frames = 0
         self.flush_interval = flush_interval
         self._lock = threading.Lock()   # a Notifier thread and the node's own sends may share a log
@@ -331,14 +340,22 @@ class FlushingLogger(can.Listener):
         self.on_messages_received((msg,))
 
     def on_messages_received(self, messages):
-        """Write ``messages`` in their order (one lock and one look at the clock for all of them)."""
+        """Write ``messages`` in their order (one lock and one look at the clock for all of them).
+
+        Frames must not change once sent (receivers and log writers share them): they reach the
+        writer in batches, each at the latest when the log is flushed (every ``flush_interval`` s)."""
         with self._lock:
             if self._stopped:
                 return
-            self._write(messages)
+            pending = self._pending
+            pending.extend(messages)
             self.frames += len(messages)
             now = time.monotonic()
-            if now >= self._next_flush:
+            due = now >= self._next_flush
+            if due or len(pending) >= self.BATCH:
+                self._write(pending)
+                self._pending = []
+            if due:
                 self._next_flush = now + self.flush_interval
                 # BLF: write the frames buffered so far as a container (python-can has no public call for it)
                 container = getattr(self.writer, "_flush", None)
@@ -358,6 +375,9 @@ class FlushingLogger(can.Listener):
             if not self._stopped:
                 self._stopped = True
                 try:
+                    if self._pending:
+                        self._write(self._pending)
+                        self._pending = []
                     self.writer.stop()
                 except BaseException:
                     if self.frames:   # what was written stays readable in the partial file
