@@ -81,6 +81,17 @@ class ShiftSchedule:
         """Every value that decides a shift (the digest's input)."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "source"}
 
+    def scaled(self, line_scale: float = 1.0, down_scale: float = 1.0) -> "ShiftSchedule":
+        """This schedule with every shift line's output speed times ``line_scale`` (above 1: every shift later, at
+        a higher engine speed; below 1: earlier) and the downshift lines times ``down_scale`` on top of that (below
+        1: wider hysteresis), checked as a schedule file is (a downshift line that reaches its upshift line, say,
+        is refused in one line); the pedal breakpoints and the input-speed limits stay as they are."""
+        table = {**{k: v for k, v in self.values().items() if k not in ("up", "down")}, "pedal": list(self.pedal),
+                 "limp_home": list(self.limp_home),
+                 "up": {str(g): [w * line_scale for w in line] for g, line in enumerate(self.up, 1)},
+                 "down": {str(g): [w * line_scale * down_scale for w in line] for g, line in enumerate(self.down, 1)}}
+        return schedule_from_mapping(table, f"{self.source} x {line_scale:g} (down lines x {down_scale:g} more)")
+
     def summary(self) -> dict:
         """``{"sha256": digest of the values, "source": file}``: the schedule in a run's provenance."""
         text = json.dumps(self.values(), sort_keys=True, separators=(",", ":"))

@@ -22,6 +22,7 @@ import numpy as np
 
 from ...dbc.enums import AdaptOutcome
 from ...errors import ParameterError, UsageError
+from ...params import ParameterSet, param
 from ...plant import model as m
 from ...plant.truth import TRUTH_DTYPE
 from ...tcu.adaptation import nominal_fill_time
@@ -35,11 +36,12 @@ from .driver import CycleDriver, PreviewDriver
 from ..faults.layer import InProcessFaults
 from .lockstep import VirtualBuses, run_lockstep
 from .simulation import wire_nodes
-from .scenario import Setup
+from .scenario import Setup, every_element_late
 
-__all__ = ["DriveResult", "drive", "drive_from_log", "CarSpeed", "drive_report", "adaptation_report",
-           "drive_shifts", "drive_launches", "rolling_start", "page_window", "BRAKE_FORCE", "FUEL_DENSITY",
-           "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL", "PAGE_MARGIN", "WORST"]
+__all__ = ["DriveResult", "DriveParams", "drive", "drive_from_log", "CarSpeed", "drive_report", "adaptation_report",
+           "drive_shifts", "drive_launches", "rolling_start", "start_setup", "with_fill_offset", "page_window",
+           "SET_BY_THE_DRIVE", "BRAKE_FORCE", "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL", "PAGE_MARGIN",
+           "WORST"]
 
 #: N, the brakes' force at the tyres at full brake pedal (the driver model's test car, docs/drive.md)
 BRAKE_FORCE = 15e3
@@ -94,6 +96,71 @@ def rolling_start(cycle: Cycle, schedule: ShiftSchedule, gearbox, wheel_radius: 
     pedal, _ = model.step(0.0, speed, 0.0)
     w_2 = speed / (wheel_radius * gearbox.final_drive)
     return speed, GearSelector(schedule, gearbox.ratios).scheduled_gear(w_2, pedal), pedal
+
+
+#: the Scenario keys a drive sets itself from its cycle (start speed, gear and pedal, duration) or leaves unused
+#: (a single shift's request, series and tip-in): a drive sweep refuses them as axes or keys
+SET_BY_THE_DRIVE = ("speed", "shift", "pedal", "duration", "t_shift", "shifts", "tip_in", "tip_in_time")
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveParams(ParameterSet):
+    """What a drive of a drive sweep drives, and the calibrations of the TCU's it varies beyond ``[tcu]``
+    (table ``[drive]`` of a sweep SPEC, axes ``drive.KEY``; docs/drive.md, "Drive sweeps")."""
+
+    cycle: str = param("", check=None, doc="the drive cycle: a shipped name (wltc3b, udds, ...) or a CSV file")
+    start: float = param(0.0, "s", "nonnegative", "drive the cycle from this time (as drive --from)", hi=100000)
+    end: float = param(None, "s", "positive", "... to this time (unset: its end; as drive --to)", kind=float,
+                       hi=100000)
+    schedule: str = param("six-speed", check=None, doc="the TCU's shift schedule: a shipped name or a TOML file")
+    line_scale: float = param(1.0, "-", "positive", "every up and down shift line's output speed times this "
+                              "(above 1: each shift later, at a higher engine speed; below 1: earlier)", lo=0.5, hi=2)
+    down_scale: float = param(1.0, "-", "positive", "the downshift lines times this on top (below 1: wider "
+                              "hysteresis; a down line that reaches its up line is refused)", lo=0.5, hi=1.5)
+    fill_time_offset: float = param(0.0, "s", "finite", "added to the TCU's calibrated fill time of every element "
+                                    "(its gearbox belief), the plant's true fill times unchanged: every shift's "
+                                    "fill-time error is minus this", lo=-1, hi=1)
+
+    TOML_TABLE = "drive"
+
+    def check(self):
+        if not self.cycle:
+            raise ParameterError("DriveParams.cycle is missing: a drive sweep names its cycle ([drive] cycle = "
+                                 "\"wltc3b\" or a drive.cycle axis)")
+        if self.end is not None and not self.end > self.start:
+            raise ParameterError(f"DriveParams.end = {self.end:g} s must lie after start = {self.start:g} s")
+
+
+def start_setup(setup_of, cycle: Cycle, schedule: ShiftSchedule) -> Setup:
+    """The :class:`Setup` of a drive of ``cycle``: ``setup_of(**start)`` (the run's own sets, a Setup) started
+    rolling where the cycle starts (:func:`rolling_start`: its speed, gear, pedal), for the cycle's duration,
+    every element of the plant's gearbox filling the scenario's ``fill_time_error`` late
+    (:func:`.scenario.every_element_late`).  A schedule for another number of gears than the gearbox's is refused."""
+    probe = setup_of()   # the files' plant and gearbox, for the start
+    box = probe.plant_gearbox()
+    if schedule.gears != box.top:
+        raise UsageError(f"schedule {schedule.source}: a schedule for {schedule.gears} gears, gearbox "
+                         f"{box.name} has {box.top}")
+    speed, gear, pedal = rolling_start(cycle, schedule, box, probe.plant.h_f)
+    shift = f"{gear}-{gear + 1}" if gear < box.top else f"{gear}-{gear - 1}"
+    return every_element_late(setup_of(speed=speed, shift=shift, pedal=round(pedal, 6), duration=cycle.duration,
+                                       t_shift=0.0))
+
+
+def with_fill_offset(setup: Setup, offset: float) -> Setup:
+    """``setup`` with ``offset`` (s) added to every element's fill time in the TCU's gearbox belief, the plant's
+    unchanged (the TCU's fill-time calibration off by ``offset``); a fill time below 0 is refused."""
+    if offset == 0.0:
+        return setup
+    if setup.belief is None:
+        raise ParameterError("drive.fill_time_offset needs a gearbox file (the TCU's fill times are its elements')")
+    elements = []
+    for el in setup.belief.elements:
+        if el.fill_time + offset < 0:
+            raise ParameterError(f"drive.fill_time_offset = {offset:+g} s makes the TCU's fill time of element "
+                                 f"{el.name} negative (its fill time {el.fill_time:g} s)")
+        elements.append(el.replace(fill_time=el.fill_time + offset))
+    return dataclasses.replace(setup, belief=setup.belief.replace(elements=tuple(elements)))
 
 
 def drive(cycle: Cycle, setup: Setup, schedule: ShiftSchedule, log: str | os.PathLike | None = None,

@@ -57,11 +57,12 @@ from ...files import remove_unfinished
 from ...params import check_tables, read_toml
 from ..logs.metrics import METRIC_NAMES
 from ..faults.layer import load_faults
+from .drive import FUEL_DENSITY, SET_BY_THE_DRIVE, DriveParams, start_setup, with_fill_offset
 from .scenario import SCENARIO_TABLES, TABLE_SETS, setup_from_tables, table_set
 
-__all__ = ["SweepSpec", "Axis", "Run", "load_spec", "design", "run_one", "run_batch", "run_sweep", "read_results",
-           "summarize", "strategy_groups", "bad_shifts", "wilson", "columns", "axis_unit", "FORMATS", "DIP_LIMIT",
-           "MAX_RUNS"]
+__all__ = ["SweepSpec", "Axis", "Run", "load_spec", "design", "run_one", "drive_one", "run_batch", "run_sweep",
+           "read_results", "summarize", "strategy_groups", "calibration_groups", "pareto", "bad_shifts", "wilson",
+           "columns", "axis_unit", "FORMATS", "DIP_LIMIT", "MAX_RUNS", "DRIVE_COLUMNS", "DRIVEN"]
 
 SAMPLINGS = ("grid", "random", "lhs")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "truncnormal": ("mean", "std", "low", "high")}
@@ -74,6 +75,15 @@ _SWEEP_KEYS = {"name": str, "seed": int, "sampling": str, "samples": int, "timeo
 #: the first run starts (100,000 took 44 s and 0.4 GB at load 2.9); the distribution axes' samples and
 #: each range's values count against it before they are drawn or listed
 MAX_RUNS = 100_000
+#: the parameter sets an axis may vary: the scenario tables', and a drive sweep's [drive]
+AXIS_SETS = {**TABLE_SETS, "drive": DriveParams}
+#: the axes that say what a drive sweep's run drives (the cycle and its window); every other axis is a calibration
+DRIVEN = ("drive.cycle", "drive.start", "drive.end")
+#: the TCU keys a drive does not read: with a gearbox file its fill times are its belief's elements'
+#: (``Calibration.for_pair``), which ``drive.fill_time_offset`` moves
+_UNREAD_BY_A_DRIVE = ("fill_time", "fill_time_1")
+#: s of wall time per drive unless the SPEC's timeout says (a whole WLTC took 192 s at load 2)
+DRIVE_TIMEOUT = 1800.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +121,7 @@ class SweepSpec:
     axes: tuple              # of Axis
     tables: dict             # the base scenario's tables
     digest: str              # of the SPEC's content: a results directory belongs to one SPEC
+    drive: bool = False      # a drive sweep: each run drives a cycle ([drive], drive.KEY axes), one row per drive
 
     @property
     def grid_axes(self):
@@ -126,16 +137,17 @@ class Run:
     run: int                 # run id: its index in the design
     values: dict             # axis key -> value
     setup: object            # the run's Setup
+    drive: tuple | None = None   # a drive sweep's run: (the cycle window, the TCU's shift schedule) it drives
 
 
 def _field(key, where):
     table, _, name = key.partition(".")
-    if table not in TABLE_SETS or not name:
+    if table not in AXIS_SETS or not name:
         raise ParameterError(f"{where}: axis {key!r} must be table.key with a table of "
-                             f"{', '.join(TABLE_SETS)}")
-    fields = {f.name: f for f in dataclasses.fields(TABLE_SETS[table])}
+                             f"{', '.join(AXIS_SETS)}")
+    fields = {f.name: f for f in dataclasses.fields(AXIS_SETS[table])}
     if name not in fields:
-        raise ParameterError(f"{where}: axis {key!r}: {TABLE_SETS[table].__name__} has no parameter {name!r} "
+        raise ParameterError(f"{where}: axis {key!r}: {AXIS_SETS[table].__name__} has no parameter {name!r} "
                              f"(known: {', '.join(sorted(fields))})")
     return fields[name]
 
@@ -210,7 +222,7 @@ def load_spec(path, faults_file=None, max_runs=MAX_RUNS) -> SweepSpec:
     (a SPEC that has one as well is refused).  ``max_runs``: a design of more runs is refused (:data:`MAX_RUNS`).
     """
     data = read_toml(path)
-    check_tables(data, path, SCENARIO_TABLES + ("sweep",))
+    check_tables(data, path, SCENARIO_TABLES + ("sweep", "drive"))
     if faults_file is not None:
         if "faults" in data:
             raise ParameterError(f"{path} has a [faults] table and --faults {faults_file} was given: give the "
@@ -230,7 +242,12 @@ def load_spec(path, faults_file=None, max_runs=MAX_RUNS) -> SweepSpec:
     sampling = sweep.get("sampling", "random")
     if sampling not in SAMPLINGS:
         raise ParameterError(f"{where}: sampling = {sampling!r}: choose from {', '.join(SAMPLINGS)}")
-    samples, seed, timeout = sweep.get("samples", 1), sweep.get("seed", 0), float(sweep.get("timeout", 120.0))
+    axes = tuple(_axis(key, value, where, max_runs) for key, value in _flatten(sweep.get("axes", {})).items())
+    drive = "drive" in data or any(a.key.startswith("drive.") for a in axes)
+    if drive:
+        _check_drive(data, axes, path, faults_file)
+    samples, seed = sweep.get("samples", 1), sweep.get("seed", 0)
+    timeout = float(sweep.get("timeout", DRIVE_TIMEOUT if drive else 120.0))
     if samples < 1 or seed < 0 or not timeout > 0:
         raise ParameterError(f"{where}: samples ({samples}) must be >= 1, seed ({seed}) >= 0, timeout "
                              f"({timeout:g} s) > 0")
@@ -239,7 +256,6 @@ def load_spec(path, faults_file=None, max_runs=MAX_RUNS) -> SweepSpec:
         raise ParameterError(f"{where}: name = {name!r}: a sweep's name names its folder (sweep-NAME): give one "
                              f"without a path separator or '..'")
     _capped(samples, f"samples = {samples}", where, max_runs)
-    axes = tuple(_axis(key, value, where, max_runs) for key, value in _flatten(sweep.get("axes", {})).items())
     if not axes:
         raise ParameterError(f"{where}: no axes (add [sweep.axes] with at least one table.key)")
     if sampling == "grid" and any(a.kind != "values" for a in axes):
@@ -255,7 +271,34 @@ def load_spec(path, faults_file=None, max_runs=MAX_RUNS) -> SweepSpec:
     digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()
     tables = {k: v for k, v in data.items() if k != "sweep"}
     return SweepSpec(str(path), name, seed, sampling, samples, timeout,
-                     sweep.get("stop_after_shift", True), axes, tables, digest)
+                     sweep.get("stop_after_shift", True), axes, tables, digest, drive)
+
+
+def _check_drive(data, axes, path, faults_file):
+    """Refuse what a drive sweep cannot vary or run: the scenario keys the drive sets itself, the TCU's fill
+    times a drive does not read, faults, ``stop_after_shift``; and check its [drive] table's keys."""
+    where = f"{path} [sweep]"
+    for a in axes:
+        table, _, name = a.key.partition(".")
+        if table == "scenario" and name in SET_BY_THE_DRIVE:
+            raise ParameterError(f"{where}: axis {a.key}: a drive sets it from its cycle (or does not use it): vary "
+                                 f"the drive's cycle and calibration (drive.KEY) instead")
+        if table == "tcu" and name in _UNREAD_BY_A_DRIVE:
+            raise ParameterError(f"{where}: axis {a.key}: a drive's TCU takes its fill times from the gearbox "
+                                 f"file's elements: vary drive.fill_time_offset instead")
+    given = sorted(set(data.get("scenario", {})) & set(SET_BY_THE_DRIVE))
+    if given:
+        raise ParameterError(f"{path} [scenario]: {', '.join(given)}: a drive sets it from its cycle (or does not "
+                             f"use it)")
+    if "faults" in data or faults_file is not None:
+        raise ParameterError(f"{path}: a drive sweep injects no faults (shiftbench drive has none): drop [faults] "
+                             f"and --faults")
+    if "cycle" not in data.get("drive", {}) and not any(a.key == "drive.cycle" for a in axes):
+        raise ParameterError(f"{path}: a drive sweep names its cycle: [drive] cycle = \"wltc3b\" or a drive.cycle "
+                             f"axis")
+    if "stop_after_shift" in data.get("sweep", {}):
+        raise ParameterError(f"{where}: stop_after_shift is for sweeps of one shift; a drive runs its cycle whole")
+    DriveParams.from_mapping({"cycle": "axis", **data.get("drive", {})}, where=f"{path} [drive]")
 
 
 def _unit_points(spec):
@@ -294,7 +337,9 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
     within it the ``samples`` points.  Each point's sensor seed comes from the
     sweep seed unless the SPEC sets ``sensors.seed``; truth frames are sent only
     where a run needs them (``estimator = "true"``, or ``keep_logs``) unless the
-    SPEC sets ``scenario.truth``.
+    SPEC sets ``scenario.truth``.  A drive sweep's run (:attr:`SweepSpec.drive`) also carries the cycle window
+    and the shift schedule it drives, its Setup started where that window starts (:func:`.drive.start_setup`;
+    the six-speed unless the SPEC names a gearbox) with the TCU's fill times moved by ``drive.fill_time_offset``.
     """
     grid = spec.grid_axes
     samples = 1 if spec.sampling == "grid" else spec.samples
@@ -311,7 +356,7 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
             values.update({key: _plain(x[i]) for key, x in draws.items()})
             # the parameter tables (axes write into them) and any other table of the SPEC as it is ([faults])
             tables = {**{t: v for t, v in spec.tables.items() if t in SCENARIO_TABLES},
-                      **{t: dict(spec.tables.get(t, {})) for t in TABLE_SETS}}
+                      **{t: dict(spec.tables.get(t, {})) for t in (AXIS_SETS if spec.drive else TABLE_SETS)}}
             for key, value in values.items():
                 table, _, name = key.partition(".")
                 tables[table][name] = value
@@ -321,10 +366,21 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
             # a sensor kind sets the plant's sensors and the TCU's alike (as --sensors KIND) unless [tcu] has one
             if "kind" in tables["sensors"] and "sensor_kind" not in tables["tcu"]:
                 tables["tcu"]["sensor_kind"] = tables["sensors"]["kind"]
+            driven = None
             try:
                 sets = {t: _built(built, t, tables[t], spec.path) for t in ("plant", "sensors", "tcu")}
-                setup = setup_from_tables(tables, spec.path, plant=sets["plant"], sensors=sets["sensors"],
-                                          calibration=sets["tcu"])
+
+                def setup_of(**start):
+                    return setup_from_tables(tables, spec.path, plant=sets["plant"], sensors=sets["sensors"],
+                                             calibration=sets["tcu"], **start)
+
+                if spec.drive:
+                    tables["scenario"].setdefault("gearbox", "six-speed")
+                    driven = _driven(built, tables["drive"], spec.path)
+                    setup = with_fill_offset(start_setup(setup_of, *driven[:2]), driven[2])
+                    driven = driven[:2]
+                else:
+                    setup = setup_of()
                 if not truth_given:
                     truth = setup.scenario.estimator == "true" or keep_logs
                     setup = dataclasses.replace(setup, scenario=setup.scenario.replace(truth=truth))
@@ -334,11 +390,26 @@ def design(spec: SweepSpec, keep_logs: bool = False) -> list:
                 if files not in files_read:
                     setup.read_files()
                     files_read.add(files)
-            except (ParameterError, LogError) as exc:
+            except (ParameterError, LogError, UsageError) as exc:
                 shown = ", ".join(f"{k} = {v!r}" for k, v in values.items())
                 raise ParameterError(f"{spec.path}: sweep run {run} ({shown}): {exc}") from None
-            runs.append(Run(run, values, setup))
+            runs.append(Run(run, values, setup, driven))
     return runs
+
+
+def _driven(cache: dict, mapping: dict, where):
+    """(cycle window, shift schedule, TCU fill-time offset s) of a drive run's ``[drive]`` mapping, each cycle
+    and schedule read and checked once per distinct mapping."""
+    from ...tcu.schedule import load_schedule
+    from .cycles import load_cycle
+    key = ("drive", tuple(sorted(mapping.items())))
+    if key not in cache:
+        p = DriveParams.from_mapping(mapping, where=f"{where} [drive]")
+        window = ("cycle", p.cycle, p.start, p.end)
+        if window not in cache:
+            cache[window] = load_cycle(p.cycle).window(p.start, p.end)
+        cache[key] = (cache[window], load_schedule(p.schedule).scaled(p.line_scale, p.down_scale), p.fill_time_offset)
+    return cache[key]
 
 
 # --- one run, a batch of runs (what a Dask task does) -----------------------------------------------
@@ -354,9 +425,25 @@ def columns(spec: SweepSpec) -> dict:
         if types <= {int}:
             return "int"
         return "float" if types <= {int, float} else "str"
+    if spec.drive:
+        return {"run": "int", **{a.key: kind(a) for a in spec.axes}, "seed": "int", "status": "str", "reason": "str",
+                **DRIVE_COLUMNS, "wall_s": "float", "log": "str"}
     return {"run": "int", **{a.key: kind(a) for a in spec.axes}, "seed": "int", "status": "str", "reason": "str",
             "tcu_outcome": "str", "safe_state": "str", "faults_injected": "int",
             **{name: "float" for name in METRIC_NAMES}, "t_end_s": "float", "wall_s": "float", "log": "str"}
+
+
+#: a drive sweep's columns from the drive's report (docs/drive.md, "The report"): column -> type
+DRIVE_COLUMNS = {"cycle_name": "str", "distance_km": "float", "shifts": "int", "shifts_per_km": "float",
+                 "hunting": "int", "fuel_kg": "float", "fuel_l_per_100km": "float", "worst_dip": "float",
+                 "worst_sync_error_rpm": "float", "trace_rms_kmh": "float", "outside_s": "float", "aborted": "int",
+                 "unfinished": "int", "safe_state_cycles": "int", "launches": "int", "clutch_energy_kj": "float"}
+_NONE = {"int": 0, "float": math.nan, "str": ""}
+
+
+def _drive_row(run, values, seed):
+    return {"run": run, **values, "seed": seed, "status": "failed", "reason": "",
+            **{name: _NONE[kind] for name, kind in DRIVE_COLUMNS.items()}, "wall_s": math.nan, "log": ""}
 
 
 def _row(run, values, seed):
@@ -373,14 +460,8 @@ def run_one(run: int, values: dict, setup, stop_after_shift: bool = True, timeou
     from .simulation import simulate
     row = _row(run, values, setup.sensors.seed)
     start = time.perf_counter()
-    deadline = None if timeout is None else start + timeout
-
-    def check(_):
-        if deadline is not None and time.perf_counter() > deadline:
-            raise TimeLimit(f"wall-time limit of {timeout:g} s exceeded")
-
     try:
-        result = simulate(setup, log=log, progress=check, stop_after_shift=stop_after_shift)
+        result = simulate(setup, log=log, progress=_deadline_check(timeout), stop_after_shift=stop_after_shift)
     except Exception as exc:   # any failure of one run is that run's row, never the end of the sweep
         text = " ".join(str(exc).split()) or type(exc).__name__
         row.update(reason=f"{type(exc).__name__}: {text}", wall_s=time.perf_counter() - start)
@@ -396,9 +477,47 @@ def run_one(run: int, values: dict, setup, stop_after_shift: bool = True, timeou
     return row
 
 
+def _deadline_check(timeout):
+    """A progress callback that raises :class:`TimeLimit` once ``timeout`` s of wall time have passed."""
+    deadline = None if timeout is None else time.perf_counter() + timeout
+
+    def check(_):
+        if deadline is not None and time.perf_counter() > deadline:
+            raise TimeLimit(f"wall-time limit of {timeout:g} s exceeded")
+    return check
+
+
+def drive_one(run: int, values: dict, setup, driven: tuple, timeout: float | None = None,
+              log: str | None = None) -> dict:
+    """The results row of one drive (``driven``: its cycle window and shift schedule): its report's numbers
+    (:data:`DRIVE_COLUMNS`); an exception or the wall-time limit ``timeout`` (s) is the row's reason."""
+    from .drive import drive, drive_report
+    row = _drive_row(run, values, setup.sensors.seed)
+    start = time.perf_counter()
+    cycle, schedule = driven
+    try:
+        report = drive_report(drive(cycle, setup, schedule, log=log, progress=_deadline_check(timeout)))
+    except Exception as exc:   # any failure of one drive is that drive's row, never the end of the sweep
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        row.update(reason=f"{type(exc).__name__}: {text}", wall_s=time.perf_counter() - start)
+        return row
+    trace = report["trace"]
+    row.update({k: report[k] for k in ("distance_km", "shifts", "shifts_per_km", "hunting", "fuel_kg",
+                                       "fuel_l_per_100km", "worst_dip", "worst_sync_error_rpm", "aborted",
+                                       "unfinished", "safe_state_cycles", "launches")})
+    row.update({k: math.nan for k, v in row.items() if v is None})   # no judged shift of that kind, no distance
+    row.update(status="complete", cycle_name=report["cycle"], trace_rms_kmh=trace["rms_kmh"],
+               outside_s=trace["outside_s"], clutch_energy_kj=sum(report["clutch_energy_j"].values()) / 1e3,
+               wall_s=time.perf_counter() - start,
+               log="" if log is None else os.path.relpath(log, os.path.dirname(os.path.dirname(log))))
+    return row
+
+
 def run_batch(batch, stop_after_shift=True, timeout=None) -> list:
-    """Rows of ``batch``: (run id, axis values, Setup, log path or None) each, one after the other."""
-    return [run_one(run, values, setup, stop_after_shift, timeout, log) for run, values, setup, log in batch]
+    """Rows of ``batch``: (run id, axis values, Setup, log path or None, a drive's (cycle, schedule) or None)
+    each, one after the other."""
+    return [run_one(run, values, setup, stop_after_shift, timeout, log) if driven is None
+            else drive_one(run, values, setup, driven, timeout, log) for run, values, setup, log, driven in batch]
 
 
 # --- results on disk -------------------------------------------------------------------------------
@@ -586,16 +705,85 @@ def strategy_groups(table: dict, base_strategy: str) -> dict:
     return groups
 
 
+def pareto(fuel, quality) -> list:
+    """Indices of the non-dominated points of (fuel, quality): less fuel and higher quality are better; a point is
+    dominated by one at least as good in both and better in one.  Points with a NaN are in no set."""
+    f, q = np.asarray(fuel, float), np.asarray(quality, float)
+    ok = np.isfinite(f) & np.isfinite(q)
+    return [i for i in np.flatnonzero(ok).tolist()
+            if not np.any(ok & (f <= f[i]) & (q >= q[i]) & ((f < f[i]) | (q > q[i])))]
+
+
+#: the shift-quality measure of a drive sweep's Pareto set: the worst torque-phase dip ratio of the judged power-on
+#: upshifts (docs/drive.md: higher is better), the one number of the report that every shift's torque phase sets
+PARETO_QUALITY = "worst_dip"
+
+
+def calibration_groups(table: dict, axes) -> list:
+    """A drive sweep's calibrations: one per combination of the values of the axes but :data:`DRIVEN`, in order
+    of appearance, each with its drives' runs and, over its complete drives, the fuel per 100 km (distance
+    weighted: all its fuel over all its distance), shifts per km, hunting, the worst dip and synchronisation
+    error, the time outside the band, aborts and safe-state cycles; and ``pareto``: whether no other calibration
+    burns less fuel at a worst dip at least as good (or as little at a better one)."""
+    varied = [a for a in axes if a not in DRIVEN]
+    runs = len(table["run"])
+    keys = [tuple(table[a][i] for a in varied) for i in range(runs)]
+    out = []
+    for key in dict.fromkeys(keys):
+        rows = [i for i in range(runs) if keys[i] == key]
+        done = [i for i in rows if table["status"][i] == "complete"]
+
+        def total(col):
+            return float(sum(table[col][i] for i in done))
+
+        def worst(col, pick):
+            x = [table[col][i] for i in done if math.isfinite(table[col][i])]
+            return pick(x) if x else math.nan
+
+        km = total("distance_km")
+        out.append({"calibration": dict(zip(varied, key)), "runs": [table["run"][i] for i in rows],
+                    "drives": len(done), "failed": len(rows) - len(done), "distance_km": km,
+                    "fuel_l_per_100km": total("fuel_kg") / FUEL_DENSITY / km * 100 if km > 0 else math.nan,
+                    "shifts": int(total("shifts")), "shifts_per_km": total("shifts") / km if km > 0 else math.nan,
+                    "hunting": int(total("hunting")), "worst_dip": worst("worst_dip", min),
+                    "worst_sync_error_rpm": worst("worst_sync_error_rpm", max), "outside_s": total("outside_s"),
+                    "aborted": int(total("aborted")), "safe_state_cycles": int(total("safe_state_cycles"))})
+    front = set(pareto([g["fuel_l_per_100km"] for g in out], [g[PARETO_QUALITY] for g in out]))
+    for k, g in enumerate(out):
+        g["pareto"] = k in front
+    return out
+
+
+def pareto_by_cycle(table: dict) -> dict:
+    """Per driven cycle window (``cycle_name``): the run ids of the calibrations no other one of that cycle
+    dominates in fuel per 100 km and worst dip (:func:`pareto`)."""
+    names = table["cycle_name"]
+    out = {}
+    for name in dict.fromkeys(n for n, status in zip(names, table["status"]) if status == "complete"):
+        rows = [i for i, n in enumerate(names) if n == name and table["status"][i] == "complete"]
+        front = pareto([table["fuel_l_per_100km"][i] for i in rows], [table[PARETO_QUALITY][i] for i in rows])
+        out[name] = [table["run"][rows[k]] for k in front]
+    return out
+
+
 def summarize(spec: SweepSpec, table: dict, planned: int, session: dict | None = None) -> dict:
-    """``summary.json``: counts, per strategy the share of bad shifts (Wilson 95 %) and metric statistics."""
+    """``summary.json``: counts, per strategy the share of bad shifts (Wilson 95 %) and metric statistics; of a
+    drive sweep, its calibrations (:func:`calibration_groups`) and Pareto sets instead."""
     failed = [i for i, status in enumerate(table["status"]) if status == "failed"]
-    return {
+    out = {
         "name": spec.name, "spec": spec.path, "digest": spec.digest, "runs_planned": planned,
         "runs_done": len(table["run"]), "complete": table["status"].count("complete"),
         "incomplete": table["status"].count("incomplete"), "failed": len(failed),
         "first_errors": [{"run": table["run"][i], "reason": table["reason"][i]} for i in failed[:10]],
-        "dip_limit": DIP_LIMIT, "groups": strategy_groups(table, base_strategy(spec)), "session": session or {},
     }
+    if spec.drive:
+        groups = calibration_groups(table, [a.key for a in spec.axes])
+        out.update(drive=True, pareto_quality=PARETO_QUALITY, calibrations=groups,
+                   pareto=[k for k, g in enumerate(groups) if g["pareto"]], pareto_by_cycle=pareto_by_cycle(table))
+    else:
+        out.update(dip_limit=DIP_LIMIT, groups=strategy_groups(table, base_strategy(spec)))
+    out["session"] = session or {}
+    return out
 
 
 def base_strategy(spec: SweepSpec) -> str:
@@ -619,7 +807,8 @@ def _prepare(out: Path, spec: SweepSpec, fmt: str, cols: dict, total: int):
         return
     out.mkdir(parents=True, exist_ok=True)
     meta = {"name": spec.name, "spec": spec.path, "digest": spec.digest, "format": fmt, "runs": total,
-            "axes": [a.key for a in spec.axes], "base_strategy": base_strategy(spec), "columns": cols}
+            "axes": [a.key for a in spec.axes], "base_strategy": base_strategy(spec), "columns": cols,
+            "drive": spec.drive}
     tmp = out / ".sweep.json.tmp"
     tmp.write_text(json.dumps(meta, indent=2))
     os.replace(tmp, meta_path)
@@ -629,9 +818,9 @@ def _batches(todo, size, out, keep_logs, width):
     logs = out / "logs"
     if keep_logs:
         logs.mkdir(exist_ok=True)
-    items = [(r.run, r.values, r.setup, str(logs / f"run-{r.run:0{width}d}.blf") if keep_logs else None)
+    items = [(r.run, r.values, r.setup, str(logs / f"run-{r.run:0{width}d}.blf") if keep_logs else None, r.drive)
              for r in todo]
-    for *_, log in items:   # a run interrupted in an earlier session left its log unfinished: it runs again
+    for *_, log, _ in items:   # a run interrupted in an earlier session left its log unfinished: it runs again
         if log is not None:
             remove_unfinished(log)
     return [items[i:i + size] for i in range(0, len(items), size)]
@@ -733,7 +922,8 @@ class _Dask:
                     rows = future.result()
                 except Exception as exc:   # the task itself failed (a lost worker): its runs are rows with the error
                     text = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-                    rows = [dict(_row(run, values, setup.sensors.seed), reason=text) for run, values, setup, _ in batch]
+                    rows = [dict((_row if driven is None else _drive_row)(run, values, setup.sensors.seed), reason=text)
+                            for run, values, setup, _, driven in batch]
                 yield batch, rows
         finally:
             self.client.cancel(list(futures))

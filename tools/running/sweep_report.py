@@ -11,6 +11,11 @@ From the results table of a sweep directory (:func:`.sweep.read_results`):
 * the share of bad shifts per strategy (dip ratio < 0.5, no lasting lock of
   the on-coming clutch, supervisor abort) with its Wilson 95 % interval.
 
+A drive sweep's report (docs/drive.md, "Drive sweeps") compares its calibrations instead: per
+calibration its fuel, busyness and worst shifts over every cycle it drove, each drive's row, and
+``pareto.png``: fuel per 100 km against the worst dip ratio, one panel per cycle and one over all
+of them, the non-dominated calibrations ringed and joined.
+
 Runs that failed (an error or the time limit, not a shift) are counted and
 listed, never plotted.  Every numeric axis says its unit (a varied parameter's from its
 parameter set, docs/parameters.md); each figure has one legend, below its axes.
@@ -29,7 +34,8 @@ import numpy as np  # noqa: E402
 
 from ...errors import UsageError  # noqa: E402
 from ..logs.figures import figure_legend  # noqa: E402
-from .sweep import DIP_LIMIT, axis_unit, bad_shifts, read_results, strategy_groups  # noqa: E402
+from .sweep import (DIP_LIMIT, DRIVEN, PARETO_QUALITY, axis_unit, bad_shifts, calibration_groups,  # noqa: E402
+                    pareto, read_results, strategy_groups)
 
 __all__ = ["make_report", "report_figures", "METRICS"]
 
@@ -164,8 +170,54 @@ def _varied(meta):
     return [(axis, f"vs-{axis.replace('.', '-')}.png") for axis in meta["axes"] if axis != "scenario.strategy"]
 
 
+def _label(calibration: dict) -> str:
+    """A calibration as text: its varied keys (table prefix dropped) and values."""
+    return ", ".join(f"{k.partition('.')[2]} {_cell(v)}" for k, v in calibration.items()) or "base"
+
+
+def _pareto_panel(ax, fuel, quality, labels, title):
+    """Fuel against the worst dip, every point numbered by its calibration, the non-dominated ones ringed and
+    joined in order of fuel."""
+    fuel, quality = np.asarray(fuel, float), np.asarray(quality, float)
+    ax.scatter(fuel, quality, s=30, color="tab:blue", label="calibration (its number in the report)")
+    for x, y, text in zip(fuel, quality, labels):
+        if math.isfinite(x) and math.isfinite(y):
+            ax.annotate(text, (x, y), xytext=(4, 4), textcoords="offset points", fontsize=8)
+    front = sorted(pareto(fuel, quality), key=lambda i: fuel[i])
+    if front:
+        ax.plot(fuel[front], quality[front], color="tab:red", lw=1, drawstyle="steps-post")
+        ax.scatter(fuel[front], quality[front], s=120, facecolors="none", edgecolors="tab:red", lw=1.5,
+                   label="non-dominated (Pareto set)")
+    ax.set(title=title, xlabel="fuel (L/100 km)", ylabel="worst dip ratio  min a / a_post, higher is better (-)")
+    ax.grid(alpha=0.3)
+
+
+def _drive_figures(table, meta) -> dict:
+    groups = calibration_groups(table, meta["axes"])
+    key = [tuple(table[a][i] for a in meta["axes"] if a not in DRIVEN) for i in range(len(table["run"]))]
+    number = {tuple(g["calibration"].values()): str(k) for k, g in enumerate(groups)}
+    cycles = list(dict.fromkeys(n for n, status in zip(table["cycle_name"], table["status"]) if status == "complete"))
+    panels = len(cycles) + 1
+    cols = min(3, panels)
+    fig, axes = plt.subplots(-(-panels // cols), cols, figsize=(4.6 * cols, 4.2 * -(-panels // cols)),
+                             layout="constrained", squeeze=False)
+    _pareto_panel(axes.flat[0], [g["fuel_l_per_100km"] for g in groups], [g[PARETO_QUALITY] for g in groups],
+                  [str(k) for k in range(len(groups))], "all cycles (fuel: over their distance)")
+    for ax, name in zip(axes.flat[1:], cycles):
+        rows = [i for i, n in enumerate(table["cycle_name"]) if n == name and table["status"][i] == "complete"]
+        _pareto_panel(ax, [table["fuel_l_per_100km"][i] for i in rows], [table[PARETO_QUALITY][i] for i in rows],
+                      [number[key[i]] for i in rows], name)
+    for ax in axes.flat[panels:]:
+        ax.set_visible(False)
+    fig.suptitle("Fuel against shift quality per calibration")
+    figure_legend(fig)
+    return {"pareto.png": fig}
+
+
 def report_figures(table, meta) -> dict:
     """{PNG name: Figure} of a results table with runs (``meta``: its ``sweep.json``); the caller closes them."""
+    if meta.get("drive"):
+        return _drive_figures(table, meta)
     strategy, names = _strategies(table, meta)
     figures = {"distributions.png": _distributions(table, strategy, names),
                "bad-shares.png": _shares(strategy_groups(table, meta["base_strategy"]))}
@@ -184,6 +236,8 @@ def make_report(out) -> Path:
     runs = len(table["run"])
     figures = out / "report"
     figures.mkdir(exist_ok=True)
+    if meta.get("drive"):
+        return _drive_report(out, meta, table)
     strategy, names = _strategies(table, meta)
     groups = strategy_groups(table, meta["base_strategy"])
     bad = bad_shifts(table)
@@ -234,6 +288,52 @@ def make_report(out) -> Path:
                 lines.append(f"| {table['run'][i]} | {values} | {bad[i]} | "
                              f"{_fmt(table['torque_phase_dip_ratio'][i])} |")
             lines.append("")
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report
+
+
+def _drive_report(out, meta, table) -> Path:
+    """``report.md`` of a drive sweep: its calibrations compared, the Pareto set, each drive's row, failures."""
+    runs = len(table["run"])
+    lines = [f"# Drive sweep `{meta['name']}`", "",
+             f"SPEC `{meta['spec']}` (sha256 {meta['digest'][:12]}…): {runs} of {meta['runs']} drives done, "
+             f"{table['status'].count('failed')} failed.", ""]
+    if not runs:
+        lines.append("No drive has finished yet.")
+    else:
+        for png, fig in report_figures(table, meta).items():
+            fig.savefig(out / "report" / png, dpi=110)
+            plt.close(fig)
+        groups = calibration_groups(table, meta["axes"])
+        lines += ["Per calibration, over every cycle it drove: fuel over their whole distance, shifts per km, "
+                  "hunting (a shift undone within 3 s), the worst torque-phase dip ratio of the judged power-on "
+                  "upshifts (higher is better) and the worst synchronisation error of the downshifts, the time "
+                  "outside the trace's legal band, aborted shifts and cycles in a safe state. **Pareto**: no "
+                  "other calibration burns less fuel at a worst dip at least as good (or as little at a better "
+                  "one); a calibration without a judged upshift is in no set.", "",
+                  "| # | calibration | drives | km | fuel L/100 km | shifts per km | hunting | worst dip | "
+                  "worst sync (rpm) | outside band (s) | aborts | safe-state cycles | Pareto |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for k, g in enumerate(groups):
+            lines.append(f"| {k} | {_label(g['calibration'])} | {g['drives']} | {_fmt(g['distance_km'], '.2f')} | "
+                         f"{_fmt(g['fuel_l_per_100km'], '.2f')} | {_fmt(g['shifts_per_km'], '.1f')} | {g['hunting']} | "
+                         f"{_fmt(g['worst_dip'])} | {_fmt(g['worst_sync_error_rpm'], '.0f')} | "
+                         f"{_fmt(g['outside_s'], '.2f')} | {g['aborted']} | {g['safe_state_cycles']} | "
+                         f"{'yes' if g['pareto'] else ''} |")
+        lines += ["", "## Fuel against shift quality", "", "![pareto](report/pareto.png)", "", "## Every drive", "",
+                  "| run | " + " | ".join(meta["axes"]) + " | km | fuel L/100 km | shifts | per km | hunting | "
+                  "worst dip | worst sync (rpm) | outside band (s) | aborts | safe-state cycles | status |",
+                  "|---|" + "---|" * (len(meta["axes"]) + 11)]
+        for i in range(runs):
+            values = " | ".join(_cell(table[a][i]) for a in meta["axes"])
+            lines.append(f"| {table['run'][i]} | {values} | {_fmt(table['distance_km'][i], '.2f')} | "
+                         f"{_fmt(table['fuel_l_per_100km'][i], '.2f')} | {table['shifts'][i]} | "
+                         f"{_fmt(table['shifts_per_km'][i], '.1f')} | {table['hunting'][i]} | "
+                         f"{_fmt(table['worst_dip'][i])} | {_fmt(table['worst_sync_error_rpm'][i], '.0f')} | "
+                         f"{_fmt(table['outside_s'][i], '.2f')} | {table['aborted'][i]} | "
+                         f"{table['safe_state_cycles'][i]} | {table['status'][i]} {table['reason'][i]} |")
+        lines.append("")
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report

@@ -59,11 +59,10 @@ def add_arguments(p):
 
 def drive_setup(args, cycle, schedule):
     """The :class:`~..running.scenario.Setup` of a drive: the options' and files', started rolling where the cycle
-    starts (:func:`~..running.drive.rolling_start`)."""
-    from ...errors import UsageError
-    from ..running.drive import rolling_start
+    starts (:func:`~..running.drive.start_setup`)."""
+    from ..running.drive import start_setup
     from ..running.runargs import OPTIONS
-    from ..running.scenario import every_element_late, load_setup
+    from ..running.scenario import load_setup
     overrides = {field: getattr(args, field) for field in OPTIONS if getattr(args, field, None) is not None}
     kind = overrides.pop("sensors", None)
     overrides.setdefault("gearbox", "six-speed")
@@ -73,15 +72,7 @@ def drive_setup(args, cycle, schedule):
         return load_setup(args.scenario, calibration_file=args.calibration, sensor_kind=kind, secoc=secoc,
                           faults_file=None, **overrides, **start)
 
-    probe = setup_of()   # the files' plant and gearbox, for the start
-    box = probe.plant_gearbox()
-    if schedule.gears != box.top:
-        raise UsageError(f"--schedule {args.schedule}: a schedule for {schedule.gears} gears, gearbox "
-                         f"{box.name} has {box.top}")
-    speed, gear, pedal = rolling_start(cycle, schedule, box, probe.plant.h_f)
-    shift = f"{gear}-{gear + 1}" if gear < box.top else f"{gear}-{gear - 1}"
-    return every_element_late(setup_of(speed=speed, shift=shift, pedal=round(pedal, 6), duration=cycle.duration,
-                                       t_shift=0.0))
+    return start_setup(setup_of, cycle, schedule)
 
 
 def _write_rows(path, shifts):

@@ -5,7 +5,10 @@ axes: lists, ranges or seeded distributions of any scenario, plant, sensor or
 calibration key) through the real plant and TCU nodes in lockstep, on a local
 Dask cluster (one worker process per core) or an existing scheduler; streams
 one row per run to DIR/results (Parquet, or CSV) and writes DIR/summary.json.
-Rerunning the same SPEC into the same DIR resumes.
+Rerunning the same SPEC into the same DIR resumes.  A drive sweep (a [drive] table, drive.KEY axes:
+the cycle, its window, the shift lines, the TCU's fill times; docs/drive.md) drives a cycle per run,
+one row per drive, and compares its calibrations' fuel, busyness and worst shifts with their Pareto
+set of fuel against the worst dip.
 """
 from __future__ import annotations
 
@@ -69,15 +72,39 @@ def _number(value, fmt):
 
 def _print(summary, out):
     s = summary["session"]
+    drive = summary.get("drive")
+    done = (f"{summary['complete']} drives" if drive else
+            f"{summary['complete']} complete shifts, {summary['incomplete']} without a complete shift")
     print(f"sweep {summary['name']}: {summary['runs_done']} of {summary['runs_planned']} runs in {out} "
-          f"({summary['complete']} complete shifts, {summary['incomplete']} without a complete shift, "
-          f"{summary['failed']} failed)")
+          f"({done}, {summary['failed']} failed)")
     if s.get("runs"):
         print(f"  this session: {s['runs']} runs ({s['runs_skipped']} already done) on {s['workers'] or 'no'} "
-              f"Dask worker(s) at {s['scheduler']}, {s['wall_s']:.1f} s ({s['shifts_per_min']:.0f} shifts/min) "
+              f"Dask worker(s) at {s['scheduler']}, {s['wall_s']:.1f} s ({s['shifts_per_min']:.1f} "
+              f"{'drives' if drive else 'shifts'}/min) "
               f"after a {s['dask_start_s']:.1f} s start-up")
     elif s.get("runs_skipped"):
         print(f"  nothing to run: all {s['runs_skipped']} runs were already done")
+    if summary.get("drive"):
+        _print_calibrations(summary)
+    else:
+        _print_strategies(summary)
+    for error in summary["first_errors"][:3]:
+        print(f"  failed run {error['run']}: {error['reason']}")
+
+
+def _print_calibrations(summary):
+    print(f"  {'#':>2s} {'calibration':34s} {'drives':>6s} {'L/100km':>7s} {'per km':>6s} {'hunt':>4s} "
+          f"{'dip':>6s} {'sync':>5s} {'abort':>5s} {'safe':>5s}  Pareto")
+    for k, g in enumerate(summary["calibrations"]):
+        text = ", ".join(f"{key.partition('.')[2]} {v:g}" if isinstance(v, float) else f"{key.partition('.')[2]} {v}"
+                         for key, v in g["calibration"].items()) or "base"
+        print(f"  {k:2d} {text:34s} {g['drives']:6d} {_number(g['fuel_l_per_100km'], '7.2f')} "
+              f"{_number(g['shifts_per_km'], '6.1f')} {g['hunting']:4d} {_number(g['worst_dip'], '6.3f')} "
+              f"{_number(g['worst_sync_error_rpm'], '5.0f')} {g['aborted']:5d} {g['safe_state_cycles']:5d}  "
+              f"{'yes' if g['pareto'] else ''}")
+
+
+def _print_strategies(summary):
     print(f"  {'strategy':10s} {'shifts':>6s} {'bad':>5s} {'share [95 % CI]':>22s} {'dip p50':>8s} "
           f"{'overshoot':>9s} {'shift s':>7s}")
     for name, g in summary["groups"].items():
@@ -87,5 +114,3 @@ def _print(summary, out):
         print(f"  {name:10s} {g['shifts']:6d} {g['bad']:5d} {share:>22s} "
               f"{_number(m['torque_phase_dip_ratio'].get('p50'), '8.3f')} "
               f"{_number(m['overshoot_ratio'].get('p50'), '9.3f')} {_number(m['shift_time_s'].get('p50'), '7.3f')}")
-    for error in summary["first_errors"][:3]:
-        print(f"  failed run {error['run']}: {error['reason']}")
