@@ -58,7 +58,7 @@ def main():
                 assert table["status"].count("complete") == len(table["run"]), table["reason"]
                 drives[case] = table
     one, two = drives["local_cluster_1_worker"], drives["local_cluster_2_workers"]
-    same = all(one[c] == two[c] for c in one if c not in ("wall_s",))
+    same = all(x == y or x != x and y != y for c in one if c != "wall_s" for x, y in zip(one[c], two[c]))  # NaN
     ratios = [b / a for a, b in zip(rates["local_cluster_1_worker"], rates["local_cluster_2_workers"])]
     print(json.dumps({
         "benchmark": "drive_sweep",

@@ -23,11 +23,12 @@ from shiftbench.tcu.acceleration import AccelerationEstimator, EstimatorParams
 from shiftbench.tcu.calibration import Calibration
 from shiftbench.tcu.nn import NNConfig, NNTorqueEstimator, ShiftRecord, TorqueNetworks, train
 from shiftbench.tools.cli import main
+from shiftbench.tools.running.drive import DriveParams
 from shiftbench.tools.running.scenario import MAX_CYCLES, MAX_TRUTH_SAMPLES, Scenario, make_setup
 from shiftbench.tools.running.simulation import simulate
 from shiftbench.dbc import contract
 
-SETS = (PlantParams, SensorParams, Calibration, EstimatorParams, NNConfig, OpenLoopSchedule, Scenario)
+SETS = (PlantParams, SensorParams, Calibration, EstimatorParams, NNConfig, OpenLoopSchedule, Scenario, DriveParams)
 TABLE = {PlantParams: "plant", SensorParams: "sensors", Calibration: "tcu", Scenario: "scenario"}
 
 

@@ -85,11 +85,13 @@ def _parameter_sets():
     from ..tcu.nn import NNConfig
     from ..dbc.secoc import SecOCParams
     from .faults.layer import Fault, FaultSettings
+    from .running.drive import DriveParams
     from .running.scenario import Scenario
     return (("plant (truth)", PlantParams), ("plant (truth)", SensorParams),
             ("plant (the engine and its controller)", EngineParams), ("TCU", Calibration),
             ("TCU (estimator presets)", EstimatorParams), ("TCU (NN torque estimator)", NNConfig),
-            ("bench (what runs)", Scenario), ("bench (faults injected)", FaultSettings),
+            ("bench (what runs)", Scenario), ("bench (a drive sweep's drives)", DriveParams),
+            ("bench (faults injected)", FaultSettings),
             ("bench (one fault)", Fault), ("every node (SecOC)", SecOCParams),
             ("plant-run (open-loop commands)", OpenLoopSchedule))
 

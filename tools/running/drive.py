@@ -108,7 +108,8 @@ class DriveParams(ParameterSet):
     """What a drive of a drive sweep drives, and the calibrations of the TCU's it varies beyond ``[tcu]``
     (table ``[drive]`` of a sweep SPEC, axes ``drive.KEY``; docs/drive.md, "Drive sweeps")."""
 
-    cycle: str = param("", check=None, doc="the drive cycle: a shipped name (wltc3b, udds, ...) or a CSV file")
+    cycle: str = param("", check=None, doc="the drive cycle: a shipped name (wltc3b, udds, ...) or a CSV file (a "
+                       "drive sweep must name one)")
     start: float = param(0.0, "s", "nonnegative", "drive the cycle from this time (as drive --from)", hi=100000)
     end: float = param(None, "s", "positive", "... to this time (unset: its end; as drive --to)", kind=float,
                        hi=100000)
@@ -124,9 +125,6 @@ class DriveParams(ParameterSet):
     TOML_TABLE = "drive"
 
     def check(self):
-        if not self.cycle:
-            raise ParameterError("DriveParams.cycle is missing: a drive sweep names its cycle ([drive] cycle = "
-                                 "\"wltc3b\" or a drive.cycle axis)")
         if self.end is not None and not self.end > self.start:
             raise ParameterError(f"DriveParams.end = {self.end:g} s must lie after start = {self.start:g} s")
 

@@ -183,13 +183,28 @@ def _pareto_panel(ax, fuel, quality, labels, title):
     for x, y, text in zip(fuel, quality, labels):
         if math.isfinite(x) and math.isfinite(y):
             ax.annotate(text, (x, y), xytext=(4, 4), textcoords="offset points", fontsize=8)
+    unjudged = np.isfinite(fuel) & ~np.isfinite(quality)
+    if unjudged.any():   # at their fuel along the bottom: no worst dip to place them by
+        ax.scatter(fuel[unjudged], np.full(unjudged.sum(), 0.03), marker="v", color="tab:gray",
+                   transform=ax.get_xaxis_transform(), label="no judged upshift (at its fuel)")
+        for x, text in zip(fuel[unjudged], np.asarray(labels, dtype=object)[unjudged]):
+            ax.annotate(text, (x, 0.03), xycoords=ax.get_xaxis_transform(), xytext=(4, 4),
+                        textcoords="offset points", fontsize=8, color="tab:gray")
+        ax.set_xlim(*_padded(fuel[np.isfinite(fuel)]))
     front = sorted(pareto(fuel, quality), key=lambda i: fuel[i])
     if front:
         ax.plot(fuel[front], quality[front], color="tab:red", lw=1, drawstyle="steps-post")
         ax.scatter(fuel[front], quality[front], s=120, facecolors="none", edgecolors="tab:red", lw=1.5,
                    label="non-dominated (Pareto set)")
-    ax.set(title=title, xlabel="fuel (L/100 km)", ylabel="worst dip ratio  min a / a_post, higher is better (-)")
+    ax.set(title=title, xlabel="fuel (L/100 km)", ylabel="worst dip ratio, higher is better (-)")
     ax.grid(alpha=0.3)
+
+
+def _padded(x):
+    """Axis limits holding every value of ``x`` with a margin (a tenth of their spread, or of their size)."""
+    low, high = float(np.min(x)), float(np.max(x))
+    pad = 0.1 * (high - low) or 0.05 * abs(high) or 1.0
+    return low - pad, high + pad
 
 
 def _drive_figures(table, meta) -> dict:
