@@ -3,9 +3,7 @@ checked before any drive, one row per drive from its report, calibrations compar
 fuel against the worst dip."""
 import json
 import math
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 from conftest import assert_every_axis_has_its_unit, assert_one_legend_clear_of_the_axes
