@@ -491,12 +491,18 @@ def drive_one(run: int, values: dict, setup, driven: tuple, timeout: float | Non
               log: str | None = None) -> dict:
     """The results row of one drive (``driven``: its cycle window and shift schedule): its report's numbers
     (:data:`DRIVE_COLUMNS`); an exception or the wall-time limit ``timeout`` (s) is the row's reason."""
+    from ...dbc.spec import contract
+    from ...tcu.adaptation import Adaptation
     from .drive import drive, drive_report
     row = _drive_row(run, values, setup.sensors.seed)
     start = time.perf_counter()
     cycle, schedule = driven
     try:
-        report = drive_report(drive(cycle, setup, schedule, log=log, progress=_deadline_check(timeout)))
+        # scenario.adapt: the TCU learns over the drive's shifts from its calibration (no memory file)
+        adaptation = Adaptation(setup.calibration, setup.scenario.loop_time or contract().loop_time,
+                                setup.scenario.adapt, gearbox=setup.belief) if setup.scenario.adapt else None
+        report = drive_report(drive(cycle, setup, schedule, log=log, progress=_deadline_check(timeout),
+                                    adaptation=adaptation))
     except Exception as exc:   # any failure of one drive is that drive's row, never the end of the sweep
         text = " ".join(str(exc).split()) or type(exc).__name__
         row.update(reason=f"{type(exc).__name__}: {text}", wall_s=time.perf_counter() - start)
