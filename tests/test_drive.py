@@ -456,3 +456,32 @@ def test_the_launch_control_starts_open_at_standstill_and_never_opens_on_an_unme
     rolling = LaunchControl(cal, 0.016)
     assert rolling.update(0.0, 0.0, 50.0, 0.3, measured=False) is None and rolling.engaged
     assert rolling.update(0.0, 0.0, 50.0, 0.3) is not None and rolling.state == LaunchState.SLIP
+
+
+def test_analyze_gives_a_drive_logs_report_as_drive_does(tmp_path, capsys):
+    """analyze LOG of a drive's log: the per-drive report rebuilt from the log (its cycle window and scenario
+    from the provenance), the same report as drive's own but for the log's rounding; a cycle of one's own needs
+    its CSV (one line, exit 2)."""
+    import json
+    log = tmp_path / "d.blf"
+    assert main(["drive", "--cycle", "hwfet", "--to", "30", "--log", str(log), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert main(["analyze", str(log), "--json"]) == 0
+    (logged,) = json.loads(capsys.readouterr().out)["drives"].values()
+    assert logged["cycle"] == "hwfet[0-30s]" and logged["shifts"] == report["shifts"] >= 3
+    assert_same_report(logged, {k: report[k] for k in logged})
+    assert main(["analyze", str(log)]) == 0
+    assert "drive: hwfet[0-30s], 30 s" in capsys.readouterr().out
+    own = tmp_path / "mine.csv"
+    own.write_text("time_s,speed_kmh\n0,0\n10,20\n20,20\n30,0\n")
+    log2 = tmp_path / "mine.blf"
+    main(["drive", "--cycle", str(own), "--log", str(log2)])
+    capsys.readouterr()
+    kept = own.read_text()
+    own.unlink()   # the log names the cycle by its file
+    assert main(["analyze", str(log2)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a cycle of your own: give its CSV" in err[0], err
+    (tmp_path / "moved.csv").write_text(kept)
+    assert main(["analyze", str(log2), "--cycle", str(tmp_path / "moved.csv"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["drives"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import os
 
 import numpy as np
@@ -31,7 +32,7 @@ from ...tcu.schedule import GearSelector, ShiftSchedule
 from ...tcu.signals import ShiftPhase
 from ..logs.metrics import shift_metrics
 from .canbus import open_log
-from .cycles import Cycle, trace_error
+from .cycles import Cycle, load_cycle, trace_error
 from .driver import CycleDriver, PreviewDriver
 from ..faults.layer import InProcessFaults
 from .lockstep import VirtualBuses, run_lockstep
@@ -40,6 +41,7 @@ from .scenario import Setup, every_element_late
 
 __all__ = ["DriveResult", "DriveParams", "drive", "drive_from_log", "CarSpeed", "drive_report", "adaptation_report",
            "drive_shifts", "drive_launches", "rolling_start", "start_setup", "with_fill_offset", "page_window",
+           "report_from_log",
            "SET_BY_THE_DRIVE", "BRAKE_FORCE", "FUEL_DENSITY", "HUNTING_S", "STANDSTILL", "DIP_MIN_ACCEL", "PAGE_MARGIN",
            "WORST"]
 
@@ -414,6 +416,35 @@ def adaptation_report(adaptation) -> dict:
                           "learned": adaptation.tally[name, AdaptOutcome.LEARNED], "shifts": cell.shifts,
                           "outcomes": outcomes}
     return {"enabled": adaptation.enabled, "file": adaptation.path, "refused": adaptation.note, "elements": elements}
+
+
+#: a cycle window's name (:meth:`.cycles.Cycle.window`): ``wltc3b[60-200s]``
+_WINDOW = re.compile(r"(?P<cycle>.+)\[(?P<start>[^-\]]+)-(?P<end>[^\]]+)s\]")
+
+
+def report_from_log(decoded, cycle_file=None) -> tuple | None:
+    """The per-drive report of a drive's decoded CAN log (``shiftbench drive`` or ``drive --bench`` wrote it), as
+    ``drive`` gives it: the cycle (and its window) and the scenario from the log's ``BenchProvenance``, rebuilt
+    with :func:`drive_from_log`; the shipped calibration (a run's own calibration file is not in its log: its
+    P_hold would set where the launch control's opening is read from the commands).  ``cycle_file``: the CSV of a
+    user's cycle, whose name is all the log keeps.  Returns (the report, the gearbox's name), or None: the log is
+    not a drive's (no cycle in its provenance)."""
+    from .scenario import load_setup
+    docs = decoded.provenance.get("bench") or []
+    doc = next((d for d in reversed(docs) if "cycle" in d), None)
+    if doc is None:
+        return None
+    window = _WINDOW.fullmatch(doc["cycle"])
+    name = window["cycle"] if window else doc["cycle"]
+    try:
+        cycle = load_cycle(cycle_file or name)
+        if window:
+            cycle = cycle.window(float(window["start"]), float(window["end"]))
+    except ParameterError as exc:
+        raise ParameterError(f"a drive of cycle {name!r}: {exc} (a cycle of your own: give its CSV)") from None
+    scenario = {k: v for k, v in doc["scenario"].items() if v is not None and k != "shifts"}
+    setup = load_setup(**scenario)
+    return drive_report(drive_from_log(decoded, cycle, setup)), setup.plant_gearbox().name
 
 
 def page_window(shift: dict, t_last: float) -> list:

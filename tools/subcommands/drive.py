@@ -138,7 +138,7 @@ def run(args):
     from ...errors import UsageError
     from ...tcu.schedule import load_schedule
     from ..running.cycles import load_cycle
-    from ..running.drive import WORST, drive, drive_report, drive_shifts
+    from ..running.drive import drive, drive_report, drive_shifts
     if args.shifts_out and not args.shifts_out.endswith((".csv", ".parquet")):
         raise UsageError(f"--shifts-out {args.shifts_out}: give a .csv or .parquet file")
     if args.mode == "realtime" and not args.bench:
@@ -176,26 +176,34 @@ def run(args):
                   indent=2)
         print()
         return exit_code
-    t = report["trace"]
-    print(f"drive: {report['cycle']}, {report['duration_s']:g} s, {report['distance_km']:.3f} km "
-          f"(cycle {report['cycle_distance_km']:.3f} km) on {setup.plant_gearbox().name} -> {result.log}")
-    print(f"  trace: RMS {t['rms_kmh']:.2f} km/h, {t['outside_s']:.2f} s outside the band "
-          f"(worst {t['worst_kmh']:.2f} km/h beyond it)")
-    kinds = ", ".join(f"{n} {k}" for k, n in sorted(report["shifts_by_type"].items())) or "none"
-    print(f"  shifts: {report['shifts']} ({kinds}), {report['shifts_per_km'] or 0:.2f} per km, "
-          f"{report['hunting']} hunting, {report['aborted']} aborted, {report['unfinished']} unfinished; "
-          f"{report['safe_state_cycles']} cycles in a safe state")
-    print(f"  launches: {report['launches']} ({report['launch_energy_j'] / 1e3:.1f} kJ on the launch element)")
-    print(f"  fuel: {report['fuel_kg'] * 1e3:.1f} g, {report['fuel_l_per_100km'] or 0:.2f} L/100 km")
-    print("  clutch energy: " + (", ".join(f"{k} {v:.0f} J" for k, v in report["clutch_energy_j"].items()) or "none"))
-    for kind, w in sorted(report["worst_shift"].items()):
-        metric = WORST[kind][0]
-        print(f"  worst {kind}: {w['from']}-{w['to']} at {w['t_cmd']:.2f} s, {metric} {w[metric]:.3f}")
+    print(report_text(report, setup.plant_gearbox().name, result.log))
     for line in said[:10]:
         print("  " + line)
     if report["adaptation"] is not None:
         print(adaptation_lines(report["adaptation"]) + (f"\n  {saved}" if saved else ""))
     return exit_code
+
+
+def report_text(report: dict, gearbox: str, log) -> str:
+    """The drive report (:func:`~..running.drive.drive_report`) as the lines ``drive`` and ``analyze`` print."""
+    from ..running.drive import WORST
+    t = report["trace"]
+    kinds = ", ".join(f"{n} {k}" for k, n in sorted(report["shifts_by_type"].items())) or "none"
+    lines = [f"drive: {report['cycle']}, {report['duration_s']:g} s, {report['distance_km']:.3f} km "
+             f"(cycle {report['cycle_distance_km']:.3f} km) on {gearbox} -> {log}",
+             f"  trace: RMS {t['rms_kmh']:.2f} km/h, {t['outside_s']:.2f} s outside the band "
+             f"(worst {t['worst_kmh']:.2f} km/h beyond it)",
+             f"  shifts: {report['shifts']} ({kinds}), {report['shifts_per_km'] or 0:.2f} per km, "
+             f"{report['hunting']} hunting, {report['aborted']} aborted, {report['unfinished']} unfinished; "
+             f"{report['safe_state_cycles']} cycles in a safe state",
+             f"  launches: {report['launches']} ({report['launch_energy_j'] / 1e3:.1f} kJ on the launch element)",
+             f"  fuel: {report['fuel_kg'] * 1e3:.1f} g, {report['fuel_l_per_100km'] or 0:.2f} L/100 km",
+             "  clutch energy: " + (", ".join(f"{k} {v:.0f} J" for k, v in report["clutch_energy_j"].items())
+                                    or "none")]
+    for kind, w in sorted(report["worst_shift"].items()):
+        metric = WORST[kind][0]
+        lines.append(f"  worst {kind}: {w['from']}-{w['to']} at {w['t_cmd']:.2f} s, {metric} {w[metric]:.3f}")
+    return "\n".join(lines)
 
 
 def adaptation_lines(adapt) -> str:
