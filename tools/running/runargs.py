@@ -197,6 +197,21 @@ def node_layers(setup, node: str, key, tap=None):
     return (lambda bus: FaultBus(bus, layer)) if layer is not None else (lambda bus: bus), secoc
 
 
+def add_bench_arguments(parser, bench_help: str):
+    """The options of a run that can also go onto a bench of processes: ``--bench`` (``bench_help``), the
+    bench's ``--mode``, priority, reconnect and ``--timeout`` in a group of their own, then the bus options."""
+    from .canbus import add_bus_arguments
+    from .noderun import add_priority_argument, add_reconnect_argument
+    g = parser.add_argument_group("on a bench of processes")
+    g.add_argument("--bench", action="store_true", help=bench_help)
+    g.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="the bench's mode")
+    add_priority_argument(g, "bench")
+    add_reconnect_argument(g)
+    g.add_argument("--timeout", type=float, help="wall seconds before the bench is abandoned "
+                                                 "(default: 60 + twice the simulated time)")
+    add_bus_arguments(parser)
+
+
 def add_adaptation_argument(parser):
     parser.add_argument("--adaptation", metavar="FILE",
                         help="the TCU's adaptation memory: read at start (a corrupt or foreign file is refused and "

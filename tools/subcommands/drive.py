@@ -19,9 +19,8 @@ import copy
 import json
 import sys
 
-from ..running.canbus import add_bus_arguments
-from ..running.noderun import add_priority_argument, add_reconnect_argument
-from ..running.runargs import add_adaptation_argument, adaptation_from_args, add_setup_arguments, prepare_run
+from ..running.runargs import (add_adaptation_argument, adaptation_from_args, add_bench_arguments, add_setup_arguments,
+                               prepare_run)
 
 #: the Scenario options a drive takes (the rest -- speed, shift, pedal, duration -- come from the cycle); its
 #: fill-time error is every element's (:func:`~..running.scenario.every_element_late`)
@@ -45,16 +44,8 @@ def add_arguments(p):
     p.add_argument("--figures", metavar="DIR", help="write the drive's figures into DIR: the trace and gear, the "
                    "engine's operating points on its BSFC map, the shift quality, each type's worst shift's page")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    g = p.add_argument_group("on a bench of processes")
-    g.add_argument("--bench", action="store_true",
-                   help="run the hub, the TCU and the plant as processes, the driver in this one "
-                        "(see shiftbench bench)")
-    g.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="the bench's mode")
-    add_priority_argument(g, "bench")
-    add_reconnect_argument(g)
-    g.add_argument("--timeout", type=float, help="wall seconds before the bench is abandoned "
-                                                 "(default: 60 + twice the simulated time)")
-    add_bus_arguments(p)
+    add_bench_arguments(p, "run the hub, the TCU and the plant as processes, the driver in this one "
+                           "(see shiftbench bench)")
 
 
 def drive_setup(args, cycle, schedule):

@@ -18,9 +18,8 @@ import json
 import math
 import sys
 
-from ..running.canbus import add_bus_arguments
-from ..running.noderun import add_priority_argument, add_reconnect_argument
-from ..running.runargs import add_adaptation_argument, adaptation_from_args, add_setup_arguments, prepare_run, setup_from_args
+from ..running.runargs import (add_adaptation_argument, adaptation_from_args, add_bench_arguments, add_setup_arguments,
+                               prepare_run, setup_from_args)
 
 FIELDS = ("sensors", "profile", "strategy", "quality", "estimator", "nn_weights", "fill_time_error", "duration", "t_shift",
           "speed", "loop_time", "truth", "torque_sensor", "shifts", "adapt", "gearbox", "shift", "engine", "pedal",
@@ -34,14 +33,7 @@ def add_arguments(p):
     p.add_argument("--figure", default="series.png", metavar="PNG",
                    help="dip ratio and fill times against the shift number (default: %(default)s; '' for none)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
-    g = p.add_argument_group("on a bench of processes")
-    g.add_argument("--bench", action="store_true", help="run hub, TCU and plant as processes (see shiftbench bench)")
-    g.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="the bench's mode")
-    add_priority_argument(g, "bench")
-    add_reconnect_argument(g)
-    g.add_argument("--timeout", type=float, help="wall seconds before the bench is abandoned "
-                                                 "(default: 60 + twice the simulated time)")
-    add_bus_arguments(p)
+    add_bench_arguments(p, "run hub, TCU and plant as processes (see shiftbench bench)")
 
 
 #: (heading, row key, width, decimals; None: text)
