@@ -248,11 +248,22 @@ def make_report(out) -> Path:
         raise UsageError(f"{out}: not a sweep directory (no sweep.json; run shiftbench sweep SPEC --out {out})")
     meta = json.loads((out / "sweep.json").read_text())
     table = read_results(out)
+    folder = out / "report"
+    folder.mkdir(exist_ok=True)
+    if len(table["run"]):
+        for png, fig in report_figures(table, meta).items():
+            fig.savefig(folder / png, dpi=110)
+            plt.close(fig)
+    lines = (_drive_lines if meta.get("drive") else _shift_lines)(meta, table)
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report
+
+
+def _shift_lines(meta, table) -> list:
+    """``report.md``'s lines of a sweep of one shift: per strategy, its distributions, its bad shares, against each
+    varied axis, the failed runs and the worst shifts."""
     runs = len(table["run"])
-    figures = out / "report"
-    figures.mkdir(exist_ok=True)
-    if meta.get("drive"):
-        return _drive_report(out, meta, table)
     strategy, names = _strategies(table, meta)
     groups = strategy_groups(table, meta["base_strategy"])
     bad = bad_shifts(table)
@@ -263,9 +274,6 @@ def make_report(out) -> Path:
     if not runs:
         lines.append("No run has finished yet.")
     else:
-        for png, fig in report_figures(table, meta).items():
-            fig.savefig(figures / png, dpi=110)
-            plt.close(fig)
         lines += ["A shift is **bad** when its torque-phase dip ratio is below "
                   f"{DIP_LIMIT}, its on-coming clutch never locks for good within the run, or the TCU's "
                   "shift supervisor aborts it (`ShiftPhase` FAULT, `ShiftTimeout`). Shares are over the runs "
@@ -303,13 +311,11 @@ def make_report(out) -> Path:
                 lines.append(f"| {table['run'][i]} | {values} | {bad[i]} | "
                              f"{_fmt(table['torque_phase_dip_ratio'][i])} |")
             lines.append("")
-    report = out / "report.md"
-    report.write_text("\n".join(lines))
-    return report
+    return lines
 
 
-def _drive_report(out, meta, table) -> Path:
-    """``report.md`` of a drive sweep: its calibrations compared, the Pareto set, each drive's row, failures."""
+def _drive_lines(meta, table) -> list:
+    """``report.md``'s lines of a drive sweep: its calibrations compared, the Pareto set, each drive's row."""
     runs = len(table["run"])
     lines = [f"# Drive sweep `{meta['name']}`", "",
              f"SPEC `{meta['spec']}` (sha256 {meta['digest'][:12]}…): {runs} of {meta['runs']} drives done, "
@@ -317,9 +323,6 @@ def _drive_report(out, meta, table) -> Path:
     if not runs:
         lines.append("No drive has finished yet.")
     else:
-        for png, fig in report_figures(table, meta).items():
-            fig.savefig(out / "report" / png, dpi=110)
-            plt.close(fig)
         groups = calibration_groups(table, meta["axes"])
         lines += ["Per calibration, over every cycle it drove: fuel over their whole distance, shifts per km, "
                   "hunting (a shift undone within 3 s), the worst torque-phase dip ratio of the judged power-on "
@@ -349,9 +352,7 @@ def _drive_report(out, meta, table) -> Path:
                          f"{_fmt(table['outside_s'][i], '.2f')} | {table['aborted'][i]} | "
                          f"{table['safe_state_cycles'][i]} | {table['status'][i]} {table['reason'][i]} |")
         lines.append("")
-    report = out / "report.md"
-    report.write_text("\n".join(lines))
-    return report
+    return lines
 
 
 def _cell(value):
