@@ -269,7 +269,7 @@ def drive_from_log(decoded, cycle: Cycle, setup: Setup, log: str | os.PathLike |
     phase = held(status, on_cycle, "ShiftPhase", 0).astype(int)
     safe = held(status, on_cycle, "SafeState", 0)
     # first gear's element holds at pair 1's P_hold (its element's, Calibration.for_pair)
-    P_hold = (setup.calibration if setup.belief is None else setup.calibration.for_pair(setup.belief, 1)).P_hold
+    P_hold = setup.pair_calibration(1).P_hold
     P_d1 = held(command, command["_t"] / dt, "P_d1", P_hold)
     pair = held(command, command["_t"] / dt, "ActivePair", 0)
     launching = (pair == 1) & (gear == 1) & np.isin(phase, [int(ShiftPhase.IDLE), int(ShiftPhase.DONE)]) & \

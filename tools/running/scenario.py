@@ -237,14 +237,19 @@ class Setup:
             out["faults"] = self.faults.describe()
         return out
 
+    def pair_calibration(self, g: int):
+        """The TCU's calibration of the pair (g, g+1) (:meth:`~shiftbench.tcu.calibration.Calibration.for_pair` on
+        its gearbox belief; without one, the calibration itself: the two-speed's pair)."""
+        return self.calibration if self.belief is None else self.calibration.for_pair(self.belief, g)
+
     def hold_pressure(self) -> float:
-        """The pressure (kPa) the TCU holds the start gear's slot element at (its pair's ``P_hold`` or ``P_full``,
-        :meth:`~shiftbench.tcu.calibration.Calibration.for_pair`): the plant's start pressure."""
+        """The pressure (kPa) the TCU holds the start gear's slot element at (its pair's ``P_hold`` or ``P_full``):
+        the plant's start pressure."""
         if self.belief is None:
             return self.calibration.P_hold
         gear = self.scenario.gears[0]
         pair = min(gear, self.belief.top - 1)
-        cal = self.calibration.for_pair(self.belief, pair)
+        cal = self.pair_calibration(pair)
         return cal.P_hold if gear == pair else cal.P_full
 
     def plant_node(self, port, **options):
