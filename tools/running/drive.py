@@ -442,7 +442,7 @@ def report_from_log(decoded, cycle_file=None) -> tuple | None:
             cycle = cycle.window(float(window["start"]), float(window["end"]))
     except ParameterError as exc:
         raise ParameterError(f"a drive of cycle {name!r}: {exc} (a cycle of your own: give its CSV)") from None
-    scenario = {k: v for k, v in doc["scenario"].items() if v is not None and k != "shifts"}
+    scenario = {k: v for k, v in doc["scenario"].items() if v is not None}
     setup = load_setup(**scenario)
     return drive_report(drive_from_log(decoded, cycle, setup)), setup.plant_gearbox().name
 
