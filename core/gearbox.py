@@ -36,7 +36,7 @@ from .errors import ParameterError
 from .params import ParameterSet, check_tables, param, read_toml
 
 __all__ = ["Element", "Gearbox", "load_gearbox", "shipped_gearboxes", "ACTUATORS", "KINDS", "EXHAUSTED_PRESSURE",
-           "EXHAUSTED_RATE"]
+           "EXHAUSTED_RATE", "NEUTRAL", "REVERSE"]
 
 #: kinds of shift element: a clutch couples two rotating members, a brake holds one to the case
 KINDS = ("clutch", "brake")
@@ -45,6 +45,9 @@ ACTUATORS = ("first-order", "second-order")
 #: an element without command below this pressure (kPa) and rate (kPa/s) is exhausted: in a gearbox with
 #: ``refill`` it must fill again (the plant's kernel and the TCU's pressure model alike)
 EXHAUSTED_PRESSURE, EXHAUSTED_RATE = 0.5, 5.0
+#: gear numbers besides the forward gears 1..N: neutral, and reverse (also the number of the reverse pair,
+#: :meth:`Gearbox.pair_gears`)
+NEUTRAL, REVERSE = 0, -1
 #: N m per (kPa m^3): pressure in kPa times area (m^2) times radius (m) is 1000 N m
 _KPA = 1000.0
 
@@ -198,28 +201,70 @@ class Gearbox(ParameterSet):
         raise ParameterError(f"gearbox {self.name!r} has no element {name!r}")
 
     def ratio(self, g: int) -> float:
-        """Speed ratio R_g of forward gear ``g`` (1-based position)."""
+        """Speed ratio R_g of forward gear ``g`` (1-based position); of :data:`REVERSE` negative, -``reverse_ratio``
+        (the output turns backwards)."""
+        if g == REVERSE:
+            self.reverse_partner   # a ParameterError for a gearbox without a reverse it can run
+            return -self.reverse_ratio
         self._check_gear(g)
         return self.ratios[g - 1]
 
-    def pair(self, g: int) -> tuple:
-        """(off_element, on_element) names of the single-step pair (g, g+1), ``g`` the lower gear (1-based).
+    def pair_gears(self, pair: int) -> tuple:
+        """The two gears (slot 1's, slot 2's) of pair ``pair``: (g, g+1) for a forward pair named by its lower gear
+        g, (:data:`REVERSE`, :attr:`reverse_partner`) for the reverse pair."""
+        if pair == REVERSE:
+            return REVERSE, self.reverse_partner
+        self._check_gear(pair)
+        if pair >= self.top:
+            raise ParameterError(f"gearbox {self.name!r}: gear {pair} is the top gear, no pair ({pair}, {pair + 1})")
+        return pair, pair + 1
 
-        The element engaged in g only (slot 1, off-going in the upshift g -> g+1) and the one engaged in
-        g+1 only (slot 2).
+    def pair(self, g: int) -> tuple:
+        """(off_element, on_element) names of the single-step pair (g, g+1), ``g`` the lower gear (1-based), or of
+        the reverse pair (``g`` = :data:`REVERSE`).
+
+        The element engaged in the pair's first gear only (slot 1, off-going in the upshift g -> g+1) and the one
+        engaged in its second gear only (slot 2).
         """
-        self._check_gear(g)
-        if g >= self.top:
-            raise ParameterError(f"gearbox {self.name!r}: gear {g} is the top gear, no pair ({g}, {g + 1})")
-        low, high = self.engaged[self.gears[g - 1]], self.engaged[self.gears[g]]
+        low, high = (self._engaged(gear) for gear in self.pair_gears(g))
         off, = set(low) - set(high)
         on, = set(high) - set(low)
         return off, on
 
     def held(self, g: int) -> tuple:
-        """Names of the elements engaged in both gears of the pair (g, g+1): held at line pressure."""
-        low, high = self.engaged[self.gears[g - 1]], self.engaged[self.gears[g]]
+        """Names of the elements engaged in both gears of pair ``g`` (forward or :data:`REVERSE`): held at line
+        pressure."""
+        low, high = (self._engaged(gear) for gear in self.pair_gears(g))
         return tuple(e for e in low if e in high)
+
+    def slot_sources(self, old: int, new: int, neutral: bool = False) -> tuple:
+        """Where each slot element of pair ``new`` takes its pressure state from as pair ``old`` is switched to it
+        (docs/gearbox.md, "Pair switching"): ``0`` or ``1``, the slot of ``old`` it was in (its state as it was);
+        ``"held"``, held in ``old`` (line pressure, filled); ``"exhausted"`` (it must fill).  ``neutral``: the switch
+        with no gear engaged, in which a held element enters exhausted (it lets go as the new pair's is applied)."""
+        slots, held = self.pair(old), self.held(old)
+        return tuple(slots.index(e) if e in slots else "held" if e in held and not neutral else "exhausted"
+                     for e in self.pair(new))
+
+    @property
+    def reverse_partner(self) -> int:
+        """The forward gear of the reverse pair: one that swaps exactly one element with R, preferring those in
+        which R's own element is first gear's launch element (slot 1 of the pair (1, 2)), so that N -> R and N -> D
+        engage the same element; the lowest of them.  A :class:`ParameterError` without reverse, or for a reverse
+        that shares no element but one with any forward gear."""
+        if self.reverse_ratio is None:
+            raise ParameterError(f"gearbox {self.name!r} has no reverse (engaged.R and reverse_ratio)")
+        rev = set(self.engaged["R"])
+        one_swap = [g for g in range(1, self.top + 1)
+                    if len(rev - set(self._engaged(g))) == 1 and len(set(self._engaged(g)) - rev) == 1]
+        if not one_swap:
+            raise ParameterError(f"gearbox {self.name!r}: reverse {sorted(rev)} swaps more than one element with "
+                                 f"every forward gear (the plant runs single-swap pairs only)")
+        launch = self.pair(1)[0]
+        return next((g for g in one_swap if rev - set(self._engaged(g)) == {launch}), one_swap[0])
+
+    def _engaged(self, gear: int) -> tuple:
+        return self.engaged["R" if gear == REVERSE else self.gears[gear - 1]]
 
     def _check_gear(self, g):
         if not (isinstance(g, int) and 1 <= g <= self.top):

@@ -12,7 +12,8 @@ import enum
 __all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "AdaptOutcome", "RejectReason", "SafeState", "FaultKind",
            "FaultHost", "CommandState", "Lever", "TorqueRequestType", "InterventionState",
            "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS", "SENSOR_SIGNALS",
-           "CAPTURE_BITS", "CAPTURE_LSB"]
+           "CAPTURE_BITS", "CAPTURE_LSB", "REVERSE_GEAR_CODE", "REVERSE_PAIR_CODE", "gear_code", "pair_code",
+           "gear_from_code", "pair_from_code"]
 
 #: The speed-sensor kinds a plant can put on the bus (DBC message attribute ``SensorKinds``,
 #: docs/contract.md "Sensor kinds"): tooth-edge capture times, pulse counts per cycle, or the
@@ -183,3 +184,28 @@ class InterventionState(enum.IntEnum):
     Slow = 3
     Denied = 4     # the request cannot be met (type unknown, or the torque out of reach): driver demand
     TimedOut = 5   # the request's frames stopped coming: back to driver demand
+
+
+#: the value tables' codes of reverse: ``Gear`` / ``TargetGear`` (value table ``Gear``) and ``ActivePair``
+#: (value table ``ActivePair``); the gearbox and the TCU number reverse -1 (``shiftbench.gearbox.REVERSE``)
+REVERSE_GEAR_CODE, REVERSE_PAIR_CODE = 7, 15
+
+
+def gear_code(gear: int) -> int:
+    """The ``Gear`` value of gear ``gear`` (0 neutral, 1..N forward, -1 reverse)."""
+    return REVERSE_GEAR_CODE if gear == -1 else gear
+
+
+def pair_code(pair: int) -> int:
+    """The ``ActivePair`` value of pair ``pair`` (0 neutral, g the forward pair (g, g+1), -1 the reverse pair)."""
+    return REVERSE_PAIR_CODE if pair == -1 else pair
+
+
+def pair_from_code(code: int) -> int:
+    """The pair (0, g, or -1 for reverse) of an ``ActivePair`` value."""
+    return -1 if code == REVERSE_PAIR_CODE else code
+
+
+def gear_from_code(code: int) -> int:
+    """The gear (0, 1..N, or -1 for reverse) of a ``Gear`` value."""
+    return -1 if code == REVERSE_GEAR_CODE else code

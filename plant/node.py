@@ -33,9 +33,9 @@ and the energy and mode-switch counters carry on.
 
 An N-speed gearbox (``gearbox``; default the two-speed of the parameters): the command's
 ``ActivePair`` names the lower gear g of the pair (g, g+1) whose elements P_d1 / P_d2 command; the
-node loads that pair into the model's slots (:func:`.powertrain.set_pair`, in a gear of both pairs;
-another pair, or 15 (reverse: the plant runs forward gears only), is refused as out of range and the
-slots stay), 0 exhausts both slots (neutral).  The
+node loads that pair into the model's slots (:func:`.powertrain.set_pair`, in a gear of both pairs, or
+in neutral; 15 is the reverse pair, R with its partner gear; a pair it cannot load is refused as out of
+range and the slots stay), 0 exhausts both slots (neutral).  The
 pressure sensors report the two slots' pressures.
 
 A cycle without a valid command runs on what the hydraulics do then
@@ -53,7 +53,7 @@ import time
 import numpy as np
 
 from ..dbc.counters import counter_delta
-from ..dbc.enums import RejectReason
+from ..dbc.enums import RejectReason, gear_code, pair_code, pair_from_code
 from ..errors import ParameterError, PeerLost
 from ..port import NodeSummary, Port, percentiles_ms
 from .failsafe import CommandWatch, Outages
@@ -251,7 +251,8 @@ class PlantNode:
         names = sorted(e.name for e in st.gearbox.elements)
         off, on = st.slots
         pair = st.pair if self.active_pair else 0
-        return pair, st.gear if pair else 0, names.index(off) + 1, names.index(on) + 1, st.T_brake, self.grade
+        return (pair_code(pair), gear_code(st.gear) if pair else 0, names.index(off) + 1, names.index(on) + 1,
+                st.T_brake, self.grade)
 
     def provenance(self) -> dict:
         """What this plant runs with, for ``PlantProvenance``."""
@@ -350,7 +351,7 @@ class PlantNode:
             except ParameterError:
                 self.port.receiver.rejects[frame.name][RejectReason.RANGE] += 1
             return None
-        return s["P_d1"], s["P_d2"], int(s["CycleEcho"]), int(s["ActivePair"])
+        return s["P_d1"], s["P_d2"], int(s["CycleEcho"]), pair_from_code(int(s["ActivePair"]))
 
     def poll(self, timeout):
         """Consume frames until the command echoing the current cycle arrives; True when it did."""

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import fsolve
 
 from . import model as m
-from ..gearbox import Gearbox
+from ..gearbox import EXHAUSTED_PRESSURE, NEUTRAL, REVERSE, Gearbox
 from .params import RK4_LIMIT, ParameterError, PlantParams
 from .truth import N_TRUTH, TRUTH_DTYPE
 
@@ -39,12 +39,13 @@ def kernel_parameters(params: PlantParams, gearbox: Gearbox, pair: int, grade: f
     """The kernel's parameter vector: PlantParams, then the block of :mod:`.model` (gearbox, road, slots).
 
     Slot 1 is the element of ``gearbox.pair(pair)`` engaged in gear ``pair`` only, slot 2 the one of gear
-    ``pair + 1``; ``grade`` in per cent (uphill > 0), ``T_brake`` the wheel brake torque, N m, split
+    ``pair + 1`` (of the reverse pair: R's own element, at R's negative speed ratio, and its partner's,
+    :meth:`~shiftbench.gearbox.Gearbox.pair_gears`); ``grade`` in per cent (uphill > 0), ``T_brake`` the wheel brake torque, N m, split
     :data:`BRAKE_FRONT_SHARE` to the front axle.
     """
     block = [gearbox.I_1, gearbox.I_2, gearbox.final_drive, grade_force(params.M_h, grade),
              T_brake * BRAKE_FRONT_SHARE, T_brake * (1.0 - BRAKE_FRONT_SHARE), float(gearbox.refill)]
-    for ratio, name in zip((gearbox.ratio(pair), gearbox.ratio(pair + 1)), gearbox.pair(pair)):
+    for ratio, name in zip((gearbox.ratio(g) for g in gearbox.pair_gears(pair)), gearbox.pair(pair)):
         e = gearbox.element(name)
         block += [ratio, e.A, e.mu_static, e.mu_slope, float(e.order), e.tau or 0.0, e.omega_n or 0.0,
                   e.zeta or 0.0, e.fill_time]
@@ -96,8 +97,10 @@ class PlantState:
 
     @property
     def gear(self):
-        """The engaged gear (1-based position in the gearbox), 0 while both slots slip."""
-        return self.pair if self.lock_1 else self.pair + 1 if self.lock_2 else 0
+        """The engaged gear (1-based position in the gearbox, or ``REVERSE``), 0 while both slots slip."""
+        if not (self.lock_1 or self.lock_2):
+            return NEUTRAL
+        return self.gearbox.pair_gears(self.pair)[0 if self.lock_1 else 1]
 
     @property
     def shaft_angles(self):
@@ -243,36 +246,52 @@ _SLOT_STATE = ((m.Y_PC1, m.Y_DPC1, m.Z_FILL1, m.Z_FILL1_LEFT), (m.Y_PC2, m.Y_DPC
 
 
 def set_pair(state: PlantState, pair: int):
-    """Load the single-step pair (pair, pair + 1) into the slots of ``state`` (in place).
+    """Load the pair ``pair`` (the single-step pair (pair, pair + 1), or the reverse pair) into the slots of
+    ``state`` (in place).
 
-    The switch happens in a gear of both pairs (the elements of the engaged gear stay engaged); naming a
-    pair without the engaged gear, or a switch in the middle of a shift, is a :class:`ParameterError` and
-    changes nothing.  A new slot element takes its pressure state: an old slot element's as it was, a held one's line
-    pressure (filled), an exhausted one's none (it must fill again).  Outside the new slots every element
-    engaged in both gears of the new pair is held at line pressure and every other one exhausted.  A slot is locked if its gear is the engaged one (the gear stays engaged when it is in the
-    new pair); a slipping slot transmits torque in the direction of its slip.
+    The switch happens in a gear of both pairs (the elements of the engaged gear stay engaged), or in neutral:
+    no gear engaged and every slot element that leaves the slots exhausted (below ``EXHAUSTED_PRESSURE``: the
+    gear train is open whatever the held elements do, as for N -> R and R -> N on first gear's and reverse's
+    shared launch element).  Naming a pair without the engaged gear, or a switch in the middle of a shift (an
+    element that would leave carrying pressure), is a :class:`ParameterError` and changes nothing.  A new slot
+    element takes its pressure state: an old slot element's as it was, a held one's line pressure (filled) --
+    exhausted in neutral, where the held element it was lets go as the new pair's is applied -- and an exhausted
+    one's none (it must fill again).  Outside the new slots every element engaged in both gears of the new pair is
+    held at line pressure and every other one exhausted.  A slot is locked if its gear is the engaged one (the gear
+    stays engaged when it is in the new pair); a slipping slot transmits torque in the direction of its slip.
     """
     box = state.gearbox
     if pair == state.pair:
         return
-    box.pair(pair)   # a ParameterError for a gear without a pair
+    gears = box.pair_gears(pair)   # a ParameterError for a gear without a pair
     gear = state.gear
-    if gear not in (pair, pair + 1):
-        raise ParameterError(f"pair ({pair}, {pair + 1}) cannot be loaded " + (
-            f"in gear {gear}: it is not one of its gears" if gear else "in the middle of a shift (no gear engaged)"))
     y, z = state.y, state.z
-    table = dict(state.elements)
-    for name, (iy, idy, fill, left) in zip(state.slots, _SLOT_STATE):
-        table[name] = (y[iy], y[idy], z[fill], z[left])
-    for name, (iy, idy, fill, left) in zip(box.pair(pair), _SLOT_STATE):
-        y[iy], y[idy], z[fill], z[left] = table[name]
+    neutral = gear == NEUTRAL
+    if neutral:
+        leaving = [name for name in state.slots if name not in box.pair(pair)]
+        if any(abs(y[_SLOT_STATE[state.slots.index(name)][0]]) >= EXHAUSTED_PRESSURE for name in leaving):
+            raise ParameterError(f"pair {_pair_name(box, pair)} cannot be loaded in the middle of a shift (no gear "
+                                 f"engaged, {', '.join(leaving)} still under pressure)")
+    elif gear not in gears:
+        raise ParameterError(f"pair {_pair_name(box, pair)} cannot be loaded in gear {gear}: it is not one of its "
+                             f"gears")
+    old = [(y[iy], y[idy], z[fill], z[left]) for iy, idy, fill, left in _SLOT_STATE]
+    line = (box.line_pressure, 0.0, m.FILL_DONE, 0.0)
+    for source, (iy, idy, fill, left) in zip(box.slot_sources(state.pair, pair, neutral), _SLOT_STATE):
+        y[iy], y[idy], z[fill], z[left] = (old[source] if source in (0, 1) else line if source == "held"
+                                           else (0.0, 0.0, m.FILL_NONE, 0.0))
     state.elements = _parked(box, pair)
     state.pair = pair
     state.p = kernel_parameters(state.params, box, pair, state.grade, state.T_brake)
     for i, (lock, direction) in enumerate(((m.Z_LOCK1, m.Z_DIR1), (m.Z_LOCK2, m.Z_DIR2))):
-        z[lock] = 1.0 if gear == pair + i else 0.0
+        z[lock] = 1.0 if not neutral and gear == gears[i] else 0.0
         if not z[lock]:
             z[direction] = 1.0 if y[m.Y_W1] - y[m.Y_W2] / state.p[(m.R_1, m.R_2)[i]] >= 0 else -1.0
+
+
+def _pair_name(box: Gearbox, pair: int) -> str:
+    low, high = box.pair_gears(pair)
+    return f"(R, {high})" if low == REVERSE else f"({low}, {high})"
 
 
 def set_brake(state: PlantState, T_brake: float):

@@ -156,8 +156,9 @@ class EdgeCapture:
         self.edge_search = edge_search   # hermite_time, or the same function compiled (the plant node's)
         self.count = wheel.pulses(theta)
         self._times = {}   # edge index -> capture time (s) of the newest edges timed
-        # before the start: the last edge extrapolated back at the start speed
-        back = (theta - wheel.edge_angle(self.count)) / omega if omega > 0 else 0.0
+        # before the start: the last edge extrapolated back at the start speed (turning backwards, the one above)
+        back = ((theta - wheel.edge_angle(self.count)) / omega if omega > 0 else
+                (theta - wheel.edge_angle(self.count + 1)) / omega if omega < 0 else 0.0)
         self.capture = self._captured(self.count, t - back)
 
     def _captured(self, n, t_true):
@@ -175,6 +176,16 @@ class EdgeCapture:
             return None
         return self.edge_search(self.wheel.edge_angle(n), t[j - 1], t[j], theta[j - 1], theta[j], omega[j - 1],
                                 omega[j])
+
+    def _edge_time_backwards(self, n, t, theta, omega, counts):
+        """True time (s) at which the shaft turning backwards passed edge ``n`` (its count fell below ``n``): the
+        forward inversion on the mirrored angles."""
+        crossed = np.flatnonzero((counts[1:] < n) & (counts[:-1] >= n))
+        if not crossed.size:
+            return None
+        j = int(crossed[-1]) + 1
+        return self.edge_search(-self.wheel.edge_angle(n), t[j - 1], t[j], -theta[j - 1], -theta[j], -omega[j - 1],
+                                -omega[j])
 
     def latch(self, t, theta, omega):
         """(16-bit counter, capture register in 1-us LSBs mod 2^20) at the last sample ``t[-1]``."""
@@ -194,7 +205,12 @@ class EdgeCapture:
                 self.count = n
                 break
             n -= 1
-        if n < self.count:   # turning backwards: the counter follows, nothing new is captured
+        if n < self.count:   # turning backwards (reverse): the counter follows, the newest edge passed is timed
+            self._times = {}
+            t_true = self._edge_time_backwards(n + 1, t, theta, omega, counts)
+            if t_true is not None:
+                jitter = self.wheel.jitter * self.wheel.rng.standard_normal() if self.wheel.jitter else 0.0
+                self.capture = min(t_true + jitter, t_latch)
             self.count = n
         ticks = math.floor(self.capture / self.resolution + 1e-9) * self.resolution / CAPTURE_LSB
         return self.count % (1 << COUNTER_BITS), int(round(ticks)) % (1 << CAPTURE_BITS)

@@ -18,7 +18,8 @@ and missed frames widen the interval.
   window open until the next edge, and bounds the speed by one pitch over the
   time since the last edge, ``min(w, 2 pi/(teeth (t_k - tau_k)))``: the fastest
   speed that would not have produced an edge yet, so the estimate falls towards
-  zero as 1/t when the shaft stops.
+  zero as 1/t when the shaft stops.  Turning backwards (reverse) the counter counts
+  down and the edges are timed as well: the same period, negative.
 * ``noisy-speed`` (:class:`SampledSpeed`): the speed is the signal itself; the
   angle integrates it with the trapezoidal rule.
 """
@@ -138,10 +139,13 @@ class EdgeSpeed(_ToothWheel):
                 if edge_t > self.edge_t:
                     self.speed = _TWO_PI * edges / (self.teeth * (edge_t - self.edge_t))
                 self.edge_t = edge_t
-            elif edges < 0:   # turning backwards: nothing is captured, the count still says how fast
-                self.speed = _TWO_PI * edges / (self.teeth * max(self.cycles.step, 1) * self.dt)
+            elif edges < 0:   # turning backwards (reverse): the period back to the last edge, negative
+                if edge_t > self.edge_t:
+                    self.speed = _TWO_PI * edges / (self.teeth * (edge_t - self.edge_t))
+                self.edge_t = edge_t
             elif self.speed is not None and self.t > self.edge_t:
-                self.speed = min(self.speed, _TWO_PI / (self.teeth * (self.t - self.edge_t)))
+                bound = _TWO_PI / (self.teeth * (self.t - self.edge_t))
+                self.speed = max(min(self.speed, bound), -bound)
         self.count = int(counter)
         return self.speed
 

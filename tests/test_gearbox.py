@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from shiftbench.errors import ParameterError
-from shiftbench.gearbox import load_gearbox, shipped_gearboxes
+from shiftbench.gearbox import REVERSE, load_gearbox, shipped_gearboxes
 from shiftbench.plant import PlantParams
 
 SIX = """
@@ -127,6 +127,7 @@ def test_unknown_names_and_tables_are_refused(tmp_path):
 # --- the reduction in the plant ---------------------------------------------------------------------------
 from shiftbench.dbc import contract  # noqa: E402
 from shiftbench.plant import initial_state, step  # noqa: E402
+from shiftbench.plant.powertrain import standstill_state  # noqa: E402
 from shiftbench.plant import model as m  # noqa: E402
 from shiftbench.plant.openloop import SHIFT_TYPES, OpenLoopSchedule, simulate_open_loop, simulate_pair_shift  # noqa: E402
 from shiftbench.plant.powertrain import energy_residual, grade_force, set_pair  # noqa: E402
@@ -234,6 +235,30 @@ def test_a_pair_without_the_engaged_gear_is_refused(six):
     assert state.slots == ("B", "E") and state.gear == 3
     top = initial_state(PlantParams(), V=20.0, gearbox=six, gear=6)
     assert top.slots == ("B", "C") and top.lock_2 and top.gear == 6
+
+
+def test_the_reverse_pair_is_r_with_third_and_loads_in_neutral_unless_an_element_leaves_under_pressure():
+    """Reverse R = B + D swaps one element with third (A + B): the pair (R, 3), slot 1 D (first gear's launch
+    element too), slot 2 A, B held; it loads with no gear engaged, the held A entering exhausted, and is refused while
+    an element that would leave the slots still carries pressure (the middle of a shift)."""
+    box = load_gearbox("six-speed")
+    assert box.reverse_partner == 3 and box.pair_gears(REVERSE) == (REVERSE, 3)
+    assert box.pair(REVERSE) == ("D", "A") and box.held(REVERSE) == ("B",) and box.ratio(REVERSE) == -1 / 3.403
+    assert box.slot_sources(1, REVERSE) == (0, "held") and box.slot_sources(1, REVERSE, neutral=True) == (0, "exhausted")
+    with pytest.raises(ParameterError, match="no reverse"):
+        load_gearbox("two-speed").pair(REVERSE)
+    state = standstill_state(PlantParams(), 80.0, box)
+    assert state.gear == 0 and state.elements["A"][0] == box.line_pressure
+    set_pair(state, REVERSE)
+    assert state.slots == ("D", "A") and state.gear == 0 and state.p[m.R_1] == box.ratio(REVERSE)
+    assert (state.y[m.Y_PC2], state.z[m.Z_FILL2]) == (0.0, m.FILL_NONE)
+    assert state.elements["B"] == (box.line_pressure, 0.0, m.FILL_DONE, 0.0) and state.elements["C"][0] == 0.0
+    state.y[m.Y_PC2] = 50.0
+    with pytest.raises(ParameterError, match=r"pair \(1, 2\) cannot be loaded in the middle of a shift"):
+        set_pair(state, 1)
+    state.y[m.Y_PC2] = 0.0
+    set_pair(state, 1)
+    assert state.slots == ("D", "C") and state.elements["A"][0] == box.line_pressure
 
 
 def test_an_actuator_too_fast_for_the_substep_is_refused(six):
@@ -366,12 +391,20 @@ def test_the_plant_node_runs_a_six_speed_shift_and_switches_the_pair_on_active_p
         assert plant.state.y[m.Y_PC1] == pytest.approx(P_B, abs=0.05) and plant.state.y[m.Y_PC2] == 0.0
         assert tcu.pressures[plant.cycle - 1][0] == pytest.approx(P_B, abs=0.25)
         assert plant.port.rejected() == 0
-        # a pair without the engaged gear, and reverse, are refused as out of range: the slots stay
-        for refused in (5, 15):
+        # a pair without the engaged gear is refused as out of range: the slots stay
+        for refused in (5, 1):
             tcu.pair = refused
             run(0.032)
             assert plant.state.slots == ("B", "E") and plant.state.gear == 3
         assert plant.port.receiver.rejects["TcuPressureCmd"][RejectReason.RANGE] == 4   # 2 cycles each
+        # the reverse pair (R, 3) holds third too: A (held) in slot 2 at line pressure and locked, D exhausted
+        tcu.pair, tcu.hold = 15, (0.0, six.line_pressure)
+        run(0.032)
+        assert plant.state.slots == ("D", "A") and plant.state.gear == 3 and plant.state.lock_2
+        assert plant.state.y[m.Y_PC2] == pytest.approx(six.line_pressure, abs=0.05)
+        tcu.pair, tcu.hold = 3, (P_B, 0.0)
+        run(0.032)
+        assert plant.state.slots == ("B", "E") and plant.state.gear == 3
         # neutral (0): both slots exhausted, the gear lets go
         tcu.pair = 0
         run(0.3)

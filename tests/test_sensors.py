@@ -184,6 +184,20 @@ def test_edge_periods_from_half_a_radian_per_second(teeth, omega):
     assert max(abs(w - omega) for w in known) <= omega * 1e-6 / (pitch_time - 1e-6) + 1e-12
 
 
+@pytest.mark.parametrize("teeth, omega", [(16, -41.7), (69, -89.6)])
+def test_a_shaft_turning_backwards_reads_its_negative_speed_to_the_timer(teeth, omega):
+    """Reverse: the counter counts down (and wraps downwards), the edges passed backwards are timed, so the period
+    gives the negative speed to the timer as forwards (from the second edge on), and the pulse count its mean."""
+    rows = _constant_speed_edges(teeth, omega, 5000, lost={1000, 1001, 1002})
+    pitch_time = 2 * math.pi / (teeth * abs(omega))
+    bound = abs(omega) * 1e-6 / (DT - pitch_time)
+    errors = [abs(w - omega) for k, w, _ in rows if w is not None and k * DT > 2 * pitch_time]
+    assert len(errors) > 4900 and max(errors) <= bound
+    wheel, speed = ToothedWheel(teeth, 0.0), PulseSpeed(teeth, DT)
+    readings = [speed.update(wheel.read(omega * k * DT, omega), k % 65536) for k in range(5000)]
+    assert np.mean(readings[1:]) == pytest.approx(omega, rel=1e-3) and max(readings[1:]) < 0
+
+
 def test_a_stopping_shaft_reads_a_speed_falling_to_zero():
     """Braking to standstill: the speed is the last period until the missing edge bounds it, then 1/t to zero."""
     teeth, w0, decel = 69, 5.0, 10.0          # stops after 0.5 s
