@@ -341,7 +341,9 @@ class Calibration(ParameterSet):
 
     def for_pair(self, gearbox, g: int) -> "Calibration":
         """This calibration on the pair (g, g+1) of ``gearbox`` (a :class:`shiftbench.gearbox.Gearbox`, the TCU's
-        belief, read from the shared gearbox format, never from the plant's parameters).
+        belief, read from the shared gearbox format, never from the plant's parameters), or on its reverse pair
+        (``g`` = ``REVERSE``: R_1 the magnitude of reverse's speed ratio, the TCU measuring the output as reverse turns
+        it).
 
         Slot 1 (R_1, A_1, mu_1, ``tau_c1``, ``fill_time_1``) takes the element engaged in g only, slot 2
         (R_2, A_2, mu_2, ``omega_n``, ``zeta``, ``fill_time``) the one engaged in g+1 only; the final drive
@@ -359,7 +361,8 @@ class Calibration(ParameterSet):
         low, high = (gearbox.element(name) for name in gearbox.pair(g))
         tau = low.tau if low.order == 1 else 2.0 * low.zeta / low.omega_n
         omega_n, zeta = (high.omega_n, high.zeta) if high.order == 2 else (2.0 / high.tau, 1.0)
-        return self.replace(R_1=gearbox.ratio(g), R_2=gearbox.ratio(g + 1), R_d=gearbox.final_drive,
+        R_1, R_2 = (abs(gearbox.ratio(gear)) for gear in gearbox.pair_gears(g))
+        return self.replace(R_1=R_1, R_2=R_2, R_d=gearbox.final_drive,
                             I_1=gearbox.I_1, I_2=gearbox.I_2, A_1=low.A, A_2=high.A, mu_1=low.mu_static,
                             mu_2=high.mu_static, tau_c1=tau, omega_n=omega_n, zeta=zeta, fill_time_1=low.fill_time,
                             fill_time=high.fill_time,

@@ -41,7 +41,7 @@ from udsoncan import Dtc, Request, Response, services
 from udsoncan.BaseService import BaseService
 
 from ..dbc.diagnostics import Identifiers, identifiers, security_key
-from ..dbc.enums import ShiftPhase
+from ..dbc.enums import ShiftPhase, gear_code
 from ..errors import ParameterError
 
 __all__ = ["DiagnosticServer", "dtc_of", "STATUS_AVAILABILITY"]
@@ -118,8 +118,8 @@ class DiagnosticServer:
             "ControlSoftware": lambda: "/".join((tcu.strategy.name, tcu.quality,
                                                  tcu.source.describe()["source"])),
             "PlantCycle": lambda: last(0, "cycle"),
-            "Gear": lambda: last(2, "gear", 1),
-            "TargetGear": lambda: last(2, "target_gear", 1),
+            "Gear": lambda: gear_code(last(2, "gear", 1)),
+            "TargetGear": lambda: gear_code(last(2, "target_gear", 1)),
             "ShiftPhase": lambda: int(last(2, "phase", ShiftPhase.IDLE)),
             "InputShaftSpeed": lambda: last(0, "w_1"),
             "OutputShaftSpeed": lambda: last(0, "w_2"),

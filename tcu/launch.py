@@ -28,8 +28,8 @@ shift is under way, in four states (:class:`LaunchState`):
   again -- to kiss with the pedal released, to ``SLIP`` with it pressed -- before the engine falls
   to its idle speed: no stall.
 
-* ``NEUTRAL`` (the lever at P or N; at R too, as the plant runs forward gears only): the element is
-  commanded 0 and exhausts.  The garage shift N -> D takes it to ``KISS`` (to ``SLIP`` with the pedal
+* ``NEUTRAL`` (the lever at P, N or R; reverse then engages from here at standstill, on its own launch
+  control: :class:`~.transmission.Transmission`): the element is commanded 0 and exhausts.  The garage shift N -> D takes it to ``KISS`` (to ``SLIP`` with the pedal
   pressed): the exhausted element refills at the kiss command over its fill time, carrying nothing, and
   then rises to the kiss pressure (the actuator's second order, no overshoot to speak of) -- a
   controlled engagement with no fill pulse, since the plant's fill time does not depend on the command
@@ -60,7 +60,7 @@ class LaunchState(enum.IntEnum):
     LOCKED = 0   # first gear engaged: the strategy's commands
     KISS = 1     # element open at its kiss pressure
     SLIP = 2     # element slipping under launch control
-    NEUTRAL = 3  # lever P or N (or R: the plant has no reverse): the element exhausted
+    NEUTRAL = 3  # lever P, N or R: the element exhausted
 
 
 class LaunchControl:
@@ -88,8 +88,7 @@ class LaunchControl:
     def update(self, w_1: float, w_2: float, T_e: float, pedal: float, measured: bool = True,
                neutral: bool = False) -> float | None:
         """One cycle: input and output speed (rad/s), the engine torque (N m), the pedal (0 .. 1), whether the input
-        speed has been measured yet, the lever in a neutral position (``neutral``: P, N, or R, which the plant cannot
-        engage); returns P_d1 (kPa), or None when first gear is engaged (the strategy's commands hold)."""
+        speed has been measured yet, the lever in a neutral position (``neutral``: P, N, or R); returns P_d1 (kPa), or None when first gear is engaged (the strategy's commands hold)."""
         c = self.cal
         if neutral:
             self.state, self.integral, self._closing = LaunchState.NEUTRAL, 0.0, 0

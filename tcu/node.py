@@ -40,9 +40,10 @@ import time
 
 from ..dbc.counters import Unwrapper, counter_delta
 from ..dbc.enums import (SENSOR_KINDS, CommandState, FaultFlag, InterventionState, Lever, QualityKind, RejectReason,
-                         TorqueRequestType)
+                         TorqueRequestType, gear_code, pair_code)
 from ..dbc.spec import contract
 from ..errors import ParameterError
+from ..gearbox import REVERSE
 from ..port import NodeSummary, Port, percentiles_ms
 from .adaptation import Adaptation
 from .calibration import Calibration
@@ -60,8 +61,8 @@ TRUTH_FRAMES = ("TruthAcceleration", "TruthShaftTorques")
 PLANT_COMMAND_STATE = "PlantCommandState"
 #: the engine controller's answer to the TCU's torque requests (TcuTorqueRequest)
 ECM_TORQUE_STATUS = "EcmTorqueStatus"
-#: lever positions in which first gear's element is opened (the launch control's NEUTRAL): P and N, and R, which
-#: the plant cannot engage (it runs forward gears only, docs/gearbox.md)
+#: lever positions in which first gear's element is opened (the launch control's NEUTRAL): P and N, and R (reverse
+#: engages from there, at standstill, on a gearbox with a reverse: :class:`~.transmission.Transmission`)
 NEUTRAL_LEVERS = (Lever.P, Lever.N, Lever.R)
 #: reject reasons of a frame that arrived corrupt (not merely repeated or out of sequence)
 CORRUPT = frozenset({RejectReason.WRONGCRC, RejectReason.DLC, RejectReason.FORMAT, RejectReason.RANGE,
@@ -121,7 +122,7 @@ class TcuNode:
     ``schedule``: a :class:`~.schedule.ShiftSchedule` the TCU runs (every shift type on): each cycle without a
     shift under way its :class:`~.schedule.GearSelector` picks the gear from :attr:`driver` (``BenchDriver``:
     pedal, brake, lever, tiptronic counters) and the output speed, and requests the single step towards it
-    (neutral and reverse are the selector's answer only: the transmission runs forward gears); with a
+    (the lever's neutral and reverse are the transmission's garage shifts, not requested shifts); with a
     schedule a requested gear that the output speed forbids is refused.  ``launch``: first gear's element is the
     launch clutch (:mod:`.launch`: the car starts from standstill and stops again on it, the pedal from
     ``BenchDriver``; no shift while it launches); off by default (the thesis's runs hold first gear);
@@ -142,7 +143,8 @@ class TcuNode:
         self.quality = quality
         self.source = make_source(estimator, quality, loop_time, nn_weights, self.cal.sensor_kind)
         self._transmission = dict(gearbox=gearbox, gear=gear, shift_types=shift_types or schedule is not None,
-                                  launch=launch, standing=standing)
+                                  launch=launch, standing=standing,
+                                  **({} if schedule is None else {"reverse_speed": schedule.reverse_speed}))
         self.gearbox, self.schedule = gearbox, schedule
         self.selector = None
         if schedule is not None:
@@ -400,9 +402,10 @@ class TcuNode:
             # (before the speeds are measured the output would read 0: the engine-speed floor's downshift)
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
+        lever = int(self.driver["Lever"])
         commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"],
-                                                 self.speeds.sensors[0].speed is not None,
-                                                 int(self.driver["Lever"]) in NEUTRAL_LEVERS)
+                                                 self.speeds.sensors[0].speed is not None, lever in NEUTRAL_LEVERS,
+                                                 lever == Lever.R)
         status = self._torque_intervention(meas, status)
         self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
                                 shift=self.strategy.current)
@@ -506,7 +509,8 @@ class TcuNode:
     def _send_command(self, commands, raw_cycle):
         signals = {"P_d1": commands.P_d1, "P_d2": commands.P_d2, "CycleEcho": raw_cycle}
         if self._names_pair:
-            pair = signals["ActivePair"] = self.strategy.active_pair
+            pair = self.strategy.active_pair
+            signals["ActivePair"] = pair_code(pair)
             if pair != self._sent_pair and self.gearbox is not None:
                 self.safety.pressure.reseat(*self._slot_pressures(self._sent_pair, pair))
             self._sent_pair = pair
@@ -515,14 +519,14 @@ class TcuNode:
     def _slot_pressures(self, old: int, new: int) -> tuple:
         """The pressures (kPa) the elements of pair ``new``'s slots hold as the command that loads it goes out: a
         slot element of pair ``old`` keeps its modelled pressure, an element held in ``old`` enters at line
-        pressure, any other one exhausted (as the plant moves them, docs/gearbox.md "Pair switching"); neutral
-        (0) exhausts both."""
+        pressure, any other one exhausted (as the plant moves them, docs/gearbox.md "Pair switching"; to and from
+        reverse the switch is in neutral: a held one exhausted too); neutral (0) exhausts both."""
         if not old or not new:
             return 0.0, 0.0
         box, model = self.gearbox, self.safety.pressure
-        slots = dict(zip(box.pair(old), (model.P_c1, model.P_c2)))
-        held = box.held(old)
-        return tuple(slots[e] if e in slots else box.line_pressure if e in held else 0.0 for e in box.pair(new))
+        modelled = (model.P_c1, model.P_c2)
+        return tuple(modelled[source] if source in (0, 1) else box.line_pressure if source == "held" else 0.0
+                     for source in box.slot_sources(old, new, neutral=REVERSE in (old, new)))
 
     def _send_torque_request(self, st, raw_cycle):
         """``TcuTorqueRequest`` of this cycle; ``RequestCounter`` counts the requests (a new one: a new type)."""
@@ -535,7 +539,7 @@ class TcuNode:
 
     def _send_status(self, raw_cycle, st):
         send = self.port.send
-        send("TcuStatus", {"CycleEcho": raw_cycle, "Gear": st.gear, "TargetGear": st.target_gear,
+        send("TcuStatus", {"CycleEcho": raw_cycle, "Gear": gear_code(st.gear), "TargetGear": gear_code(st.target_gear),
                            "ShiftPhase": int(st.phase), "Trigger1": int(st.trigger_1), "Trigger2": int(st.trigger_2),
                            "Trigger3": int(st.trigger_3), "FaultFlags": int(self._faults | FaultFlag(st.fault)),
                            "RequestEcho": self._request_echo, "w_2d": st.w_2d, "SafeState": int(st.safe_state)})

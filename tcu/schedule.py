@@ -28,13 +28,12 @@ import numpy as np
 
 from ..dbc.enums import Lever
 from ..errors import ParameterError
+from ..gearbox import NEUTRAL, REVERSE
 from ..params import check_tables, read_toml
 
 __all__ = ["ShiftSchedule", "load_schedule", "GearSelector", "Lever", "NEUTRAL", "REVERSE", "SCHEDULE_DIR"]
 
 SCHEDULE_DIR = Path(__file__).with_name("schedules")
-NEUTRAL = 0
-REVERSE = -1
 #: the tiptronic counters TipUp/TipDown are 4 bits wide
 TIP_BITS = 4
 

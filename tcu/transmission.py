@@ -11,13 +11,17 @@ bits.  With one requested 1-2 power-on upshift from first gear the strategy buil
 clutch (:class:`~.launch.LaunchControl`): in first gear without a shift under way the launch
 controller sets its pressure while it is open or slipping, and no shift starts until it has
 locked; a 2-1 asked for near a stop (first gear's input below ``launch_ready_speed``) goes to first
-gear's kiss point instead (launch-ready).  Bus-free.
+gear's kiss point instead (launch-ready).  With a gearbox that has a reverse, the lever at R at standstill
+engages it: the reverse pair (:meth:`shiftbench.gearbox.Gearbox.pair_gears`) in place of the pair (1, 2), its
+own element launching the car backwards as first gear's does forwards (:attr:`reverse`, the garage shifts
+N -> R and R -> N/D).  Bus-free.
 """
 from __future__ import annotations
 
 from ..errors import ParameterError
 from .calibration import Calibration
 from .launch import LaunchControl, LaunchState
+from ..gearbox import EXHAUSTED_PRESSURE, REVERSE
 from .schedule import NEUTRAL
 from .signals import Commands, ShiftPhase
 from .strategies import POWER_ON_UPSHIFT, ShiftStrategy, make_shift, make_strategy, shift_type
@@ -40,14 +44,15 @@ class Transmission:
     pair's as calibrated); ``launch``: first gear's element launches the car from standstill and opens as it
     stops (:attr:`launch`, a :class:`~.launch.LaunchControl` on the pair (1, 2)'s calibration; off: held in
     first gear whatever the speed, as the thesis); ``standing``: the launch control's start is at standstill (its
-    element open), not on the move.
-    :attr:`active_pair` is the lower gear of the pair whose elements P_d1/P_d2 command
-    (``TcuPressureCmd.ActivePair``).
+    element open), not on the move; ``reverse_speed`` (rad/s): with ``launch`` and a gearbox with a reverse, reverse
+    engages only with the output speed |w_2| below it (the shift schedule's ``reverse_speed``).
+    :attr:`active_pair` is the pair whose elements P_d1/P_d2 command (``TcuPressureCmd.ActivePair``): the lower gear
+    g of the pair (g, g+1), or ``REVERSE``.
     """
 
     def __init__(self, strategy: str, quality: str, cal: Calibration, loop_time: float, gearbox=None,
                  gear: int = 1, shift_types: bool = False, calibrate=None, launch: bool = False,
-                 standing: bool = False):
+                 standing: bool = False, reverse_speed: float = 1.0):
         gears = 2 if gearbox is None else gearbox.top
         if not 1 <= gear <= gears:
             raise ParameterError(f"initial gear {gear!r}: choose from 1..{gears}")
@@ -61,6 +66,14 @@ class Transmission:
         if gear != self.current.status.gear:   # in the high gear of the first pair: hold it
             self.current.status.gear = self.current.status.target_gear = gear
         self.launch = LaunchControl(self._pair_calibration(1), loop_time, standing) if launch else None
+        #: reverse's launch control, on the reverse pair's calibration (None without launch or without a reverse); it
+        #: measures the output speed as reverse turns it, -w_2
+        self.reverse = None
+        if launch and gearbox is not None and gearbox.reverse_ratio is not None:
+            self.reverse = LaunchControl(cal.for_pair(gearbox, REVERSE), loop_time, standing=True)
+            self.reverse.state = LaunchState.NEUTRAL
+        self.reverse_speed = reverse_speed
+        self.in_reverse = False   # the reverse pair is loaded (engaged, engaging, or opening to leave)
 
     @property
     def launching(self) -> bool:
@@ -86,8 +99,9 @@ class Transmission:
 
     @property
     def active_pair(self) -> int:
-        """Lower gear g of the pair (g, g+1) whose elements the commands P_d1, P_d2 are for."""
-        return self.current.low
+        """Lower gear g of the pair (g, g+1) whose elements the commands P_d1, P_d2 are for (``REVERSE``: the reverse
+        pair)."""
+        return REVERSE if self.in_reverse else self.current.low
 
     def request_shift(self, target_gear: int, meas, faults=()):
         """Accept a single-step shift to ``target_gear``; returns (accepted, reason) as a strategy's.
@@ -131,13 +145,18 @@ class Transmission:
         self.current = new
 
     def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True,
-               neutral: bool = False):
+               neutral: bool = False, reverse: bool = False):
         """One cycle: the strategy's commands and status, the launch element's pressure instead of first gear's
         holding one while it launches (``pedal``: the driver's, 0 .. 1; ``input_measured``: ``meas.w_1`` is a
         measured speed, not the 0 before the sensor's first edges); ``neutral`` (the lever at P, N or R) in first gear
         opens it (:attr:`.launch.LaunchState.NEUTRAL`, the status's gear then neutral, 0) until the lever is back at D
-        or M (the garage shift N -> D)."""
+        or M (the garage shift N -> D); ``reverse`` (the lever at R) engages reverse (:meth:`_reverse`)."""
         commands, status = self.current.update(meas, quality, faults)
+        if self.reverse is not None and self._reverse(meas, status, reverse):
+            lc = self.reverse
+            P_d1 = lc.update(meas.w_1, -meas.w_2, meas.T_e, pedal, input_measured, not reverse)
+            status.gear = status.target_gear = REVERSE if reverse else NEUTRAL
+            return Commands(lc.cal.P_hold if P_d1 is None else P_d1, 0.0), status
         if self.launch is not None and self.current.low == 1 and status.gear == 1 and \
                 status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE):
             P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured, neutral)
@@ -146,3 +165,25 @@ class Transmission:
             if self.launch.state == LaunchState.NEUTRAL:
                 status.gear = status.target_gear = NEUTRAL
         return commands, status
+
+    def _reverse(self, meas, status, reverse: bool) -> bool:
+        """Whether the reverse pair is loaded this cycle (:attr:`in_reverse`), entering or leaving it.
+
+        It is entered with the lever at R from first gear not engaged (its launch element open at kiss, or
+        exhausted in neutral: measured below ``EXHAUSTED_PRESSURE``), no shift under way and the output at
+        standstill (|w_2| <= ``reverse_speed``); reverse's launch control then takes the shared element from where
+        it is to kiss (N -> R: it refills, as in N -> D).  It is left with the lever elsewhere once that element is
+        open again (commanded 0 until it is below ``EXHAUSTED_PRESSURE``), first gear's launch control in neutral
+        (R -> D: it goes on to kiss from there).  The plant switches the pair in neutral (docs/gearbox.md)."""
+        open_ = meas.P_c1 < EXHAUSTED_PRESSURE
+        if not self.in_reverse:
+            if reverse and open_ and abs(meas.w_2) <= self.reverse_speed and self.current.low == 1 and \
+                    status.gear == 1 and status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE) and \
+                    self.launch.state != LaunchState.LOCKED:
+                self.in_reverse = True
+                self.reverse.state = LaunchState.NEUTRAL
+            return self.in_reverse
+        if not reverse and open_:
+            self.in_reverse = False
+            self.reverse.state = self.launch.state = LaunchState.NEUTRAL
+        return self.in_reverse

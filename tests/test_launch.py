@@ -15,7 +15,7 @@ import pytest
 from shiftbench.dbc import contract
 from shiftbench.dbc.enums import Lever
 from shiftbench.errors import ParameterError
-from shiftbench.gearbox import load_gearbox
+from shiftbench.gearbox import REVERSE, load_gearbox
 from shiftbench.plant import PlantParams
 from shiftbench.plant import model as m
 from shiftbench.plant.engine import RPM, EngineParams
@@ -43,9 +43,10 @@ BRAKE = 1500.0   # N m at the wheels: a driver holding the car (2.9 m/s^2 from s
 T_PRESS = 1.0    # s, the driver releases the brake and presses the pedal
 
 
-def drive(profile, seconds, gearbox=SIX):
+def drive(profile, seconds, gearbox=SIX, trace=None):
     """Plant and TCU (launch on) from standstill; ``profile(t)`` -> (pedal, wheel brake N m[, lever]) (lever D
-    unless given).  Returns the truth and, per cycle, the launch controller's state."""
+    unless given).  Returns the truth and, per cycle, the launch controller's state; ``trace`` (a list) receives per
+    cycle the TCU's (status gear, active pair, measured w_2) and the plant's (pair, true w_2 at the cycle's end)."""
     box = dict(gearbox=gearbox) if gearbox is not None else {}
     pedal0, brake0, *_ = profile(0.0)
     with VirtualBuses("launch") as buses:
@@ -69,6 +70,10 @@ def drive(profile, seconds, gearbox=SIX):
         def record():
             truth.append(plant.last_truth)
             states.append(tcu.strategy.launch.state)
+            if trace is not None:
+                meas, _, status = tcu.last
+                trace.append((status.gear, tcu.strategy.active_pair, meas.w_2, plant.state.pair,
+                              float(plant.last_truth["w_2"][-1])))
 
         run_lockstep(plant, [Bench(), tcu], round(seconds / DT), record)
         assert not tcu.summary.faults and not tcu.refused   # the launch is no fault and asks for no shift
@@ -229,48 +234,123 @@ def test_a_2_1_near_a_stop_goes_to_first_gears_kiss_point_instead(first_rpm, rea
 
 
 def garage(t):
-    """N until 1 s, D (the garage shift N -> D), N at 2.5 s, R at 3.5 s (not engaged: no reverse in the plant), D at
-    4.5 s, braked at idle until the pedal (0.8) at 6 s."""
-    lever = Lever.N if t < 1.0 else Lever.D if t < 2.5 else Lever.N if t < 3.5 else Lever.R if t < 4.5 else Lever.D
-    return (0.0, BRAKE, lever) if t < 6.0 else (0.8, 0.0, lever)
+    """N until 1 s, D (the garage shift N -> D), N at 2.5 s, R at 3.5 s (N -> R), D at 5 s (R -> D), braked at idle
+    until the pedal (0.8) at 6.5 s."""
+    lever = Lever.N if t < 1.0 else Lever.D if t < 2.5 else Lever.N if t < 3.5 else Lever.R if t < 5.0 else Lever.D
+    return (0.0, BRAKE, lever) if t < 6.5 else (0.8, 0.0, lever)
+
+
+GARAGE_TRACE = []
 
 
 @pytest.fixture(scope="module")
 def garaged():
-    return drive(garage, 9.0)
+    GARAGE_TRACE.clear()
+    return drive(garage, 9.0, trace=GARAGE_TRACE)
 
 
-@pytest.mark.parametrize("t_lever", [1.0, 4.5])
-def test_the_garage_shift_n_to_d_engages_first_gears_element_without_a_shock(garaged, t_lever):
-    """Braked at idle, pedal 0: the exhausted launch element refills over its fill time (D: 0.25 s) at the kiss
-    command and rises to the kiss pressure.  Bounds (docs/metrics.md, "Garage engagement"): engaged within the fill
-    time + 4 / (zeta omega_n) of the actuator + two cycles for the lever's frame and the command (0.40 s); the output
-    torque never above its steady level by more than the actuator's overshoot at zeta 0.7 (4.6 %: ratio <= 1.1); the
-    car does not move (< 1 cm/s); the engine idles (within 30 rpm)."""
+def kiss_output_torque(gear):
+    """N m on the output shaft of the launch element D at its kiss pressure in ``gear`` (1 or REVERSE)."""
+    D = SIX.element("D")
+    return CAL.P_kiss * D.A * D.mu_static / (SIX.ratio(gear) * SIX.final_drive)
+
+
+@pytest.mark.parametrize("t_lever, gear", [(1.0, 1), (3.5, REVERSE)], ids=["N-D", "N-R"])
+def test_the_garage_shifts_n_to_d_and_n_to_r_engage_the_launch_element_without_a_shock(garaged, t_lever, gear):
+    """Braked at idle, pedal 0: the exhausted launch element (D, in first gear with A held, in reverse with B held)
+    refills over its fill time (0.25 s) at the kiss command and rises to the kiss pressure.  Bounds (docs/metrics.md,
+    "Garage engagement"): engaged within the fill time + 4 / (zeta omega_n) of the actuator + two cycles for the
+    lever's frame and the command (0.40 s); the output torque never above its steady level by more than the
+    actuator's overshoot at zeta 0.7 (4.6 %: ratio <= 1.1); the car does not move (< 1 cm/s); the engine idles
+    (within 30 rpm).  In reverse the output torque is negative: the car is held from rolling backwards."""
     from shiftbench.tools.logs.metrics import garage_metrics
     truth, states = garaged
     g = garage_metrics(truth, t_lever, t_lever + 1.0)
     D = SIX.element("D")
-    kiss = CAL.P_kiss * D.A * D.mu_static / (SIX.ratio(1) * SIX.final_drive)   # N m on the output shaft
-    assert g["steady_output_torque"] == pytest.approx(kiss, rel=0.01)            # measured 3.77 N m
+    assert g["steady_output_torque"] == pytest.approx(kiss_output_torque(gear), rel=0.01)   # measured 3.78, -3.08 N m
     assert D.fill_time < g["garage_time_s"] <= D.fill_time + 4 / (D.zeta * D.omega_n) + 2 * DT   # measured 0.37 s
     assert g["garage_shock_ratio"] <= 1.1 and g["creep_speed"] < 0.01          # measured 1.00, 0.0002 m/s
     window = truth[(truth["t"] >= t_lever) & (truth["t"] <= t_lever + 1.0)]
     assert np.max(np.abs(window["w_e"] - IDLE)) < 30 * RPM
     k = round(t_lever / DT)
-    assert states[k - 2] == LaunchState.NEUTRAL and np.all(states[k + 2:k + 60] == LaunchState.KISS)
+    assert states[k - 2] == LaunchState.NEUTRAL
+    gears, pairs, _, plant_pairs, _ = zip(*GARAGE_TRACE[k + 2:k + 60])
+    assert set(gears) == {gear} and set(pairs) == set(plant_pairs) == {1 if gear == 1 else REVERSE}
 
 
-def test_in_neutral_and_reverse_the_element_is_open_and_the_car_stands(garaged):
-    """P, N and R open first gear's element (R: the plant runs forward gears only, so the TCU does not engage it);
-    D -> N at 2.5 s exhausts it within a tenth of a second; after the garage shifts a press of the pedal launches."""
+def test_the_garage_shift_r_to_d_keeps_the_launch_element_filled(garaged):
+    """R -> D at kiss: the element shared by reverse and first gear stays filled (commanded at kiss throughout), the
+    held element swaps (B for A) and the output torque turns from reverse's kiss torque to first's within the
+    actuator's settling, 4 / (zeta omega_n) + two cycles (0.13 s), without overshoot."""
+    from shiftbench.tools.logs.metrics import garage_metrics
     truth, states = garaged
-    for lo, hi in ((0.0, 1.0), (2.6, 4.5)):
+    g = garage_metrics(truth, 5.0, 6.0)
+    D = SIX.element("D")
+    assert g["steady_output_torque"] == pytest.approx(kiss_output_torque(1), rel=0.01)
+    assert g["garage_time_s"] <= 4 / (D.zeta * D.omega_n) + 2 * DT            # measured 0.10 s
+    assert g["garage_shock_ratio"] <= 1.1 and g["creep_speed"] < 0.01
+    part = truth[(truth["t"] >= 5.0) & (truth["t"] <= 6.0)]
+    assert np.min(part["P_c1"]) > 0.5 * CAL.P_kiss                             # never exhausted: no refill
+    k = round(5.0 / DT)
+    assert GARAGE_TRACE[k - 2][1] == REVERSE and GARAGE_TRACE[k + 2][1] == 1 and states[k + 2] == LaunchState.KISS
+
+
+def test_in_neutral_the_element_is_open_and_the_car_stands(garaged):
+    """P and N open first gear's element; D -> N at 2.5 s exhausts it within a tenth of a second; after the garage
+    shifts a press of the pedal launches forwards."""
+    truth, states = garaged
+    for lo, hi in ((0.0, 1.0), (2.6, 3.5)):
         part = truth[(truth["t"] > lo) & (truth["t"] <= hi)]
         assert np.max(part["P_c1"]) < 0.5 and np.max(np.abs(part["T_c1"])) < 0.01 * CAL.P_kiss * SIX.element("D").A
         assert np.max(np.abs(part["V"])) < 0.01
-    assert np.all(states[round(2.6 / DT):round(4.5 / DT) - 1] == LaunchState.NEUTRAL)
+    assert np.all(states[round(2.6 / DT):round(3.5 / DT) - 1] == LaunchState.NEUTRAL)
     assert states[-1] == LaunchState.LOCKED and truth["V"][-1] > 2.0
+
+
+def test_reverse_launches_the_car_backwards_on_the_launch_element():
+    """Lever R from standstill, braked, then the pedal at 0.5: reverse's launch control slips D (B held) at the
+    launch speed, the car accelerates backwards and the element closes once at reverse's speed ratio
+    w_2/w_1 = -1/3.403; the energy balance closes; the TCU measures the output turning backwards (edge-time sensor
+    counting down) and reports reverse."""
+    from shiftbench.plant.powertrain import energy_residual
+    trace = []
+    truth, _ = drive(lambda t: (0.0, BRAKE, Lever.R) if t < T_PRESS else (0.5, 0.0, Lever.R), 7.0, trace=trace)
+    assert truth["V"][-1] < -5.0                                                # measured -7.9 m/s
+    lock = truth["lock_1"]
+    assert np.count_nonzero(np.diff(lock) != 0) == 1 and lock[-1] == 1
+    locked = truth[lock == 1]
+    assert np.max(np.abs(locked["w_2"] / locked["w_1"] - SIX.ratio(REVERSE))) < 1e-9
+    assert SIX.ratio(REVERSE) == pytest.approx(-1 / 3.403)
+    assert abs(energy_residual(truth)[1]) < 1e-9                                # measured 8e-13
+    assert np.min(truth["w_e"]) > 0.8 * IDLE
+    gears, pairs, w_2, plant_pairs, true_w2 = (np.array(c) for c in zip(*trace))
+    assert np.all(gears[5:] == REVERSE) and np.all(pairs[5:] == REVERSE) and np.all(plant_pairs[5:] == REVERSE)
+    # the measured output speed follows the truth backwards (the sensors' frame of a cycle is the next one's input)
+    late = slice(round(3.0 / DT), None)
+    error = np.abs(w_2[late][1:] - true_w2[late][:-1])
+    assert np.max(error) < 0.02 * np.max(np.abs(true_w2[late]))
+
+
+def test_reverse_engages_only_at_standstill_and_from_first_gears_neutral():
+    """Rolling (|w_2| above the reverse speed) the lever at R is neutral; at rest the reverse pair loads with the
+    launch element at kiss, the status says reverse; a shift request is refused; lever D leaves it for first
+    gear's kiss."""
+    transmission = Transmission("hybrid", "accel", CAL, DT, gearbox=SIX, shift_types=True, launch=True,
+                                standing=True)
+    rolling = meas(IDLE, 5.0)
+    commands, status = transmission.update(rolling, None, neutral=True, reverse=True)
+    assert (status.gear, transmission.active_pair, commands.P_d1) == (0, 1, 0.0) and not transmission.in_reverse
+    commands, status = transmission.update(meas(IDLE, 0.0), None, neutral=True, reverse=True)
+    assert (status.gear, status.target_gear, transmission.active_pair) == (REVERSE, REVERSE, REVERSE)
+    assert (commands.P_d1, commands.P_d2) == (CAL.P_kiss, 0.0)
+    accepted, reason = transmission.request_shift(1, meas(IDLE, 0.0))
+    assert not accepted
+    commands, status = transmission.update(meas(IDLE, 0.0), None)
+    assert (status.gear, transmission.active_pair, commands.P_d1) == (1, 1, CAL.P_kiss) and not transmission.in_reverse
+    # the two-speed has no reverse: R stays neutral
+    two = Transmission("hybrid", "accel", CAL, DT, shift_types=True, launch=True, standing=True)
+    _, status = two.update(meas(IDLE, 0.0), None, neutral=True, reverse=True)
+    assert (status.gear, two.active_pair, two.reverse) == (0, 1, None)
 
 
 def test_the_transmission_reports_neutral_while_the_lever_is_at_p_n_or_r():
