@@ -43,7 +43,7 @@ from ..dbc.enums import (SENSOR_KINDS, CommandState, FaultFlag, InterventionStat
                          TorqueRequestType, gear_code, pair_code)
 from ..dbc.spec import contract
 from ..errors import ParameterError
-from ..gearbox import REVERSE
+from ..gearbox import NEUTRAL, REVERSE
 from ..port import NodeSummary, Port, percentiles_ms
 from .adaptation import Adaptation
 from .calibration import Calibration
@@ -398,14 +398,18 @@ class TcuNode:
                 self._faults |= FaultFlag.RequestRejected
                 self.log(f"tcu: shift request {counter} to gear {target} rejected at cycle {meas.cycle}: {reason}")
         elif self.selector is not None and not self.strategy.status.phase.active and not faults and \
-                self.speeds.ready and not self.strategy.launching:
+                self.speeds.ready and not self.strategy.launching and not self.strategy.rolling_neutral:
             # (before the speeds are measured the output would read 0: the engine-speed floor's downshift)
             self._schedule(meas, faults)
         timeouts_before = self.strategy.status.fault & FaultFlag.ShiftTimeout
         lever = int(self.driver["Lever"])
+        # back from rolling neutral the gear of the schedule's lines at this speed engages (without a schedule: the
+        # gear it left)
+        drive_gear = (self.selector.scheduled_gear(meas.w_2, self.driver["Pedal"])
+                      if self.selector is not None and self.strategy.rolling_neutral else None)
         commands, status = self.strategy.update(meas, quality, faults, self.driver["Pedal"],
                                                  self.speeds.sensors[0].speed is not None, lever in NEUTRAL_LEVERS,
-                                                 lever == Lever.R)
+                                                 lever == Lever.R, drive_gear)
         status = self._torque_intervention(meas, status)
         self.adaptation.observe(meas, commands, status, complete=len(self._frames) == len(self.plant_frames),
                                 shift=self.strategy.current)
@@ -512,21 +516,23 @@ class TcuNode:
             pair = self.strategy.active_pair
             signals["ActivePair"] = pair_code(pair)
             if pair != self._sent_pair and self.gearbox is not None:
-                self.safety.pressure.reseat(*self._slot_pressures(self._sent_pair, pair))
+                neutral = REVERSE in (pair, self._sent_pair) or self.strategy.current.status.gear == NEUTRAL
+                self.safety.pressure.reseat(*self._slot_pressures(self._sent_pair, pair, neutral))
             self._sent_pair = pair
         self.port.send("TcuPressureCmd", signals)
 
-    def _slot_pressures(self, old: int, new: int) -> tuple:
+    def _slot_pressures(self, old: int, new: int, neutral: bool = False) -> tuple:
         """The pressures (kPa) the elements of pair ``new``'s slots hold as the command that loads it goes out: a
         slot element of pair ``old`` keeps its modelled pressure, an element held in ``old`` enters at line
-        pressure, any other one exhausted (as the plant moves them, docs/gearbox.md "Pair switching"; to and from
-        reverse the switch is in neutral: a held one exhausted too); neutral (0) exhausts both."""
+        pressure, any other one exhausted (as the plant moves them, docs/gearbox.md "Pair switching"; ``neutral``:
+        the switch with no gear engaged, to and from reverse or from rolling neutral, a held one exhausted too);
+        neutral (0) exhausts both."""
         if not old or not new:
             return 0.0, 0.0
         box, model = self.gearbox, self.safety.pressure
         modelled = (model.P_c1, model.P_c2)
         return tuple(modelled[source] if source in (0, 1) else box.line_pressure if source == "held" else 0.0
-                     for source in box.slot_sources(old, new, neutral=REVERSE in (old, new)))
+                     for source in box.slot_sources(old, new, neutral))
 
     def _send_torque_request(self, st, raw_cycle):
         """``TcuTorqueRequest`` of this cycle; ``RequestCounter`` counts the requests (a new one: a new type)."""

@@ -48,6 +48,7 @@ import math
 
 from ..dbc.enums import FaultFlag, SafeState, TorqueRequestType
 from ..errors import ParameterError
+from ..gearbox import NEUTRAL
 from . import trajectories as tj
 from .calibration import Calibration
 from .mssc import design
@@ -1066,6 +1067,54 @@ class CoastUpshift(SynchronisingShift):
         if st.phase == ShiftPhase.TORQUE:
             self._P_d1 = 0.0
             self._engage(meas)
+
+
+class RollingEngagement(SynchronisingShift):
+    """The lever back from N to D or M while the car rolls: gear ``gear``'s element of the pair (``low_gear``,
+    ``low_gear`` + 1) engages from open, the gear train in neutral before it -- a shift with no off-going element.
+
+    FILL: the element refills at the kiss command for its believed fill time (no fill pulse, as the garage
+    shifts); SPEED: it alone, slipping, carries what the plan needs to take the input from where the engine has
+    it (idling, or revved by the pedal) to the gear's synchronous speed in ``sync_time`` -- pulled up against
+    the engine's drag, or held back against its torque, the sign its slip gives it -- then ramps to its holding
+    pressure at synchronism (the downshifts' engagement); DONE at its lock, in gear ``gear``.  Until then the
+    status's gear is neutral (0); aborted before the speed phase, it goes back to neutral (both elements open).
+    No torque request: the engine is the load, not the source.
+    """
+
+    name = "engage"
+    _engine_driven = False
+    _intervene_in = (None, TorqueRequestType.None_)
+
+    def __init__(self, cal: Calibration, loop_time: float, quality: str, low_gear: int, gear: int):
+        if gear not in (low_gear, low_gear + 1):
+            raise ParameterError(f"gear {gear} is not one of the pair ({low_gear}, {low_gear + 1})")
+        self.direction = -1 if gear == low_gear else +1   # the class's shift ends in ``gear``: its to_gear
+        super().__init__(cal, loop_time, quality, low_gear)
+        self.from_gear = NEUTRAL
+        self._control_slot = self._on
+        self._P_d1 = self._P_d2 = 0.0
+        self.status.gear = NEUTRAL
+        self.status.target_gear = gear
+        self.status.phase = ShiftPhase.FILL   # under way from the hand-over on: no shift is scheduled meanwhile
+        self._pending = True
+
+    def _holding(self, gear):
+        return (0.0, 0.0) if gear == NEUTRAL else super()._holding(gear)
+
+    def _control(self, meas, quality):
+        st = self.status
+        self._set(self._off, 0.0)
+        if st.phase == ShiftPhase.FILL:
+            self._set(self._on, self.cal.P_kiss)
+            if meas.t >= self._t1:
+                self._start_sync(meas)
+                self._control_sign = 1 if self._s0 > 0.0 else -1
+        if st.phase == ShiftPhase.SPEED:
+            if self._engaging:
+                self._engage(meas)
+            else:
+                self._synchronise(meas)
 
 
 #: strategy name -> quality indicator -> class.  The hybrid is a different controller on each

@@ -14,7 +14,9 @@ locked; a 2-1 asked for near a stop (first gear's input below ``launch_ready_spe
 gear's kiss point instead (launch-ready).  With a gearbox that has a reverse, the lever at R at standstill
 engages it: the reverse pair (:meth:`shiftbench.gearbox.Gearbox.pair_gears`) in place of the pair (1, 2), its
 own element launching the car backwards as first gear's does forwards (:attr:`reverse`, the garage shifts
-N -> R and R -> N/D).  Bus-free.
+N -> R and R -> N/D).  In any other gear the lever at P or N (or R while rolling) opens the gear at speed
+(rolling neutral) and back at D or M the gear the schedule names for the speed engages from open
+(:class:`~.strategies.RollingEngagement`).  Bus-free.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from .launch import LaunchControl, LaunchState
 from ..gearbox import EXHAUSTED_PRESSURE, REVERSE
 from .schedule import NEUTRAL
 from .signals import Commands, ShiftPhase
-from .strategies import POWER_ON_UPSHIFT, ShiftStrategy, make_shift, make_strategy, shift_type
+from .strategies import POWER_ON_UPSHIFT, RollingEngagement, ShiftStrategy, make_shift, make_strategy, shift_type
 
 __all__ = ["Transmission"]
 
@@ -74,6 +76,12 @@ class Transmission:
             self.reverse.state = LaunchState.NEUTRAL
         self.reverse_speed = reverse_speed
         self.in_reverse = False   # the reverse pair is loaded (engaged, engaging, or opening to leave)
+        self._rolling = None      # in neutral at speed: the gear it left
+
+    @property
+    def rolling_neutral(self) -> bool:
+        """The lever has opened a gear at speed (no launch control of it): no shift starts until it is back."""
+        return self._rolling is not None
 
     @property
     def launching(self) -> bool:
@@ -111,6 +119,8 @@ class Transmission:
         st = self.current.status
         if self.launching:
             return False, f"launching: first gear's element is {self.launch.state.name.lower()}, not engaged yet"
+        if self.rolling_neutral:
+            return False, "neutral: the lever is not at D or M"
         if not self.shift_types or st.phase.active or faults:
             # the calibration (the adaptation's) for the shift it may start
             self.current.cal = self._pair_calibration(self.current.low)
@@ -145,26 +155,59 @@ class Transmission:
         self.current = new
 
     def update(self, meas, quality, faults=(), pedal: float = 0.0, input_measured: bool = True,
-               neutral: bool = False, reverse: bool = False):
+               neutral: bool = False, reverse: bool = False, drive_gear: int | None = None):
         """One cycle: the strategy's commands and status, the launch element's pressure instead of first gear's
         holding one while it launches (``pedal``: the driver's, 0 .. 1; ``input_measured``: ``meas.w_1`` is a
         measured speed, not the 0 before the sensor's first edges); ``neutral`` (the lever at P, N or R) in first gear
         opens it (:attr:`.launch.LaunchState.NEUTRAL`, the status's gear then neutral, 0) until the lever is back at D
-        or M (the garage shift N -> D); ``reverse`` (the lever at R) engages reverse (:meth:`_reverse`)."""
+        or M (the garage shift N -> D), in another gear it opens that gear (:meth:`_rolling_neutral`: back at D or M
+        ``drive_gear`` engages, default the gear it left); ``reverse`` (the lever at R) engages reverse
+        (:meth:`_reverse`)."""
         commands, status = self.current.update(meas, quality, faults)
         if self.reverse is not None and self._reverse(meas, status, reverse):
             lc = self.reverse
             P_d1 = lc.update(meas.w_1, -meas.w_2, meas.T_e, pedal, input_measured, not reverse)
             status.gear = status.target_gear = REVERSE if reverse else NEUTRAL
             return Commands(lc.cal.P_hold if P_d1 is None else P_d1, 0.0), status
-        if self.launch is not None and self.current.low == 1 and status.gear == 1 and \
-                status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE):
+        idle = status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE)
+        launch = self.launch is not None and self.current.low == 1 and status.gear == 1 and idle
+        if not launch and self._rolling_neutral(meas, status, neutral and idle, drive_gear):
+            status.gear = status.target_gear = NEUTRAL
+            return Commands(0.0, 0.0), status
+        if launch:
             P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured, neutral)
             if P_d1 is not None:
                 commands = Commands(P_d1, commands.P_d2)
             if self.launch.state == LaunchState.NEUTRAL:
                 status.gear = status.target_gear = NEUTRAL
         return commands, status
+
+    def _rolling_neutral(self, meas, status, neutral: bool, gear: int | None) -> bool:
+        """Whether the gear train stays open this cycle (both commands 0): the lever at P or N in a gear without a
+        shift under way opens it, whatever the speed; back at D or M the gear ``gear`` (default the one it left)
+        engages from open (:class:`~.strategies.RollingEngagement`, from the next cycle).  On another pair the
+        switch waits until both elements read open (below ``EXHAUSTED_PRESSURE``): the plant loads a pair in
+        neutral only then (docs/gearbox.md)."""
+        if self._rolling is None:
+            if not (neutral and status.gear >= 1):
+                return False
+            self._rolling = status.gear
+        if neutral:
+            return True
+        gear = self._rolling if gear is None else gear
+        low = min(gear, self.gears - 1)
+        if low != self.current.low and max(meas.P_c1, meas.P_c2) >= EXHAUSTED_PRESSURE:
+            return True
+        if self.launch is not None and gear == 1 and meas.w_2 / self.launch.cal.R_1 < self.launch.cal.launch_ready_speed:
+            # near a stop first gear's launch control takes the car from neutral (launch-ready, as a 2-1 there):
+            # pulled to first gear's speed the engine would stall
+            self._hand_over(make_strategy(self.strategy_name, self.quality, self._pair_calibration(1),
+                                          self.loop_time, 1))
+            self.launch.state = LaunchState.NEUTRAL
+        else:
+            self._hand_over(RollingEngagement(self._pair_calibration(low), self.loop_time, self.quality, low, gear))
+        self._rolling = None
+        return True
 
     def _reverse(self, meas, status, reverse: bool) -> bool:
         """Whether the reverse pair is loaded this cycle (:attr:`in_reverse`), entering or leaving it.
