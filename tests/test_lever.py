@@ -131,3 +131,17 @@ def test_the_transmission_opens_a_gear_only_between_shifts_and_refuses_shifts_in
     commands, status = two.update(meas(250.0, 250.0 * SIX.ratio(3)), None)
     assert (status.gear, status.target_gear, status.phase) == (NEUTRAL, 5, ShiftPhase.FILL)
     assert (commands.P_d1, commands.P_d2) == (CAL.P_kiss, 0.0)
+
+
+def test_an_engagement_from_neutral_is_no_shift_of_a_log():
+    """``analyze`` finds shifts where the TCU's phase leaves rest; one that leaves it in neutral (Gear 0) is the
+    engagement from neutral, not a single-step shift, and is left out of both accounts."""
+    from shiftbench.tools.logs.metrics import find_shifts, tcu_shifts
+    phase = [0, 1, 3, 4, 4, 4, 1, 3, 4, 4]
+    gear = [4, 4, 4, 5, 0, 0, 0, 0, 5, 5]   # 4-5, N at the 5th cycle, the engagement into 5 from the 7th
+    t = [0.016 * k for k in range(len(phase))]
+    tcu = {"t": t, "ShiftPhase": phase, "Gear": gear, **{f"Trigger{k}": [0] * len(t) for k in (1, 2, 3)},
+           "FaultFlags": [0] * len(t)}
+    assert find_shifts(phase=phase, t_phase=t) == [t[1], t[6]]
+    assert find_shifts(phase=phase, t_phase=t, gear=gear) == [t[1]]
+    assert [s["t_cmd"] for s in tcu_shifts(tcu)] == [t[1]]

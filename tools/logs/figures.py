@@ -265,7 +265,7 @@ def request_times(decoded):
     from .metrics import find_shifts
     tcu = decoded.tcu
     if tcu is not None:
-        return find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"])
+        return find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"], gear=tcu.get("Gear"))
     return find_shifts(decoded.truth)
 
 

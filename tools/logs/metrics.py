@@ -248,15 +248,18 @@ class ShiftEnd:
         return self.since is not None and float(t[-1]) >= self.since + POST_WINDOW[1] - 1e-9
 
 
-def find_shifts(truth=None, phase=None, t_phase=None):
+def find_shifts(truth=None, phase=None, t_phase=None, gear=None):
     """Candidate t_cmd (s) of every shift in a log, up or down.
 
     From the TCU status when there is one (``phase`` values with times ``t_phase``:
     each cycle where the phase leaves IDLE (0) or DONE (4) for FILL (1) or later
-    active phases); otherwise from the truth channel (:func:`truth_shift_starts`).
+    active phases; with its ``gear`` column, not where the gear is neutral (0): an engagement from neutral
+    at speed, no single-step shift); otherwise from the truth channel (:func:`truth_shift_starts`).
     """
     if phase is not None:
         starts = _starts(phase)
+        if gear is not None:
+            starts = [i for i in starts if np.asarray(gear)[i] != 0]
         return [float(np.asarray(t_phase, dtype=float)[i]) for i in starts]
     if truth is None:
         return []
@@ -313,13 +316,17 @@ def tcu_shifts(tcu):
 
     Per shift: ``t_cmd`` (the phase leaves rest), the first instant of each later
     phase and trigger, ``outcome`` (done, fault or unfinished), ``tcu_shift_time_s``
-    (t_cmd to DONE) and the fault flags seen.
+    (t_cmd to DONE) and the fault flags seen; an engagement from neutral (the gear 0 at its start) is no shift
+    (:func:`find_shifts`).
     """
     t = np.asarray(tcu["t"], dtype=float)
     ph = np.asarray(tcu["ShiftPhase"], dtype=float)
     starts = list(_starts(ph))
+    gear = tcu.get("Gear")
     out = []
     for n, i in enumerate(starts):
+        if gear is not None and np.asarray(gear)[i] == 0:
+            continue
         end = starts[n + 1] if n + 1 < len(starts) else len(t)
         seg = slice(i, end)
 
@@ -356,7 +363,7 @@ def log_shifts(truth, R_1, R_2, tcu=None, resets=(), pair_ratios=None):
     if truth is None or len(truth) == 0:
         return []
     if tcu is not None and "ShiftPhase" in tcu:
-        starts = find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"])
+        starts = find_shifts(phase=tcu["ShiftPhase"], t_phase=tcu["t"], gear=tcu.get("Gear"))
     else:
         starts = find_shifts(truth)
     bounds = sorted(set(starts) | {float(r) for r in resets})
