@@ -521,14 +521,15 @@ class Adaptation:
 
         ``complete`` False: the cycle was answered without all of its plant frames (stand-ins for the rest).
         ``shift``: the strategy running the cycle (its ``low`` gear and ``direction`` name the shift that
-        starts; None: the two-speed's 1-2 upshift).
+        starts; None: the two-speed's 1-2 upshift; one that ``adapts`` not, an engagement from neutral, is not
+        learned from).
         """
         if self._start is not None and (not complete or self._cycles and meas.cycle != self._cycles[-1][0] + 1):
             self._missed = True   # stand-ins for lost plant frames, or plant cycles the TCU never saw
         self._cycles.append((meas.cycle, meas.theta_1, meas.theta_2, meas.theta_wf, meas.T_e, commands.P_d1,
                              commands.P_d2))
         phase = ShiftPhase(status.phase)
-        if phase.active and self._start is None:
+        if phase.active and self._start is None and (shift is None or shift.adapts):
             self._start, self._missed = meas.cycle, not complete
             self._shift = (1, +1) if shift is None else (shift.low, shift.direction)
             low, up = self._shift

@@ -157,6 +157,8 @@ class ShiftStrategy(abc.ABC):
     direction = +1
     #: the speed plan is Figs. 3.2/3.3's levels (the hybrid with speed_target = levels)
     _levels = False
+    #: the adaptation learns the on-coming's fill and friction from the class's shifts
+    adapts = True
 
     def __init__(self, cal: Calibration, loop_time: float, quality: str, low_gear: int = 1):
         if not loop_time > 0:
@@ -1083,6 +1085,7 @@ class RollingEngagement(SynchronisingShift):
     """
 
     name = "engage"
+    adapts = False   # from neutral, with the engine as the load: no shift type's observable
     _engine_driven = False
     _intervene_in = (None, TorqueRequestType.None_)
 

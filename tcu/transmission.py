@@ -21,10 +21,9 @@ N -> R and R -> N/D).  In any other gear the lever at P or N (or R while rolling
 from __future__ import annotations
 
 from ..errors import ParameterError
+from ..gearbox import EXHAUSTED_PRESSURE, NEUTRAL, REVERSE
 from .calibration import Calibration
 from .launch import LaunchControl, LaunchState
-from ..gearbox import EXHAUSTED_PRESSURE, REVERSE
-from .schedule import NEUTRAL
 from .signals import Commands, ShiftPhase
 from .strategies import POWER_ON_UPSHIFT, RollingEngagement, ShiftStrategy, make_shift, make_strategy, shift_type
 
@@ -170,11 +169,11 @@ class Transmission:
             status.gear = status.target_gear = REVERSE if reverse else NEUTRAL
             return Commands(lc.cal.P_hold if P_d1 is None else P_d1, 0.0), status
         idle = status.phase in (ShiftPhase.IDLE, ShiftPhase.DONE)
-        launch = self.launch is not None and self.current.low == 1 and status.gear == 1 and idle
-        if not launch and self._rolling_neutral(meas, status, neutral and idle, drive_gear):
+        first = self.launch is not None and self.current.low == 1 and status.gear == 1 and idle   # the launch's
+        if not first and self._rolling_neutral(meas, status, neutral and idle, drive_gear):
             status.gear = status.target_gear = NEUTRAL
             return Commands(0.0, 0.0), status
-        if launch:
+        if first:
             P_d1 = self.launch.update(meas.w_1, meas.w_2, meas.T_e, pedal, input_measured, neutral)
             if P_d1 is not None:
                 commands = Commands(P_d1, commands.P_d2)

@@ -61,6 +61,9 @@ def roll(speed, gear, pedal, seconds=4.5):
 
         run_lockstep(plant, [Lever_(), tcu], round(seconds / DT), record)
         assert not tcu.summary.faults and not tcu.refused and plant.port.rejected() == 0
+        # the adaptation (detecting) judged every shift and not the engagement from neutral
+        shifts = sum(1 for a, b in zip(trace, trace[1:]) if not a[2].active and b[2].active and b[3] != "engage")
+        assert sum(tcu.adaptation.tally.values()) == shifts
     return np.concatenate(truth), trace
 
 
