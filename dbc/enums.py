@@ -13,7 +13,7 @@ __all__ = ["ShiftPhase", "FaultFlag", "QualityKind", "AdaptOutcome", "RejectReas
            "FaultHost", "CommandState", "Lever", "TorqueRequestType", "InterventionState",
            "SENSOR_KINDS", "DEFAULT_SENSOR_KIND", "PICKUPS", "SENSOR_SIGNALS",
            "CAPTURE_BITS", "CAPTURE_LSB", "REVERSE_GEAR_CODE", "REVERSE_PAIR_CODE", "gear_code", "pair_code",
-           "gear_from_code", "pair_from_code"]
+           "pair_from_code"]
 
 #: The speed-sensor kinds a plant can put on the bus (DBC message attribute ``SensorKinds``,
 #: docs/contract.md "Sensor kinds"): tooth-edge capture times, pulse counts per cycle, or the
@@ -204,8 +204,3 @@ def pair_code(pair: int) -> int:
 def pair_from_code(code: int) -> int:
     """The pair (0, g, or -1 for reverse) of an ``ActivePair`` value."""
     return -1 if code == REVERSE_PAIR_CODE else code
-
-
-def gear_from_code(code: int) -> int:
-    """The gear (0, 1..N, or -1 for reverse) of a ``Gear`` value."""
-    return -1 if code == REVERSE_GEAR_CODE else code

@@ -40,8 +40,8 @@ def kernel_parameters(params: PlantParams, gearbox: Gearbox, pair: int, grade: f
 
     Slot 1 is the element of ``gearbox.pair(pair)`` engaged in gear ``pair`` only, slot 2 the one of gear
     ``pair + 1`` (of the reverse pair: R's own element, at R's negative speed ratio, and its partner's,
-    :meth:`~shiftbench.gearbox.Gearbox.pair_gears`); ``grade`` in per cent (uphill > 0), ``T_brake`` the wheel brake torque, N m, split
-    :data:`BRAKE_FRONT_SHARE` to the front axle.
+    :meth:`~shiftbench.gearbox.Gearbox.pair_gears`); ``grade`` in per cent (uphill > 0), ``T_brake`` the wheel
+    brake torque, N m, split :data:`BRAKE_FRONT_SHARE` to the front axle.
     """
     block = [gearbox.I_1, gearbox.I_2, gearbox.final_drive, grade_force(params.M_h, grade),
              T_brake * BRAKE_FRONT_SHARE, T_brake * (1.0 - BRAKE_FRONT_SHARE), float(gearbox.refill)]
@@ -266,16 +266,17 @@ def set_pair(state: PlantState, pair: int):
     gears = box.pair_gears(pair)   # a ParameterError for a gear without a pair
     gear = state.gear
     y, z = state.y, state.z
+    old = [(y[iy], y[idy], z[fill], z[left]) for iy, idy, fill, left in _SLOT_STATE]
     neutral = gear == NEUTRAL
     if neutral:
-        leaving = [name for name in state.slots if name not in box.pair(pair)]
-        if any(abs(y[_SLOT_STATE[state.slots.index(name)][0]]) >= EXHAUSTED_PRESSURE for name in leaving):
+        pressed = [name for name, (P, *_) in zip(state.slots, old)
+                   if name not in box.pair(pair) and abs(P) >= EXHAUSTED_PRESSURE]
+        if pressed:
             raise ParameterError(f"pair {_pair_name(box, pair)} cannot be loaded in the middle of a shift (no gear "
-                                 f"engaged, {', '.join(leaving)} still under pressure)")
+                                 f"engaged, {', '.join(pressed)} still under pressure)")
     elif gear not in gears:
         raise ParameterError(f"pair {_pair_name(box, pair)} cannot be loaded in gear {gear}: it is not one of its "
                              f"gears")
-    old = [(y[iy], y[idy], z[fill], z[left]) for iy, idy, fill, left in _SLOT_STATE]
     line = (box.line_pressure, 0.0, m.FILL_DONE, 0.0)
     for source, (iy, idy, fill, left) in zip(box.slot_sources(state.pair, pair, neutral), _SLOT_STATE):
         y[iy], y[idy], z[fill], z[left] = (old[source] if source in (0, 1) else line if source == "held"

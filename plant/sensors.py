@@ -164,10 +164,14 @@ class EdgeCapture:
     def _captured(self, n, t_true):
         """Capture time (s) of edge ``n`` at true time ``t_true``, its jitter drawn once per edge."""
         if n not in self._times:
-            jitter = self.wheel.jitter * self.wheel.rng.standard_normal() if self.wheel.jitter else 0.0
+            jitter = self._jitter()
             self._times = {k: v for k, v in self._times.items() if k >= n - 2}
             self._times[n] = t_true + jitter
         return self._times[n]
+
+    def _jitter(self):
+        """One edge's capture-time jitter (s), seeded."""
+        return self.wheel.jitter * self.wheel.rng.standard_normal() if self.wheel.jitter else 0.0
 
     def _edge_time(self, n, t, theta, omega, counts):
         """True time (s) of edge ``n``, which the samples passed: Hermite inversion in its sample interval."""
@@ -209,8 +213,7 @@ class EdgeCapture:
             self._times = {}
             t_true = self._edge_time_backwards(n + 1, t, theta, omega, counts)
             if t_true is not None:
-                jitter = self.wheel.jitter * self.wheel.rng.standard_normal() if self.wheel.jitter else 0.0
-                self.capture = min(t_true + jitter, t_latch)
+                self.capture = min(t_true + self._jitter(), t_latch)
             self.count = n
         ticks = math.floor(self.capture / self.resolution + 1e-9) * self.resolution / CAPTURE_LSB
         return self.count % (1 << COUNTER_BITS), int(round(ticks)) % (1 << CAPTURE_BITS)

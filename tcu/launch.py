@@ -29,12 +29,13 @@ shift is under way, in four states (:class:`LaunchState`):
   to its idle speed: no stall.
 
 * ``NEUTRAL`` (the lever at P, N or R; reverse then engages from here at standstill, on its own launch
-  control: :class:`~.transmission.Transmission`): the element is commanded 0 and exhausts.  The garage shift N -> D takes it to ``KISS`` (to ``SLIP`` with the pedal
-  pressed): the exhausted element refills at the kiss command over its fill time, carrying nothing, and
-  then rises to the kiss pressure (the actuator's second order, no overshoot to speak of) -- a
-  controlled engagement with no fill pulse, since the plant's fill time does not depend on the command
-  (eq. (21)) and a pulse held past the true fill would carry its pressure into the filled element (the
-  engagement shock; docs/shift-types.md measures both).
+  control: :class:`~.transmission.Transmission`): the element is commanded 0 and exhausts.  The garage
+  shift N -> D takes it to ``KISS`` (to ``SLIP`` with the pedal pressed): the exhausted element refills at
+  the kiss command over its fill time, carrying nothing, and then rises to the kiss pressure (the
+  actuator's second order, no overshoot to speak of) -- a controlled engagement with no fill pulse, since
+  the plant's fill time does not depend on the command (eq. (21)) and a pulse held past the true fill
+  would carry its pressure into the filled element (the engagement shock; docs/shift-types.md measures
+  both).
 
 A 2-1 asked for near a stop (first gear's input speed w_2/R_1 below ``launch_ready_speed``) is no shift:
 the transmission lets second gear's element go and calls :meth:`LaunchControl.ready`, which opens first
@@ -88,7 +89,8 @@ class LaunchControl:
     def update(self, w_1: float, w_2: float, T_e: float, pedal: float, measured: bool = True,
                neutral: bool = False) -> float | None:
         """One cycle: input and output speed (rad/s), the engine torque (N m), the pedal (0 .. 1), whether the input
-        speed has been measured yet, the lever in a neutral position (``neutral``: P, N, or R); returns P_d1 (kPa), or None when first gear is engaged (the strategy's commands hold)."""
+        speed has been measured yet, the lever in a neutral position (``neutral``: P, N, or R); returns P_d1 (kPa),
+        or None when first gear is engaged (the strategy's commands hold)."""
         c = self.cal
         if neutral:
             self.state, self.integral, self._closing = LaunchState.NEUTRAL, 0.0, 0

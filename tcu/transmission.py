@@ -197,7 +197,8 @@ class Transmission:
         low = min(gear, self.gears - 1)
         if low != self.current.low and max(meas.P_c1, meas.P_c2) >= EXHAUSTED_PRESSURE:
             return True
-        if self.launch is not None and gear == 1 and meas.w_2 / self.launch.cal.R_1 < self.launch.cal.launch_ready_speed:
+        if self.launch is not None and gear == 1 and \
+                meas.w_2 / self.launch.cal.R_1 < self.launch.cal.launch_ready_speed:
             # near a stop first gear's launch control takes the car from neutral (launch-ready, as a 2-1 there):
             # pulled to first gear's speed the engine would stall
             self._hand_over(make_strategy(self.strategy_name, self.quality, self._pair_calibration(1),

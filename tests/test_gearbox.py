@@ -244,7 +244,8 @@ def test_the_reverse_pair_is_r_with_third_and_loads_in_neutral_unless_an_element
     box = load_gearbox("six-speed")
     assert box.reverse_partner == 3 and box.pair_gears(REVERSE) == (REVERSE, 3)
     assert box.pair(REVERSE) == ("D", "A") and box.held(REVERSE) == ("B",) and box.ratio(REVERSE) == -1 / 3.403
-    assert box.slot_sources(1, REVERSE) == (0, "held") and box.slot_sources(1, REVERSE, neutral=True) == (0, "exhausted")
+    assert box.slot_sources(1, REVERSE) == (0, "held")
+    assert box.slot_sources(1, REVERSE, neutral=True) == (0, "exhausted")
     with pytest.raises(ParameterError, match="no reverse"):
         load_gearbox("two-speed").pair(REVERSE)
     state = standstill_state(PlantParams(), 80.0, box)
